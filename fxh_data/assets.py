@@ -1,0 +1,27 @@
+"""Files shipped inside the package (see assets/NOTICE for their origin and licence)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+ROOT = os.path.join(os.path.dirname(__file__), "assets")
+TOPOLOGY_PLY = os.path.join(ROOT, "biwi_topology.ply")
+SPEECH_WAV = os.path.join(ROOT, "speech_44k1_mono.wav")
+
+
+def biwi_topology() -> tuple[np.ndarray, np.ndarray]:
+    """The real BIWI-topology face: vertices (23370, 3) float64 (unit-area normalised, CodeTalker
+    orientation) and triangles (46068, 3) int64."""
+    from .io.mesh import read_ply
+
+    with open(TOPOLOGY_PLY, "rb") as f:
+        return read_ply(f.read(), TOPOLOGY_PLY)
+
+
+def biwi_region(name: str) -> np.ndarray:
+    """Vertex indices (0-based, int64) of a BIWI region: 'lve' (4996 lip vertices) or 'fdd'
+    (7784 upper-face vertices)."""
+    with open(os.path.join(ROOT, "biwi_regions", f"{name}.txt")) as f:
+        return np.array([int(t) for t in f.read().replace(",", " ").split()], dtype=np.int64)

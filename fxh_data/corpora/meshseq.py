@@ -1,0 +1,57 @@
+"""Generic per-frame mesh sequences, for corpora and users that ship meshes instead of ``.vl``.
+
+Layout (below the given folder or inside an archive):
+
+- frames: ``<S>/<seq>/<name><N>.{vtk,obj,ply}`` (N, the last number in the file name, orders
+  the frames) or one archive per sequence, ``<S>/<seq>.tar``;
+- templates: ``templates/<S>.{obj,ply,vtk}``;
+- audio: ``audio/<S>_<seq>.{wav,flac}``.
+
+``<seq>`` follows BIWI's naming ('01'…'40' neutral, 'e01'…'e40' emotional); ``<S>`` is any
+name of letters and digits. Vertex order and count are kept exactly as stored.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from ..io.mesh import read_mesh
+from . import Entry, Unknown, valid_sequence_name
+
+_NAME = r"[A-Za-z][A-Za-z0-9]*"
+_TEMPLATE = re.compile(rf"(?:^|/)templates/({_NAME})\.(?:obj|ply|vtk)$", re.I)
+_AUDIO = re.compile(rf"(?:^|/)audio/({_NAME})_([^/_]+)(?:_cut)?\.(?:wav|flac)$", re.I)
+_SEQUENCE = re.compile(rf"(?:^|/)({_NAME})/([^/]+)\.(?:tar|tgz|tar\.gz)$")
+_LOOSE_FRAME = re.compile(rf"(?:^|/)({_NAME})/([^/]+)/[^/]*?(\d+)\.(?:obj|ply|vtk)$", re.I)
+_FRAME = re.compile(r"(\d+)\.(?:obj|ply|vtk)$", re.I)
+
+
+class MeshSequences:
+    name = "meshseq"
+
+    def classify(self, path: str) -> Entry | Unknown | None:
+        if m := _TEMPLATE.search(path):
+            return Entry("template", m[1])
+        if m := _AUDIO.search(path):
+            return self._seq(m[1], m[2]) or Entry("audio", m[1], m[2])
+        if m := _SEQUENCE.search(path):
+            return self._seq(m[1], m[2]) or Entry("sequence", m[1], m[2])
+        if m := _LOOSE_FRAME.search(path):
+            return self._seq(m[1], m[2]) or Entry("frame", m[1], m[2], int(m[3]))
+        return None
+
+    @staticmethod
+    def _seq(subject: str, seq: str) -> Unknown | None:
+        if not valid_sequence_name(seq):
+            return Unknown(f"unknown sequence name {seq!r} for {subject} (expected 01–40 or e01–e40)")
+        return None
+
+    def frame_number(self, member: str) -> int | None:
+        m = _FRAME.search(member)
+        return int(m[1]) if m else None
+
+    def decode_frame(self, data: bytes, source: str) -> np.ndarray:
+        verts, _ = read_mesh(data, source)
+        return verts.astype(np.float32)

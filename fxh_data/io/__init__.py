@@ -1,0 +1,1 @@
+"""Codecs and safe readers: BIWI ``.vl`` frames, meshes, audio, tar/tgz streams."""

@@ -1,0 +1,43 @@
+"""Atomic file writes: a temporary name in the same folder, fsync, then rename."""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+
+import numpy as np
+
+
+def write_bytes(path: str, data: bytes) -> None:
+    tmp = os.path.join(os.path.dirname(path) or ".", "." + os.path.basename(path) + ".partial")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def dumps_json(obj) -> bytes:
+    """Deterministic JSON: sorted keys, fixed separators, UTF-8, trailing newline."""
+    return (json.dumps(obj, sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False) + "\n").encode()
+
+
+def write_json(path: str, obj) -> None:
+    write_bytes(path, dumps_json(obj))
+
+
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An uncompressed ``.npz`` with fixed timestamps (``np.savez`` stamps the current time, which
+    would make reruns differ). Readable by ``np.load(..., allow_pickle=False)``."""
+    import io
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(name + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()

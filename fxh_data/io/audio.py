@@ -1,0 +1,50 @@
+"""Audio decoding: wav / flac of any rate, sample width and channel count → 16 kHz mono float32.
+
+libsndfile (soundfile) decodes; soxr resamples (its 'VHQ' setting). The channels are averaged.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+TARGET_RATE = 16_000
+MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample window (FACTS.md §4)
+AUDIO_SUFFIXES = (".wav", ".flac")
+
+
+@dataclass
+class AudioInfo:
+    sample_rate: int  # Hz, as stored
+    channels: int
+    samples: int  # per channel, as stored
+    subtype: str  # e.g. 'PCM_16', 'FLOAT'
+
+
+def decode_audio(data: bytes, source: str) -> tuple[np.ndarray, AudioInfo]:
+    """Decode and resample: returns ((N,) float32 at 16 kHz, in [-1, 1] full scale, AudioInfo)."""
+    import soundfile as sf
+    import soxr
+
+    try:
+        with sf.SoundFile(io.BytesIO(data)) as f:
+            info = AudioInfo(int(f.samplerate), int(f.channels), 0, str(f.subtype))
+            x = f.read(dtype="float64", always_2d=True)
+    except (sf.LibsndfileError, RuntimeError, TypeError, ValueError) as exc:
+        raise InputError(source, f"not readable audio: {str(exc).strip()}", "unreadable") from None
+    info.samples = int(x.shape[0])
+    if info.samples == 0:
+        raise InputError(source, "audio has no samples", "unreadable")
+    mono = x.mean(axis=1)
+    if info.sample_rate != TARGET_RATE:
+        mono = soxr.resample(mono, info.sample_rate, TARGET_RATE, quality="VHQ")
+    if len(mono) < MIN_SAMPLES:
+        raise InputError(source, f"{len(mono)} samples at 16 kHz, fewer than the {MIN_SAMPLES} HuBERT needs",
+                         "audio_too_short")
+    if not np.any(mono):
+        raise InputError(source, "audio is silent (all samples zero)", "silent_audio")
+    return mono.astype(np.float32), info

@@ -1,0 +1,103 @@
+"""Per-subject normalisation recipes and their inverses (FACTS.md §2).
+
+All arithmetic is float64; the stored result is that value rounded once to float32.
+
+- ``faceXhubert`` (default; FaceXHuBERT Algorithm 2 as its code does it): per axis a,
+  ``v_a' = (v_a − mean_a(T)) / (max_a(T) − min_a(T))`` with T the subject's neutral template.
+  Anisotropic.
+- ``isotropic``: the same centre, one scale for all axes, the template's largest axis range;
+  shape-preserving.
+- ``codetalker`` (FaceFormer, CodeTalker, SelfTalk, …): rotate π about x (y → −y, z → −z), then
+  centre each mesh on its own vertex mean and scale it to total surface area 1, with each frame's
+  own statistics. Those per-frame statistics are stored with the sample; a prediction, which has
+  none, is mapped back with the template's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+RECIPES = ("faceXhubert", "isotropic", "codetalker")
+_FLIP = np.array([1.0, -1.0, -1.0])  # rotation by π about x, a diagonal matrix (its own inverse)
+
+
+@dataclass
+class SubjectStats:
+    """Statistics from a subject's template: ``raw = normalised * scale + mean`` (after the
+    rotation's inverse for codetalker). mean, scale: (3,) float64, raw units."""
+
+    recipe: str
+    mean: np.ndarray
+    scale: np.ndarray
+
+    def to_json(self) -> dict:
+        return {"recipe": self.recipe, "mean": self.mean.tolist(), "scale": self.scale.tolist(),
+                "rotate_pi_about_x": self.recipe == "codetalker"}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SubjectStats":
+        return cls(d["recipe"], np.asarray(d["mean"], np.float64), np.asarray(d["scale"], np.float64))
+
+
+def surface_area(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Total triangle area of (..., V, 3) vertices: shape (...), float64."""
+    v = np.asarray(vertices, np.float64)
+    a, b, c = v[..., faces[:, 0], :], v[..., faces[:, 1], :], v[..., faces[:, 2], :]
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=-1).sum(-1)
+
+
+def subject_stats(template: np.ndarray, faces: np.ndarray | None, recipe: str, source: str) -> SubjectStats:
+    """Stats of a (V, 3) raw template. A degenerate template (zero range or area) is an InputError."""
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown recipe {recipe!r}; choose one of {', '.join(RECIPES)}")
+    t = np.asarray(template, np.float64)
+    if recipe == "codetalker":
+        if faces is None or len(faces) == 0:
+            raise InputError(source, "template has no faces; the codetalker recipe needs its surface area",
+                             "degenerate_template")
+        t = t * _FLIP
+        mean = t.mean(0)
+        scale = np.full(3, np.sqrt(surface_area(t, faces)))
+    else:
+        mean = t.mean(0)
+        ranges = np.ptp(t, axis=0)
+        scale = ranges if recipe == "faceXhubert" else np.full(3, ranges.max())
+    if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+        raise InputError(source, f"degenerate template (axis ranges {np.ptp(template, 0).tolist()})",
+                         "degenerate_template")
+    return SubjectStats(recipe, mean, scale)
+
+
+def frame_stats(frames: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """codetalker per-frame statistics of raw (T, V, 3) frames: (T, 4) float64 = mean xyz of the
+    rotated frame, then sqrt of its surface area."""
+    v = np.asarray(frames, np.float64) * _FLIP
+    return np.column_stack([v.mean(1), np.sqrt(surface_area(v, faces))])
+
+
+def normalise(frames: np.ndarray, stats: SubjectStats, per_frame: np.ndarray | None = None) -> np.ndarray:
+    """Raw (T, V, 3) or (V, 3) → normalised float32 of the same shape.
+
+    For codetalker, ``per_frame`` is ``frame_stats(frames)`` (T, 4); without it the template's
+    statistics are used (as for a template or a prediction).
+    """
+    v = np.asarray(frames, np.float64)
+    if stats.recipe == "codetalker":
+        v = v * _FLIP
+        if per_frame is not None:
+            return ((v - per_frame[:, None, :3]) / per_frame[:, None, 3:4]).astype(np.float32)
+    return ((v - stats.mean) / stats.scale).astype(np.float32)
+
+
+def denormalise(normalised: np.ndarray, stats: SubjectStats, per_frame: np.ndarray | None = None) -> np.ndarray:
+    """Inverse of ``normalise``: normalised (T, V, 3) or (V, 3) → raw units, float64."""
+    v = np.asarray(normalised, np.float64)
+    if stats.recipe == "codetalker" and per_frame is not None:
+        v = v * per_frame[:, None, 3:4] + per_frame[:, None, :3]
+    else:
+        v = v * stats.scale + stats.mean
+    return v * _FLIP if stats.recipe == "codetalker" else v

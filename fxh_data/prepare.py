@@ -1,0 +1,475 @@
+"""``prepare``: corpus (archives and/or folders) → normalised, audio-aligned, checksummed shards.
+
+Stage 1 (``fxh_data.stage``) decodes every input once into ``DIR/.fxh-work``. Stage 2 decides,
+deterministically, which sequences are written and which are skipped (and why), packs the
+written ones in sorted order into shards, and writes each shard (normalising and cropping on
+the way) under a temporary name before renaming it. The manifest is written last. Both stages
+leave markers, so an interrupted run resumes where it stopped; the output depends only on the
+decoded content, never on the order of the inputs, on archive vs folder, or on ``--jobs``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .align import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME, Alignment, align
+from .corpora import SequenceId, get_corpus, natural_key
+from .errors import DatasetError, InputError
+from .io.atomic import npz_bytes, write_bytes, write_json
+from .normalize import SubjectStats, frame_stats, normalise, subject_stats
+from .progress import Progress, worker_update
+from .shards import SHARD_PATTERN, ShardWriter, member_size, tar_bytes
+from .splits import DEFAULT_PRESET, PRESETS, make_splits
+from .stage import TaskPlan, marker_path, plan_tasks, run_task
+
+WORK = ".fxh-work"
+MANIFEST = "manifest.json"
+TEMPLATES = "templates.npz"
+FORMAT = "fxh-dataset"
+SCHEMA_VERSION = 1
+_CHUNK_FRAMES = 16
+_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2}
+
+
+@dataclass
+class PrepareOptions:
+    corpus: str = "biwi"
+    recipe: str = "faceXhubert"
+    vertex_dtype: str = "float32"  # or 'float16' (offsets from the normalised template)
+    tolerance_s: float = 0.2
+    allow_misaligned: bool = False
+    shard_bytes: int = 512 * 10**6
+    jobs: int = 1
+    force: bool = False
+    progress: bool = True
+
+
+@dataclass
+class PlannedSample:
+    seq: SequenceId
+    alignment: Alignment
+    scan: dict
+    audio: dict
+    shard: int = 0
+
+    @property
+    def key(self) -> str:
+        return self.seq.key
+
+
+@dataclass
+class Plan:
+    samples: list[PlannedSample] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    rejected: list[dict] = field(default_factory=list)
+    templates: dict[str, dict] = field(default_factory=dict)  # subject → staged template record
+    stats: dict[str, SubjectStats] = field(default_factory=dict)
+    n_sequences: int = 0
+
+
+# --------------------------------------------------------------------------------------------
+def prepare(sources: list[str], out: str, opts: PrepareOptions) -> dict:
+    """Run both stages; returns the manifest (also written to ``out/manifest.json``)."""
+    corpus = get_corpus(opts.corpus)
+    _claim_output(out, opts.force)
+    work = os.path.join(out, WORK)
+    for sub in ("tasks", "raw", "audio", "templates", "shards"):
+        os.makedirs(os.path.join(work, sub), exist_ok=True)
+    task_plan = plan_tasks(sources, corpus)
+    markers = _run_stage1(task_plan, opts, work)
+    plan = _plan(task_plan, markers, opts, work)
+    _assign_shards(plan, opts)
+    templates_npz = _templates_npz(plan, work, opts)
+    shard_records = _run_stage2(plan, opts, work, out, templates_npz)
+    write_bytes(os.path.join(out, TEMPLATES), templates_npz)
+    manifest = _manifest(task_plan, markers, plan, shard_records, templates_npz, opts)
+    write_json(os.path.join(out, MANIFEST), manifest)
+    _remove_stale_shards(out, {r["name"] for r in shard_records})
+    shutil.rmtree(work)
+    return manifest
+
+
+def _claim_output(out: str, force: bool) -> None:
+    if os.path.exists(os.path.join(out, MANIFEST)):
+        if not force:
+            raise DatasetError(f"{out}: already holds a prepared dataset (manifest.json); use --force to rebuild it")
+        for name in os.listdir(out):
+            if name in (MANIFEST, TEMPLATES, WORK) or (name.startswith("shard-") and name.endswith(".tar")):
+                path = os.path.join(out, name)
+                shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    os.makedirs(out, exist_ok=True)
+
+
+def _remove_stale_shards(out: str, keep: set[str]) -> None:
+    for name in os.listdir(out):
+        if name.startswith("shard-") and name.endswith(".tar") and name not in keep:
+            os.remove(os.path.join(out, name))
+
+
+# --- stage 1 ----------------------------------------------------------------------------------
+def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[dict]:
+    markers: dict[str, dict] = {}
+    todo = []
+    for t in task_plan.tasks:
+        path = marker_path(work, t)
+        if os.path.exists(path):
+            with open(path, "rb") as f:
+                markers[t.id] = json.load(f)
+        else:
+            todo.append(t)
+    total = sum(t.size for t in todo)
+    with Progress("read", total, "B", opts.progress, opts.jobs) as bar:
+        if opts.jobs <= 1:
+            for t in todo:
+                markers[t.id] = run_task(t, opts.corpus, work, bar.update)
+        else:
+            with ProcessPoolExecutor(opts.jobs, **bar.pool_kwargs()) as pool:
+                pending = {pool.submit(run_task, t, opts.corpus, work, worker_update): t
+                           for t in sorted(todo, key=lambda t: -t.size)}
+                while pending:
+                    done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    bar.poll()
+                    for fut in done:
+                        t = pending.pop(fut)
+                        markers[t.id] = fut.result()
+                bar.poll()
+    return [markers[t.id] for t in task_plan.tasks]
+
+
+# --- planning ---------------------------------------------------------------------------------
+def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: str) -> Plan:
+    plan = Plan()
+    plan.rejected.extend({"source": p.source, "reason": p.reason, "message": p.message} for p in task_plan.problems)
+    scans: dict[SequenceId, list[dict]] = {}
+    audio: dict[SequenceId, list[dict]] = {}
+    templates: dict[str, list[dict]] = {}
+    problems: dict[tuple[SequenceId, str], list[dict]] = {}  # (sequence, 'scan'|'audio') → problems
+    template_problems: dict[str, list[dict]] = {}
+    for m in markers:
+        for r in m["scans"]:
+            scans.setdefault(SequenceId(r["subject"], r["seq"]), []).append(r)
+        for r in m["audio"]:
+            audio.setdefault(SequenceId(r["subject"], r["seq"]), []).append(r)
+        for r in m["templates"]:
+            templates.setdefault(r["subject"], []).append(r)
+        for p in m["problems"]:
+            rec = {"source": p["source"], "reason": p["reason"], "message": p["message"]}
+            if p.get("entry") in ("sequence", "frame"):
+                problems.setdefault((SequenceId(p["subject"], p["seq"]), "scan"), []).append(rec)
+            elif p.get("entry") == "audio":
+                problems.setdefault((SequenceId(p["subject"], p["seq"]), "audio"), []).append(rec)
+            elif p.get("entry") == "template":
+                template_problems.setdefault(p["subject"], []).append(rec)
+                plan.rejected.append(rec)
+            else:
+                plan.rejected.append(rec)
+
+    # Templates: one per subject; the first by source path wins, the rest are reported.
+    template_error: dict[str, dict] = {}
+    for subject in sorted(set(templates) | set(template_problems), key=natural_key):
+        cands = sorted(templates.get(subject, []), key=lambda r: r["source"])
+        if not cands:
+            p = template_problems[subject][0]
+            template_error[subject] = {"reason": "missing_template",
+                                       "message": f"template unusable: {p['source']}: {p['message']}"}
+            continue
+        chosen = cands[0]
+        for other in cands[1:]:
+            plan.rejected.append({"source": other["source"], "reason": "duplicate",
+                                  "message": f"second template for {subject}; {chosen['source']} is used"})
+        with np.load(os.path.join(work, chosen["file"]), allow_pickle=False) as z:
+            verts = z["vertices"]
+            faces = z["faces"] if "faces" in z.files else None
+        try:
+            plan.stats[subject] = subject_stats(verts, faces, opts.recipe, chosen["source"])
+            plan.templates[subject] = chosen
+        except InputError as exc:
+            template_error[subject] = {"reason": exc.reason, "message": f"{exc.source}: {exc.message}"}
+            plan.rejected.append({"source": exc.source, "reason": exc.reason, "message": exc.message})
+
+    sequences = set(scans) | set(audio) | {s for s, _ in problems}
+    plan.n_sequences = len(sequences)
+    for seq in sorted(sequences, key=lambda s: (natural_key(s.subject), s.sentence)):
+        scan = _pick(scans.get(seq, []), plan, lambda r: (_CONTAINER_RANK[r["container"]], r["source"]))
+        sound = _pick(audio.get(seq, []), plan, lambda r: r["source"])
+        scan_problems = problems.get((seq, "scan"), [])
+        audio_problems = problems.get((seq, "audio"), [])
+        for p in (scan_problems if scan else []) + (audio_problems if sound else []):
+            plan.rejected.append(p)
+        source = (scan or sound or {}).get("source") or (scan_problems or audio_problems)[0]["source"]
+
+        def skip(reason: str, message: str, source: str = source) -> None:
+            plan.skipped.append({"key": seq.key, "subject": seq.subject, "sequence": seq.seq,
+                                 "reason": reason, "message": message, "source": source})
+
+        if scan is None:
+            if scan_problems:
+                p = scan_problems[0]
+                skip(p["reason"], p["message"], p["source"])
+            else:
+                skip("missing_scan", f"no scan for {seq.subject} {seq.seq}")
+            continue
+        if sound is None:
+            if audio_problems:
+                p = audio_problems[0]
+                skip(p["reason"], p["message"], p["source"])
+            else:
+                skip("missing_audio", f"no audio for {seq.subject} {seq.seq}")
+            continue
+        if seq.subject not in plan.templates:
+            err = template_error.get(seq.subject, {"reason": "missing_template",
+                                                   "message": f"no template {seq.subject} found"})
+            skip(err["reason"], err["message"])
+            continue
+        t_vertices = plan.templates[seq.subject]["vertices"]
+        if scan["vertices"] != t_vertices:
+            skip("vertex_count", f"scan has {scan['vertices']} vertices, template {seq.subject} has {t_vertices}",
+                 scan["source"])
+            continue
+        al = align(scan["frames"], sound["samples_16k"])
+        if al.frames == 0:
+            skip("misaligned", f"audio shorter than one frame ({al.audio_samples} samples at 16 kHz)",
+                 sound["source"])
+            continue
+        if not al.within(opts.tolerance_s) and not opts.allow_misaligned:
+            skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan {al.scan_frames / FPS:.3f} s "
+                 f"(mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)", sound["source"])
+            continue
+        plan.samples.append(PlannedSample(seq, al, scan, sound))
+    return plan
+
+
+def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
+    if not cands:
+        return None
+    cands = sorted(cands, key=order)
+    for other in cands[1:]:
+        plan.rejected.append({"source": other["source"], "reason": "duplicate",
+                              "message": f"same sequence as {cands[0]['source']}, which is used"})
+    return cands[0]
+
+
+def _vertex_member(opts: PrepareOptions) -> tuple[str, np.dtype]:
+    return ("offsets.npy", np.dtype("<f2")) if opts.vertex_dtype == "float16" else ("vertices.npy", np.dtype("<f4"))
+
+
+def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
+    al = s.alignment
+    meta = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
+            "emotion": s.seq.emotion, "frames": al.frames, "fps": FPS, "sample_rate": SAMPLE_RATE,
+            "audio_samples": al.frames * SAMPLES_PER_FRAME, "scan_frames": al.scan_frames,
+            "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
+            "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
+    return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
+
+
+def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
+    t, v = s.alignment.frames, s.scan["vertices"]
+    _, vdtype = _vertex_member(opts)
+    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (t * SAMPLES_PER_FRAME,))]
+    if opts.recipe == "codetalker":
+        sizes.append(member_size(np.float64, (t, 4)))
+    return sizes + [len(_sample_json(s, opts))]
+
+
+def _assign_shards(plan: Plan, opts: PrepareOptions) -> None:
+    shard, used = 0, 0
+    for s in plan.samples:
+        size = tar_bytes(_sample_members(s, opts))
+        if used and used + size > opts.shard_bytes:
+            shard, used = shard + 1, 0
+        s.shard = shard
+        used += size
+
+
+# --- stage 2 ----------------------------------------------------------------------------------
+def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
+    arrays: dict[str, np.ndarray] = {}
+    shared = None
+    for subject in sorted(plan.templates, key=natural_key):
+        with np.load(os.path.join(work, plan.templates[subject]["file"]), allow_pickle=False) as z:
+            verts = z["vertices"]
+            faces = z["faces"] if "faces" in z.files else np.zeros((0, 3), np.int32)
+        arrays[f"{subject}.raw"] = verts
+        arrays[f"{subject}.normalised"] = normalise(verts, plan.stats[subject])
+        if shared is None:
+            shared = faces
+            arrays["faces"] = faces
+        elif not np.array_equal(faces, shared):
+            arrays[f"{subject}.faces"] = faces
+    if shared is None:
+        arrays["faces"] = np.zeros((0, 3), np.int32)
+    return npz_bytes(arrays)
+
+
+def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
+    doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")},
+           "samples": [[s.key, s.shard, s.scan["file"], s.audio["file"], asdict(s.alignment)] for s in plan.samples],
+           "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates_npz: bytes) -> list[dict]:
+    plan_hash = _plan_hash(plan, opts, templates_npz)
+    n_shards = (plan.samples[-1].shard + 1) if plan.samples else 0
+    jobs: list[tuple[int, list[PlannedSample]]] = [(i, [s for s in plan.samples if s.shard == i]) for i in range(n_shards)]
+    records: dict[int, dict] = {}
+    todo = []
+    for i, samples in jobs:
+        rec_path = os.path.join(work, "shards", SHARD_PATTERN.format(i) + ".json")
+        if os.path.exists(rec_path) and os.path.exists(os.path.join(out, SHARD_PATTERN.format(i))):
+            with open(rec_path, "rb") as f:
+                rec = json.load(f)
+            if rec.get("plan") == plan_hash:
+                records[i] = rec
+                continue
+        todo.append((i, samples))
+    total = sum(s.alignment.frames for _, samples in todo for s in samples)
+    import io
+
+    with np.load(io.BytesIO(templates_npz), allow_pickle=False) as z:
+        tdata = {k: z[k] for k in z.files}
+    args = lambda i, samples: (i, samples, plan.stats, tdata, opts, work, out, plan_hash)  # noqa: E731
+    with Progress("write", total, "frames", opts.progress, opts.jobs) as bar:
+        if opts.jobs <= 1:
+            for i, samples in todo:
+                records[i] = write_shard(*args(i, samples), progress=bar.update)
+        else:
+            with ProcessPoolExecutor(opts.jobs, **bar.pool_kwargs()) as pool:
+                pending = {pool.submit(write_shard, *args(i, samples), progress=worker_update): i
+                           for i, samples in todo}
+                while pending:
+                    done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    bar.poll()
+                    for fut in done:
+                        records[pending.pop(fut)] = fut.result()
+                bar.poll()
+    return [records[i] for i in range(n_shards)]
+
+
+def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
+                opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> dict:
+    """Write one shard (atomically) and its resume record; returns the record."""
+    name = SHARD_PATTERN.format(index)
+    writer = ShardWriter(os.path.join(out, name))
+    vname, vdtype = _vertex_member(opts)
+    entries = []
+    try:
+        for s in samples:
+            st = stats[s.seq.subject]
+            t = s.alignment.frames
+            raw = np.load(os.path.join(work, s.scan["file"]), mmap_mode="r")[:t]
+            faces = templates.get(f"{s.seq.subject}.faces", templates["faces"])
+            members: dict[str, dict] = {}
+            per_frame = None
+            if opts.recipe == "codetalker":
+                per_frame = np.concatenate([frame_stats(raw[i:i + _CHUNK_FRAMES], faces)
+                                            for i in range(0, t, _CHUNK_FRAMES)])
+            ref = templates[f"{s.seq.subject}.normalised"].astype(np.float64)
+            max_err = [0.0]
+
+            def vertex_chunks():
+                for i in range(0, t, _CHUNK_FRAMES):
+                    chunk = raw[i:i + _CHUNK_FRAMES]
+                    pf = None if per_frame is None else per_frame[i:i + _CHUNK_FRAMES]
+                    v = normalise(chunk, st, pf)
+                    if vdtype == np.float16:
+                        off = (v.astype(np.float64) - ref).astype(np.float16)
+                        back = (ref + off.astype(np.float64)).astype(np.float32)
+                        max_err[0] = max(max_err[0], float(np.abs(back.astype(np.float64) - v).max()))
+                        v = off
+                    if progress:
+                        progress(len(chunk))
+                    yield v
+
+            members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), vertex_chunks())
+            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")[:t * SAMPLES_PER_FRAME]
+            members["audio.npy"] = writer.add_array(f"{s.key}.audio.npy", np.float32, audio.shape, [audio])
+            if per_frame is not None:
+                members["framestats.npy"] = writer.add_array(f"{s.key}.framestats.npy", np.float64,
+                                                              per_frame.shape, [per_frame])
+            meta = _sample_json(s, opts)
+            members["json"] = writer.add(f"{s.key}.json", len(meta), [meta])
+            entry = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
+                     "emotion": s.seq.emotion, "frames": t, "audio_samples": t * SAMPLES_PER_FRAME,
+                     "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
+                     "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
+            if vdtype == np.float16:
+                entry["float16_max_error"] = max_err[0]
+            entries.append(entry)
+        sha, size = writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    record = {"name": name, "sha256": sha, "size": size, "samples": entries, "plan": plan_hash}
+    write_json(os.path.join(work, "shards", name + ".json"), record)
+    for s in samples:  # staged copies are no longer needed once their shard is final
+        for f in (s.scan["file"], s.audio["file"]):
+            path = os.path.join(work, f)
+            if os.path.exists(path):
+                os.remove(path)
+    return record
+
+
+# --- manifest ---------------------------------------------------------------------------------
+def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_records: list[dict],
+              templates_npz: bytes, opts: PrepareOptions) -> dict:
+    samples = [e for r in shard_records for e in r["samples"]]
+    f16 = [e["float16_max_error"] for e in samples if "float16_max_error" in e]
+    for e in samples:
+        e.pop("float16_max_error", None)
+    triples = [(e["key"], e["subject"], e["sentence"]) for e in samples]
+    inputs = sorted((i for m in markers for i in m["inputs"]), key=lambda i: i["path"])
+    ignored = [{"source": label, "count": 1} for label in task_plan.ignored[:20]]
+    for m in markers:
+        if m["ignored_count"]:
+            ignored.append({"source": m["inputs"][0]["path"] if m["inputs"] else "", "count": m["ignored_count"],
+                            "examples": m["ignored"]})
+    by_key = {s.key: s for s in plan.samples}
+    subjects = {}
+    for subject in sorted(plan.templates, key=natural_key):
+        subjects[subject] = {"template_source": plan.templates[subject]["source"],
+                             "vertices": plan.templates[subject]["vertices"],
+                             "samples": sum(1 for e in samples if e["subject"] == subject)}
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "tool": {"name": "fxh", "version": __version__},
+        "corpus": opts.corpus,
+        "synthetic": task_plan.synthetic or any(m.get("synthetic") for m in markers),
+        "fps": FPS,
+        "sample_rate": SAMPLE_RATE,
+        "samples_per_frame": SAMPLES_PER_FRAME,
+        "vertices": samples[0]["members"][_vertex_member(opts)[0]]["shape"][1] if samples else 0,
+        "vertex_encoding": opts.vertex_dtype,
+        "float16_max_error": max(f16) if f16 else None,
+        "normalisation": {"recipe": opts.recipe,
+                          "subjects": {k: plan.stats[k].to_json() for k in subjects}},
+        "alignment": {"tolerance_s": opts.tolerance_s, "allow_misaligned": opts.allow_misaligned,
+                      "crop": "T = min(scan frames, audio samples // 640)"},
+        "templates": {"file": TEMPLATES, "size": len(templates_npz),
+                      "sha256": hashlib.sha256(templates_npz).hexdigest()},
+        "subjects": subjects,
+        "samples": samples,
+        "shards": [{"name": r["name"], "sha256": r["sha256"], "size": r["size"], "samples": len(r["samples"])}
+                   for r in shard_records],
+        "splits": {p: make_splits(p, triples) for p in PRESETS},
+        "default_split": DEFAULT_PRESET,
+        "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
+        "skipped": plan.skipped,
+        "rejected": sorted(plan.rejected, key=lambda r: (r["source"], r["reason"])),
+        "ignored": ignored,
+        "provenance": {
+            "inputs": inputs,
+            "sequences": {k: {"scan": by_key[k].scan["source"], "audio": by_key[k].audio["source"],
+                              "template": plan.templates[by_key[k].seq.subject]["source"]} for k in by_key},
+        },
+    }

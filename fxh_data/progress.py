@@ -1,0 +1,44 @@
+"""Progress bars with ETA (tqdm, on stderr) that worker processes can advance."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+
+from tqdm import tqdm
+
+_queue = None  # set in worker processes by the pool initializer
+
+
+def _init_worker(queue) -> None:
+    global _queue
+    _queue = queue
+
+
+def worker_update(n: int) -> None:
+    """Advance the parent's bar from a worker process."""
+    if _queue is not None:
+        _queue.put(n)
+
+
+class Progress:
+    def __init__(self, desc: str, total: int, unit: str, enabled: bool, jobs: int = 1) -> None:
+        self.bar = tqdm(total=total, desc=desc, unit=unit, unit_scale=unit == "B", unit_divisor=1024 if unit == "B" else 1000,
+                        disable=not enabled, dynamic_ncols=True, leave=True)
+        self.queue = mp.SimpleQueue() if jobs > 1 else None
+
+    def pool_kwargs(self) -> dict:
+        return {"initializer": _init_worker, "initargs": (self.queue,)}
+
+    def update(self, n: int) -> None:
+        self.bar.update(n)
+
+    def poll(self) -> None:
+        while self.queue is not None and not self.queue.empty():
+            self.bar.update(self.queue.get())
+
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.poll()
+        self.bar.close()

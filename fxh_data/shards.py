@@ -1,0 +1,121 @@
+"""The shard format: the only code that knows the tar layout.
+
+A shard is an uncompressed POSIX ustar archive (readable by ``tar``, ``webdataset`` and any
+tar library). A sample's members are adjacent and share the key (no dots), e.g.::
+
+    F1_41.vertices.npy   (T, V, 3) float32, normalised units        (or F1_41.offsets.npy,
+    F1_41.audio.npy      (T·640,) float32, 16 kHz mono, raw scale     float16, from the template)
+    F1_41.framestats.npy (T, 4) float64  (codetalker recipe only: per-frame mean xyz, sqrt area)
+    F1_41.json           sample metadata
+
+Headers carry fixed metadata (mtime 0, uid/gid 0, mode 0644) so the same content gives the same
+bytes. Member data starts on a 512-byte tar block and a ``.npy`` header is a multiple of 64
+bytes long, so every array starts 64-byte aligned and the manifest's ``data_offset`` lets a
+reader memory-map it in place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import tarfile
+from typing import Iterable
+
+import numpy as np
+
+BLOCK = 512
+SHARD_PATTERN = "shard-{:06d}.tar"
+
+
+def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    """The exact ``.npy`` (format 1.0) header numpy writes for a C-ordered array."""
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": tuple(shape)})
+    return buf.getvalue()
+
+
+def member_size(dtype: np.dtype, shape: tuple[int, ...]) -> int:
+    return len(npy_header(dtype, shape)) + int(np.prod(shape, dtype=np.int64)) * np.dtype(dtype).itemsize
+
+
+def tar_bytes(sizes: Iterable[int]) -> int:
+    """Bytes that members of these data sizes take in a tar (header + padded data)."""
+    return sum(BLOCK + -(-s // BLOCK) * BLOCK for s in sizes)
+
+
+def _header(name: str, size: int) -> bytes:
+    info = tarfile.TarInfo(name)
+    info.size = size
+    info.mtime = 0
+    info.mode = 0o644
+    info.uid = info.gid = 0
+    info.uname = info.gname = ""
+    return info.tobuf(format=tarfile.USTAR_FORMAT, encoding="utf-8", errors="strict")
+
+
+class ShardWriter:
+    """Writes one shard under a temporary name; ``close`` fsyncs and renames it into place, so a
+    final name never holds a partial file."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.tmp = os.path.join(os.path.dirname(path), "." + os.path.basename(path) + ".partial")
+        self.file = open(self.tmp, "wb")
+        self.sha256 = hashlib.sha256()
+        self.offset = 0
+
+    def _write(self, data) -> None:
+        self.file.write(data)
+        self.sha256.update(data)
+        self.offset += len(data)
+
+    def add(self, name: str, size: int, chunks: Iterable[bytes]) -> dict:
+        """Append a member of ``size`` bytes given as chunks; returns its index entry
+        (``offset`` of its data in the shard, ``size``, ``sha256``)."""
+        self._write(_header(name, size))
+        start = self.offset
+        digest = hashlib.sha256()
+        for chunk in chunks:
+            digest.update(chunk)
+            self._write(chunk)
+        if self.offset - start != size:
+            raise RuntimeError(f"{name}: wrote {self.offset - start} bytes, announced {size}")
+        pad = -size % BLOCK
+        if pad:
+            self._write(b"\0" * pad)
+        return {"offset": start, "size": size, "sha256": digest.hexdigest()}
+
+    def add_array(self, name: str, dtype: np.dtype, shape: tuple[int, ...], chunks: Iterable[np.ndarray]) -> dict:
+        """Append a ``.npy`` member whose data arrives as C-ordered chunks of ``dtype``."""
+        header = npy_header(dtype, shape)
+        body = (np.ascontiguousarray(c, dtype=dtype).data.cast("B") for c in chunks)
+        entry = self.add(name, member_size(dtype, shape), _prepend(header, body))
+        entry.update(data_offset=entry["offset"] + len(header), dtype=np.dtype(dtype).str, shape=list(shape))
+        return entry
+
+    def close(self) -> tuple[str, int]:
+        """Finish (two zero blocks end a tar), fsync, rename. Returns (sha256, size)."""
+        self._write(b"\0" * (2 * BLOCK))
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.file.close()
+        os.replace(self.tmp, self.path)
+        return self.sha256.hexdigest(), self.offset
+
+    def abort(self) -> None:
+        self.file.close()
+        if os.path.exists(self.tmp):
+            os.remove(self.tmp)
+
+
+def _prepend(first: bytes, rest: Iterable) -> Iterable:
+    yield first
+    yield from rest
+
+
+def read_tar_index(path: str) -> list[tuple[str, int, int]]:
+    """(name, data offset, size) of every member, parsed with the standard library's tarfile."""
+    with tarfile.open(path, "r:") as tf:
+        return [(m.name, m.offset_data, m.size) for m in tf.getmembers()]

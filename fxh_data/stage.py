@@ -1,0 +1,288 @@
+"""Stage 1 of prepare: read every input once and decode it into a work folder.
+
+The inputs are cut into tasks (one per archive, per sequence file, per folder of loose frames,
+and batches of small files). A task streams its input, decodes scans to raw (T, V, 3) float32,
+audio to 16 kHz mono float32 and templates to float64 ``.npz``, and ends by writing a JSON
+marker listing what it staged and every problem it met. A marker means the task is finished:
+a rerun after an interruption skips it. Files appear under their final names only when complete.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .corpora import Corpus, Entry, Unknown, get_corpus
+from .errors import InputError
+from .io.archive import ArchiveReader, Problem, is_archive, iter_tar_bytes, read_file_hashed, walk_folder
+from .io.atomic import npz_bytes, write_bytes, write_json
+from .io.audio import decode_audio
+from .io.mesh import read_mesh
+
+SYNTHETIC_MARKER = "fxh-synthetic.json"
+_SMALL_BATCH = 64
+_IGNORED_EXAMPLES = 5
+
+
+@dataclass
+class Task:
+    """kind: 'archive' (one outer archive), 'sequence' (one per-sequence archive file),
+    'frames' (one folder of loose frames), 'files' (templates and audio files)."""
+
+    kind: str
+    paths: list[str]
+    labels: list[str]
+    size: int
+    id: str = ""
+
+    def __post_init__(self) -> None:
+        stamp = [(p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in self.paths]
+        self.id = hashlib.sha256(json.dumps([self.kind, self.labels, stamp]).encode()).hexdigest()[:20]
+
+
+@dataclass
+class TaskPlan:
+    tasks: list[Task]
+    problems: list[Problem] = field(default_factory=list)
+    ignored: list[str] = field(default_factory=list)
+    synthetic: bool = False
+
+
+def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
+    """Cut the given archives and folders into tasks. Raises InputError for a source that is
+    neither an archive nor a folder."""
+    plan = TaskPlan([])
+    for src in sources:
+        label_root = os.path.basename(os.path.normpath(src))
+        if os.path.isfile(src):
+            if not is_archive(src):
+                raise InputError(src, "not an archive (.tgz, .tar.gz, .tar) or a folder", "unreadable")
+            plan.tasks.append(Task("archive", [src], [label_root], os.path.getsize(src)))
+        elif os.path.isdir(src):
+            _plan_folder(src, label_root, corpus, plan)
+        else:
+            raise InputError(src, "no such file or folder", "unreadable")
+    plan.tasks.sort(key=lambda t: t.labels[0])
+    return plan
+
+
+def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> None:
+    frames: dict[str, list[tuple[str, str]]] = {}
+    small: list[tuple[str, str]] = []
+    for rel, full in walk_folder(root):
+        label = f"{label_root}/{rel}"
+        entry = corpus.classify(rel)
+        if isinstance(entry, Unknown):
+            plan.problems.append(Problem(label, entry.message, "unknown_name"))
+        elif entry is None:
+            if is_archive(rel):
+                plan.tasks.append(Task("archive", [full], [label], os.path.getsize(full)))
+            elif os.path.basename(rel) == SYNTHETIC_MARKER:
+                plan.synthetic = True
+            else:
+                plan.ignored.append(label)
+        elif entry.kind == "sequence":
+            plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full)))
+        elif entry.kind == "frame":
+            frames.setdefault(os.path.dirname(full), []).append((full, label))
+        else:
+            small.append((full, label))
+    for files in frames.values():
+        plan.tasks.append(Task("frames", [f for f, _ in files], [lb for _, lb in files],
+                               sum(os.path.getsize(f) for f, _ in files)))
+    for i in range(0, len(small), _SMALL_BATCH):
+        batch = small[i:i + _SMALL_BATCH]
+        plan.tasks.append(Task("files", [f for f, _ in batch], [lb for _, lb in batch],
+                               sum(os.path.getsize(f) for f, _ in batch)))
+
+
+def _item_id(label: str) -> str:
+    return hashlib.sha256(label.encode()).hexdigest()[:12]
+
+
+class _Stager:
+    """Decodes entries of one task into the work folder and collects its marker record."""
+
+    def __init__(self, corpus: Corpus, work: str) -> None:
+        self.corpus = corpus
+        self.work = work
+        self.record: dict = {"inputs": [], "scans": [], "audio": [], "templates": [], "problems": [],
+                             "ignored": [], "ignored_count": 0, "synthetic": False}
+        self.problems: list[Problem] = []
+
+    def problem(self, source: str, message: str, reason: str, entry: Entry | None = None) -> None:
+        rec = {"source": source, "message": message, "reason": reason}
+        if entry is not None:
+            rec["subject"] = entry.subject
+            if entry.seq:
+                rec["seq"] = entry.seq
+            rec["entry"] = entry.kind
+        self.record["problems"].append(rec)
+
+    def ignore(self, label: str) -> None:
+        self.record["ignored_count"] += 1
+        if len(self.record["ignored"]) < _IGNORED_EXAMPLES:
+            self.record["ignored"].append(label)
+
+    def flush_problems(self) -> None:
+        for p in self.problems:
+            self.problem(p.source, p.message, p.reason)
+        self.problems.clear()
+
+    # --- entries -----------------------------------------------------------------------------
+    def entry(self, entry: Entry | Unknown | None, label: str, read: Callable[[], bytes]) -> None:
+        if isinstance(entry, Unknown):
+            self.problem(label, entry.message, "unknown_name")
+            return
+        if entry is None:
+            if os.path.basename(label.rsplit(":", 1)[-1]) == SYNTHETIC_MARKER:
+                self.record["synthetic"] = True
+            else:
+                self.ignore(label)
+            return
+        try:
+            if entry.kind == "sequence":
+                self.sequence_archive(entry, label, read())
+            elif entry.kind == "template":
+                self.template(entry, label, read())
+            elif entry.kind == "audio":
+                self.audio(entry, label, read())
+            else:
+                self.problem(label, "loose frame inside an archive; frames must be packed one archive per "
+                             "sequence or given as an extracted folder", "unknown_name", entry)
+        except InputError as exc:
+            self.problem(exc.source, exc.message, exc.reason, entry)
+
+    def sequence_archive(self, entry: Entry, label: str, data: bytes) -> None:
+        frames: dict[int, tuple[str, bytes]] = {}
+        problems: list[Problem] = []
+        for m in iter_tar_bytes(data, label, problems):
+            source = f"{label}:{m.name}"
+            n = self.corpus.frame_number(m.name)
+            if n is None:
+                if os.path.basename(m.name).startswith("frame_"):
+                    problems.append(Problem(source, "frame name is not numbered, ignored", "unknown_name"))
+                continue
+            if n in frames:
+                raise InputError(source, f"frame {n} appears twice in the sequence", "unreadable")
+            frames[n] = (source, m.read())
+        for p in problems:
+            self.problem(p.source, p.message, p.reason, entry)
+        self.scan(entry, label, frames, "tgz" if data[:2] == b"\x1f\x8b" else "tar")
+
+    def scan(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
+        if not frames:
+            raise InputError(label, "no frames in the sequence", "unreadable")
+        numbers = sorted(frames)
+        expected = list(range(1, len(numbers) + 1))
+        if numbers != expected:
+            missing = sorted(set(range(1, numbers[-1] + 1)) - set(numbers))
+            detail = f"frame {missing[0]} missing" if missing else f"frames start at {numbers[0]}"
+            raise InputError(label, f"{detail} (frames must be numbered 1…T without gaps)", "unreadable")
+        first_label, first = frames[1]
+        v0 = self.corpus.decode_frame(first, first_label)
+        n_frames, n_vertices = len(numbers), v0.shape[0]
+        ident = _item_id(label)
+        final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{ident}.npy")
+        tmp = final + ".partial"
+        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n_frames, n_vertices, 3))
+        try:
+            for n in numbers:
+                src, data = frames[n]
+                v = v0 if n == 1 else self.corpus.decode_frame(data, src)
+                if v.shape[0] != n_vertices:
+                    raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
+                if not np.isfinite(v).all():
+                    raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
+                out[n - 1] = v
+            out.flush()
+        except BaseException:
+            del out
+            os.remove(tmp)
+            raise
+        del out
+        os.replace(tmp, final)
+        self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": n_frames,
+                                     "vertices": n_vertices, "file": os.path.relpath(final, self.work),
+                                     "source": label, "container": container})
+
+    def audio(self, entry: Entry, label: str, data: bytes) -> None:
+        samples, info = decode_audio(data, label)
+        final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
+        write_bytes(final, _npy_bytes(samples))
+        self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": len(samples),
+                                     "file": os.path.relpath(final, self.work), "source": label, **asdict(info)})
+
+    def template(self, entry: Entry, label: str, data: bytes) -> None:
+        verts, faces = read_mesh(data, label)
+        final = os.path.join(self.work, "templates", f"{entry.subject}.{_item_id(label)}.npz")
+        arrays = {"vertices": verts}
+        if faces is not None:
+            arrays["faces"] = faces.astype(np.int32)
+        write_bytes(final, npz_bytes(arrays))
+        self.record["templates"].append({"subject": entry.subject, "vertices": len(verts),
+                                         "faces": 0 if faces is None else len(faces),
+                                         "file": os.path.relpath(final, self.work), "source": label})
+
+
+def _npy_bytes(a: np.ndarray) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, a, allow_pickle=False)
+    return buf.getvalue()
+
+
+def marker_path(work: str, task: Task) -> str:
+    return os.path.join(work, "tasks", f"{task.id}.json")
+
+
+def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], None] | None = None) -> dict:
+    """Stage one task; writes and returns its marker record."""
+    corpus = get_corpus(corpus_name)
+    st = _Stager(corpus, work)
+    if task.kind == "archive":
+        path, label = task.paths[0], task.labels[0]
+        reader = ArchiveReader(path, label, progress)
+        try:
+            for m in reader.members(st.problems):
+                st.flush_problems()
+                st.entry(corpus.classify(m.name), f"{label}:{m.name}", m.read)
+        except InputError as exc:
+            st.problem(exc.source, exc.message, exc.reason)
+        st.flush_problems()
+        if not reader.sha256:  # damaged archive: hash it whole for the provenance
+            _, reader.sha256 = read_file_hashed(path)
+            reader.size = os.path.getsize(path)
+        st.record["inputs"].append({"path": label, "size": reader.size, "sha256": reader.sha256})
+    elif task.kind == "frames":
+        first = corpus.classify(task.labels[0].split("/", 1)[1])
+        frames: dict[int, tuple[str, bytes]] = {}
+        try:
+            for path, label in zip(task.paths, task.labels):
+                data, digest = read_file_hashed(path)
+                st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+                n = corpus.classify(label.split("/", 1)[1]).frame
+                if n in frames:
+                    raise InputError(label, f"frame {n} appears twice in the sequence", "unreadable")
+                frames[n] = (label, data)
+                if progress:
+                    progress(len(data))
+            st.scan(first, os.path.dirname(task.labels[0]), frames, "frames")
+        except InputError as exc:
+            st.problem(exc.source, exc.message, exc.reason, first)
+    else:
+        for path, label in zip(task.paths, task.labels):
+            data, digest = read_file_hashed(path)
+            st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+            st.entry(corpus.classify(label.split("/", 1)[1]), label, lambda d=data: d)
+            if progress:
+                progress(len(data))
+    st.record["task"] = task.id
+    write_json(marker_path(work, task), st.record)
+    return st.record
