@@ -31,7 +31,7 @@ from .splits import DEFAULT_PRESET, PRESETS, make_splits
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
 WORK = ".fxh-work"
-MANIFEST = "manifest.json"
+from .manifest import MANIFEST
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
 SCHEMA_VERSION = 1

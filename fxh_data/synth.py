@@ -38,8 +38,7 @@ _README = ("SYNTHETIC DATA made by `fxh-data synth` (fxh {version}). Not the BIW
 @dataclass
 class SynthOptions:
     subjects: tuple[str, ...] = SUBJECTS
-    neutral: int = 40  # sequences 01…N per subject
-    emotional: int = 40  # sequences e01…eN per subject
+    sentences: tuple[int, ...] = tuple(range(1, 81))  # FaceXHuBERT ids: 1–40 → '01'…'40', 41–80 → 'e01'…'e40'
     seconds: float = 4.0  # mean scan duration
     seed: int = 0
     gaps: bool = True
@@ -113,7 +112,10 @@ class _Face:
 
 
 def _sequences(opts: SynthOptions) -> list[str]:
-    return [f"{i:02d}" for i in range(1, opts.neutral + 1)] + [f"e{i:02d}" for i in range(1, opts.emotional + 1)]
+    bad = [i for i in opts.sentences if not 1 <= i <= 80]
+    if bad:
+        raise ValueError(f"sentence ids run 1–80, got {bad}")
+    return [f"{i:02d}" if i <= 40 else f"e{i - 40:02d}" for i in sorted(set(opts.sentences))]
 
 
 def _wav(audio: np.ndarray) -> bytes:

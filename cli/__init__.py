@@ -1,0 +1,1 @@
+"""Command-line front ends (installed as ``fxh_cli``): argument parsing and printing only."""

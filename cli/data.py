@@ -1,0 +1,206 @@
+"""``fxh-data``: prepare, validate, inspect and synthesise face-animation datasets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+EPILOG = """\
+examples:
+  fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
+  fxh-data prepare corpus/faces0*.tgz corpus/rest.tgz -o prepared/ --jobs 2
+  fxh-data prepare /data/BIWI/ -o prepared/ --recipe codetalker
+  fxh-data validate prepared/            # exit 0 only when everything checks out
+  fxh-data inspect prepared/ --json
+"""
+
+
+def _ranges(text: str) -> tuple[int, ...]:
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return tuple(out)
+
+
+def _subjects(text: str) -> tuple[str, ...]:
+    from fxh_data.corpora.biwi import SUBJECTS
+
+    if text.isdigit():
+        n = int(text)
+        if not 1 <= n <= len(SUBJECTS):
+            raise argparse.ArgumentTypeError(f"between 1 and {len(SUBJECTS)} subjects")
+        return SUBJECTS[:n]
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fxh-data", description=__doc__, epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    pr = sub.add_parser("prepare", help="corpus (archives and/or folders) → verified shards",
+                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+                        description="Read BIWI (faces0N.tgz, rest.tgz, scans0N.tgz or their extracted folders, in any "
+                                    "mix) or a folder of mesh sequences, and write normalised, audio-aligned shards "
+                                    "with a manifest. Interrupted runs resume; the output is the same for any input "
+                                    "order and --jobs.")
+    pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
+    pr.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    pr.add_argument("--corpus", default="biwi", choices=["biwi", "meshseq"], help="corpus layout (default: biwi)")
+    pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
+                    help="normalisation (default: faceXhubert)")
+    pr.add_argument("--float16", action="store_true",
+                    help="store float16 offsets from the normalised template (half the size; max error reported)")
+    pr.add_argument("--tolerance", type=float, default=0.2, metavar="SECONDS",
+                    help="largest audio/scan duration mismatch accepted (default: 0.2)")
+    pr.add_argument("--allow-misaligned", action="store_true", help="write sequences beyond the tolerance too")
+    pr.add_argument("--shard-mb", type=float, default=512, metavar="MB", help="largest shard size (default: 512)")
+    pr.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
+    pr.add_argument("--force", action="store_true", help="rebuild a folder that already holds a dataset")
+    pr.add_argument("--json", action="store_true", help="print the summary as JSON")
+    pr.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    va = sub.add_parser("validate", help="prove a prepared dataset is complete and uncorrupted",
+                        description="Check the schema, every checksum, the tar structure, shapes, dtypes, values, "
+                                    "counts and splits. Exit status 0 only when everything passes, 1 otherwise.")
+    va.add_argument("dataset", metavar="DIR")
+    va.add_argument("--json", action="store_true", help="print the report as JSON")
+    va.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="shards checked at once")
+    va.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs")
+    ins.add_argument("dataset", metavar="DIR")
+    ins.add_argument("--json", action="store_true", help="print as JSON")
+
+    sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
+                        epilog="full BIWI scale: fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 4",
+                        description="Archives in BIWI's distributed layout built on the real BIWI topology, with lip "
+                                    "motion driven by a real speech recording, for demos, tests and benchmarks.")
+    sy.add_argument("out", metavar="DIR")
+    sy.add_argument("--subjects", type=_subjects, default=_subjects("14"),
+                    help="a count (first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14)")
+    sy.add_argument("--sentences", type=_ranges, default=tuple(range(1, 81)), metavar="IDS",
+                    help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80)")
+    sy.add_argument("--seconds", type=float, default=4.0, help="mean sequence duration (default: 4)")
+    sy.add_argument("--seed", type=int, default=0)
+    sy.add_argument("--no-gaps", action="store_true", help="do not reproduce BIWI's missing sequences")
+    sy.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _print_prepare(m: dict, out: str, seconds: float) -> None:
+    c = m["counts"]
+    size = sum(sh["size"] for sh in m["shards"])
+    label = " [SYNTHETIC corpus]" if m["synthetic"] else ""
+    print(f"prepared {out}{label}: {c['written']} of {c['input_sequences']} sequences written, "
+          f"{c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
+          f"{sum(s['frames'] for s in m['samples'])} frames, recipe {m['normalisation']['recipe']}, "
+          f"{seconds:.1f} s")
+    if m["float16_max_error"] is not None:
+        print(f"float16 offsets: max error {m['float16_max_error']:.3g} normalised units")
+    for s in m["skipped"]:
+        print(f"  skipped {s['key']}: {s['reason']}: {s['message']} [{s['source']}]")
+    for r in m["rejected"][:20]:
+        print(f"  not used {r['source']}: {r['reason']}: {r['message']}")
+    if len(m["rejected"]) > 20:
+        print(f"  … and {len(m['rejected']) - 20} more entries not used (see manifest.json 'rejected')")
+    print(f"next: fxh-data validate {out}")
+
+
+def _print_inspect(s: dict) -> None:
+    t = s["total"]
+    print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, {t['frames']} frames "
+          f"({t['seconds'] / 60:.1f} min), {s['vertices']} vertices, recipe {s['recipe']}, "
+          f"{s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
+    print(f"\n{'subject':<10}{'samples':>8}{'frames':>9}{'seconds':>10}")
+    for name, v in s["subjects"].items():
+        print(f"{name:<10}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
+    for preset, parts in s["splits"].items():
+        mark = " (default)" if preset == s["default_split"] else ""
+        print(f"\nsplits {preset}{mark}")
+        for name, v in parts.items():
+            print(f"  {name:<8}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
+    print(f"\nskipped: {s['counts']['skipped']}" + "".join(f"  {r}: {n}" for r, n in s["skipped_by_reason"].items()))
+    for sk in s["skipped"]:
+        print(f"  {sk['key']}: {sk['reason']}: {sk['message']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    from fxh_data.errors import DatasetError, InputError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except (InputError, DatasetError, ValueError) as exc:
+        print(f"fxh-data {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"fxh-data {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "prepare":
+        from fxh_data.prepare import PrepareOptions, prepare
+
+        opts = PrepareOptions(corpus=args.corpus, recipe=args.recipe,
+                              vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
+                              allow_misaligned=args.allow_misaligned, shard_bytes=int(args.shard_mb * 1e6),
+                              jobs=max(1, args.jobs), force=args.force, progress=not (args.quiet or args.json))
+        start = time.perf_counter()
+        m = prepare(args.sources, args.out, opts)
+        if args.json:
+            from fxh_data.summary import summarise
+
+            print(json.dumps(summarise(m), indent=1))
+        else:
+            _print_prepare(m, args.out, time.perf_counter() - start)
+        return 0
+    if args.command == "validate":
+        from fxh_data.validate import validate
+        from tqdm import tqdm
+
+        total = sum(os.path.getsize(os.path.join(args.dataset, n)) for n in os.listdir(args.dataset)
+                    if n.startswith("shard-")) if os.path.isdir(args.dataset) else 0
+        with tqdm(total=total, unit="B", unit_scale=True, desc="validate", disable=args.quiet or args.json) as bar:
+            rep = validate(args.dataset, args.jobs, bar.update)
+        if args.json:
+            print(json.dumps(rep.to_json(), indent=1))
+        elif rep.ok:
+            c = rep.checked
+            print(f"OK {args.dataset}: {c['samples']} samples in {c['shards']} shard(s), {c['bytes'] / 1e6:.1f} MB "
+                  "checked (schema, sha256, tar index, shapes, dtypes, values, splits)")
+        else:
+            for e in rep.errors:
+                print(f"FAIL {e}")
+            print(f"{args.dataset}: {len(rep.errors)} problem(s)")
+        return 0 if rep.ok else 1
+    if args.command == "inspect":
+        from fxh_data.manifest import load_manifest
+        from fxh_data.summary import summarise
+
+        s = summarise(load_manifest(args.dataset))
+        print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
+        return 0
+    if args.command == "synth":
+        from fxh_data.synth import SynthOptions, synth
+
+        summary = synth(args.out, SynthOptions(subjects=args.subjects, sentences=args.sentences, seconds=args.seconds,
+                                               seed=args.seed, gaps=not args.no_gaps), progress=not args.quiet)
+        print(f"SYNTHETIC BIWI-format corpus in {args.out}: {', '.join(summary['archives'])}; "
+              f"{summary['sequences']} sequences, {summary['frames']} frames, {summary['bytes'] / 1e6:.1f} MB; "
+              f"{len(summary['missing_scans'])} scans left out as in BIWI ({', '.join(summary['missing_scans'][:6])}"
+              f"{'…' if len(summary['missing_scans']) > 6 else ''})")
+        return 0
+    raise AssertionError(args.command)  # argparse rejects unknown commands before this
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""The manifest: load it and check it against ``schemas/manifest.schema.json``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from .errors import DatasetError
+
+MANIFEST = "manifest.json"
+
+
+def schema_errors(manifest: object) -> list[str]:
+    """Every JSON Schema violation, as 'path: message' lines (empty when valid)."""
+    import jsonschema
+    from fxh_schemas import load
+
+    validator = jsonschema.Draft202012Validator(load("manifest"))
+    out = []
+    for err in sorted(validator.iter_errors(manifest), key=lambda e: list(map(str, e.absolute_path))):
+        path = "/".join(str(p) for p in err.absolute_path) or "(top)"
+        out.append(f"{path}: {err.message[:200]}")
+    return out
+
+
+def load_manifest(folder: str, check_schema: bool = True) -> dict:
+    """Read ``folder/manifest.json``; DatasetError (one line) when missing, not JSON or off-schema."""
+    path = os.path.join(folder, MANIFEST)
+    try:
+        with open(path, "rb") as f:
+            manifest = json.loads(f.read().decode("utf-8"))
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: no manifest; is {folder} a dataset made by fxh-data prepare?") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+    if check_schema:
+        errors = schema_errors(manifest)
+        if errors:
+            raise DatasetError(f"{path}: does not match the manifest schema: {errors[0]}")
+    return manifest

@@ -1,0 +1,113 @@
+"""Map-style reader of a prepared dataset: numpy only, random access by key, zero copies.
+
+Each shard is memory-mapped once; a sample's arrays are views into it at the manifest's
+``data_offset``, so reading a sample costs page faults on the bytes actually touched.
+
+>>> ds = PreparedDataset("prepared/")
+>>> s = ds["F1_41"]
+>>> s.vertices.shape, s.audio.shape        # (T, V, 3) float32 normalised, (T*640,) float32 16 kHz
+>>> ds.split("train")                      # keys of the default preset's train split
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DatasetError
+from .manifest import load_manifest
+from .normalize import SubjectStats, denormalise
+
+
+@dataclass
+class Sample:
+    key: str
+    subject: str
+    sentence: int
+    emotion: int  # 0 neutral, 1 expressive
+    vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
+    audio: np.ndarray  # (T*640,) float32, 16 kHz mono, as decoded (not standardised)
+    template: np.ndarray  # (V, 3) float32, the subject's normalised template
+    framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
+    meta: dict  # the manifest's record
+
+
+class PreparedDataset:
+    def __init__(self, folder: str, check_schema: bool = True) -> None:
+        self.folder = folder
+        self.manifest = load_manifest(folder, check_schema)
+        self._records = {r["key"]: r for r in self.manifest["samples"]}
+        self._keys = [r["key"] for r in self.manifest["samples"]]
+        self._maps: dict[str, np.memmap] = {}
+        with np.load(os.path.join(folder, self.manifest["templates"]["file"]), allow_pickle=False) as z:
+            self._templates = {k: z[k] for k in z.files}
+        self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
+
+    # --- index ----------------------------------------------------------------------------
+    def keys(self) -> list[str]:
+        return list(self._keys)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._records
+
+    def split(self, name: str, preset: str | None = None) -> list[str]:
+        """Keys of split ``name`` ('train', 'val', 'test', 'test-A', …) of a preset
+        (default: the manifest's ``default_split``, normally 'faceXhubert')."""
+        preset = preset or self.manifest["default_split"]
+        splits = self.manifest["splits"]
+        if preset not in splits or name not in splits[preset]:
+            known = ", ".join(f"{p}:{n}" for p in splits for n in splits[p])
+            raise DatasetError(f"no split {preset}:{name} in {self.folder} (known: {known})")
+        return list(splits[preset][name])
+
+    @property
+    def subjects(self) -> list[str]:
+        return list(self.manifest["subjects"])
+
+    @property
+    def faces(self) -> np.ndarray:
+        """(F, 3) int32 triangles of the shared topology."""
+        return self._templates["faces"]
+
+    def template(self, subject: str, raw: bool = False) -> np.ndarray:
+        """(V, 3): normalised float32, or the raw float64 template as read from the corpus."""
+        return self._templates[f"{subject}.{'raw' if raw else 'normalised'}"]
+
+    def stats(self, subject: str) -> SubjectStats:
+        return self._stats[subject]
+
+    def to_raw(self, subject: str, normalised: np.ndarray, framestats: np.ndarray | None = None) -> np.ndarray:
+        """Map normalised vertices (a sample or a prediction) back to raw units (float64)."""
+        return denormalise(normalised, self._stats[subject], framestats)
+
+    # --- data -----------------------------------------------------------------------------
+    def _array(self, shard: str, member: dict) -> np.ndarray:
+        mm = self._maps.get(shard)
+        if mm is None:
+            mm = self._maps[shard] = np.memmap(os.path.join(self.folder, shard), dtype=np.uint8, mode="r")
+        dtype = np.dtype(member["dtype"])
+        shape = tuple(member["shape"])
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        start = member["data_offset"]
+        return mm[start:start + nbytes].view(dtype).reshape(shape)
+
+    def __getitem__(self, key: str | int) -> Sample:
+        if isinstance(key, (int, np.integer)):
+            key = self._keys[key]
+        rec = self._records.get(key)
+        if rec is None:
+            raise KeyError(key)
+        members = rec["members"]
+        template = self.template(rec["subject"])
+        if "offsets.npy" in members:
+            verts = self._array(rec["shard"], members["offsets.npy"]).astype(np.float32) + template
+        else:
+            verts = self._array(rec["shard"], members["vertices.npy"])
+        stats = self._array(rec["shard"], members["framestats.npy"]) if "framestats.npy" in members else None
+        return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts,
+                      self._array(rec["shard"], members["audio.npy"]), template, stats, rec)

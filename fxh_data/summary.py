@@ -1,0 +1,39 @@
+"""``inspect``: counts, durations and frames per subject and split, and what was skipped."""
+
+from __future__ import annotations
+
+from .align import FPS
+
+
+def _tally(samples: list[dict]) -> dict:
+    frames = sum(s["frames"] for s in samples)
+    return {"samples": len(samples), "frames": frames, "seconds": round(frames / FPS, 2)}
+
+
+def summarise(manifest: dict) -> dict:
+    samples = manifest["samples"]
+    by_key = {s["key"]: s for s in samples}
+    subjects = {}
+    for subject in manifest["subjects"]:
+        subjects[subject] = _tally([s for s in samples if s["subject"] == subject])
+    splits = {preset: {name: _tally([by_key[k] for k in keys]) for name, keys in parts.items()}
+              for preset, parts in manifest["splits"].items()}
+    reasons: dict[str, int] = {}
+    for s in manifest["skipped"]:
+        reasons[s["reason"]] = reasons.get(s["reason"], 0) + 1
+    return {
+        "synthetic": manifest["synthetic"],
+        "corpus": manifest["corpus"],
+        "recipe": manifest["normalisation"]["recipe"],
+        "vertex_encoding": manifest["vertex_encoding"],
+        "vertices": manifest["vertices"],
+        "total": {**_tally(samples), "shards": len(manifest["shards"]),
+                  "bytes": sum(sh["size"] for sh in manifest["shards"])},
+        "counts": manifest["counts"],
+        "subjects": subjects,
+        "splits": splits,
+        "default_split": manifest["default_split"],
+        "skipped_by_reason": reasons,
+        "skipped": [{k: s[k] for k in ("key", "reason", "message", "source")} for s in manifest["skipped"]],
+        "rejected": len(manifest["rejected"]),
+    }

@@ -1,0 +1,297 @@
+"""``validate``: prove a prepared dataset is complete and uncorrupted.
+
+Every check reports errors as one-line strings (never ``assert``, which ``python -O`` removes):
+the schema; the templates file; each shard's size and sha256 and every member's sha256, read in
+one sequential pass; the tar structure against the index; array headers, dtypes and shapes;
+finite values; vertex count = template; audio samples = frames × 640; split membership against
+the presets recomputed from the samples; counts; normalised range sanity. Unknown shard files
+in the folder are errors too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import re
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .align import SAMPLES_PER_FRAME
+from .manifest import MANIFEST, schema_errors
+from .shards import read_tar_index
+from .splits import make_splits
+
+# Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
+# beyond this bound means wrong stats or garbage, not a face.
+NORMALISED_BOUND = 10.0
+AUDIO_BOUND = 4.0  # 16 kHz audio is full-scale [-1, 1]; resampling may overshoot a little
+_SHARD_NAME = re.compile(r"^shard-\d{6}\.tar$")
+_READ = 8 << 20
+
+
+@dataclass
+class Report:
+    folder: str
+    errors: list[str] = field(default_factory=list)
+    checked: dict = field(default_factory=lambda: {"shards": 0, "samples": 0, "bytes": 0})
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+    def to_json(self) -> dict:
+        return {"dataset": self.folder, "ok": self.ok, "errors": self.errors, "checked": self.checked}
+
+
+def validate(folder: str, jobs: int = 1, progress=None) -> Report:
+    rep = Report(folder)
+    path = os.path.join(folder, MANIFEST)
+    try:
+        with open(path, "rb") as f:
+            manifest = json.loads(f.read().decode("utf-8"))
+    except FileNotFoundError:
+        rep.errors.append(f"{path}: missing")
+        return rep
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        rep.errors.append(f"{path}: not valid JSON ({exc})")
+        return rep
+    errs = schema_errors(manifest)
+    if errs:
+        rep.errors.extend(f"{MANIFEST}: schema: {e}" for e in errs)
+        return rep
+    templates = _check_templates(folder, manifest, rep)
+    _check_files(folder, manifest, rep)
+    _check_counts_and_splits(manifest, rep)
+    by_shard: dict[str, list[dict]] = {}
+    for s in manifest["samples"]:
+        by_shard.setdefault(s["shard"], []).append(s)
+    shards = [sh for sh in manifest["shards"] if os.path.isfile(os.path.join(folder, sh["name"]))]
+    with ThreadPoolExecutor(max(1, jobs)) as pool:
+        results = list(pool.map(lambda sh: _check_shard(folder, sh, by_shard.get(sh["name"], []), manifest,
+                                                        templates, progress), shards))
+    for errors, nbytes in results:
+        rep.errors.extend(errors)
+        rep.checked["bytes"] += nbytes
+    rep.checked["shards"] = len(shards)
+    rep.checked["samples"] = sum(len(by_shard.get(sh["name"], [])) for sh in shards)
+    return rep
+
+
+def _sha256_file(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_READ):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _check_templates(folder: str, m: dict, rep: Report) -> dict:
+    name = m["templates"]["file"]
+    path = os.path.join(folder, name)
+    if not os.path.isfile(path):
+        rep.errors.append(f"{name}: missing")
+        return {}
+    if os.path.getsize(path) != m["templates"]["size"] or _sha256_file(path) != m["templates"]["sha256"]:
+        rep.errors.append(f"{name}: size or sha256 differs from the manifest (file changed or corrupted)")
+        return {}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # zipfile/numpy raise several types
+        rep.errors.append(f"{name}: unreadable ({exc})")
+        return {}
+    for subject in m["subjects"]:
+        t = arrays.get(f"{subject}.normalised")
+        if t is None or t.shape != (m["vertices"], 3):
+            rep.errors.append(f"{name}: template {subject} missing or not ({m['vertices']}, 3)")
+    return arrays
+
+
+def _check_files(folder: str, m: dict, rep: Report) -> None:
+    listed = {sh["name"]: sh for sh in m["shards"]}
+    present = {n for n in os.listdir(folder) if _SHARD_NAME.match(n)}
+    for name in sorted(present - set(listed)):
+        rep.errors.append(f"{name}: shard file not in the manifest (unknown shard)")
+    for name in sorted(set(listed) - present):
+        rep.errors.append(f"{name}: missing")
+    for name in sorted(present & set(listed)):
+        size = os.path.getsize(os.path.join(folder, name))
+        if size != listed[name]["size"]:
+            rep.errors.append(f"{name}: {size} bytes, manifest says {listed[name]['size']} (truncated or extended)")
+
+
+def _check_counts_and_splits(m: dict, rep: Report) -> None:
+    samples = m["samples"]
+    keys = [s["key"] for s in samples]
+    if len(set(keys)) != len(keys):
+        rep.errors.append(f"{MANIFEST}: duplicate sample keys")
+    c = m["counts"]
+    if c["written"] != len(samples) or c["skipped"] != len(m["skipped"]):
+        rep.errors.append(f"{MANIFEST}: counts do not match the sample and skipped lists")
+    if c["input_sequences"] != c["written"] + c["skipped"]:
+        rep.errors.append(f"{MANIFEST}: {c['input_sequences']} input sequences but {c['written']} written "
+                          f"+ {c['skipped']} skipped")
+    shard_names = {sh["name"] for sh in m["shards"]}
+    per_shard: dict[str, int] = {}
+    for s in samples:
+        per_shard[s["shard"]] = per_shard.get(s["shard"], 0) + 1
+        if s["shard"] not in shard_names:
+            rep.errors.append(f"{MANIFEST}: sample {s['key']} points to unlisted shard {s['shard']}")
+        if s["audio_samples"] != s["frames"] * SAMPLES_PER_FRAME:
+            rep.errors.append(f"{s['key']}: {s['audio_samples']} audio samples for {s['frames']} frames "
+                              f"(expected {s['frames'] * SAMPLES_PER_FRAME})")
+        if s["subject"] not in m["subjects"]:
+            rep.errors.append(f"{s['key']}: subject {s['subject']} has no template in the manifest")
+    for sh in m["shards"]:
+        if per_shard.get(sh["name"], 0) != sh["samples"]:
+            rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, the index {per_shard.get(sh['name'], 0)}")
+    triples = [(s["key"], s["subject"], s["sentence"]) for s in samples]
+    if m["default_split"] not in m["splits"]:
+        rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
+    for preset, splits in m["splits"].items():
+        try:
+            expected = make_splits(preset, triples)
+        except KeyError:
+            rep.errors.append(f"{MANIFEST}: unknown split preset {preset}")
+            continue
+        if splits != expected:
+            rep.errors.append(f"{MANIFEST}: split preset {preset} does not match its rule for these samples")
+
+
+def _npy_info(header: bytes) -> tuple[np.dtype, tuple, int]:
+    buf = io.BytesIO(header)
+    version = np.lib.format.read_magic(buf)
+    if version != (1, 0):
+        raise ValueError(f"npy version {version}")
+    shape, fortran, dtype = np.lib.format.read_array_header_1_0(buf)
+    if fortran:
+        raise ValueError("Fortran-ordered array")
+    return dtype, shape, buf.tell()
+
+
+def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templates: dict, progress) -> tuple[list[str], int]:
+    name = shard["name"]
+    path = os.path.join(folder, name)
+    errors: list[str] = []
+    size = os.path.getsize(path)
+    # 1. One sequential pass: the shard's sha256 and every member's.
+    ranges = sorted((mem["offset"], mem["offset"] + mem["size"], s["key"], suffix)
+                    for s in samples for suffix, mem in s["members"].items())
+    for start, end, key, suffix in ranges:
+        if end > size:
+            errors.append(f"{name}: {key}.{suffix} lies outside the shard (bytes {start}–{end} of {size})")
+    member_hash = {(k, suf): hashlib.sha256() for _, _, k, suf in ranges}
+    whole = hashlib.sha256()
+    with open(path, "rb") as f:
+        pos = 0
+        i = 0
+        while chunk := f.read(_READ):
+            whole.update(chunk)
+            end_chunk = pos + len(chunk)
+            j = i
+            while j < len(ranges) and ranges[j][0] < end_chunk:
+                a, b, k, suf = ranges[j]
+                lo, hi = max(a, pos), min(b, end_chunk)
+                if hi > lo:
+                    member_hash[(k, suf)].update(chunk[lo - pos:hi - pos])
+                if b <= end_chunk:
+                    if j == i:
+                        i += 1
+                j += 1
+            pos = end_chunk
+            if progress:
+                progress(len(chunk))
+    if whole.hexdigest() != shard["sha256"]:
+        errors.append(f"{name}: sha256 differs from the manifest (file changed or corrupted)")
+    for s in samples:
+        for suffix, mem in s["members"].items():
+            if member_hash[(s["key"], suffix)].hexdigest() != mem["sha256"]:
+                errors.append(f"{name}: {s['key']}.{suffix}: sha256 differs from the manifest")
+    # 2. The tar structure must be exactly the index.
+    try:
+        tar = {n: (off, sz) for n, off, sz in read_tar_index(path)}
+    except Exception as exc:  # tarfile raises ReadError, EOFError, ...
+        errors.append(f"{name}: not a readable tar ({exc})")
+        return errors, size
+    expected = {f"{s['key']}.{suffix}" for s in samples for suffix in s["members"]}
+    for extra in sorted(set(tar) - expected):
+        errors.append(f"{name}: member {extra} is not in the manifest")
+    for s in samples:
+        for suffix, mem in s["members"].items():
+            got = tar.get(f"{s['key']}.{suffix}")
+            if got is None:
+                errors.append(f"{name}: member {s['key']}.{suffix} missing from the tar")
+            elif got != (mem["offset"], mem["size"]):
+                errors.append(f"{name}: {s['key']}.{suffix} at {got} in the tar, manifest says "
+                              f"({mem['offset']}, {mem['size']})")
+    if errors:
+        return errors, size
+    # 3. Arrays: headers, shapes, dtypes, values.
+    mm = np.memmap(path, dtype=np.uint8, mode="r")
+    for s in samples:
+        errors.extend(_check_sample(mm, name, s, m, templates))
+    return errors, size
+
+
+def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict) -> list[str]:
+    key, t, v = s["key"], s["frames"], m["vertices"]
+    errors: list[str] = []
+    arrays: dict[str, np.ndarray] = {}
+    for suffix, mem in s["members"].items():
+        if suffix == "json":
+            continue
+        try:
+            dtype, shape, hlen = _npy_info(bytes(mm[mem["offset"]:mem["offset"] + min(mem["size"], 4096)]))
+        except ValueError as exc:
+            errors.append(f"{shard}: {key}.{suffix}: bad .npy header ({exc})")
+            continue
+        if mem["offset"] + hlen != mem.get("data_offset") or list(shape) != mem.get("shape") \
+                or dtype.str != mem.get("dtype"):
+            errors.append(f"{shard}: {key}.{suffix}: header ({dtype.str}, {shape}) does not match the index")
+            continue
+        if hlen + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != mem["size"]:
+            errors.append(f"{shard}: {key}.{suffix}: size does not match its shape")
+            continue
+        start = mem["data_offset"]
+        arrays[suffix] = mm[start:start + mem["size"] - hlen].view(dtype).reshape(shape)
+    vname = "offsets.npy" if m["vertex_encoding"] == "float16" else "vertices.npy"
+    want_dtype = "<f2" if vname == "offsets.npy" else "<f4"
+    verts = arrays.get(vname)
+    if verts is None:
+        if not errors:
+            errors.append(f"{shard}: {key}: no {vname} member")
+    elif verts.shape != (t, v, 3) or verts.dtype.str != want_dtype:
+        errors.append(f"{shard}: {key}.{vname}: {verts.dtype.str} {verts.shape}, expected {want_dtype} ({t}, {v}, 3)")
+    else:
+        template = templates.get(f"{s['subject']}.normalised")
+        if template is not None and template.shape[0] != v:
+            errors.append(f"{shard}: {key}: {v} vertices, template {s['subject']} has {template.shape[0]}")
+        values = verts.astype(np.float32) + (template if vname == "offsets.npy" and template is not None else 0)
+        if not np.isfinite(values).all():
+            errors.append(f"{shard}: {key}.{vname}: non-finite values")
+        elif np.abs(values).max() > NORMALISED_BOUND:
+            errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(values).max():.3g}, beyond the "
+                          f"normalised bound {NORMALISED_BOUND}")
+    audio = arrays.get("audio.npy")
+    if audio is not None:
+        if audio.shape != (t * SAMPLES_PER_FRAME,) or audio.dtype.str != "<f4":
+            errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({t * SAMPLES_PER_FRAME},)")
+        elif not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND:
+            errors.append(f"{shard}: {key}.audio.npy: non-finite or out-of-range samples")
+    if m["normalisation"]["recipe"] == "codetalker":
+        fs = arrays.get("framestats.npy")
+        if fs is None or fs.shape != (t, 4) or not np.isfinite(fs).all():
+            errors.append(f"{shard}: {key}: framestats.npy missing, misshapen or non-finite")
+    meta_mem = s["members"]["json"]
+    try:
+        meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
+        for field_name in ("key", "subject", "sentence", "emotion", "frames", "audio_samples"):
+            if meta.get(field_name) != s[field_name]:
+                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says {s[field_name]!r}")
+    except (ValueError, UnicodeDecodeError) as exc:
+        errors.append(f"{shard}: {key}.json: not valid JSON ({exc})")
+    return errors
