@@ -195,6 +195,8 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             template_error[subject] = {"reason": exc.reason, "message": f"{exc.source}: {exc.message}"}
             plan.rejected.append({"source": exc.source, "reason": exc.reason, "message": exc.message})
 
+    broken = sorted({r["source"] for r in plan.rejected if r["reason"] == "unreadable" and ":" not in r["source"]})
+    damaged = f" (damaged input: {', '.join(broken)})" if broken else ""
     sequences = set(scans) | set(audio) | {s for s, _ in problems}
     plan.n_sequences = len(sequences)
     for seq in sorted(sequences, key=lambda s: (natural_key(s.subject), s.sentence)):
@@ -215,14 +217,14 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
                 p = scan_problems[0]
                 skip(p["reason"], p["message"], p["source"])
             else:
-                skip("missing_scan", f"no scan for {seq.subject} {seq.seq}")
+                skip("missing_scan", f"no scan for {seq.subject} {seq.seq}{damaged}")
             continue
         if sound is None:
             if audio_problems:
                 p = audio_problems[0]
                 skip(p["reason"], p["message"], p["source"])
             else:
-                skip("missing_audio", f"no audio for {seq.subject} {seq.seq}")
+                skip("missing_audio", f"no audio for {seq.subject} {seq.seq}{damaged}")
             continue
         if seq.subject not in plan.templates:
             err = template_error.get(seq.subject, {"reason": "missing_template",

@@ -1,4 +1,4 @@
-"""Order-exact mesh IO: ``.obj`` (read directly), ``.ply`` (trimesh), legacy ``.vtk`` (meshio).
+"""Order-exact mesh IO: ``.obj`` and legacy ``.vtk`` polydata (read directly), ``.ply`` (trimesh).
 
 Every reader returns the vertices exactly as stored, in file order, with nothing merged or
 dropped: (V, 3) float64 in the file's units, and the triangles (F, 3) int64 (polygons fan-
@@ -70,27 +70,96 @@ def read_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
     return verts, faces
 
 
-def read_vtk(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
-    import meshio
+_VTK_TYPES = {"float": ">f4", "double": ">f8", "int": ">i4", "unsigned_int": ">u4", "short": ">i2",
+              "unsigned_short": ">u2", "long": ">i8", "unsigned_long": ">u8", "vtktypeint64": ">i8",
+              "vtktypeint32": ">i4", "char": ">i1", "unsigned_char": ">u1"}
 
+
+class _VTKCursor:
+    """Walks a legacy VTK file: text lines, then ASCII or big-endian binary blocks."""
+
+    def __init__(self, data: bytes, binary: bool, pos: int, source: str) -> None:
+        self.data, self.binary, self.pos, self.source = data, binary, pos, source
+
+    def line(self) -> str | None:
+        while self.pos < len(self.data):
+            end = self.data.find(b"\n", self.pos)
+            end = len(self.data) if end < 0 else end
+            text = self.data[self.pos:end].decode("latin-1").strip()
+            self.pos = end + 1
+            if text:
+                return text
+        return None
+
+    def values(self, count: int, type_name: str) -> np.ndarray:
+        dtype = np.dtype(_VTK_TYPES.get(type_name.lower(), ">f4"))
+        if self.binary:
+            nbytes = count * dtype.itemsize
+            if self.pos + nbytes > len(self.data):
+                raise InputError(self.source, "VTK binary block is truncated", "unreadable")
+            out = np.frombuffer(self.data, dtype, count, self.pos)
+            self.pos += nbytes
+            return out
+        tokens: list[bytes] = []
+        while len(tokens) < count:
+            end = self.data.find(b"\n", self.pos)
+            end = len(self.data) if end < 0 else end
+            if self.pos >= len(self.data):
+                raise InputError(self.source, f"VTK data ends after {len(tokens)} of {count} values", "unreadable")
+            tokens.extend(self.data[self.pos:end].split())
+            self.pos = end + 1
+        return np.array(tokens[:count], dtype=np.float64 if dtype.kind == "f" else np.int64)
+
+
+def read_vtk(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Legacy VTK POLYDATA, ASCII or BINARY, versions 2.0–5.1.
+
+    Parsed here: meshio (maintained) reads legacy VTK but not its POLYDATA datasets, and the
+    ``vtk`` wheel is a ~100 MB dependency for this one reader.
+    """
+    head = data[:256].split(b"\n", 3)
+    if len(head) < 4 or not head[0].startswith(b"# vtk DataFile Version"):
+        raise InputError(source, "not a legacy VTK file (no '# vtk DataFile Version' header)", "unreadable")
+    version = head[0].decode("latin-1").split("Version")[-1].strip()
+    mode = head[2].strip().upper()
+    if mode not in (b"ASCII", b"BINARY"):
+        raise InputError(source, f"VTK storage {mode.decode('latin-1')!r}, expected ASCII or BINARY", "unreadable")
+    cur = _VTKCursor(data, mode == b"BINARY", len(head[0]) + len(head[1]) + len(head[2]) + 3, source)
+    dataset = (cur.line() or "").split()
+    if dataset[:2] != ["DATASET", "POLYDATA"]:
+        raise InputError(source, f"VTK {' '.join(dataset[1:2]) or 'dataset'} is not POLYDATA", "unreadable")
+    points, faces = None, []
     try:
-        mesh = meshio.read(io.BytesIO(data), file_format="vtk")
-    except Exception as exc:  # meshio raises ReadError, ValueError, struct errors...
-        raise InputError(source, f"unreadable VTK: {exc}", "unreadable") from None
-    verts = np.asarray(mesh.points, dtype=np.float64)
-    if verts.ndim != 2 or verts.shape[1] not in (2, 3):
-        raise InputError(source, f"points have shape {verts.shape}", "unreadable")
-    if verts.shape[1] == 2:
-        verts = np.column_stack([verts, np.zeros(len(verts))])
-    tris = []
-    for block in mesh.cells:
-        if block.type == "triangle":
-            tris.append(np.asarray(block.data, dtype=np.int64))
-        elif block.type in ("quad", "polygon"):
-            d = np.asarray(block.data, dtype=np.int64)
-            tris.extend(np.stack([d[:, 0], d[:, k], d[:, k + 1]], 1) for k in range(1, d.shape[1] - 1))
-    faces = np.concatenate(tris) if tris else None
-    return verts, faces
+        while (line := cur.line()) is not None:
+            words = line.split()
+            key = words[0].upper()
+            if key == "POINTS":
+                n = int(words[1])
+                points = cur.values(3 * n, words[2]).astype(np.float64).reshape(n, 3)
+            elif key in ("POLYGONS", "VERTICES", "LINES", "TRIANGLE_STRIPS"):
+                if version.startswith("5"):
+                    n_off, n_conn = int(words[1]), int(words[2])
+                    offsets = cur.values(n_off, cur.line().split()[1]).astype(np.int64)
+                    conn = cur.values(n_conn, cur.line().split()[1]).astype(np.int64)
+                    cells = [conn[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+                else:
+                    flat = cur.values(int(words[2]), "int").astype(np.int64)
+                    cells, i = [], 0
+                    while i < len(flat):
+                        cells.append(flat[i + 1:i + 1 + flat[i]])
+                        i += 1 + flat[i]
+                if key == "POLYGONS":
+                    faces.extend((c[0], c[k], c[k + 1]) for c in cells for k in range(1, len(c) - 1))
+            elif key in ("POINT_DATA", "CELL_DATA", "FIELD"):
+                break  # attributes follow; the geometry is complete
+    except (ValueError, IndexError, AttributeError) as exc:
+        raise InputError(source, f"malformed VTK ({exc})", "unreadable") from None
+    if points is None:
+        raise InputError(source, "VTK file has no POINTS", "unreadable")
+    tri = np.array(faces, dtype=np.int64).reshape(-1, 3) if faces else None
+    if tri is not None and (tri.min() < 0 or tri.max() >= len(points)):
+        raise InputError(source, "a polygon refers to a point that does not exist", "unreadable")
+    return points, tri
 
 
 def read_mesh(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:

@@ -1,0 +1,210 @@
+"""prepare on real archives: order, exactness, accounting, archive vs folder, determinism."""
+
+import glob
+import hashlib
+import io
+import json
+import os
+import random
+import re
+import tarfile
+
+import numpy as np
+import pytest
+
+from conftest import TINY, corpus_archives
+from fxh_data.prepare import PrepareOptions, prepare
+from fxh_data.reader import PreparedDataset
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
+
+OPTS = dict(progress=False, shard_bytes=3_000_000)
+
+
+def file_hashes(folder: str) -> dict[str, str]:
+    out = {}
+    for name in sorted(os.listdir(folder)):
+        if name != "manifest.json":
+            with open(os.path.join(folder, name), "rb") as f:
+                out[name] = hashlib.sha256(f.read()).hexdigest()
+    return out
+
+
+def manifest_core(folder: str) -> dict:
+    """The manifest without what necessarily names the inputs as given."""
+    with open(os.path.join(folder, "manifest.json")) as f:
+        m = json.load(f)
+    m.pop("provenance")
+    for r in m["skipped"]:
+        r.pop("source"), r.pop("message")
+    for s in m["subjects"].values():
+        s.pop("template_source")
+    m.pop("ignored")
+    return m
+
+
+# --- a hand-built corpus: every value known ------------------------------------------------------
+def hand_corpus(root: str, frames: np.ndarray, template: np.ndarray, faces: np.ndarray, audio_s: float,
+                shuffle_seed: int = 5) -> None:
+    names = [f"01/frame_{i + 1:03d}.vl" for i in range(len(frames))]
+    order = names[:]
+    random.Random(shuffle_seed).shuffle(order)
+    seq_tar = tar_bytes({n: vl_bytes(frames[i]) for i, n in enumerate(names)}, order=order)
+    write_tgz(os.path.join(root, "faces01.tgz"), {"faces/F1/01.tar": seq_tar, "faces/F1.obj": obj_bytes(template, faces)})
+    write_tgz(os.path.join(root, "rest.tgz"), {"audio/F1_01_cut.wav": wav_bytes(noise_audio(audio_s, 44100), 44100)})
+
+
+def test_frames_in_number_order_and_values_exact(tmp_path):
+    template, faces = small_face()
+    frames = frames_around(template, 12)
+    frames[:, 0, 0] = np.arange(12) * 1000.0  # frame i is recognisable by vertex 0
+    hand_corpus(str(tmp_path), frames, template, faces, audio_s=12 / 25 + 0.01)
+    out = str(tmp_path / "ds")
+    prepare(sorted(glob.glob(str(tmp_path / "*.tgz"))), out, PrepareOptions(**OPTS))
+    ds = PreparedDataset(out)
+    s = ds["F1_01"]
+    t64 = template.astype(np.float64)
+    expected = ((frames.astype(np.float64) - t64.mean(0)) / (t64.max(0) - t64.min(0))).astype(np.float32)
+    np.testing.assert_array_equal(np.asarray(s.vertices), expected)
+    np.testing.assert_allclose(ds.to_raw("F1", s.vertices)[:, 0, 0], np.arange(12) * 1000.0, atol=1e-3)
+    assert s.audio.shape == (12 * 640,)
+
+
+@pytest.mark.parametrize("audio_s, allow, written", [(12 / 25 + 1.0, False, 0), (12 / 25 + 1.0, True, 1),
+                                                      (12 / 25 - 0.15, False, 1)])
+def test_misaligned_audio_is_skipped_unless_allowed(tmp_path, audio_s, allow, written):
+    template, faces = small_face()
+    hand_corpus(str(tmp_path), frames_around(template, 12), template, faces, audio_s)
+    m = prepare(sorted(glob.glob(str(tmp_path / "*.tgz"))), str(tmp_path / "ds"),
+                PrepareOptions(**OPTS, allow_misaligned=allow))
+    assert m["counts"]["written"] == written
+    if written:
+        s = m["samples"][0]
+        n16 = s["audio_samples_original"]
+        assert s["frames"] == min(12, n16 // 640) and s["audio_samples"] == s["frames"] * 640
+        assert s["mismatch_s"] == pytest.approx(n16 / 16000 - 12 / 25, abs=1e-6)
+    else:
+        assert m["skipped"][0]["reason"] == "misaligned"
+
+
+def test_written_plus_skipped_is_every_input_sequence(prepared):
+    m = json.load(open(os.path.join(prepared, "manifest.json")))
+    seqs = [f"{i:02d}" if i <= 40 else f"e{i - 40:02d}" for i in TINY.sentences]
+    every = {f"{s}_{seq}" for s in TINY.subjects for seq in seqs}
+    seen = {f"{r['subject']}_{r['sequence']}" for r in m["samples"]} | {f"{r['subject']}_{r['sequence']}" for r in m["skipped"]}
+    assert seen == every
+    assert m["counts"]["written"] + m["counts"]["skipped"] == m["counts"]["input_sequences"] == len(every)
+    assert {(r["key"], r["reason"]) for r in m["skipped"]} == {("F3_42", "missing_scan"), ("F3_43", "missing_scan")}
+    assert m["synthetic"] is True
+
+
+def _extract(archive: str, dest: str) -> None:
+    with tarfile.open(archive) as tf:
+        tf.extractall(dest, filter="data")
+
+
+def test_archives_folders_and_mixes_give_identical_bytes(tiny_corpus, prepared, tmp_path):
+    archives = corpus_archives(tiny_corpus)
+    # everything extracted (inner sequence tars kept), and for F1 the frames extracted too
+    full = tmp_path / "BIWI"
+    for a in archives:
+        _extract(a, str(full))
+    for seq_tar in glob.glob(str(full / "faces" / "F1" / "*.tar")):
+        folder = seq_tar[:-4]
+        os.makedirs(folder)
+        with tarfile.open(seq_tar) as tf:
+            for m in tf.getmembers():
+                with open(os.path.join(folder, os.path.basename(m.name)), "wb") as f:
+                    f.write(tf.extractfile(m).read())
+        os.remove(seq_tar)
+    out_folder = str(tmp_path / "from_folder")
+    prepare([str(full)], out_folder, PrepareOptions(**OPTS))
+    # a mix: faces01 extracted, the rest still archives, given in reverse order with --jobs 2
+    mix = tmp_path / "mix"
+    _extract(archives[0], str(mix))
+    out_mix = str(tmp_path / "from_mix")
+    prepare(list(reversed(archives[1:])) + [str(mix)], out_mix, PrepareOptions(**OPTS, jobs=2))
+    reference = file_hashes(prepared)
+    assert file_hashes(out_folder) == reference
+    assert file_hashes(out_mix) == reference
+    assert manifest_core(out_folder) == manifest_core(prepared) == manifest_core(out_mix)
+
+
+def test_same_inputs_any_order_any_jobs_identical_files(tiny_corpus, prepared, tmp_path):
+    out = str(tmp_path / "ds")
+    prepare(list(reversed(corpus_archives(tiny_corpus))), out, PrepareOptions(**OPTS, jobs=2))
+    assert file_hashes(out) == file_hashes(prepared)
+    assert open(os.path.join(out, "manifest.json"), "rb").read() == open(os.path.join(prepared, "manifest.json"), "rb").read()
+
+
+def _independent_source(corpus: str) -> tuple[dict, dict]:
+    """Read the synthetic archives with tarfile + numpy alone: raw frames per key, templates."""
+    frames, templates = {}, {}
+    for a in corpus_archives(corpus):
+        with tarfile.open(a) as tf:
+            for m in tf.getmembers():
+                if m.name.endswith(".obj"):
+                    text = tf.extractfile(m).read().decode()
+                    templates[os.path.basename(m.name)[:-4]] = np.array(
+                        [ln.split()[1:4] for ln in text.splitlines() if ln.startswith("v ")], np.float64)
+                elif re.search(r"faces/\w+/e?\d+\.tar$", m.name):
+                    subject, seq = m.name.split("/")[-2], m.name.split("/")[-1][:-4]
+                    inner = tarfile.open(fileobj=io.BytesIO(tf.extractfile(m).read()))
+                    got = {}
+                    for f in inner.getmembers():
+                        data = inner.extractfile(f).read()
+                        n = int(re.search(r"frame_(\d+)", f.name)[1])
+                        got[n] = np.frombuffer(data[4:], "<f4").reshape(-1, 3)
+                    sentence = int(seq.lstrip("e")) + (40 if seq.startswith("e") else 0)
+                    frames[f"{subject}_{sentence:02d}"] = np.stack([got[n] for n in sorted(got)])
+    return frames, templates
+
+
+def test_webdataset_reads_every_sample_equal_to_the_source(tiny_corpus, prepared):
+    import webdataset as wds
+
+    frames, templates = _independent_source(tiny_corpus)
+    m = json.load(open(os.path.join(prepared, "manifest.json")))
+    urls = [os.path.join(prepared, sh["name"]) for sh in m["shards"]]
+    seen = set()
+    for sample in wds.WebDataset(urls, shardshuffle=False, empty_check=False).decode():
+        key = sample["__key__"]
+        meta = sample["json"]
+        t = meta["frames"]
+        tmpl = templates[meta["subject"]]
+        expected = ((frames[key][:t].astype(np.float64) - tmpl.mean(0)) / (tmpl.max(0) - tmpl.min(0))).astype(np.float32)
+        np.testing.assert_array_equal(sample["vertices.npy"], expected)
+        assert sample["audio.npy"].shape == (t * 640,) and sample["audio.npy"].dtype == np.float32
+        seen.add(key)
+    assert seen == {s["key"] for s in m["samples"]}
+
+
+@pytest.mark.parametrize("recipe", ["codetalker", "isotropic"])
+def test_other_recipes_map_back_to_raw(tiny_corpus, tmp_path, recipe):
+    frames, _ = _independent_source(tiny_corpus)
+    out = str(tmp_path / "ds")
+    prepare(corpus_archives(tiny_corpus), out, PrepareOptions(**OPTS, recipe=recipe))
+    ds = PreparedDataset(out)
+    for key in ds.keys():
+        s = ds[key]
+        assert (s.framestats is not None) == (recipe == "codetalker")
+        raw = ds.to_raw(s.subject, s.vertices, s.framestats)
+        src = frames[key][: len(raw)]
+        assert np.abs(raw - src).max() <= 1e-6 * np.abs(src).max()
+
+
+def test_float16_offsets_report_their_error(tiny_corpus, prepared, tmp_path):
+    out = str(tmp_path / "ds16")
+    m = prepare(corpus_archives(tiny_corpus), out, PrepareOptions(**OPTS, vertex_dtype="float16"))
+    full, half = PreparedDataset(prepared), PreparedDataset(out)
+    worst = max(np.abs(half[k].vertices.astype(np.float64) - full[k].vertices).max() for k in full.keys())
+    assert 0 < worst <= m["float16_max_error"] < 1e-3
+    assert worst == pytest.approx(m["float16_max_error"], rel=1e-6)
+    assert sum(sh["size"] for sh in m["shards"]) < 0.6 * sum(os.path.getsize(os.path.join(prepared, n))
+                                                              for n in os.listdir(prepared) if n.startswith("shard-"))
+
+
+def test_rerun_refuses_without_force(prepared):
+    from fxh_data.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="--force"):
+        prepare([prepared], prepared, PrepareOptions(**OPTS))

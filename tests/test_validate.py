@@ -1,0 +1,109 @@
+"""validate passes a good dataset and fails (exit 1, naming the fault) on every kind of damage."""
+
+import json
+import os
+
+import pytest
+
+from fxh_cli.data import main
+
+
+def run(capsys, *args):
+    code = main(list(args))
+    return code, capsys.readouterr().out
+
+
+def shard_path(folder, i=0):
+    return os.path.join(folder, f"shard-{i:06d}.tar")
+
+
+def test_good_dataset_passes(prepared, capsys):
+    code, out = run(capsys, "validate", prepared, "--quiet")
+    assert code == 0 and out.startswith("OK ")
+    code, out = run(capsys, "validate", prepared, "--json")
+    rep = json.loads(out)
+    assert code == 0 and rep["ok"] and rep["errors"] == [] and rep["checked"]["samples"] > 0
+
+
+def flip(path, pos):
+    with open(path, "r+b") as f:
+        f.seek(pos)
+        b = f.read(1)
+        f.seek(pos)
+        f.write(bytes([b[0] ^ 0x01]))
+
+
+@pytest.mark.parametrize("where", ["tar header", "npy header", "vertex data", "audio data", "json", "end block"])
+def test_flipped_byte_fails(prepared_copy, capsys, where):
+    m = json.load(open(os.path.join(prepared_copy, "manifest.json")))
+    s = m["samples"][0]
+    pos = {"tar header": 100, "npy header": s["members"]["vertices.npy"]["offset"] + 20,
+           "vertex data": s["members"]["vertices.npy"]["data_offset"] + 4097,
+           "audio data": s["members"]["audio.npy"]["data_offset"] + 9,
+           "json": s["members"]["json"]["offset"] + 3,
+           "end block": m["shards"][0]["size"] - 10}[where]
+    flip(shard_path(prepared_copy), pos)
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1
+    assert "shard-000000.tar: sha256 differs" in out
+
+
+def test_truncated_shard_fails(prepared_copy, capsys):
+    p = shard_path(prepared_copy, 1)
+    os.truncate(p, os.path.getsize(p) - 1000)
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1 and "shard-000001.tar:" in out and "truncated" in out
+
+
+def test_missing_shard_fails(prepared_copy, capsys):
+    os.remove(shard_path(prepared_copy, 1))
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1 and "shard-000001.tar: missing" in out
+
+
+def test_unknown_extra_shard_fails(prepared_copy, capsys):
+    with open(shard_path(prepared_copy, 99), "wb") as f:
+        f.write(b"\0" * 1024)
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1 and "shard-000099.tar: shard file not in the manifest" in out
+
+
+def _edit_manifest(folder, edit):
+    path = os.path.join(folder, "manifest.json")
+    m = json.load(open(path))
+    edit(m)
+    with open(path, "w") as f:
+        json.dump(m, f)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda m: m["samples"][0].update(frames=m["samples"][0]["frames"] + 1), "audio samples"),
+    (lambda m: m["samples"][0]["members"]["audio.npy"].update(offset=10**9), "outside the shard"),
+    (lambda m: m["samples"][0]["members"]["vertices.npy"].update(sha256="0" * 64), "vertices.npy: sha256 differs"),
+    (lambda m: m["splits"]["faceXhubert"]["train"].pop(), "split preset faceXhubert"),
+    (lambda m: m["counts"].update(skipped=0), "counts"),
+    (lambda m: m.update(fps=30), "schema"),
+    (lambda m: m["templates"].update(sha256="f" * 64), "templates.npz"),
+])
+def test_edited_manifest_fails(prepared_copy, capsys, edit, needle):
+    _edit_manifest(prepared_copy, edit)
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1 and needle in out
+
+
+def test_manifest_not_json_fails(prepared_copy, capsys):
+    with open(os.path.join(prepared_copy, "manifest.json"), "r+b") as f:
+        f.write(b"}")
+    code, out = run(capsys, "validate", prepared_copy, "--quiet")
+    assert code == 1 and "not valid JSON" in out
+
+
+def test_validate_survives_python_O(prepared_copy):
+    """Invariants are not asserts: under -O a damaged dataset still fails."""
+    import subprocess
+    import sys
+
+    os.remove(shard_path(prepared_copy, 0))
+    r = subprocess.run([sys.executable, "-O", "-m", "fxh_cli.data", "validate", prepared_copy, "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "missing" in r.stdout
