@@ -85,12 +85,19 @@ def normalise(frames: np.ndarray, stats: SubjectStats, per_frame: np.ndarray | N
     For codetalker, ``per_frame`` is ``frame_stats(frames)`` (T, 4); without it the template's
     statistics are used (as for a template or a prediction).
     """
-    v = np.asarray(frames, np.float64)
+    # float64 throughout; the ufuncs write into one private buffer (same rounding as the
+    # plain expression, fewer passes over memory).
     if stats.recipe == "codetalker":
-        v = v * _FLIP
+        v = np.multiply(frames, _FLIP, dtype=np.float64)
         if per_frame is not None:
-            return ((v - per_frame[:, None, :3]) / per_frame[:, None, 3:4]).astype(np.float32)
-    return ((v - stats.mean) / stats.scale).astype(np.float32)
+            v -= per_frame[:, None, :3]
+            v /= per_frame[:, None, 3:4]
+            return v.astype(np.float32)
+        v -= stats.mean
+    else:
+        v = np.subtract(frames, stats.mean, dtype=np.float64)
+    v /= stats.scale
+    return v.astype(np.float32)
 
 
 def denormalise(normalised: np.ndarray, stats: SubjectStats, per_frame: np.ndarray | None = None) -> np.ndarray:

@@ -17,10 +17,13 @@ from dataclasses import dataclass
 from typing import BinaryIO, Callable, Iterator
 
 from isal import igzip
+from isal.isal_zlib import error as IsalError
 
 from ..errors import InputError
 
 _CHUNK = 1 << 20
+BLOCK = 512
+_ZERO_BLOCK = bytes(BLOCK)
 _PROGRESS_STEP = 16 << 20
 _GZIP_MAGIC = b"\x1f\x8b"
 ARCHIVE_SUFFIXES = (".tgz", ".tar.gz", ".tar")
@@ -41,7 +44,7 @@ class Member:
 
     name: str  # normalised relative path ('faces/F1/01.tar')
     size: int
-    read: Callable[[], bytes]
+    read: Callable[[], bytes]  # bytes, or a memoryview for in-memory archives
 
 
 class HashingReader(io.RawIOBase):
@@ -97,48 +100,114 @@ def _member_kind(info: tarfile.TarInfo) -> str:
     return "special member"
 
 
-def _member_reader(tf: tarfile.TarFile, info: tarfile.TarInfo, label: str) -> Callable[[], bytes]:
-    def read() -> bytes:
-        try:
-            return tf.extractfile(info).read()
-        except (tarfile.TarError, EOFError, zlib.error, OSError, ValueError) as exc:
-            raise InputError(label, f"damaged member: {exc}", "unreadable") from None
-    return read
+_REGULAR = (tarfile.REGTYPE, tarfile.AREGTYPE, tarfile.CONTTYPE)
+_STREAM_ERRORS = (tarfile.TarError, EOFError, zlib.error, IsalError, OSError, ValueError, UnicodeDecodeError)
+
+
+def _pax_records(data: bytes) -> dict[str, str]:
+    """Parse a PAX extended header: records 'LEN key=value\\n'."""
+    out, pos = {}, 0
+    while pos < len(data):
+        space = data.index(b" ", pos)
+        length = int(data[pos:space])
+        key, _, value = data[space + 1:pos + length - 1].partition(b"=")
+        out[key.decode("utf-8")] = value.decode("utf-8", "surrogateescape")
+        pos += length
+    return out
+
+
+def _read_exact(f: BinaryIO, n: int) -> bytes:
+    data = f.read(n)
+    if len(data) != n:
+        raise EOFError(f"archive ends {n - len(data)} bytes early")
+    return data
+
+
+def _skip(f: BinaryIO, n: int) -> None:
+    while n > 0:
+        n -= len(_read_exact(f, min(n, _CHUNK)))
 
 
 def iter_tar_stream(fileobj: BinaryIO, label: str, problems: list[Problem]) -> Iterator[Member]:
     """Yield the regular files of an (uncompressed) tar stream read sequentially from ``fileobj``.
 
-    ``label`` names the archive in messages (``faces01.tgz`` or ``faces01.tgz:faces/F1/01.tar``).
-    A damaged archive raises ``InputError`` naming the last good member; members already yielded
-    stay valid for the caller.
+    Headers are decoded and checksum-verified by the standard library (``TarInfo.frombuf``);
+    this function only frames the stream (GNU long names, PAX headers), reading each member's
+    data with one exact read instead of tarfile's chunked stream buffer, which copies every
+    large member several times. ``label`` names the archive in messages (``faces01.tgz`` or
+    ``faces01.tgz:faces/F1/01.tar``). A damaged archive raises ``InputError`` naming the last good
+    member; members already yielded stay valid for the caller.
     """
     last = "(start)"
+    long_name: str | None = None
+    pax: dict[str, str] = {}
     try:
-        with tarfile.open(fileobj=fileobj, mode="r|", bufsize=_CHUNK) as tf:
-            for info in tf:
-                if info.isdir():
-                    continue
-                name = safe_member_name(info.name)
-                if name is None:
-                    problems.append(Problem(f"{label}:{info.name}", "unsafe path (absolute or '..'), ignored", "unsafe_member"))
-                    continue
-                if not info.isreg():
-                    problems.append(Problem(f"{label}:{name}", f"{_member_kind(info)}, ignored", "unsafe_member"))
-                    continue
-                last = name
-                yield Member(name, info.size, _member_reader(tf, info, f"{label}:{name}"))
-    except (tarfile.TarError, EOFError, zlib.error, OSError, ValueError) as exc:
+        while True:
+            header = bytes(fileobj.read(BLOCK))
+            if not header or header == _ZERO_BLOCK:
+                break  # end of archive (or a stream without end blocks)
+            if len(header) < BLOCK:
+                raise EOFError("archive ends inside a header")
+            info = tarfile.TarInfo.frombuf(header, "utf-8", "surrogateescape")
+            size = int(pax.get("size", info.size))
+            padded = -(-size // BLOCK) * BLOCK
+            if info.type in (tarfile.GNUTYPE_LONGNAME, tarfile.GNUTYPE_LONGLINK, tarfile.XHDTYPE, tarfile.XGLTYPE):
+                data = _read_exact(fileobj, padded)[:size]
+                if info.type == tarfile.GNUTYPE_LONGNAME:
+                    long_name = data.rstrip(b"\0").decode("utf-8", "surrogateescape")
+                elif info.type == tarfile.XHDTYPE:
+                    pax = _pax_records(data)
+                continue
+            raw_name = pax.get("path") or long_name or info.name
+            long_name, pax = None, {}
+            if info.type not in _REGULAR:
+                if not info.isdir():
+                    problems.append(Problem(f"{label}:{raw_name}", f"{_member_kind(info)}, ignored", "unsafe_member"))
+                _skip(fileobj, padded)
+                continue
+            name = safe_member_name(raw_name)
+            if name is None:
+                problems.append(Problem(f"{label}:{raw_name}", "unsafe path (absolute or '..'), ignored", "unsafe_member"))
+                _skip(fileobj, padded)
+                continue
+            last = name
+            state = {"read": False}
+
+            def read(size: int = size, source: str = f"{label}:{name}", state: dict = state) -> bytes:
+                if state["read"]:
+                    raise RuntimeError(f"{source}: member data already consumed")
+                state["read"] = True
+                try:
+                    return _read_exact(fileobj, size)
+                except _STREAM_ERRORS as exc:
+                    raise InputError(source, f"damaged member: {exc}", "unreadable") from None
+
+            yield Member(name, size, read)
+            _skip(fileobj, padded - size if state["read"] else padded)
+    except _STREAM_ERRORS as exc:
         raise InputError(label, f"damaged archive after member {last}: {exc}", "unreadable") from None
 
 
+class _MemoryReader:
+    """Reads a bytes object as a stream of zero-copy memoryview slices."""
+
+    def __init__(self, data: bytes) -> None:
+        self.view = memoryview(data)
+        self.pos = 0
+
+    def read(self, n: int) -> memoryview:
+        out = self.view[self.pos:self.pos + n]
+        self.pos += len(out)
+        return out
+
+
 def iter_tar_bytes(data: bytes, label: str, problems: list[Problem]) -> Iterator[Member]:
-    """Members of a tar (or tar.gz) held in memory, e.g. one BIWI sequence tar."""
-    raw = io.BytesIO(data)
+    """Members of a tar (or tar.gz) held in memory, e.g. one BIWI sequence tar. For an
+    uncompressed tar, ``read()`` returns zero-copy memoryviews into ``data``."""
     if data[:2] == _GZIP_MAGIC:
-        yield from iter_tar_stream(igzip.IGzipFile(fileobj=raw, mode="rb"), label, problems)
+        yield from iter_tar_stream(igzip.IGzipFile(fileobj=io.BytesIO(data), mode="rb"), label, problems)
     else:
-        yield from iter_tar_stream(raw, label, problems)
+        yield from iter_tar_stream(_MemoryReader(data), label, problems)
 
 
 class ArchiveReader:
@@ -167,7 +236,7 @@ class ArchiveReader:
                 # Read what tarfile left (end blocks, gzip trailer): checks the CRC and completes the hash.
                 while stream.read(_CHUNK):
                     pass
-            except (EOFError, zlib.error, OSError) as exc:
+            except _STREAM_ERRORS as exc:
                 raise InputError(self.label, f"damaged archive at its end: {exc}", "unreadable") from None
             hashed.drain()
             self.sha256 = hashed.sha256.hexdigest()

@@ -11,6 +11,7 @@ reorder them when ``vt``/``vn`` are present (FACTS.md §1), which would break th
 from __future__ import annotations
 
 import io
+import re
 
 import numpy as np
 
@@ -19,39 +20,49 @@ from ..errors import InputError
 MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 
 
-def _obj_index(token: str, n_vertices: int) -> int:
-    i = int(token.split("/", 1)[0])
-    return i - 1 if i > 0 else n_vertices + i
+_OBJ_V = re.compile(rb"^v[ \t]+([^\r\n]*)", re.M)
+_OBJ_F = re.compile(rb"^f[ \t]+([^\r\n]*)", re.M)
+
+
+def _obj_faces(f_lines: list[bytes], source: str) -> np.ndarray:
+    """1-based (or negative) vertex indices of the triangulated faces, (F, 3) int64."""
+    try:
+        joined = b" ".join(f_lines)
+        n_tokens = len(joined.split())
+        k = f_lines[0].split()[0].count(b"/") + 1
+        if n_tokens == 3 * len(f_lines) and joined.count(b"/") == (k - 1) * n_tokens:
+            # All triangles in one style (v, v/vt, v//vn, v/vt/vn): one vectorised parse.
+            flat = np.array(joined.replace(b"//", b"/0/").replace(b"/", b" ").split(), dtype=np.int64)
+            return flat.reshape(-1, 3, k)[:, :, 0]
+        polys = [[int(t.split(b"/", 1)[0]) for t in ln.split()] for ln in f_lines]
+    except (ValueError, IndexError):
+        raise InputError(source, "malformed 'f' line", "unreadable") from None
+    tris = [(p[0], p[k], p[k + 1]) for p in polys for k in range(1, len(p) - 1)]
+    return np.array(tris, dtype=np.int64).reshape(-1, 3)
 
 
 def read_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
-    vertex_lines: list[bytes] = []
-    polygons: list[list[bytes]] = []
-    for line in data.splitlines():
-        if line.startswith(b"v ") or line.startswith(b"v\t"):
-            vertex_lines.append(line[2:])
-        elif line.startswith(b"f ") or line.startswith(b"f\t"):
-            polygons.append(line[2:].split())
-    if not vertex_lines:
+    """Every ``v`` line in file order (referenced or not) and the ``f`` lines' vertex indices
+    (``v``, ``v/vt``, ``v//vn``, ``v/vt/vn``; negative indices count from the end)."""
+    v_lines = _OBJ_V.findall(data)
+    if not v_lines:
         raise InputError(source, "no 'v' lines: not an OBJ mesh", "unreadable")
     try:
-        # 'v x y z [w | r g b]': the first three numbers are the position.
-        verts = np.array([ln.split()[:3] for ln in vertex_lines], dtype=np.float64)
+        tokens = b" ".join(v_lines).split()
+        if len(tokens) == 3 * len(v_lines):
+            verts = np.array(tokens, dtype=np.float64).reshape(-1, 3)
+        else:  # 'v x y z [w | r g b]': the first three numbers are the position
+            verts = np.array([ln.split()[:3] for ln in v_lines], dtype=np.float64)
     except ValueError:
         raise InputError(source, "malformed 'v' line", "unreadable") from None
     if verts.ndim != 2 or verts.shape[1] != 3:
         raise InputError(source, "a 'v' line has fewer than 3 coordinates", "unreadable")
-    if not polygons:
+    f_lines = _OBJ_F.findall(data)
+    if not f_lines:
         return verts, None
     n = len(verts)
-    tris: list[tuple[int, int, int]] = []
-    try:
-        for poly in polygons:
-            idx = [_obj_index(t.decode(), n) for t in poly]
-            tris.extend((idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1))
-    except ValueError:
-        raise InputError(source, "malformed 'f' line", "unreadable") from None
-    faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    faces = _obj_faces(f_lines, source)
+    faces = np.where(faces > 0, faces - 1, faces + n)
     if faces.size and (faces.min() < 0 or faces.max() >= n):
         raise InputError(source, "a face refers to a vertex that does not exist", "unreadable")
     return verts, faces
