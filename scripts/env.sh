@@ -1,23 +1,28 @@
 # Sourced by demo.sh and test.sh: make ./.venv and install fxh into it (once; fast after).
-# Usage: source scripts/env.sh [EXTRAS]    e.g. "test"
+# Usage: source scripts/env.sh core|test
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
+EXTRAS="$1"
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 PY=.venv/bin/python
-EXTRAS="${1:-}"
-STAMP=".venv/.fxh-installed-${EXTRAS:-core}"
+pip_quiet() {  # pip, without the notes about this machine's local package folders
+  "$PY" -m pip install -q --disable-pip-version-check "$@" 2>&1 | sed '/^WARNING: Location/d'
+}
+STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-  "$PY" -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
+  pip_quiet --upgrade pip
   if [ "$EXTRAS" = "test" ]; then
-    # The CPU build of torch 2.13.0 (the torch extra only needs torch>=2.1; naming the version keeps pip
-    # from pulling a multi-GB CUDA build).
-    "$PY" -m pip install -q --disable-pip-version-check torch==2.13.0 2>&1 | grep -v "^WARNING: Location" || true
+    # The CPU build of torch 2.13.0: the torch extra only asks torch>=2.1, and naming the version
+    # keeps pip from pulling a multi-GB CUDA build.
+    pip_quiet torch==2.13.0
+    pip_quiet -e ".[test,torch]"
+  else
+    pip_quiet -e .
   fi
-  "$PY" -m pip install -q --disable-pip-version-check -e ".${EXTRAS:+[$EXTRAS]}" 2>&1 | grep -v "^WARNING: Location" || true
-  "$PY" -c "import fxh_data, fxh_cli, fxh_schemas" # fail here, not later, if the install did not work
+  "$PY" -c "import fxh_data, fxh_cli, fxh_schemas"  # fail here, not later, if the install did not work
   touch "$STAMP"
 fi
 export PATH="$ROOT/.venv/bin:$PATH"
