@@ -156,6 +156,15 @@ def _run(args: argparse.Namespace) -> int:
                               jobs=max(1, args.jobs), force=args.force, progress=not (args.quiet or args.json))
         start = time.perf_counter()
         m = prepare(args.sources, args.out, opts)
+        if not m["samples"]:
+            kinds = "BIWI (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)" if args.corpus == "biwi" \
+                else "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/, templates/)"
+            print(f"fxh-data prepare: error: no sequence could be written from {' '.join(args.sources)}: "
+                  f"{m['counts']['input_sequences']} found, {m['counts']['skipped']} skipped; expected {kinds}",
+                  file=sys.stderr)
+            if not args.json:
+                _print_prepare(m, args.out, time.perf_counter() - start)
+            return 1
         if args.json:
             from fxh_data.summary import summarise
 

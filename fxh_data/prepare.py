@@ -430,11 +430,11 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         e.pop("float16_max_error", None)
     triples = [(e["key"], e["subject"], e["sentence"]) for e in samples]
     inputs = sorted((i for m in markers for i in m["inputs"]), key=lambda i: i["path"])
-    ignored = [{"source": label, "count": 1} for label in task_plan.ignored[:20]]
+    ignored = list(task_plan.ignored.values())
     for m in markers:
         if m["ignored_count"]:
-            ignored.append({"source": m["inputs"][0]["path"] if m["inputs"] else "", "count": m["ignored_count"],
-                            "examples": m["ignored"]})
+            ignored.append({"source": m["inputs"][0]["path"], "count": m["ignored_count"], "examples": m["ignored"]})
+    ignored.sort(key=lambda r: r["source"])
     by_key = {s.key: s for s in plan.samples}
     subjects = {}
     for subject in sorted(plan.templates, key=natural_key):

@@ -49,7 +49,7 @@ class Task:
 class TaskPlan:
     tasks: list[Task]
     problems: list[Problem] = field(default_factory=list)
-    ignored: list[str] = field(default_factory=list)
+    ignored: dict[str, dict] = field(default_factory=dict)  # folder → {source, count, examples}
     synthetic: bool = False
 
 
@@ -85,7 +85,10 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
             elif os.path.basename(rel) == SYNTHETIC_MARKER:
                 plan.synthetic = True
             else:
-                plan.ignored.append(label)
+                ig = plan.ignored.setdefault(label_root, {"source": label_root, "count": 0, "examples": []})
+                ig["count"] += 1
+                if len(ig["examples"]) < _IGNORED_EXAMPLES:
+                    ig["examples"].append(label)
         elif entry.kind == "sequence":
             plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full)))
         elif entry.kind == "frame":

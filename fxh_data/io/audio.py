@@ -6,6 +6,7 @@ libsndfile (soundfile) decodes; soxr resamples (its 'VHQ' setting). The channels
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +36,8 @@ def decode_audio(data: bytes, source: str) -> tuple[np.ndarray, AudioInfo]:
             info = AudioInfo(int(f.samplerate), int(f.channels), 0, str(f.subtype))
             x = f.read(dtype="float64", always_2d=True)
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError) as exc:
-        raise InputError(source, f"not readable audio: {str(exc).strip()}", "unreadable") from None
+        detail = re.sub(r"^Error opening <[^>]*>: ", "", str(exc).strip())  # no object address: messages stay deterministic
+        raise InputError(source, f"not readable audio: {detail}", "unreadable") from None
     info.samples = int(x.shape[0])
     if info.samples == 0:
         raise InputError(source, "audio has no samples", "unreadable")
