@@ -212,19 +212,14 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             plan.skipped.append({"key": seq.key, "subject": seq.subject, "sequence": seq.seq,
                                  "reason": reason, "message": message, "source": source})
 
-        if scan is None:
-            if scan_problems:
-                p = scan_problems[0]
-                skip(p["reason"], p["message"], p["source"])
+        absent = next(((what, probs) for what, found, probs in (("scan", scan, scan_problems),
+                                                                 ("audio", sound, audio_problems)) if found is None), None)
+        if absent:  # the first problem met explains it; else it is simply not in the corpus
+            what, probs = absent
+            if probs:
+                skip(probs[0]["reason"], probs[0]["message"], probs[0]["source"])
             else:
-                skip("missing_scan", f"no scan for {seq.subject} {seq.seq}{damaged}")
-            continue
-        if sound is None:
-            if audio_problems:
-                p = audio_problems[0]
-                skip(p["reason"], p["message"], p["source"])
-            else:
-                skip("missing_audio", f"no audio for {seq.subject} {seq.seq}{damaged}")
+                skip(f"missing_{what}", f"no {what} for {seq.subject} {seq.seq}{damaged}")
             continue
         if seq.subject not in plan.templates:
             err = template_error.get(seq.subject, {"reason": "missing_template",
