@@ -23,6 +23,7 @@ from .io.archive import ArchiveReader, Problem, is_archive, iter_tar_bytes, read
 from .io.atomic import npz_bytes, write_bytes, write_json
 from .io.audio import decode_audio
 from .io.mesh import read_mesh
+from .shards import npy_header
 
 SYNTHETIC_MARKER = "fxh-synthetic.json"
 _SMALL_BATCH = 64
@@ -117,6 +118,7 @@ class _Stager:
         self.record: dict = {"inputs": [], "scans": [], "audio": [], "templates": [], "problems": [],
                              "ignored": [], "ignored_count": 0, "synthetic": False}
         self.problems: list[Problem] = []
+        self.staged: list[str] = []  # files written; made durable together before the marker
 
     def problem(self, source: str, message: str, reason: str, entry: Entry | None = None) -> None:
         rec = {"source": source, "message": message, "reason": reason}
@@ -190,26 +192,24 @@ class _Stager:
         first_label, first = frames[1]
         v0 = self.corpus.decode_frame(first, first_label)
         n_frames, n_vertices = len(numbers), v0.shape[0]
-        ident = _item_id(label)
-        final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{ident}.npy")
+        final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
         tmp = final + ".partial"
-        out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n_frames, n_vertices, 3))
         try:
-            for n in numbers:
-                src, data = frames[n]
-                v = v0 if n == 1 else self.corpus.decode_frame(data, src)
-                if v.shape[0] != n_vertices:
-                    raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
-                if not np.isfinite(v).all():
-                    raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
-                out[n - 1] = v
-            out.flush()
+            with open(tmp, "wb") as out:  # an .npy written frame by frame: no (T, V, 3) array in memory
+                out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
+                for n in numbers:
+                    src, data = frames[n]
+                    v = v0 if n == 1 else self.corpus.decode_frame(data, src)
+                    if v.shape[0] != n_vertices:
+                        raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
+                    if not np.isfinite(v).all():
+                        raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
+                    out.write(np.ascontiguousarray(v, dtype="<f4").data)
         except BaseException:
-            del out
             os.remove(tmp)
             raise
-        del out
         os.replace(tmp, final)
+        self.staged.append(final)
         self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": n_frames,
                                      "vertices": n_vertices, "file": os.path.relpath(final, self.work),
                                      "source": label, "container": container})
@@ -217,7 +217,8 @@ class _Stager:
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
         samples, info = decode_audio(data, label)
         final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
-        write_bytes(final, _npy_bytes(samples))
+        write_bytes(final, _npy_bytes(samples), durable=False)
+        self.staged.append(final)
         self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": len(samples),
                                      "file": os.path.relpath(final, self.work), "source": label, **asdict(info)})
 
@@ -227,7 +228,8 @@ class _Stager:
         arrays = {"vertices": verts}
         if faces is not None:
             arrays["faces"] = faces.astype(np.int32)
-        write_bytes(final, npz_bytes(arrays))
+        write_bytes(final, npz_bytes(arrays), durable=False)
+        self.staged.append(final)
         self.record["templates"].append({"subject": entry.subject, "vertices": len(verts),
                                          "faces": 0 if faces is None else len(faces),
                                          "file": os.path.relpath(final, self.work), "source": label})
@@ -287,5 +289,13 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
             if progress:
                 progress(len(data))
     st.record["task"] = task.id
+    # One fsync pass at the end: the kernel has been writing the files back meanwhile, and the
+    # marker (itself fsynced) must never claim a file that a power loss could take back.
+    for path in st.staged:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
     write_json(marker_path(work, task), st.record)
     return st.record

@@ -44,7 +44,7 @@ class Member:
 
     name: str  # normalised relative path ('faces/F1/01.tar')
     size: int
-    read: Callable[[], bytes]  # bytes, or a memoryview for in-memory archives
+    read: Callable[[], bytes]  # bytes-like: bytes, or a memoryview valid until the next member
 
 
 class HashingReader(io.RawIOBase):
@@ -139,6 +139,7 @@ def iter_tar_stream(fileobj: BinaryIO, label: str, problems: list[Problem]) -> I
     member; members already yielded stay valid for the caller.
     """
     last = "(start)"
+    buffer = [bytearray()]
     long_name: str | None = None
     pax: dict[str, str] = {}
     try:
@@ -178,7 +179,20 @@ def iter_tar_stream(fileobj: BinaryIO, label: str, problems: list[Problem]) -> I
                     raise RuntimeError(f"{source}: member data already consumed")
                 state["read"] = True
                 try:
-                    return _read_exact(fileobj, size)
+                    if size < _CHUNK or not hasattr(fileobj, "readinto"):
+                        return _read_exact(fileobj, size)
+                    # Large members land in one reused buffer: no fresh allocation (and page
+                    # faults) per sequence. The view is valid until the next member.
+                    if len(buffer[0]) < size:
+                        buffer[0] = bytearray(size)  # a new one: views of the old stay intact
+                    view = memoryview(buffer[0])[:size]
+                    filled = 0
+                    while filled < size:
+                        n = fileobj.readinto(view[filled:])
+                        if not n:
+                            raise EOFError(f"archive ends {size - filled} bytes early")
+                        filled += n
+                    return view
                 except _STREAM_ERRORS as exc:
                     raise InputError(source, f"damaged member: {exc}", "unreadable") from None
 

@@ -9,12 +9,15 @@ import zipfile
 import numpy as np
 
 
-def write_bytes(path: str, data: bytes) -> None:
+def write_bytes(path: str, data: bytes, durable: bool = True) -> None:
+    """Write under a temporary name, then rename. ``durable``: fsync before the rename (callers
+    that fsync a batch of files themselves pass False)."""
     tmp = os.path.join(os.path.dirname(path) or ".", "." + os.path.basename(path) + ".partial")
     with open(tmp, "wb") as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
