@@ -72,9 +72,12 @@ class _Speech:
         return np.resize(np.roll(self.x, -start), n)
 
     def openness(self, audio: np.ndarray, frames: int) -> np.ndarray:
-        """(frames,) in [0, 1]: loudness of each 40 ms frame of ``audio``."""
+        """(frames,) in [0, 1]: loudness of each 40 ms frame of ``audio``, relative to the loud
+        frames of the same cut (as a speaker's mouth follows their own level, and as the model
+        sees it after per-utterance standardisation)."""
         seg = np.resize(audio, frames * SAMPLES_PER_FRAME_44K).reshape(frames, -1)
-        return np.clip(np.sqrt((seg ** 2).mean(1)) / self.loud, 0.0, 1.0)
+        rms = np.sqrt((seg ** 2).mean(1))
+        return np.clip(rms / max(np.percentile(rms, 95), 1e-3 * self.loud), 0.0, 1.0)
 
 
 class _Face:

@@ -1,5 +1,5 @@
 # Sourced by demo.sh and test.sh: make ./.venv and install fxh into it (once; fast after).
-# Usage: source scripts/env.sh core|test
+# Usage: source scripts/env.sh demo|test
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -14,13 +14,13 @@ pip_quiet() {  # pip, without the notes about this machine's local package folde
 STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_quiet --upgrade pip
+  # The CPU build of torch 2.13.0: the extras only ask torch>=2.1, and naming the version keeps
+  # pip from pulling a multi-GB CUDA build.
+  pip_quiet torch==2.13.0
   if [ "$EXTRAS" = "test" ]; then
-    # The CPU build of torch 2.13.0: the torch extra only asks torch>=2.1, and naming the version
-    # keeps pip from pulling a multi-GB CUDA build.
-    pip_quiet torch==2.13.0
-    pip_quiet -e ".[test,torch]"
+    pip_quiet -e ".[test,torch,model,eval]"
   else
-    pip_quiet -e .
+    pip_quiet -e ".[model]"
   fi
   "$PY" -c "import fxh_data, fxh_cli, fxh_schemas"  # fail here, not later, if the install did not work
   touch "$STAMP"

@@ -1,0 +1,97 @@
+"""HuBERT encoder: loading (hub id, local directory, or the built-in tiny config) and freezing."""
+
+from __future__ import annotations
+
+import os
+
+DEFAULT_ENCODER = "facebook/hubert-base-ls960"
+TINY = "tiny"
+
+# Freezing presets: which parts of the encoder get no gradient (FaceXHuBERT paper Table 3).
+# 'layers:N' freezes transformer layers 0…N-1; 'all' is the whole encoder including the
+# positional convolution and the final layer norm.
+FREEZE_PRESETS = {
+    "none": (),
+    "conv": ("conv",),
+    "conv+projection": ("conv", "projection"),
+    "paper": ("conv", "projection", "layers:2"),
+    **{f"layers:{n}": ("conv", "projection", f"layers:{n}") for n in (4, 6, 8, 10, 11)},
+    "all": ("conv", "projection", "all"),
+}
+
+
+class EncoderError(Exception):
+    """The encoder weights could not be loaded (one line, says how to provide them)."""
+
+
+def tiny_config():
+    """A tiny, randomly initialised HuBERT: 50 fps like the real one, trains in milliseconds.
+    Never mistakable for the pretrained model: its name says so."""
+    from transformers import HubertConfig
+
+    cfg = HubertConfig(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
+                       conv_dim=(32,) * 7, num_conv_pos_embeddings=16, num_conv_pos_embedding_groups=4,
+                       mask_time_prob=0.0)
+    cfg.name_or_path = "fxh-tiny-hubert (randomly initialised, NOT pretrained)"
+    return cfg
+
+
+def base_config():
+    """hubert-base-ls960's architecture (transformers' HubertConfig defaults are that model's:
+    768-d, 12 layers, 7 conv layers of 512 with group norm, SpecAugment time masking 0.05)."""
+    from transformers import HubertConfig
+
+    return HubertConfig()
+
+
+def load_encoder(spec: str, config_only: bool = False):
+    """A ``transformers.HubertModel`` from a hub id, a local directory in transformers format, or
+    'tiny'. With ``config_only`` the architecture is built with random weights (no download; the
+    default id uses the built-in base config)."""
+    from transformers import HubertConfig, HubertModel
+
+    if spec == TINY:
+        return HubertModel(tiny_config())
+    if config_only and spec == DEFAULT_ENCODER:
+        return HubertModel(base_config())
+    try:
+        if config_only:
+            return HubertModel(HubertConfig.from_pretrained(spec))
+        return HubertModel.from_pretrained(spec)
+    except (OSError, ValueError) as exc:
+        where = "local directory" if os.path.isdir(spec) else "hub id"
+        raise EncoderError(
+            f"cannot load HuBERT encoder {spec!r} ({where}): {str(exc).splitlines()[0][:160]}. Provide the weights "
+            f"as a local directory in transformers format (HubertModel.save_pretrained), e.g. --encoder "
+            f"/models/hubert-base-ls960, or use --encoder tiny for a randomly initialised test encoder") from None
+
+
+def freeze(encoder, preset: str) -> None:
+    """Set ``requires_grad`` per the preset (see FREEZE_PRESETS)."""
+    if preset not in FREEZE_PRESETS:
+        raise ValueError(f"unknown freeze preset {preset!r}; choose one of {', '.join(FREEZE_PRESETS)}")
+    parts = FREEZE_PRESETS[preset]
+    for p in encoder.parameters():
+        p.requires_grad = True
+    for part in parts:
+        if part == "conv":
+            encoder.feature_extractor._freeze_parameters()  # freeze_feature_encoder() raises on HuBERT
+        elif part == "projection":
+            _off(encoder.feature_projection)
+        elif part == "all":
+            _off(encoder.encoder)
+        else:
+            for layer in encoder.encoder.layers[: int(part.split(":")[1])]:
+                _off(layer)
+
+
+def _off(module) -> None:
+    for p in module.parameters():
+        p.requires_grad = False
+
+
+def legacy_key(key: str) -> str:
+    """Map transformers-4.7 HuBERT state-dict names to today's: the positional convolution's weight
+    norm was stored as ``weight_g``/``weight_v``, now a parametrization (``original0``/``original1``)."""
+    return (key.replace("pos_conv_embed.conv.weight_g", "pos_conv_embed.conv.parametrizations.weight.original0")
+               .replace("pos_conv_embed.conv.weight_v", "pos_conv_embed.conv.parametrizations.weight.original1"))

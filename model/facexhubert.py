@@ -1,0 +1,144 @@
+"""The FaceXHuBERT model (paper and released code): HuBERT encoder + GRU decoder.
+
+audio (N,) 16 kHz → standardise → HuBERT (50 fps, 768-d) → input representation adjustment to
+the output rate (paper A.2) → GRU (2 × 256, dropout 0.3) → H ⊙ S ⊙ E (subject and emotion
+one-hot embeddings, no bias) → Linear(256, 3V), zero-initialised → + subject template.
+
+No frame is lost: T frames of audio (T·640 samples) give exactly T output frames. HuBERT's conv
+front end yields floor((N − 400) / 320) + 1 frames, so 640·T samples alone would give 2T − 1;
+the audio is padded by 40 samples at each end, which gives exactly 2T frames centred on the
+output frames.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from .encoder import DEFAULT_ENCODER, freeze, load_encoder
+
+SAMPLE_RATE = 16_000
+CONV_STRIDE = 320  # product of the conv front end's strides
+CONV_FIELD = 400  # its receptive field
+
+
+@dataclass
+class ModelConfig:
+    n_vertices: int
+    subjects: list[str]  # training subjects: the conditioning one-hot's order
+    encoder: str = DEFAULT_ENCODER
+    freeze: str = "paper"
+    gru_layers: int = 2
+    gru_hidden: int = 256
+    dropout: float = 0.3
+    output_fps: float = 25.0
+    encoder_config: dict | None = None  # the encoder's HubertConfig, filled in when built
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def standardise(audio: torch.Tensor) -> torch.Tensor:
+    """Zero mean, unit variance per utterance (the Wav2Vec2 feature extractor's do_normalize)."""
+    mean = audio.mean(-1, keepdim=True)
+    var = audio.var(-1, unbiased=False, keepdim=True)
+    return (audio - mean) / torch.sqrt(var + 1e-7)
+
+
+def encoder_frames(n_samples: int) -> int:
+    """HuBERT frames for n samples (FACTS.md §4); 0 below one receptive field."""
+    return 0 if n_samples < CONV_FIELD else (n_samples - CONV_FIELD) // CONV_STRIDE + 1
+
+
+def padding_for(frames: int, ratio: float) -> tuple[int, int]:
+    """(left, right) zero padding so that frames·(samples per output frame) samples give at least
+    ceil(ratio)·frames encoder frames (exactly ratio·frames when the ratio is an integer)."""
+    per_frame = SAMPLE_RATE * ratio / (SAMPLE_RATE / CONV_STRIDE)  # samples per output frame
+    n = int(round(frames * per_frame))
+    want = math.ceil(ratio * frames)
+    need = max(0, CONV_STRIDE * (want - 1) + CONV_FIELD - n)
+    return need // 2, need - need // 2
+
+
+def adjust(features: torch.Tensor, frames: int, ratio: float) -> torch.Tensor:
+    """Paper A.2: (B, L, D) encoder features → (B, T, ceil(ratio)·D). For an integer ratio and
+    L = ratio·T this is a plain reshape (consecutive frames concatenated); otherwise the features
+    are first linearly interpolated to ceil(ratio)·T frames."""
+    k = math.ceil(ratio)
+    b, length, d = features.shape
+    if length != k * frames:
+        features = nn.functional.interpolate(features.transpose(1, 2), size=k * frames, mode="linear",
+                                             align_corners=True).transpose(1, 2)
+    return features.reshape(b, frames, k * d)
+
+
+class FaceXHuBERT(nn.Module):
+    def __init__(self, cfg: ModelConfig, pretrained: bool = True) -> None:
+        super().__init__()
+        self.cfg = cfg
+        if cfg.encoder_config is not None and not pretrained:  # rebuilt from a checkpoint: no download
+            from transformers import HubertConfig, HubertModel
+
+            self.audio_encoder = HubertModel(HubertConfig.from_dict(cfg.encoder_config))
+        else:
+            self.audio_encoder = load_encoder(cfg.encoder, config_only=not pretrained)
+            cfg.encoder_config = self.audio_encoder.config.to_dict()
+        freeze(self.audio_encoder, cfg.freeze)
+        hidden = self.audio_encoder.config.hidden_size
+        self.encoder_fps = SAMPLE_RATE / CONV_STRIDE  # 50
+        self.ratio = self.encoder_fps / cfg.output_fps  # 2 for BIWI's 25 fps
+        k = math.ceil(self.ratio)
+        self.gru = nn.GRU(hidden * k, cfg.gru_hidden, cfg.gru_layers, batch_first=True,
+                          dropout=cfg.dropout if cfg.gru_layers > 1 else 0.0)
+        self.obj_vector = nn.Linear(len(cfg.subjects), cfg.gru_hidden, bias=False)
+        self.emo_vector = nn.Linear(2, cfg.gru_hidden, bias=False)
+        self.fc = nn.Linear(cfg.gru_hidden, 3 * cfg.n_vertices)
+        nn.init.zeros_(self.fc.weight)
+        nn.init.zeros_(self.fc.bias)
+
+    def samples_per_frame(self) -> float:
+        return SAMPLE_RATE / self.cfg.output_fps
+
+    def encode(self, audio: torch.Tensor, frames: int) -> torch.Tensor:
+        """(B, N) raw 16 kHz audio → (B, T, ceil(ratio)·D) decoder input for ``frames`` = T."""
+        return self.features(standardise(audio), frames)
+
+    def features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
+        """Like ``encode`` for audio already standardised (a window of a long recording)."""
+        left, right = padding_for(frames, self.ratio)
+        x = nn.functional.pad(x, (left, right))
+        feats = self.audio_encoder(x).last_hidden_state
+        k = math.ceil(self.ratio)
+        if feats.shape[1] >= k * frames and self.ratio == k:
+            feats = feats[:, : k * frames]
+        return adjust(feats, frames, self.ratio)
+
+    def decode(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
+               template: torch.Tensor, state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """features (B, T, F); subject (B, n_subjects) and emotion (B, 2) one-hot; template (B, V, 3).
+        Returns vertices (B, T, V, 3) and the GRU state (to continue a long recording)."""
+        h, state = self.gru(features, state)
+        h = h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None]
+        out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
+        return out + template[:, None], state
+
+    def forward(self, audio: torch.Tensor, frames: int, subject: torch.Tensor, emotion: torch.Tensor,
+                template: torch.Tensor) -> torch.Tensor:
+        return self.decode(self.encode(audio, frames), subject, emotion, template)[0]
+
+
+def trainable_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def one_hot(index: int, n: int) -> torch.Tensor:
+    v = torch.zeros(1, n)
+    v[0, index] = 1.0
+    return v
+
+
+__all__ = ["FaceXHuBERT", "ModelConfig", "adjust", "encoder_frames", "one_hot", "padding_for", "standardise",
+           "trainable_parameters", "field"]

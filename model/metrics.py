@@ -1,0 +1,54 @@
+"""Evaluation metrics (FACTS.md §6). Arrays: (T, V, 3) float, any consistent units.
+
+- MVE: mean over all vertices of all frames of ‖x̂ − x‖₂ (FaceDiffuser).
+- LVE: per frame, the maximum over lip vertices of the *squared* L2 error; the mean over all
+  frames pooled over sequences (CodeTalker ``cal_metric.py``).
+- FDD: per sequence, for each upper-face vertex the population std over time of ‖x_t − template‖²,
+  averaged over those vertices; D(gt) − D(pred), signed; mean over sequences (CodeTalker).
+- Mean face vertex error (FaceXHuBERT): per frame, the mean over predicted vertices of the
+  unsigned distance to the ground-truth *surface* (MeshLab's distance from a reference mesh),
+  mean over frames, then over sequences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def vertex_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(T, V) Euclidean distances."""
+    return np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(gt, np.float64), axis=-1)
+
+
+def lve_per_frame(pred: np.ndarray, gt: np.ndarray, lips: np.ndarray) -> np.ndarray:
+    """(T,) max over lip vertices of the squared L2 error."""
+    d = np.asarray(pred, np.float64)[:, lips] - np.asarray(gt, np.float64)[:, lips]
+    return (d ** 2).sum(-1).max(-1)
+
+
+def dynamism(seq: np.ndarray, template: np.ndarray, upper: np.ndarray) -> float:
+    """Mean over upper-face vertices of the population std over time of ‖x_t − template‖²."""
+    d = ((np.asarray(seq, np.float64)[:, upper] - np.asarray(template, np.float64)[upper]) ** 2).sum(-1)
+    return float(d.std(axis=0).mean())
+
+
+def fdd(pred: np.ndarray, gt: np.ndarray, template: np.ndarray, upper: np.ndarray) -> float:
+    """D(gt) − D(pred) for one sequence (signed)."""
+    return dynamism(gt, template, upper) - dynamism(pred, template, upper)
+
+
+def surface_distances(pred_frame: np.ndarray, gt_frame: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) unsigned distance of each predicted vertex to the ground-truth surface, by MeshLab's
+    'distance from another mesh' filter (pymeshlab 2025.x name)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(gt_frame, np.float64), face_matrix=np.asarray(faces, np.int32)))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(pred_frame, np.float64), face_matrix=np.asarray(faces, np.int32)))
+    ms.compute_scalar_by_distance_from_another_mesh_per_vertex(measuremesh=1, refmesh=0, signeddist=False)
+    return np.abs(ms.mesh(1).vertex_scalar_array())
+
+
+def mean_face_vertex_error(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray) -> float:
+    """One sequence: mean over frames of the mean surface distance of the predicted vertices."""
+    return float(np.mean([surface_distances(p, g, faces).mean() for p, g in zip(pred, gt)]))

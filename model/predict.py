@@ -1,0 +1,80 @@
+"""``fxh-predict``: a recording of any rate and length → a mesh sequence in raw units.
+
+Memory stays bounded on long recordings: the encoder runs on windows (with context on both
+sides, whose frames are discarded), the GRU carries its state from window to window, and frames
+are written to a memory-mapped ``.npy`` as they come. A recording shorter than one window goes
+through in one pass, exactly as in training.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+
+from fxh_data.io.audio import decode_audio
+from fxh_data.io.mesh import write_obj
+from fxh_data.normalize import SubjectStats, denormalise
+
+from .facexhubert import FaceXHuBERT, one_hot
+
+WINDOW_S = 20.0
+CONTEXT_S = 2.0
+
+
+def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats,
+                 condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
+                 window_s: float = WINDOW_S, context_s: float = CONTEXT_S) -> dict:
+    """Write ``out`` (.npy, (T, V, 3) float32, raw units) and optionally ``<out stem>_frames/``
+    with one .obj or .ply per frame. ``template``: (V, 3) normalised; ``condition``: index of the
+    training subject whose style conditions the output; ``emotion``: 0 neutral, 1 expressive."""
+    with open(audio_path, "rb") as f:
+        samples, info = decode_audio(f.read(), audio_path)
+    fps = model.cfg.output_fps
+    spf = model.samples_per_frame()
+    frames = max(1, int(round(len(samples) / spf)))
+    need = int(round(frames * spf))
+    samples = np.pad(samples, (0, max(0, need - len(samples))))[:need].astype(np.float64)
+    x = ((samples - samples.mean()) / np.sqrt(samples.var() + 1e-7)).astype(np.float32)  # whole-utterance standardisation
+    device = next(model.parameters()).device
+    n_subjects = len(model.cfg.subjects)
+    cond = one_hot(condition, n_subjects).to(device)
+    emo = one_hot(emotion, 2).to(device)
+    tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
+    window, context = max(1, int(window_s * fps)), int(context_s * fps)
+    tmp = out + ".partial.npy"
+    result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
+    state = None
+    with torch.no_grad():
+        for start in range(0, frames, window):
+            stop = min(frames, start + window)
+            lo, hi = max(0, start - context), min(frames, stop + context)
+            seg = torch.from_numpy(x[int(round(lo * spf)):int(round(hi * spf))])[None].to(device)
+            feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
+            verts, state = model.decode(feats, cond, emo, tmpl, state)
+            result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)
+    result.flush()
+    del result
+    os.replace(tmp, out)
+    written = {"npy": out, "frames": frames, "seconds": frames / fps, "audio": {
+        "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples}}
+    if frame_format:
+        written["frames_dir"] = write_frames(out, faces, frame_format)
+    return written
+
+
+def write_frames(npy: str, faces: np.ndarray, fmt: str) -> str:
+    """One mesh file per frame of a (T, V, 3) .npy, beside it in ``<stem>_frames/``."""
+    import trimesh
+
+    folder = os.path.splitext(npy)[0] + "_frames"
+    os.makedirs(folder, exist_ok=True)
+    seq = np.load(npy, mmap_mode="r")
+    for i, frame in enumerate(seq):
+        path = os.path.join(folder, f"frame_{i + 1:05d}.{fmt}")
+        if fmt == "obj":
+            write_obj(path, np.asarray(frame, np.float64), faces)
+        else:
+            trimesh.Trimesh(np.asarray(frame, np.float64), faces, process=False).export(path)
+    return folder

@@ -1,0 +1,111 @@
+"""fxh-train / fxh-predict / fxh-eval on prepared shards, with the tiny random encoder."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("transformers")
+
+from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
+from fxh_data.assets import SPEECH_WAV  # noqa: E402
+from fxh_model.checkpoint import load_weights  # noqa: E402
+from fxh_model.train import TrainOptions, train  # noqa: E402
+from kit import wav_bytes  # noqa: E402
+
+TINY = dict(encoder="tiny", lr=1e-3, freeze="conv", progress=False)
+
+
+@pytest.fixture(scope="module")
+def run(prepared, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("run") / "run")
+    train(prepared, out, TrainOptions(epochs=2, **TINY))
+    return out
+
+
+def test_run_directory_has_checkpoints_metrics_and_plot(run):
+    for name in ("config.json", "templates.npz", "metrics.jsonl", "metrics.csv", "loss.png",
+                 "checkpoints/last.safetensors", "checkpoints/last.optim.safetensors", "checkpoints/best.safetensors"):
+        assert os.path.getsize(os.path.join(run, name)) > 0, name
+    rows = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl"))]
+    assert [r["epoch"] for r in rows] == [1, 2] and all(r["train_loss"] > 0 for r in rows)
+    assert open(os.path.join(run, "loss.png"), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    cfg = json.load(open(os.path.join(run, "config.json")))
+    assert cfg["model"]["encoder"] == "tiny" and cfg["dataset"]["synthetic"] is True
+    assert not any(name.endswith((".pt", ".pth", ".pkl")) for name in os.listdir(os.path.join(run, "checkpoints")))
+
+
+def test_interrupted_and_resumed_training_ends_with_the_same_weights(prepared, run, tmp_path):
+    out = str(tmp_path / "resumed")
+    train(prepared, out, TrainOptions(epochs=1, **TINY))
+    train(prepared, out, TrainOptions(epochs=2, resume=True, **TINY))
+    a = load_weights(os.path.join(run, "checkpoints", "last.safetensors"))
+    b = load_weights(os.path.join(out, "checkpoints", "last.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows_a = [json.loads(x) for x in open(os.path.join(run, "metrics.jsonl"))]
+    rows_b = [json.loads(x) for x in open(os.path.join(out, "metrics.jsonl"))]
+    assert [r["train_loss"] for r in rows_a] == [r["train_loss"] for r in rows_b]
+
+
+def test_training_twice_is_deterministic(prepared, run, tmp_path):
+    out = str(tmp_path / "again")
+    train(prepared, out, TrainOptions(epochs=2, **TINY))
+    a = load_weights(os.path.join(run, "checkpoints", "last.safetensors"))
+    b = load_weights(os.path.join(out, "checkpoints", "last.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_predict_any_rate_in_raw_units(run, tmp_path, capsys):
+    out = str(tmp_path / "speech.npy")
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--subject", "F3", "--emotion", "expressive"]) == 0
+    seq = np.load(out)
+    assert seq.shape == (288, 23370, 3) and seq.dtype == np.float32  # 11.52 s at 25 fps
+    raw_template = np.load(os.path.join(run, "templates.npz"))["F3.raw"]
+    assert np.abs(seq - raw_template).max() < 0.2 * np.ptp(raw_template)  # raw units, around the template
+    short = tmp_path / "short.wav"
+    t = np.arange(8000) / 8000
+    short.write_bytes(wav_bytes(0.3 * np.sin(2 * np.pi * 200 * t) * np.sin(np.pi * t), 8000))
+    out2 = str(tmp_path / "short.npy")
+    assert predict_main([run, str(short), "-o", out2, "--subject", "F1", "--frames", "obj"]) == 0
+    frames = sorted(os.listdir(str(tmp_path / "short_frames")))
+    assert len(frames) == 25 and frames[0] == "frame_00001.obj"
+    printed = capsys.readouterr().out
+    assert "288 frames" in printed and "25 frames" in printed
+
+
+def test_long_recording_in_windows_matches_one_pass_within_the_window(run, tmp_path):
+    """Windowed prediction equals a single pass where the window covers the whole recording."""
+    from fxh_data.normalize import SubjectStats
+    from fxh_model.checkpoint import load_run
+    from fxh_model.predict import predict_file
+
+    model, cfg, _ = load_run(run)
+    tmpl = np.load(os.path.join(run, "templates.npz"))["F1.normalised"]
+    stats = SubjectStats.from_json(cfg["dataset"]["normalisation"]["subjects"]["F1"])
+    one = predict_file(model, SPEECH_WAV, str(tmp_path / "one.npy"), tmpl, stats, 0, 0)
+    windowed = predict_file(model, SPEECH_WAV, str(tmp_path / "win.npy"), tmpl, stats, 0, 0, window_s=3.0, context_s=1.0)
+    a, b = np.load(one["npy"]), np.load(windowed["npy"])
+    assert a.shape == b.shape
+    # the GRU state carries across windows; only the encoder's view of the edges differs
+    assert np.abs(a - b).max() < 0.05 * np.abs(a - tmpl.mean()).max()
+
+
+def test_eval_json_has_metrics_and_baselines(run, prepared, capsys):
+    assert eval_main([run, prepared, "--split", "test", "--json", "--no-surface"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert set(r["results"]) == {"model", "template", "mean_offset"}
+    for res in r["results"].values():
+        assert {"mve", "mve_raw", "lve", "lve_raw", "fdd", "fdd_raw"} <= set(res)
+    assert r["results"]["template"]["lve"] > 0
+
+
+def test_cli_errors_are_one_line(prepared, tmp_path, capsys):
+    assert train_main([prepared, "-o", str(tmp_path / "r"), "--encoder", "no-such/model", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cannot load HuBERT encoder 'no-such/model'" in err
+    assert predict_main([str(tmp_path / "nope"), SPEECH_WAV, "-o", str(tmp_path / "x.npy")]) == 2
+    assert "no such file or run directory" in capsys.readouterr().err
