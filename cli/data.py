@@ -173,13 +173,13 @@ def _run(args: argparse.Namespace) -> int:
             _print_prepare(m, args.out, time.perf_counter() - start)
         return 0
     if args.command == "validate":
+        from fxh_data.progress import bar
         from fxh_data.validate import validate
-        from tqdm import tqdm
 
         total = sum(os.path.getsize(os.path.join(args.dataset, n)) for n in os.listdir(args.dataset)
                     if n.startswith("shard-")) if os.path.isdir(args.dataset) else 0
-        with tqdm(total=total, unit="B", unit_scale=True, desc="validate", disable=args.quiet or args.json) as bar:
-            rep = validate(args.dataset, args.jobs, bar.update)
+        with bar(total=total, unit="B", unit_scale=True, desc="validate", disable=args.quiet or args.json) as b:
+            rep = validate(args.dataset, args.jobs, b.update)
         if args.json:
             print(json.dumps(rep.to_json(), indent=1))
         elif rep.ok:

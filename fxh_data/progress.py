@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import sys
 
 from tqdm import tqdm
 
@@ -20,10 +21,15 @@ def worker_update(n: int) -> None:
         _queue.put(n)
 
 
+def bar(**kwargs) -> tqdm:
+    """A tqdm bar on stderr; redrawn at most every 10 s when stderr is not a terminal (logs)."""
+    return tqdm(dynamic_ncols=True, leave=True, mininterval=0.1 if sys.stderr.isatty() else 10.0, **kwargs)
+
+
 class Progress:
     def __init__(self, desc: str, total: int, unit: str, enabled: bool, jobs: int = 1) -> None:
-        self.bar = tqdm(total=total, desc=desc, unit=unit, unit_scale=unit == "B", unit_divisor=1024 if unit == "B" else 1000,
-                        disable=not enabled, dynamic_ncols=True, leave=True)
+        self.bar = bar(total=total, desc=desc, unit=unit, unit_scale=unit == "B",
+                       unit_divisor=1024 if unit == "B" else 1000, disable=not enabled)
         self.queue = mp.SimpleQueue() if jobs > 1 else None
 
     def pool_kwargs(self) -> dict:

@@ -142,7 +142,8 @@ def _sequence_tar(seq: str, frames: np.ndarray, rng: np.random.Generator, folder
 def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
     """Write ``faces0N.tgz`` and ``rest.tgz`` into ``out``; returns a summary."""
     from isal import igzip
-    from tqdm import tqdm
+
+    from .progress import bar as progress_bar
 
     from . import __version__
 
@@ -157,7 +158,7 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
     summary = {"archives": [], "sequences": 0, "frames": 0, "missing_scans": [], "synthetic": True}
     audio_tar_items: list[tuple[str, bytes]] = []
     rigid: list[tuple[str, bytes]] = []
-    bar = tqdm(total=len(opts.subjects) * len(seqs), desc="synth", unit="seq", disable=not progress)
+    bar = progress_bar(total=len(opts.subjects) * len(seqs), desc="synth", unit="seq", disable=not progress)
     for g, group in enumerate(groups, start=1):
         path = os.path.join(out, f"faces{g:02d}.tgz")
         with open(path + ".partial", "wb") as raw, \

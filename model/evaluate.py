@@ -40,7 +40,7 @@ def evaluate(model: FaceXHuBERT, ds: PreparedDataset, split: str, preset: str | 
              surface: bool = True, progress: bool = True) -> dict:
     """Metrics of the model and both baselines on a split. Unseen subjects are conditioned on
     every training subject in turn and their metrics averaged, as upstream does."""
-    from tqdm import tqdm
+    from fxh_data.progress import bar
 
     keys = ds.split(split, preset)
     if not keys:
@@ -54,7 +54,7 @@ def evaluate(model: FaceXHuBERT, ds: PreparedDataset, split: str, preset: str | 
     acc = {n: {"mve": [], "mve_raw": [], "lve": [], "lve_raw": [], "fdd": [], "fdd_raw": [], "mfve_raw": []}
            for n in names}
     subjects = model.cfg.subjects
-    for key in tqdm(keys, desc=f"eval {split}", unit="seq", disable=not progress):
+    for key in bar(iterable=keys, desc=f"eval {split}", unit="seq", disable=not progress):
         s = ds[key]
         t = s.vertices.shape[0]
         gt = np.asarray(s.vertices, np.float32)

@@ -63,11 +63,15 @@ class Batches:
     def item(self, key: str) -> dict:
         s = self.ds[key]
         t = s.vertices.shape[0]
-        return {"key": key, "frames": t, "subject": s.subject,
-                "audio": torch.from_numpy(np.array(s.audio, np.float32))[None].to(self.device),
-                "vertices": torch.from_numpy(np.array(s.vertices, np.float32))[None].to(self.device),
-                "template": torch.from_numpy(np.array(s.template, np.float32))[None].to(self.device),
+        return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(s.audio),
+                "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
                 "emotion": one_hot(s.emotion, 2).to(self.device)}
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        """(1, …) float32 tensor: one copy out of the read-only memory map, straight to the device."""
+        out = torch.empty((1, *array.shape), dtype=torch.float32)
+        out.numpy()[0] = array
+        return out.to(self.device)
 
     def conditionings(self, subject: str) -> list[torch.Tensor]:
         """The subject's own one-hot; for a subject unseen in training, each training subject's
@@ -114,6 +118,7 @@ def plot_losses(rows: list[dict], path: str) -> None:
     if any(r["val_loss"] is not None for r in rows):
         ax.plot(epochs, [r["val_loss"] for r in rows], label="val", marker="o", ms=3)
     ax.set_xlabel("epoch")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_ylabel("Huber loss (normalised units)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
@@ -141,7 +146,7 @@ def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
 
 def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     """Train (or resume) into ``run``; returns a summary."""
-    from tqdm import tqdm
+    from fxh_data.progress import bar as progress_bar
 
     ds = PreparedDataset(dataset)
     preset = opts.preset or ds.manifest["default_split"]
@@ -187,8 +192,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             rows = [r for r in map(json.loads, f) if r["epoch"] <= st["epoch"]]
     train_b = Batches(ds, train_keys, subjects, device)
     val_b = Batches(ds, val_keys, subjects, device)
-    bar = tqdm(total=(opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
-               disable=not opts.progress)
+    bar = progress_bar(total=(opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
+                       disable=not opts.progress)
     for epoch in range(start_epoch, opts.epochs + 1):
         t0 = time.perf_counter()
         model.train()
