@@ -109,3 +109,15 @@ def test_cli_errors_are_one_line(prepared, tmp_path, capsys):
     assert err.count("\n") == 0 and "cannot load HuBERT encoder 'no-such/model'" in err
     assert predict_main([str(tmp_path / "nope"), SPEECH_WAV, "-o", str(tmp_path / "x.npy")]) == 2
     assert "no such file or run directory" in capsys.readouterr().err
+
+
+def test_eval_with_the_surface_distance(run, prepared, capsys):
+    pytest.importorskip("pymeshlab")
+    assert eval_main([run, prepared, "--split", "test", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for name, res in r["results"].items():
+        # the distance to the surface never exceeds the distance to the corresponding vertex
+        assert 0 < res["mfve_raw"] <= res["mve_raw"] + 1e-6, name
+    assert eval_main([run, prepared, "--split", "test"]) == 0
+    table = capsys.readouterr().out
+    assert "MFVE raw" in table and "mean_offset" in table
