@@ -74,7 +74,8 @@ def train_main(argv: list[str] | None = None) -> int:
     last = r["metrics"][-1] if r["metrics"] else {}
     print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
           f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
-          f"best val loss {r['best_val'] if r['best_val'] is not None else 'n/a'}; metrics.csv, loss.png, checkpoints/")
+          f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}; "
+          "metrics.csv, loss.png, checkpoints/")
     return 0
 
 
