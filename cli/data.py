@@ -40,6 +40,16 @@ def _subjects(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
+def os_error_line(exc: OSError) -> str:
+    import errno
+
+    where = exc.filename or "writing"
+    hint = ""
+    if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        hint = "; no file under a final name is partial: free space and rerun the same command to resume"
+    return f"{where}: {exc.strerror or exc}{hint}"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fxh-data", description=__doc__, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -141,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, DatasetError, ValueError) as exc:
         print(f"fxh-data {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # disk full, file too large, permissions: the system's word, on one line
+        print(f"fxh-data {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"fxh-data {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

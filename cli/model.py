@@ -28,8 +28,10 @@ examples:
 
 
 def _fail(prog: str, exc: Exception) -> int:
-    print(f"{prog}: error: {exc}", file=sys.stderr)
-    return 2
+    from fxh_cli.data import os_error_line
+
+    print(f"{prog}: error: {os_error_line(exc) if isinstance(exc, OSError) else exc}", file=sys.stderr)
+    return 1 if isinstance(exc, OSError) else 2
 
 
 def _user_errors():
@@ -37,7 +39,7 @@ def _user_errors():
     from fxh_model.checkpoint import CheckpointError
     from fxh_model.encoder import EncoderError
 
-    return (InputError, DatasetError, CheckpointError, EncoderError, ValueError, KeyError)
+    return (InputError, DatasetError, CheckpointError, EncoderError, ValueError, KeyError, OSError)
 
 
 def train_main(argv: list[str] | None = None) -> int:

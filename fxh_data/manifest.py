@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 
 from .errors import DatasetError
 
 MANIFEST = "manifest.json"
+
+
+CHECKSUM_FIELD = "manifest_sha256"
+
+
+def manifest_checksum(manifest: dict) -> str:
+    """sha256 of the manifest's canonical JSON with its own checksum field blank: any change to
+    the file's content, a flipped byte in free text included, changes it."""
+    from .io.atomic import dumps_json
+
+    return hashlib.sha256(dumps_json({**manifest, CHECKSUM_FIELD: ""})).hexdigest()
+
+
+def seal(manifest: dict) -> dict:
+    """The manifest with its checksum filled in."""
+    return {**manifest, CHECKSUM_FIELD: manifest_checksum(manifest)}
 
 
 def schema_errors(manifest: object) -> list[str]:

@@ -31,7 +31,7 @@ from .splits import DEFAULT_PRESET, PRESETS, make_splits
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
 WORK = ".fxh-work"
-from .manifest import MANIFEST
+from .manifest import MANIFEST, seal
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
 SCHEMA_VERSION = 1
@@ -91,6 +91,7 @@ def prepare(sources: list[str], out: str, opts: PrepareOptions) -> dict:
     shard_records = _run_stage2(plan, opts, work, out, templates_npz)
     write_bytes(os.path.join(out, TEMPLATES), templates_npz)
     manifest = _manifest(task_plan, markers, plan, shard_records, templates_npz, opts)
+    manifest = seal(manifest)
     write_json(os.path.join(out, MANIFEST), manifest)
     _remove_stale_shards(out, {r["name"] for r in shard_records})
     shutil.rmtree(work)
@@ -100,6 +101,9 @@ def prepare(sources: list[str], out: str, opts: PrepareOptions) -> dict:
 def _claim_output(out: str, force: bool) -> None:
     if os.path.exists(os.path.join(out, MANIFEST)):
         if not force:
+            # A run killed between writing the manifest (its last step) and removing its work
+            # folder left that folder behind; the dataset itself is complete.
+            shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)
             raise DatasetError(f"{out}: already holds a prepared dataset (manifest.json); use --force to rebuild it")
         for name in os.listdir(out):
             if name in (MANIFEST, TEMPLATES, WORK) or (name.startswith("shard-") and name.endswith(".tar")):

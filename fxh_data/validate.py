@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .align import SAMPLES_PER_FRAME
-from .manifest import MANIFEST, schema_errors
+from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
 from .shards import read_tar_index
 from .splits import make_splits
 
@@ -63,6 +63,8 @@ def validate(folder: str, jobs: int = 1, progress=None) -> Report:
     if errs:
         rep.errors.extend(f"{MANIFEST}: schema: {e}" for e in errs)
         return rep
+    if manifest_checksum(manifest) != manifest[CHECKSUM_FIELD]:
+        rep.errors.append(f"{MANIFEST}: content differs from its manifest_sha256 (edited or corrupted)")
     templates = _check_templates(folder, manifest, rep)
     _check_files(folder, manifest, rep)
     _check_counts_and_splits(manifest, rep)

@@ -34,6 +34,7 @@ def manifest_core(folder: str) -> dict:
     with open(os.path.join(folder, "manifest.json")) as f:
         m = json.load(f)
     m.pop("provenance")
+    m.pop("manifest_sha256")
     for r in m["skipped"]:
         r.pop("source"), r.pop("message")
     for s in m["subjects"].values():

@@ -19,6 +19,7 @@ _ALLOWED = {
     ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
     ("numpy", "ndarray"), ("numpy", "dtype"),
     ("collections", "OrderedDict"),
+    ("_codecs", "encode"),  # how protocol-2 pickles store bytes: str → bytes, nothing else
     ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "bytearray"),
     ("__builtin__", "set"),  # Python 2 era pickles
 }
