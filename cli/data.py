@@ -15,6 +15,7 @@ examples:
   fxh-data prepare /data/BIWI/ -o prepared/ --recipe codetalker
   fxh-data validate prepared/            # exit 0 only when everything checks out
   fxh-data inspect prepared/ --json
+  fxh-data export prepared/ -o faceformer/ --naming codetalker
 """
 
 
@@ -88,6 +89,17 @@ def build_parser() -> argparse.ArgumentParser:
     ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs")
     ins.add_argument("dataset", metavar="DIR")
     ins.add_argument("--json", action="store_true", help="print as JSON")
+
+    ex = sub.add_parser("export", help="write a dataset in the layout other trainers read",
+                        description="The wav/ + vertices_npy/ + templates.pkl layout that FaceFormer, CodeTalker, "
+                                    "SelfTalk, FaceXHuBERT and FaceDiffuser load.",
+                        epilog="example: fxh-data export prepared/ -o faceformer/ --naming codetalker")
+    ex.add_argument("dataset", metavar="DIR")
+    ex.add_argument("-o", "--out", required=True, metavar="OUT")
+    ex.add_argument("--format", default="faceformer", choices=["faceformer"])
+    ex.add_argument("--naming", default="faceXhubert", choices=["faceXhubert", "codetalker"],
+                    help="F1_41 (faceXhubert) or F2_e01 (codetalker: emotional sequences only)")
+    ex.add_argument("--quiet", action="store_true")
 
     sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
                         epilog="full BIWI scale: fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 4",
@@ -210,6 +222,13 @@ def _run(args: argparse.Namespace) -> int:
 
         s = summarise(load_manifest(args.dataset))
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
+        return 0
+    if args.command == "export":
+        from fxh_data.export import export_faceformer
+
+        r = export_faceformer(args.dataset, args.out, args.naming, progress=not args.quiet)
+        print(f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} "
+              f"({args.format} layout, {r['naming']} names): wav/, vertices_npy/, templates.pkl, templates/, regions/")
         return 0
     if args.command == "synth":
         from fxh_data.synth import SynthOptions, synth
