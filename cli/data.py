@@ -90,13 +90,21 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("dataset", metavar="DIR")
     ins.add_argument("--json", action="store_true", help="print as JSON")
 
-    ex = sub.add_parser("export", help="write a dataset in the layout other trainers read",
-                        description="The wav/ + vertices_npy/ + templates.pkl layout that FaceFormer, CodeTalker, "
-                                    "SelfTalk, FaceXHuBERT and FaceDiffuser load.",
-                        epilog="example: fxh-data export prepared/ -o faceformer/ --naming codetalker")
+    ex = sub.add_parser("export", help="write a dataset in the layout other trainers read, or a sequence as a "
+                                       "point cache (PC2/MDD) with its rest mesh",
+                        description="faceformer: the wav/ + vertices_npy/ + templates.pkl layout that FaceFormer, "
+                                    "CodeTalker, SelfTalk, FaceXHuBERT and FaceDiffuser load. pc2/mdd: one sequence "
+                                    "(--key) or a prediction (--npy) in raw units, with the template as OBJ beside it.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  fxh-data export prepared/ -o faceformer/ --naming codetalker\n"
+                               "  fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2\n"
+                               "  fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd")
     ex.add_argument("dataset", metavar="DIR")
     ex.add_argument("-o", "--out", required=True, metavar="OUT")
-    ex.add_argument("--format", default="faceformer", choices=["faceformer"])
+    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd"])
+    ex.add_argument("--key", help="pc2/mdd: the sample to export")
+    ex.add_argument("--npy", help="pc2/mdd: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
+    ex.add_argument("--subject", help="pc2/mdd with --npy: whose template is the rest mesh")
     ex.add_argument("--naming", default="faceXhubert", choices=["faceXhubert", "codetalker"],
                     help="F1_41 (faceXhubert) or F2_e01 (codetalker: emotional sequences only)")
     ex.add_argument("--quiet", action="store_true")
@@ -152,6 +160,37 @@ def _print_inspect(s: dict) -> None:
     print(f"\nskipped: {s['counts']['skipped']}" + "".join(f"  {r}: {n}" for r, n in s["skipped_by_reason"].items()))
     for sk in s["skipped"]:
         print(f"  {sk['key']}: {sk['reason']}: {sk['message']}")
+
+
+def _export_cache(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from fxh_data.animation import write_cache
+    from fxh_data.io.mesh import write_obj
+    from fxh_data.reader import PreparedDataset
+
+    ds = PreparedDataset(args.dataset)
+    if bool(args.key) == bool(args.npy):
+        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
+    if args.key:
+        s = ds[args.key] if args.key in ds else None
+        if s is None:
+            raise ValueError(f"no sample {args.key!r} in {args.dataset}")
+        subject, frames = s.subject, ds.to_raw(s.subject, s.vertices, s.framestats)
+    else:
+        subject = args.subject or ds.subjects[0]
+        frames = np.load(args.npy, mmap_mode="r", allow_pickle=False)
+    if subject not in ds.subjects:
+        raise ValueError(f"no template for subject {subject!r}")
+    if frames.ndim != 3 or frames.shape[1:] != (ds.manifest["vertices"], 3):
+        raise ValueError(f"{args.npy}: shape {frames.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+    out = args.out if args.out.lower().endswith(f".{args.format}") else f"{args.out}.{args.format}"
+    write_cache(out, frames, ds.manifest["fps"])
+    obj = out[: -len(args.format) - 1] + ".obj"
+    write_obj(obj, ds.template(subject, raw=True), ds.faces)
+    print(f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
+          f"and its rest mesh {obj}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -223,6 +262,8 @@ def _run(args: argparse.Namespace) -> int:
         s = summarise(load_manifest(args.dataset))
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
         return 0
+    if args.command == "export" and args.format in ("pc2", "mdd"):
+        return _export_cache(args)
     if args.command == "export":
         from fxh_data.export import export_faceformer
 

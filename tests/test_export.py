@@ -63,3 +63,45 @@ def test_export_loads_like_the_trainers_load_it(prepared, tmp_path, naming):
         np.testing.assert_array_equal(v["template"], s.template.reshape(-1))
     assert os.path.getsize(os.path.join(out, "templates", "BIWI.ply")) > 0
     assert len(open(os.path.join(out, "regions", "lve.txt")).read().split(",")) == 4996
+
+
+def read_pc2(path):
+    """PC2 by its spec (struct, not fxh's writer)."""
+    import struct
+
+    data = open(path, "rb").read()
+    sig, version, points, start, rate, samples = struct.unpack("<12siiffi", data[:32])
+    assert sig == b"POINTCACHE2\0" and version == 1 and rate == 1.0 and start == 0.0
+    return np.frombuffer(data, "<f4", samples * points * 3, 32).reshape(samples, points, 3)
+
+
+def read_mdd(path):
+    import struct
+
+    data = open(path, "rb").read()
+    frames, points = struct.unpack(">ii", data[:8])
+    times = np.frombuffer(data, ">f4", frames, 8)
+    return times, np.frombuffer(data, ">f4", frames * points * 3, 8 + 4 * frames).reshape(frames, points, 3)
+
+
+def test_point_caches_round_trip_with_their_rest_mesh(prepared, tmp_path):
+    from fxh_data.io.mesh import read_obj
+
+    ds = PreparedDataset(prepared)
+    key = ds.keys()[2]
+    s = ds[key]
+    raw = ds.to_raw(s.subject, s.vertices)
+    assert main(["export", prepared, "--format", "pc2", "--key", key, "-o", str(tmp_path / "a.pc2")]) == 0
+    np.testing.assert_array_equal(read_pc2(tmp_path / "a.pc2"), raw.astype(np.float32))
+    assert main(["export", prepared, "--format", "mdd", "--key", key, "-o", str(tmp_path / "a")]) == 0
+    times, frames = read_mdd(tmp_path / "a.mdd")
+    np.testing.assert_array_equal(frames, raw.astype(np.float32))
+    np.testing.assert_allclose(times, np.arange(len(raw)) / 25.0, rtol=1e-7)
+    verts, faces = read_obj(open(tmp_path / "a.obj", "rb").read(), "a.obj")
+    np.testing.assert_allclose(verts, ds.template(s.subject, raw=True), atol=1e-5)  # OBJ text, 6 decimals
+    np.testing.assert_array_equal(faces, ds.faces)
+    pred = tmp_path / "pred.npy"
+    np.save(pred, raw.astype(np.float32)[:3])
+    assert main(["export", prepared, "--format", "pc2", "--npy", str(pred), "--subject", s.subject,
+                 "-o", str(tmp_path / "p.pc2")]) == 0
+    np.testing.assert_array_equal(read_pc2(tmp_path / "p.pc2"), np.load(pred))
