@@ -98,13 +98,14 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  fxh-data export prepared/ -o faceformer/ --naming codetalker\n"
                                "  fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2\n"
-                               "  fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd")
+                               "  fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd\n"
+                               "  fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/")
     ex.add_argument("dataset", metavar="DIR")
     ex.add_argument("-o", "--out", required=True, metavar="OUT")
-    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd"])
-    ex.add_argument("--key", help="pc2/mdd: the sample to export")
-    ex.add_argument("--npy", help="pc2/mdd: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
-    ex.add_argument("--subject", help="pc2/mdd with --npy: whose template is the rest mesh")
+    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply"])
+    ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
+    ex.add_argument("--npy", help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
+    ex.add_argument("--subject", help="with --npy: whose template is the rest mesh")
     ex.add_argument("--naming", default="faceXhubert", choices=["faceXhubert", "codetalker"],
                     help="F1_41 (faceXhubert) or F2_e01 (codetalker: emotional sequences only)")
     ex.add_argument("--quiet", action="store_true")
@@ -162,10 +163,11 @@ def _print_inspect(s: dict) -> None:
         print(f"  {sk['key']}: {sk['reason']}: {sk['message']}")
 
 
-def _export_cache(args: argparse.Namespace) -> int:
+def _export_sequence(args: argparse.Namespace) -> int:
+    """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
     import numpy as np
 
-    from fxh_data.animation import write_cache
+    from fxh_data.animation import write_cache, write_mesh_frames
     from fxh_data.io.mesh import write_obj
     from fxh_data.reader import PreparedDataset
 
@@ -184,6 +186,10 @@ def _export_cache(args: argparse.Namespace) -> int:
         raise ValueError(f"no template for subject {subject!r}")
     if frames.ndim != 3 or frames.shape[1:] != (ds.manifest["vertices"], 3):
         raise ValueError(f"{args.npy}: shape {frames.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+    if args.format in ("obj", "ply"):
+        paths = write_mesh_frames(frames, ds.faces, args.out, args.format)
+        print(f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")
+        return 0
     out = args.out if args.out.lower().endswith(f".{args.format}") else f"{args.out}.{args.format}"
     write_cache(out, frames, ds.manifest["fps"])
     obj = out[: -len(args.format) - 1] + ".obj"
@@ -262,8 +268,8 @@ def _run(args: argparse.Namespace) -> int:
         s = summarise(load_manifest(args.dataset))
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
         return 0
-    if args.command == "export" and args.format in ("pc2", "mdd"):
-        return _export_cache(args)
+    if args.command == "export" and args.format != "faceformer":
+        return _export_sequence(args)
     if args.command == "export":
         from fxh_data.export import export_faceformer
 

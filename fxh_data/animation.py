@@ -1,4 +1,4 @@
-"""Point caches that DCC tools read natively (Blender's Mesh Cache modifier, 3ds Max, Houdini,
+"""Animation files: mesh-frame sequences (.obj / .ply) and point caches that DCC tools read natively (Blender's Mesh Cache modifier, 3ds Max, Houdini,
 LightWave): PC2 and MDD, plus the rest mesh as OBJ, so a user loads both and presses play.
 
 - PC2 (Point Cache 2): little-endian. ``char[12] "POINTCACHE2\\0"``, ``int32 version = 1``,
@@ -13,6 +13,9 @@ axis conversion, so it matches the cache) and keep the Mesh Cache modifier's def
 """
 
 from __future__ import annotations
+
+import io
+import os
 
 import numpy as np
 
@@ -45,3 +48,26 @@ def write_cache(path: str, frames: np.ndarray, fps: float) -> None:
         write_bytes(path, mdd_bytes(frames, fps))
     else:
         raise ValueError(f"{path}: a point cache is .pc2 or .mdd")
+
+
+def write_mesh_frames(frames: np.ndarray, faces: np.ndarray, folder: str, fmt: str) -> list[str]:
+    """One ``frame_NNNNN.obj`` or ``.ply`` per frame of (T, V, 3) into ``folder``, vertex order kept."""
+    import trimesh
+
+    from .io.mesh import write_obj
+
+    if fmt not in ("obj", "ply"):
+        raise ValueError(f"mesh frames are obj or ply, not {fmt!r}")
+    os.makedirs(folder, exist_ok=True)
+    paths = []
+    for i, frame in enumerate(frames):
+        path = os.path.join(folder, f"frame_{i + 1:05d}.{fmt}")
+        if fmt == "obj":
+            buf = io.BytesIO()
+            write_obj(buf, np.asarray(frame, np.float64), faces)
+            write_bytes(path, buf.getvalue(), durable=False)
+        else:
+            write_bytes(path, trimesh.Trimesh(np.asarray(frame, np.float64), faces, process=False).export(file_type="ply"),
+                        durable=False)
+        paths.append(path)
+    return paths

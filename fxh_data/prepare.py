@@ -11,6 +11,7 @@ decoded content, never on the order of the inputs, on archive vs folder, or on `
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -334,8 +335,6 @@ def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates
                 continue
         todo.append((i, samples))
     total = sum(s.alignment.frames for _, samples in todo for s in samples)
-    import io
-
     with np.load(io.BytesIO(templates_npz), allow_pickle=False) as z:
         tdata = {k: z[k] for k in z.files}
     args = lambda i, samples: (i, samples, plan.stats, tdata, opts, work, out, plan_hash)  # noqa: E731

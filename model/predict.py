@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from fxh_data.io.audio import decode_audio
-from fxh_data.io.mesh import write_obj
+from fxh_data.animation import write_mesh_frames
 from fxh_data.normalize import SubjectStats, denormalise
 
 from .facexhubert import FaceXHuBERT, one_hot
@@ -66,15 +66,6 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
 
 def write_frames(npy: str, faces: np.ndarray, fmt: str) -> str:
     """One mesh file per frame of a (T, V, 3) .npy, beside it in ``<stem>_frames/``."""
-    import trimesh
-
     folder = os.path.splitext(npy)[0] + "_frames"
-    os.makedirs(folder, exist_ok=True)
-    seq = np.load(npy, mmap_mode="r")
-    for i, frame in enumerate(seq):
-        path = os.path.join(folder, f"frame_{i + 1:05d}.{fmt}")
-        if fmt == "obj":
-            write_obj(path, np.asarray(frame, np.float64), faces)
-        else:
-            trimesh.Trimesh(np.asarray(frame, np.float64), faces, process=False).export(path)
+    write_mesh_frames(np.load(npy, mmap_mode="r"), faces, folder, fmt)
     return folder

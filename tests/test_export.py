@@ -105,3 +105,21 @@ def test_point_caches_round_trip_with_their_rest_mesh(prepared, tmp_path):
     assert main(["export", prepared, "--format", "pc2", "--npy", str(pred), "--subject", s.subject,
                  "-o", str(tmp_path / "p.pc2")]) == 0
     np.testing.assert_array_equal(read_pc2(tmp_path / "p.pc2"), np.load(pred))
+
+
+@pytest.mark.parametrize("fmt", ["obj", "ply"])
+def test_mesh_frames_round_trip(prepared, tmp_path, fmt):
+    from fxh_data.io.mesh import read_mesh
+
+    ds = PreparedDataset(prepared)
+    key = ds.keys()[0]
+    raw = ds.to_raw(ds[key].subject, ds[key].vertices)
+    out = tmp_path / "frames"
+    assert main(["export", prepared, "--format", fmt, "--key", key, "-o", str(out)]) == 0
+    files = sorted(os.listdir(out))
+    assert len(files) == len(raw) and files[0] == f"frame_00001.{fmt}"
+    for i in (0, len(raw) - 1):
+        verts, faces = read_mesh(open(out / files[i], "rb").read(), files[i])
+        # OBJ is text with 6 decimals; PLY from trimesh is binary float64
+        np.testing.assert_allclose(verts, raw[i], atol=1e-5 if fmt == "obj" else 0)
+        np.testing.assert_array_equal(faces, ds.faces)

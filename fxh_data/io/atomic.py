@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import zipfile
@@ -33,8 +34,6 @@ def write_json(path: str, obj) -> None:
 def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     """An uncompressed ``.npz`` with fixed timestamps (``np.savez`` stamps the current time, which
     would make reruns differ). Readable by ``np.load(..., allow_pickle=False)``."""
-    import io
-
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
         for name in sorted(arrays):
