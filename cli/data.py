@@ -13,6 +13,7 @@ examples:
   fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
   fxh-data prepare corpus/faces0*.tgz corpus/rest.tgz -o prepared/ --jobs 2
   fxh-data prepare /data/BIWI/ -o prepared/ --recipe codetalker
+  fxh-data prepare --from faceformer /data/FaceFormer/BIWI -o prepared/
   fxh-data validate prepared/            # exit 0 only when everything checks out
   fxh-data inspect prepared/ --json
   fxh-data export prepared/ -o faceformer/ --naming codetalker
@@ -64,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "order and --jobs.")
     pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
     pr.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
-    pr.add_argument("--corpus", default="biwi", choices=["biwi", "meshseq"], help="corpus layout (default: biwi)")
+    pr.add_argument("--from", dest="corpus", default="biwi", choices=["biwi", "meshseq", "faceformer"],
+                    help="corpus layout: biwi as distributed (default), meshseq (folders of mesh frames), or "
+                         "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
                     help="normalisation (default: faceXhubert)")
     pr.add_argument("--float16", action="store_true",

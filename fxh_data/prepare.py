@@ -37,7 +37,7 @@ TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
 SCHEMA_VERSION = 1
 _CHUNK_FRAMES = 16
-_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2}
+_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3}
 
 
 @dataclass
@@ -72,6 +72,7 @@ class Plan:
     skipped: list[dict] = field(default_factory=list)
     rejected: list[dict] = field(default_factory=list)
     templates: dict[str, dict] = field(default_factory=dict)  # subject → staged template record
+    topologies: list[dict] = field(default_factory=list)  # meshes lending faces to templates without
     stats: dict[str, SubjectStats] = field(default_factory=dict)
     n_sequences: int = 0
 
@@ -165,9 +166,10 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             audio.setdefault(SequenceId(r["subject"], r["seq"]), []).append(r)
         for r in m["templates"]:
             templates.setdefault(r["subject"], []).append(r)
+        plan.topologies.extend(m.get("topologies", []))
         for p in m["problems"]:
             rec = {"source": p["source"], "reason": p["reason"], "message": p["message"]}
-            if p.get("entry") in ("sequence", "frame"):
+            if p.get("entry") in ("sequence", "frame", "array"):
                 problems.setdefault((SequenceId(p["subject"], p["seq"]), "scan"), []).append(rec)
             elif p.get("entry") == "audio":
                 problems.setdefault((SequenceId(p["subject"], p["seq"]), "audio"), []).append(rec)
@@ -190,9 +192,7 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
         for other in cands[1:]:
             plan.rejected.append({"source": other["source"], "reason": "duplicate",
                                   "message": f"second template for {subject}; {chosen['source']} is used"})
-        with np.load(os.path.join(work, chosen["file"]), allow_pickle=False) as z:
-            verts = z["vertices"]
-            faces = z["faces"] if "faces" in z.files else None
+        verts, faces = _template_arrays(plan, work, chosen)
         try:
             plan.stats[subject] = subject_stats(verts, faces, opts.recipe, chosen["source"])
             plan.templates[subject] = chosen
@@ -293,13 +293,26 @@ def _assign_shards(plan: Plan, opts: PrepareOptions) -> None:
 
 
 # --- stage 2 ----------------------------------------------------------------------------------
+def _template_arrays(plan: Plan, work: str, record: dict) -> tuple[np.ndarray, np.ndarray | None]:
+    """A staged template's vertices and faces; a template without faces takes those of the first
+    topology mesh (by source path) with the same vertex count."""
+    with np.load(os.path.join(work, record["file"]), allow_pickle=False) as z:
+        verts = z["vertices"]
+        faces = z["faces"] if "faces" in z.files else None
+    if faces is None:
+        for topo in sorted(plan.topologies, key=lambda r: r["source"]):
+            if topo["vertices"] == len(verts):
+                with np.load(os.path.join(work, topo["file"]), allow_pickle=False) as z:
+                    return verts, z["faces"]
+    return verts, faces
+
+
 def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
     arrays: dict[str, np.ndarray] = {}
     shared = None
     for subject in sorted(plan.templates, key=natural_key):
-        with np.load(os.path.join(work, plan.templates[subject]["file"]), allow_pickle=False) as z:
-            verts = z["vertices"]
-            faces = z["faces"] if "faces" in z.files else np.zeros((0, 3), np.int32)
+        verts, faces = _template_arrays(plan, work, plan.templates[subject])
+        faces = np.zeros((0, 3), np.int32) if faces is None else faces
         arrays[f"{subject}.raw"] = verts
         arrays[f"{subject}.normalised"] = normalise(verts, plan.stats[subject])
         if shared is None:

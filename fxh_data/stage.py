@@ -24,6 +24,7 @@ from .io.archive import ArchiveReader, Problem, is_archive, iter_tar_bytes, read
 from .io.atomic import npz_bytes, write_bytes, write_json
 from .io.audio import decode_audio
 from .io.mesh import read_mesh
+from .io.safe_pickle import load_restricted
 from .shards import npy_header
 
 SYNTHETIC_MARKER = "fxh-synthetic.json"
@@ -91,7 +92,7 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
                 ig["count"] += 1
                 if len(ig["examples"]) < _IGNORED_EXAMPLES:
                     ig["examples"].append(label)
-        elif entry.kind == "sequence":
+        elif entry.kind in ("sequence", "array"):
             plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full)))
         elif entry.kind == "frame":
             frames.setdefault(os.path.dirname(full), []).append((full, label))
@@ -116,7 +117,7 @@ class _Stager:
     def __init__(self, corpus: Corpus, work: str) -> None:
         self.corpus = corpus
         self.work = work
-        self.record: dict = {"inputs": [], "scans": [], "audio": [], "templates": [], "problems": [],
+        self.record: dict = {"inputs": [], "scans": [], "audio": [], "templates": [], "topologies": [], "problems": [],
                              "ignored": [], "ignored_count": 0, "synthetic": False}
         self.problems: list[Problem] = []
         self.staged: list[str] = []  # files written; made durable together before the marker
@@ -154,8 +155,14 @@ class _Stager:
         try:
             if entry.kind == "sequence":
                 self.sequence_archive(entry, label, read())
+            elif entry.kind == "array":
+                self.array_sequence(entry, label, read())
             elif entry.kind == "template":
                 self.template(entry, label, read())
+            elif entry.kind == "templates":
+                self.templates_pickle(label, read())
+            elif entry.kind == "topology":
+                self.topology(label, read())
             elif entry.kind == "audio":
                 self.audio(entry, label, read())
             else:
@@ -192,15 +199,36 @@ class _Stager:
             raise InputError(label, f"{detail} (frames must be numbered 1…T without gaps)", "unreadable")
         first_label, first = frames[1]
         v0 = self.corpus.decode_frame(first, first_label)
-        n_frames, n_vertices = len(numbers), v0.shape[0]
+
+        def decoded():
+            yield first_label, v0
+            for n in numbers[1:]:
+                src, data = frames[n]
+                yield src, self.corpus.decode_frame(data, src)
+
+        self._write_raw(entry, label, decoded(), len(numbers), v0.shape[0], container)
+
+    def array_sequence(self, entry: Entry, label: str, data: bytes) -> None:
+        """A whole sequence as one .npy, (T, 3V) or (T, V, 3), as the trainers' layout stores it."""
+        try:
+            arr = np.load(io.BytesIO(bytes(data)), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise InputError(label, f"not a readable .npy ({exc})", "unreadable") from None
+        if arr.ndim == 2 and arr.shape[1] % 3 == 0:
+            arr = arr.reshape(arr.shape[0], -1, 3)
+        if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.dtype.kind != "f":
+            raise InputError(label, f"array {arr.dtype} {arr.shape}, expected (T, 3V) or (T, V, 3) floats", "unreadable")
+        self._write_raw(entry, label, ((f"{label}[{t}]", arr[t]) for t in range(len(arr))), arr.shape[0],
+                        arr.shape[1], "array")
+
+    def _write_raw(self, entry: Entry, label: str, frames, n_frames: int, n_vertices: int, container: str) -> None:
+        """Stage (T, V, 3) float32 raw frames, written frame by frame: no whole array in memory."""
         final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
         tmp = final + ".partial"
         try:
-            with open(tmp, "wb") as out:  # an .npy written frame by frame: no (T, V, 3) array in memory
+            with open(tmp, "wb") as out:
                 out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
-                for n in numbers:
-                    src, data = frames[n]
-                    v = v0 if n == 1 else self.corpus.decode_frame(data, src)
+                for src, v in frames:
                     if v.shape[0] != n_vertices:
                         raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
                     if not np.isfinite(v).all():
@@ -215,6 +243,23 @@ class _Stager:
                                      "vertices": n_vertices, "file": os.path.relpath(final, self.work),
                                      "source": label, "container": container})
 
+    def templates_pickle(self, label: str, data: bytes) -> None:
+        """``templates.pkl``: {subject: (V, 3)}, through the restricted unpickler only."""
+        templates = load_restricted(bytes(data), label)
+        if not isinstance(templates, dict):
+            raise InputError(label, f"a {type(templates).__name__}, expected a dict of subject → (V, 3) array",
+                             "unreadable")
+        for subject in sorted(templates, key=str):
+            src = f"{label}[{subject}]"
+            v = np.asarray(templates[subject])
+            if v.ndim == 1 and v.size % 3 == 0:
+                v = v.reshape(-1, 3)
+            if v.ndim != 2 or v.shape[1] != 3 or v.dtype.kind != "f" or not np.isfinite(v).all():
+                self.problem(src, f"template {v.dtype} {v.shape} is not (V, 3) finite floats", "unreadable",
+                             Entry("template", str(subject)))
+                continue
+            self._stage_template(str(subject), src, v.astype(np.float64), None)
+
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
         samples, info = decode_audio(data, label)
         final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
@@ -225,15 +270,26 @@ class _Stager:
 
     def template(self, entry: Entry, label: str, data: bytes) -> None:
         verts, faces = read_mesh(data, label)
-        final = os.path.join(self.work, "templates", f"{entry.subject}.{_item_id(label)}.npz")
+        self._stage_template(entry.subject, label, verts, faces)
+
+    def topology(self, label: str, data: bytes) -> None:
+        """A mesh whose faces serve the templates that come without any (templates.pkl)."""
+        verts, faces = read_mesh(data, label)
+        if faces is None:
+            raise InputError(label, "topology mesh has no faces", "unreadable")
+        self._stage_template("", label, verts, faces, kind="topologies")
+
+    def _stage_template(self, subject: str, label: str, verts: np.ndarray, faces: np.ndarray | None,
+                        kind: str = "templates") -> None:
+        final = os.path.join(self.work, "templates", f"{subject or 'topology'}.{_item_id(label)}.npz")
         arrays = {"vertices": verts}
         if faces is not None:
             arrays["faces"] = faces.astype(np.int32)
         write_bytes(final, npz_bytes(arrays), durable=False)
         self.staged.append(final)
-        self.record["templates"].append({"subject": entry.subject, "vertices": len(verts),
-                                         "faces": 0 if faces is None else len(faces),
-                                         "file": os.path.relpath(final, self.work), "source": label})
+        self.record[kind].append({"subject": subject, "vertices": len(verts),
+                                  "faces": 0 if faces is None else len(faces),
+                                  "file": os.path.relpath(final, self.work), "source": label})
 
 
 def _npy_bytes(a: np.ndarray) -> bytes:

@@ -123,3 +123,35 @@ def test_mesh_frames_round_trip(prepared, tmp_path, fmt):
         # OBJ is text with 6 decimals; PLY from trimesh is binary float64
         np.testing.assert_allclose(verts, raw[i], atol=1e-5 if fmt == "obj" else 0)
         np.testing.assert_array_equal(faces, ds.faces)
+
+
+def test_import_from_the_trainers_layout_round_trips(prepared, tmp_path, capsys):
+    exported = tmp_path / "ff"
+    assert main(["export", prepared, "-o", str(exported), "--naming", "codetalker", "--quiet"]) == 0
+    # damage one sequence and add an orphan recording: both reported, the rest imported
+    bad = sorted(os.listdir(exported / "vertices_npy"))[0]
+    np.save(exported / "vertices_npy" / bad, np.zeros((3, 7), np.float32))
+    sf.write(str(exported / "wav" / "F1_e33.wav"), np.zeros(6400, np.float32) + 0.1, 16000)
+    out = tmp_path / "imported"
+    assert main(["prepare", "--from", "faceformer", str(exported), "-o", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    src, imp = PreparedDataset(prepared), PreparedDataset(str(out))
+    bad_key = bad[:-4].split("_")[0] + "_" + str(int(bad[:-4].split("_e")[1]) + 40)
+    emotional = {k for k in src.keys() if src[k].emotion == 1}
+    assert set(imp.keys()) == emotional - {bad_key}
+    skipped = {r["key"]: r["reason"] for r in imp.manifest["skipped"]}
+    assert skipped[bad_key] == "unreadable" and skipped["F1_73"] == "missing_scan"
+    assert f"skipped {bad_key}: unreadable" in printed
+    for k in imp.keys():
+        a, b = src[k], imp[k]
+        # the exported (normalised) vertices are the import's raw units: its inverse gives them back
+        np.testing.assert_allclose(imp.to_raw(b.subject, b.vertices), a.vertices, atol=1e-6)
+        np.testing.assert_array_equal(b.audio, a.audio)
+    assert imp.faces.shape == src.faces.shape  # faces from templates/BIWI.ply
+    assert validate_ok(str(out))
+
+
+def validate_ok(folder):
+    from fxh_data.validate import validate
+
+    return validate(folder).ok

@@ -49,7 +49,8 @@ class Entry:
     """What a path in the corpus is.
 
     kind: 'sequence' (an archive of one sequence's frames), 'frame' (one loose frame file),
-    'template', 'audio'.
+    'array' (a whole sequence as one .npy), 'template', 'templates' (a pickle of several),
+    'topology' (a mesh whose faces serve templates without any), 'audio'.
     """
 
     kind: str
@@ -88,9 +89,9 @@ def natural_key(text: str) -> tuple:
 
 
 def get_corpus(name: str) -> Corpus:
-    from . import biwi, meshseq
+    from . import biwi, faceformer, meshseq
 
-    corpora = {"biwi": biwi.BIWI(), "meshseq": meshseq.MeshSequences()}
+    corpora = {"biwi": biwi.BIWI(), "meshseq": meshseq.MeshSequences(), "faceformer": faceformer.FaceFormerLayout()}
     if name not in corpora:
         raise ValueError(f"unknown corpus {name!r}; choose one of {', '.join(corpora)}")
     return corpora[name]

@@ -1,0 +1,59 @@
+"""The processed layout the field's trainers read (FaceFormer, CodeTalker, SelfTalk, FaceXHuBERT,
+FaceDiffuser), for users who already hold BIWI (or another corpus) in it:
+
+- ``wav/<S>_<seq>.wav`` and ``vertices_npy/<S>_<seq>.npy`` ((T, 3V) or (T, V, 3));
+- ``templates.pkl``: {subject: (V, 3)} — read through the restricted unpickler only;
+- ``templates/*.ply``: the topology (its faces), optional.
+
+``<seq>`` is a sentence id (``41``, FaceXHuBERT's naming) or a sequence name (``e01``,
+CodeTalker's); ``<S>`` is everything before the last underscore, so VOCASET-style subject names
+with underscores work. The arrays are taken as this corpus' "raw" units (they are usually
+normalised already); fxh's recipe and its inverse apply on top of them.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from . import Entry, Unknown, valid_sequence_name
+
+_AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
+_ARRAY = re.compile(r"(?:^|/)vertices_npy/([^/]+)_([^/_]+)\.npy$")
+_TEMPLATES = re.compile(r"(?:^|/)templates\.pkl$")
+_TOPOLOGY = re.compile(r"(?:^|/)templates/[^/]+\.ply$")
+
+
+def sequence_name(token: str) -> str | None:
+    """'41' → 'e01', '07' → '07', 'e01' → 'e01'; None when it is neither."""
+    if valid_sequence_name(token):
+        return token
+    if token.isdigit() and 1 <= int(token) <= 80:
+        n = int(token)
+        return f"{n:02d}" if n <= 40 else f"e{n - 40:02d}"
+    return None
+
+
+class FaceFormerLayout:
+    name = "faceformer"
+
+    def classify(self, path: str) -> Entry | Unknown | None:
+        for pattern, kind in ((_AUDIO, "audio"), (_ARRAY, "array")):
+            if m := pattern.search(path):
+                seq = sequence_name(m[2])
+                if seq is None:
+                    return Unknown(f"name {m[1]}_{m[2]}: the part after the last '_' is not a sentence id "
+                                   "(01–80) or sequence name (01–40, e01–e40)")
+                return Entry(kind, m[1], seq)
+        if _TEMPLATES.search(path):
+            return Entry("templates", "")
+        if _TOPOLOGY.search(path):
+            return Entry("topology", "")
+        return None
+
+    def frame_number(self, member: str) -> int | None:
+        return None  # sequences are arrays, not archives of frames
+
+    def decode_frame(self, data: bytes, source: str) -> np.ndarray:
+        raise NotImplementedError("the faceformer layout stores whole sequences as arrays")
