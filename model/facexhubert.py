@@ -139,6 +139,3 @@ def one_hot(index: int, n: int) -> torch.Tensor:
     v[0, index] = 1.0
     return v
 
-
-__all__ = ["FaceXHuBERT", "ModelConfig", "adjust", "encoder_frames", "one_hot", "padding_for", "standardise",
-           "trainable_parameters", "field"]

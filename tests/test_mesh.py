@@ -1,6 +1,5 @@
 """Order-exact mesh reading (.obj, .ply, legacy .vtk ASCII and binary) and the meshseq corpus."""
 
-import os
 import struct
 
 import numpy as np
@@ -11,7 +10,7 @@ from fxh_data.errors import InputError
 from fxh_data.io.mesh import read_mesh
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
-from kit import frames_around, noise_audio, obj_bytes, small_face, wav_bytes
+from kit import frames_around, noise_audio, obj_bytes, small_face
 
 
 def vtk_ascii(v, faces):

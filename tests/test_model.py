@@ -1,10 +1,8 @@
 """The FaceXHuBERT reference model: parameter parity with the paper, frame arithmetic, loading."""
 
-import io
 import math
 import os
 
-import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
