@@ -102,10 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
                         epilog="examples:\n  fxh-data export prepared/ -o faceformer/ --naming codetalker\n"
                                "  fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2\n"
                                "  fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd\n"
-                               "  fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/")
+                               "  fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/\n"
+                               "  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr")
     ex.add_argument("dataset", metavar="DIR")
     ex.add_argument("-o", "--out", required=True, metavar="OUT")
-    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply"])
+    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply", "exr"])
+    ex.add_argument("--float32", action="store_true", help="exr: float pixels instead of half")
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
     ex.add_argument("--npy", help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
     ex.add_argument("--subject", help="with --npy: whose template is the rest mesh")
@@ -189,6 +191,15 @@ def _export_sequence(args: argparse.Namespace) -> int:
         raise ValueError(f"no template for subject {subject!r}")
     if frames.ndim != 3 or frames.shape[1:] != (ds.manifest["vertices"], 3):
         raise ValueError(f"{args.npy}: shape {frames.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+    if args.format == "exr":
+        from fxh_data.vat import write_vat
+
+        out = args.out if args.out.lower().endswith(".exr") else f"{args.out}.exr"
+        meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32)
+        stem = out[:-4]
+        print(f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
+              f"{meta['rows_per_frame']} rows a frame), {stem}.json and the companion mesh {stem}.glb")
+        return 0
     if args.format in ("obj", "ply"):
         paths = write_mesh_frames(frames, ds.faces, args.out, args.format)
         print(f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")

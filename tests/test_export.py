@@ -155,3 +155,55 @@ def validate_ok(folder):
     from fxh_data.validate import validate
 
     return validate(folder).ok
+
+
+@pytest.mark.parametrize("half", [True, False])
+def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
+    import struct
+
+    import OpenEXR
+
+    from fxh_data.vat import read_vat
+
+    ds = PreparedDataset(prepared)
+    key = ds.keys()[1]
+    s = ds[key]
+    raw = ds.to_raw(s.subject, s.vertices)
+    rest = ds.template(s.subject, raw=True)
+    out = tmp_path / "vat.exr"
+    args = ["export", prepared, "--format", "exr", "--key", key, "-o", str(out)] + ([] if half else ["--float32"])
+    assert main(args) == 0
+    offsets, header = read_vat(str(out))
+    expected = (raw - rest).astype(np.float32)
+    if half:  # half precision: 11 significant bits
+        np.testing.assert_allclose(offsets, expected, rtol=2 ** -11, atol=2 ** -24 * 4)
+    else:
+        np.testing.assert_array_equal(offsets, expected)
+    with OpenEXR.File(str(out)) as f:
+        h = f.header()
+        pix = f.channels()["RGB"].pixels
+        assert h["compression"] == OpenEXR.ZIP_COMPRESSION
+        assert pix.dtype == (np.float16 if half else np.float32)
+    # 23370 vertices wrap at 8192: 3 rows a frame
+    assert pix.shape == (3 * len(raw), 8192, 3) and header["fxhRowsPerFrame"] == 3
+    meta = json.load(open(tmp_path / "vat.json"))
+    np.testing.assert_allclose(meta["bounds_min"], (raw - rest).min((0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(header["fxhBoundsMax"]), (raw - rest).max((0, 1)), rtol=1e-6)
+    # the companion mesh: a glb whose TEXCOORD_1 looks each vertex up in frame 0
+    glb = open(tmp_path / "vat.glb", "rb").read()
+    magic, version, length = struct.unpack("<III", glb[:12])
+    assert magic == 0x46546C67 and version == 2 and length == len(glb)
+    jlen = struct.unpack("<I", glb[12:16])[0]
+    doc = json.loads(glb[20:20 + jlen])
+    binary = glb[20 + jlen + 8:]
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_1"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    uv1 = np.frombuffer(binary, "<f4", acc["count"] * 2, view["byteOffset"]).reshape(-1, 2)
+    v = np.array([0, 8191, 8192, 23369])
+    cols = np.floor(uv1[v, 0] * 8192).astype(int)
+    rows = np.floor(uv1[v, 1] * pix.shape[0]).astype(int)
+    np.testing.assert_array_equal(cols, v % 8192)
+    np.testing.assert_array_equal(rows, v // 8192)
+    frame = len(raw) - 1  # frame t: add t·R/H to v
+    rows_t = np.floor((uv1[v, 1] + frame * 3 / pix.shape[0]) * pix.shape[0]).astype(int)
+    np.testing.assert_allclose(pix[rows_t, cols].astype(np.float32), expected[frame, v], rtol=2 ** -10, atol=1e-6)
