@@ -15,7 +15,6 @@ import io
 import json
 import os
 import shutil
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -26,7 +25,7 @@ from .corpora import SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .io.atomic import npz_bytes, write_bytes, write_json
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
-from .progress import Progress, worker_update
+from .progress import Progress, run_jobs
 from .shards import SHARD_PATTERN, ShardWriter, member_size, tar_bytes
 from .splits import DEFAULT_PRESET, PRESETS, make_splits
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
@@ -132,21 +131,9 @@ def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[di
         else:
             todo.append(t)
     total = sum(t.size for t in todo)
+    calls = {t.id: (t, opts.corpus, work) for t in sorted(todo, key=lambda t: -t.size)}  # largest first
     with Progress("read", total, "B", opts.progress, opts.jobs) as bar:
-        if opts.jobs <= 1:
-            for t in todo:
-                markers[t.id] = run_task(t, opts.corpus, work, bar.update)
-        else:
-            with ProcessPoolExecutor(opts.jobs, **bar.pool_kwargs()) as pool:
-                pending = {pool.submit(run_task, t, opts.corpus, work, worker_update): t
-                           for t in sorted(todo, key=lambda t: -t.size)}
-                while pending:
-                    done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    bar.poll()
-                    for fut in done:
-                        t = pending.pop(fut)
-                        markers[t.id] = fut.result()
-                bar.poll()
+        markers.update(run_jobs(bar, opts.jobs, run_task, calls))
     return [markers[t.id] for t in task_plan.tasks]
 
 
@@ -350,21 +337,9 @@ def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates
     total = sum(s.alignment.frames for _, samples in todo for s in samples)
     with np.load(io.BytesIO(templates_npz), allow_pickle=False) as z:
         tdata = {k: z[k] for k in z.files}
-    args = lambda i, samples: (i, samples, plan.stats, tdata, opts, work, out, plan_hash)  # noqa: E731
+    calls = {i: (i, samples, plan.stats, tdata, opts, work, out, plan_hash) for i, samples in todo}
     with Progress("write", total, "frames", opts.progress, opts.jobs) as bar:
-        if opts.jobs <= 1:
-            for i, samples in todo:
-                records[i] = write_shard(*args(i, samples), progress=bar.update)
-        else:
-            with ProcessPoolExecutor(opts.jobs, **bar.pool_kwargs()) as pool:
-                pending = {pool.submit(write_shard, *args(i, samples), progress=worker_update): i
-                           for i, samples in todo}
-                while pending:
-                    done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    bar.poll()
-                    for fut in done:
-                        records[pending.pop(fut)] = fut.result()
-                bar.poll()
+        records.update(run_jobs(bar, opts.jobs, write_shard, calls))
     return [records[i] for i in range(n_shards)]
 
 

@@ -48,3 +48,22 @@ class Progress:
     def __exit__(self, *exc) -> None:
         self.poll()
         self.bar.close()
+
+
+def run_jobs(bar: Progress, jobs: int, fn, calls: dict) -> dict:
+    """Run ``fn(*args, progress=…)`` for each ``key: args`` in ``calls``, in this process
+    (jobs ≤ 1) or on a process pool, advancing ``bar``; returns ``{key: result}``."""
+    if jobs <= 1:
+        return {key: fn(*args, progress=bar.update) for key, args in calls.items()}
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    results = {}
+    with ProcessPoolExecutor(jobs, **bar.pool_kwargs()) as pool:
+        pending = {pool.submit(fn, *args, progress=worker_update): key for key, args in calls.items()}
+        while pending:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            bar.poll()
+            for fut in done:
+                results[pending.pop(fut)] = fut.result()
+    bar.poll()
+    return results
