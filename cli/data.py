@@ -14,6 +14,8 @@ examples:
   fxh-data prepare corpus/faces0*.tgz corpus/rest.tgz -o prepared/ --jobs 2
   fxh-data prepare /data/BIWI/ -o prepared/ --recipe codetalker
   fxh-data prepare --from faceformer /data/FaceFormer/BIWI -o prepared/
+  fxh-data prepare --from vocaset /data/VOCASET -o prepared_voca/     # 60 → 30 fps, FLAME .ply inside
+  fxh-data prepare --from faceformer /data/FaceFormer/vocaset --source-fps 60 --fps 30 -o prepared_voca/
   fxh-data validate prepared/            # exit 0 only when everything checks out
   fxh-data inspect prepared/ --json
   fxh-data export prepared/ -o faceformer/ --naming codetalker
@@ -65,9 +67,17 @@ def build_parser() -> argparse.ArgumentParser:
                                     "order and --jobs.")
     pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
     pr.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
-    pr.add_argument("--from", dest="corpus", default="biwi", choices=["biwi", "meshseq", "faceformer"],
-                    help="corpus layout: biwi as distributed (default), meshseq (folders of mesh frames), or "
-                         "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read)")
+    pr.add_argument("--from", dest="corpus", default="biwi", choices=["biwi", "meshseq", "faceformer", "vocaset"],
+                    help="corpus layout: biwi as distributed (default), meshseq (folders of mesh frames), "
+                         "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read), or "
+                         "vocaset as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, "
+                         "templates.pkl and a FLAME topology .ply)")
+    pr.add_argument("--fps", type=int, metavar="FPS",
+                    help="output frame rate, a divisor of the source rate: every k-th frame is kept "
+                         "(default: the corpus' — BIWI 25, VOCASET 30)")
+    pr.add_argument("--source-fps", type=int, metavar="FPS",
+                    help="the rate the scans are stored at (default: the corpus' — BIWI 25, VOCASET 60; "
+                         "FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
                     help="normalisation (default: faceXhubert)")
     pr.add_argument("--float16", action="store_true",
@@ -137,7 +147,7 @@ def _print_prepare(m: dict, out: str, seconds: float) -> None:
     label = " [SYNTHETIC corpus]" if m["synthetic"] else ""
     print(f"prepared {out}{label}: {c['written']} of {c['input_sequences']} sequences written, "
           f"{c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
-          f"{sum(s['frames'] for s in m['samples'])} frames, recipe {m['normalisation']['recipe']}, "
+          f"{sum(s['frames'] for s in m['samples'])} frames at {m['fps']} fps, recipe {m['normalisation']['recipe']}, "
           f"{seconds:.1f} s")
     if m["float16_max_error"] is not None:
         print(f"float16 offsets: max error {m['float16_max_error']:.3g} normalised units")
@@ -234,15 +244,18 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "prepare":
         from fxh_data.prepare import PrepareOptions, prepare
 
-        opts = PrepareOptions(corpus=args.corpus, recipe=args.recipe,
+        opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                               vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
                               allow_misaligned=args.allow_misaligned, shard_bytes=int(args.shard_mb * 1e6),
                               jobs=max(1, args.jobs), force=args.force, progress=not (args.quiet or args.json))
         start = time.perf_counter()
         m = prepare(args.sources, args.out, opts)
         if not m["samples"]:
-            kinds = "BIWI (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)" if args.corpus == "biwi" \
-                else "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/, templates/)"
+            kinds = {"biwi": "BIWI (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)",
+                     "meshseq": "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/, templates/)",
+                     "faceformer": "wav/<S>_<seq>.wav, vertices_npy/<S>_<seq>.npy, templates.pkl",
+                     "vocaset": "data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, templates.pkl, a .ply"
+                     }[args.corpus]
             print(f"fxh-data prepare: error: no sequence could be written from {' '.join(args.sources)}: "
                   f"{m['counts']['input_sequences']} found, {m['counts']['skipped']} skipped; expected {kinds}",
                   file=sys.stderr)

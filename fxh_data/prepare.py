@@ -15,19 +15,19 @@ import io
 import json
 import os
 import shutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from . import __version__
-from .align import FPS, SAMPLE_RATE, SAMPLES_PER_FRAME, Alignment, align
+from .align import SAMPLE_RATE, Alignment, align
 from .corpora import SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .io.atomic import npz_bytes, write_bytes, write_json
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
 from .shards import SHARD_PATTERN, ShardWriter, member_size, tar_bytes
-from .splits import DEFAULT_PRESET, PRESETS, make_splits
+from .splits import default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
 WORK = ".fxh-work"
@@ -42,6 +42,8 @@ _CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3}
 @dataclass
 class PrepareOptions:
     corpus: str = "biwi"
+    fps: int | None = None  # output frame rate; default: the corpus' (BIWI 25, VOCASET 30)
+    source_fps: int | None = None  # the rate the scans are stored at; default: the corpus'
     recipe: str = "faceXhubert"
     vertex_dtype: str = "float32"  # or 'float16' (offsets from the normalised template)
     tolerance_s: float = 0.2
@@ -77,8 +79,21 @@ class Plan:
 
 
 # --------------------------------------------------------------------------------------------
+def resolve_rates(opts: PrepareOptions) -> PrepareOptions:
+    """Fill in the corpus' frame rates; DatasetError unless the source rate is an integer
+    multiple of the output rate (every k-th frame is kept, starting with the first)."""
+    corpus = get_corpus(opts.corpus)
+    source = opts.source_fps or corpus.source_fps
+    fps = opts.fps or (corpus.default_fps if source == corpus.source_fps else source)
+    if fps <= 0 or source <= 0 or source % fps:
+        raise DatasetError(f"--fps {fps} does not divide the source rate {source} fps: fxh keeps every k-th "
+                           "frame and does not interpolate scans")
+    return replace(opts, fps=fps, source_fps=source)
+
+
 def prepare(sources: list[str], out: str, opts: PrepareOptions) -> dict:
     """Run both stages; returns the manifest (also written to ``out/manifest.json``)."""
+    opts = resolve_rates(opts)
     corpus = get_corpus(opts.corpus)
     _claim_output(out, opts.force)
     work = os.path.join(out, WORK)
@@ -223,13 +238,14 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             skip("vertex_count", f"scan has {scan['vertices']} vertices, template {seq.subject} has {t_vertices}",
                  scan["source"])
             continue
-        al = align(scan["frames"], sound["samples_16k"])
+        step = opts.source_fps // opts.fps
+        al = align(-(-scan["frames"] // step), sound["samples_16k"], opts.fps)
         if al.frames == 0:
             skip("misaligned", f"audio shorter than one frame ({al.audio_samples} samples at 16 kHz)",
                  sound["source"])
             continue
         if not al.within(opts.tolerance_s) and not opts.allow_misaligned:
-            skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan {al.scan_frames / FPS:.3f} s "
+            skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan {al.scan_frames / opts.fps:.3f} s "
                  f"(mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)", sound["source"])
             continue
         plan.samples.append(PlannedSample(seq, al, scan, sound))
@@ -253,8 +269,8 @@ def _vertex_member(opts: PrepareOptions) -> tuple[str, np.dtype]:
 def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     al = s.alignment
     meta = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
-            "emotion": s.seq.emotion, "frames": al.frames, "fps": FPS, "sample_rate": SAMPLE_RATE,
-            "audio_samples": al.frames * SAMPLES_PER_FRAME, "scan_frames": al.scan_frames,
+            "emotion": s.seq.emotion, "frames": al.frames, "fps": opts.fps, "sample_rate": SAMPLE_RATE,
+            "audio_samples": al.cropped_samples, "scan_frames": al.scan_frames,
             "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
             "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
     return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
@@ -263,7 +279,7 @@ def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
 def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
     t, v = s.alignment.frames, s.scan["vertices"]
     _, vdtype = _vertex_member(opts)
-    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (t * SAMPLES_PER_FRAME,))]
+    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.cropped_samples,))]
     if opts.recipe == "codetalker":
         sizes.append(member_size(np.float64, (t, 4)))
     return sizes + [len(_sample_json(s, opts))]
@@ -354,7 +370,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         for s in samples:
             st = stats[s.seq.subject]
             t = s.alignment.frames
-            raw = np.load(os.path.join(work, s.scan["file"]), mmap_mode="r")[:t]
+            step = opts.source_fps // opts.fps
+            raw = np.load(os.path.join(work, s.scan["file"]), mmap_mode="r")[::step][:t]
             faces = templates.get(f"{s.seq.subject}.faces", templates["faces"])
             members: dict[str, dict] = {}
             per_frame = None
@@ -379,7 +396,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                     yield v
 
             members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), vertex_chunks())
-            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")[:t * SAMPLES_PER_FRAME]
+            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")[:s.alignment.cropped_samples]
             members["audio.npy"] = writer.add_array(f"{s.key}.audio.npy", np.float32, audio.shape, [audio])
             if per_frame is not None:
                 members["framestats.npy"] = writer.add_array(f"{s.key}.framestats.npy", np.float64,
@@ -387,7 +404,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
             meta = _sample_json(s, opts)
             members["json"] = writer.add(f"{s.key}.json", len(meta), [meta])
             entry = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
-                     "emotion": s.seq.emotion, "frames": t, "audio_samples": t * SAMPLES_PER_FRAME,
+                     "emotion": s.seq.emotion, "frames": t, "audio_samples": s.alignment.cropped_samples,
                      "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
                      "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
             if vdtype == np.float16:
@@ -433,24 +450,27 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "tool": {"name": "fxh", "version": __version__},
         "corpus": opts.corpus,
         "synthetic": task_plan.synthetic or any(m.get("synthetic") for m in markers),
-        "fps": FPS,
+        "fps": opts.fps,
+        "source_fps": opts.source_fps,
         "sample_rate": SAMPLE_RATE,
-        "samples_per_frame": SAMPLES_PER_FRAME,
+        "samples_per_frame": SAMPLE_RATE // opts.fps if SAMPLE_RATE % opts.fps == 0 else SAMPLE_RATE / opts.fps,
         "vertices": samples[0]["members"][_vertex_member(opts)[0]]["shape"][1] if samples else 0,
         "vertex_encoding": opts.vertex_dtype,
         "float16_max_error": max(f16) if f16 else None,
         "normalisation": {"recipe": opts.recipe,
                           "subjects": {k: plan.stats[k].to_json() for k in subjects}},
         "alignment": {"tolerance_s": opts.tolerance_s, "allow_misaligned": opts.allow_misaligned,
-                      "crop": "T = min(scan frames, audio samples // 640)"},
+                      "crop": "T = min(scan frames, floor(audio samples · fps / 16000)); audio cropped to "
+                               "floor(T · 16000 / fps) samples",
+                      "frame_step": opts.source_fps // opts.fps},
         "templates": {"file": TEMPLATES, "size": len(templates_npz),
                       "sha256": hashlib.sha256(templates_npz).hexdigest()},
         "subjects": subjects,
         "samples": samples,
         "shards": [{"name": r["name"], "sha256": r["sha256"], "size": r["size"], "samples": len(r["samples"])}
                    for r in shard_records],
-        "splits": {p: make_splits(p, triples) for p in PRESETS},
-        "default_split": DEFAULT_PRESET,
+        "splits": splits_for(triples),
+        "default_split": default_preset(triples),
         "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
         "skipped": plan.skipped,
         "rejected": sorted(plan.rejected, key=lambda r: (r["source"], r["reason"])),

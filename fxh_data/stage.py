@@ -20,9 +20,10 @@ import numpy as np
 
 from .corpora import Corpus, Entry, Unknown, get_corpus
 from .errors import InputError
-from .io.archive import ArchiveReader, Problem, is_archive, iter_tar_bytes, read_file_hashed, walk_folder
+from .io.archive import (ArchiveReader, Problem, digest_file, is_archive, iter_tar_bytes, read_file_hashed,
+                         walk_folder)
 from .io.atomic import npz_bytes, write_bytes, write_json
-from .io.audio import decode_audio
+from .io.audio import AudioInfo, decode_audio, pcm_to_float, to_16k_mono
 from .io.mesh import read_mesh
 from .io.safe_pickle import load_restricted
 from .shards import npy_header
@@ -35,17 +36,20 @@ _IGNORED_EXAMPLES = 5
 @dataclass
 class Task:
     """kind: 'archive' (one outer archive), 'sequence' (one per-sequence archive file),
-    'frames' (one folder of loose frames), 'files' (templates and audio files)."""
+    'frames' (one folder of loose frames), 'files' (templates and audio files), 'rows' (one
+    subject's sequences as rows of a frame stack and its index: VOCASET), 'digest' (checksums of
+    inputs too large to read whole)."""
 
     kind: str
     paths: list[str]
     labels: list[str]
     size: int
+    part: str = ""  # 'rows': the subject
     id: str = ""
 
     def __post_init__(self) -> None:
         stamp = [(p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in self.paths]
-        self.id = hashlib.sha256(json.dumps([self.kind, self.labels, stamp]).encode()).hexdigest()[:20]
+        self.id = hashlib.sha256(json.dumps([self.kind, self.labels, self.part, stamp]).encode()).hexdigest()[:20]
 
 
 @dataclass
@@ -77,6 +81,7 @@ def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
 def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> None:
     frames: dict[str, list[tuple[str, str]]] = {}
     small: list[tuple[str, str]] = []
+    stacks: dict[str, dict[str, tuple[str, str]]] = {}  # folder → {'verts'|'index': (path, label)}
     for rel, full in walk_folder(root):
         label = f"{label_root}/{rel}"
         entry = corpus.classify(rel)
@@ -96,8 +101,12 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
             plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full)))
         elif entry.kind == "frame":
             frames.setdefault(os.path.dirname(full), []).append((full, label))
+        elif entry.kind in ("verts", "index"):
+            stacks.setdefault(os.path.dirname(full), {})[entry.kind] = (full, label)
         else:
             small.append((full, label))
+    for files in stacks.values():
+        _plan_rows(files, plan)
     for files in frames.values():
         plan.tasks.append(Task("frames", [f for f, _ in files], [lb for _, lb in files],
                                sum(os.path.getsize(f) for f, _ in files)))
@@ -105,6 +114,36 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
         batch = small[i:i + _SMALL_BATCH]
         plan.tasks.append(Task("files", [f for f, _ in batch], [lb for _, lb in batch],
                                sum(os.path.getsize(f) for f, _ in batch)))
+
+
+def _load_index(path: str, label: str) -> dict:
+    """VOCASET's subj_seq_to_idx.pkl: {subject: {sequence: {frame: row}}}, checked for shape."""
+    with open(path, "rb") as f:
+        index = load_restricted(f.read(), label)
+    if not isinstance(index, dict) or not all(isinstance(v, dict) for v in index.values()):
+        raise InputError(label, "expected a dict of subject → {sequence → {frame → row}}", "unreadable")
+    return index
+
+
+def _plan_rows(files: dict[str, tuple[str, str]], plan: TaskPlan) -> None:
+    """A frame stack and its index: one 'rows' task per subject, one 'digest' task for both."""
+    if set(files) != {"verts", "index"}:
+        have, lacks = ("verts", "index") if "verts" in files else ("index", "verts")
+        names = {"verts": "data_verts.npy", "index": "subj_seq_to_idx.pkl"}
+        plan.problems.append(Problem(files[have][1], f"{names[lacks]} is missing beside it; its sequences "
+                                     "cannot be read", "unreadable"))
+        return
+    (verts, vlabel), (index, ilabel) = files["verts"], files["index"]
+    try:
+        subjects = _load_index(index, ilabel)
+    except InputError as exc:
+        plan.problems.append(Problem(exc.source, exc.message, exc.reason))
+        return
+    frame_bytes = os.path.getsize(verts) / max(1, sum(len(f) for seqs in subjects.values() for f in seqs.values()))
+    plan.tasks.append(Task("digest", [verts, index], [vlabel, ilabel], os.path.getsize(verts) + os.path.getsize(index)))
+    for subject, seqs in subjects.items():
+        rows = sum(len(f) for f in seqs.values() if isinstance(f, dict))
+        plan.tasks.append(Task("rows", [verts, index], [vlabel, ilabel], int(rows * frame_bytes), part=str(subject)))
 
 
 def _item_id(label: str) -> str:
@@ -165,6 +204,8 @@ class _Stager:
                 self.topology(label, read())
             elif entry.kind == "audio":
                 self.audio(entry, label, read())
+            elif entry.kind == "audio_pickle":
+                self.audio_pickle(label, read())
             else:
                 self.problem(label, "loose frame inside an archive; frames must be packed one archive per "
                              "sequence or given as an extracted folder", "unknown_name", entry)
@@ -262,6 +303,75 @@ class _Stager:
 
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
         samples, info = decode_audio(data, label)
+        self._stage_audio(entry, label, samples, info)
+
+    def audio_pickle(self, label: str, data: bytes) -> None:
+        """VOCASET's raw_audio_fixed.pkl: {subject: {sequence: {'audio': samples, 'sample_rate': Hz}}}."""
+        audio = load_restricted(bytes(data), label)
+        if not isinstance(audio, dict):
+            raise InputError(label, "expected a dict of subject → {sequence → {audio, sample_rate}}", "unreadable")
+        for subject in sorted(audio, key=str):
+            seqs = audio[subject] if isinstance(audio[subject], dict) else {}
+            for name in sorted(seqs, key=str):
+                src = f"{label}[{subject}][{name}]"
+                seq = self.corpus.sequence_name(str(name))
+                if seq is None:
+                    self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
+                    continue
+                entry = Entry("audio", str(subject), seq)
+                try:
+                    rec = seqs[name]
+                    if not isinstance(rec, dict) or "audio" not in rec or "sample_rate" not in rec:
+                        raise InputError(src, "expected {'audio': samples, 'sample_rate': Hz}", "unreadable")
+                    x = np.asarray(rec["audio"])
+                    rate = int(rec["sample_rate"])
+                    if x.ndim not in (1, 2) or rate <= 0:
+                        raise InputError(src, f"audio {x.dtype} {x.shape} at {rate} Hz: expected (N,) or (N, C) "
+                                         "samples at a positive rate", "unreadable")
+                    samples = to_16k_mono(pcm_to_float(x, src), rate, src)
+                    info = AudioInfo(rate, 1 if x.ndim == 1 else x.shape[1], x.shape[0], f"array {x.dtype}")
+                    self._stage_audio(entry, src, samples, info)
+                except InputError as exc:
+                    self.problem(exc.source, exc.message, exc.reason, entry)
+
+    def rows(self, subject: str, verts_path: str, verts_label: str, index_path: str, index_label: str) -> None:
+        """One subject's sequences out of a memory-mapped frame stack (VOCASET's data_verts.npy),
+        frames in frame-number order."""
+        try:
+            stack = np.load(verts_path, mmap_mode="r", allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise InputError(verts_label, f"not a readable .npy ({exc})", "unreadable") from None
+        if stack.ndim == 2 and stack.shape[1] % 3 == 0:
+            stack = stack.reshape(stack.shape[0], -1, 3)
+        if stack.ndim != 3 or stack.shape[2] != 3 or stack.dtype.kind != "f":
+            raise InputError(verts_label, f"array {stack.dtype} {stack.shape}, expected (N, V, 3) floats", "unreadable")
+        seqs = _load_index(index_path, index_label).get(subject, {})
+        for name in sorted(seqs, key=str):
+            src = f"{index_label}[{subject}][{name}]"
+            seq = self.corpus.sequence_name(str(name))
+            if seq is None:
+                self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
+                continue
+            entry = Entry("array", subject, seq)
+            try:
+                frames = seqs[name]
+                if not isinstance(frames, dict) or not frames:
+                    raise InputError(src, "expected a non-empty dict of frame → row", "unreadable")
+                if not all(isinstance(n, (int, np.integer)) for n in frames):
+                    raise InputError(src, "frame numbers are not integers", "unreadable")
+                numbers = sorted(frames)
+                if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
+                    raise InputError(src, "frame numbers are not consecutive", "unreadable")
+                rows = [frames[n] for n in numbers]
+                bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
+                if bad is not None:
+                    raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
+                self._write_raw(entry, src, ((f"{verts_label}[{r}]", stack[r]) for r in rows), len(rows),
+                                stack.shape[1], "array")
+            except InputError as exc:
+                self.problem(exc.source, exc.message, exc.reason, entry)
+
+    def _stage_audio(self, entry: Entry, label: str, samples: np.ndarray, info: AudioInfo) -> None:
         final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
         write_bytes(final, _npy_bytes(samples), durable=False)
         self.staged.append(final)
@@ -320,6 +430,17 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
             _, reader.sha256 = read_file_hashed(path)
             reader.size = os.path.getsize(path)
         st.record["inputs"].append({"path": label, "size": reader.size, "sha256": reader.sha256})
+    elif task.kind == "rows":
+        try:
+            st.rows(task.part, task.paths[0], task.labels[0], task.paths[1], task.labels[1])
+        except InputError as exc:
+            st.problem(exc.source, exc.message, exc.reason)
+        if progress:
+            progress(task.size)
+    elif task.kind == "digest":
+        for path, label in zip(task.paths, task.labels):
+            size, digest = digest_file(path, progress)
+            st.record["inputs"].append({"path": label, "size": size, "sha256": digest})
     elif task.kind == "frames":
         first = corpus.classify(task.labels[0].split("/", 1)[1])
         frames: dict[int, tuple[str, bytes]] = {}

@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-from .align import FPS
-
-
-def _tally(samples: list[dict]) -> dict:
+def _tally(samples: list[dict], fps: int) -> dict:
     frames = sum(s["frames"] for s in samples)
-    return {"samples": len(samples), "frames": frames, "seconds": round(frames / FPS, 2)}
+    return {"samples": len(samples), "frames": frames, "seconds": round(frames / fps, 2)}
 
 
 def summarise(manifest: dict) -> dict:
-    samples = manifest["samples"]
+    samples, fps = manifest["samples"], manifest["fps"]
     by_key = {s["key"]: s for s in samples}
     subjects = {}
     for subject in manifest["subjects"]:
-        subjects[subject] = _tally([s for s in samples if s["subject"] == subject])
-    splits = {preset: {name: _tally([by_key[k] for k in keys]) for name, keys in parts.items()}
+        subjects[subject] = _tally([s for s in samples if s["subject"] == subject], fps)
+    splits = {preset: {name: _tally([by_key[k] for k in keys], fps) for name, keys in parts.items()}
               for preset, parts in manifest["splits"].items()}
     reasons: dict[str, int] = {}
     for s in manifest["skipped"]:
@@ -27,7 +24,8 @@ def summarise(manifest: dict) -> dict:
         "recipe": manifest["normalisation"]["recipe"],
         "vertex_encoding": manifest["vertex_encoding"],
         "vertices": manifest["vertices"],
-        "total": {**_tally(samples), "shards": len(manifest["shards"]),
+        "fps": fps,
+        "total": {**_tally(samples, fps), "shards": len(manifest["shards"]),
                   "bytes": sum(sh["size"] for sh in manifest["shards"])},
         "counts": manifest["counts"],
         "subjects": subjects,

@@ -3,7 +3,7 @@
 Every check reports errors as one-line strings (never ``assert``, which ``python -O`` removes):
 the schema; the templates file; each shard's size and sha256 and every member's sha256, read in
 one sequential pass; the tar structure against the index; array headers, dtypes and shapes;
-finite values; vertex count = template; audio samples = frames × 640; split membership against
+finite values; vertex count = template; audio samples = floor(frames × 16000 / fps); split membership against
 the presets recomputed from the samples; counts; normalised range sanity. Unknown shard files
 in the folder are errors too.
 """
@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .align import SAMPLES_PER_FRAME
+from .align import SAMPLE_RATE, samples_for
 from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
 from .shards import read_tar_index
-from .splits import make_splits
+from .splits import make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
 # beyond this bound means wrong stats or garbage, not a face.
@@ -143,15 +143,20 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
         per_shard[s["shard"]] = per_shard.get(s["shard"], 0) + 1
         if s["shard"] not in shard_names:
             rep.errors.append(f"{MANIFEST}: sample {s['key']} points to unlisted shard {s['shard']}")
-        if s["audio_samples"] != s["frames"] * SAMPLES_PER_FRAME:
+        if s["audio_samples"] != samples_for(s["frames"], m["fps"]):
             rep.errors.append(f"{s['key']}: {s['audio_samples']} audio samples for {s['frames']} frames "
-                              f"(expected {s['frames'] * SAMPLES_PER_FRAME})")
+                              f"(expected {samples_for(s['frames'], m['fps'])} at {m['fps']} fps)")
         if s["subject"] not in m["subjects"]:
             rep.errors.append(f"{s['key']}: subject {s['subject']} has no template in the manifest")
     for sh in m["shards"]:
         if per_shard.get(sh["name"], 0) != sh["samples"]:
             rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, the index {per_shard.get(sh['name'], 0)}")
     triples = [(s["key"], s["subject"], s["sentence"]) for s in samples]
+    if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
+        rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
+    if set(m["splits"]) != set(splits_for(triples)):
+        rep.errors.append(f"{MANIFEST}: split presets {sorted(m['splits'])}, expected {sorted(splits_for(triples))} "
+                          "for these samples")
     if m["default_split"] not in m["splits"]:
         rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
     for preset, splits in m["splits"].items():
@@ -280,8 +285,9 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict) 
                           f"normalised bound {NORMALISED_BOUND}")
     audio = arrays.get("audio.npy")
     if audio is not None:
-        if audio.shape != (t * SAMPLES_PER_FRAME,) or audio.dtype.str != "<f4":
-            errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({t * SAMPLES_PER_FRAME},)")
+        n = samples_for(t, m["fps"])
+        if audio.shape != (n,) or audio.dtype.str != "<f4":
+            errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
         elif not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND:
             errors.append(f"{shard}: {key}.audio.npy: non-finite or out-of-range samples")
     if m["normalisation"]["recipe"] == "codetalker":

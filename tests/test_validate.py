@@ -82,7 +82,8 @@ def _edit_manifest(folder, edit):
     (lambda m: m["samples"][0]["members"]["vertices.npy"].update(sha256="0" * 64), "vertices.npy: sha256 differs"),
     (lambda m: m["splits"]["faceXhubert"]["train"].pop(), "split preset faceXhubert"),
     (lambda m: m["counts"].update(skipped=0), "counts"),
-    (lambda m: m.update(fps=30), "schema"),
+    (lambda m: m.update(fps=30), "samples_per_frame 640 is not 16000 / 30"),
+    (lambda m: m.update(fps=0), "schema"),
     (lambda m: m["templates"].update(sha256="f" * 64), "templates.npz"),
 ])
 def test_edited_manifest_fails(prepared_copy, capsys, edit, needle):

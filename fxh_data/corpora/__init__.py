@@ -72,6 +72,8 @@ class Unknown:
 
 class Corpus(Protocol):
     name: str
+    source_fps: int  # the rate its scans are stored at
+    default_fps: int  # the rate recipes train at (every (source_fps // fps)-th frame is kept)
 
     def classify(self, path: str) -> Entry | Unknown | None:
         """What ``path`` (relative, '/'-separated) is; None for files the corpus does not use."""
@@ -89,9 +91,10 @@ def natural_key(text: str) -> tuple:
 
 
 def get_corpus(name: str) -> Corpus:
-    from . import biwi, faceformer, meshseq
+    from . import biwi, faceformer, meshseq, vocaset
 
-    corpora = {"biwi": biwi.BIWI(), "meshseq": meshseq.MeshSequences(), "faceformer": faceformer.FaceFormerLayout()}
+    corpora = {"biwi": biwi.BIWI(), "meshseq": meshseq.MeshSequences(), "faceformer": faceformer.FaceFormerLayout(),
+               "vocaset": vocaset.VOCASET()}
     if name not in corpora:
         raise ValueError(f"unknown corpus {name!r}; choose one of {', '.join(corpora)}")
     return corpora[name]

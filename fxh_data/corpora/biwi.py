@@ -42,6 +42,8 @@ def _check(subject: str, seq: str | None, path: str) -> Unknown | None:
 
 class BIWI:
     name = "biwi"
+    source_fps = 25
+    default_fps = 25
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _SEQUENCE.search(path):

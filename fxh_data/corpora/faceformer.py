@@ -6,7 +6,7 @@ FaceDiffuser), for users who already hold BIWI (or another corpus) in it:
 - ``templates/*.ply``: the topology (its faces), optional.
 
 ``<seq>`` is a sentence id (``41``, FaceXHuBERT's naming) or a sequence name (``e01``,
-CodeTalker's); ``<S>`` is everything before the last underscore, so VOCASET-style subject names
+CodeTalker's; ``sentence01``, VOCASET's); ``<S>`` is everything before the last underscore, so VOCASET-style subject names
 with underscores work. The arrays are taken as this corpus' "raw" units (they are usually
 normalised already); fxh's recipe and its inverse apply on top of them.
 """
@@ -18,6 +18,7 @@ import re
 import numpy as np
 
 from . import Entry, Unknown, valid_sequence_name
+from .vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
 _ARRAY = re.compile(r"(?:^|/)vertices_npy/([^/]+)_([^/_]+)\.npy$")
@@ -26,9 +27,12 @@ _TOPOLOGY = re.compile(r"(?:^|/)templates/[^/]+\.ply$")
 
 
 def sequence_name(token: str) -> str | None:
-    """'41' → 'e01', '07' → '07', 'e01' → 'e01'; None when it is neither."""
+    """'41' → 'e01', '07' → '07', 'e01' → 'e01', 'sentence07' → '07' (VOCASET's naming); None
+    when it is none of those."""
     if valid_sequence_name(token):
         return token
+    if (seq := vocaset_sequence(token)) is not None:
+        return seq
     if token.isdigit() and 1 <= int(token) <= 80:
         n = int(token)
         return f"{n:02d}" if n <= 40 else f"e{n - 40:02d}"
@@ -37,6 +41,8 @@ def sequence_name(token: str) -> str | None:
 
 class FaceFormerLayout:
     name = "faceformer"
+    source_fps = 25
+    default_fps = 25
 
     def classify(self, path: str) -> Entry | Unknown | None:
         for pattern, kind in ((_AUDIO, "audio"), (_ARRAY, "array")):
@@ -44,7 +50,7 @@ class FaceFormerLayout:
                 seq = sequence_name(m[2])
                 if seq is None:
                     return Unknown(f"name {m[1]}_{m[2]}: the part after the last '_' is not a sentence id "
-                                   "(01–80) or sequence name (01–40, e01–e40)")
+                                   "(01–80) or sequence name (01–40, e01–e40, sentence01–sentence40)")
                 return Entry(kind, m[1], seq)
         if _TEMPLATES.search(path):
             return Entry("templates", "")

@@ -30,6 +30,8 @@ _FRAME = re.compile(r"(\d+)\.(?:obj|ply|vtk)$", re.I)
 
 class MeshSequences:
     name = "meshseq"
+    source_fps = 25
+    default_fps = 25
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _TEMPLATE.search(path):

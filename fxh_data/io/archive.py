@@ -270,6 +270,18 @@ def walk_folder(root: str) -> Iterator[tuple[str, str]]:
             yield os.path.relpath(full, root).replace(os.sep, "/"), full
 
 
+def digest_file(path: str, progress: Callable[[int], None] | None = None) -> tuple[int, str]:
+    """(size, sha256) of a file streamed in 8 MiB blocks: for inputs too large to hold whole."""
+    h, size = hashlib.sha256(), 0
+    with open(path, "rb") as f:
+        while block := f.read(8 << 20):
+            h.update(block)
+            size += len(block)
+            if progress:
+                progress(len(block))
+    return size, h.hexdigest()
+
+
 def read_file_hashed(path: str) -> tuple[bytes, str]:
     """Whole file and its sha256 (inputs are opened read-only)."""
     with open(path, "rb") as f:

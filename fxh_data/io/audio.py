@@ -29,7 +29,6 @@ class AudioInfo:
 def decode_audio(data: bytes, source: str) -> tuple[np.ndarray, AudioInfo]:
     """Decode and resample: returns ((N,) float32 at 16 kHz, in [-1, 1] full scale, AudioInfo)."""
     import soundfile as sf
-    import soxr
 
     try:
         with sf.SoundFile(io.BytesIO(data)) as f:
@@ -39,14 +38,35 @@ def decode_audio(data: bytes, source: str) -> tuple[np.ndarray, AudioInfo]:
         detail = re.sub(r"^Error opening <[^>]*>: ", "", str(exc).strip())  # no object address: messages stay deterministic
         raise InputError(source, f"not readable audio: {detail}", "unreadable") from None
     info.samples = int(x.shape[0])
-    if info.samples == 0:
+    return to_16k_mono(x, info.sample_rate, source), info
+
+
+def to_16k_mono(x: np.ndarray, rate: int, source: str) -> np.ndarray:
+    """(N,) or (N, C) float samples in [-1, 1] at ``rate`` Hz → (M,) float32 16 kHz mono, with the
+    checks every input gets (not empty, long enough for HuBERT, not silent)."""
+    if x.shape[0] == 0:
         raise InputError(source, "audio has no samples", "unreadable")
-    mono = x.mean(axis=1)
-    if info.sample_rate != TARGET_RATE:
-        mono = soxr.resample(mono, info.sample_rate, TARGET_RATE, quality="VHQ")
+    mono = x.mean(axis=1) if x.ndim == 2 else x
+    if rate != TARGET_RATE:
+        import soxr
+
+        mono = soxr.resample(mono, rate, TARGET_RATE, quality="VHQ")
     if len(mono) < MIN_SAMPLES:
         raise InputError(source, f"{len(mono)} samples at 16 kHz, fewer than the {MIN_SAMPLES} HuBERT needs",
                          "audio_too_short")
     if not np.any(mono):
         raise InputError(source, "audio is silent (all samples zero)", "silent_audio")
-    return mono.astype(np.float32), info
+    return mono.astype(np.float32)
+
+
+def pcm_to_float(x: np.ndarray, source: str) -> np.ndarray:
+    """Integer PCM (full scale of its width) or float samples → float64 in [-1, 1]."""
+    if x.dtype.kind in "iu" and x.dtype.itemsize in (1, 2, 4):
+        if x.dtype.kind == "u":  # unsigned PCM is offset binary (8-bit WAV)
+            return (x.astype(np.float64) - 2 ** (8 * x.dtype.itemsize - 1)) / 2 ** (8 * x.dtype.itemsize - 1)
+        return x.astype(np.float64) / 2 ** (8 * x.dtype.itemsize - 1)
+    if x.dtype.kind == "f":
+        if not np.isfinite(x).all():
+            raise InputError(source, "non-finite audio samples", "unreadable")
+        return x.astype(np.float64)
+    raise InputError(source, f"audio samples of type {x.dtype}, expected integer PCM or floats", "unreadable")
