@@ -121,8 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
     ex.add_argument("--npy", help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
     ex.add_argument("--subject", help="with --npy: whose template is the rest mesh")
-    ex.add_argument("--naming", default="faceXhubert", choices=["faceXhubert", "codetalker"],
-                    help="F1_41 (faceXhubert) or F2_e01 (codetalker: emotional sequences only)")
+    ex.add_argument("--naming", default=None, choices=["faceXhubert", "codetalker", "vocaset"],
+                    help="F1_41 (faceXhubert; the default), F2_e01 (codetalker: emotional sequences only) or "
+                         "FaceTalk_…_sentence01 (vocaset; the default for VOCASET data)")
     ex.add_argument("--quiet", action="store_true")
 
     sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
@@ -302,7 +303,8 @@ def _run(args: argparse.Namespace) -> int:
 
         r = export_faceformer(args.dataset, args.out, args.naming, progress=not args.quiet)
         print(f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} "
-              f"({args.format} layout, {r['naming']} names): wav/, vertices_npy/, templates.pkl, templates/, regions/")
+              f"({args.format} layout, {r['naming']} names, {r['fps']} fps): wav/, vertices_npy/, templates.pkl, templates/, "
+              "regions/")
         return 0
     if args.command == "synth":
         from fxh_data.synth import SynthOptions, synth

@@ -149,18 +149,24 @@ def eval_main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="test")
     p.add_argument("--preset", default=None)
     p.add_argument("--no-surface", action="store_true", help="skip the (slow) pymeshlab surface distance")
+    p.add_argument("--regions", metavar="DIR",
+                   help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
+                        "e.g. FLAME's; without them LVE/FDD are computed on BIWI only")
     p.add_argument("--json", action="store_true")
     p.add_argument("--device", default="auto")
     args = p.parse_args(argv)
+    from fxh_data.assets import read_region
     from fxh_data.reader import PreparedDataset
     from fxh_model.checkpoint import load_run
     from fxh_model.evaluate import evaluate
     from fxh_model.train import pick_device
 
     try:
+        regions = None if args.regions is None else tuple(read_region(os.path.join(args.regions, f"{n}.txt"))
+                                                          for n in ("lve", "fdd"))
         model, _, _ = load_run(args.checkpoint, pick_device(args.device))
         r = evaluate(model, PreparedDataset(args.dataset), args.split, args.preset, surface=not args.no_surface,
-                     progress=not args.json)
+                     progress=not args.json, regions=regions)
     except _user_errors() as exc:
         return _fail("fxh-eval", exc)
     if args.json:
@@ -170,7 +176,8 @@ def eval_main(argv: list[str] | None = None) -> int:
             ("fdd_raw", "FDD raw"), ("mfve_raw", "MFVE raw")]
     cols = [(k, h) for k, h in cols if k in r["results"]["model"]]
     print(f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames "
-          "(raw: the corpus' units, BIWI mm; LVE/FDD squared units)")
+          "(raw: the corpus' units, BIWI mm, VOCASET m; LVE/FDD squared units"
+          f"{'' if r['regions'] else '; LVE/FDD not computed: no regions for this topology, see --regions'})")
     print(f"{'':<12}" + "".join(f"{h:>12}" for _, h in cols))
     for name, res in r["results"].items():
         print(f"{name:<12}" + "".join(f"{res[k]:>12.4g}" for k, _ in cols))

@@ -23,5 +23,16 @@ def biwi_topology() -> tuple[np.ndarray, np.ndarray]:
 def biwi_region(name: str) -> np.ndarray:
     """Vertex indices (0-based, int64) of a BIWI region: 'lve' (4996 lip vertices) or 'fdd'
     (7784 upper-face vertices)."""
-    with open(os.path.join(ROOT, "biwi_regions", f"{name}.txt")) as f:
-        return np.array([int(t) for t in f.read().replace(",", " ").split()], dtype=np.int64)
+    return read_region(os.path.join(ROOT, "biwi_regions", f"{name}.txt"))
+
+
+def read_region(path: str) -> np.ndarray:
+    """Vertex indices (0-based, int64) from a region list: integers separated by commas and/or
+    white space, the format of the BIWI lists (and of ``export``'s ``regions/``)."""
+    from .errors import InputError
+
+    with open(path) as f:
+        tokens = f.read().replace(",", " ").split()
+    if not tokens or not all(t.isdigit() for t in tokens):
+        raise InputError(path, "expected 0-based vertex indices separated by commas or spaces", "unreadable")
+    return np.array([int(t) for t in tokens], dtype=np.int64)

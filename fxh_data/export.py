@@ -9,8 +9,13 @@ SelfTalk, FaceXHuBERT, FaceDiffuser):
 
 Names follow the recipe: ``faceXhubert`` → ``F1_41`` (sentence id), ``codetalker`` →
 ``F2_e01`` (sequence name; emotional sequences only, as that protocol uses, since its loaders
-read the sentence number off the last two characters). Those trainers expect their own normalisation: prepare with
-``--recipe codetalker`` for FaceFormer/CodeTalker/SelfTalk, ``faceXhubert`` for FaceXHuBERT.
+read the sentence number off the last two characters), ``vocaset`` →
+``FaceTalk_170728_03272_TA_sentence01`` (the default for VOCASET data; its loaders split the name
+at ``_sentence``). Those trainers expect their own normalisation: prepare with ``--recipe
+codetalker`` for FaceFormer/CodeTalker/SelfTalk, ``faceXhubert`` for FaceXHuBERT.
+
+Frames are written at the dataset's rate. FaceFormer's VOCASET loader halves the rate itself
+(``[::2]`` on each .npy), so for it prepare at 60 fps (``prepare --from vocaset --fps 60``).
 """
 
 from __future__ import annotations
@@ -26,24 +31,30 @@ from .assets import ROOT as ASSETS
 from .io.atomic import write_bytes
 from .reader import PreparedDataset
 
-NAMINGS = ("faceXhubert", "codetalker")
+NAMINGS = ("faceXhubert", "codetalker", "vocaset")
 
 
 def export_name(subject: str, sequence: str, sentence: int, naming: str) -> str:
-    return f"{subject}_{sequence}" if naming == "codetalker" else f"{subject}_{sentence:02d}"
+    if naming == "codetalker":
+        return f"{subject}_{sequence}"
+    if naming == "vocaset":
+        return f"{subject}_sentence{sentence:02d}"
+    return f"{subject}_{sentence:02d}"
 
 
-def export_faceformer(dataset: str, out: str, naming: str = "faceXhubert", keys: list[str] | None = None,
+def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: list[str] | None = None,
                       progress: bool = True) -> dict:
-    """Write the layout into ``out``; returns counts. Files are written atomically."""
+    """Write the layout into ``out``; returns counts. Files are written atomically. ``naming``:
+    default ``vocaset`` for VOCASET data, ``faceXhubert`` otherwise."""
     import soundfile as sf
     import trimesh
 
     from .progress import bar
 
+    ds = PreparedDataset(dataset)
+    naming = naming or ("vocaset" if ds.manifest["default_split"] == "vocaset" else "faceXhubert")
     if naming not in NAMINGS:
         raise ValueError(f"unknown naming {naming!r}; choose one of {', '.join(NAMINGS)}")
-    ds = PreparedDataset(dataset)
     keys = keys or ds.keys()
     if naming == "codetalker":
         keys = [k for k in keys if ds[k].emotion == 1]
@@ -70,4 +81,5 @@ def export_faceformer(dataset: str, out: str, naming: str = "faceXhubert", keys:
         for region in ("lve", "fdd"):
             shutil.copyfile(os.path.join(ASSETS, "biwi_regions", f"{region}.txt"),
                             os.path.join(out, "regions", f"{region}.txt"))
-    return {"sequences": len(keys), "subjects": len(templates), "naming": naming, "out": out}
+    return {"sequences": len(keys), "subjects": len(templates), "naming": naming, "out": out,
+            "fps": ds.manifest["fps"]}

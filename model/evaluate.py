@@ -1,6 +1,10 @@
 """``fxh-eval``: metrics on a split, beside two baselines (the template alone; the training set's
 mean offset per vertex). Metrics in normalised units and, through the stored normalisation, in
-the corpus' raw units (BIWI: millimetres)."""
+the corpus' raw units (BIWI: millimetres; VOCASET: metres).
+
+LVE and FDD need the lip and upper-face vertex lists of the topology: bundled for BIWI, given
+with ``regions`` for any other (FLAME's are not redistributable); without them only MVE and the
+surface distance are computed."""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ import numpy as np
 import torch
 
 from fxh_data.assets import biwi_region
+from fxh_data.errors import DatasetError
 from fxh_data.reader import PreparedDataset
 
 from . import metrics
@@ -36,10 +41,15 @@ def mean_offset(ds: PreparedDataset, keys: list[str]) -> np.ndarray:
     return (total / n).astype(np.float32)
 
 
+BIWI_VERTICES = 23370
+
+
 def evaluate(model: FaceXHuBERT, ds: PreparedDataset, split: str, preset: str | None = None,
-             surface: bool = True, progress: bool = True) -> dict:
+             surface: bool = True, progress: bool = True,
+             regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Metrics of the model and both baselines on a split. Unseen subjects are conditioned on
-    every training subject in turn and their metrics averaged, as upstream does."""
+    every training subject in turn and their metrics averaged, as upstream does. ``regions``:
+    (lip, upper-face) vertex indices; default: BIWI's on the BIWI topology, none otherwise."""
     from fxh_data.progress import bar
 
     keys = ds.split(split, preset)
@@ -47,9 +57,12 @@ def evaluate(model: FaceXHuBERT, ds: PreparedDataset, split: str, preset: str | 
         raise ValueError(f"the {split} split is empty")
     train_keys = ds.split("train", preset)
     offset = mean_offset(ds, train_keys)
-    lips, upper, faces = biwi_region("lve"), biwi_region("fdd"), ds.faces
-    if ds.manifest["vertices"] != 23370:
-        raise ValueError("LVE/FDD regions are defined on the BIWI topology (23370 vertices)")
+    faces, v = ds.faces, ds.manifest["vertices"]
+    if regions is None and v == BIWI_VERTICES:
+        regions = biwi_region("lve"), biwi_region("fdd")
+    if regions is not None and max(int(r.max()) for r in regions) >= v:
+        raise DatasetError(f"region vertex index {max(int(r.max()) for r in regions)} is beyond this topology's {v} vertices")
+    lips, upper = regions if regions is not None else (None, None)
     names = ("model", "template", "mean_offset")
     acc = {n: {"mve": [], "mve_raw": [], "lve": [], "lve_raw": [], "fdd": [], "fdd_raw": [], "mfve_raw": []}
            for n in names}
@@ -70,17 +83,20 @@ def evaluate(model: FaceXHuBERT, ds: PreparedDataset, split: str, preset: str | 
                 p_raw = ds.to_raw(s.subject, p, s.framestats)
                 rows["mve"].append(metrics.vertex_errors(p, gt).mean())
                 rows["mve_raw"].append(metrics.vertex_errors(p_raw, gt_raw).mean())
-                rows["lve"].append(metrics.lve_per_frame(p, gt, lips))
-                rows["lve_raw"].append(metrics.lve_per_frame(p_raw, gt_raw, lips))
-                rows["fdd"].append(metrics.fdd(p, gt, s.template, upper))
-                rows["fdd_raw"].append(metrics.fdd(p_raw, gt_raw, tmpl_raw, upper))
+                if lips is not None:
+                    rows["lve"].append(metrics.lve_per_frame(p, gt, lips))
+                    rows["lve_raw"].append(metrics.lve_per_frame(p_raw, gt_raw, lips))
+                    rows["fdd"].append(metrics.fdd(p, gt, s.template, upper))
+                    rows["fdd_raw"].append(metrics.fdd(p_raw, gt_raw, tmpl_raw, upper))
                 if surface:
                     rows["mfve_raw"].append(metrics.mean_face_vertex_error(p_raw, gt_raw, faces))
             for k, v in rows.items():
                 if v:
                     acc[name][k].append((np.mean(v, axis=0), t))
     out = {"split": split, "preset": preset or ds.manifest["default_split"], "sequences": len(keys),
-           "frames": int(sum(ds[k].vertices.shape[0] for k in keys)), "results": {}}
+           "frames": int(sum(ds[k].vertices.shape[0] for k in keys)), "fps": ds.manifest["fps"],
+           "regions": "biwi" if regions is not None and v == BIWI_VERTICES else "given" if regions is not None else None,
+           "results": {}}
     for name in names:
         res = {}
         for k, vals in acc[name].items():

@@ -53,11 +53,9 @@ def encoder_frames(n_samples: int) -> int:
     return 0 if n_samples < CONV_FIELD else (n_samples - CONV_FIELD) // CONV_STRIDE + 1
 
 
-def padding_for(frames: int, ratio: float) -> tuple[int, int]:
-    """(left, right) zero padding so that frames·(samples per output frame) samples give at least
-    ceil(ratio)·frames encoder frames (exactly ratio·frames when the ratio is an integer)."""
-    per_frame = SAMPLE_RATE * ratio / (SAMPLE_RATE / CONV_STRIDE)  # samples per output frame
-    n = int(round(frames * per_frame))
+def padding_for(n: int, frames: int, ratio: float) -> tuple[int, int]:
+    """(left, right) zero padding so that n samples covering ``frames`` output frames give at
+    least ceil(ratio·frames) encoder frames (exactly ratio·frames when the ratio is an integer)."""
     want = math.ceil(ratio * frames)
     need = max(0, CONV_STRIDE * (want - 1) + CONV_FIELD - n)
     return need // 2, need - need // 2
@@ -108,7 +106,7 @@ class FaceXHuBERT(nn.Module):
 
     def features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
         """Like ``encode`` for audio already standardised (a window of a long recording)."""
-        left, right = padding_for(frames, self.ratio)
+        left, right = padding_for(x.shape[-1], frames, self.ratio)
         x = nn.functional.pad(x, (left, right))
         feats = self.audio_encoder(x).last_hidden_state
         k = math.ceil(self.ratio)

@@ -61,3 +61,66 @@ def frames_around(template: np.ndarray, t: int, seed: int = 1) -> np.ndarray:
 def noise_audio(seconds: float, rate: int, seed: int = 2) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return 0.3 * np.sin(np.linspace(0, 200 * seconds, int(seconds * rate))) + 0.01 * rng.standard_normal(int(seconds * rate))
+
+
+def ply_ascii(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """An ASCII PLY written by hand (not by trimesh or fxh)."""
+    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property float x", "property float y",
+            "property float z", f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+    body = [f"{x!r} {y!r} {z!r}" for x, y, z in np.asarray(vertices, np.float64).tolist()]
+    body += [f"3 {a} {b} {c}" for a, b, c in np.asarray(faces).tolist()]
+    return ("\n".join(head + body) + "\n").encode()
+
+
+FLAME_VERTICES = 5023
+
+
+def flame_like(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 5023-vertex stand-in for the FLAME topology (which is not redistributable): vertices
+    (5023, 3) float64 in metres around a head-sized blob, a triangle fan (5021, 3)."""
+    rng = np.random.default_rng(seed)
+    v = rng.normal(0, 0.05, (FLAME_VERTICES, 3)) + [0.0, -0.02, 0.1]
+    faces = np.array([[0, i, i + 1] for i in range(1, FLAME_VERTICES - 1)])
+    return v, faces
+
+
+def write_vocaset(folder: str, sequences: dict[tuple[str, str], tuple[int, float]], seed: int = 0,
+                  extra_index: dict | None = None, extra_audio: dict | None = None) -> dict:
+    """A VOCASET-format corpus as distributed: ``sequences`` maps (subject, 'sentenceNN') to
+    (frames at 60 fps, audio seconds at 22 kHz). Rows are interleaved across sequences so that a
+    reader must follow the index; frames are numbered from 1. Returns the arrays written:
+    {'verts': (N, 5023, 3) float32, 'index': ..., 'audio': ..., 'templates': ..., 'faces': ...}."""
+    import os
+    import pickle
+
+    rng = np.random.default_rng(seed)
+    base, faces = flame_like(seed)
+    subjects = sorted({s for s, _ in sequences})
+    templates = {s: base + rng.normal(0, 0.002, base.shape) for s in subjects}
+    total = sum(n for n, _ in sequences.values())
+    order = rng.permutation(total)  # row of the k-th frame overall
+    verts = np.empty((total, FLAME_VERTICES, 3), np.float32)
+    index: dict = {}
+    audio: dict = {}
+    k = 0
+    for (subject, seq), (n, seconds) in sequences.items():
+        index.setdefault(subject, {})[seq] = {}
+        for frame in range(1, n + 1):
+            row = int(order[k])
+            verts[row] = templates[subject] + 0.003 * np.sin(frame / 7.0 + rng.normal(0, 0.1, base.shape))
+            index[subject][seq][frame] = row
+            k += 1
+        pcm = (noise_audio(seconds, 22000, seed=k) * 20000).astype(np.int16)
+        audio.setdefault(subject, {})[seq] = {"audio": pcm, "sample_rate": 22000}
+    for subject, seqs in (extra_index or {}).items():
+        index.setdefault(subject, {}).update(seqs)
+    for subject, seqs in (extra_audio or {}).items():
+        audio.setdefault(subject, {}).update(seqs)
+    os.makedirs(os.path.join(folder, "templates"), exist_ok=True)
+    np.save(os.path.join(folder, "data_verts.npy"), verts)
+    for name, obj in (("subj_seq_to_idx.pkl", index), ("raw_audio_fixed.pkl", audio), ("templates.pkl", templates)):
+        with open(os.path.join(folder, name), "wb") as f:
+            pickle.dump(obj, f, protocol=2)  # the files date from Python 2
+    with open(os.path.join(folder, "templates", "FLAME_sample.ply"), "wb") as f:
+        f.write(ply_ascii(base, faces))
+    return {"verts": verts, "index": index, "audio": audio, "templates": templates, "faces": faces}

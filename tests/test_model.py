@@ -10,7 +10,7 @@ pytest.importorskip("transformers")
 
 from fxh_model.checkpoint import CheckpointError, load_released  # noqa: E402
 from fxh_model.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder, tiny_config  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, trainable_parameters  # noqa: E402
+from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
 
 BIWI_SUBJECTS = [f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)]
 # FACTS.md §5, checked against paper Tables 3 and 4
@@ -49,11 +49,14 @@ def test_T_frames_of_audio_give_exactly_T_frames(tiny, frames):
     assert out.shape == (1, frames, 50, 3)
 
 
-@pytest.mark.parametrize("fps, frames", [(30, 9), (30, 30), (60, 13)])
+@pytest.mark.parametrize("fps, frames", [(30, 1), (30, 2), (30, 9), (30, 30), (60, 13)])
 def test_non_integer_rate_ratio_keeps_every_frame(fps, frames):
+    # VOCASET's 30 fps: T frames own floor(T·16000/30) samples, 533⅓ a frame (paper A.2)
     model = FaceXHuBERT(ModelConfig(10, ["A"], encoder="tiny", output_fps=fps)).eval()
-    audio = torch.randn(1, round(frames * 16000 / fps))
-    feats = model.encode(audio, frames)
+    n = frames * 16000 // fps
+    left, right = padding_for(n, frames, model.ratio)
+    assert encoder_frames(n + left + right) >= math.ceil(50 / fps * frames)
+    feats = model.encode(torch.randn(1, n), frames)
     assert feats.shape == (1, frames, math.ceil(50 / fps) * 32)
 
 
