@@ -19,7 +19,11 @@ examples:
   fxh-data validate prepared/            # exit 0 only when everything checks out
   fxh-data inspect prepared/ --json
   fxh-data export prepared/ -o faceformer/ --naming codetalker
+  fxh-data preview prepared/ --key F2_41 --npy pred.npy -o compare.mp4
 """
+
+
+UNITS = {"biwi": "mm", "vocaset": "m"}  # raw units of the corpora whose units are known
 
 
 def _ranges(text: str) -> tuple[int, ...]:
@@ -126,6 +130,26 @@ def build_parser() -> argparse.ArgumentParser:
                          "FaceTalk_…_sentence01 (vocaset; the default for VOCASET data)")
     ex.add_argument("--quiet", action="store_true")
 
+    pv = sub.add_parser("preview", help="render a sample and/or a prediction to an MP4 with audio and a PNG "
+                                        "contact sheet (headless, CPU)",
+                        description="Ground truth (--key), prediction (--npy) or both side by side with a per-vertex "
+                                    "error colour map, with the sample's audio (or --audio), rendered offscreen with "
+                                    "pyrender (EGL); H.264 + AAC by imageio-ffmpeg's ffmpeg. The contact sheet "
+                                    "(OUT.png) holds 8 frames spread over the sequence.",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="examples:\n  fxh-data preview prepared/ --key F2_41 -o F2_41.mp4\n"
+                               "  fxh-data preview prepared/ --key F2_41 --npy pred_F2_41.npy -o compare.mp4\n"
+                               "  fxh-data preview prepared/ --npy speech.npy --subject F2 --audio speech.wav -o speech.mp4")
+    pv.add_argument("dataset", metavar="DIR")
+    pv.add_argument("-o", "--out", required=True, metavar="OUT.mp4")
+    pv.add_argument("--key", help="the sample to show (its audio is used)")
+    pv.add_argument("--npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
+    pv.add_argument("--subject", help="whose template frames the camera (default: the sample's, else the first)")
+    pv.add_argument("--audio", help="a wav/flac to mux instead of the sample's audio")
+    pv.add_argument("--size", type=int, default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
+    pv.add_argument("--json", action="store_true", help="print what was written as JSON")
+    pv.add_argument("--quiet", action="store_true")
+
     sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
                         epilog="full BIWI scale: fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 4",
                         description="Archives in BIWI's distributed layout built on the real BIWI topology, with lip "
@@ -179,10 +203,31 @@ def _print_inspect(s: dict) -> None:
         print(f"  {sk['key']}: {sk['reason']}: {sk['message']}")
 
 
-def _export_sequence(args: argparse.Namespace) -> int:
-    """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
+def _sequences(ds, args: argparse.Namespace):
+    """(subject, sample or None, ground truth or None, prediction or None) from --key / --npy /
+    --subject; frames (T, V, 3) raw units."""
     import numpy as np
 
+    sample = gt = pred = None
+    subject = args.subject
+    if args.key:
+        if args.key not in ds:
+            raise ValueError(f"no sample {args.key!r} in {args.dataset}")
+        sample = ds[args.key]
+        subject = subject or sample.subject
+        gt = ds.to_raw(sample.subject, sample.vertices, sample.framestats)
+    if args.npy:
+        pred = np.load(args.npy, mmap_mode="r", allow_pickle=False)
+        if pred.ndim != 3 or pred.shape[1:] != (ds.manifest["vertices"], 3):
+            raise ValueError(f"{args.npy}: shape {pred.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+    subject = subject or ds.subjects[0]
+    if subject not in ds.subjects:
+        raise ValueError(f"no template for subject {subject!r}")
+    return subject, sample, gt, pred
+
+
+def _export_sequence(args: argparse.Namespace) -> int:
+    """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
     from fxh_data.animation import write_cache, write_mesh_frames
     from fxh_data.io.mesh import write_obj
     from fxh_data.reader import PreparedDataset
@@ -190,18 +235,8 @@ def _export_sequence(args: argparse.Namespace) -> int:
     ds = PreparedDataset(args.dataset)
     if bool(args.key) == bool(args.npy):
         raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
-    if args.key:
-        s = ds[args.key] if args.key in ds else None
-        if s is None:
-            raise ValueError(f"no sample {args.key!r} in {args.dataset}")
-        subject, frames = s.subject, ds.to_raw(s.subject, s.vertices, s.framestats)
-    else:
-        subject = args.subject or ds.subjects[0]
-        frames = np.load(args.npy, mmap_mode="r", allow_pickle=False)
-    if subject not in ds.subjects:
-        raise ValueError(f"no template for subject {subject!r}")
-    if frames.ndim != 3 or frames.shape[1:] != (ds.manifest["vertices"], 3):
-        raise ValueError(f"{args.npy}: shape {frames.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+    subject, _, gt, pred = _sequences(ds, args)
+    frames = gt if pred is None else pred
     if args.format == "exr":
         from fxh_data.vat import write_vat
 
@@ -221,6 +256,43 @@ def _export_sequence(args: argparse.Namespace) -> int:
     write_obj(obj, ds.template(subject, raw=True), ds.faces)
     print(f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
           f"and its rest mesh {obj}")
+    return 0
+
+
+def _preview(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from fxh_data.align import samples_for
+    from fxh_data.io.audio import decode_audio
+    from fxh_data.preview import make_panels, write_preview
+    from fxh_data.reader import PreparedDataset
+
+    ds = PreparedDataset(args.dataset)
+    if not (args.key or args.npy):
+        raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
+    subject, sample, gt, pred = _sequences(ds, args)
+    fps = ds.manifest["fps"]
+    panels = make_panels(gt, pred, UNITS.get(ds.manifest["corpus"], "raw units"))
+    n = len(panels[0].frames)
+    audio = None
+    if args.audio:
+        with open(args.audio, "rb") as f:
+            audio = decode_audio(f.read(), args.audio)[0]
+    elif sample is not None:
+        audio = np.asarray(sample.audio)
+    if audio is not None:
+        audio = np.pad(audio, (0, max(0, samples_for(n, fps) - len(audio))))[:samples_for(n, fps)]
+    out = args.out if args.out.lower().endswith(".mp4") else f"{args.out}.mp4"
+    sheet = out[:-4] + ".png"
+    r = write_preview(out, panels, ds.faces, ds.template(subject, raw=True), fps, audio, size=args.size,
+                      sheet=sheet, progress=not (args.quiet or args.json))
+    if args.json:
+        print(json.dumps(r, indent=1))
+    else:
+        err = f"; error colour scale 0–{r['error_max']:.3g} {UNITS.get(ds.manifest['corpus'], 'raw units')}" \
+            if "error_max" in r else ""
+        print(f"wrote {out} ({r['frames']} frames at {fps} fps, {r['seconds']:.2f} s, {r['size'][0]}x{r['size'][1]}, "
+              f"{' | '.join(r['panels'])}, {'with' if r['audio'] else 'no'} audio{err}) and the contact sheet {sheet}")
     return 0
 
 
@@ -296,6 +368,8 @@ def _run(args: argparse.Namespace) -> int:
         s = summarise(load_manifest(args.dataset))
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
         return 0
+    if args.command == "preview":
+        return _preview(args)
     if args.command == "export" and args.format != "faceformer":
         return _export_sequence(args)
     if args.command == "export":

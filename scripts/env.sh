@@ -11,6 +11,15 @@ PY=.venv/bin/python
 pip_quiet() {  # pip, without the notes about this machine's local package folders
   "$PY" -m pip install -q --disable-pip-version-check "$@" 2>&1 | sed '/^WARNING: Location/d'
 }
+# Headless rendering (fxh-data preview) needs Mesa's EGL from the system; install it if missing.
+if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing Mesa EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) for headless rendering" >&2
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+  else
+    echo "note: Mesa's libEGL was not found; fxh-data preview needs it (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri)" >&2
+  fi
+fi
 STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_quiet --upgrade pip
@@ -18,9 +27,9 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   # pip from pulling a multi-GB CUDA build.
   pip_quiet torch==2.13.0
   if [ "$EXTRAS" = "test" ]; then
-    pip_quiet -e ".[test,torch,model,eval]"
+    pip_quiet -e ".[test,torch,model,eval,preview]"
   else
-    pip_quiet -e ".[model]"
+    pip_quiet -e ".[model,preview]"
   fi
   "$PY" -c "import fxh_data, fxh_cli, fxh_schemas"  # fail here, not later, if the install did not work
   touch "$STAMP"

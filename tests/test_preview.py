@@ -1,0 +1,83 @@
+"""fxh-data preview: the MP4 read back with PyAV (FFmpeg's libraries), the sheet with Pillow."""
+
+import json
+
+import av
+import numpy as np
+import pytest
+from PIL import Image
+
+from fxh_cli.data import main
+from fxh_data.assets import biwi_region, biwi_topology
+from fxh_data.preview import LABEL_H, make_panels, write_preview
+from fxh_data.reader import PreparedDataset
+
+
+def _decode(path: str) -> tuple[list[np.ndarray], dict]:
+    with av.open(path) as c:
+        info = {"video": c.streams.video[0].codec_context.name,
+                "audio": [s.codec_context.name for s in c.streams.audio],
+                "rate": float(c.streams.video[0].average_rate)}
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    with av.open(path) as c:
+        if c.streams.audio:
+            samples = [f.to_ndarray() for f in c.decode(audio=0)]
+            info["audio_seconds"] = sum(s.shape[-1] for s in samples) / c.streams.audio[0].codec_context.sample_rate
+    return frames, info
+
+
+def test_video_has_every_frame_the_audio_and_three_panels(prepared, tmp_path, capsys):
+    ds = PreparedDataset(prepared)
+    key = max(ds.keys(), key=lambda k: ds[k].vertices.shape[0])
+    s = ds[key]
+    gt = ds.to_raw(s.subject, np.asarray(s.vertices), s.framestats)
+    pred = gt + np.float32(1.5) * np.sin(np.arange(gt.shape[1]) / 50.0)[None, :, None].astype(np.float32)
+    np.save(tmp_path / "pred.npy", pred)
+    out = tmp_path / "cmp.mp4"
+    assert main(["preview", prepared, "--key", key, "--npy", str(tmp_path / "pred.npy"), "-o", str(out),
+                 "--size", "192", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    t = len(gt)
+    frames, info = _decode(str(out))
+    assert len(frames) == t == r["frames"] and info["rate"] == 25
+    assert info["video"] == "h264" and info["audio"] == ["aac"]
+    assert abs(info["audio_seconds"] - t / 25) < 0.05  # AAC codes in 1024-sample blocks
+    assert frames[0].shape == (192 + LABEL_H, 3 * 192, 3)
+    assert r["panels"] == ["ground truth", "prediction", "error, mm"]
+    assert r["error_max"] == pytest.approx(1.5 * np.sqrt(3), rel=1e-3)  # the same offset on x, y and z
+    # the error panel is in colour, the others in grey
+    face = frames[0][LABEL_H:]
+    chroma = face.astype(int).max(-1) - face.astype(int).min(-1)
+    assert (chroma[:, 2 * 192:] > 40).mean() > 0.05 and (chroma[:, :2 * 192] > 40).mean() < 0.01
+    sheet = Image.open(tmp_path / "cmp.png")
+    assert sheet.width == 2 * (3 * 192 // 2) and sheet.height == 4 * ((192 + LABEL_H) // 2 + LABEL_H)
+
+
+def test_frames_show_the_face_and_an_open_mouth_differs_from_a_closed_one(tmp_path):
+    verts, faces = biwi_topology()
+    lips = biwi_region("lve")
+    lower = lips[verts[lips, 1] < np.median(verts[lips, 1])]
+    opened = verts.copy()
+    opened[lower, 1] -= 0.05  # the lower half of the lip region drops by 5 % of the face height
+    seq = np.stack([verts, opened, opened, verts]).astype(np.float32)
+    out = str(tmp_path / "mouth.mp4")
+    r = write_preview(out, make_panels(seq, None), faces, verts, 25, None, size=256, progress=False)
+    frames, info = _decode(out)
+    assert len(frames) == 4 and info["audio"] == [] and r["audio"] is False
+    img = [f[LABEL_H:].astype(int) for f in frames]
+    for f in img:
+        assert (f.min(-1) < 235).mean() > 0.2  # the face covers a good part of the panel
+    closed_vs_closed = np.abs(img[0] - img[3]).max(-1)
+    open_vs_closed = np.abs(img[0] - img[1]).max(-1)
+    assert (open_vs_closed > 40).sum() > 50 * max(1, (closed_vs_closed > 40).sum())
+    ys, _ = np.nonzero(open_vs_closed > 40)
+    face_rows = np.nonzero((img[0].min(-1) < 235).any(1))[0]
+    assert ys.mean() > (face_rows.min() + face_rows.max()) / 2  # the change is in the lower face
+
+
+def test_preview_errors_are_one_line(prepared, tmp_path, capsys):
+    assert main(["preview", prepared, "-o", str(tmp_path / "x.mp4")]) == 2
+    assert "give --key" in capsys.readouterr().err
+    assert main(["preview", prepared, "--key", "F1_01", "--size", "100", "-o", str(tmp_path / "x.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "multiple of 16" in err and not (tmp_path / "x.mp4").exists()
