@@ -310,29 +310,21 @@ class _Stager:
         audio = load_restricted(bytes(data), label)
         if not isinstance(audio, dict):
             raise InputError(label, "expected a dict of subject → {sequence → {audio, sample_rate}}", "unreadable")
+
+        def stage(entry: Entry, src: str, rec) -> None:
+            if not isinstance(rec, dict) or "audio" not in rec or "sample_rate" not in rec:
+                raise InputError(src, "expected {'audio': samples, 'sample_rate': Hz}", "unreadable")
+            x = np.asarray(rec["audio"])
+            rate = int(rec["sample_rate"])
+            if x.ndim not in (1, 2) or rate <= 0:
+                raise InputError(src, f"audio {x.dtype} {x.shape} at {rate} Hz: expected (N,) or (N, C) samples at a "
+                                 "positive rate", "unreadable")
+            samples = to_16k_mono(pcm_to_float(x, src), rate, src)
+            info = AudioInfo(rate, 1 if x.ndim == 1 else x.shape[1], x.shape[0], f"array {x.dtype}")
+            self._stage_audio(entry, src, samples, info)
+
         for subject in sorted(audio, key=str):
-            seqs = audio[subject] if isinstance(audio[subject], dict) else {}
-            for name in sorted(seqs, key=str):
-                src = f"{label}[{subject}][{name}]"
-                seq = self.corpus.sequence_name(str(name))
-                if seq is None:
-                    self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
-                    continue
-                entry = Entry("audio", str(subject), seq)
-                try:
-                    rec = seqs[name]
-                    if not isinstance(rec, dict) or "audio" not in rec or "sample_rate" not in rec:
-                        raise InputError(src, "expected {'audio': samples, 'sample_rate': Hz}", "unreadable")
-                    x = np.asarray(rec["audio"])
-                    rate = int(rec["sample_rate"])
-                    if x.ndim not in (1, 2) or rate <= 0:
-                        raise InputError(src, f"audio {x.dtype} {x.shape} at {rate} Hz: expected (N,) or (N, C) "
-                                         "samples at a positive rate", "unreadable")
-                    samples = to_16k_mono(pcm_to_float(x, src), rate, src)
-                    info = AudioInfo(rate, 1 if x.ndim == 1 else x.shape[1], x.shape[0], f"array {x.dtype}")
-                    self._stage_audio(entry, src, samples, info)
-                except InputError as exc:
-                    self.problem(exc.source, exc.message, exc.reason, entry)
+            self._each_sequence(audio[subject], label, str(subject), "audio", stage)
 
     def rows(self, subject: str, verts_path: str, verts_label: str, index_path: str, index_label: str) -> None:
         """One subject's sequences out of a memory-mapped frame stack (VOCASET's data_verts.npy),
@@ -345,29 +337,39 @@ class _Stager:
             stack = stack.reshape(stack.shape[0], -1, 3)
         if stack.ndim != 3 or stack.shape[2] != 3 or stack.dtype.kind != "f":
             raise InputError(verts_label, f"array {stack.dtype} {stack.shape}, expected (N, V, 3) floats", "unreadable")
-        seqs = _load_index(index_path, index_label).get(subject, {})
+
+        def stage(entry: Entry, src: str, frames) -> None:
+            if not isinstance(frames, dict) or not frames:
+                raise InputError(src, "expected a non-empty dict of frame → row", "unreadable")
+            if not all(isinstance(n, (int, np.integer)) for n in frames):
+                raise InputError(src, "frame numbers are not integers", "unreadable")
+            numbers = sorted(frames)
+            if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
+                raise InputError(src, "frame numbers are not consecutive", "unreadable")
+            rows = [frames[n] for n in numbers]
+            bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
+            if bad is not None:
+                raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
+            self._write_raw(entry, src, ((f"{verts_label}[{r}]", stack[r]) for r in rows), len(rows),
+                            stack.shape[1], "array")
+
+        self._each_sequence(_load_index(index_path, index_label).get(subject, {}), index_label, subject, "array", stage)
+
+    def _each_sequence(self, seqs, label: str, subject: str, kind: str, stage: Callable) -> None:
+        """Stage each ``name → value`` of one subject's dict in a VOCASET pickle; a bad name or
+        value is reported against that sequence and the others go on."""
+        if not isinstance(seqs, dict):
+            self.problem(f"{label}[{subject}]", f"a {type(seqs).__name__}, expected a dict of sequences", "unreadable")
+            return
         for name in sorted(seqs, key=str):
-            src = f"{index_label}[{subject}][{name}]"
+            src = f"{label}[{subject}][{name}]"
             seq = self.corpus.sequence_name(str(name))
             if seq is None:
                 self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
                 continue
-            entry = Entry("array", subject, seq)
+            entry = Entry(kind, subject, seq)
             try:
-                frames = seqs[name]
-                if not isinstance(frames, dict) or not frames:
-                    raise InputError(src, "expected a non-empty dict of frame → row", "unreadable")
-                if not all(isinstance(n, (int, np.integer)) for n in frames):
-                    raise InputError(src, "frame numbers are not integers", "unreadable")
-                numbers = sorted(frames)
-                if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
-                    raise InputError(src, "frame numbers are not consecutive", "unreadable")
-                rows = [frames[n] for n in numbers]
-                bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
-                if bad is not None:
-                    raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
-                self._write_raw(entry, src, ((f"{verts_label}[{r}]", stack[r]) for r in rows), len(rows),
-                                stack.shape[1], "array")
+                stage(entry, src, seqs[name])
             except InputError as exc:
                 self.problem(exc.source, exc.message, exc.reason, entry)
 

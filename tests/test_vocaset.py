@@ -178,3 +178,14 @@ def test_export_loads_like_faceformers_vocaset_loader(voca, tmp_path):
         for split, lo in (("train", 0), ("val", 20), ("test", 20)):
             counts[split] += subject in VOCASET_SUBJECTS[split] and lo < sentence <= 40
     assert counts == {"train": 2, "val": 1, "test": 1}
+
+
+def test_one_job_and_two_give_identical_shards(voca, tmp_path):
+    folder, _, out, _ = voca
+    one = str(tmp_path / "one")
+    prepare([folder], one, PrepareOptions(corpus="vocaset", progress=False, jobs=1))
+    names = sorted(n for n in os.listdir(out) if n.startswith("shard-") or n == "templates.npz")
+    assert names == sorted(n for n in os.listdir(one) if n.startswith("shard-") or n == "templates.npz")
+    for n in names:
+        with open(os.path.join(out, n), "rb") as a, open(os.path.join(one, n), "rb") as b:
+            assert a.read() == b.read(), n
