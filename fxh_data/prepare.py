@@ -36,7 +36,7 @@ TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
 SCHEMA_VERSION = 1
 _CHUNK_FRAMES = 16
-_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3}
+_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3, "rows": 4}
 
 
 @dataclass
@@ -330,7 +330,8 @@ def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
 
 def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
     doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")},
-           "samples": [[s.key, s.shard, s.scan["file"], s.audio["file"], asdict(s.alignment)] for s in plan.samples],
+           "samples": [[s.key, s.shard, s.scan["source"], s.scan["file"], s.audio["file"], asdict(s.alignment)]
+                       for s in plan.samples],
            "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
@@ -359,6 +360,15 @@ def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates
     return [records[i] for i in range(n_shards)]
 
 
+def _raw_frames(scan: dict, work: str, step: int, t: int) -> np.ndarray:
+    """The first t kept frames (every ``step``-th) of a staged scan: (t, V, 3) raw units, a
+    memory map of the staged copy, or the rows of a frame stack read in place."""
+    if scan["file"] is None:
+        stack = np.load(scan["stack"], mmap_mode="r", allow_pickle=False)
+        return stack[np.asarray(scan["rows"][::step][:t])].reshape(t, scan["vertices"], 3)
+    return np.load(os.path.join(work, scan["file"]), mmap_mode="r")[::step][:t]
+
+
 def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
                 opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> dict:
     """Write one shard (atomically) and its resume record; returns the record."""
@@ -370,8 +380,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         for s in samples:
             st = stats[s.seq.subject]
             t = s.alignment.frames
-            step = opts.source_fps // opts.fps
-            raw = np.load(os.path.join(work, s.scan["file"]), mmap_mode="r")[::step][:t]
+            raw = _raw_frames(s.scan, work, opts.source_fps // opts.fps, t)
             faces = templates.get(f"{s.seq.subject}.faces", templates["faces"])
             members: dict[str, dict] = {}
             per_frame = None
@@ -418,9 +427,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
     write_json(os.path.join(work, "shards", name + ".json"), record)
     for s in samples:  # staged copies are no longer needed once their shard is final
         for f in (s.scan["file"], s.audio["file"]):
-            path = os.path.join(work, f)
-            if os.path.exists(path):
-                os.remove(path)
+            if f and os.path.exists(os.path.join(work, f)):
+                os.remove(os.path.join(work, f))
     return record
 
 

@@ -350,10 +350,22 @@ class _Stager:
             bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
             if bad is not None:
                 raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
-            self._write_raw(entry, src, ((f"{verts_label}[{r}]", stack[r]) for r in rows), len(rows),
-                            stack.shape[1], "array")
+            self._reference_rows(entry, src, stack, verts_path, verts_label, [int(r) for r in rows])
 
         self._each_sequence(_load_index(index_path, index_label).get(subject, {}), index_label, subject, "array", stage)
+
+    def _reference_rows(self, entry: Entry, label: str, stack: np.ndarray, path: str, stack_label: str,
+                        rows: list[int]) -> None:
+        """Check a sequence's rows (finite) and record them in place of a staged copy: stage 2
+        reads them straight from the memory-mapped stack, which is never modified."""
+        for i in range(0, len(rows), 64):
+            chunk = stack[rows[i:i + 64]]
+            if not np.isfinite(chunk).all():
+                bad = rows[i + int(np.nonzero(~np.isfinite(chunk).all(axis=(1, 2)))[0][0])]
+                raise InputError(f"{stack_label}[{bad}]", "non-finite vertex coordinates (NaN or Inf)", "non_finite")
+        self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": len(rows),
+                                     "vertices": int(stack.shape[1]), "file": None, "stack": os.path.abspath(path),
+                                     "rows": rows, "source": label, "container": "rows"})
 
     def _each_sequence(self, seqs, label: str, subject: str, kind: str, stage: Callable) -> None:
         """Stage each ``name → value`` of one subject's dict in a VOCASET pickle; a bad name or
