@@ -37,6 +37,7 @@ FULL_VOCASET_FRAMES = 123_000
 def write_corpus(folder: str, subjects: int, sentences: int, seconds: float, seed: int = 0) -> int:
     """VOCASET as distributed, synthetic; returns the frame count (60 fps)."""
     from fxh_data.splits import VOCASET_SUBJECTS
+    from fxh_data.stage import SYNTHETIC_MARKER
 
     rng = np.random.default_rng(seed)
     names = [s for part in VOCASET_SUBJECTS.values() for s in part][:subjects]
@@ -60,6 +61,8 @@ def write_corpus(folder: str, subjects: int, sentences: int, seconds: float, see
     for name, obj in (("subj_seq_to_idx.pkl", index), ("raw_audio_fixed.pkl", audio), ("templates.pkl", templates)):
         with open(os.path.join(folder, name), "wb") as f:
             pickle.dump(obj, f, protocol=2)
+    with open(os.path.join(folder, SYNTHETIC_MARKER), "w") as f:  # prepare labels the dataset synthetic
+        f.write('{"synthetic": true, "by": "benchmarks/bench_vocaset.py"}\n')
     faces = np.array([[0, i, i + 1] for i in range(1, V - 1)])
     with open(os.path.join(folder, "FLAME_sample.ply"), "w") as f:
         f.write(f"ply\nformat ascii 1.0\nelement vertex {V}\nproperty float x\nproperty float y\nproperty float z\n"

@@ -188,11 +188,12 @@ def _print_prepare(m: dict, out: str, seconds: float) -> None:
 def _print_inspect(s: dict) -> None:
     t = s["total"]
     print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, {t['frames']} frames "
-          f"({t['seconds'] / 60:.1f} min), {s['vertices']} vertices, recipe {s['recipe']}, "
+          f"({t['seconds'] / 60:.1f} min at {s['fps']} fps), {s['vertices']} vertices, recipe {s['recipe']}, "
           f"{s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
-    print(f"\n{'subject':<10}{'samples':>8}{'frames':>9}{'seconds':>10}")
+    w = max([10] + [len(n) + 2 for n in s["subjects"]])  # VOCASET's names are 24 characters
+    print(f"\n{'subject':<{w}}{'samples':>8}{'frames':>9}{'seconds':>10}")
     for name, v in s["subjects"].items():
-        print(f"{name:<10}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
+        print(f"{name:<{w}}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
     for preset, parts in s["splits"].items():
         mark = " (default)" if preset == s["default_split"] else ""
         print(f"\nsplits {preset}{mark}")

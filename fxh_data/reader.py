@@ -5,7 +5,7 @@ Each shard is memory-mapped once; a sample's arrays are views into it at the man
 
 >>> ds = PreparedDataset("prepared/")
 >>> s = ds["F1_41"]
->>> s.vertices.shape, s.audio.shape        # (T, V, 3) float32 normalised, (T*640,) float32 16 kHz
+>>> s.vertices.shape, s.audio.shape        # (T, V, 3) float32 normalised, (floor(T·16000/fps),) float32 16 kHz
 >>> ds.split("train")                      # keys of the default preset's train split
 """
 
@@ -28,7 +28,7 @@ class Sample:
     sentence: int
     emotion: int  # 0 neutral, 1 expressive
     vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
-    audio: np.ndarray  # (T*640,) float32, 16 kHz mono, as decoded (not standardised)
+    audio: np.ndarray  # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised)
     template: np.ndarray  # (V, 3) float32, the subject's normalised template
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
     meta: dict  # the manifest's record

@@ -4,7 +4,7 @@ A shard is an uncompressed POSIX ustar archive (readable by ``tar``, ``webdatase
 tar library). A sample's members are adjacent and share the key (no dots), e.g.::
 
     F1_41.vertices.npy   (T, V, 3) float32, normalised units        (or F1_41.offsets.npy,
-    F1_41.audio.npy      (T·640,) float32, 16 kHz mono, raw scale     float16, from the template)
+    F1_41.audio.npy      (⌊T·16000/fps⌋,) float32, 16 kHz mono, raw scale     float16, from the template)
     F1_41.framestats.npy (T, 4) float64  (codetalker recipe only: per-frame mean xyz, sqrt area)
     F1_41.json           sample metadata
 

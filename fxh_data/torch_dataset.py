@@ -9,7 +9,7 @@ from .reader import PreparedDataset
 
 
 class TorchDataset(torch.utils.data.Dataset):
-    """Items are dicts: ``vertices`` (T, V, 3) float32, ``audio`` (T*640,) float32, ``template``
+    """Items are dicts: ``vertices`` (T, V, 3) float32, ``audio`` (floor(T·16000/fps),) float32, ``template``
     (V, 3) float32, ``subject`` (index into ``self.subjects``), ``emotion`` (0/1), ``key``."""
 
     def __init__(self, folder: str, split: str | None = None, preset: str | None = None) -> None:

@@ -4,10 +4,11 @@ audio (N,) 16 kHz → standardise → HuBERT (50 fps, 768-d) → input represent
 the output rate (paper A.2) → GRU (2 × 256, dropout 0.3) → H ⊙ S ⊙ E (subject and emotion
 one-hot embeddings, no bias) → Linear(256, 3V), zero-initialised → + subject template.
 
-No frame is lost: T frames of audio (T·640 samples) give exactly T output frames. HuBERT's conv
-front end yields floor((N − 400) / 320) + 1 frames, so 640·T samples alone would give 2T − 1;
-the audio is padded by 40 samples at each end, which gives exactly 2T frames centred on the
-output frames.
+No frame is lost: T frames of audio (T·640 samples at 25 fps) give exactly T output frames.
+HuBERT's conv front end yields floor((N − 400) / 320) + 1 frames, so 640·T samples alone would
+give 2T − 1; the audio is padded by 40 samples at each end, which gives exactly 2T frames centred
+on the output frames. At other rates (VOCASET's 30 fps: ⌊T·16000/30⌋ samples) the padding gives
+at least ⌈50/fps·T⌉ encoder frames, interpolated to ⌈50/fps⌉·T (paper A.2).
 """
 
 from __future__ import annotations

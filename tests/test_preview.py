@@ -17,7 +17,7 @@ def _decode(path: str) -> tuple[list[np.ndarray], dict]:
     with av.open(path) as c:
         info = {"video": c.streams.video[0].codec_context.name,
                 "audio": [s.codec_context.name for s in c.streams.audio],
-                "rate": float(c.streams.video[0].average_rate)}
+                "rate": float(c.streams.video[0].average_rate), "seconds": c.duration / 1e6}
         frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
     with av.open(path) as c:
         if c.streams.audio:
@@ -42,6 +42,7 @@ def test_video_has_every_frame_the_audio_and_three_panels(prepared, tmp_path, ca
     assert len(frames) == t == r["frames"] and info["rate"] == 25
     assert info["video"] == "h264" and info["audio"] == ["aac"]
     assert abs(info["audio_seconds"] - t / 25) < 0.05  # AAC codes in 1024-sample blocks
+    assert abs(info["seconds"] - t / 25) < 0.05
     assert frames[0].shape == (192 + LABEL_H, 3 * 192, 3)
     assert r["panels"] == ["ground truth", "prediction", "error, mm"]
     assert r["error_max"] == pytest.approx(1.5 * np.sqrt(3), rel=1e-3)  # the same offset on x, y and z

@@ -6,9 +6,11 @@ FaceDiffuser), for users who already hold BIWI (or another corpus) in it:
 - ``templates/*.ply``: the topology (its faces), optional.
 
 ``<seq>`` is a sentence id (``41``, FaceXHuBERT's naming) or a sequence name (``e01``,
-CodeTalker's; ``sentence01``, VOCASET's); ``<S>`` is everything before the last underscore, so VOCASET-style subject names
-with underscores work. The arrays are taken as this corpus' "raw" units (they are usually
-normalised already); fxh's recipe and its inverse apply on top of them.
+CodeTalker's; ``sentence01``, VOCASET's); ``<S>`` is everything before the last underscore, so
+VOCASET's subject names, which hold underscores, work. Scans are taken at 25 fps unless
+``--source-fps`` says otherwise (FaceFormer's VOCASET arrays are 60 fps). The arrays are taken
+as this corpus' "raw" units (they are usually normalised already); fxh's recipe and its inverse
+apply on top of them.
 """
 
 from __future__ import annotations
