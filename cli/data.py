@@ -306,6 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, DatasetError, ValueError) as exc:
         print(f"fxh-data {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`| head`): not an error worth a message
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as exc:  # disk full, file too large, permissions: the system's word, on one line
         print(f"fxh-data {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
         return 1
