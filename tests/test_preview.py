@@ -82,3 +82,18 @@ def test_preview_errors_are_one_line(prepared, tmp_path, capsys):
     assert main(["preview", prepared, "--key", "F1_01", "--size", "100", "-o", str(tmp_path / "x.mp4")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "multiple of 16" in err and not (tmp_path / "x.mp4").exists()
+
+
+def test_a_prediction_alone_with_its_recording(prepared, tmp_path, capsys):
+    from kit import noise_audio, wav_bytes
+
+    ds = PreparedDataset(prepared)
+    pred = np.repeat(ds.template("F1", raw=True)[None], 5, 0).astype(np.float32)
+    np.save(tmp_path / "p.npy", pred)
+    (tmp_path / "a.wav").write_bytes(wav_bytes(noise_audio(0.2, 44100), 44100))  # 5 frames at 25 fps
+    assert main(["preview", prepared, "--npy", str(tmp_path / "p.npy"), "--subject", "F1", "--audio",
+                 str(tmp_path / "a.wav"), "-o", str(tmp_path / "p"), "--size", "128", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["panels"] == ["prediction"] and r["video"].endswith("p.mp4") and r["audio"]
+    frames, info = _decode(r["video"])
+    assert len(frames) == 5 and info["audio"] == ["aac"] and frames[0].shape == (128 + LABEL_H, 128, 3)

@@ -189,3 +189,17 @@ def test_one_job_and_two_give_identical_shards(voca, tmp_path):
     for n in names:
         with open(os.path.join(out, n), "rb") as a, open(os.path.join(one, n), "rb") as b:
             assert a.read() == b.read(), n
+
+
+def test_inputs_are_never_modified(voca, tmp_path):
+    import hashlib
+
+    folder, _, _, _ = voca
+
+    def tree():
+        return {os.path.relpath(os.path.join(r, n), folder): (hashlib.sha256(open(os.path.join(r, n), "rb").read())
+                .hexdigest(), os.stat(os.path.join(r, n)).st_mtime_ns) for r, _, fs in os.walk(folder) for n in fs}
+
+    before = tree()
+    assert data_main(["prepare", "--from", "vocaset", folder, "-o", str(tmp_path / "again"), "--quiet", "--json"]) == 0
+    assert tree() == before
