@@ -117,10 +117,11 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
 
 
 def _load_index(path: str, label: str) -> dict:
-    """VOCASET's subj_seq_to_idx.pkl: {subject: {sequence: {frame: row}}}, checked for shape."""
+    """VOCASET's subj_seq_to_idx.pkl: {subject: {sequence: {frame: row}}}; the levels below the
+    subjects are checked per subject and sequence, so one bad entry loses only itself."""
     with open(path, "rb") as f:
         index = load_restricted(f.read(), label)
-    if not isinstance(index, dict) or not all(isinstance(v, dict) for v in index.values()):
+    if not isinstance(index, dict):
         raise InputError(label, "expected a dict of subject → {sequence → {frame → row}}", "unreadable")
     return index
 
@@ -134,16 +135,18 @@ def _plan_rows(files: dict[str, tuple[str, str]], plan: TaskPlan) -> None:
                                      "cannot be read", "unreadable"))
         return
     (verts, vlabel), (index, ilabel) = files["verts"], files["index"]
+    plan.tasks.append(Task("digest", [verts, index], [vlabel, ilabel], os.path.getsize(verts) + os.path.getsize(index)))
     try:
         subjects = _load_index(index, ilabel)
     except InputError as exc:
         plan.problems.append(Problem(exc.source, exc.message, exc.reason))
         return
-    frame_bytes = os.path.getsize(verts) / max(1, sum(len(f) for seqs in subjects.values() for f in seqs.values()))
-    plan.tasks.append(Task("digest", [verts, index], [vlabel, ilabel], os.path.getsize(verts) + os.path.getsize(index)))
-    for subject, seqs in subjects.items():
-        rows = sum(len(f) for f in seqs.values() if isinstance(f, dict))
-        plan.tasks.append(Task("rows", [verts, index], [vlabel, ilabel], int(rows * frame_bytes), part=str(subject)))
+    rows = {s: sum(len(f) for f in seqs.values() if isinstance(f, dict)) if isinstance(seqs, dict) else 0
+            for s, seqs in subjects.items()}
+    frame_bytes = os.path.getsize(verts) / max(1, sum(rows.values()))  # progress-bar sizes only
+    for subject in subjects:
+        plan.tasks.append(Task("rows", [verts, index], [vlabel, ilabel], int(rows[subject] * frame_bytes),
+                               part=str(subject)))
 
 
 def _item_id(label: str) -> str:

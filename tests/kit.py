@@ -112,8 +112,8 @@ def write_vocaset(folder: str, sequences: dict[tuple[str, str], tuple[int, float
             k += 1
         pcm = (noise_audio(seconds, 22000, seed=k) * 20000).astype(np.int16)
         audio.setdefault(subject, {})[seq] = {"audio": pcm, "sample_rate": 22000}
-    for subject, seqs in (extra_index or {}).items():
-        index.setdefault(subject, {}).update(seqs)
+    for subject, seqs in (extra_index or {}).items():  # may be malformed on purpose
+        index[subject] = {**index.get(subject, {}), **seqs} if isinstance(seqs, dict) else seqs
     for subject, seqs in (extra_audio or {}).items():
         audio.setdefault(subject, {}).update(seqs)
     os.makedirs(os.path.join(folder, "templates"), exist_ok=True)

@@ -27,7 +27,8 @@ def voca(tmp_path_factory):
     pcm = (np.sin(np.arange(22000) / 9.0) * 9000).astype(np.int16)
     data = write_vocaset(
         folder, SEQUENCES,
-        extra_index={TRAIN: {"sentence05": {1: 10**6, 2: 0}, "sentence99": {1: 0}}},  # row out of range; bad name
+        extra_index={TRAIN: {"sentence05": {1: 10**6, 2: 0}, "sentence99": {1: 0}, "sentence06": 7},  # row out
+                     "FaceTalk_170731_00024_TA": [1, 2]},  # of range; a bad name; not dicts of frames / sequences
         extra_audio={TRAIN: {"sentence05": {"audio": pcm, "sample_rate": 22000},
                              "sentence40": {"audio": pcm, "sample_rate": 22000}}})  # 40: audio without scans
     out = os.path.join(str(tmp_path_factory.mktemp("prepared")), "ds")
@@ -66,11 +67,13 @@ def test_sequences_are_read_through_the_index_at_30_fps(voca):
 
 def test_every_input_is_accounted_for(voca):
     _, _, _, m = voca
-    assert m["counts"] == {"input_sequences": 7, "written": 5, "skipped": 2}
+    assert m["counts"] == {"input_sequences": 8, "written": 5, "skipped": 3}
     skipped = {s["key"]: s["reason"] for s in m["skipped"]}
-    assert skipped == {f"{TRAIN}_05": "unreadable", f"{TRAIN}_40": "missing_scan"}
+    assert skipped == {f"{TRAIN}_05": "unreadable", f"{TRAIN}_06": "unreadable", f"{TRAIN}_40": "missing_scan"}
     assert "row 1000000 is outside" in next(s["message"] for s in m["skipped"] if s["key"] == f"{TRAIN}_05")
     assert any(r["reason"] == "unknown_name" and "sentence99" in r["source"] for r in m["rejected"])
+    assert any(r["source"].endswith("[FaceTalk_170731_00024_TA]") and "expected a dict of sequences" in r["message"]
+               for r in m["rejected"])
     inputs = {i["path"].rsplit("/", 1)[-1] for i in m["provenance"]["inputs"]}
     assert {"data_verts.npy", "subj_seq_to_idx.pkl", "raw_audio_fixed.pkl", "templates.pkl", "FLAME_sample.ply"} <= inputs
 
