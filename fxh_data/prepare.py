@@ -53,6 +53,11 @@ class PrepareOptions:
     force: bool = False
     progress: bool = True
 
+    @property
+    def frame_step(self) -> int:
+        """Every frame_step-th scan frame is kept (after ``resolve_rates``)."""
+        return self.source_fps // self.fps
+
 
 @dataclass
 class PlannedSample:
@@ -238,8 +243,7 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             skip("vertex_count", f"scan has {scan['vertices']} vertices, template {seq.subject} has {t_vertices}",
                  scan["source"])
             continue
-        step = opts.source_fps // opts.fps
-        al = align(-(-scan["frames"] // step), sound["samples_16k"], opts.fps)
+        al = align(-(-scan["frames"] // opts.frame_step), sound["samples_16k"], opts.fps)
         if al.frames == 0:
             skip("misaligned", f"audio shorter than one frame ({al.audio_samples} samples at 16 kHz)",
                  sound["source"])
@@ -380,7 +384,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         for s in samples:
             st = stats[s.seq.subject]
             t = s.alignment.frames
-            raw = _raw_frames(s.scan, work, opts.source_fps // opts.fps, t)
+            raw = _raw_frames(s.scan, work, opts.frame_step, t)
             faces = templates.get(f"{s.seq.subject}.faces", templates["faces"])
             members: dict[str, dict] = {}
             per_frame = None
@@ -470,7 +474,7 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "alignment": {"tolerance_s": opts.tolerance_s, "allow_misaligned": opts.allow_misaligned,
                       "crop": "T = min(scan frames, floor(audio samples · fps / 16000)); audio cropped to "
                                "floor(T · 16000 / fps) samples",
-                      "frame_step": opts.source_fps // opts.fps},
+                      "frame_step": opts.frame_step},
         "templates": {"file": TEMPLATES, "size": len(templates_npz),
                       "sha256": hashlib.sha256(templates_npz).hexdigest()},
         "subjects": subjects,
