@@ -8,6 +8,10 @@ import os
 import sys
 import time
 
+from fxh_cli.options import Parser, nonnegative_float, positive_float, positive_int
+from fxh_cli.signals import Interrupted, raise_on_signals, report
+from fxh_data.io.names import safe_text
+
 EPILOG = """\
 examples:
   fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
@@ -27,13 +31,19 @@ UNITS = {"biwi": "mm", "vocaset": "m"}  # raw units of the corpora whose units a
 
 
 def _ranges(text: str) -> tuple[int, ...]:
+    """Sentence ids such as '1-3,41-43': each within BIWI's 1–80."""
     out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-", 1)
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
+    try:
+        for part in text.split(","):
+            if "-" in part:
+                a, b = part.split("-", 1)
+                out.extend(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of ids and ranges such as 1-3,41-43") from None
+    if not out or not all(1 <= i <= 80 for i in out):
+        raise argparse.ArgumentTypeError(f"{text!r}: sentence ids are 1–80 (41–80 are e01–e40)")
     return tuple(out)
 
 
@@ -45,7 +55,12 @@ def _subjects(text: str) -> tuple[str, ...]:
         if not 1 <= n <= len(SUBJECTS):
             raise argparse.ArgumentTypeError(f"between 1 and {len(SUBJECTS)} subjects")
         return SUBJECTS[:n]
-    return tuple(s.strip() for s in text.split(",") if s.strip())
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [s for s in names if s not in SUBJECTS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown BIWI subject(s) {', '.join(unknown) or text!r}: "
+                                         f"choose from {', '.join(SUBJECTS)}")
+    return names
 
 
 def os_error_line(exc: OSError) -> str:
@@ -59,7 +74,7 @@ def os_error_line(exc: OSError) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fxh-data", description=__doc__, epilog=EPILOG,
+    p = Parser(prog="fxh-data", description=__doc__, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -76,22 +91,24 @@ def build_parser() -> argparse.ArgumentParser:
                          "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read), or "
                          "vocaset as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, "
                          "templates.pkl and a FLAME topology .ply)")
-    pr.add_argument("--fps", type=int, metavar="FPS",
+    pr.add_argument("--fps", type=positive_int, metavar="FPS",
                     help="output frame rate, a divisor of the source rate: every k-th frame is kept "
                          "(default: the corpus' — BIWI 25, VOCASET 30)")
-    pr.add_argument("--source-fps", type=int, metavar="FPS",
+    pr.add_argument("--source-fps", type=positive_int, metavar="FPS",
                     help="the rate the scans are stored at (default: the corpus' — BIWI 25, VOCASET 60; "
                          "FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
                     help="normalisation (default: faceXhubert)")
     pr.add_argument("--float16", action="store_true",
                     help="store float16 offsets from the normalised template (half the size; max error reported)")
-    pr.add_argument("--tolerance", type=float, default=0.2, metavar="SECONDS",
+    pr.add_argument("--tolerance", type=nonnegative_float, default=0.2, metavar="SECONDS",
                     help="largest audio/scan duration mismatch accepted (default: 0.2)")
     pr.add_argument("--allow-misaligned", action="store_true", help="write sequences beyond the tolerance too")
-    pr.add_argument("--shard-mb", type=float, default=512, metavar="MB", help="largest shard size (default: 512)")
-    pr.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: all cores)")
-    pr.add_argument("--force", action="store_true", help="rebuild a folder that already holds a dataset")
+    pr.add_argument("--shard-mb", type=positive_float, default=512, metavar="MB", help="largest shard size (default: 512)")
+    pr.add_argument("-j", "--jobs", type=positive_int, default=os.cpu_count() or 1,
+                    help="worker processes (default: all cores)")
+    pr.add_argument("--force", action="store_true",
+                    help="rebuild a dataset folder made by another command (the sources are checked first)")
     pr.add_argument("--json", action="store_true", help="print the summary as JSON")
     pr.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -100,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "counts and splits. Exit status 0 only when everything passes, 1 otherwise.")
     va.add_argument("dataset", metavar="DIR")
     va.add_argument("--json", action="store_true", help="print the report as JSON")
-    va.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1, help="shards checked at once")
+    va.add_argument("-j", "--jobs", type=positive_int, default=os.cpu_count() or 1, help="shards checked at once")
     va.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs")
@@ -128,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--naming", default=None, choices=["faceXhubert", "codetalker", "vocaset"],
                     help="F1_41 (faceXhubert; the default), F2_e01 (codetalker: emotional sequences only) or "
                          "FaceTalk_…_sentence01 (vocaset; the default for VOCASET data)")
+    ex.add_argument("--force", action="store_true", help="pc2/mdd/exr: replace existing output files")
     ex.add_argument("--quiet", action="store_true")
 
     pv = sub.add_parser("preview", help="render a sample and/or a prediction to an MP4 with audio and a PNG "
@@ -146,8 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
     pv.add_argument("--subject", help="whose template frames the camera (default: the sample's, else the first)")
     pv.add_argument("--audio", help="a wav/flac to mux instead of the sample's audio")
-    pv.add_argument("--size", type=int, default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
+    pv.add_argument("--size", type=positive_int, default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
     pv.add_argument("--json", action="store_true", help="print what was written as JSON")
+    pv.add_argument("--force", action="store_true", help="replace an existing OUT.mp4 / OUT.png")
     pv.add_argument("--quiet", action="store_true")
 
     sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
@@ -159,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a count (first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14)")
     sy.add_argument("--sentences", type=_ranges, default=tuple(range(1, 81)), metavar="IDS",
                     help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80)")
-    sy.add_argument("--seconds", type=float, default=4.0, help="mean sequence duration (default: 4)")
+    sy.add_argument("--seconds", type=positive_float, default=4.0, help="mean sequence duration (default: 4)")
     sy.add_argument("--seed", type=int, default=0)
     sy.add_argument("--no-gaps", action="store_true", help="do not reproduce BIWI's missing sequences")
     sy.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -177,9 +196,9 @@ def _print_prepare(m: dict, out: str, seconds: float) -> None:
     if m["float16_max_error"] is not None:
         print(f"float16 offsets: max error {m['float16_max_error']:.3g} normalised units")
     for s in m["skipped"]:
-        print(f"  skipped {s['key']}: {s['reason']}: {s['message']} [{s['source']}]")
+        print(safe_text(f"  skipped {s['key']}: {s['reason']}: {s['message']} [{s['source']}]"))
     for r in m["rejected"][:20]:
-        print(f"  not used {r['source']}: {r['reason']}: {r['message']}")
+        print(safe_text(f"  not used {r['source']}: {r['reason']}: {r['message']}"))
     if len(m["rejected"]) > 20:
         print(f"  … and {len(m['rejected']) - 20} more entries not used (see manifest.json 'rejected')")
     print(f"next: fxh-data validate {out}")
@@ -201,7 +220,7 @@ def _print_inspect(s: dict) -> None:
             print(f"  {name:<8}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
     print(f"\nskipped: {s['counts']['skipped']}" + "".join(f"  {r}: {n}" for r, n in s["skipped_by_reason"].items()))
     for sk in s["skipped"]:
-        print(f"  {sk['key']}: {sk['reason']}: {sk['message']}")
+        print(safe_text(f"  {sk['key']}: {sk['reason']}: {sk['message']}"))
 
 
 def _sequences(ds, args: argparse.Namespace):
@@ -227,6 +246,17 @@ def _sequences(ds, args: argparse.Namespace):
     return subject, sample, gt, pred
 
 
+def _check_outputs(args: argparse.Namespace, ds, *paths: str) -> None:
+    """Each output file is new (or --force), and none is an input: the dataset's files, --npy,
+    --audio."""
+    from fxh_data.io.outdir import check_new_file
+
+    inputs = tuple(os.path.join(ds.folder, n) for n in os.listdir(ds.folder)) + (args.npy or "",
+                                                                               getattr(args, "audio", None) or "")
+    for path in paths:
+        check_new_file(path, args.force, inputs)
+
+
 def _export_sequence(args: argparse.Namespace) -> int:
     """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
     from fxh_data.animation import write_cache, write_mesh_frames
@@ -242,6 +272,7 @@ def _export_sequence(args: argparse.Namespace) -> int:
         from fxh_data.vat import write_vat
 
         out = args.out if args.out.lower().endswith(".exr") else f"{args.out}.exr"
+        _check_outputs(args, ds, out, out[:-4] + ".json", out[:-4] + ".glb")
         meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32)
         stem = out[:-4]
         print(f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
@@ -252,8 +283,9 @@ def _export_sequence(args: argparse.Namespace) -> int:
         print(f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")
         return 0
     out = args.out if args.out.lower().endswith(f".{args.format}") else f"{args.out}.{args.format}"
-    write_cache(out, frames, ds.manifest["fps"])
     obj = out[: -len(args.format) - 1] + ".obj"
+    _check_outputs(args, ds, out, obj)
+    write_cache(out, frames, ds.manifest["fps"])
     write_obj(obj, ds.template(subject, raw=True), ds.faces)
     print(f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
           f"and its rest mesh {obj}")
@@ -285,6 +317,7 @@ def _preview(args: argparse.Namespace) -> int:
         audio = np.pad(audio, (0, max(0, samples_for(n, fps) - len(audio))))[:samples_for(n, fps)]
     out = args.out if args.out.lower().endswith(".mp4") else f"{args.out}.mp4"
     sheet = out[:-4] + ".png"
+    _check_outputs(args, ds, out, sheet)
     r = write_preview(out, panels, ds.faces, ds.template(subject, raw=True), fps, audio, size=args.size,
                       sheet=sheet, progress=not (args.quiet or args.json))
     if args.json:
@@ -297,24 +330,27 @@ def _preview(args: argparse.Namespace) -> int:
     return 0
 
 
+_RESUME_HINTS = {"prepare": "rerun the same command to resume", "export": "rerun the same command to finish"}
+
+
 def main(argv: list[str] | None = None) -> int:
     from fxh_data.errors import DatasetError, InputError
 
     args = build_parser().parse_args(argv)
+    raise_on_signals()
     try:
         return _run(args)
     except (InputError, DatasetError, ValueError) as exc:
-        print(f"fxh-data {args.command}: error: {exc}", file=sys.stderr)
+        print(f"fxh-data {args.command}: error: {safe_text(str(exc))}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader went away (`| head`): not an error worth a message
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except OSError as exc:  # disk full, file too large, permissions: the system's word, on one line
-        print(f"fxh-data {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
+        print(f"fxh-data {args.command}: error: {safe_text(os_error_line(exc))}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"fxh-data {args.command}: interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+    except Interrupted as exc:
+        return report(f"fxh-data {args.command}", exc, _RESUME_HINTS.get(args.command, ""))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -324,9 +360,19 @@ def _run(args: argparse.Namespace) -> int:
         opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                               vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
                               allow_misaligned=args.allow_misaligned, shard_bytes=int(args.shard_mb * 1e6),
-                              jobs=max(1, args.jobs), force=args.force, progress=not (args.quiet or args.json))
+                              jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json))
         start = time.perf_counter()
-        m = prepare(args.sources, args.out, opts)
+        result = prepare(args.sources, args.out, opts)
+        m = result.manifest
+        if result.up_to_date:
+            if args.json:
+                from fxh_data.summary import summarise
+
+                print(json.dumps({**summarise(m), "up_to_date": True}, indent=1))
+            else:
+                print(f"{args.out}: up to date (made by this same command from unchanged inputs; nothing "
+                      "rewritten; --force rebuilds it)")
+            return 0
         if not m["samples"]:
             kinds = {"biwi": "BIWI (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)",
                      "meshseq": "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/, templates/)",
@@ -362,7 +408,7 @@ def _run(args: argparse.Namespace) -> int:
                   "checked (schema, sha256, tar index, shapes, dtypes, values, splits)")
         else:
             for e in rep.errors:
-                print(f"FAIL {e}")
+                print(safe_text(f"FAIL {e}"))
             print(f"{args.dataset}: {len(rep.errors)} problem(s)")
         return 0 if rep.ok else 1
     if args.command == "inspect":

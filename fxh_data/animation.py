@@ -20,6 +20,7 @@ import os
 import numpy as np
 
 from .io.atomic import write_bytes
+from .io.outdir import OutputFolder
 
 PC2_SIGNATURE = b"POINTCACHE2\0"
 
@@ -51,14 +52,21 @@ def write_cache(path: str, frames: np.ndarray, fps: float) -> None:
 
 
 def write_mesh_frames(frames: np.ndarray, faces: np.ndarray, folder: str, fmt: str) -> list[str]:
-    """One ``frame_NNNNN.obj`` or ``.ply`` per frame of (T, V, 3) into ``folder``, vertex order kept."""
+    """One ``frame_NNNNN.obj`` or ``.ply`` per frame of (T, V, 3) into ``folder``, vertex order kept.
+    ``folder`` must be new, empty or an earlier frames folder of fxh's (``.fxh-frames``)."""
+    if fmt not in ("obj", "ply"):
+        raise ValueError(f"mesh frames are obj or ply, not {fmt!r}")
+    with OutputFolder(folder, "frames") as claimed:
+        paths = _write_frames(frames, faces, folder, fmt)
+        claimed.write_marker({"frames": len(paths), "format": fmt})
+    return paths
+
+
+def _write_frames(frames: np.ndarray, faces: np.ndarray, folder: str, fmt: str) -> list[str]:
     import trimesh
 
     from .io.mesh import write_obj
 
-    if fmt not in ("obj", "ply"):
-        raise ValueError(f"mesh frames are obj or ply, not {fmt!r}")
-    os.makedirs(folder, exist_ok=True)
     paths = []
     for i, frame in enumerate(frames):
         path = os.path.join(folder, f"frame_{i + 1:05d}.{fmt}")

@@ -23,15 +23,17 @@ from . import __version__
 from .align import SAMPLE_RATE, Alignment, align
 from .corpora import SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
+from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
+from .io.outdir import OutputFolder
+from .manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
-from .shards import SHARD_PATTERN, ShardWriter, member_size, tar_bytes
+from .shards import SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes
 from .splits import default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
 WORK = ".fxh-work"
-from .manifest import MANIFEST, seal
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
 SCHEMA_VERSION = 1
@@ -96,46 +98,156 @@ def resolve_rates(opts: PrepareOptions) -> PrepareOptions:
     return replace(opts, fps=fps, source_fps=source)
 
 
-def prepare(sources: list[str], out: str, opts: PrepareOptions) -> dict:
-    """Run both stages; returns the manifest (also written to ``out/manifest.json``)."""
+@dataclass
+class PrepareResult:
+    """What ``prepare`` did: the dataset's manifest, and whether it was already up to date (the
+    same command had finished before: nothing was read or rewritten)."""
+
+    manifest: dict
+    up_to_date: bool = False
+
+
+def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult:
+    """Run both stages into ``out`` (also written: ``out/manifest.json``).
+
+    ``out`` must be new, empty or an fxh dataset folder; it is locked while the run writes.
+    Every source is checked before anything is written or removed. The same command on a
+    finished dataset is up to date; a different one is refused (naming what differs) unless
+    ``opts.force``."""
     opts = resolve_rates(opts)
     corpus = get_corpus(opts.corpus)
-    _claim_output(out, opts.force)
+    _check_disjoint(sources, out)
+    task_plan = plan_tasks(sources, corpus)
+    request = _request(sources, opts, task_plan)
+    with OutputFolder(out, "dataset", legacy=_is_legacy_dataset) as folder:
+        try:
+            done = _reconcile(folder, request, opts.force)
+        except BaseException:
+            folder.remove_if_created()
+            raise
+        if done is not None:
+            return PrepareResult(done, up_to_date=True)
+        folder.write_marker(request)
+        folder.clear_partials(_is_own_name)
+        manifest = _build(task_plan, opts, out)
+    return PrepareResult(manifest)
+
+
+def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str) -> dict:
     work = os.path.join(out, WORK)
     for sub in ("tasks", "raw", "audio", "templates", "shards"):
         os.makedirs(os.path.join(work, sub), exist_ok=True)
-    task_plan = plan_tasks(sources, corpus)
     markers = _run_stage1(task_plan, opts, work)
     plan = _plan(task_plan, markers, opts, work)
     _assign_shards(plan, opts)
     templates_npz = _templates_npz(plan, work, opts)
     shard_records = _run_stage2(plan, opts, work, out, templates_npz)
     write_bytes(os.path.join(out, TEMPLATES), templates_npz)
+    crash_point("templates")
     manifest = _manifest(task_plan, markers, plan, shard_records, templates_npz, opts)
     manifest = seal(manifest)
     write_json(os.path.join(out, MANIFEST), manifest)
+    crash_point("manifest")
     _remove_stale_shards(out, {r["name"] for r in shard_records})
     shutil.rmtree(work)
     return manifest
 
 
-def _claim_output(out: str, force: bool) -> None:
-    if os.path.exists(os.path.join(out, MANIFEST)):
-        if not force:
-            # A run killed between writing the manifest (its last step) and removing its work
-            # folder left that folder behind; the dataset itself is complete.
-            shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)
-            raise DatasetError(f"{out}: already holds a prepared dataset (manifest.json); use --force to rebuild it")
-        for name in os.listdir(out):
-            if name in (MANIFEST, TEMPLATES, WORK) or (name.startswith("shard-") and name.endswith(".tar")):
-                path = os.path.join(out, name)
-                shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
-    os.makedirs(out, exist_ok=True)
+# --- the output folder ------------------------------------------------------------------------
+_REQUEST_OPTIONS = ("corpus", "fps", "source_fps", "recipe", "vertex_dtype", "tolerance_s", "allow_misaligned",
+                    "shard_bytes")  # what the output depends on (not --jobs, --force, progress)
+
+
+def _request(sources: list[str], opts: PrepareOptions, task_plan: TaskPlan) -> dict:
+    """The command a dataset was made by: its sources (as absolute paths, in sorted order: the
+    output does not depend on their order), the options the output depends on, and a stamp of
+    every input (path, size, mtime) so that a changed input is noticed."""
+    return {"sources": sorted({os.path.abspath(s) for s in sources}),
+            "options": {k: getattr(opts, k) for k in _REQUEST_OPTIONS},
+            "inputs": {f"{t.labels[0]}{'#' + t.part if t.part else ''}": t.id for t in task_plan.tasks}}
+
+
+def _differences(before: dict, now: dict) -> list[str]:
+    """What differs between two requests, in words."""
+    out = []
+    if before["sources"] != now["sources"]:
+        out.append(f"sources {' '.join(now['sources'])} instead of {' '.join(before['sources'])}")
+    for k in _REQUEST_OPTIONS:
+        if before["options"].get(k) != now["options"][k]:
+            out.append(f"{k} {now['options'][k]!r} instead of {before['options'].get(k)!r}")
+    if not out and before["inputs"] != now["inputs"]:
+        changed = sorted(set(before["inputs"].items()) ^ set(now["inputs"].items()))
+        names = sorted({name for name, _ in changed})
+        out.append(f"inputs changed since: {', '.join(names[:3])}{' …' if len(names) > 3 else ''}")
+    return out
+
+
+def _reconcile(folder: OutputFolder, request: dict, force: bool) -> dict | None:
+    """Decide what to do with the folder's previous content: returns the finished manifest when
+    the same command made it (up to date); clears fxh's own files for a rebuild; raises
+    DatasetError for another command's dataset or unfinished run without ``force``."""
+    if folder.previous is None:
+        return None
+    out = folder.path
+    finished = os.path.exists(os.path.join(out, MANIFEST))
+    if not finished and not os.path.isdir(os.path.join(out, WORK)):
+        return None  # claimed, but nothing was written yet
+    previous = folder.previous.get("request")
+    differences = ["made by an earlier fxh that kept no record of its command"] if previous is None \
+        else _differences(previous, request)
+    if finished and not differences and not force:
+        shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)  # a run killed after its manifest
+        return load_manifest(out, check_schema=False)
+    if differences and not force:
+        what = "a dataset made" if finished else "an unfinished run"
+        raise DatasetError(f"{out}: holds {what} by another command ({'; '.join(differences)}); rerun that "
+                           "command, use another -o, or add --force to rebuild it")
+    if finished or differences:
+        _clear_dataset(out)
+    return None
+
+
+def _is_own_name(name: str) -> bool:
+    """The names fxh writes in a dataset folder (what it may replace or remove there)."""
+    return name in (MANIFEST, TEMPLATES) or bool(SHARD_NAME.match(name))
+
+
+def _clear_dataset(out: str) -> None:
+    """Remove fxh's own files from a dataset folder it owns (for --force or another command):
+    the manifest first, so that a kill midway never leaves a complete-looking dataset."""
+    for name in [MANIFEST] + sorted(os.listdir(out)):
+        path = os.path.join(out, name)
+        if _is_own_name(name) and os.path.isfile(path):
+            os.remove(path)
+    shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)
+
+
+def _is_legacy_dataset(folder: str) -> bool:
+    """A dataset written before folders carried a marker: a manifest of fxh's format whose own
+    checksum holds."""
+    try:
+        m = load_manifest(folder, check_schema=False)
+    except DatasetError:
+        return False
+    return isinstance(m, dict) and m.get("format") == FORMAT and m.get(CHECKSUM_FIELD) == manifest_checksum(m)
+
+
+def _check_disjoint(sources: list[str], out: str) -> None:
+    """The output folder must not lie inside a source folder (its files would be read as input
+    on the next run) nor hold a source (a rebuild would remove it)."""
+    target = os.path.realpath(out)
+    for src in sources:
+        real = os.path.realpath(src)
+        if os.path.isdir(real) and (target == real or target.startswith(real + os.sep)):
+            raise DatasetError(f"-o {out} lies inside the source folder {src}; choose an output folder outside it")
+        if real.startswith(target + os.sep):
+            raise DatasetError(f"source {src} lies inside the output folder {out}; choose another -o")
 
 
 def _remove_stale_shards(out: str, keep: set[str]) -> None:
+    """Shards of fxh's naming that the manifest does not list (left by an earlier plan)."""
     for name in os.listdir(out):
-        if name.startswith("shard-") and name.endswith(".tar") and name not in keep:
+        if SHARD_NAME.match(name) and name not in keep:
             os.remove(os.path.join(out, name))
 
 
@@ -224,14 +336,16 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             plan.skipped.append({"key": seq.key, "subject": seq.subject, "sequence": seq.seq,
                                  "reason": reason, "message": message, "source": source})
 
-        absent = next(((what, probs) for what, found, probs in (("scan", scan, scan_problems),
-                                                                 ("audio", sound, audio_problems)) if found is None), None)
+        absent = [(what, probs) for what, found, probs in (("scan", scan, scan_problems),
+                                                            ("audio", sound, audio_problems)) if found is None]
         if absent:  # the first problem met explains it; else it is simply not in the corpus
-            what, probs = absent
+            what, probs = absent[0]
             if probs:
                 skip(probs[0]["reason"], probs[0]["message"], probs[0]["source"])
             else:
                 skip(f"missing_{what}", f"no {what} for {seq.subject} {seq.seq}{damaged}")
+            # every other problem met with the absent parts is reported too
+            plan.rejected.extend(p for _, ps in absent for p in ps if p is not (probs[0] if probs else None))
             continue
         if seq.subject not in plan.templates:
             err = template_error.get(seq.subject, {"reason": "missing_template",
@@ -429,6 +543,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         raise
     record = {"name": name, "sha256": sha, "size": size, "samples": entries, "plan": plan_hash}
     write_json(os.path.join(work, "shards", name + ".json"), record)
+    crash_point("shard")
     for s in samples:  # staged copies are no longer needed once their shard is final
         for f in (s.scan["file"], s.audio["file"]):
             if f and os.path.exists(os.path.join(work, f)):

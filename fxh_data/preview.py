@@ -21,9 +21,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")  # before anything imports Ope
 
 import numpy as np
 
+from .corpora.biwi import BIWI_VERTICES
 from .io.atomic import write_bytes
 
-BIWI_VERTICES = 23370
 LABEL_H = 32  # label strip above each panel, pixels
 BACKGROUND = (255, 255, 255)
 COLORMAP = "inferno"

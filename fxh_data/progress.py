@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import sys
 
 from tqdm import tqdm
@@ -13,6 +14,23 @@ _queue = None  # set in worker processes by the pool initializer
 def _init_worker(queue) -> None:
     global _queue
     _queue = queue
+    # Ctrl-C reaches the whole process group: the parent alone decides and stops the workers
+    # (no worker tracebacks). SIGTERM kills a worker outright; its temporary files are
+    # cleared by the next run.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for s in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """On Linux, have the kernel kill this worker when its parent dies, however it dies (even
+    by SIGKILL): no orphaned workers."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def worker_update(n: int) -> None:
@@ -58,12 +76,27 @@ def run_jobs(bar: Progress, jobs: int, fn, calls: dict) -> dict:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     results = {}
-    with ProcessPoolExecutor(jobs, **bar.pool_kwargs()) as pool:
+    pool = ProcessPoolExecutor(jobs, **bar.pool_kwargs())
+    try:
         pending = {pool.submit(fn, *args, progress=worker_update): key for key, args in calls.items()}
         while pending:
             done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             bar.poll()
             for fut in done:
                 results[pending.pop(fut)] = fut.result()
+    except BaseException:  # an error, Ctrl-C or SIGTERM: stop the workers now, not after their tasks
+        _terminate(pool)
+        raise
+    pool.shutdown()
     bar.poll()
     return results
+
+
+def _terminate(pool) -> None:
+    terminate = getattr(pool, "terminate_workers", None)  # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for proc in list((pool._processes or {}).values()):
+        proc.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)

@@ -19,13 +19,17 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
 import tarfile
 from typing import Iterable
 
 import numpy as np
 
+from .io.atomic import temporary_name
+
 BLOCK = 512
 SHARD_PATTERN = "shard-{:06d}.tar"
+SHARD_NAME = re.compile(r"^shard-\d{6}\.tar$")  # the names SHARD_PATTERN makes
 
 
 def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
@@ -34,6 +38,23 @@ def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
     np.lib.format.write_array_header_1_0(
         buf, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": tuple(shape)})
     return buf.getvalue()
+
+
+def read_npy_header(head: bytes) -> tuple[tuple[int, int], np.dtype, tuple[int, ...], bool, int]:
+    """Parse the start of a ``.npy``: (version, dtype, shape, fortran order, data offset).
+    ValueError for anything that is not a plain-data ``.npy`` header (object arrays included:
+    they would need pickle)."""
+    buf = io.BytesIO(head)
+    version = np.lib.format.read_magic(buf)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(buf)
+    elif version in ((2, 0), (3, 0)):
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(buf)
+    else:
+        raise ValueError(f"npy version {version}")
+    if dtype.hasobject:
+        raise ValueError("an array of Python objects")
+    return version, dtype, tuple(shape), fortran, buf.tell()
 
 
 def member_size(dtype: np.dtype, shape: tuple[int, ...]) -> int:
@@ -61,7 +82,7 @@ class ShardWriter:
 
     def __init__(self, path: str) -> None:
         self.path = path
-        self.tmp = os.path.join(os.path.dirname(path), "." + os.path.basename(path) + ".partial")
+        self.tmp = temporary_name(path)
         self.file = open(self.tmp, "wb")
         self.sha256 = hashlib.sha256()
         self.offset = 0

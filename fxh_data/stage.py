@@ -10,23 +10,25 @@ a rerun after an interruption skips it. Files appear under their final names onl
 from __future__ import annotations
 
 import hashlib
-import io
 import json
+import math
 import os
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from .corpora import Corpus, Entry, Unknown, get_corpus
+from .corpora import SUBJECT_RULE, Corpus, Entry, Unknown, get_corpus, valid_subject_name
 from .errors import InputError
-from .io.archive import (ArchiveReader, Problem, digest_file, is_archive, iter_tar_bytes, read_file_hashed,
-                         walk_folder)
-from .io.atomic import npz_bytes, write_bytes, write_json
-from .io.audio import AudioInfo, decode_audio, pcm_to_float, to_16k_mono
+from .faults import crash_point
+from .io.archive import (ArchiveReader, Problem, digest_file, file_kind, is_archive, iter_tar_bytes,
+                         read_file_hashed, walk_folder)
+from .io.atomic import npz_bytes, temporary_name, write_bytes, write_json
+from .io.audio import AudioInfo, open_array, open_audio
 from .io.mesh import read_mesh
+from .io.names import safe_text
 from .io.safe_pickle import load_restricted
-from .shards import npy_header
+from .shards import npy_header, read_npy_header
 
 SYNTHETIC_MARKER = "fxh-synthetic.json"
 _SMALL_BATCH = 64
@@ -42,9 +44,10 @@ class Task:
 
     kind: str
     paths: list[str]
-    labels: list[str]
+    labels: list[str]  # as messages and the manifest name them (escaped: fxh_data.io.names)
     size: int
     part: str = ""  # 'rows': the subject
+    names: list[str] = field(default_factory=list)  # 'frames', 'files': paths below the source, as classified
     id: str = ""
 
     def __post_init__(self) -> None:
@@ -60,30 +63,59 @@ class TaskPlan:
     synthetic: bool = False
 
 
+def source_labels(sources: list[str]) -> dict[str, str]:
+    """A label for each source: the shortest tail of its absolute path that no other source
+    shares ('faces01.tgz', or 'a/faces01.tgz' beside 'b/faces01.tgz'), whatever their order.
+    Labels name the inputs in every message and in the manifest."""
+    parts = {s: os.path.abspath(s).strip(os.sep).split(os.sep) for s in sources}
+    labels = {}
+    for src, p in parts.items():
+        for n in range(1, len(p) + 1):
+            tail = p[-n:]
+            if all(q[-n:] != tail for other, q in parts.items() if other != src):
+                break
+        labels[src] = safe_text("/".join(tail))
+    return labels
+
+
 def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
     """Cut the given archives and folders into tasks. Raises InputError for a source that is
-    neither an archive nor a folder."""
+    neither an archive nor a folder; a source given twice (the same file) is read once."""
     plan = TaskPlan([])
+    unique: dict[str, str] = {}
     for src in sources:
-        label_root = os.path.basename(os.path.normpath(src))
-        if os.path.isfile(src):
-            if not is_archive(src):
-                raise InputError(src, "not an archive (.tgz, .tar.gz, .tar) or a folder", "unreadable")
-            plan.tasks.append(Task("archive", [src], [label_root], os.path.getsize(src)))
-        elif os.path.isdir(src):
-            _plan_folder(src, label_root, corpus, plan)
+        real = os.path.realpath(src)
+        if real in unique:
+            plan.problems.append(Problem(safe_text(src), f"given twice (also as {safe_text(unique[real])}); read once",
+                                         "duplicate"))
         else:
-            raise InputError(src, "no such file or folder", "unreadable")
+            unique[real] = src
+    labels = source_labels(list(unique.values()))
+    for src in unique.values():
+        label_root = labels[src]
+        if os.path.isdir(src):
+            _plan_folder(src, label_root, corpus, plan)
+            continue
+        kind = file_kind(src)
+        if kind is not None:
+            raise InputError(safe_text(src), kind if kind == "no such file or folder" else f"{kind}, not read",
+                             "unreadable")
+        if not is_archive(src):
+            raise InputError(safe_text(src), "not an archive (.tgz, .tar.gz, .tar) or a folder", "unreadable")
+        plan.tasks.append(Task("archive", [src], [label_root], os.path.getsize(src)))
     plan.tasks.sort(key=lambda t: t.labels[0])
     return plan
 
 
 def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> None:
-    frames: dict[str, list[tuple[str, str]]] = {}
-    small: list[tuple[str, str]] = []
+    frames: dict[str, list[tuple[str, str, str]]] = {}  # folder → [(path, label, relative path)]
+    small: list[tuple[str, str, str]] = []
     stacks: dict[str, dict[str, tuple[str, str]]] = {}  # folder → {'verts'|'index': (path, label)}
-    for rel, full in walk_folder(root):
-        label = f"{label_root}/{rel}"
+    for rel, full, problem in walk_folder(root):
+        label = f"{label_root}/{safe_text(rel)}"
+        if problem is not None:
+            plan.problems.append(Problem(label, f"{problem}, not read", "unsafe_member"))
+            continue
         entry = corpus.classify(rel)
         if isinstance(entry, Unknown):
             plan.problems.append(Problem(label, entry.message, "unknown_name"))
@@ -98,22 +130,20 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
                 if len(ig["examples"]) < _IGNORED_EXAMPLES:
                     ig["examples"].append(label)
         elif entry.kind in ("sequence", "array"):
-            plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full)))
+            plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full), names=[rel]))
         elif entry.kind == "frame":
-            frames.setdefault(os.path.dirname(full), []).append((full, label))
+            frames.setdefault(os.path.dirname(full), []).append((full, label, rel))
         elif entry.kind in ("verts", "index"):
             stacks.setdefault(os.path.dirname(full), {})[entry.kind] = (full, label)
         else:
-            small.append((full, label))
+            small.append((full, label, rel))
     for files in stacks.values():
         _plan_rows(files, plan)
-    for files in frames.values():
-        plan.tasks.append(Task("frames", [f for f, _ in files], [lb for _, lb in files],
-                               sum(os.path.getsize(f) for f, _ in files)))
-    for i in range(0, len(small), _SMALL_BATCH):
-        batch = small[i:i + _SMALL_BATCH]
-        plan.tasks.append(Task("files", [f for f, _ in batch], [lb for _, lb in batch],
-                               sum(os.path.getsize(f) for f, _ in batch)))
+    for kind, groups in (("frames", list(frames.values())),
+                         ("files", [small[i:i + _SMALL_BATCH] for i in range(0, len(small), _SMALL_BATCH)])):
+        for files in groups:
+            plan.tasks.append(Task(kind, [f for f, _, _ in files], [lb for _, lb, _ in files],
+                                   sum(os.path.getsize(f) for f, _, _ in files), names=[r for _, _, r in files]))
 
 
 def _load_index(path: str, label: str) -> dict:
@@ -236,10 +266,12 @@ class _Stager:
         if not frames:
             raise InputError(label, "no frames in the sequence", "unreadable")
         numbers = sorted(frames)
-        expected = list(range(1, len(numbers) + 1))
-        if numbers != expected:
-            missing = sorted(set(range(1, numbers[-1] + 1)) - set(numbers))
-            detail = f"frame {missing[0]} missing" if missing else f"frames start at {numbers[0]}"
+        if numbers[0] != 1 or numbers[-1] != len(numbers):  # distinct numbers: 1…T exactly when both hold
+            # The first gap, found without building the range: a frame numbered 20000000 beside frame 1
+            # must not cost a set of twenty million numbers.
+            positive = [n for n in numbers if n >= 1]
+            missing = next((k for k, n in enumerate(positive, 1) if n != k), None)
+            detail = f"frame {missing} missing" if missing else f"frames start at {numbers[0]}"
             raise InputError(label, f"{detail} (frames must be numbered 1…T without gaps)", "unreadable")
         first_label, first = frames[1]
         v0 = self.corpus.decode_frame(first, first_label)
@@ -254,10 +286,7 @@ class _Stager:
 
     def array_sequence(self, entry: Entry, label: str, data: bytes) -> None:
         """A whole sequence as one .npy, (T, 3V) or (T, V, 3), as the trainers' layout stores it."""
-        try:
-            arr = np.load(io.BytesIO(bytes(data)), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise InputError(label, f"not a readable .npy ({exc})", "unreadable") from None
+        arr = _npy_view(data, label)
         if arr.ndim == 2 and arr.shape[1] % 3 == 0:
             arr = arr.reshape(arr.shape[0], -1, 3)
         if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.dtype.kind != "f":
@@ -268,7 +297,7 @@ class _Stager:
     def _write_raw(self, entry: Entry, label: str, frames, n_frames: int, n_vertices: int, container: str) -> None:
         """Stage (T, V, 3) float32 raw frames, written frame by frame: no whole array in memory."""
         final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
-        tmp = final + ".partial"
+        tmp = temporary_name(final)
         try:
             with open(tmp, "wb") as out:
                 out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
@@ -294,7 +323,10 @@ class _Stager:
             raise InputError(label, f"a {type(templates).__name__}, expected a dict of subject → (V, 3) array",
                              "unreadable")
         for subject in sorted(templates, key=str):
-            src = f"{label}[{subject}]"
+            src = safe_text(f"{label}[{subject}]")
+            if not valid_subject_name(str(subject)):
+                self.problem(src, f"subject name {str(subject)!r} is not usable ({SUBJECT_RULE})", "unknown_name")
+                continue
             v = np.asarray(templates[subject])
             if v.ndim == 1 and v.size % 3 == 0:
                 v = v.reshape(-1, 3)
@@ -305,8 +337,7 @@ class _Stager:
             self._stage_template(str(subject), src, v.astype(np.float64), None)
 
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
-        samples, info = decode_audio(data, label)
-        self._stage_audio(entry, label, samples, info)
+        self._stage_audio(entry, label, *open_audio(data, label))
 
     def audio_pickle(self, label: str, data: bytes) -> None:
         """VOCASET's raw_audio_fixed.pkl: {subject: {sequence: {'audio': samples, 'sample_rate': Hz}}}."""
@@ -317,14 +348,12 @@ class _Stager:
         def stage(entry: Entry, src: str, rec) -> None:
             if not isinstance(rec, dict) or "audio" not in rec or "sample_rate" not in rec:
                 raise InputError(src, "expected {'audio': samples, 'sample_rate': Hz}", "unreadable")
-            x = np.asarray(rec["audio"])
-            rate = int(rec["sample_rate"])
-            if x.ndim not in (1, 2) or rate <= 0:
-                raise InputError(src, f"audio {x.dtype} {x.shape} at {rate} Hz: expected (N,) or (N, C) samples at a "
-                                 "positive rate", "unreadable")
-            samples = to_16k_mono(pcm_to_float(x, src), rate, src)
-            info = AudioInfo(rate, 1 if x.ndim == 1 else x.shape[1], x.shape[0], f"array {x.dtype}")
-            self._stage_audio(entry, src, samples, info)
+            try:
+                rate = int(rec["sample_rate"])
+            except (TypeError, ValueError, OverflowError):
+                raise InputError(src, f"sample_rate {rec['sample_rate']!r:.40} is not a number of Hz",
+                                 "unreadable") from None
+            self._stage_audio(entry, src, *open_array(np.asarray(rec["audio"]), rate, src))
 
         for subject in sorted(audio, key=str):
             self._each_sequence(audio[subject], label, str(subject), "audio", stage)
@@ -373,11 +402,15 @@ class _Stager:
     def _each_sequence(self, seqs, label: str, subject: str, kind: str, stage: Callable) -> None:
         """Stage each ``name → value`` of one subject's dict in a VOCASET pickle; a bad name or
         value is reported against that sequence and the others go on."""
+        if not valid_subject_name(subject):
+            self.problem(safe_text(f"{label}[{subject}]"), f"subject name {subject!r} is not usable ({SUBJECT_RULE})",
+                         "unknown_name")
+            return
         if not isinstance(seqs, dict):
             self.problem(f"{label}[{subject}]", f"a {type(seqs).__name__}, expected a dict of sequences", "unreadable")
             return
         for name in sorted(seqs, key=str):
-            src = f"{label}[{subject}][{name}]"
+            src = safe_text(f"{label}[{subject}][{name}]")
             seq = self.corpus.sequence_name(str(name))
             if seq is None:
                 self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
@@ -388,11 +421,27 @@ class _Stager:
             except InputError as exc:
                 self.problem(exc.source, exc.message, exc.reason, entry)
 
-    def _stage_audio(self, entry: Entry, label: str, samples: np.ndarray, info: AudioInfo) -> None:
+    def _stage_audio(self, entry: Entry, label: str, info: AudioInfo, chunks) -> None:
+        """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
+        never whole in memory. Its header goes first with length 0 and is rewritten in place at
+        the end (numpy pads a 1-D float32 header to 128 bytes for any length an .npy can hold)."""
         final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
-        write_bytes(final, _npy_bytes(samples), durable=False)
+        tmp = temporary_name(final)
+        samples = 0
+        try:
+            with open(tmp, "wb") as out:
+                out.write(npy_header(np.float32, (0,)))
+                for chunk in chunks:
+                    out.write(np.ascontiguousarray(chunk, dtype="<f4").data)
+                    samples += len(chunk)
+                out.seek(0)
+                out.write(npy_header(np.float32, (samples,)))
+        except BaseException:
+            os.remove(tmp)
+            raise
+        os.replace(tmp, final)
         self.staged.append(final)
-        self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": len(samples),
+        self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": samples,
                                      "file": os.path.relpath(final, self.work), "source": label, **asdict(info)})
 
     def template(self, entry: Entry, label: str, data: bytes) -> None:
@@ -419,10 +468,21 @@ class _Stager:
                                   "file": os.path.relpath(final, self.work), "source": label})
 
 
-def _npy_bytes(a: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.lib.format.write_array(buf, a, allow_pickle=False)
-    return buf.getvalue()
+_NPY_HEAD = 1 << 16  # the longest header an .npy of any real array needs, with room to spare
+
+
+def _npy_view(data, label: str) -> np.ndarray:
+    """A ``.npy`` held in memory as a read-only view of its bytes: the shape its header claims is
+    checked against the bytes that are really there before anything is allocated."""
+    try:
+        _, dtype, shape, fortran, offset = read_npy_header(bytes(data[:_NPY_HEAD]))
+    except (ValueError, EOFError, SyntaxError) as exc:
+        raise InputError(label, f"not a readable .npy ({exc})", "unreadable") from None
+    count = math.prod(shape)
+    if offset + count * dtype.itemsize != len(data):
+        raise InputError(label, f"the .npy header claims {shape} {dtype} ({count * dtype.itemsize} bytes) but "
+                         f"{len(data) - offset} bytes follow it", "unreadable")
+    return np.frombuffer(data, dtype, count, offset).reshape(shape, order="F" if fortran else "C")
 
 
 def marker_path(work: str, task: Task) -> str:
@@ -436,16 +496,22 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
     if task.kind == "archive":
         path, label = task.paths[0], task.labels[0]
         reader = ArchiveReader(path, label, progress)
+        seen: set[str] = set()
         try:
             for m in reader.members(st.problems):
                 st.flush_problems()
-                st.entry(corpus.classify(m.name), f"{label}:{m.name}", m.read)
+                source = f"{label}:{safe_text(m.name)}"
+                if m.name in seen:  # tar allows it; fxh reads front to back and keeps the first
+                    st.problem(source, "the same member appears again later in the archive; its first copy is "
+                               "used", "duplicate")
+                    continue
+                seen.add(m.name)
+                st.entry(corpus.classify(m.name), source, m.read)
         except InputError as exc:
             st.problem(exc.source, exc.message, exc.reason)
         st.flush_problems()
         if not reader.sha256:  # damaged archive: hash it whole for the provenance
-            _, reader.sha256 = read_file_hashed(path)
-            reader.size = os.path.getsize(path)
+            reader.size, reader.sha256 = digest_file(path)
         st.record["inputs"].append({"path": label, "size": reader.size, "sha256": reader.sha256})
     elif task.kind == "rows":
         try:
@@ -459,13 +525,13 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
             size, digest = digest_file(path, progress)
             st.record["inputs"].append({"path": label, "size": size, "sha256": digest})
     elif task.kind == "frames":
-        first = corpus.classify(task.labels[0].split("/", 1)[1])
+        first = corpus.classify(task.names[0])
         frames: dict[int, tuple[str, bytes]] = {}
         try:
-            for path, label in zip(task.paths, task.labels):
-                data, digest = read_file_hashed(path)
+            for path, label, name in zip(task.paths, task.labels, task.names):
+                data, digest = read_file_hashed(path, label)
                 st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
-                n = corpus.classify(label.split("/", 1)[1]).frame
+                n = corpus.classify(name).frame
                 if n in frames:
                     raise InputError(label, f"frame {n} appears twice in the sequence", "unreadable")
                 frames[n] = (label, data)
@@ -475,10 +541,14 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         except InputError as exc:
             st.problem(exc.source, exc.message, exc.reason, first)
     else:
-        for path, label in zip(task.paths, task.labels):
-            data, digest = read_file_hashed(path)
+        for path, label, name in zip(task.paths, task.labels, task.names):
+            try:
+                data, digest = read_file_hashed(path, label)
+            except InputError as exc:  # too large, or replaced by a special file since it was planned
+                st.problem(exc.source, exc.message, exc.reason, corpus.classify(name))
+                continue
             st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
-            st.entry(corpus.classify(label.split("/", 1)[1]), label, lambda d=data: d)
+            st.entry(corpus.classify(name), label, lambda d=data: d)
             if progress:
                 progress(len(data))
     st.record["task"] = task.id
@@ -491,4 +561,5 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         finally:
             os.close(fd)
     write_json(marker_path(work, task), st.record)
+    crash_point("task")
     return st.record

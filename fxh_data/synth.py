@@ -25,7 +25,9 @@ import numpy as np
 from .assets import SPEECH_WAV, biwi_region, biwi_topology
 from .corpora import SequenceId
 from .corpora.biwi import KNOWN_GAPS, SUBJECTS
+from .io.atomic import temporary_name, write_bytes
 from .io.mesh import write_obj
+from .io.outdir import OutputFolder
 from .io.vl import encode_vl
 
 RATE = 44_100
@@ -140,14 +142,22 @@ def _sequence_tar(seq: str, frames: np.ndarray, rng: np.random.Generator, folder
 
 
 def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
-    """Write ``faces0N.tgz`` and ``rest.tgz`` into ``out``; returns a summary."""
+    """Write ``faces0N.tgz`` and ``rest.tgz`` into ``out``; returns a summary. ``out`` must be
+    new, empty or an earlier synthetic corpus of fxh's (``.fxh-corpus``)."""
+    with OutputFolder(out, "corpus") as folder:
+        folder.clear_partials(lambda name: name.endswith(".tgz") or name == "README-SYNTHETIC.txt")
+        summary = _synth(out, opts, progress)
+        folder.write_marker({"synthetic": True, "archives": summary["archives"]})
+    return summary
+
+
+def _synth(out: str, opts: SynthOptions, progress: bool) -> dict:
     from isal import igzip
 
     from .progress import bar as progress_bar
 
     from . import __version__
 
-    os.makedirs(out, exist_ok=True)
     face, speech = _Face(), _Speech()
     seqs = _sequences(opts)
     gaps = set(KNOWN_GAPS) if opts.gaps else set()
@@ -161,7 +171,7 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
     bar = progress_bar(total=len(opts.subjects) * len(seqs), desc="synth", unit="seq", disable=not progress)
     for g, group in enumerate(groups, start=1):
         path = os.path.join(out, f"faces{g:02d}.tgz")
-        with open(path + ".partial", "wb") as raw, \
+        with open(temporary_name(path), "wb") as raw, \
                 igzip.IGzipFile(fileobj=raw, mode="wb", compresslevel=opts.compresslevel, mtime=0) as gz, \
                 tarfile.open(fileobj=gz, mode="w|", format=tarfile.USTAR_FORMAT) as tf:
             _add(tf, "faces/README-SYNTHETIC.txt", readme)
@@ -191,11 +201,11 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
                         summary["sequences"] += 1
                         summary["frames"] += t
                     bar.update()
-        os.replace(path + ".partial", path)
+        os.replace(temporary_name(path), path)
         summary["archives"].append(os.path.basename(path))
     bar.close()
     path = os.path.join(out, "rest.tgz")
-    with open(path + ".partial", "wb") as raw, \
+    with open(temporary_name(path), "wb") as raw, \
             igzip.IGzipFile(fileobj=raw, mode="wb", compresslevel=opts.compresslevel, mtime=0) as gz, \
             tarfile.open(fileobj=gz, mode="w|", format=tarfile.USTAR_FORMAT) as tf:
         _add(tf, "README-SYNTHETIC.txt", readme)
@@ -207,9 +217,8 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
             _add(tf, audio_tar_items[0][0].replace("_cut.wav", ".wav"), audio_tar_items[0][1])
         for name, data in rigid:
             _add(tf, name, data)
-    os.replace(path + ".partial", path)
+    os.replace(temporary_name(path), path)
     summary["archives"].append("rest.tgz")
-    with open(os.path.join(out, "README-SYNTHETIC.txt"), "wb") as f:
-        f.write(readme)
+    write_bytes(os.path.join(out, "README-SYNTHETIC.txt"), readme)
     summary["bytes"] = sum(os.path.getsize(os.path.join(out, a)) for a in summary["archives"])
     return summary

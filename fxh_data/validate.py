@@ -11,10 +11,8 @@ in the folder are errors too.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
-import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -22,14 +20,19 @@ import numpy as np
 
 from .align import SAMPLE_RATE, samples_for
 from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
-from .shards import read_tar_index
+from .shards import SHARD_NAME, read_npy_header, read_tar_index
+from .errors import InputError
+from .faults import crash_point
+from .normalize import SubjectStats, denormalise, subject_stats
 from .splits import make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
 # beyond this bound means wrong stats or garbage, not a face.
 NORMALISED_BOUND = 10.0
 AUDIO_BOUND = 4.0  # 16 kHz audio is full-scale [-1, 1]; resampling may overshoot a little
-_SHARD_NAME = re.compile(r"^shard-\d{6}\.tar$")
+# Statistics and the normalised template are float64 / float32 roundings of one computation:
+# anything further off than this fraction of the template's size is not a rounding.
+STATS_TOLERANCE = 1e-5
 _READ = 8 << 20
 
 
@@ -47,7 +50,10 @@ class Report:
         return {"dataset": self.folder, "ok": self.ok, "errors": self.errors, "checked": self.checked}
 
 
-def validate(folder: str, jobs: int = 1, progress=None) -> Report:
+def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) -> Report:
+    """Check ``folder``; ``checksums=False`` is the cheap structural part (schema, the manifest's
+    own checksum, templates and statistics, file sizes, counts and splits, the tar index and the
+    array headers) without hashing or reading the shards' data: what ``fxh-train`` demands."""
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
     try:
@@ -72,9 +78,17 @@ def validate(folder: str, jobs: int = 1, progress=None) -> Report:
     for s in manifest["samples"]:
         by_shard.setdefault(s["shard"], []).append(s)
     shards = [sh for sh in manifest["shards"] if os.path.isfile(os.path.join(folder, sh["name"]))]
-    with ThreadPoolExecutor(max(1, jobs)) as pool:
-        results = list(pool.map(lambda sh: _check_shard(folder, sh, by_shard.get(sh["name"], []), manifest,
-                                                        templates, progress), shards))
+    def check(sh: dict) -> tuple[list[str], int]:
+        return _check_shard(folder, sh, by_shard.get(sh["name"], []), manifest, templates, progress, checksums)
+
+    if jobs <= 1:
+        results = [check(sh) for sh in shards]
+    else:
+        pool = ThreadPoolExecutor(jobs)
+        try:
+            results = list(pool.map(check, shards))
+        finally:  # on Ctrl-C or SIGTERM no further shard is started (those running end within seconds)
+            pool.shutdown(wait=False, cancel_futures=True)
     for errors, nbytes in results:
         rep.errors.extend(errors)
         rep.checked["bytes"] += nbytes
@@ -110,12 +124,44 @@ def _check_templates(folder: str, m: dict, rep: Report) -> dict:
         t = arrays.get(f"{subject}.normalised")
         if t is None or t.shape != (m["vertices"], 3):
             rep.errors.append(f"{name}: template {subject} missing or not ({m['vertices']}, 3)")
+            continue
+        rep.errors.extend(_check_stats(m, name, subject, arrays))
     return arrays
+
+
+def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
+    """The manifest's statistics must be those of the raw template (recomputed here), and must map
+    the normalised template back onto the raw one: a manifest resealed with other statistics
+    fails, and ``to_raw`` can be trusted."""
+    raw = arrays.get(f"{subject}.raw")
+    if raw is None or raw.shape != (m["vertices"], 3):
+        return [f"{name}: raw template {subject} missing or not ({m['vertices']}, 3)"]
+    try:
+        stored = SubjectStats.from_json(m["normalisation"]["subjects"][subject])
+    except (KeyError, ValueError, TypeError):
+        return [f"{MANIFEST}: no usable normalisation statistics for {subject}"]
+    faces = arrays.get(f"{subject}.faces", arrays.get("faces"))
+    try:
+        expected = subject_stats(raw, faces, m["normalisation"]["recipe"], subject)
+    except (InputError, ValueError) as exc:
+        return [f"{name}: template {subject}: {exc}"]
+    if stored.mean.shape != (3,) or stored.scale.shape != (3,) or stored.recipe != expected.recipe \
+            or not (np.allclose(stored.mean, expected.mean, rtol=0, atol=STATS_TOLERANCE * expected.scale.max())
+                    and np.allclose(stored.scale, expected.scale, rtol=STATS_TOLERANCE, atol=0)):
+        return [f"{MANIFEST}: normalisation statistics of {subject} are not those of its raw template "
+                f"(mean {stored.mean.tolist()} vs {expected.mean.tolist()}, scale {stored.scale.tolist()} vs "
+                f"{expected.scale.tolist()})"]
+    back = denormalise(arrays[f"{subject}.normalised"], stored)
+    err = float(np.abs(back - raw).max())
+    if not err <= STATS_TOLERANCE * float(stored.scale.max()):
+        return [f"{name}: normalised template {subject} does not map back to its raw template "
+                f"(off by up to {err:.3g} raw units)"]
+    return []
 
 
 def _check_files(folder: str, m: dict, rep: Report) -> None:
     listed = {sh["name"]: sh for sh in m["shards"]}
-    present = {n for n in os.listdir(folder) if _SHARD_NAME.match(n)}
+    present = {n for n in os.listdir(folder) if SHARD_NAME.match(n)}
     for name in sorted(present - set(listed)):
         rep.errors.append(f"{name}: shard file not in the manifest (unknown shard)")
     for name in sorted(set(listed) - present):
@@ -170,27 +216,18 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
 
 
 def _npy_info(header: bytes) -> tuple[np.dtype, tuple, int]:
-    buf = io.BytesIO(header)
-    version = np.lib.format.read_magic(buf)
+    """dtype, shape and data offset of a shard member's header: fxh writes version 1.0, C order."""
+    version, dtype, shape, fortran, offset = read_npy_header(header)
     if version != (1, 0):
         raise ValueError(f"npy version {version}")
-    shape, fortran, dtype = np.lib.format.read_array_header_1_0(buf)
     if fortran:
         raise ValueError("Fortran-ordered array")
-    return dtype, shape, buf.tell()
+    return dtype, shape, offset
 
 
-def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templates: dict, progress) -> tuple[list[str], int]:
-    name = shard["name"]
-    path = os.path.join(folder, name)
-    errors: list[str] = []
-    size = os.path.getsize(path)
-    # 1. One sequential pass: the shard's sha256 and every member's.
-    ranges = sorted((mem["offset"], mem["offset"] + mem["size"], s["key"], suffix)
-                    for s in samples for suffix, mem in s["members"].items())
-    for start, end, key, suffix in ranges:
-        if end > size:
-            errors.append(f"{name}: {key}.{suffix} lies outside the shard (bytes {start}–{end} of {size})")
+def _check_checksums(path: str, name: str, shard: dict, samples: list[dict], ranges: list, progress) -> list[str]:
+    """One sequential pass: the shard's sha256 and every member's."""
+    errors = []
     member_hash = {(k, suf): hashlib.sha256() for _, _, k, suf in ranges}
     whole = hashlib.sha256()
     with open(path, "rb") as f:
@@ -218,6 +255,23 @@ def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templat
         for suffix, mem in s["members"].items():
             if member_hash[(s["key"], suffix)].hexdigest() != mem["sha256"]:
                 errors.append(f"{name}: {s['key']}.{suffix}: sha256 differs from the manifest")
+    return errors
+
+
+def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templates: dict, progress,
+                 checksums: bool = True) -> tuple[list[str], int]:
+    name = shard["name"]
+    path = os.path.join(folder, name)
+    errors: list[str] = []
+    size = os.path.getsize(path)
+    ranges = sorted((mem["offset"], mem["offset"] + mem["size"], s["key"], suffix)
+                    for s in samples for suffix, mem in s["members"].items())
+    for start, end, key, suffix in ranges:
+        if end > size:
+            errors.append(f"{name}: {key}.{suffix} lies outside the shard (bytes {start}–{end} of {size})")
+    if checksums:
+        errors.extend(_check_checksums(path, name, shard, samples, ranges, progress))
+    crash_point("check")
     # 2. The tar structure must be exactly the index.
     try:
         tar = {n: (off, sz) for n, off, sz in read_tar_index(path)}
@@ -240,11 +294,13 @@ def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templat
     # 3. Arrays: headers, shapes, dtypes, values.
     mm = np.memmap(path, dtype=np.uint8, mode="r")
     for s in samples:
-        errors.extend(_check_sample(mm, name, s, m, templates))
+        errors.extend(_check_sample(mm, name, s, m, templates, values=checksums))
     return errors, size
 
 
-def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict) -> list[str]:
+def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, values: bool = True) -> list[str]:
+    """Headers, dtypes and shapes of a sample's arrays against the index; with ``values``, their
+    contents too (finite, in range) and the metadata member."""
     key, t, v = s["key"], s["frames"], m["vertices"]
     errors: list[str] = []
     arrays: dict[str, np.ndarray] = {}
@@ -277,23 +333,26 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict) 
         template = templates.get(f"{s['subject']}.normalised")
         if template is not None and template.shape[0] != v:
             errors.append(f"{shard}: {key}: {v} vertices, template {s['subject']} has {template.shape[0]}")
-        values = verts.astype(np.float32) + (template if vname == "offsets.npy" and template is not None else 0)
-        if not np.isfinite(values).all():
-            errors.append(f"{shard}: {key}.{vname}: non-finite values")
-        elif np.abs(values).max() > NORMALISED_BOUND:
-            errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(values).max():.3g}, beyond the "
-                          f"normalised bound {NORMALISED_BOUND}")
+        elif values:
+            decoded = verts.astype(np.float32) + (template if vname == "offsets.npy" and template is not None else 0)
+            if not np.isfinite(decoded).all():
+                errors.append(f"{shard}: {key}.{vname}: non-finite values")
+            elif np.abs(decoded).max() > NORMALISED_BOUND:
+                errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(decoded).max():.3g}, beyond the "
+                              f"normalised bound {NORMALISED_BOUND}")
     audio = arrays.get("audio.npy")
     if audio is not None:
         n = samples_for(t, m["fps"])
         if audio.shape != (n,) or audio.dtype.str != "<f4":
             errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
-        elif not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND:
+        elif values and (not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND):
             errors.append(f"{shard}: {key}.audio.npy: non-finite or out-of-range samples")
     if m["normalisation"]["recipe"] == "codetalker":
         fs = arrays.get("framestats.npy")
-        if fs is None or fs.shape != (t, 4) or not np.isfinite(fs).all():
+        if fs is None or fs.shape != (t, 4) or (values and not np.isfinite(fs).all()):
             errors.append(f"{shard}: {key}: framestats.npy missing, misshapen or non-finite")
+    if not values:
+        return errors
     meta_mem = s["members"]["json"]
     try:
         meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))

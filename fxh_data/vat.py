@@ -21,7 +21,7 @@ import struct
 
 import numpy as np
 
-from .io.atomic import write_bytes, write_json
+from .io.atomic import temporary_name, write_bytes, write_json
 
 MAX_WIDTH = 8192
 
@@ -100,10 +100,14 @@ def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray
               "fxhFrames": meta["frames"], "fxhVertices": meta["vertices"], "fxhRowsPerFrame": rows,
               "fxhFps": float(fps), "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
               "fxhBoundsMax": np.array(meta["bounds_max"], np.float32)}
-    tmp = os.path.join(os.path.dirname(path) or ".", "." + os.path.basename(path) + ".partial.exr")
-    with OpenEXR.File(header, {"RGB": img.astype(np.float16 if half else np.float32)}) as f:
-        f.write(tmp)
-    os.replace(tmp, path)
+    tmp = temporary_name(path) + ".exr"  # OpenEXR wants the suffix
+    try:
+        with OpenEXR.File(header, {"RGB": img.astype(np.float16 if half else np.float32)}) as f:
+            f.write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
     stem = os.path.splitext(path)[0]
     write_json(stem + ".json", meta)
     write_bytes(stem + ".glb", glb_bytes(rest, faces, lookup_uv(offsets.shape[1], offsets.shape[0], max_width)))

@@ -1,15 +1,25 @@
 """Checkpoints: safetensors weights + JSON (never pickle); the authors' released ``.pth``.
 
-A run directory holds ``config.json`` (model config, the dataset's normalisation and subjects,
-training options), ``templates.npz`` (copied from the dataset), ``checkpoints/`` (``last`` and
-``best``: ``.safetensors`` weights, ``.json`` state, ``.optim.safetensors`` optimiser state),
+A run directory holds ``.fxh-run`` (the marker, written first: fxh-train writes only into a new or
+empty folder or one with this marker), ``config.json`` (model config, the dataset's normalisation
+and subjects, training options), ``templates.npz`` (copied from the dataset), ``checkpoints/``,
 ``metrics.jsonl``, ``metrics.csv`` and ``loss.png``.
+
+``checkpoints/`` holds one folder per saved checkpoint, ``epoch-NNNN-<id>/`` (``weights.safetensors``,
+``optim.safetensors``: the optimiser state and the torch RNG, ``state.json``: epoch, best validation
+loss, the optimiser's hyper-parameters and the metrics so far), and two pointers, ``last.json`` and
+``best.json``, each naming one folder. Every file of a checkpoint is stamped with its epoch and a
+random checkpoint id, and resuming refuses a folder whose files disagree with its pointer. A save
+writes and fsyncs a complete new folder, then replaces the pointers (atomic renames), then removes
+the folders no pointer names: a kill at any instant leaves each pointer on a whole checkpoint.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import secrets
+import shutil
 
 import torch
 
@@ -20,6 +30,9 @@ from .facexhubert import FaceXHuBERT, ModelConfig
 
 CONFIG = "config.json"
 CHECKPOINTS = "checkpoints"
+LAST, BEST = "last", "best"
+WEIGHTS, OPTIM, STATE = "weights.safetensors", "optim.safetensors", "state.json"
+RELEASED_RECIPE = "faceXhubert"  # the authors' model was trained on FaceXHuBERT's own normalisation
 
 
 class CheckpointError(Exception):
@@ -27,12 +40,22 @@ class CheckpointError(Exception):
 
 
 def save_weights(path: str, tensors: dict[str, torch.Tensor], metadata: dict | None = None) -> None:
+    """Write ``path`` (in a checkpoint folder that no pointer names yet, so not by rename) and fsync it.
+    ``metadata`` values are stored JSON-encoded."""
     from safetensors.torch import save_file
 
-    tmp = os.path.join(os.path.dirname(path), "." + os.path.basename(path) + ".partial")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, tmp,
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, path,
               metadata={k: json.dumps(v) for k, v in (metadata or {}).items()})
-    os.replace(tmp, path)
+    _fsync(path)
+
+
+def _fsync(path: str) -> None:
+    """Flush a file's data, or a folder's entries, to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def load_weights(path: str) -> dict[str, torch.Tensor]:
@@ -62,19 +85,134 @@ def load_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Te
     optimizer.load_state_dict({"state": state, "param_groups": rest["param_groups"]})
 
 
+def save_checkpoint(run: str, weights: dict[str, torch.Tensor], optim: dict[str, torch.Tensor], state: dict,
+                    pointers: tuple[str, ...]) -> str:
+    """Write the checkpoint of epoch ``state["epoch"]`` as a new folder, point ``pointers`` (LAST
+    and/or BEST) at it, remove what no pointer names any more; returns the folder's name.
+    ``weights``, ``optim``: name → tensor; ``state``: JSON-able."""
+    root = os.path.join(run, CHECKPOINTS)
+    stamp = {"epoch": state["epoch"], "checkpoint": secrets.token_hex(8)}
+    name = f"epoch-{stamp['epoch']:04d}-{stamp['checkpoint']}"
+    folder = os.path.join(root, name)
+    os.makedirs(root, exist_ok=True)
+    os.mkdir(folder)
+    save_weights(os.path.join(folder, WEIGHTS), weights, stamp)
+    save_weights(os.path.join(folder, OPTIM), optim, stamp)
+    write_json(os.path.join(folder, STATE), {**state, **stamp})
+    _fsync(folder)
+    _fsync(root)  # the folder is on disk before a pointer names it
+    for pointer in pointers:
+        write_json(os.path.join(root, f"{pointer}.json"), {"folder": name, **stamp})
+    _fsync(root)
+    remove_unreferenced(run)
+    return name
+
+
+def read_pointer(run: str, pointer: str) -> dict | None:
+    """``checkpoints/<pointer>.json`` ({"folder", "epoch", "checkpoint"}), None when there is none."""
+    path = os.path.join(run, CHECKPOINTS, f"{pointer}.json")
+    try:
+        with open(path, "rb") as f:
+            record = json.load(f)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: unreadable checkpoint pointer ({exc})") from None
+    if not isinstance(record, dict) or not {"folder", "epoch", "checkpoint"} <= record.keys() \
+            or os.path.basename(str(record["folder"])) != record["folder"]:
+        raise CheckpointError(f"{path}: not a checkpoint pointer")
+    return record
+
+
+def remove_unreferenced(run: str) -> None:
+    """Remove from ``checkpoints/`` everything no pointer names: superseded checkpoints and what a
+    killed save left (a partial folder, a pointer's temporary file). Everything there is fxh-train's."""
+    root = os.path.join(run, CHECKPOINTS)
+    keep = {f"{p}.json" for p in (LAST, BEST)}
+    keep |= {r["folder"] for r in (read_pointer(run, p) for p in (LAST, BEST)) if r is not None}
+    for name in os.listdir(root):
+        path = os.path.join(root, name)
+        if name in keep:
+            continue
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.remove(path)
+
+
+def load_checkpoint(run: str, pointer: str = LAST) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], dict]:
+    """(weights, optimiser tensors, state) of the checkpoint ``pointer`` names, once every file of
+    it is checked to carry the pointer's epoch and checkpoint id."""
+    record = read_pointer(run, pointer)
+    if record is None:
+        raise CheckpointError(f"{run}: no checkpoints/{pointer}.json: nothing to resume from")
+    folder = os.path.join(run, CHECKPOINTS, record["folder"])
+    for name in (WEIGHTS, OPTIM):
+        _check_stamp(os.path.join(folder, name), weights_metadata(os.path.join(folder, name)), record, pointer)
+    state_path = os.path.join(folder, STATE)
+    try:
+        with open(state_path, "rb") as f:
+            state = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{state_path}: unreadable checkpoint state ({exc})") from None
+    _check_stamp(state_path, state if isinstance(state, dict) else {}, record, pointer)
+    return load_weights(os.path.join(folder, WEIGHTS)), load_weights(os.path.join(folder, OPTIM)), state
+
+
+def weights_metadata(path: str) -> dict:
+    """A safetensors file's metadata (JSON-decoded values), read from its header alone."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(path, framework="pt") as f:
+            return {k: json.loads(v) for k, v in (f.metadata() or {}).items()}
+    except Exception as exc:  # safetensors raises SafetensorError, OSError; json ValueError
+        raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def _check_stamp(path: str, stamp: dict, record: dict, pointer: str) -> None:
+    got = (stamp.get("epoch"), stamp.get("checkpoint"))
+    if got != (record["epoch"], record["checkpoint"]):
+        raise CheckpointError(f"{path}: inconsistent checkpoint: this file is of epoch {got[0]} (checkpoint {got[1]}), "
+                              f"{pointer}.json names epoch {record['epoch']} (checkpoint {record['checkpoint']}); "
+                              "refusing to use it")
+
+
 def resolve(checkpoint: str) -> tuple[str, str]:
-    """A run directory (its best, else last, checkpoint) or a ``.safetensors`` file inside one →
-    (weights path, run directory)."""
-    if os.path.isdir(checkpoint):
-        for name in ("best", "last"):
-            path = os.path.join(checkpoint, CHECKPOINTS, f"{name}.safetensors")
-            if os.path.exists(path):
-                return path, checkpoint
-        raise CheckpointError(f"{checkpoint}: no checkpoints/best.safetensors or last.safetensors in this run directory")
-    if not os.path.exists(checkpoint):
+    """A run directory (its best checkpoint, else its last), one of its checkpoint folders, or the
+    weights file in one → (weights path, run directory)."""
+    if os.path.isdir(checkpoint) and not os.path.exists(os.path.join(checkpoint, WEIGHTS)):
+        for pointer in (BEST, LAST):
+            record = read_pointer(checkpoint, pointer)
+            if record is not None:
+                weights = os.path.join(checkpoint, CHECKPOINTS, record["folder"], WEIGHTS)
+                _check_stamp(weights, weights_metadata(weights), record, pointer)
+                return weights, checkpoint
+        raise CheckpointError(f"{checkpoint}: no checkpoint in this run directory "
+                              "(no checkpoints/best.json or last.json)")
+    weights = os.path.join(checkpoint, WEIGHTS) if os.path.isdir(checkpoint) else checkpoint
+    if not os.path.exists(weights):
         raise CheckpointError(f"{checkpoint}: no such file or run directory")
-    run = os.path.dirname(os.path.dirname(os.path.abspath(checkpoint)))
-    return checkpoint, run
+    return weights, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(weights))))
+
+
+def dataset_terms(dataset: dict) -> dict:
+    """What a model's numbers mean, from a manifest or a run's ``config.json["dataset"]``: vertex
+    count, frame rate and normalisation recipe."""
+    return {"vertices": dataset["vertices"], "fps": dataset["fps"], "recipe": dataset["normalisation"]["recipe"]}
+
+
+def check_fits(trained: dict, manifest: dict, checkpoint: str, dataset: str) -> None:
+    """Refuse a dataset unlike the one the model learnt from (``trained``: ``dataset_terms``): on
+    another vertex count, frame rate or normalisation its outputs and metrics mean nothing."""
+    have = dataset_terms(manifest)
+    if have != trained:
+        raise CheckpointError(f"{checkpoint} was trained on {_describe(trained)}, but {dataset} has {_describe(have)}: "
+                              "use a dataset prepared the same way")
+
+
+def _describe(terms: dict) -> str:
+    return f"{terms['vertices']} vertices at {terms['fps']:g} fps with {terms['recipe']} normalisation"
 
 
 def load_run(checkpoint: str, device: str = "cpu") -> tuple[FaceXHuBERT, dict, str]:

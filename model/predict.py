@@ -4,6 +4,9 @@ Memory stays bounded on long recordings: the encoder runs on windows (with conte
 sides, whose frames are discarded), the GRU carries its state from window to window, and frames
 are written to a memory-mapped ``.npy`` as they come. A recording shorter than one window goes
 through in one pass, exactly as in training.
+
+The ``.npy`` is written under a temporary name unique to the process and renamed when complete:
+on any error or interruption the temporary file goes and ``out`` is as it was.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ import os
 import numpy as np
 import torch
 
+from fxh_data.io.atomic import temporary_name
 from fxh_data.io.audio import decode_audio
+from fxh_data.io.outdir import OutputFolder
 from fxh_data.animation import write_mesh_frames
 from fxh_data.normalize import SubjectStats, denormalise
 
@@ -29,6 +34,8 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     """Write ``out`` (.npy, (T, V, 3) float32, raw units) and optionally ``<out stem>_frames/``
     with one .obj or .ply per frame. ``template``: (V, 3) normalised; ``condition``: index of the
     training subject whose style conditions the output; ``emotion``: 0 neutral, 1 expressive."""
+    if frame_format:
+        check_frames_folder(frames_folder(out))
     with open(audio_path, "rb") as f:
         samples, info = decode_audio(f.read(), audio_path)
     fps = model.cfg.output_fps
@@ -43,20 +50,25 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     emo = one_hot(emotion, 2).to(device)
     tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
     window, context = max(1, int(window_s * fps)), int(context_s * fps)
-    tmp = out + ".partial.npy"
-    result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
-    state = None
-    with torch.no_grad():
-        for start in range(0, frames, window):
-            stop = min(frames, start + window)
-            lo, hi = max(0, start - context), min(frames, stop + context)
-            seg = torch.from_numpy(x[int(round(lo * spf)):int(round(hi * spf))])[None].to(device)
-            feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
-            verts, state = model.decode(feats, cond, emo, tmpl, state)
-            result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)
-    result.flush()
-    del result
-    os.replace(tmp, out)
+    tmp = temporary_name(out)
+    try:
+        result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
+        state = None
+        with torch.no_grad():
+            for start in range(0, frames, window):
+                stop = min(frames, start + window)
+                lo, hi = max(0, start - context), min(frames, stop + context)
+                seg = torch.from_numpy(x[int(round(lo * spf)):int(round(hi * spf))])[None].to(device)
+                feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
+                verts, state = model.decode(feats, cond, emo, tmpl, state)
+                result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)
+        result.flush()
+        del result
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
     written = {"npy": out, "frames": frames, "seconds": frames / fps, "audio": {
         "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples}}
     if frame_format:
@@ -64,8 +76,21 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     return written
 
 
+def frames_folder(npy: str) -> str:
+    """Where ``--frames`` puts one mesh per frame of ``npy``: ``<stem>_frames/`` beside it."""
+    return os.path.splitext(npy)[0] + "_frames"
+
+
+def check_frames_folder(folder: str) -> None:
+    """Refuse now, before a long prediction, a frames folder that ``write_mesh_frames`` would
+    refuse after it (one that is not new, empty or fxh's own); leave no trace of the check."""
+    claimed = OutputFolder(folder, "frames").claim()
+    claimed.release()
+    claimed.remove_if_created()
+
+
 def write_frames(npy: str, faces: np.ndarray, fmt: str) -> str:
     """One mesh file per frame of a (T, V, 3) .npy, beside it in ``<stem>_frames/``."""
-    folder = os.path.splitext(npy)[0] + "_frames"
+    folder = frames_folder(npy)
     write_mesh_frames(np.load(npy, mmap_mode="r"), faces, folder, fmt)
     return folder

@@ -1,10 +1,17 @@
 """Training on a prepared dataset: Huber loss, Adam, batch 1 with gradient accumulation,
-seeded and deterministic on CPU, resumable exactly from the last checkpoint."""
+seeded and deterministic on CPU, resumable exactly from the last checkpoint.
+
+Training refuses what it cannot trust: a dataset that fails the structural part of validate, an
+output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
+disagree, a dataset unlike the one a resumed run started on. A loss or weight that stops being
+finite ends training with one line, the last checkpoint untouched."""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import math
 import os
 import shutil
 import time
@@ -15,11 +22,15 @@ import torch
 from torch import nn
 
 from fxh_data.corpora import natural_key
-from fxh_data.io.atomic import write_json
+from fxh_data.errors import DatasetError
+from fxh_data.faults import crash_point
+from fxh_data.io.atomic import write_bytes
+from fxh_data.io.outdir import OutputFolder
 from fxh_data.reader import PreparedDataset
 
-from .checkpoint import (CHECKPOINTS, CONFIG, load_optimizer, load_weights, optimizer_tensors, save_weights,
-                         write_config)
+from .checkpoint import (BEST, CHECKPOINTS, CONFIG, LAST, CheckpointError, check_fits, dataset_terms,
+                         load_checkpoint, load_optimizer, optimizer_tensors, read_pointer, remove_unreferenced,
+                         save_checkpoint, write_config)
 from .encoder import DEFAULT_ENCODER
 from .facexhubert import FaceXHuBERT, ModelConfig, one_hot
 
@@ -81,28 +92,25 @@ class Batches:
         return [one_hot(i, n).to(self.device) for i in idx]
 
 
-def _checkpoint(model, optimizer, run: str, name: str, state: dict) -> None:
-    """Weights, and for 'last' what resuming needs: optimiser state and the RNG state."""
-    folder = os.path.join(run, CHECKPOINTS)
-    save_weights(os.path.join(folder, f"{name}.safetensors"), model.state_dict(), {"epoch": state["epoch"]})
-    if name == "last":
-        tensors, rest = optimizer_tensors(optimizer)
-        tensors["rng.torch"] = torch.get_rng_state()
-        save_weights(os.path.join(folder, f"{name}.optim.safetensors"), tensors)
-        state = {**state, "optimizer": rest}
-    write_json(os.path.join(folder, f"{name}.json"), state)
+class TrainingDiverged(Exception):
+    """The loss or the weights stopped being finite (one line)."""
+
+
+def _checkpoint(model, optimizer, run: str, state: dict, pointers: tuple[str, ...]) -> None:
+    """The weights, and what resuming needs: the optimiser state and the torch RNG state."""
+    tensors, rest = optimizer_tensors(optimizer)
+    tensors["rng.torch"] = torch.get_rng_state()
+    save_checkpoint(run, model.state_dict(), tensors, {**state, "optimizer": rest}, pointers)
 
 
 def _write_metrics(run: str, rows: list[dict]) -> None:
-    with open(os.path.join(run, "metrics.jsonl.partial"), "w") as f:
-        for r in rows:
-            f.write(json.dumps(r, sort_keys=True) + "\n")
-    os.replace(os.path.join(run, "metrics.jsonl.partial"), os.path.join(run, "metrics.jsonl"))
-    with open(os.path.join(run, "metrics.csv.partial"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss", "seconds", "lr"])
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(os.path.join(run, "metrics.csv.partial"), os.path.join(run, "metrics.csv"))
+    jsonl = "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows)
+    write_bytes(os.path.join(run, "metrics.jsonl"), jsonl.encode())
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=["epoch", "train_loss", "val_loss", "seconds", "lr"])
+    w.writeheader()
+    w.writerows(rows)
+    write_bytes(os.path.join(run, "metrics.csv"), text.getvalue().encode())
     plot_losses(rows, os.path.join(run, "loss.png"))
 
 
@@ -124,9 +132,10 @@ def plot_losses(rows: list[dict], path: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path + ".partial.png")
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
     plt.close(fig)
-    os.replace(path + ".partial.png", path)
+    write_bytes(path, png.getvalue())
 
 
 def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
@@ -144,11 +153,26 @@ def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
     return total / len(batches)
 
 
+def open_dataset(dataset: str) -> PreparedDataset:
+    """The prepared dataset, once the structural part of validate passes: schema, the manifest's
+    checksum, templates and statistics, file sizes, the tar index, array headers (the shards are
+    not hashed: that is ``fxh-data validate``'s full pass)."""
+    from fxh_data.validate import validate
+
+    errors = validate(dataset, checksums=False).errors
+    if errors:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise DatasetError(f"{dataset}: not a usable prepared dataset: {errors[0]}{more}; "
+                           f"fxh-data validate {dataset} lists every fault")
+    return PreparedDataset(dataset)
+
+
 def train(dataset: str, run: str, opts: TrainOptions) -> dict:
-    """Train (or resume) into ``run``; returns a summary."""
+    """Train (or resume) into ``run``: a new or empty folder, or a run of fxh-train's (continued
+    with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary."""
     from fxh_data.progress import bar as progress_bar
 
-    ds = PreparedDataset(dataset)
+    ds = open_dataset(dataset)
     preset = opts.preset or ds.manifest["default_split"]
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
@@ -157,14 +181,97 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     device = pick_device(opts.device)
     torch.manual_seed(opts.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    os.makedirs(os.path.join(run, CHECKPOINTS), exist_ok=True)
-    state_path = os.path.join(run, CHECKPOINTS, "last.json")
-    resuming = opts.resume and os.path.exists(state_path)
-    if resuming:
-        with open(os.path.join(run, CONFIG)) as f:
-            config = json.load(f)
-        model = FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False)
-    else:
+    with OutputFolder(run, "run") as folder:
+        try:
+            model, config, resumed = _start(ds, dataset, run, opts, preset, subjects)
+        except BaseException:
+            folder.remove_if_created()  # a folder made for nothing goes again
+            raise
+        if resumed is None:
+            _begin(folder, run, ds, config)
+        else:
+            remove_unreferenced(run)  # what a killed save left
+        model.to(device)
+        params = [p for p in model.parameters() if p.requires_grad]
+        optimizer = torch.optim.Adam(params, lr=opts.lr)
+        loss_fn = nn.HuberLoss()
+        start_epoch, rows, best, saved = 1, [], float("inf"), None
+        if resumed is not None:
+            weights, tensors, st = resumed
+            model.load_state_dict(weights)
+            torch.set_rng_state(tensors.pop("rng.torch"))
+            load_optimizer(optimizer, tensors, st["optimizer"])
+            start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
+            best = float("inf") if st["best_val"] is None else st["best_val"]
+        train_b = Batches(ds, train_keys, subjects, device)
+        val_b = Batches(ds, val_keys, subjects, device)
+        bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
+                           disable=not opts.progress)
+        for epoch in range(start_epoch, opts.epochs + 1):
+            t0 = time.perf_counter()
+            train_loss = _train_epoch(model, optimizer, train_b, loss_fn, epoch, opts, saved, bar)
+            val = evaluate_loss(model, val_b, loss_fn)
+            if val is not None and not math.isfinite(val):
+                raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
+            if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+                raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
+            rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                         "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+            improved = val is not None and val < best
+            if improved:
+                best = val
+            # best before last: a kill between the two leaves last one epoch behind, and resuming
+            # from it redoes that epoch and both pointers
+            pointers = []
+            if improved or (val is None and epoch == opts.epochs):
+                pointers.append(BEST)
+            if epoch % opts.save_every == 0 or epoch == opts.epochs:
+                pointers.append(LAST)
+            _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
+            if pointers:
+                _checkpoint(model, optimizer, run, {"epoch": epoch, "best_val": None if best == float("inf") else best,
+                                                    "metrics": rows}, tuple(pointers))
+                saved = epoch if LAST in pointers else saved
+                crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
+        bar.close()
+    return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
+            "device": str(device), "best_val": None if best == float("inf") else best, "metrics": rows}
+
+
+def _train_epoch(model: FaceXHuBERT, optimizer, batches: Batches, loss_fn, epoch: int, opts: TrainOptions,
+                 saved: int | None, bar) -> float:
+    """One pass over the train split in the epoch's seeded order; returns the mean loss.
+    ``saved``: the epoch of the last checkpoint, for the message should the loss stop being finite."""
+    model.train()
+    order = torch.randperm(len(batches), generator=torch.Generator().manual_seed(opts.seed * 100_003 + epoch))
+    total = 0.0
+    optimizer.zero_grad()
+    for i, j in enumerate(order.tolist()):
+        b = batches.item(batches.keys[j])
+        cond = batches.conditionings(b["subject"])[0]
+        loss = loss_fn(model(b["audio"], b["frames"], cond, b["emotion"], b["template"]), b["vertices"])
+        value = loss.item()
+        if not math.isfinite(value):  # stop before the step: nothing of this epoch reaches a checkpoint
+            raise TrainingDiverged(_diverged(f"the training loss on {b['key']} is {value}", epoch, saved))
+        (loss / opts.grad_accum).backward()
+        if (i + 1) % opts.grad_accum == 0 or i + 1 == len(order):
+            optimizer.step()
+            optimizer.zero_grad()
+        total += value
+        bar.update()
+        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}")
+    return total / len(order)
+
+
+def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, preset: str,
+           subjects: list[str]) -> tuple[FaceXHuBERT, dict, tuple | None]:
+    """The model, the run's config and the checkpoint to resume from ((weights, optimiser tensors,
+    state), None to start afresh), every check done. Writes nothing."""
+    last = read_pointer(run, LAST)
+    if last is not None and not opts.resume:
+        raise ValueError(f"{run} already holds a run (checkpoint of epoch {last['epoch']}); "
+                         "use --resume to continue it or another -o")
+    if last is None:
         model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
                                         freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
                                         output_fps=ds.manifest["fps"]))
@@ -172,57 +279,33 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
             "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"]}}
-        write_config(run, config)
-        shutil.copyfile(os.path.join(dataset, ds.manifest["templates"]["file"]), os.path.join(run, "templates.npz"))
-    model.to(device)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=opts.lr)
-    loss_fn = nn.HuberLoss()
-    start_epoch, rows, best = 1, [], float("inf")
-    if resuming:
-        with open(state_path) as f:
-            st = json.load(f)
-        model.load_state_dict(load_weights(os.path.join(run, CHECKPOINTS, "last.safetensors")))
-        opt_tensors = load_weights(os.path.join(run, CHECKPOINTS, "last.optim.safetensors"))
-        torch.set_rng_state(opt_tensors.pop("rng.torch"))
-        load_optimizer(optimizer, opt_tensors, st["optimizer"])
-        start_epoch = st["epoch"] + 1
-        best = float("inf") if st["best_val"] is None else st["best_val"]
-        with open(os.path.join(run, "metrics.jsonl")) as f:
-            rows = [r for r in map(json.loads, f) if r["epoch"] <= st["epoch"]]
-    train_b = Batches(ds, train_keys, subjects, device)
-    val_b = Batches(ds, val_keys, subjects, device)
-    bar = progress_bar(total=(opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
-                       disable=not opts.progress)
-    for epoch in range(start_epoch, opts.epochs + 1):
-        t0 = time.perf_counter()
-        model.train()
-        order = torch.randperm(len(train_keys), generator=torch.Generator().manual_seed(opts.seed * 100_003 + epoch))
-        total = 0.0
-        optimizer.zero_grad()
-        for i, j in enumerate(order.tolist()):
-            b = train_b.item(train_keys[j])
-            cond = train_b.conditionings(b["subject"])[0]
-            loss = loss_fn(model(b["audio"], b["frames"], cond, b["emotion"], b["template"]), b["vertices"])
-            (loss / opts.grad_accum).backward()
-            if (i + 1) % opts.grad_accum == 0 or i + 1 == len(order):
-                optimizer.step()
-                optimizer.zero_grad()
-            total += loss.item()
-            bar.update()
-            bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}")
-        val = evaluate_loss(model, val_b, loss_fn)
-        rows.append({"epoch": epoch, "train_loss": total / len(order), "val_loss": val,
-                     "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
-        improved = val is not None and val < best
-        if improved:
-            best = val
-        state = {"epoch": epoch, "best_val": None if best == float("inf") else best}
-        if improved or (val is None and epoch == opts.epochs):
-            _checkpoint(model, optimizer, run, "best", state)
-        if epoch % opts.save_every == 0 or epoch == opts.epochs:
-            _checkpoint(model, optimizer, run, "last", state)
-        _write_metrics(run, rows)
-    bar.close()
-    return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
-            "device": str(device), "best_val": None if best == float("inf") else best, "metrics": rows}
+        return model, config, None
+    path = os.path.join(run, CONFIG)
+    try:
+        with open(path, "rb") as f:
+            config = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: cannot read the run's config ({exc})") from None
+    check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
+    if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
+        raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
+                              f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
+                              f"{', '.join(subjects)}: resume with the same dataset and --preset")
+    checkpoint = load_checkpoint(run, LAST)
+    return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
+
+
+def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) -> None:
+    """A run from scratch: the marker first (the folder is fxh-train's from then on), no checkpoint
+    of an earlier start, the config and the dataset's templates."""
+    folder.write_marker(None)
+    if os.path.isdir(os.path.join(run, CHECKPOINTS)):
+        shutil.rmtree(os.path.join(run, CHECKPOINTS))
+    write_config(run, config)
+    with open(os.path.join(ds.folder, ds.manifest["templates"]["file"]), "rb") as f:
+        write_bytes(os.path.join(run, "templates.npz"), f.read())
+
+
+def _diverged(what: str, epoch: int, saved: int | None) -> str:
+    kept = "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
+    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {kept}"

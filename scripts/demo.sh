@@ -7,7 +7,15 @@
 # Usage: bash scripts/demo.sh [OUT_DIR]   (default: ./demo)
 OUT="$(realpath -m "${1:-demo}")"
 source "$(dirname "$0")/env.sh" demo
-rm -rf "$OUT"
+# Start afresh, but never remove a folder this script did not make.
+if [ -d "$OUT" ] && [ -n "$(ls -A "$OUT")" ]; then
+  if [ ! -f "$OUT/.fxh-demo" ]; then
+    echo "demo: $OUT is not empty and was not made by scripts/demo.sh; give another folder" >&2
+    exit 2
+  fi
+  rm -rf "$OUT"
+fi
+mkdir -p "$OUT" && touch "$OUT/.fxh-demo"
 fxh-data synth "$OUT/corpus" --subjects 4 --sentences 1-6,37-40,41-46,77-80 --seconds 1.2
 fxh-data prepare "$OUT"/corpus/*.tgz -o "$OUT/prepared" --jobs 2
 fxh-data validate "$OUT/prepared"

@@ -93,10 +93,11 @@ def test_point_caches_round_trip_with_their_rest_mesh(prepared, tmp_path):
     raw = ds.to_raw(s.subject, s.vertices)
     assert main(["export", prepared, "--format", "pc2", "--key", key, "-o", str(tmp_path / "a.pc2")]) == 0
     np.testing.assert_array_equal(read_pc2(tmp_path / "a.pc2"), raw.astype(np.float32))
-    assert main(["export", prepared, "--format", "mdd", "--key", key, "-o", str(tmp_path / "a")]) == 0
-    times, frames = read_mdd(tmp_path / "a.mdd")
+    assert main(["export", prepared, "--format", "mdd", "--key", key, "-o", str(tmp_path / "b")]) == 0
+    times, frames = read_mdd(tmp_path / "b.mdd")
     np.testing.assert_array_equal(frames, raw.astype(np.float32))
     np.testing.assert_allclose(times, np.arange(len(raw)) / 25.0, rtol=1e-7)
+    assert open(tmp_path / "a.obj", "rb").read() == open(tmp_path / "b.obj", "rb").read()
     verts, faces = read_obj(open(tmp_path / "a.obj", "rb").read(), "a.obj")
     np.testing.assert_allclose(verts, ds.template(s.subject, raw=True), atol=1e-5)  # OBJ text, 6 decimals
     np.testing.assert_array_equal(faces, ds.faces)
@@ -116,7 +117,7 @@ def test_mesh_frames_round_trip(prepared, tmp_path, fmt):
     raw = ds.to_raw(ds[key].subject, ds[key].vertices)
     out = tmp_path / "frames"
     assert main(["export", prepared, "--format", fmt, "--key", key, "-o", str(out)]) == 0
-    files = sorted(os.listdir(out))
+    files = sorted(n for n in os.listdir(out) if not n.startswith("."))  # the folder's .fxh-frames marker aside
     assert len(files) == len(raw) and files[0] == f"frame_00001.{fmt}"
     for i in (0, len(raw) - 1):
         verts, faces = read_mesh(open(out / files[i], "rb").read(), files[i])

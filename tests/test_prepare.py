@@ -21,9 +21,11 @@ OPTS = dict(progress=False, shard_bytes=3_000_000)
 
 
 def file_hashes(folder: str) -> dict[str, str]:
+    """sha256 of the dataset's data files (the manifest and the folder's marker name the inputs
+    and the command, so they differ between routes to the same data)."""
     out = {}
     for name in sorted(os.listdir(folder)):
-        if name != "manifest.json":
+        if name not in ("manifest.json", ".fxh-dataset"):
             with open(os.path.join(folder, name), "rb") as f:
                 out[name] = hashlib.sha256(f.read()).hexdigest()
     return out
@@ -76,7 +78,7 @@ def test_misaligned_audio_is_skipped_unless_allowed(tmp_path, audio_s, allow, wr
     template, faces = small_face()
     hand_corpus(str(tmp_path), frames_around(template, 12), template, faces, audio_s)
     m = prepare(sorted(glob.glob(str(tmp_path / "*.tgz"))), str(tmp_path / "ds"),
-                PrepareOptions(**OPTS, allow_misaligned=allow))
+                PrepareOptions(**OPTS, allow_misaligned=allow)).manifest
     assert m["counts"]["written"] == written
     if written:
         s = m["samples"][0]
@@ -195,7 +197,7 @@ def test_other_recipes_map_back_to_raw(tiny_corpus, tmp_path, recipe):
 
 def test_float16_offsets_report_their_error(tiny_corpus, prepared, tmp_path):
     out = str(tmp_path / "ds16")
-    m = prepare(corpus_archives(tiny_corpus), out, PrepareOptions(**OPTS, vertex_dtype="float16"))
+    m = prepare(corpus_archives(tiny_corpus), out, PrepareOptions(**OPTS, vertex_dtype="float16")).manifest
     full, half = PreparedDataset(prepared), PreparedDataset(out)
     worst = max(np.abs(half[k].vertices.astype(np.float64) - full[k].vertices).max() for k in full.keys())
     assert 0 < worst <= m["float16_max_error"] < 1e-3
@@ -204,8 +206,10 @@ def test_float16_offsets_report_their_error(tiny_corpus, prepared, tmp_path):
                                                               for n in os.listdir(prepared) if n.startswith("shard-"))
 
 
-def test_rerun_refuses_without_force(prepared):
+def test_another_command_on_a_finished_dataset_is_refused_without_force(tiny_corpus, prepared):
     from fxh_data.errors import DatasetError
 
-    with pytest.raises(DatasetError, match="--force"):
-        prepare([prepared], prepared, PrepareOptions(**OPTS))
+    before = file_hashes(prepared)
+    with pytest.raises(DatasetError, match=r"recipe 'isotropic' instead of 'faceXhubert'.*--force"):
+        prepare(corpus_archives(tiny_corpus), prepared, PrepareOptions(**OPTS, recipe="isotropic"))
+    assert file_hashes(prepared) == before

@@ -70,15 +70,14 @@ def test_index_pointing_outside_its_shard_fails(prepared_copy):
 
 
 # --- SIGKILL at many points ---------------------------------------------------------------------
-KILL_POINTS = 21
-
-
-@pytest.fixture(scope="module")
-def full_run_seconds(tiny_corpus, tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("timing") / "ds")
-    t = time.perf_counter()
-    subprocess.run(_prepare_cmd(tiny_corpus, out, 2), check=True, capture_output=True)
-    return time.perf_counter() - t
+# Deterministic kill points (fxh_data.faults): after each stage-1 task, each shard, the templates
+# and the manifest, with 1 and 2 jobs. The process group dies by SIGKILL there, as in a power cut;
+# a run that finishes instead fails the test.
+# Counts are per process: with 2 workers over the tiny corpus' 4 archives and 2 shards, only the
+# points that some worker is sure to reach are used.
+KILL_POINTS = [(1, p) for p in ("task:1", "task:2", "task:3", "task:4", "shard:1", "shard:2", "templates:1",
+                                "manifest:1")] + [(2, p) for p in ("task:1", "task:2", "shard:1", "templates:1",
+                                                                   "manifest:1")]
 
 
 def _prepare_cmd(corpus, out, jobs):
@@ -86,15 +85,12 @@ def _prepare_cmd(corpus, out, jobs):
             "--jobs", str(jobs), "--quiet", "--shard-mb", "3"]
 
 
-@pytest.mark.parametrize("point", range(KILL_POINTS))
-def test_sigkill_anywhere_then_rerun_is_identical(point, tiny_corpus, prepared, full_run_seconds, tmp_path):
+@pytest.mark.parametrize("jobs, point", KILL_POINTS)
+def test_sigkill_anywhere_then_rerun_is_identical(jobs, point, tiny_corpus, prepared, tmp_path):
     out = str(tmp_path / "ds")
-    jobs = 1 + point % 2
-    proc = subprocess.Popen(_prepare_cmd(tiny_corpus, out, jobs), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    time.sleep(full_run_seconds * (point + 0.5) / KILL_POINTS)
-    os.killpg(proc.pid, signal.SIGKILL)  # the whole process group: workers too
-    proc.wait()
+    proc = subprocess.run(_prepare_cmd(tiny_corpus, out, jobs), capture_output=True, start_new_session=True,
+                          env={**os.environ, "FXH_CRASH_AT": point}, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, f"not killed at {point}: the run finished"
     # nothing under a final name is partial
     for shard in glob.glob(os.path.join(out, "shard-*.tar")):
         with open(shard, "rb") as f:
@@ -102,34 +98,37 @@ def test_sigkill_anywhere_then_rerun_is_identical(point, tiny_corpus, prepared, 
     for marker in glob.glob(os.path.join(out, ".fxh-work", "*", "*.json")):
         json.load(open(marker))
     r = subprocess.run(_prepare_cmd(tiny_corpus, out, 3 - jobs), capture_output=True, text=True)
-    if r.returncode != 0:  # killed after the manifest was written: the dataset is complete already
-        assert "already holds a prepared dataset" in r.stderr, r.stderr
+    assert r.returncode == 0, r.stderr
+    if point == "manifest:1":  # killed after the manifest: the dataset was complete already
+        assert "up to date" in r.stdout
     assert not os.path.exists(os.path.join(out, ".fxh-work"))
+    assert not [n for n in os.listdir(out) if n.endswith(".partial")]
     assert file_hashes(out) == file_hashes(prepared)
     assert open(os.path.join(out, "manifest.json"), "rb").read() == open(os.path.join(prepared, "manifest.json"), "rb").read()
 
 
 def test_training_killed_then_resumed_has_the_same_weights(prepared, tmp_path):
     pytest.importorskip("transformers")
-    from fxh_model.checkpoint import load_weights
+    from fxh_model.checkpoint import load_checkpoint
 
     exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
     args = ["--encoder", "tiny", "--freeze", "conv", "--lr", "1e-3", "--epochs", "3", "--quiet"]
     ref = str(tmp_path / "ref")
     subprocess.run([exe, prepared, "-o", ref, *args], check=True, capture_output=True)
     out = str(tmp_path / "killed")
-    proc = subprocess.Popen([exe, prepared, "-o", out, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # it stops right after its first checkpoint (fxh_data.faults), so the kill lands before the end
+    proc = subprocess.Popen([exe, prepared, "-o", out, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "FXH_CRASH_AT": "checkpoint:1:stall"})
     end = time.time() + 120
-    while not os.path.exists(os.path.join(out, "checkpoints", "last.json")) and time.time() < end:
+    while not os.path.exists(os.path.join(out, "checkpoints", "last.json")):  # the first checkpoint's pointer
+        assert proc.poll() is None and time.time() < end, "training ended before its first checkpoint"
         time.sleep(0.01)
-    time.sleep(0.3)  # into the second epoch
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL, "training finished before it could be killed"
     subprocess.run([exe, prepared, "-o", out, *args, "--resume"], check=True, capture_output=True)
-    a = load_weights(os.path.join(ref, "checkpoints", "last.safetensors"))
-    b = load_weights(os.path.join(out, "checkpoints", "last.safetensors"))
-    assert all((a[k] == b[k]).all() for k in a)
+    a, b = load_checkpoint(ref)[0], load_checkpoint(out)[0]
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)
 
 
 # --- inputs are never modified ------------------------------------------------------------------

@@ -11,7 +11,7 @@ pytest.importorskip("transformers")
 
 from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
-from fxh_model.checkpoint import load_weights  # noqa: E402
+from fxh_model.checkpoint import load_checkpoint, read_pointer, resolve  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402
 from kit import wav_bytes  # noqa: E402
 
@@ -26,23 +26,34 @@ def run(prepared, tmp_path_factory):
 
 
 def test_run_directory_has_checkpoints_metrics_and_plot(run):
-    for name in ("config.json", "templates.npz", "metrics.jsonl", "metrics.csv", "loss.png",
-                 "checkpoints/last.safetensors", "checkpoints/last.optim.safetensors", "checkpoints/best.safetensors"):
+    last = read_pointer(run, "last")
+    folder = f"epoch-0002-{last['checkpoint']}"  # no val split: best is the final epoch too
+    assert last["folder"] == read_pointer(run, "best")["folder"] == folder
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["best.json", folder, "last.json"]
+    for name in (".fxh-run", "config.json", "templates.npz", "metrics.jsonl", "metrics.csv", "loss.png",
+                 *(f"checkpoints/{folder}/{f}" for f in ("weights.safetensors", "optim.safetensors", "state.json"))):
         assert os.path.getsize(os.path.join(run, name)) > 0, name
     rows = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl"))]
     assert [r["epoch"] for r in rows] == [1, 2] and all(r["train_loss"] > 0 for r in rows)
     assert open(os.path.join(run, "loss.png"), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     cfg = json.load(open(os.path.join(run, "config.json")))
     assert cfg["model"]["encoder"] == "tiny" and cfg["dataset"]["synthetic"] is True
-    assert not any(name.endswith((".pt", ".pth", ".pkl")) for name in os.listdir(os.path.join(run, "checkpoints")))
+    assert not any(name.endswith((".pt", ".pth", ".pkl")) for _, _, names in os.walk(run) for name in names)
+
+
+def test_a_run_its_checkpoint_folder_and_its_weights_file_all_resolve(run):
+    folder = os.path.join(run, "checkpoints", read_pointer(run, "best")["folder"])
+    weights = os.path.join(folder, "weights.safetensors")
+    assert resolve(run) == (weights, run)
+    for given in (folder, weights):
+        assert resolve(given)[0] == weights and os.path.samefile(resolve(given)[1], run)
 
 
 def test_interrupted_and_resumed_training_ends_with_the_same_weights(prepared, run, tmp_path):
     out = str(tmp_path / "resumed")
     train(prepared, out, TrainOptions(epochs=1, **TINY))
     train(prepared, out, TrainOptions(epochs=2, resume=True, **TINY))
-    a = load_weights(os.path.join(run, "checkpoints", "last.safetensors"))
-    b = load_weights(os.path.join(out, "checkpoints", "last.safetensors"))
+    a, b = load_checkpoint(run)[0], load_checkpoint(out)[0]
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
@@ -54,8 +65,7 @@ def test_interrupted_and_resumed_training_ends_with_the_same_weights(prepared, r
 def test_training_twice_is_deterministic(prepared, run, tmp_path):
     out = str(tmp_path / "again")
     train(prepared, out, TrainOptions(epochs=2, **TINY))
-    a = load_weights(os.path.join(run, "checkpoints", "last.safetensors"))
-    b = load_weights(os.path.join(out, "checkpoints", "last.safetensors"))
+    a, b = load_checkpoint(run)[0], load_checkpoint(out)[0]
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
@@ -72,7 +82,7 @@ def test_predict_any_rate_in_raw_units(run, tmp_path, capsys):
     out2 = str(tmp_path / "short.npy")
     assert predict_main([run, str(short), "-o", out2, "--subject", "F1", "--frames", "obj"]) == 0
     frames = sorted(os.listdir(str(tmp_path / "short_frames")))
-    assert len(frames) == 25 and frames[0] == "frame_00001.obj"
+    assert frames[0] == ".fxh-frames" and len(frames[1:]) == 25 and frames[1] == "frame_00001.obj"  # marker first
     printed = capsys.readouterr().out
     assert "288 frames" in printed and "25 frames" in printed
 

@@ -32,7 +32,7 @@ def voca(tmp_path_factory):
         extra_audio={TRAIN: {"sentence05": {"audio": pcm, "sample_rate": 22000},
                              "sentence40": {"audio": pcm, "sample_rate": 22000}}})  # 40: audio without scans
     out = os.path.join(str(tmp_path_factory.mktemp("prepared")), "ds")
-    manifest = prepare([folder], out, PrepareOptions(corpus="vocaset", progress=False, jobs=2))
+    manifest = prepare([folder], out, PrepareOptions(corpus="vocaset", progress=False, jobs=2)).manifest
     return folder, data, out, manifest
 
 

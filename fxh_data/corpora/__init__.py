@@ -39,6 +39,17 @@ class SequenceId:
         return f"{self.subject}_{self.sentence:02d}"
 
 
+_SUBJECT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+SUBJECT_RULE = "letters, digits, '_' and '-', starting with a letter or digit, at most 64"
+
+
+def valid_subject_name(name: str) -> bool:
+    """Subject names become sample keys and shard member names: no dots (webdataset splits keys
+    at the first dot), no '/' or '..', no control characters, whatever a pickle or a file name
+    says."""
+    return bool(_SUBJECT.match(name))
+
+
 def valid_sequence_name(seq: str) -> bool:
     m = _SEQ.match(seq)
     return bool(m) and 1 <= int(m.group(2)) <= 40

@@ -19,6 +19,7 @@ import numpy as np
 from ..io.vl import decode_vl
 from . import Entry, Unknown, valid_sequence_name
 
+BIWI_VERTICES = 23370  # the tracked face's vertex count (FACTS.md §1)
 SUBJECTS = tuple([f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)])
 
 # Emotional sequences absent from the distributed corpus (CodeTalker issue #63).
@@ -29,7 +30,7 @@ _SEQUENCE = re.compile(r"(?:^|/)faces/([^/]+)/([^/]+)\.(tar|tgz|tar\.gz)$")
 _LOOSE_FRAME = re.compile(r"(?:^|/)faces/([^/]+)/([^/]+)/frame_([^/]*)\.vl$")
 _TEMPLATE = re.compile(r"(?:^|/)(?:faces|rigid_scans)/([^/]+)\.obj$")
 _AUDIO = re.compile(r"(?:^|/)audio/([^/_]+)_([^/_]+)_cut\.wav$")
-_FRAME = re.compile(r"(?:^|/)frame_(\d+)\.vl$")
+_FRAME = re.compile(r"(?:^|/)frame_(\d{1,9})\.vl$")  # longer numbers are no frame (and no giant int)
 
 
 def _check(subject: str, seq: str | None, path: str) -> Unknown | None:
@@ -49,8 +50,8 @@ class BIWI:
         if m := _SEQUENCE.search(path):
             return _check(m[1], m[2], path) or Entry("sequence", m[1], m[2])
         if m := _LOOSE_FRAME.search(path):
-            if not m[3].isdigit():
-                return Unknown(f"frame name {'frame_' + m[3]!r} is not numbered")
+            if not m[3].isdigit() or len(m[3]) > 9:
+                return Unknown(f"frame name {'frame_' + m[3][:20]!r} is not numbered (1 to 9 digits)")
             return _check(m[1], m[2], path) or Entry("frame", m[1], m[2], int(m[3]))
         if m := _TEMPLATE.search(path):
             return _check(m[1], None, path) or Entry("template", m[1])

@@ -19,7 +19,7 @@ import re
 
 import numpy as np
 
-from . import Entry, Unknown, valid_sequence_name
+from . import SUBJECT_RULE, Entry, Unknown, valid_sequence_name, valid_subject_name
 from .vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
@@ -50,6 +50,8 @@ class FaceFormerLayout:
         for pattern, kind in ((_AUDIO, "audio"), (_ARRAY, "array")):
             if m := pattern.search(path):
                 seq = sequence_name(m[2])
+                if not valid_subject_name(m[1]):
+                    return Unknown(f"subject name {m[1]!r} is not usable ({SUBJECT_RULE})")
                 if seq is None:
                     return Unknown(f"name {m[1]}_{m[2]}: the part after the last '_' is not a sentence id "
                                    "(01–80) or sequence name (01–40, e01–e40, sentence01–sentence40)")

@@ -24,8 +24,9 @@ _NAME = r"[A-Za-z][A-Za-z0-9]*"
 _TEMPLATE = re.compile(rf"(?:^|/)templates/({_NAME})\.(?:obj|ply|vtk)$", re.I)
 _AUDIO = re.compile(rf"(?:^|/)audio/({_NAME})_([^/_]+)(?:_cut)?\.(?:wav|flac)$", re.I)
 _SEQUENCE = re.compile(rf"(?:^|/)({_NAME})/([^/]+)\.(?:tar|tgz|tar\.gz)$")
-_LOOSE_FRAME = re.compile(rf"(?:^|/)({_NAME})/([^/]+)/[^/]*?(\d+)\.(?:obj|ply|vtk)$", re.I)
-_FRAME = re.compile(r"(\d+)\.(?:obj|ply|vtk)$", re.I)
+# Frame numbers have 1 to 9 digits: a longer one is no frame number (and no giant int).
+_LOOSE_FRAME = re.compile(rf"(?:^|/)({_NAME})/([^/]+)/[^/]*?(?<!\d)(\d{{1,9}})\.(?:obj|ply|vtk)$", re.I)
+_FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)
 
 
 class MeshSequences:

@@ -10,16 +10,27 @@ import zipfile
 import numpy as np
 
 
+def temporary_name(path: str) -> str:
+    """Where ``path`` is written before its rename: hidden, in the same folder (so the rename is
+    atomic), unique to this process (two processes never share a temporary file)."""
+    return os.path.join(os.path.dirname(path) or ".", f".{os.path.basename(path)}.{os.getpid()}.partial")
+
+
 def write_bytes(path: str, data: bytes, durable: bool = True) -> None:
     """Write under a temporary name, then rename. ``durable``: fsync before the rename (callers
     that fsync a batch of files themselves pass False)."""
-    tmp = os.path.join(os.path.dirname(path) or ".", "." + os.path.basename(path) + ".partial")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        if durable:
-            f.flush()
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
+    tmp = temporary_name(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def dumps_json(obj) -> bytes:

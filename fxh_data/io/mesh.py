@@ -35,10 +35,17 @@ def _obj_faces(f_lines: list[bytes], source: str) -> np.ndarray:
             flat = np.array(joined.replace(b"//", b"/0/").replace(b"/", b" ").split(), dtype=np.int64)
             return flat.reshape(-1, 3, k)[:, :, 0]
         polys = [[int(t.split(b"/", 1)[0]) for t in ln.split()] for ln in f_lines]
-    except (ValueError, IndexError):
+        tris = [(p[0], p[k], p[k + 1]) for p in polys for k in range(1, len(p) - 1)]
+        return np.array(tris, dtype=np.int64).reshape(-1, 3)
+    except (ValueError, IndexError, OverflowError):  # OverflowError: an index past int64
         raise InputError(source, "malformed 'f' line", "unreadable") from None
-    tris = [(p[0], p[k], p[k + 1]) for p in polys for k in range(1, len(p) - 1)]
-    return np.array(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def _in_range(faces: np.ndarray, n_vertices: int, source: str) -> np.ndarray:
+    """``faces`` (F, 3) int64, once every index is known to name one of the ``n_vertices``."""
+    if faces.size and (faces.min() < 0 or faces.max() >= n_vertices):
+        raise InputError(source, "a face refers to a vertex that does not exist", "unreadable")
+    return faces
 
 
 def read_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -62,23 +69,44 @@ def read_obj(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
         return verts, None
     n = len(verts)
     faces = _obj_faces(f_lines, source)
-    faces = np.where(faces > 0, faces - 1, faces + n)
-    if faces.size and (faces.min() < 0 or faces.max() >= n):
-        raise InputError(source, "a face refers to a vertex that does not exist", "unreadable")
-    return verts, faces
+    return verts, _in_range(np.where(faces > 0, faces - 1, faces + n), n, source)
+
+
+_PLY_ELEMENT = re.compile(rb"^element[ \t]+(\S+)[ \t]+([0-9]{1,20})[ \t]*\r?$", re.M)
+
+
+def _ply_vertex_count(data: bytes, source: str) -> int:
+    """The vertex count a PLY header declares, once its element counts are known to fit the
+    file: every row takes at least one byte, so a count past the file's size is a lie that
+    trimesh would allocate for."""
+    end = data.find(b"end_header")
+    if end < 0:
+        raise InputError(source, "unreadable PLY: no end_header", "unreadable")
+    counts = {name: int(n) for name, n in _PLY_ELEMENT.findall(data[:end])}
+    if sum(counts.values()) > len(data) - end:
+        raise InputError(source, f"PLY header declares {sum(counts.values())} rows, more than its {len(data)} bytes "
+                         "can hold", "unreadable")
+    return counts.get(b"vertex", 0)
 
 
 def read_ply(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
     import trimesh
 
+    data = bytes(data)  # bytes methods for the header; a mesh is small
+    declared = _ply_vertex_count(data, source)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type="ply", process=False, maintain_order=True)
     except Exception as exc:  # trimesh raises many types on malformed files
         raise InputError(source, f"unreadable PLY: {exc}", "unreadable") from None
+    if getattr(loaded, "vertices", None) is None:  # e.g. an empty Scene for a header without elements
+        raise InputError(source, f"unreadable PLY: no vertices (trimesh made a {type(loaded).__name__})", "unreadable")
     verts = np.asarray(loaded.vertices, dtype=np.float64)
+    if len(verts) != declared:  # trimesh reads a truncated ASCII body without a word
+        raise InputError(source, f"PLY header declares {declared} vertices, the file holds {len(verts)}", "unreadable")
     faces = getattr(loaded, "faces", None)
-    faces = None if faces is None or len(faces) == 0 else np.asarray(faces, dtype=np.int64)
-    return verts, faces
+    if faces is None or len(faces) == 0:
+        return verts, None
+    return verts, _in_range(np.asarray(faces, dtype=np.int64), len(verts), source)
 
 
 _VTK_TYPES = {"float": ">f4", "double": ">f8", "int": ">i4", "unsigned_int": ">u4", "short": ">i2",
@@ -103,6 +131,10 @@ class _VTKCursor:
         return None
 
     def values(self, count: int, type_name: str) -> np.ndarray:
+        """The next ``count`` values: a binary block checked against the bytes left, or ASCII
+        tokens read line by line as they come (never allocated from ``count``)."""
+        if count < 0:
+            raise InputError(self.source, f"VTK count {count} is negative", "unreadable")
         dtype = np.dtype(_VTK_TYPES.get(type_name.lower(), ">f4"))
         if self.binary:
             nbytes = count * dtype.itemsize
@@ -122,12 +154,26 @@ class _VTKCursor:
         return np.array(tokens[:count], dtype=np.float64 if dtype.kind == "f" else np.int64)
 
 
+def _legacy_cells(flat: np.ndarray, source: str) -> list[np.ndarray]:
+    """Cells of a legacy (before 5.0) cell list: each its point count n, then n point ids."""
+    cells, i = [], 0
+    while i < len(flat):
+        n = int(flat[i])
+        cell = flat[i + 1:i + 1 + n]
+        if n < 0 or len(cell) != n:  # a negative count would never advance
+            raise InputError(source, f"VTK cell of {n} points does not fit its cell list", "unreadable")
+        cells.append(cell)
+        i += 1 + n
+    return cells
+
+
 def read_vtk(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Legacy VTK POLYDATA, ASCII or BINARY, versions 2.0–5.1.
 
     Parsed here: meshio (maintained) reads legacy VTK but not its POLYDATA datasets, and the
     ``vtk`` wheel is a ~100 MB dependency for this one reader.
     """
+    data = bytes(data)  # bytes methods for the text; a mesh is small
     head = data[:256].split(b"\n", 3)
     if len(head) < 4 or not head[0].startswith(b"# vtk DataFile Version"):
         raise InputError(source, "not a legacy VTK file (no '# vtk DataFile Version' header)", "unreadable")
@@ -152,25 +198,21 @@ def read_vtk(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
                     n_off, n_conn = int(words[1]), int(words[2])
                     offsets = cur.values(n_off, cur.line().split()[1]).astype(np.int64)
                     conn = cur.values(n_conn, cur.line().split()[1]).astype(np.int64)
+                    if len(offsets) and (offsets[0] != 0 or offsets[-1] != len(conn) or np.any(np.diff(offsets) < 0)):
+                        raise InputError(source, "VTK cell offsets do not run from 0 up to the connectivity's end",
+                                         "unreadable")
                     cells = [conn[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
                 else:
-                    flat = cur.values(int(words[2]), "int").astype(np.int64)
-                    cells, i = [], 0
-                    while i < len(flat):
-                        cells.append(flat[i + 1:i + 1 + flat[i]])
-                        i += 1 + flat[i]
+                    cells = _legacy_cells(cur.values(int(words[2]), "int").astype(np.int64), source)
                 if key == "POLYGONS":
                     faces.extend((c[0], c[k], c[k + 1]) for c in cells for k in range(1, len(c) - 1))
             elif key in ("POINT_DATA", "CELL_DATA", "FIELD"):
                 break  # attributes follow; the geometry is complete
-    except (ValueError, IndexError, AttributeError) as exc:
+    except (ValueError, IndexError, AttributeError, OverflowError) as exc:
         raise InputError(source, f"malformed VTK ({exc})", "unreadable") from None
     if points is None:
         raise InputError(source, "VTK file has no POINTS", "unreadable")
-    tri = np.array(faces, dtype=np.int64).reshape(-1, 3) if faces else None
-    if tri is not None and (tri.min() < 0 or tri.max() >= len(points)):
-        raise InputError(source, "a polygon refers to a point that does not exist", "unreadable")
-    return points, tri
+    return points, _in_range(np.array(faces, dtype=np.int64).reshape(-1, 3), len(points), source) if faces else None
 
 
 def read_mesh(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
