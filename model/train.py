@@ -1,5 +1,6 @@
 """Training on a prepared dataset: Huber loss, Adam, batch 1 with gradient accumulation,
-seeded and deterministic on CPU, resumable exactly from the last checkpoint.
+every generator seeded and checkpointed (deterministic on CPU, SpecAugment masking included),
+resumable exactly from the last checkpoint.
 
 Training refuses what it cannot trust: a dataset that fails the structural part of validate, an
 output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
@@ -13,6 +14,7 @@ import io
 import json
 import math
 import os
+import random
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -96,11 +98,44 @@ class TrainingDiverged(Exception):
     """The loss or the weights stopped being finite (one line)."""
 
 
+def seed_everything(seed: int) -> None:
+    """Seed every generator training draws from: torch's (CPU and CUDA), numpy's global one
+    (transformers draws hubert-base's SpecAugment masks from it) and Python's ``random``."""
+    torch.manual_seed(seed)  # every CUDA device too
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def rng_state() -> tuple[dict[str, torch.Tensor], dict]:
+    """Every generator's state, as tensors (safetensors) and the JSON-able rest."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    tensors = {"rng.torch": torch.get_rng_state(), "rng.numpy": torch.from_numpy(keys.astype(np.int64)),
+               "rng.python": torch.tensor(internal, dtype=torch.int64)}
+    if torch.cuda.is_available():
+        tensors.update({f"rng.cuda.{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())})
+    return tensors, {"numpy": [kind, int(pos), int(has_gauss), float(gauss)], "python": [version, gauss_next]}
+
+
+def restore_rng(tensors: dict[str, torch.Tensor], rest: dict) -> None:
+    """Inverse of ``rng_state``; takes its entries out of ``tensors``."""
+    torch.set_rng_state(tensors.pop("rng.torch"))
+    kind, pos, has_gauss, gauss = rest["numpy"]
+    np.random.set_state((kind, tensors.pop("rng.numpy").numpy().astype(np.uint32), pos, has_gauss, gauss))
+    version, gauss_next = rest["python"]
+    random.setstate((version, tuple(tensors.pop("rng.python").tolist()), gauss_next))
+    cuda = [tensors.pop(k) for k in sorted((k for k in list(tensors) if k.startswith("rng.cuda.")),
+                                           key=lambda k: int(k.rsplit(".", 1)[1]))]
+    if cuda and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(cuda)
+
+
 def _checkpoint(model, optimizer, run: str, state: dict, pointers: tuple[str, ...]) -> None:
-    """The weights, and what resuming needs: the optimiser state and the torch RNG state."""
+    """The weights, and what resuming needs: the optimiser state and every generator's state."""
     tensors, rest = optimizer_tensors(optimizer)
-    tensors["rng.torch"] = torch.get_rng_state()
-    save_checkpoint(run, model.state_dict(), tensors, {**state, "optimizer": rest}, pointers)
+    rng, rng_rest = rng_state()
+    save_checkpoint(run, model.state_dict(), {**tensors, **rng}, {**state, "optimizer": rest, "rng": rng_rest},
+                    pointers)
 
 
 def _write_metrics(run: str, rows: list[dict]) -> None:
@@ -179,7 +214,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
         raise ValueError(f"{dataset}: the {preset} train split is empty")
     subjects = sorted({ds[k].subject for k in train_keys}, key=natural_key)
     device = pick_device(opts.device)
-    torch.manual_seed(opts.seed)
+    seed_everything(opts.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
     with OutputFolder(run, "run") as folder:
         try:
@@ -199,7 +234,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
         if resumed is not None:
             weights, tensors, st = resumed
             model.load_state_dict(weights)
-            torch.set_rng_state(tensors.pop("rng.torch"))
+            restore_rng(tensors, st["rng"])
             load_optimizer(optimizer, tensors, st["optimizer"])
             start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
             best = float("inf") if st["best_val"] is None else st["best_val"]

@@ -1,0 +1,70 @@
+"""Training is deterministic with SpecAugment time masking on, as hubert-base trains
+(``mask_time_prob`` 0.05; transformers draws the masks from numpy's global generator): two
+identical runs give identical weights, and a run killed after a checkpoint and resumed gives the
+uninterrupted run's weights. The encoder is a tiny random HuBERT with masking on, saved in
+transformers' format and loaded as a local directory, as a real one would be."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+transformers = pytest.importorskip("transformers")
+
+from fxh_model.checkpoint import load_checkpoint  # noqa: E402
+from fxh_model.encoder import tiny_config  # noqa: E402
+from fxh_model.train import TrainOptions, train  # noqa: E402
+
+OPTS = dict(lr=1e-3, freeze="conv", gru_hidden=16, preset="codetalker", progress=False)
+
+
+@pytest.fixture(scope="module")
+def masked_encoder(tmp_path_factory) -> str:
+    cfg = tiny_config()
+    cfg.mask_time_prob, cfg.mask_time_length, cfg.mask_time_min_masks = 0.5, 2, 1
+    torch.manual_seed(0)
+    folder = str(tmp_path_factory.mktemp("encoder") / "masked-tiny-hubert")
+    transformers.HubertModel(cfg).save_pretrained(folder)
+    return folder
+
+
+def _same(a, b) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_masks_come_from_numpy_and_change_the_features(masked_encoder):
+    enc = transformers.HubertModel.from_pretrained(masked_encoder).train()
+    x = torch.from_numpy(np.random.default_rng(0).standard_normal((1, 8000)).astype(np.float32))
+    outs = []
+    for numpy_seed in (0, 0, 1):
+        torch.manual_seed(0)  # dropout alike
+        np.random.seed(numpy_seed)
+        outs.append(enc(x).last_hidden_state)
+    assert torch.equal(outs[0], outs[1]) and not torch.equal(outs[0], outs[2])
+
+
+def test_two_identical_runs_with_masking_give_identical_weights(prepared, masked_encoder, tmp_path):
+    weights = []
+    for name in ("a", "b"):
+        np.random.seed(12345 if name == "a" else 54321)  # whatever the caller's generators hold
+        run = str(tmp_path / name)
+        train(prepared, run, TrainOptions(encoder=masked_encoder, epochs=2, **OPTS))
+        weights.append(load_checkpoint(run)[0])
+    assert _same(*weights)
+
+
+def test_a_run_with_masking_killed_and_resumed_has_the_uninterrupted_weights(prepared, masked_encoder, tmp_path):
+    ref = str(tmp_path / "ref")
+    train(prepared, ref, TrainOptions(encoder=masked_encoder, epochs=3, **OPTS))
+    out = str(tmp_path / "killed")
+    args = [os.path.join(os.path.dirname(sys.executable), "fxh-train"), prepared, "-o", out, "--encoder",
+            masked_encoder, "--epochs", "3", "--lr", "1e-3", "--freeze", "conv", "--gru-hidden", "16", "--preset",
+            "codetalker", "--quiet"]
+    proc = subprocess.run(args, capture_output=True, start_new_session=True, timeout=300,
+                          env={**os.environ, "FXH_CRASH_AT": "checkpoint:1"})  # SIGKILL after epoch 1's save
+    assert proc.returncode == -9, proc.stderr
+    subprocess.run(args + ["--resume"], check=True, capture_output=True, timeout=300)
+    assert _same(load_checkpoint(ref)[0], load_checkpoint(out)[0])
