@@ -36,7 +36,7 @@ from .stage import TaskPlan, marker_path, plan_tasks, run_task
 WORK = ".fxh-work"
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: audio.npy holds the whole recording, the aligned span recorded
 _CHUNK_FRAMES = 16
 _CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3, "rows": 4}
 
@@ -388,7 +388,7 @@ def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     al = s.alignment
     meta = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
             "emotion": s.seq.emotion, "frames": al.frames, "fps": opts.fps, "sample_rate": SAMPLE_RATE,
-            "audio_samples": al.cropped_samples, "scan_frames": al.scan_frames,
+            "audio_samples": al.cropped_samples, "audio_aligned": [0, al.cropped_samples], "scan_frames": al.scan_frames,
             "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
             "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
     return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
@@ -397,7 +397,7 @@ def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
 def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
     t, v = s.alignment.frames, s.scan["vertices"]
     _, vdtype = _vertex_member(opts)
-    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.cropped_samples,))]
+    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.audio_samples,))]
     if opts.recipe == "codetalker":
         sizes.append(member_size(np.float64, (t, 4)))
     return sizes + [len(_sample_json(s, opts))]
@@ -523,7 +523,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                     yield v
 
             members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), vertex_chunks())
-            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")[:s.alignment.cropped_samples]
+            # the whole recording (upstream encodes all of it); the aligned span is in the metadata
+            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")
             members["audio.npy"] = writer.add_array(f"{s.key}.audio.npy", np.float32, audio.shape, [audio])
             if per_frame is not None:
                 members["framestats.npy"] = writer.add_array(f"{s.key}.framestats.npy", np.float64,
@@ -532,6 +533,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
             members["json"] = writer.add(f"{s.key}.json", len(meta), [meta])
             entry = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
                      "emotion": s.seq.emotion, "frames": t, "audio_samples": s.alignment.cropped_samples,
+                     "audio_aligned": [0, s.alignment.cropped_samples],
                      "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
                      "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
             if vdtype == np.float16:

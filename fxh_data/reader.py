@@ -6,6 +6,7 @@ Each shard is memory-mapped once; a sample's arrays are views into it at the man
 >>> ds = PreparedDataset("prepared/")
 >>> s = ds["F1_41"]
 >>> s.vertices.shape, s.audio.shape        # (T, V, 3) float32 normalised, (floor(T·16000/fps),) float32 16 kHz
+>>> s.audio_full.shape                     # (N,): the whole recording, of which s.audio is the aligned span
 >>> ds.split("train")                      # keys of the default preset's train split
 """
 
@@ -28,10 +29,11 @@ class Sample:
     sentence: int
     emotion: int  # 0 neutral, 1 expressive
     vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
-    audio: np.ndarray  # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised)
+    audio: np.ndarray  # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised): the span aligned with the frames
     template: np.ndarray  # (V, 3) float32, the subject's normalised template
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
     meta: dict  # the manifest's record
+    audio_full: np.ndarray  # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
 
 
 class PreparedDataset:
@@ -109,5 +111,7 @@ class PreparedDataset:
         else:
             verts = self._array(rec["shard"], members["vertices.npy"])
         stats = self._array(rec["shard"], members["framestats.npy"]) if "framestats.npy" in members else None
-        return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts,
-                      self._array(rec["shard"], members["audio.npy"]), template, stats, rec)
+        audio = self._array(rec["shard"], members["audio.npy"])
+        start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
+        return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
+                      rec, audio)

@@ -192,6 +192,10 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
         if s["audio_samples"] != samples_for(s["frames"], m["fps"]):
             rep.errors.append(f"{s['key']}: {s['audio_samples']} audio samples for {s['frames']} frames "
                               f"(expected {samples_for(s['frames'], m['fps'])} at {m['fps']} fps)")
+        if m["schema_version"] >= 2 and (s.get("audio_aligned") != [0, s["audio_samples"]]
+                                         or s["audio_samples_original"] < s["audio_samples"]):
+            rep.errors.append(f"{s['key']}: aligned audio span {s.get('audio_aligned')} is not the first "
+                              f"{s['audio_samples']} of its {s['audio_samples_original']} samples")
         if s["subject"] not in m["subjects"]:
             rep.errors.append(f"{s['key']}: subject {s['subject']} has no template in the manifest")
     for sh in m["shards"]:
@@ -341,8 +345,8 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
                 errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(decoded).max():.3g}, beyond the "
                               f"normalised bound {NORMALISED_BOUND}")
     audio = arrays.get("audio.npy")
-    if audio is not None:
-        n = samples_for(t, m["fps"])
+    if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
+        n = s["audio_samples_original"] if m["schema_version"] >= 2 else samples_for(t, m["fps"])
         if audio.shape != (n,) or audio.dtype.str != "<f4":
             errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
         elif values and (not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND):
@@ -356,9 +360,10 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
     meta_mem = s["members"]["json"]
     try:
         meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
-        for field_name in ("key", "subject", "sentence", "emotion", "frames", "audio_samples"):
-            if meta.get(field_name) != s[field_name]:
-                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says {s[field_name]!r}")
+        for field_name in ("key", "subject", "sentence", "emotion", "frames", "audio_samples", "audio_aligned"):
+            if meta.get(field_name) != s.get(field_name):
+                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says "
+                              f"{s.get(field_name)!r}")
     except (ValueError, UnicodeDecodeError) as exc:
         errors.append(f"{shard}: {key}.json: not valid JSON ({exc})")
     return errors

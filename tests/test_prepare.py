@@ -176,9 +176,33 @@ def test_webdataset_reads_every_sample_equal_to_the_source(tiny_corpus, prepared
         tmpl = templates[meta["subject"]]
         expected = ((frames[key][:t].astype(np.float64) - tmpl.mean(0)) / (tmpl.max(0) - tmpl.min(0))).astype(np.float32)
         np.testing.assert_array_equal(sample["vertices.npy"], expected)
-        assert sample["audio.npy"].shape == (t * 640,) and sample["audio.npy"].dtype == np.float32
+        assert meta["audio_aligned"] == [0, t * 640] and sample["audio.npy"].dtype == np.float32
+        assert sample["audio.npy"].shape == (meta["audio_samples_original"],) and meta["audio_samples_original"] >= t * 640
         seen.add(key)
     assert seen == {s["key"] for s in m["samples"]}
+
+
+def test_the_whole_recording_is_kept_and_the_aligned_span_read_by_default(tiny_corpus, prepared):
+    """Independently: each _cut.wav decoded with soundfile and resampled with soxr (VHQ) is the
+    audio member, whole; the reader's ``audio`` is its first T·640 samples."""
+    import soundfile as sf
+    import soxr
+
+    from fxh_data.reader import PreparedDataset
+
+    ds = PreparedDataset(prepared)
+    wavs = {}
+    with tarfile.open(os.path.join(tiny_corpus, "rest.tgz")) as tf:
+        for mem in tf.getmembers():
+            if m := re.search(r"audio/(\w+?)_(e?\d+)_cut\.wav$", mem.name):
+                sentence = int(m[2].lstrip("e")) + (40 if m[2].startswith("e") else 0)
+                x, rate = sf.read(io.BytesIO(tf.extractfile(mem).read()), dtype="float64", always_2d=True)
+                wavs[f"{m[1]}_{sentence:02d}"] = soxr.resample(x.mean(1), rate, 16000, quality="VHQ").astype(np.float32)
+    for key in ds.keys():
+        s = ds[key]
+        np.testing.assert_array_equal(s.audio_full, wavs[key])
+        np.testing.assert_array_equal(s.audio, wavs[key][:s.vertices.shape[0] * 640])
+    assert any(len(ds[k].audio_full) > len(ds[k].audio) for k in ds.keys())  # audio longer than its scan: kept
 
 
 @pytest.mark.parametrize("recipe", ["codetalker", "isotropic"])
