@@ -8,7 +8,7 @@ import os
 import sys
 import time
 
-from fxh_cli.options import Parser, nonnegative_float, positive_float, positive_int
+from fxh_cli.options import Parser, float_in, int_in
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 from fxh_data.io.names import safe_text
 
@@ -27,7 +27,9 @@ examples:
 """
 
 
-UNITS = {"biwi": "mm", "vocaset": "m"}  # raw units of the corpora whose units are known
+UNITS = {"biwi": "mm", "vocaset": "m"}
+MAX_FPS = 1000  # frame rates above this are no scan's
+MAX_JOBS = 256  # raw units of the corpora whose units are known
 
 
 def _ranges(text: str) -> tuple[int, ...]:
@@ -91,21 +93,21 @@ def build_parser() -> argparse.ArgumentParser:
                          "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read), or "
                          "vocaset as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, "
                          "templates.pkl and a FLAME topology .ply)")
-    pr.add_argument("--fps", type=positive_int, metavar="FPS",
+    pr.add_argument("--fps", type=int_in(1, MAX_FPS), metavar="FPS",
                     help="output frame rate, a divisor of the source rate: every k-th frame is kept "
                          "(default: the corpus' — BIWI 25, VOCASET 30)")
-    pr.add_argument("--source-fps", type=positive_int, metavar="FPS",
+    pr.add_argument("--source-fps", type=int_in(1, MAX_FPS), metavar="FPS",
                     help="the rate the scans are stored at (default: the corpus' — BIWI 25, VOCASET 60; "
                          "FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
                     help="normalisation (default: faceXhubert)")
     pr.add_argument("--float16", action="store_true",
                     help="store float16 offsets from the normalised template (half the size; max error reported)")
-    pr.add_argument("--tolerance", type=nonnegative_float, default=0.2, metavar="SECONDS",
+    pr.add_argument("--tolerance", type=float_in(0, 3600), default=0.2, metavar="SECONDS",
                     help="largest audio/scan duration mismatch accepted (default: 0.2)")
     pr.add_argument("--allow-misaligned", action="store_true", help="write sequences beyond the tolerance too")
-    pr.add_argument("--shard-mb", type=positive_float, default=512, metavar="MB", help="largest shard size (default: 512)")
-    pr.add_argument("-j", "--jobs", type=positive_int, default=os.cpu_count() or 1,
+    pr.add_argument("--shard-mb", type=float_in(0, 10**6, lo_open=True), default=512, metavar="MB", help="largest shard size (default: 512)")
+    pr.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1,
                     help="worker processes (default: all cores)")
     pr.add_argument("--force", action="store_true",
                     help="rebuild a dataset folder made by another command (the sources are checked first)")
@@ -117,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "counts and splits. Exit status 0 only when everything passes, 1 otherwise.")
     va.add_argument("dataset", metavar="DIR")
     va.add_argument("--json", action="store_true", help="print the report as JSON")
-    va.add_argument("-j", "--jobs", type=positive_int, default=os.cpu_count() or 1, help="shards checked at once")
+    va.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1, help="shards checked at once")
     va.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs")
@@ -164,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
     pv.add_argument("--subject", help="whose template frames the camera (default: the sample's, else the first)")
     pv.add_argument("--audio", help="a wav/flac to mux instead of the sample's audio")
-    pv.add_argument("--size", type=positive_int, default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
+    pv.add_argument("--size", type=int_in(16, 4096), default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
     pv.add_argument("--json", action="store_true", help="print what was written as JSON")
     pv.add_argument("--force", action="store_true", help="replace an existing OUT.mp4 / OUT.png")
     pv.add_argument("--quiet", action="store_true")
@@ -178,18 +180,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a count (first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14)")
     sy.add_argument("--sentences", type=_ranges, default=tuple(range(1, 81)), metavar="IDS",
                     help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80)")
-    sy.add_argument("--seconds", type=positive_float, default=4.0, help="mean sequence duration (default: 4)")
+    sy.add_argument("--seconds", type=float_in(0, 60, lo_open=True), default=4.0,
+                    help="mean sequence duration, at most 60 (default: 4)")
     sy.add_argument("--seed", type=int, default=0)
     sy.add_argument("--no-gaps", action="store_true", help="do not reproduce BIWI's missing sequences")
     sy.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
-def _print_prepare(m: dict, out: str, seconds: float) -> None:
+def _print_prepare(m: dict, out: str, seconds: float, kept: bool = True) -> None:
     c = m["counts"]
     size = sum(sh["size"] for sh in m["shards"])
     label = " [SYNTHETIC corpus]" if m["synthetic"] else ""
-    print(f"prepared {out}{label}: {c['written']} of {c['input_sequences']} sequences written, "
+    print(f"{'prepared' if kept else 'not prepared'} {out}{label}: {c['written']} of {c['input_sequences']} sequences written, "
           f"{c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
           f"{sum(s['frames'] for s in m['samples'])} frames at {m['fps']} fps, recipe {m['normalisation']['recipe']}, "
           f"{seconds:.1f} s")
@@ -201,7 +204,8 @@ def _print_prepare(m: dict, out: str, seconds: float) -> None:
         print(safe_text(f"  not used {r['source']}: {r['reason']}: {r['message']}"))
     if len(m["rejected"]) > 20:
         print(f"  … and {len(m['rejected']) - 20} more entries not used (see manifest.json 'rejected')")
-    print(f"next: fxh-data validate {out}")
+    if kept:
+        print(f"next: fxh-data validate {out}")
 
 
 def _print_inspect(s: dict) -> None:
@@ -247,12 +251,11 @@ def _sequences(ds, args: argparse.Namespace):
 
 
 def _check_outputs(args: argparse.Namespace, ds, *paths: str) -> None:
-    """Each output file is new (or --force), and none is an input: the dataset's files, --npy,
+    """Each output file is new (or --force), outside the dataset's folder and none of --npy and
     --audio."""
     from fxh_data.io.outdir import check_new_file
 
-    inputs = tuple(os.path.join(ds.folder, n) for n in os.listdir(ds.folder)) + (args.npy or "",
-                                                                               getattr(args, "audio", None) or "")
+    inputs = (ds.folder, args.npy or "", getattr(args, "audio", None) or "")
     for path in paths:
         check_new_file(path, args.force, inputs)
 
@@ -379,11 +382,14 @@ def _run(args: argparse.Namespace) -> int:
                      "faceformer": "wav/<S>_<seq>.wav, vertices_npy/<S>_<seq>.npy, templates.pkl",
                      "vocaset": "data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, templates.pkl, a .ply"
                      }[args.corpus]
-            print(f"fxh-data prepare: error: no sequence could be written from {' '.join(args.sources)}: "
-                  f"{m['counts']['input_sequences']} found, {m['counts']['skipped']} skipped; expected {kinds}",
-                  file=sys.stderr)
-            if not args.json:
-                _print_prepare(m, args.out, time.perf_counter() - start)
+            error = (f"no sequence could be written from {' '.join(args.sources)}: {m['counts']['input_sequences']} "
+                     f"found, {m['counts']['skipped']} skipped; expected {kinds}; nothing was kept in {args.out}")
+            print(safe_text(f"fxh-data prepare: error: {error}"), file=sys.stderr)
+            if args.json:
+                print(json.dumps({"ok": False, "error": error, **{k: m[k] for k in ("counts", "skipped", "rejected",
+                                                                                    "ignored")}}, indent=1))
+            else:
+                _print_prepare(m, args.out, time.perf_counter() - start, kept=False)
             return 1
         if args.json:
             from fxh_data.summary import summarise
@@ -437,8 +443,9 @@ def _run(args: argparse.Namespace) -> int:
                                                seed=args.seed, gaps=not args.no_gaps), progress=not args.quiet)
         print(f"SYNTHETIC BIWI-format corpus in {args.out}: {', '.join(summary['archives'])}; "
               f"{summary['sequences']} sequences, {summary['frames']} frames, {summary['bytes'] / 1e6:.1f} MB; "
-              f"{len(summary['missing_scans'])} scans left out as in BIWI ({', '.join(summary['missing_scans'][:6])}"
-              f"{'…' if len(summary['missing_scans']) > 6 else ''})")
+              + (f"{len(summary['missing_scans'])} scans left out as in BIWI ({', '.join(summary['missing_scans'][:6])}"
+                 f"{'…' if len(summary['missing_scans']) > 6 else ''})" if summary["missing_scans"] else
+                 "no scans left out"))
         return 0
     raise AssertionError(args.command)  # argparse rejects unknown commands before this
 

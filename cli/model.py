@@ -7,8 +7,10 @@ import json
 import os
 import sys
 
-from fxh_cli.options import Parser, positive_float, positive_int
+from fxh_cli.options import Parser, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
 
 TRAIN_EPILOG = """\
 examples:
@@ -16,17 +18,21 @@ examples:
   fxh-train prepared/ -o runs/fxh --encoder /models/hubert-base-ls960
   fxh-train prepared/ -o runs/tiny --encoder tiny --epochs 5   # random tiny encoder: a smoke test, not a model
   fxh-train prepared/ -o runs/fxh --resume              # continue exactly where it stopped
+  fxh-train prepared/ -o runs/upstream --alignment upstream --audio-context full --epochs 101   # as the authors' code
 """
 PREDICT_EPILOG = """\
 examples:
   fxh-predict runs/fxh speech.wav -o out/speech.npy --subject F2 --emotion expressive
   fxh-predict runs/fxh speech.flac -o out/s.npy --subject F2 --condition M3 --frames obj
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
+  fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
 """
 EVAL_EPILOG = """\
 examples:
   fxh-eval runs/fxh prepared/ --split test
-  fxh-eval runs/fxh prepared/ --split test-B --preset codetalker --json
+  fxh-eval runs/fxh prepared/ --split test-B --preset codetalker --checkpoint last --json
+  fxh-eval runs/fxh prepared/ --csv out/test.csv        # also one row per sequence and method
+  fxh-eval --predictions out/faceformer out/codetalker prepared/ --units raw --preset codetalker --split test-A
 """
 
 
@@ -61,6 +67,8 @@ def _resume_hint(run: str) -> str:
 
 
 def train_main(argv: list[str] | None = None) -> int:
+    from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FXH
+
     p = Parser(prog="fxh-train", epilog=TRAIN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
                            "validating on its val split. Huber loss, Adam, batch 1.")
@@ -68,20 +76,36 @@ def train_main(argv: list[str] | None = None) -> int:
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR",
                    help="a new or empty folder, or a run of fxh-train's (any other folder is refused)")
     p.add_argument("--encoder", default="facebook/hubert-base-ls960", metavar="ID_OR_DIR|tiny")
-    p.add_argument("--epochs", type=positive_int, default=100)
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=100,
+                   help="passes over the train split (default 100, the paper's). The authors' code runs range(epochs "
+                        "+ 1), 101 passes, and tests the last epoch's model; fxh keeps the best (lowest validation "
+                        "loss) checkpoint beside the last: --epochs 101 and fxh-predict --checkpoint last do as theirs")
     p.add_argument("--lr", type=positive_float, default=1e-4)
-    p.add_argument("--grad-accum", type=positive_int, default=1, metavar="N",
+    p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=1, metavar="N",
                    help="steps of batch 1 per optimiser update")
     p.add_argument("--preset", default=None, help="split preset (default: the dataset's)")
     p.add_argument("--freeze", default="paper", help="none, conv, conv+projection, paper, layers:N, all")
-    p.add_argument("--gru-layers", type=positive_int, default=2)
-    p.add_argument("--gru-hidden", type=positive_int, default=256)
+    p.add_argument("--gru-layers", type=int_in(1, 64), default=2)
+    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=256)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", help="auto (cuda, mps, cpu), or a torch device")
-    p.add_argument("--save-every", type=positive_int, default=1, metavar="EPOCHS")
+    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=1, metavar="EPOCHS")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN_DIR from its last checkpoint (after a kill, Ctrl-C or SIGTERM), "
                         "to the same final weights as an uninterrupted run")
+    p.add_argument("--alignment", choices=ALIGNMENTS, default=FXH,
+                   help="how encoder frames become output frames (default fxh). fxh: the audio padded 40 samples at "
+                        "each end, so T frames' samples give exactly T frames, each centred on its own. upstream: the "
+                        "authors' code, which their released weights were trained with: no padding, the odd "
+                        "encoder frame dropped, consecutive frames paired, the first T pairs taken; where the audio "
+                        "gives fewer than T pairs (640·T samples give T - 1) the last pair is repeated, and the loss "
+                        "covers only the frames the audio reaches, as upstream's does. Stored in the run's config: "
+                        "fxh-predict and fxh-eval use it")
+    p.add_argument("--audio-context", choices=AUDIO_CONTEXTS, default=ALIGNED,
+                   help="what the encoder hears (default aligned). aligned: the scan's own floor(T·16000/fps) "
+                        "samples. full: the whole recording, as the authors' code encodes the whole _cut.wav, the "
+                        "features cropped to the scan's T frames (a dataset prepared before whole recordings were "
+                        "stored gives the aligned samples). Stored in the run's config")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     raise_on_signals()
@@ -91,7 +115,8 @@ def train_main(argv: list[str] | None = None) -> int:
         r = train(args.dataset, args.out, TrainOptions(
             encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,
             device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
-            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume, progress=not args.quiet))
+            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume, progress=not args.quiet,
+            alignment=args.alignment, audio_context=args.audio_context))
     except _user_errors() as exc:
         return _fail("fxh-train", exc)
     except Interrupted as exc:
@@ -105,10 +130,16 @@ def train_main(argv: list[str] | None = None) -> int:
 
 
 def predict_main(argv: list[str] | None = None) -> int:
+    from fxh_model.modes import ALIGNMENTS, POINTERS
+
     p = Parser(prog="fxh-predict", epilog=PREDICT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
                            "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
-    p.add_argument("checkpoint", metavar="CHECKPOINT", help="run directory, .safetensors in one, or a released .pth")
+    p.add_argument("checkpoint", metavar="MODEL",
+                   help="run directory, a checkpoint folder or the .safetensors in one, or the authors' released .pth")
+    p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
+                   help="which checkpoint of a run directory: best (lowest validation loss) or last (the final "
+                        "epoch's, the one the authors' code tests); default: best, else last")
     p.add_argument("audio", metavar="AUDIO")
     p.add_argument("-o", "--out", required=True, metavar="OUT.npy",
                    help="the file to write (never the recording; an existing file only with --force)")
@@ -116,11 +147,15 @@ def predict_main(argv: list[str] | None = None) -> int:
     p.add_argument("--subject", help="whose template (default: the first training subject)")
     p.add_argument("--condition", help="training subject whose style conditions the output (default: --subject "
                                        "when it was trained on, else the first training subject)")
-    p.add_argument("--emotion", choices=["neutral", "expressive"], default="neutral")
+    p.add_argument("--emotion", choices=["neutral", "expressive"], default="neutral",
+                   help="default neutral; the authors' predict script defaults to expressive")
     p.add_argument("--frames", choices=["obj", "ply"], help="also write one mesh per frame into OUT_frames/ "
                                                             "(a new or empty folder, or fxh's own)")
     p.add_argument("--dataset", help="prepared dataset whose templates to use (needed for a released .pth); "
                                      "refused unless it has the model's vertex count, frame rate and normalisation")
+    p.add_argument("--alignment", choices=ALIGNMENTS,
+                   help="how encoder frames become output frames (see fxh-train --help); default: the model's own, "
+                        "the run's --alignment, upstream for a released .pth")
     p.add_argument("--device", default="auto")
     args = p.parse_args(argv)
     raise_on_signals()
@@ -129,8 +164,12 @@ def predict_main(argv: list[str] | None = None) -> int:
         from fxh_model.predict import predict_file
         from fxh_model.train import pick_device
 
-        check_new_file(args.out, args.force, inputs=(args.audio, args.checkpoint))
-        model, templates, stats, faces = _predictor(args, pick_device(args.device))
+        from fxh_model.checkpoint import resolve
+
+        # never written over what it reads, even with --force: the recording, the run, the dataset
+        run = "" if args.checkpoint.endswith((".pth", ".pt")) else resolve(args.checkpoint, args.pointer)[1]
+        check_new_file(args.out, args.force, inputs=(args.audio, args.checkpoint, run, args.dataset or ""))
+        model, templates, stats, faces, source = _predictor(args, pick_device(args.device))
         trained = model.cfg.subjects
         subject = args.subject or trained[0]
         if subject not in templates:
@@ -146,85 +185,151 @@ def predict_main(argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         return report("fxh-predict", exc, "")
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {model.cfg.output_fps:g} fps), "
-          f"template {subject}, conditioned on {condition}, {args.emotion}"
+          f"template {subject}, conditioned on {condition}, {args.emotion}; {source}, alignment {model.cfg.alignment}"
           + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
     return 0
 
 
 def _predictor(args: argparse.Namespace, device) -> tuple:
-    """(model, templates, statistics, faces) for fxh-predict: templates and statistics per subject
-    from --dataset once it is checked to fit the model, else the run's own."""
+    """(model, templates, statistics, faces, source) for fxh-predict: templates and statistics per
+    subject from --dataset once it is checked to fit the model, else the run's own; ``source``
+    says which weights (path, and the epoch of a run's checkpoint)."""
     import numpy as np
 
     from fxh_data.normalize import SubjectStats
     from fxh_data.reader import PreparedDataset
-    from fxh_model.checkpoint import RELEASED_RECIPE, check_fits, dataset_terms, load_released, load_run
+    from fxh_model.checkpoint import (RELEASED_RECIPE, check_fits, dataset_terms, load_released, load_run, resolve,
+                                      weights_metadata)
+    from fxh_model.modes import UPSTREAM
 
     if args.checkpoint.endswith((".pth", ".pt")):
         from fxh_data.corpora.biwi import SUBJECTS
 
+        if args.pointer:
+            raise ValueError(f"--checkpoint {args.pointer} picks a checkpoint of a run directory; "
+                             f"{args.checkpoint} is a released .pth")
         if not args.dataset:
             raise ValueError("a released .pth carries no templates: give --dataset PREPARED_DIR")
-        model = load_released(args.checkpoint, list(SUBJECTS), device)
+        model = load_released(args.checkpoint, list(SUBJECTS), device, alignment=args.alignment or UPSTREAM)
         trained = {"vertices": model.cfg.n_vertices, "fps": model.cfg.output_fps, "recipe": RELEASED_RECIPE}
+        source = f"the authors' released weights {args.checkpoint}"
     else:
-        model, config, run = load_run(args.checkpoint, device)
+        weights, _ = resolve(args.checkpoint, args.pointer)
+        model, config, run = load_run(weights, device, alignment=args.alignment)
         trained = dataset_terms(config["dataset"])
+        source = f"checkpoint {weights} (epoch {weights_metadata(weights).get('epoch', 'unknown')})"
     if args.dataset:
         ds = PreparedDataset(args.dataset)
         check_fits(trained, ds.manifest, args.checkpoint, args.dataset)
-        return model, {s: ds.template(s) for s in ds.subjects}, {s: ds.stats(s) for s in ds.subjects}, ds.faces
+        return (model, {s: ds.template(s) for s in ds.subjects}, {s: ds.stats(s) for s in ds.subjects}, ds.faces,
+                source)
     with np.load(os.path.join(run, "templates.npz"), allow_pickle=False) as z:
         templates = {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}
         faces = z["faces"]
     stats = {s: SubjectStats.from_json(d) for s, d in config["dataset"]["normalisation"]["subjects"].items()}
-    return model, templates, stats, faces
+    return model, templates, stats, faces, source
 
 
 def eval_main(argv: list[str] | None = None) -> int:
+    from fxh_model.modes import POINTERS
+
     p = Parser(prog="fxh-eval", epilog=EVAL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
-               description="MVE, LVE, FDD and FaceXHuBERT's mean face vertex error (surface distance, "
-                           "pymeshlab) on a split, beside the template and mean-offset baselines.")
-    p.add_argument("checkpoint", metavar="CHECKPOINT")
-    p.add_argument("dataset", metavar="DATASET")
+               usage="%(prog)s [options] CHECKPOINT DATASET\n       %(prog)s --predictions --units raw|normalised "
+                     "[options] DIR [DIR ...] DATASET",
+               description="MVE, LVE, FDD and FaceXHuBERT's mean face vertex error (distance to the ground-truth "
+                           "surface) on a split, in normalised and raw units, beside the template and mean-offset "
+                           "baselines: of a trained run's checkpoint, or of folders of any model's predictions.")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="CHECKPOINT DATASET: a run directory (or a checkpoint folder in one) and a prepared dataset; "
+                        "with --predictions: DIR [DIR ...] DATASET")
     p.add_argument("--split", default="test")
     p.add_argument("--preset", default=None)
-    p.add_argument("--no-surface", action="store_true", help="skip the (slow) pymeshlab surface distance")
+    p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
+                   help="which checkpoint of a run directory: best (lowest validation loss) or last; default: best, "
+                        "else last. The table and --json say which was used")
+    p.add_argument("--predictions", action="store_true",
+                   help="score folders of <key>.npy predictions of any model, one per key of the split, (T, V*3) or "
+                        "(T, V, 3) on the dataset's topology and frame count; other .npy files are listed and ignored. "
+                        "Each folder is a row of the table, named after it")
+    p.add_argument("--units", choices=("raw", "normalised"),
+                   help="with --predictions (required): the predictions' units, the corpus' raw ones or the dataset's "
+                        "normalised ones")
+    p.add_argument("--crop", action="store_true",
+                   help="with --predictions: cut predictions longer than their ground truth to its length, as "
+                        "CodeTalker's metric script does (default: any other frame count is refused)")
+    p.add_argument("--no-surface", action="store_true",
+                   help="skip the mean face vertex error (open3d: ~0.05 s per predicted frame of the BIWI face, "
+                        "in each unit, most of fxh-eval's time)")
     p.add_argument("--regions", metavar="DIR",
                    help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
                         "e.g. FLAME's; without them LVE/FDD are computed on BIWI only")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--csv", metavar="PATH", help="also write one row per sequence and method: key, subject, frames, "
+                                                 "method and every metric")
+    p.add_argument("--force", action="store_true", help="replace an existing --csv file")
+    p.add_argument("--json", action="store_true", help="print, instead of the table, the summary, the checkpoint or "
+                                                       "folders scored and the per-sequence rows")
     p.add_argument("--device", default="auto")
     args = p.parse_args(argv)
+    if args.predictions:
+        if len(args.paths) < 2 or args.units is None or args.pointer:
+            p.error("--predictions takes DIR [DIR ...] DATASET and --units raw|normalised, and no --checkpoint")
+    elif len(args.paths) != 2 or args.units or args.crop:
+        p.error("give CHECKPOINT DATASET (--units and --crop go with --predictions)")
+    *sources, dataset = args.paths
     raise_on_signals()
     try:
         from fxh_data.assets import read_region
+        from fxh_data.io.outdir import check_new_file
         from fxh_data.reader import PreparedDataset
-        from fxh_model.checkpoint import check_fits, dataset_terms, load_run
-        from fxh_model.evaluate import evaluate
-        from fxh_model.train import pick_device
+        from fxh_model.evaluate import evaluate_checkpoint, score_predictions, write_csv
 
+        if args.csv:
+            check_new_file(args.csv, args.force, inputs=tuple(args.paths))
         regions = None if args.regions is None else tuple(read_region(os.path.join(args.regions, f"{n}.txt"))
                                                           for n in ("lve", "fdd"))
-        model, config, _ = load_run(args.checkpoint, pick_device(args.device))
-        ds = PreparedDataset(args.dataset)
-        check_fits(dataset_terms(config["dataset"]), ds.manifest, args.checkpoint, args.dataset)
-        r = evaluate(model, ds, args.split, args.preset, surface=not args.no_surface, progress=not args.json,
-                     regions=regions)
-    except _user_errors() as exc:
+        ds = PreparedDataset(dataset)
+        options = dict(surface=not args.no_surface, progress=not args.json, regions=regions)
+        if args.predictions:
+            r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, **options)
+        else:
+            r = evaluate_checkpoint(sources[0], ds, args.split, args.preset, args.pointer, args.device, **options)
+        if args.csv:
+            write_csv(args.csv, r)
+    except (*_user_errors(), ImportError) as exc:  # ImportError: open3d missing, said in one line
         return _fail("fxh-eval", exc)
     except Interrupted as exc:
         return report("fxh-eval", exc, "")
+    for name, folder in r.get("predictions", {}).items():
+        if folder["ignored"]:
+            print(f"fxh-eval: note: {name}: ignored {len(folder['ignored'])} .npy files that are no key of "
+                  f"{r['preset']}:{r['split']}: {', '.join(folder['ignored'])}", file=sys.stderr)
+        if folder["cropped"]:
+            print(f"fxh-eval: note: {name}: {folder['cropped']} predictions cut to their ground truth's length "
+                  "(--crop)", file=sys.stderr)
     if args.json:
         print(json.dumps(r, indent=1))
         return 0
-    cols = [("mve", "MVE"), ("mve_raw", "MVE raw"), ("lve", "LVE"), ("lve_raw", "LVE raw"), ("fdd", "FDD"),
-            ("fdd_raw", "FDD raw"), ("mfve_raw", "MFVE raw")]
-    cols = [(k, h) for k, h in cols if k in r["results"]["model"]]
-    print(f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames "
-          "(raw: the corpus' units, BIWI mm, VOCASET m; LVE/FDD squared units"
-          f"{'' if r['regions'] else '; LVE/FDD not computed: no regions for this topology, see --regions'})")
-    print(f"{'':<12}" + "".join(f"{h:>12}" for _, h in cols))
-    for name, res in r["results"].items():
-        print(f"{name:<12}" + "".join(f"{res[k]:>12.4g}" for k, _ in cols))
+    print(_eval_table(r))
     return 0
+
+
+def _eval_table(r: dict) -> str:
+    """fxh-eval's table: what was scored and in which units, then a row per method."""
+    cols = list(next(iter(r["results"].values())))
+    if "checkpoint" in r:
+        c = r["checkpoint"]
+        named = "; " + " and ".join(c["pointers"]) if c["pointers"] else ""
+        source = f"checkpoint {c['path']} (epoch {c['epoch']}{named})"
+    else:
+        source = "predictions: " + ", ".join(f"{n} ({f['path']}, {f['units']} units)"
+                                             for n, f in r["predictions"].items())
+    width = max(12, *(len(n) + 2 for n in r["results"]))
+    lines = [source,
+             f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; normalised units: "
+             f"{r['normalisation']} ({r['normalised_units']}); raw: the corpus' units, BIWI mm, VOCASET m; "
+             "LVE/FDD squared units" + ("" if r["regions"] else "; LVE/FDD not computed: no regions for this "
+                                                                "topology, see --regions"),
+             f"{'':<{width}}" + "".join(f"{k.removesuffix('_raw').upper() + (' raw' if k.endswith('_raw') else ''):>12}"
+                                       for k in cols)]
+    lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]
+    return "\n".join(lines)

@@ -16,24 +16,10 @@ def _number(text: str, kind: type) -> float | int:
     return value
 
 
-def positive_int(text: str) -> int:
-    value = _number(text, int)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive integer")
-    return value
-
-
 def positive_float(text: str) -> float:
     value = _number(text, float)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number above 0")
-    return value
-
-
-def nonnegative_float(text: str) -> float:
-    value = _number(text, float)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of at least 0")
     return value
 
 
@@ -43,3 +29,29 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def int_in(lo: int, hi: int):
+    """An argparse type: an integer from ``lo`` to ``hi`` (a bound keeps an absurd value from
+    becoming an overflow, a giant allocation or a hang)."""
+
+    def parse(text: str) -> int:
+        value = _number(text, int)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} must be an integer from {lo} to {hi}")
+        return value
+
+    return parse
+
+
+def float_in(lo: float, hi: float, lo_open: bool = False):
+    """An argparse type: a finite number in [lo, hi] (or (lo, hi] with ``lo_open``)."""
+
+    def parse(text: str) -> float:
+        value = _number(text, float)
+        if value > hi or value < lo or (lo_open and value == lo):
+            raise argparse.ArgumentTypeError(f"{text!r} must be a number {'above' if lo_open else 'from'} {lo:g} "
+                                             f"{'and at most' if lo_open else 'to'} {hi:g}")
+        return value
+
+    return parse

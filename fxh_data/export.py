@@ -30,7 +30,8 @@ from .assets import ROOT as ASSETS
 from .corpora.biwi import BIWI_VERTICES
 from .faults import crash_point
 from .io.atomic import write_bytes
-from .io.outdir import OutputFolder
+from .errors import DatasetError
+from .io.outdir import OutputFolder, inside
 from .reader import PreparedDataset
 
 NAMINGS = ("faceXhubert", "codetalker", "vocaset")
@@ -50,6 +51,8 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     default ``vocaset`` for VOCASET data, ``faceXhubert`` otherwise. ``out`` must be new, empty
     or an earlier export (its ``.fxh-export`` marker lists the files it wrote; those an earlier
     export wrote and this one does not are removed)."""
+    if inside(out, dataset) or inside(dataset, out):
+        raise DatasetError(f"-o {out}: an export must not lie inside the dataset {dataset} (nor hold it)")
     ds = PreparedDataset(dataset)
     naming = naming or ("vocaset" if ds.manifest["default_split"] == "vocaset" else "faceXhubert")
     if naming not in NAMINGS:

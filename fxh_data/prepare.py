@@ -25,7 +25,7 @@ from .corpora import SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
-from .io.outdir import OutputFolder
+from .io.outdir import OutputFolder, inside
 from .manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
@@ -101,7 +101,8 @@ def resolve_rates(opts: PrepareOptions) -> PrepareOptions:
 @dataclass
 class PrepareResult:
     """What ``prepare`` did: the dataset's manifest, and whether it was already up to date (the
-    same command had finished before: nothing was read or rewritten)."""
+    same command had finished before: nothing was read or rewritten). A manifest without samples
+    is the report of a run that could write nothing: it is not kept on disk."""
 
     manifest: dict
     up_to_date: bool = False
@@ -130,6 +131,10 @@ def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult
         folder.write_marker(request)
         folder.clear_partials(_is_own_name)
         manifest = _build(task_plan, opts, out)
+        if not manifest["samples"]:  # a failed run: its report is returned, no empty dataset stays behind
+            _clear_dataset(out)
+            os.remove(folder.marker)
+            folder.remove_if_created()
     return PrepareResult(manifest)
 
 
@@ -235,12 +240,10 @@ def _is_legacy_dataset(folder: str) -> bool:
 def _check_disjoint(sources: list[str], out: str) -> None:
     """The output folder must not lie inside a source folder (its files would be read as input
     on the next run) nor hold a source (a rebuild would remove it)."""
-    target = os.path.realpath(out)
     for src in sources:
-        real = os.path.realpath(src)
-        if os.path.isdir(real) and (target == real or target.startswith(real + os.sep)):
+        if os.path.isdir(src) and inside(out, src):
             raise DatasetError(f"-o {out} lies inside the source folder {src}; choose an output folder outside it")
-        if real.startswith(target + os.sep):
+        if inside(src, out):
             raise DatasetError(f"source {src} lies inside the output folder {out}; choose another -o")
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
 import sys
 
@@ -11,7 +12,7 @@ from tqdm import tqdm
 _queue = None  # set in worker processes by the pool initializer
 
 
-def _init_worker(queue) -> None:
+def _init_worker(queue, parent: int) -> None:
     global _queue
     _queue = queue
     # Ctrl-C reaches the whole process group: the parent alone decides and stops the workers
@@ -20,17 +21,19 @@ def _init_worker(queue) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for s in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, signal.SIG_DFL)
-    _die_with_parent()
+    _die_with_parent(parent)
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent: int) -> None:
     """On Linux, have the kernel kill this worker when its parent dies, however it dies (even
-    by SIGKILL): no orphaned workers."""
+    by SIGKILL): no orphaned workers. A parent that died before this ran is noticed too."""
     if sys.platform.startswith("linux"):
         import ctypes
 
         PR_SET_PDEATHSIG = 1
         ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def worker_update(n: int) -> None:
@@ -51,7 +54,7 @@ class Progress:
         self.queue = mp.SimpleQueue() if jobs > 1 else None
 
     def pool_kwargs(self) -> dict:
-        return {"initializer": _init_worker, "initargs": (self.queue,)}
+        return {"initializer": _init_worker, "initargs": (self.queue, os.getpid())}
 
     def update(self, n: int) -> None:
         self.bar.update(n)

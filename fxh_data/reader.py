@@ -43,7 +43,14 @@ class PreparedDataset:
         self._records = {r["key"]: r for r in self.manifest["samples"]}
         self._keys = [r["key"] for r in self.manifest["samples"]]
         self._maps: dict[str, np.memmap] = {}
-        with np.load(os.path.join(folder, self.manifest["templates"]["file"]), allow_pickle=False) as z:
+        path = os.path.join(folder, self.manifest["templates"]["file"])
+        try:
+            z = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {folder} tells more") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {folder} tells more")
+        with z:
             self._templates = {k: z[k] for k in z.files}
         self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
 

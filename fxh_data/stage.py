@@ -51,7 +51,8 @@ class Task:
     id: str = ""
 
     def __post_init__(self) -> None:
-        stamp = [(p, os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in self.paths]
+        # absolute: the same input spelt another way ('./c', 'c/') is the same task
+        stamp = [(os.path.abspath(p), os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in self.paths]
         self.id = hashlib.sha256(json.dumps([self.kind, self.labels, self.part, stamp]).encode()).hexdigest()[:20]
 
 

@@ -147,6 +147,11 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
     with OutputFolder(out, "corpus") as folder:
         folder.clear_partials(lambda name: name.endswith(".tgz") or name == "README-SYNTHETIC.txt")
         summary = _synth(out, opts, progress)
+        before = ((folder.previous or {}).get("request") or {}).get("archives", [])
+        for name in sorted(set(before) - set(summary["archives"])):  # an earlier corpus' archive, not rewritten
+            path = os.path.join(out, name)
+            if os.path.isfile(path):
+                os.remove(path)
         folder.write_marker({"synthetic": True, "archives": summary["archives"]})
     return summary
 

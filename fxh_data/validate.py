@@ -10,6 +10,7 @@ in the folder are errors too.
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import os
@@ -30,9 +31,11 @@ from .splits import make_splits, splits_for
 # beyond this bound means wrong stats or garbage, not a face.
 NORMALISED_BOUND = 10.0
 AUDIO_BOUND = 4.0  # 16 kHz audio is full-scale [-1, 1]; resampling may overshoot a little
-# Statistics and the normalised template are float64 / float32 roundings of one computation:
-# anything further off than this fraction of the template's size is not a rounding.
-STATS_TOLERANCE = 1e-5
+# The statistics are float64 results of one computation, recomputed here (so equal up to the
+# order of summation); the normalised template is their float32 rounding. Anything further off
+# than these fractions of the template's size is not a rounding.
+STATS_TOLERANCE = 1e-9
+TEMPLATE_TOLERANCE = 1e-5
 _READ = 8 << 20
 
 
@@ -153,7 +156,7 @@ def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
                 f"{expected.scale.tolist()})"]
     back = denormalise(arrays[f"{subject}.normalised"], stored)
     err = float(np.abs(back - raw).max())
-    if not err <= STATS_TOLERANCE * float(stored.scale.max()):
+    if not err <= TEMPLATE_TOLERANCE * float(stored.scale.max()):
         return [f"{name}: normalised template {subject} does not map back to its raw template "
                 f"(off by up to {err:.3g} raw units)"]
     return []
@@ -161,8 +164,10 @@ def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
 
 def _check_files(folder: str, m: dict, rep: Report) -> None:
     listed = {sh["name"]: sh for sh in m["shards"]}
-    present = {n for n in os.listdir(folder) if SHARD_NAME.match(n)}
-    for name in sorted(present - set(listed)):
+    names = os.listdir(folder)
+    present = {n for n in names if SHARD_NAME.match(n)}
+    # any shard-*.tar, not only fxh's own names: a webdataset glob over the folder would read it
+    for name in sorted(n for n in names if fnmatch.fnmatch(n, "shard-*.tar") and n not in listed):
         rep.errors.append(f"{name}: shard file not in the manifest (unknown shard)")
     for name in sorted(set(listed) - present):
         rep.errors.append(f"{name}: missing")
@@ -360,10 +365,13 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
     meta_mem = s["members"]["json"]
     try:
         meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
-        for field_name in ("key", "subject", "sentence", "emotion", "frames", "audio_samples", "audio_aligned"):
-            if meta.get(field_name) != s.get(field_name):
-                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says "
-                              f"{s.get(field_name)!r}")
+        expected = {**{f: s.get(f) for f in ("key", "subject", "sequence", "sentence", "emotion", "frames",
+                                              "audio_samples", "audio_aligned", "scan_frames",
+                                              "audio_samples_original", "mismatch_s")},
+                    "fps": m["fps"], "recipe": m["normalisation"]["recipe"], "vertex_encoding": m["vertex_encoding"]}
+        for field_name, value in expected.items():
+            if meta.get(field_name) != value:
+                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says {value!r}")
     except (ValueError, UnicodeDecodeError) as exc:
         errors.append(f"{shard}: {key}.json: not valid JSON ({exc})")
     return errors

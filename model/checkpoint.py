@@ -27,10 +27,10 @@ from fxh_data.io.atomic import write_json
 
 from .encoder import DEFAULT_ENCODER, legacy_key
 from .facexhubert import FaceXHuBERT, ModelConfig
+from .modes import BEST, LAST, POINTERS, UPSTREAM
 
 CONFIG = "config.json"
 CHECKPOINTS = "checkpoints"
-LAST, BEST = "last", "best"
 WEIGHTS, OPTIM, STATE = "weights.safetensors", "optim.safetensors", "state.json"
 RELEASED_RECIPE = "faceXhubert"  # the authors' model was trained on FaceXHuBERT's own normalisation
 
@@ -178,18 +178,23 @@ def _check_stamp(path: str, stamp: dict, record: dict, pointer: str) -> None:
                               "refusing to use it")
 
 
-def resolve(checkpoint: str) -> tuple[str, str]:
-    """A run directory (its best checkpoint, else its last), one of its checkpoint folders, or the
-    weights file in one → (weights path, run directory)."""
+def resolve(checkpoint: str, pointer: str | None = None) -> tuple[str, str]:
+    """A run directory (the checkpoint ``pointer`` names, BEST or LAST; by default its best, else
+    its last), one of its checkpoint folders, or the weights file in one → (weights path, run
+    directory)."""
+    if pointer is not None and pointer not in POINTERS:
+        raise CheckpointError(f"no checkpoint pointer {pointer!r}; choose one of {', '.join(POINTERS)}")
     if os.path.isdir(checkpoint) and not os.path.exists(os.path.join(checkpoint, WEIGHTS)):
-        for pointer in (BEST, LAST):
-            record = read_pointer(checkpoint, pointer)
+        for name in POINTERS if pointer is None else (pointer,):
+            record = read_pointer(checkpoint, name)
             if record is not None:
                 weights = os.path.join(checkpoint, CHECKPOINTS, record["folder"], WEIGHTS)
-                _check_stamp(weights, weights_metadata(weights), record, pointer)
+                _check_stamp(weights, weights_metadata(weights), record, name)
                 return weights, checkpoint
-        raise CheckpointError(f"{checkpoint}: no checkpoint in this run directory "
-                              "(no checkpoints/best.json or last.json)")
+        wanted = "best.json or last.json" if pointer is None else f"{pointer}.json"
+        raise CheckpointError(f"{checkpoint}: no checkpoint in this run directory (no checkpoints/{wanted})")
+    if pointer is not None:
+        raise CheckpointError(f"{checkpoint}: not a run directory: there is no {pointer} checkpoint to pick in it")
     weights = os.path.join(checkpoint, WEIGHTS) if os.path.isdir(checkpoint) else checkpoint
     if not os.path.exists(weights):
         raise CheckpointError(f"{checkpoint}: no such file or run directory")
@@ -215,18 +220,21 @@ def _describe(terms: dict) -> str:
     return f"{terms['vertices']} vertices at {terms['fps']:g} fps with {terms['recipe']} normalisation"
 
 
-def load_run(checkpoint: str, device: str = "cpu") -> tuple[FaceXHuBERT, dict, str]:
-    """Model (eval mode), the run's config.json and the run directory."""
+def load_run(checkpoint: str, device: str = "cpu", pointer: str | None = None,
+             alignment: str | None = None) -> tuple[FaceXHuBERT, dict, str]:
+    """Model (eval mode), the run's config.json and the run directory. ``pointer``: as ``resolve``;
+    ``alignment``: instead of the one the run was trained with (its config's)."""
     if checkpoint.endswith((".pth", ".pt")):
         raise CheckpointError(f"{checkpoint}: a released .pth needs --dataset (its templates); see load_released")
-    weights, run = resolve(checkpoint)
+    weights, run = resolve(checkpoint, pointer)
     cfg_path = os.path.join(run, CONFIG)
     try:
         with open(cfg_path) as f:
             config = json.load(f)
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"{cfg_path}: cannot read the run's config ({exc})") from None
-    model = FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False)
+    model = FaceXHuBERT(ModelConfig(**{**config["model"], **({"alignment": alignment} if alignment else {})}),
+                        pretrained=False)
     _load_into(model, load_weights(weights), weights)
     return model.to(device).eval(), config, run
 
@@ -237,10 +245,12 @@ def _load_into(model: FaceXHuBERT, state: dict[str, torch.Tensor], source: str) 
         raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:3]}, unexpected {unexpected[:3]})")
 
 
-def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: str = DEFAULT_ENCODER) -> FaceXHuBERT:
+def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: str = DEFAULT_ENCODER,
+                  alignment: str = UPSTREAM) -> FaceXHuBERT:
     """The authors' ``FaceXHuBERT.pth``: a plain state dict saved with torch 1.10 and the
     transformers-4.7 HuBERT naming. Loaded weights-only, with an explicit key remap; the
-    architecture is read off the tensor shapes."""
+    architecture is read off the tensor shapes. The upstream alignment by default: the weights
+    were trained without fxh's padding."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # pickle-free loading refuses anything but tensors and containers
@@ -254,7 +264,7 @@ def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: 
     hidden = state["gru.weight_hh_l0"].shape[1]
     layers = sum(1 for k in state if k.startswith("gru.weight_hh_l"))
     cfg = ModelConfig(n_vertices=state["fc.weight"].shape[0] // 3, subjects=list(subjects), gru_layers=layers,
-                      gru_hidden=hidden, encoder=encoder)
+                      gru_hidden=hidden, encoder=encoder, alignment=alignment)
     model = FaceXHuBERT(cfg, pretrained=False)
     _load_into(model, state, path)
     return model.to(device).eval()

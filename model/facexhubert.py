@@ -4,11 +4,22 @@ audio (N,) 16 kHz → standardise → HuBERT (50 fps, 768-d) → input represent
 the output rate (paper A.2) → GRU (2 × 256, dropout 0.3) → H ⊙ S ⊙ E (subject and emotion
 one-hot embeddings, no bias) → Linear(256, 3V), zero-initialised → + subject template.
 
-No frame is lost: T frames of audio (T·640 samples at 25 fps) give exactly T output frames.
-HuBERT's conv front end yields floor((N − 400) / 320) + 1 frames, so 640·T samples alone would
-give 2T − 1; the audio is padded by 40 samples at each end, which gives exactly 2T frames centred
-on the output frames. At other rates (VOCASET's 30 fps: ⌊T·16000/30⌋ samples) the padding gives
-at least ⌈50/fps·T⌉ encoder frames, interpolated to ⌈50/fps⌉·T (paper A.2).
+HuBERT's conv front end yields floor((N − 400) / 320) + 1 frames, so the 640·T samples of T
+frames at 25 fps alone give 2T − 1. Two alignments (``ModelConfig.alignment``):
+
+- ``fxh`` (models trained by fxh): no frame is lost. The audio is padded by 40 samples at each
+  end, which gives exactly 2T frames, pair t centred on output frame t (sample 640t + 320). At
+  other rates (VOCASET's 30 fps: ⌊T·16000/30⌋ samples) the padding gives at least ⌈50/fps·T⌉
+  encoder frames, interpolated to ⌈50/fps⌉·T (paper A.2). Audio past the frames' own samples
+  (a whole recording as context) replaces right padding; the left padding stays, so the
+  centring does not move.
+- ``upstream`` (the authors' code and their released weights): no padding. Of the L encoder
+  frames the odd last one is dropped, consecutive pairs (2t, 2t + 1) are concatenated (pair t
+  centred on sample 640t + 360) and the first T pairs taken. When the audio gives fewer than T
+  pairs (exactly 640·T samples give T − 1) the last pair is repeated for the missing frames, so
+  the output always has T frames; frames 0 … pairs − 1 equal upstream's, which outputs only
+  min(T, pairs) frames and crops the scan to them (``covered_frames``: training trains on those
+  alone, as upstream does). Integer rate ratios only (BIWI's 25 fps), as upstream.
 """
 
 from __future__ import annotations
@@ -20,10 +31,12 @@ import torch
 from torch import nn
 
 from .encoder import DEFAULT_ENCODER, freeze, load_encoder
+from .modes import ALIGNMENTS, FXH, UPSTREAM
 
 SAMPLE_RATE = 16_000
 CONV_STRIDE = 320  # product of the conv front end's strides
 CONV_FIELD = 400  # its receptive field
+ENCODER_FPS = SAMPLE_RATE / CONV_STRIDE  # 50
 
 
 @dataclass
@@ -37,6 +50,7 @@ class ModelConfig:
     dropout: float = 0.3
     output_fps: float = 25.0
     encoder_config: dict | None = None  # the encoder's HubertConfig, filled in when built
+    alignment: str = FXH  # fxh or upstream (module docstring); configs written before it are fxh's
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -78,6 +92,12 @@ class FaceXHuBERT(nn.Module):
     def __init__(self, cfg: ModelConfig, pretrained: bool = True) -> None:
         super().__init__()
         self.cfg = cfg
+        self.ratio = ENCODER_FPS / cfg.output_fps  # 2 for BIWI's 25 fps
+        if cfg.alignment not in ALIGNMENTS:
+            raise ValueError(f"unknown alignment {cfg.alignment!r}; choose one of {', '.join(ALIGNMENTS)}")
+        if cfg.alignment == UPSTREAM and self.ratio != int(self.ratio):
+            raise ValueError(f"the upstream alignment pairs whole encoder frames: it needs {ENCODER_FPS:g} fps to be a "
+                             f"whole multiple of the output rate, not {cfg.output_fps:g} fps; use the fxh alignment")
         if cfg.encoder_config is not None and not pretrained:  # rebuilt from a checkpoint: no download
             from transformers import HubertConfig, HubertModel
 
@@ -87,8 +107,6 @@ class FaceXHuBERT(nn.Module):
             cfg.encoder_config = self.audio_encoder.config.to_dict()
         freeze(self.audio_encoder, cfg.freeze)
         hidden = self.audio_encoder.config.hidden_size
-        self.encoder_fps = SAMPLE_RATE / CONV_STRIDE  # 50
-        self.ratio = self.encoder_fps / cfg.output_fps  # 2 for BIWI's 25 fps
         k = math.ceil(self.ratio)
         self.gru = nn.GRU(hidden * k, cfg.gru_hidden, cfg.gru_layers, batch_first=True,
                           dropout=cfg.dropout if cfg.gru_layers > 1 else 0.0)
@@ -101,19 +119,47 @@ class FaceXHuBERT(nn.Module):
     def samples_per_frame(self) -> float:
         return SAMPLE_RATE / self.cfg.output_fps
 
+    def frame_samples(self, frames: int) -> int:
+        """The samples ``frames`` output frames own: floor(T·16000/fps) (T·640 at 25 fps)."""
+        return int(frames * SAMPLE_RATE / self.cfg.output_fps)
+
     def encode(self, audio: torch.Tensor, frames: int) -> torch.Tensor:
-        """(B, N) raw 16 kHz audio → (B, T, ceil(ratio)·D) decoder input for ``frames`` = T."""
+        """(B, N) raw 16 kHz audio → (B, T, ceil(ratio)·D) decoder input for ``frames`` = T. N is
+        the frames' own samples, or more: a whole recording whose first samples the frames own."""
         return self.features(standardise(audio), frames)
 
     def features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
-        """Like ``encode`` for audio already standardised (a window of a long recording)."""
-        left, right = padding_for(x.shape[-1], frames, self.ratio)
-        x = nn.functional.pad(x, (left, right))
-        feats = self.audio_encoder(x).last_hidden_state
-        k = math.ceil(self.ratio)
-        if feats.shape[1] >= k * frames and self.ratio == k:
-            feats = feats[:, : k * frames]
+        """Like ``encode`` for audio already standardised (a window of a long recording), per
+        ``cfg.alignment`` (module docstring)."""
+        if self.cfg.alignment == UPSTREAM:
+            return self._upstream_features(x, frames)
+        n = x.shape[-1]
+        own = min(n, self.frame_samples(frames))
+        left, right = padding_for(own, frames, self.ratio)
+        # samples past the frames' own (the rest of a recording) stand in for right padding
+        x = nn.functional.pad(x, (left, max(0, right - (n - own))))
+        feats = self.audio_encoder(x).last_hidden_state[:, : math.ceil(self.ratio * frames)]
         return adjust(feats, frames, self.ratio)
+
+    def _upstream_features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
+        """The authors' alignment: unpadded, the odd last encoder frame dropped, consecutive pairs
+        concatenated, the first T pairs; the last pair repeated for frames the audio does not reach."""
+        k = int(self.ratio)
+        least = CONV_FIELD + CONV_STRIDE * (k - 1)  # the samples that give k encoder frames
+        if x.shape[-1] < least:
+            raise ValueError(f"the upstream alignment needs at least {least} samples ({least / SAMPLE_RATE * 1000:g} ms) "
+                             f"of audio for one output frame; got {x.shape[-1]}")
+        feats = self.audio_encoder(x).last_hidden_state
+        b, length, d = feats.shape
+        feats = feats[:, : k * min(length // k, frames)].reshape(b, -1, k * d)
+        return torch.cat([feats, feats[:, -1:].expand(b, frames - feats.shape[1], k * d)], 1)
+
+    def covered_frames(self, n_samples: int, frames: int) -> int:
+        """How many of the ``frames`` output frames the audio (``n_samples``) reaches: all with the
+        fxh alignment; with upstream's min(T, pairs) (T − 1 for exactly 640·T samples)."""
+        if self.cfg.alignment == FXH:
+            return frames
+        return min(frames, encoder_frames(n_samples) // int(self.ratio))
 
     def decode(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
                template: torch.Tensor, state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,6 +172,7 @@ class FaceXHuBERT(nn.Module):
 
     def forward(self, audio: torch.Tensor, frames: int, subject: torch.Tensor, emotion: torch.Tensor,
                 template: torch.Tensor) -> torch.Tensor:
+        """(B, N) raw 16 kHz audio (see ``encode``) → (B, T, V, 3) vertices, normalised units."""
         return self.decode(self.encode(audio, frames), subject, emotion, template)[0]
 
 

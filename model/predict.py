@@ -3,7 +3,9 @@
 Memory stays bounded on long recordings: the encoder runs on windows (with context on both
 sides, whose frames are discarded), the GRU carries its state from window to window, and frames
 are written to a memory-mapped ``.npy`` as they come. A recording shorter than one window goes
-through in one pass, exactly as in training.
+through in one pass, exactly as in training. The fxh alignment sees the recording padded or cut to
+the frames' own samples (round(N·fps/16000) frames), as in training; the upstream alignment sees
+it whole, as the authors' predict script does.
 
 The ``.npy`` is written under a temporary name unique to the process and renamed when complete:
 on any error or interruption the temporary file goes and ``out`` is as it was.
@@ -23,6 +25,7 @@ from fxh_data.animation import write_mesh_frames
 from fxh_data.normalize import SubjectStats, denormalise
 
 from .facexhubert import FaceXHuBERT, one_hot
+from .modes import FXH
 
 WINDOW_S = 20.0
 CONTEXT_S = 2.0
@@ -41,8 +44,10 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     fps = model.cfg.output_fps
     spf = model.samples_per_frame()
     frames = max(1, int(round(len(samples) / spf)))
-    need = int(round(frames * spf))
-    samples = np.pad(samples, (0, max(0, need - len(samples))))[:need].astype(np.float64)
+    if model.cfg.alignment == FXH:
+        need = int(round(frames * spf))
+        samples = np.pad(samples, (0, max(0, need - len(samples))))[:need]
+    samples = samples.astype(np.float64)
     x = ((samples - samples.mean()) / np.sqrt(samples.var() + 1e-7)).astype(np.float32)  # whole-utterance standardisation
     device = next(model.parameters()).device
     n_subjects = len(model.cfg.subjects)
@@ -58,7 +63,8 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
             for start in range(0, frames, window):
                 stop = min(frames, start + window)
                 lo, hi = max(0, start - context), min(frames, stop + context)
-                seg = torch.from_numpy(x[int(round(lo * spf)):int(round(hi * spf))])[None].to(device)
+                end = len(x) if hi == frames else int(round(hi * spf))  # the last window to the recording's end
+                seg = torch.from_numpy(x[int(round(lo * spf)):end])[None].to(device)
                 feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
                 verts, state = model.decode(feats, cond, emo, tmpl, state)
                 result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)

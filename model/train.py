@@ -1,6 +1,8 @@
 """Training on a prepared dataset: Huber loss, Adam, batch 1 with gradient accumulation,
 every generator seeded and checkpointed (deterministic on CPU, SpecAugment masking included),
-resumable exactly from the last checkpoint.
+resumable exactly from the last checkpoint. ``alignment`` and ``audio_context`` (fxh's, or the
+authors' code's: facexhubert's docstring and ``modes``) are kept in the run's config; with the
+upstream alignment the loss covers only the frames the audio reaches, as upstream's does.
 
 Training refuses what it cannot trust: a dataset that fails the structural part of validate, an
 output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
@@ -35,6 +37,7 @@ from .checkpoint import (BEST, CHECKPOINTS, CONFIG, LAST, CheckpointError, check
                          save_checkpoint, write_config)
 from .encoder import DEFAULT_ENCODER
 from .facexhubert import FaceXHuBERT, ModelConfig, one_hot
+from .modes import ALIGNED, AUDIO_CONTEXTS, FXH
 
 
 @dataclass
@@ -52,6 +55,8 @@ class TrainOptions:
     save_every: int = 1
     resume: bool = False
     progress: bool = True
+    alignment: str = FXH  # fxh or upstream (facexhubert's docstring)
+    audio_context: str = ALIGNED  # what the encoder hears: the scan's own samples, or the whole recording ("full")
 
 
 def pick_device(name: str) -> torch.device:
@@ -65,10 +70,14 @@ def pick_device(name: str) -> torch.device:
 
 
 class Batches:
-    """Samples of a split as model inputs (batch 1), with each subject's conditioning."""
+    """Samples of a split as model inputs (batch 1), with each subject's conditioning. The audio is
+    the scan's own floor(T·16000/fps) samples (``audio_context`` ALIGNED) or the whole recording
+    they begin (FULL: as upstream encodes the whole ``_cut.wav``, the model crops to T frames)."""
 
-    def __init__(self, ds: PreparedDataset, keys: list[str], subjects: list[str], device: torch.device) -> None:
+    def __init__(self, ds: PreparedDataset, keys: list[str], subjects: list[str], device: torch.device,
+                 audio_context: str = ALIGNED) -> None:
         self.ds, self.keys, self.subjects, self.device = ds, keys, subjects, device
+        self.audio_context = audio_context
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -76,7 +85,8 @@ class Batches:
     def item(self, key: str) -> dict:
         s = self.ds[key]
         t = s.vertices.shape[0]
-        return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(s.audio),
+        audio = s.audio if self.audio_context == ALIGNED else getattr(s, "audio_full", s.audio)
+        return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(audio),
                 "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
                 "emotion": one_hot(s.emotion, 2).to(self.device)}
 
@@ -173,6 +183,13 @@ def plot_losses(rows: list[dict], path: str) -> None:
     write_bytes(path, png.getvalue())
 
 
+def covered(model: FaceXHuBERT, batch: dict, predicted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(prediction, scan) on the frames the batch's audio reaches (``covered_frames``): all T with
+    the fxh alignment; with upstream's, upstream's min(T, pairs), the scan cropped as upstream does."""
+    n = model.covered_frames(batch["audio"].shape[-1], batch["frames"])
+    return predicted[:, :n], batch["vertices"][:, :n]
+
+
 def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
     if not len(batches):
         return None
@@ -183,7 +200,7 @@ def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
             b = batches.item(key)
             conds = batches.conditionings(b["subject"])
             feats = model.encode(b["audio"], b["frames"])
-            total += sum(loss_fn(model.decode(feats, c, b["emotion"], b["template"])[0], b["vertices"]).item()
+            total += sum(loss_fn(*covered(model, b, model.decode(feats, c, b["emotion"], b["template"])[0])).item()
                          for c in conds) / len(conds)
     return total / len(batches)
 
@@ -207,6 +224,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary."""
     from fxh_data.progress import bar as progress_bar
 
+    if opts.audio_context not in AUDIO_CONTEXTS:
+        raise ValueError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
     ds = open_dataset(dataset)
     preset = opts.preset or ds.manifest["default_split"]
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
@@ -238,8 +257,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             load_optimizer(optimizer, tensors, st["optimizer"])
             start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
             best = float("inf") if st["best_val"] is None else st["best_val"]
-        train_b = Batches(ds, train_keys, subjects, device)
-        val_b = Batches(ds, val_keys, subjects, device)
+        train_b = Batches(ds, train_keys, subjects, device, opts.audio_context)
+        val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
         bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
                            disable=not opts.progress)
         for epoch in range(start_epoch, opts.epochs + 1):
@@ -284,7 +303,7 @@ def _train_epoch(model: FaceXHuBERT, optimizer, batches: Batches, loss_fn, epoch
     for i, j in enumerate(order.tolist()):
         b = batches.item(batches.keys[j])
         cond = batches.conditionings(b["subject"])[0]
-        loss = loss_fn(model(b["audio"], b["frames"], cond, b["emotion"], b["template"]), b["vertices"])
+        loss = loss_fn(*covered(model, b, model(b["audio"], b["frames"], cond, b["emotion"], b["template"])))
         value = loss.item()
         if not math.isfinite(value):  # stop before the step: nothing of this epoch reaches a checkpoint
             raise TrainingDiverged(_diverged(f"the training loss on {b['key']} is {value}", epoch, saved))
@@ -309,7 +328,7 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
     if last is None:
         model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
                                         freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
-                                        output_fps=ds.manifest["fps"]))
+                                        output_fps=ds.manifest["fps"], alignment=opts.alignment))
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
@@ -326,6 +345,10 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
                               f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
                               f"{', '.join(subjects)}: resume with the same dataset and --preset")
+    trained_with = (config["model"].get("alignment", FXH), config["train"].get("audio_context", ALIGNED))
+    if trained_with != (opts.alignment, opts.audio_context):
+        raise CheckpointError(f"{run} was trained with --alignment {trained_with[0]} --audio-context {trained_with[1]}: "
+                              "resume with the same")
     checkpoint = load_checkpoint(run, LAST)
     return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
 

@@ -21,7 +21,7 @@ fxh-data prepare "$OUT"/corpus/*.tgz -o "$OUT/prepared" --jobs 2
 fxh-data validate "$OUT/prepared"
 fxh-data inspect "$OUT/prepared"
 fxh-train "$OUT/prepared" -o "$OUT/run" --encoder tiny --freeze conv --lr 1e-3 --epochs 4
-fxh-eval "$OUT/run" "$OUT/prepared" --split test --no-surface
+fxh-eval "$OUT/run" "$OUT/prepared" --split test
 SPEECH="$(python -c 'from fxh_data.assets import SPEECH_WAV; print(SPEECH_WAV)')"
 fxh-predict "$OUT/run" "$SPEECH" -o "$OUT/predicted/speech.npy" --subject F2 --emotion expressive
 fxh-data export "$OUT/prepared" -o "$OUT/faceformer" --quiet

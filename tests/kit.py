@@ -124,3 +124,11 @@ def write_vocaset(folder: str, sequences: dict[tuple[str, str], tuple[int, float
     with open(os.path.join(folder, "templates", "FLAME_sample.ply"), "wb") as f:
         f.write(ply_ascii(base, faces))
     return {"verts": verts, "index": index, "audio": audio, "templates": templates, "faces": faces}
+
+
+def legacy_state(model) -> dict:
+    """A FaceXHuBERT state dict as the authors saved it: transformers-4.7 names for the weight norm
+    of the positional convolution (``weight_g``/``weight_v``)."""
+    return {k.replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1",
+                                                                                "weight_v"): v.clone()
+            for k, v in model.state_dict().items()}

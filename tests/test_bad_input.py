@@ -119,3 +119,4 @@ def test_nothing_usable_is_an_error(tmp_path, capsys):
     code = main(["prepare", str(tmp_path / "empty"), "-o", str(tmp_path / "out"), "--quiet"])
     err = capsys.readouterr().err
     assert code == 1 and "no sequence could be written" in err
+    assert not (tmp_path / "out").exists()  # a run that wrote nothing leaves no folder

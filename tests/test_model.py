@@ -11,6 +11,7 @@ pytest.importorskip("transformers")
 from fxh_model.checkpoint import CheckpointError, load_released  # noqa: E402
 from fxh_model.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder, tiny_config  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
+from kit import legacy_state  # noqa: E402
 
 BIWI_SUBJECTS = [f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)]
 # FACTS.md §5, checked against paper Tables 3 and 4
@@ -82,23 +83,15 @@ def test_local_directory_loads_offline_and_missing_id_fails_in_one_line(tmp_path
     assert "\n" not in msg and "no-such-org/no-such-hubert" in msg and "--encoder" in msg
 
 
-def _legacy_state(model):
-    """The state dict as the authors saved it: transformers-4.7 names for the weight norm."""
-    out = {}
-    for k, v in model.state_dict().items():
-        k = k.replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1", "weight_v")
-        out[k] = v.clone()
-    return out
-
-
 def test_released_checkpoint_layout_loads_weights_only(tmp_path):
     torch.manual_seed(2)
-    ref = FaceXHuBERT(ModelConfig(23370, BIWI_SUBJECTS), pretrained=False).eval()
-    state = _legacy_state(ref)
+    ref = FaceXHuBERT(ModelConfig(23370, BIWI_SUBJECTS, alignment="upstream"), pretrained=False).eval()
+    state = legacy_state(ref)
     assert any(k.endswith("pos_conv_embed.conv.weight_g") for k in state)
     path = tmp_path / "FaceXHuBERT.pth"
     torch.save(state, path)
     model = load_released(str(path), BIWI_SUBJECTS)
+    assert model.cfg.alignment == "upstream"  # the released weights were trained without fxh's padding
     audio = torch.randn(1, 5 * 640)
     args = (torch.eye(14)[3:4], torch.eye(2)[1:], torch.randn(1, 23370, 3))
     with torch.no_grad():

@@ -258,6 +258,18 @@ def test_predict_never_writes_over_its_recording_a_folder_or_a_file_it_did_not_w
     assert np.load(theirs).shape == (12, 23370, 3)  # 0.5 s at 25 fps
 
 
+def test_predict_never_writes_inside_the_run_or_the_dataset_it_reads(small_run, prepared, recording, capsys):
+    run_before, ds_before = tree(small_run), tree(prepared)
+    weights = read_pointer(small_run, "last")["folder"]
+    for out, extra in ((os.path.join(small_run, "config.json"), []),
+                       (os.path.join(small_run, CHECKPOINTS, weights, WEIGHTS), []),
+                       (os.path.join(small_run, "new.npy"), []),
+                       (os.path.join(prepared, "templates.npz"), ["--dataset", prepared])):
+        assert predict_main([small_run, recording, "-o", out, "--force", *extra]) == 2
+        assert "an input of this command" in one_line(capsys.readouterr().err)
+    assert tree(small_run) == run_before and tree(prepared) == ds_before
+
+
 def test_predict_leaves_no_partial_file_on_any_error(small_run, recording, tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
     out.mkdir()
@@ -292,7 +304,9 @@ def test_predict_refuses_a_frames_folder_it_did_not_make_before_predicting(small
 # --- options and signals ---------------------------------------------------------------------------
 @pytest.mark.parametrize("option, value", [
     ("--epochs", "0"), ("--epochs", "-1"), ("--lr", "nan"), ("--lr", "inf"), ("--lr", "0"), ("--lr", "-1e-3"),
-    ("--grad-accum", "0"), ("--gru-layers", "0"), ("--gru-hidden", "0"), ("--save-every", "0")])
+    ("--grad-accum", "0"), ("--gru-layers", "0"), ("--gru-hidden", "0"), ("--save-every", "0"),
+    ("--grad-accum", "99999999999999999999"), ("--gru-layers", "99999999999999999999"),  # an overflow, a hang
+    ("--gru-hidden", "99999999999999999999"), ("--epochs", "1" + "0" * 5000)])  # a torch error; int() refuses
 def test_train_numeric_options_are_checked_at_parse_time(option, value, prepared, tmp_path, capsys):
     run = tmp_path / "run"
     with pytest.raises(SystemExit) as e:

@@ -122,12 +122,13 @@ def test_cli_errors_are_one_line(prepared, tmp_path, capsys):
 
 
 def test_eval_with_the_surface_distance(run, prepared, capsys):
-    pytest.importorskip("pymeshlab")
-    assert eval_main([run, prepared, "--split", "test", "--json"]) == 0
+    pytest.importorskip("open3d")
+    split = ["--preset", "codetalker", "--split", "test-B"]  # one sequence: the surface metric costs per frame
+    assert eval_main([run, prepared, *split, "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     for name, res in r["results"].items():
         # the distance to the surface never exceeds the distance to the corresponding vertex
-        assert 0 < res["mfve_raw"] <= res["mve_raw"] + 1e-6, name
-    assert eval_main([run, prepared, "--split", "test"]) == 0
+        assert 0 < res["mfve_raw"] <= res["mve_raw"] + 1e-6 and 0 < res["mfve"] <= res["mve"] + 1e-9, name
+    assert eval_main([run, prepared, *split]) == 0
     table = capsys.readouterr().out
     assert "MFVE raw" in table and "mean_offset" in table

@@ -75,7 +75,8 @@ def test_files_added_to_an_fxh_dataset_survive_a_rebuild(tiny_corpus, prepared_c
     assert r.returncode == 0, r.stderr
     for name in ("shard-backup.tar", "notes.txt"):
         assert open(os.path.join(prepared_copy, name)).read() == "mine"
-    assert validate(prepared_copy).ok
+    # validate names the extra shard-*.tar (a webdataset glob would read it) and nothing else
+    assert validate(prepared_copy).errors == ["shard-backup.tar: shard file not in the manifest (unknown shard)"]
 
 
 def test_force_checks_every_source_before_touching_the_dataset(tiny_corpus, prepared_copy):
@@ -264,8 +265,9 @@ def test_special_files_in_a_folder_are_reported_without_being_opened(tiny_corpus
         assert time.perf_counter() - t < 60
     finally:
         sock.close()
-    assert r.returncode == 1 and "Traceback" not in r.stderr  # no audio usable: nothing written
-    m = json.load(open(tmp_path / "ds" / "manifest.json"))
+    assert r.returncode == 1 and "Traceback" not in r.stderr  # no audio usable: nothing written, nothing kept
+    assert not (tmp_path / "ds").exists()
+    m = json.loads(r.stdout)
     rejected = {r["source"]: r["message"] for r in m["rejected"] if r["reason"] == "unsafe_member"}
     assert rejected == {"corpus/audio/F1_01_cut.wav": "fifo, not read",
                         "corpus/audio/F1_02_cut.wav": "character device, not read",
@@ -288,6 +290,7 @@ def test_names_with_control_characters_and_non_utf8_bytes_are_escaped(tiny_corpu
     corpus = tmp_path / "corpus"
     with tarfile.open(corpus_archives(tiny_corpus)[0]) as tf:
         tf.extractall(corpus, filter="data")
+    os.symlink(os.path.join(tiny_corpus, "rest.tgz"), corpus / "rest.tgz")  # the audio: samples get written
     evil = "faces/F1/\x1b]0;pwned\x07\x1b[2J.vl"
     (corpus / "faces" / "F1" / "\x1b]0;pwned\x07\x1b[2J.vl").write_bytes(b"x")
     (corpus / "faces" / "F1" / "01" / "frame_\x1b[31m.vl").parent.mkdir(parents=True, exist_ok=True)
@@ -315,7 +318,9 @@ def test_names_with_control_characters_and_non_utf8_bytes_are_escaped(tiny_corpu
     ["prepare", "SRC", "-o", "OUT", "--fps", "-25"], ["prepare", "SRC", "-o", "OUT", "--source-fps", "0"],
     ["synth", "OUT", "--seconds", "-1"], ["synth", "OUT", "--subjects", "F9"], ["synth", "OUT", "--subjects", "0"],
     ["synth", "OUT", "--sentences", "0-3"], ["synth", "OUT", "--sentences", "x"],
-    ["validate", "SRC", "--jobs", "-2"], ["preview", "SRC", "--key", "F1_01", "-o", "OUT", "--size", "0"]])
+    ["validate", "SRC", "--jobs", "-2"], ["preview", "SRC", "--key", "F1_01", "-o", "OUT", "--size", "0"],
+    ["prepare", "SRC", "-o", "OUT", "--jobs", "99999999999999999999"], ["synth", "OUT", "--seconds", "1e20"],
+    ["preview", "SRC", "--key", "F1_01", "-o", "OUT", "--size", "99999"]])
 def test_numeric_options_are_checked_before_anything_is_written(args, tiny_corpus, tmp_path):
     out = str(tmp_path / "out")
     args = [out if a == "OUT" else tiny_corpus if a == "SRC" else a for a in args]
@@ -448,3 +453,97 @@ def test_workers_die_with_their_parent_even_by_sigkill(tiny_corpus, tmp_path):
     proc.wait()
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert workers and not alive, "orphaned workers"
+
+
+# --- found by trying it as a hostile user ----------------------------------------------------------
+def test_the_same_sources_spelt_another_way_are_the_same_command(tiny_corpus, tmp_path):
+    import tarfile
+
+    corpus = tmp_path / "c"
+    with tarfile.open(corpus_archives(tiny_corpus)[0]) as tf:
+        tf.extractall(corpus, filter="data")
+    for name in ("faces02.tgz", "faces03.tgz", "rest.tgz"):
+        os.symlink(os.path.join(tiny_corpus, name), corpus / name)
+    assert cli("prepare", "c", "-o", "ds", "--quiet", cwd=tmp_path).returncode == 0
+    before = tree(tmp_path / "ds")
+    for spelling in (["./c"], [str(corpus) + "/"], ["c/"]):
+        r = cli("prepare", *spelling, "-o", str(tmp_path / "ds") + "/", "--quiet", cwd=tmp_path)
+        assert r.returncode == 0 and "up to date" in r.stdout, r.stderr
+    assert tree(tmp_path / "ds") == before
+
+
+def test_validate_names_any_extra_shard_and_forged_sample_fields(prepared_copy):
+    import shutil
+
+    shutil.copyfile(os.path.join(prepared_copy, "shard-000000.tar"), os.path.join(prepared_copy, "shard-0000001.tar"))
+    assert validate(prepared_copy).errors == ["shard-0000001.tar: shard file not in the manifest (unknown shard)"]
+    os.remove(os.path.join(prepared_copy, "shard-0000001.tar"))
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    m["samples"][0]["mismatch_s"] = 0.9
+    with open(path, "w") as f:
+        json.dump(seal(m), f)
+    assert any(".json: mismatch_s = " in e for e in validate(prepared_copy).errors)
+
+
+def test_a_damaged_templates_file_is_one_line(prepared_copy, tmp_path):
+    from fxh_data.errors import DatasetError
+    from fxh_data.reader import PreparedDataset
+
+    np.save(os.path.join(prepared_copy, "templates.npz"), np.zeros(3))
+    os.replace(os.path.join(prepared_copy, "templates.npz.npy"), os.path.join(prepared_copy, "templates.npz"))
+    with pytest.raises(DatasetError, match="not an .npz archive of templates"):
+        PreparedDataset(prepared_copy)
+
+
+def test_outputs_never_land_inside_the_dataset_they_read(prepared, tmp_path):
+    before = tree(prepared)
+    key = json.load(open(os.path.join(prepared, "manifest.json")))["samples"][0]["key"]
+    for args in (["export", prepared, "-o", os.path.join(prepared, "sub"), "--quiet"],
+                 ["export", prepared, "--format", "pc2", "--key", key, "-o", os.path.join(prepared, "manifest.json"),
+                  "--force"],
+                 ["preview", prepared, "--key", key, "-o", os.path.join(prepared, "x.mp4"), "--force"]):
+        assert main(args) == 2, args
+    assert tree(prepared) == before
+
+
+def test_synth_again_into_its_own_corpus_leaves_no_archive_of_the_earlier_one(tmp_path):
+    from fxh_data.synth import SynthOptions, synth
+
+    out = str(tmp_path / "c")
+    synth(out, SynthOptions(subjects=("F1", "M3"), sentences=(1,), seconds=0.2), progress=False)
+    assert "faces02.tgz" in os.listdir(out)
+    synth(out, SynthOptions(subjects=("F1",), sentences=(1,), seconds=0.2), progress=False)
+    assert sorted(n for n in os.listdir(out) if n.endswith(".tgz")) == ["faces01.tgz", "rest.tgz"]
+
+
+def test_a_file_too_big_for_memory_is_reported_not_a_traceback(tiny_corpus, tmp_path):
+    import resource
+    import tarfile
+
+    corpus = tmp_path / "c"
+    with tarfile.open(corpus_archives(tiny_corpus)[0]) as tf:
+        tf.extractall(corpus, filter="data")
+    seq = next(p for p in sorted(corpus.glob("faces/*/*.tar")))
+    folder = seq.with_suffix("")
+    with tarfile.open(seq) as tf:
+        tf.extractall(tmp_path / "x", filter="data")
+    folder.mkdir()
+    for frame in (tmp_path / "x").rglob("frame_*.vl"):  # loose frames, read whole one by one
+        frame.rename(folder / frame.name)
+    seq.unlink()  # the loose frames are the sequence now
+    os.symlink(os.path.join(tiny_corpus, "rest.tgz"), corpus / "rest.tgz")
+    big = sorted(folder.rglob("frame_*.vl"))[0]
+    with open(big, "r+b") as f:
+        f.truncate(900 << 20)  # sparse: 900 MiB read whole under a 1 GiB address-space limit
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    r = subprocess.run([sys.executable, "-m", "fxh_cli.data", "prepare", str(corpus), "-o", str(tmp_path / "ds"),
+                        "--quiet", "--jobs", "1", "--json"], capture_output=True, text=True, preexec_fn=limit,
+                       env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    m = json.load(open(tmp_path / "ds" / "manifest.json"))
+    assert [s["reason"] for s in m["skipped"] if s["source"].startswith("c/faces/")] == ["too_large"]
+    assert m["counts"]["written"] >= 1

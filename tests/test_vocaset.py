@@ -133,8 +133,9 @@ def test_an_index_pickle_with_code_is_refused(tmp_path, capsys):
         pickle.dump({TRAIN: {"sentence01": Evil()}}, f)
     code = data_main(["prepare", "--from", "vocaset", str(folder), "-o", str(tmp_path / "out"), "--quiet", "--json"])
     assert code == 1 and not (tmp_path / "pwned").exists()
-    assert "no sequence could be written" in capsys.readouterr().err
-    m = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    printed = capsys.readouterr()
+    assert "no sequence could be written" in printed.err and not (tmp_path / "out").exists()
+    m = json.loads(printed.out)  # the report, on stdout: a run that wrote nothing keeps no folder
     assert any("refused global" in r["message"] and r["source"].endswith("subj_seq_to_idx.pkl") for r in m["rejected"])
 
 

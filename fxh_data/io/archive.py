@@ -226,6 +226,8 @@ class _MemberData:
             return self.buffer.fill(self.stream, self.size)
         except _STREAM_ERRORS as exc:
             raise InputError(self.source, f"damaged member: {exc}", "unreadable") from None
+        except MemoryError:  # within the limit, but not within this process's memory
+            raise InputError(self.source, f"{self.size} bytes do not fit in memory", "too_large") from None
 
     def unread(self) -> int:
         """Bytes of data and padding still ahead of the next header."""
@@ -450,5 +452,8 @@ def read_file_hashed(path: str, label: str | None = None) -> tuple[bytes, str]:
         if size > MAX_MEMBER_BYTES:
             raise InputError(label or safe_text(path), f"{size} bytes, more than the {MAX_MEMBER_BYTES} a file read whole may "
                              "have", "too_large")
-        data = f.read()
+        try:
+            data = f.read()
+        except MemoryError:  # within the limit, but not within this process's memory
+            raise InputError(label or safe_text(path), f"{size} bytes do not fit in memory", "too_large") from None
     return data, hashlib.sha256(data).hexdigest()

@@ -134,14 +134,25 @@ class OutputFolder:
         self.release()
 
 
+def inside(path: str, folder: str) -> bool:
+    """Whether ``path`` is ``folder`` or lies below it (links resolved)."""
+    target, root = os.path.realpath(path), os.path.realpath(folder)
+    return target == root or target.startswith(root.rstrip(os.sep) + os.sep)
+
+
 def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = ()) -> None:
     """An output file may replace nothing that fxh cannot tell it wrote: refuse a folder, any of
-    ``inputs`` (a command's output never overwrites what it reads), and, unless ``force``, any
-    existing file."""
+    ``inputs`` or anything inside an input that is a folder (a dataset, a run: a command's output
+    never overwrites what it reads, even with ``force``), and, unless ``force``, any existing
+    file."""
     if os.path.isdir(path):
         raise DatasetError(f"{path}: is a folder; -o names the file to write")
     for source in inputs:
-        if source and os.path.exists(source) and os.path.exists(path) and os.path.samefile(source, path):
+        if not source or not os.path.exists(source):
+            continue
+        if os.path.isdir(source) and inside(path, source):
+            raise DatasetError(f"{path}: lies inside {source}, an input of this command; choose an -o outside it")
+        if os.path.exists(path) and os.path.samefile(source, path):
             raise DatasetError(f"{path}: is an input of this command ({source}); choose another -o")
     if os.path.lexists(path) and not force:
         raise DatasetError(f"{path}: exists; fxh does not overwrite files unless --force")

@@ -1,0 +1,17 @@
+"""The modes fxh-train and fxh-predict offer, by name. Torch-free: the command line offers them as
+choices before it imports the model.
+
+Alignment (how encoder frames become output frames; FaceXHuBERT.features has the algorithms):
+``fxh`` pads the audio so that T frames' samples give exactly T frames centred on them; ``upstream``
+is the authors' code: no padding, the odd encoder frame dropped. Audio context (what the encoder
+hears in training): ``aligned`` the scan's own floor(T·16000/fps) samples; ``full`` the whole
+recording, as upstream encodes the whole ``_cut.wav``, the features cropped to the scan's T frames.
+Checkpoint pointers: ``best`` (lowest validation loss) and ``last`` (the final epoch saved).
+"""
+
+FXH, UPSTREAM = "fxh", "upstream"
+ALIGNMENTS = (FXH, UPSTREAM)
+ALIGNED, FULL = "aligned", "full"
+AUDIO_CONTEXTS = (ALIGNED, FULL)
+LAST, BEST = "last", "best"
+POINTERS = (BEST, LAST)
