@@ -108,16 +108,25 @@ def save_checkpoint(run: str, weights: dict[str, torch.Tensor], optim: dict[str,
     return name
 
 
+def read_json(path: str, what: str):
+    """A JSON file of a run (``what`` it is, for the one-line CheckpointError when unreadable)."""
+    try:
+        with open(path, "rb") as f:
+            return json.load(f)
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: unreadable {what} ({exc})") from None
+
+
+def read_run_config(run: str) -> dict:
+    return read_json(os.path.join(run, CONFIG), "run config")
+
+
 def read_pointer(run: str, pointer: str) -> dict | None:
     """``checkpoints/<pointer>.json`` ({"folder", "epoch", "checkpoint"}), None when there is none."""
     path = os.path.join(run, CHECKPOINTS, f"{pointer}.json")
-    try:
-        with open(path, "rb") as f:
-            record = json.load(f)
-    except FileNotFoundError:
+    if not os.path.exists(path):
         return None
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{path}: unreadable checkpoint pointer ({exc})") from None
+    record = read_json(path, "checkpoint pointer")
     if not isinstance(record, dict) or not {"folder", "epoch", "checkpoint"} <= record.keys() \
             or os.path.basename(str(record["folder"])) != record["folder"]:
         raise CheckpointError(f"{path}: not a checkpoint pointer")
@@ -150,11 +159,7 @@ def load_checkpoint(run: str, pointer: str = LAST) -> tuple[dict[str, torch.Tens
     for name in (WEIGHTS, OPTIM):
         _check_stamp(os.path.join(folder, name), weights_metadata(os.path.join(folder, name)), record, pointer)
     state_path = os.path.join(folder, STATE)
-    try:
-        with open(state_path, "rb") as f:
-            state = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{state_path}: unreadable checkpoint state ({exc})") from None
+    state = read_json(state_path, "checkpoint state")
     _check_stamp(state_path, state if isinstance(state, dict) else {}, record, pointer)
     return load_weights(os.path.join(folder, WEIGHTS)), load_weights(os.path.join(folder, OPTIM)), state
 
@@ -227,12 +232,7 @@ def load_run(checkpoint: str, device: str = "cpu", pointer: str | None = None,
     if checkpoint.endswith((".pth", ".pt")):
         raise CheckpointError(f"{checkpoint}: a released .pth needs --dataset (its templates); see load_released")
     weights, run = resolve(checkpoint, pointer)
-    cfg_path = os.path.join(run, CONFIG)
-    try:
-        with open(cfg_path) as f:
-            config = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{cfg_path}: cannot read the run's config ({exc})") from None
+    config = read_run_config(run)
     model = FaceXHuBERT(ModelConfig(**{**config["model"], **({"alignment": alignment} if alignment else {})}),
                         pretrained=False)
     _load_into(model, load_weights(weights), weights)

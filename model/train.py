@@ -32,8 +32,8 @@ from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
 from fxh_data.reader import PreparedDataset
 
-from .checkpoint import (BEST, CHECKPOINTS, CONFIG, LAST, CheckpointError, check_fits, dataset_terms,
-                         load_checkpoint, load_optimizer, optimizer_tensors, read_pointer, remove_unreferenced,
+from .checkpoint import (BEST, CHECKPOINTS, LAST, CheckpointError, check_fits, dataset_terms, load_checkpoint,
+                         load_optimizer, optimizer_tensors, read_pointer, read_run_config, remove_unreferenced,
                          save_checkpoint, write_config)
 from .encoder import DEFAULT_ENCODER
 from .facexhubert import FaceXHuBERT, ModelConfig, one_hot
@@ -334,12 +334,7 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
             "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"]}}
         return model, config, None
-    path = os.path.join(run, CONFIG)
-    try:
-        with open(path, "rb") as f:
-            config = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{path}: cannot read the run's config ({exc})") from None
+    config = read_run_config(run)
     check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
     if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
