@@ -313,7 +313,7 @@ def _train_epoch(model: FaceXHuBERT, optimizer, batches: Batches, loss_fn, epoch
             optimizer.zero_grad()
         total += value
         bar.update()
-        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}")
+        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}", refresh=False)  # drawn at the bar's pace (10 s in logs)
     return total / len(order)
 
 
