@@ -25,7 +25,14 @@ def positive_float(text: str) -> float:
 
 class Parser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line (``prog: error: …``) and exit status 2;
-    the full usage is one ``--help`` away."""
+    the full usage is one ``--help`` away. Every command and subcommand has ``--version``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        from fxh_data import __version__
+
+        super().__init__(*args, **kwargs)
+        self.add_argument("--version", action="version", version=f"%(prog)s (fxh) {__version__}",
+                          help="print the version and exit")
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

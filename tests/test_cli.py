@@ -47,3 +47,14 @@ def test_end_to_end_console_scripts(tmp_path):
     assert r.returncode == 0 and "2 of 2 sequences written" in r.stdout, r.stderr
     r = subprocess.run([exe, "validate", out, "--quiet"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("OK")
+
+
+def test_every_command_has_a_version_and_python_m_fxh_data_works():
+    from fxh_data import __version__
+
+    exe = os.path.dirname(sys.executable)
+    for cmd in (["fxh-data"], ["fxh-data", "prepare"], ["fxh-train"], ["fxh-predict"], ["fxh-eval"]):
+        r = subprocess.run([os.path.join(exe, cmd[0]), *cmd[1:], "--version"], capture_output=True, text=True)
+        assert r.returncode == 0 and r.stdout.strip().endswith(f"(fxh) {__version__}"), (cmd, r.stderr)
+    r = subprocess.run([sys.executable, "-m", "fxh_data", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == f"fxh-data (fxh) {__version__}"
