@@ -261,8 +261,10 @@ def test_a_negative_vtk_count_is_malformed_not_empty(section):
 
 
 @pytest.mark.parametrize("binary", [False, True])
-def test_valid_vtk_reads_exactly(binary):
-    verts, faces = outcome(read_mesh, vtk_bytes(FACE_V, FACE_F, binary), "t.vtk")
+@pytest.mark.parametrize("suffix", ["vtk", "ply"])
+def test_valid_vtk_and_ply_read_exactly(suffix, binary):
+    data = (vtk_bytes if suffix == "vtk" else ply_bytes)(FACE_V, FACE_F, binary)
+    verts, faces = outcome(read_mesh, data, f"t.{suffix}")
     np.testing.assert_array_equal(verts, FACE_V)
     np.testing.assert_array_equal(faces, FACE_F)
 
@@ -335,12 +337,6 @@ def test_a_truncated_ascii_ply_is_an_error_not_fewer_vertices():
     got = outcome(read_mesh, data[:data.rindex(b"\n", 0, -1) + 1], "t.ply")
     assert isinstance(got, InputError) and "declares 6 vertices" in got.message
 
-
-@pytest.mark.parametrize("binary", [False, True])
-def test_valid_ply_reads_exactly(binary):
-    verts, faces = outcome(read_mesh, ply_bytes(FACE_V, FACE_F, binary), "t.ply")
-    np.testing.assert_array_equal(verts, FACE_V)
-    np.testing.assert_array_equal(faces, FACE_F)
 
 
 @settings(FUZZ, max_examples=100)
