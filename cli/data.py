@@ -12,24 +12,47 @@ from fxh_cli.options import Parser, float_in, int_in
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 from fxh_data.io.names import safe_text
 
+DESCRIPTION = ("Turn a speech-driven 3D face animation corpus (BIWI, VOCASET, the trainers' layout, mesh "
+               "sequences) into checksummed training shards, prove them intact, and export, preview or "
+               "synthesise data. Each command has its own --help, with examples.")
 EPILOG = """\
-examples:
+the usual order:
   fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
+  fxh-data prepare corpus/faces0*.tgz corpus/rest.tgz -o prepared/ --jobs 2
+  fxh-data validate prepared/
+  fxh-data inspect prepared/
+  fxh-data export prepared/ -o faceformer/ --naming codetalker
+  fxh-data preview prepared/ --key F2_41 -o F2_41.mp4
+"""
+PREPARE_EPILOG = """\
+examples:
   fxh-data prepare corpus/faces0*.tgz corpus/rest.tgz -o prepared/ --jobs 2
   fxh-data prepare /data/BIWI/ -o prepared/ --recipe codetalker
   fxh-data prepare --from faceformer /data/FaceFormer/BIWI -o prepared/
   fxh-data prepare --from vocaset /data/VOCASET -o prepared_voca/     # 60 → 30 fps, FLAME .ply inside
   fxh-data prepare --from faceformer /data/FaceFormer/vocaset --source-fps 60 --fps 30 -o prepared_voca/
+  fxh-data prepare corpus/*.tgz -o prepared/ --json --quiet   # the summary as JSON, for scripts
+"""
+VALIDATE_EPILOG = """\
+examples:
   fxh-data validate prepared/            # exit 0 only when everything checks out
+  fxh-data validate prepared/ --json --quiet
+"""
+INSPECT_EPILOG = """\
+examples:
+  fxh-data inspect prepared/
   fxh-data inspect prepared/ --json
-  fxh-data export prepared/ -o faceformer/ --naming codetalker
-  fxh-data preview prepared/ --key F2_41 --npy pred.npy -o compare.mp4
+  fxh-data inspect prepared/ --plot overview.png
+"""
+SYNTH_EPILOG = """\
+examples:
+  fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
+  fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 6.5   # full BIWI scale (~6.5 s a sequence)
 """
 
 
-UNITS = {"biwi": "mm", "vocaset": "m"}
 MAX_FPS = 1000  # frame rates above this are no scan's
-MAX_JOBS = 256  # raw units of the corpora whose units are known
+MAX_JOBS = 256
 
 
 def _ranges(text: str) -> tuple[int, ...]:
@@ -76,79 +99,97 @@ def os_error_line(exc: OSError) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = Parser(prog="fxh-data", description=__doc__, epilog=EPILOG,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(prog="fxh-data", description=DESCRIPTION, epilog=EPILOG)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     pr = sub.add_parser("prepare", help="corpus (archives and/or folders) → verified shards",
-                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
-                        description="Read BIWI (faces0N.tgz, rest.tgz, scans0N.tgz or their extracted folders, in any "
-                                    "mix) or a folder of mesh sequences, and write normalised, audio-aligned shards "
+                        epilog=PREPARE_EPILOG,
+                        description="Read a corpus — BIWI as distributed (faces0N.tgz, rest.tgz, scans0N.tgz or their "
+                                    "extracted folders, in any mix), or with --from VOCASET, the trainers' layout or "
+                                    "folders of mesh sequences — and write normalised, audio-aligned shards "
                                     "with a manifest. Interrupted runs resume; the output is the same for any input "
                                     "order and --jobs.")
     pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
-    pr.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    pr.add_argument("-o", "--out", required=True, metavar="DIR",
+                    help="output folder: new, empty or an fxh dataset (any other folder is refused)")
     pr.add_argument("--from", dest="corpus", default="biwi", choices=["biwi", "meshseq", "faceformer", "vocaset"],
-                    help="corpus layout: biwi as distributed (default), meshseq (folders of mesh frames), "
+                    help="corpus layout: biwi as distributed, meshseq (folders of mesh frames), "
                          "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read), or "
                          "vocaset as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, "
                          "templates.pkl and a FLAME topology .ply)")
     pr.add_argument("--fps", type=int_in(1, MAX_FPS), metavar="FPS",
-                    help="output frame rate, a divisor of the source rate: every k-th frame is kept "
-                         "(default: the corpus' — BIWI 25, VOCASET 30)")
+                    help="output frame rate in frames per second, a divisor of the source rate: every k-th frame "
+                         "is kept (default: the corpus' — BIWI 25, VOCASET 30)")
     pr.add_argument("--source-fps", type=int_in(1, MAX_FPS), metavar="FPS",
-                    help="the rate the scans are stored at (default: the corpus' — BIWI 25, VOCASET 60; "
-                         "FaceFormer's VOCASET layout stores 60)")
+                    help="the rate the scans are stored at, frames per second (default: the corpus' — BIWI 25, "
+                         "VOCASET 60; FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
-                    help="normalisation (default: faceXhubert)")
+                    help="normalisation recipe, per subject from its template")
     pr.add_argument("--float16", action="store_true",
                     help="store float16 offsets from the normalised template (half the size; max error reported)")
     pr.add_argument("--tolerance", type=float_in(0, 3600), default=0.2, metavar="SECONDS",
-                    help="largest audio/scan duration mismatch accepted (default: 0.2)")
+                    help="largest audio/scan duration mismatch accepted, in seconds")
     pr.add_argument("--allow-misaligned", action="store_true", help="write sequences beyond the tolerance too")
-    pr.add_argument("--shard-mb", type=float_in(0, 10**6, lo_open=True), default=512, metavar="MB", help="largest shard size (default: 512)")
-    pr.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1,
+    pr.add_argument("--shard-mb", type=float_in(0, 10**6, lo_open=True), default=512, metavar="MB",
+                    help="largest shard size, in MB (10^6 bytes)")
+    pr.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1, metavar="N",
                     help="worker processes (default: all cores)")
     pr.add_argument("--force", action="store_true",
                     help="rebuild a dataset folder made by another command (the sources are checked first)")
-    pr.add_argument("--json", action="store_true", help="print the summary as JSON")
+    pr.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bars)")
     pr.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    va = sub.add_parser("validate", help="prove a prepared dataset is complete and uncorrupted",
+    va = sub.add_parser("validate", help="prove a prepared dataset is complete and uncorrupted", epilog=VALIDATE_EPILOG,
                         description="Check the schema, every checksum, the tar structure, shapes, dtypes, values, "
                                     "counts and splits. Exit status 0 only when everything passes, 1 otherwise.")
-    va.add_argument("dataset", metavar="DIR")
-    va.add_argument("--json", action="store_true", help="print the report as JSON")
-    va.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1, help="shards checked at once")
+    va.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
+    va.add_argument("--json", action="store_true", help="print the report as one JSON object (no progress bar)")
+    va.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=os.cpu_count() or 1, metavar="N",
+                    help="shards checked at once (default: all cores)")
     va.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs")
-    ins.add_argument("dataset", metavar="DIR")
-    ins.add_argument("--json", action="store_true", help="print as JSON")
+    ins = sub.add_parser("inspect", help="counts, durations and frames per subject and split; skipped inputs",
+                         epilog=INSPECT_EPILOG,
+                         description="Summarise a prepared dataset from its manifest: samples, frames and seconds per "
+                                     "subject and per split of every preset, vertex count, recipe, shards, and the "
+                                     "inputs skipped with their reasons. Reads no shard, unless --plot.")
+    ins.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
+    ins.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ins.add_argument("--plot", metavar="OUT.png", help="also draw durations per subject, frame counts, audio/scan "
+                                                        "mismatch and displacement per region into a PNG (reads every shard)")
+    ins.add_argument("--force", action="store_true", help="replace an existing --plot file")
 
     ex = sub.add_parser("export", help="write a dataset in the layout other trainers read, or a sequence as a "
                                        "point cache (PC2/MDD) with its rest mesh",
                         description="faceformer: the wav/ + vertices_npy/ + templates.pkl layout that FaceFormer, "
                                     "CodeTalker, SelfTalk, FaceXHuBERT and FaceDiffuser load. pc2/mdd: one sequence "
                                     "(--key) or a prediction (--npy) in raw units, with the template as OBJ beside it.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  fxh-data export prepared/ -o faceformer/ --naming codetalker\n"
                                "  fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2\n"
                                "  fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd\n"
                                "  fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/\n"
                                "  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr")
-    ex.add_argument("dataset", metavar="DIR")
-    ex.add_argument("-o", "--out", required=True, metavar="OUT")
-    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply", "exr"])
+    ex.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
+    ex.add_argument("-o", "--out", required=True, metavar="OUT",
+                    help="faceformer, obj, ply: a folder (new, empty or fxh's own); pc2, mdd, exr: the file to write")
+    ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply", "exr"],
+                    help="faceformer: the trainers' layout of the whole dataset; the others one sequence: pc2/mdd "
+                         "point cache, obj/ply one mesh per frame, exr vertex animation texture")
     ex.add_argument("--float32", action="store_true", help="exr: float pixels instead of half")
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
-    ex.add_argument("--npy", help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
+    ex.add_argument("--npy", metavar="PRED.npy",
+                    help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
     ex.add_argument("--subject", help="with --npy: whose template is the rest mesh")
     ex.add_argument("--naming", default=None, choices=["faceXhubert", "codetalker", "vocaset"],
-                    help="F1_41 (faceXhubert; the default), F2_e01 (codetalker: emotional sequences only) or "
+                    help="faceformer: file names F1_41 (faceXhubert; the default), F2_e01 (codetalker: emotional "
+                         "sequences only) or "
                          "FaceTalk_…_sentence01 (vocaset; the default for VOCASET data)")
+    ex.add_argument("--wav-subtype", default="FLOAT", choices=["FLOAT", "PCM_24", "PCM_16"],
+                    help="faceformer: sample format of wav/: FLOAT is the shard's samples exactly; PCM_24/PCM_16 "
+                         "(for tools that read only PCM, like Python's wave) round to 24/16 bits")
     ex.add_argument("--force", action="store_true", help="pc2/mdd/exr: replace existing output files")
-    ex.add_argument("--quiet", action="store_true")
+    ex.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
+    ex.add_argument("--quiet", action="store_true", help="no progress bar")
 
     pv = sub.add_parser("preview", help="render a sample and/or a prediction to an MP4 with audio and a PNG "
                                         "contact sheet (headless, CPU)",
@@ -156,34 +197,36 @@ def build_parser() -> argparse.ArgumentParser:
                                     "error colour map, with the sample's audio (or --audio), rendered offscreen with "
                                     "pyrender (EGL); H.264 + AAC by imageio-ffmpeg's ffmpeg. The contact sheet "
                                     "(OUT.png) holds 8 frames spread over the sequence.",
-                        formatter_class=argparse.RawDescriptionHelpFormatter,
                         epilog="examples:\n  fxh-data preview prepared/ --key F2_41 -o F2_41.mp4\n"
                                "  fxh-data preview prepared/ --key F2_41 --npy pred_F2_41.npy -o compare.mp4\n"
                                "  fxh-data preview prepared/ --npy speech.npy --subject F2 --audio speech.wav -o speech.mp4")
-    pv.add_argument("dataset", metavar="DIR")
-    pv.add_argument("-o", "--out", required=True, metavar="OUT.mp4")
+    pv.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
+    pv.add_argument("-o", "--out", required=True, metavar="OUT.mp4",
+                    help="the video to write (.mp4 added if missing); the contact sheet goes to OUT.png")
     pv.add_argument("--key", help="the sample to show (its audio is used)")
-    pv.add_argument("--npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
+    pv.add_argument("--npy", metavar="PRED.npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
     pv.add_argument("--subject", help="whose template frames the camera (default: the sample's, else the first)")
-    pv.add_argument("--audio", help="a wav/flac to mux instead of the sample's audio")
-    pv.add_argument("--size", type=int_in(16, 4096), default=384, help="pixels of one square panel, a multiple of 16 (default: 384)")
-    pv.add_argument("--json", action="store_true", help="print what was written as JSON")
+    pv.add_argument("--audio", metavar="FILE", help="a wav/flac to mux instead of the sample's audio")
+    pv.add_argument("--size", type=int_in(16, 4096), default=384, metavar="PIXELS",
+                    help="width and height of one square panel in pixels, a multiple of 16")
+    pv.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     pv.add_argument("--force", action="store_true", help="replace an existing OUT.mp4 / OUT.png")
-    pv.add_argument("--quiet", action="store_true")
+    pv.add_argument("--quiet", action="store_true", help="no progress bar")
 
     sy = sub.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
-                        epilog="full BIWI scale: fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 4",
+                        epilog=SYNTH_EPILOG,
                         description="Archives in BIWI's distributed layout built on the real BIWI topology, with lip "
                                     "motion driven by a real speech recording, for demos, tests and benchmarks.")
-    sy.add_argument("out", metavar="DIR")
-    sy.add_argument("--subjects", type=_subjects, default=_subjects("14"),
-                    help="a count (first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14)")
-    sy.add_argument("--sentences", type=_ranges, default=tuple(range(1, 81)), metavar="IDS",
-                    help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80)")
-    sy.add_argument("--seconds", type=float_in(0, 60, lo_open=True), default=4.0,
-                    help="mean sequence duration, at most 60 (default: 4)")
-    sy.add_argument("--seed", type=int, default=0)
+    sy.add_argument("out", metavar="DIR", help="output folder: new, empty or a synthetic corpus of fxh's")
+    sy.add_argument("--subjects", type=_subjects, default="14", metavar="N|LIST",
+                    help="a count (the first N of F1–F8, M1–M6) or a list such as F1,M2")
+    sy.add_argument("--sentences", type=_ranges, default="1-80", metavar="IDS",
+                    help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43")
+    sy.add_argument("--seconds", type=float_in(0, 60, lo_open=True), default=4.0, metavar="SECONDS",
+                    help="mean sequence duration in seconds, at most 60 (BIWI's: about 6.5)")
+    sy.add_argument("--seed", type=int, default=0, help="random seed: the same seed and options give the same bytes")
     sy.add_argument("--no-gaps", action="store_true", help="do not reproduce BIWI's missing sequences")
+    sy.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     sy.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -262,7 +305,7 @@ def _check_outputs(args: argparse.Namespace, ds, *paths: str) -> None:
 
 def _export_sequence(args: argparse.Namespace) -> int:
     """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
-    from fxh_data.animation import write_cache, write_mesh_frames
+    from fxh_data.animation import CORPUS_SPACES, blender_import, write_cache, write_mesh_frames
     from fxh_data.io.mesh import write_obj
     from fxh_data.reader import PreparedDataset
 
@@ -276,29 +319,44 @@ def _export_sequence(args: argparse.Namespace) -> int:
 
         out = args.out if args.out.lower().endswith(".exr") else f"{args.out}.exr"
         _check_outputs(args, ds, out, out[:-4] + ".json", out[:-4] + ".glb")
-        meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32)
+        meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32,
+                         space=CORPUS_SPACES.get(ds.manifest["corpus"]))
         stem = out[:-4]
-        print(f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
-              f"{meta['rows_per_frame']} rows a frame), {stem}.json and the companion mesh {stem}.glb")
+        _report(args, {"format": "exr", "texture": out, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta},
+                f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
+                f"{meta['rows_per_frame']} rows a frame, offsets in {meta['units']}), {stem}.json and the companion "
+                f"mesh {stem}.glb ({meta['units']}; axes {meta['axes']})")
         return 0
     if args.format in ("obj", "ply"):
         paths = write_mesh_frames(frames, ds.faces, args.out, args.format)
-        print(f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")
+        _report(args, {"format": args.format, "folder": args.out, "frames": len(paths), "files": paths},
+                f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")
         return 0
     out = args.out if args.out.lower().endswith(f".{args.format}") else f"{args.out}.{args.format}"
     obj = out[: -len(args.format) - 1] + ".obj"
     _check_outputs(args, ds, out, obj)
     write_cache(out, frames, ds.manifest["fps"])
     write_obj(obj, ds.template(subject, raw=True), ds.faces)
-    print(f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
-          f"and its rest mesh {obj}")
+    blender = blender_import(CORPUS_SPACES.get(ds.manifest["corpus"]))
+    _report(args, {"format": args.format, "cache": out, "rest_mesh": obj, "frames": len(frames),
+                   "fps": ds.manifest["fps"], "points": frames.shape[1], "blender": blender},
+            f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
+            f"and its rest mesh {obj}; in Blender: import the OBJ with Forward Axis {blender['forward']}, Up Axis "
+            f"{blender['up']}, add a Mesh Cache modifier with Frame Start {blender['frame_start']}, "
+            f"set the scene to {ds.manifest['fps']} fps")
     return 0
+
+
+def _report(args: argparse.Namespace, written: dict, line: str) -> None:
+    """What a command wrote: as one JSON object with --json, else the line."""
+    print(json.dumps(written, indent=1) if args.json else line)
 
 
 def _preview(args: argparse.Namespace) -> int:
     import numpy as np
 
     from fxh_data.align import samples_for
+    from fxh_data.animation import unit_name
     from fxh_data.io.audio import decode_audio
     from fxh_data.preview import make_panels, write_preview
     from fxh_data.reader import PreparedDataset
@@ -308,7 +366,8 @@ def _preview(args: argparse.Namespace) -> int:
         raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
     subject, sample, gt, pred = _sequences(ds, args)
     fps = ds.manifest["fps"]
-    panels = make_panels(gt, pred, UNITS.get(ds.manifest["corpus"], "raw units"))
+    unit = unit_name(ds.manifest["corpus"])
+    panels = make_panels(gt, pred, unit)
     n = len(panels[0].frames)
     audio = None
     if args.audio:
@@ -326,8 +385,7 @@ def _preview(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(r, indent=1))
     else:
-        err = f"; error colour scale 0–{r['error_max']:.3g} {UNITS.get(ds.manifest['corpus'], 'raw units')}" \
-            if "error_max" in r else ""
+        err = f"; error colour scale 0–{r['error_max']:.3g} {unit}" if "error_max" in r else ""
         print(f"wrote {out} ({r['frames']} frames at {fps} fps, {r['seconds']:.2f} s, {r['size'][0]}x{r['size'][1]}, "
               f"{' | '.join(r['panels'])}, {'with' if r['audio'] else 'no'} audio{err}) and the contact sheet {sheet}")
     return 0
@@ -338,11 +396,18 @@ _RESUME_HINTS = {"prepare": "rerun the same command to resume", "export": "rerun
 
 def main(argv: list[str] | None = None) -> int:
     from fxh_data.errors import DatasetError, InputError
+    from fxh_data.extras import missing_extra
 
     args = build_parser().parse_args(argv)
     raise_on_signals()
     try:
         return _run(args)
+    except ModuleNotFoundError as exc:  # an optional dependency: name the extra that brings it
+        line = missing_extra(exc, prefer="preview")  # matplotlib: fxh-data's commands never need the model extra
+        if line is None:
+            raise
+        print(f"fxh-data {args.command}: error: {line}", file=sys.stderr)
+        return 2
     except (InputError, DatasetError, ValueError) as exc:
         print(f"fxh-data {args.command}: error: {safe_text(str(exc))}", file=sys.stderr)
         return 2
@@ -422,7 +487,18 @@ def _run(args: argparse.Namespace) -> int:
         from fxh_data.summary import summarise
 
         s = summarise(load_manifest(args.dataset))
+        if args.plot:
+            from fxh_data.io.outdir import check_new_file
+            from fxh_data.plots import write_plot
+            from fxh_data.progress import bar
+
+            check_new_file(args.plot, args.force, inputs=(args.dataset,))  # refused before the bar starts
+            with bar(total=s["total"]["frames"], unit="frame", desc="plot", disable=args.json) as b:
+                write_plot(args.dataset, args.plot, args.force, b.update)
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
+        if args.plot and not args.json:
+            print(f"\nwrote {args.plot}: durations per subject, frames per sample, audio/scan mismatch, displacement "
+                  "per region")
         return 0
     if args.command == "preview":
         return _preview(args)
@@ -431,21 +507,26 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "export":
         from fxh_data.export import export_faceformer
 
-        r = export_faceformer(args.dataset, args.out, args.naming, progress=not args.quiet)
-        print(f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} "
-              f"({args.format} layout, {r['naming']} names, {r['fps']} fps): wav/, vertices_npy/, templates.pkl, templates/, "
-              "regions/")
+        r = export_faceformer(args.dataset, args.out, args.naming, progress=not (args.quiet or args.json),
+                              wav_subtype=args.wav_subtype)
+        clipped = f"; {r['clipped_samples']} audio samples clipped to full scale" if r["clipped_samples"] else ""
+        _report(args, {"format": args.format, **r},
+                f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} "
+                f"({args.format} layout, {r['naming']} names, {r['fps']} fps, {r['wav_subtype']} wavs): wav/, "
+                f"vertices_npy/, templates.pkl, templates/, regions/{clipped}")
         return 0
     if args.command == "synth":
         from fxh_data.synth import SynthOptions, synth
 
         summary = synth(args.out, SynthOptions(subjects=args.subjects, sentences=args.sentences, seconds=args.seconds,
-                                               seed=args.seed, gaps=not args.no_gaps), progress=not args.quiet)
-        print(f"SYNTHETIC BIWI-format corpus in {args.out}: {', '.join(summary['archives'])}; "
-              f"{summary['sequences']} sequences, {summary['frames']} frames, {summary['bytes'] / 1e6:.1f} MB; "
-              + (f"{len(summary['missing_scans'])} scans left out as in BIWI ({', '.join(summary['missing_scans'][:6])}"
-                 f"{'…' if len(summary['missing_scans']) > 6 else ''})" if summary["missing_scans"] else
-                 "no scans left out"))
+                                               seed=args.seed, gaps=not args.no_gaps),
+                        progress=not (args.quiet or args.json))
+        _report(args, {"out": args.out, **summary},
+                f"SYNTHETIC BIWI-format corpus in {args.out}: {', '.join(summary['archives'])}; "
+                f"{summary['sequences']} sequences, {summary['frames']} frames, {summary['bytes'] / 1e6:.1f} MB; "
+                + (f"{len(summary['missing_scans'])} scans left out as in BIWI "
+                   f"({', '.join(summary['missing_scans'][:6])}{'…' if len(summary['missing_scans']) > 6 else ''})"
+                   if summary["missing_scans"] else "no scans left out"))
         return 0
     raise AssertionError(args.command)  # argparse rejects unknown commands before this
 

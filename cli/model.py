@@ -36,6 +36,11 @@ examples:
 """
 
 
+# the model's own errors, by module: those modules import torch, so they are looked up only once loaded
+_MODEL_ERRORS = {"fxh_model.checkpoint": "CheckpointError", "fxh_model.encoder": "EncoderError",
+                 "fxh_model.train": "TrainingDiverged"}
+
+
 def _fail(prog: str, exc: Exception) -> int:
     from fxh_cli.data import os_error_line
     from fxh_data.io.names import safe_text
@@ -44,13 +49,24 @@ def _fail(prog: str, exc: Exception) -> int:
     return 1 if isinstance(exc, OSError) else 2
 
 
-def _user_errors():
-    from fxh_data.errors import DatasetError, InputError
-    from fxh_model.checkpoint import CheckpointError
-    from fxh_model.encoder import EncoderError
-    from fxh_model.train import TrainingDiverged
+def _missing(prog: str, exc: ModuleNotFoundError) -> int:
+    """One line naming the extra that brings a missing optional module; anything else goes on."""
+    from fxh_data.extras import missing_extra
 
-    return (InputError, DatasetError, CheckpointError, EncoderError, TrainingDiverged, ValueError, KeyError, OSError)
+    line = missing_extra(exc, prefer="model")
+    if line is None:
+        raise exc
+    print(f"{prog}: error: {line}", file=sys.stderr)
+    return 2  # as for numba that cannot be imported (_fail)
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions said in one line. A model module that was never imported raised nothing:
+    without torch (fxh-eval --predictions needs none) its errors are not looked up."""
+    from fxh_data.errors import DatasetError, InputError
+
+    model = tuple(getattr(sys.modules[name], error) for name, error in _MODEL_ERRORS.items() if name in sys.modules)
+    return (InputError, DatasetError, *model, ValueError, KeyError, OSError)
 
 
 def _resume_hint(run: str) -> str:
@@ -66,48 +82,60 @@ def _resume_hint(run: str) -> str:
     return f"rerun with --resume to continue from the checkpoint of epoch {last['epoch']}"
 
 
-def train_main(argv: list[str] | None = None) -> int:
+def train_parser() -> Parser:
+    from fxh_model.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
     from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FXH
 
-    p = Parser(prog="fxh-train", epilog=TRAIN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = Parser(prog="fxh-train", epilog=TRAIN_EPILOG,
                description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
                            "validating on its val split. Huber loss, Adam, batch 1.")
-    p.add_argument("dataset", metavar="DATASET")
+    p.add_argument("dataset", metavar="DATASET",
+                   help="a prepared dataset folder (checked first as fxh-data validate does, without hashing)")
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR",
                    help="a new or empty folder, or a run of fxh-train's (any other folder is refused)")
-    p.add_argument("--encoder", default="facebook/hubert-base-ls960", metavar="ID_OR_DIR|tiny")
-    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=100,
-                   help="passes over the train split (default 100, the paper's). The authors' code runs range(epochs "
-                        "+ 1), 101 passes, and tests the last epoch's model; fxh keeps the best (lowest validation "
-                        "loss) checkpoint beside the last: --epochs 101 and fxh-predict --checkpoint last do as theirs")
-    p.add_argument("--lr", type=positive_float, default=1e-4)
+    p.add_argument("--encoder", default=DEFAULT_ENCODER, metavar=f"ID|DIR|{TINY}",
+                   help=f"the HuBERT encoder: a hub id, a local folder in transformers format, or {TINY} (built in, "
+                        "randomly initialised: a smoke test, not a model)")
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=100, metavar="N",
+                   help="passes over the train split (default 100, the paper's; the authors' code runs 101 passes and "
+                        "tests the last epoch's model: --epochs 101, then fxh-predict/fxh-eval --checkpoint last)")
+    p.add_argument("--lr", type=positive_float, default=1e-4, metavar="RATE", help="Adam's learning rate")
     p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=1, metavar="N",
-                   help="steps of batch 1 per optimiser update")
-    p.add_argument("--preset", default=None, help="split preset (default: the dataset's)")
-    p.add_argument("--freeze", default="paper", help="none, conv, conv+projection, paper, layers:N, all")
-    p.add_argument("--gru-layers", type=int_in(1, 64), default=2)
-    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=256)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="auto", help="auto (cuda, mps, cpu), or a torch device")
-    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=1, metavar="EPOCHS")
+                   help="samples (of batch 1) per optimiser step, each loss divided by N")
+    p.add_argument("--preset", default=None,
+                   help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
+    p.add_argument("--freeze", default="paper", choices=list(FREEZE_PRESETS), metavar="PRESET",
+                   help="encoder parts without gradient (paper Table 3): none, conv, conv+projection, paper (those "
+                        "and layers 0-1), layers:N (those and layers 0…N-1; N = 4, 6, 8, 10, 11), all")
+    p.add_argument("--gru-layers", type=int_in(1, 64), default=2, metavar="N", help="GRU decoder layers")
+    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=256, metavar="UNITS",
+                   help="GRU decoder hidden units per layer")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of every random generator training draws from (on CPU: same seed, same weights)")
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=1, metavar="EPOCHS",
+                   help="write a checkpoint every EPOCHS epochs (and after the last)")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN_DIR from its last checkpoint (after a kill, Ctrl-C or SIGTERM), "
                         "to the same final weights as an uninterrupted run")
     p.add_argument("--alignment", choices=ALIGNMENTS, default=FXH,
-                   help="how encoder frames become output frames (default fxh). fxh: the audio padded 40 samples at "
-                        "each end, so T frames' samples give exactly T frames, each centred on its own. upstream: the "
-                        "authors' code, which their released weights were trained with: no padding, the odd "
-                        "encoder frame dropped, consecutive frames paired, the first T pairs taken; where the audio "
-                        "gives fewer than T pairs (640·T samples give T - 1) the last pair is repeated, and the loss "
-                        "covers only the frames the audio reaches, as upstream's does. Stored in the run's config: "
-                        "fxh-predict and fxh-eval use it")
+                   help="how encoder frames become output frames: fxh (the audio padded 40 samples at each end: "
+                        "T frames' samples give exactly T frames) or upstream (the authors' code and released "
+                        "weights: no padding, the odd encoder frame dropped). Stored in the run; fxh-predict and "
+                        "fxh-eval use it")
     p.add_argument("--audio-context", choices=AUDIO_CONTEXTS, default=ALIGNED,
-                   help="what the encoder hears (default aligned). aligned: the scan's own floor(T·16000/fps) "
-                        "samples. full: the whole recording, as the authors' code encodes the whole _cut.wav, the "
-                        "features cropped to the scan's T frames (a dataset prepared before whole recordings were "
-                        "stored gives the aligned samples). Stored in the run's config")
-    p.add_argument("--quiet", action="store_true")
-    args = p.parse_args(argv)
+                   help="what the encoder hears: aligned (the scan's own floor(T·16000/fps) samples) or full (the "
+                        "whole recording, as the authors' code encodes the whole _cut.wav; features cropped to T "
+                        "frames). Stored in the run")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
+                        "bar)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    args = train_parser().parse_args(argv)
     raise_on_signals()
     try:
         from fxh_model.train import TrainOptions, train
@@ -115,12 +143,18 @@ def train_main(argv: list[str] | None = None) -> int:
         r = train(args.dataset, args.out, TrainOptions(
             encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,
             device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
-            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume, progress=not args.quiet,
-            alignment=args.alignment, audio_context=args.audio_context))
+            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume,
+            progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context))
+        checkpoints = _checkpoints(args.out)
+    except ModuleNotFoundError as exc:
+        return _missing("fxh-train", exc)
     except _user_errors() as exc:
         return _fail("fxh-train", exc)
     except Interrupted as exc:
         return report("fxh-train", exc, _resume_hint(args.out))
+    if args.json:
+        print(json.dumps({**r, "checkpoints": checkpoints}, indent=1))
+        return 0
     last = r["metrics"][-1] if r["metrics"] else {}
     print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
           f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
@@ -129,10 +163,19 @@ def train_main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def predict_main(argv: list[str] | None = None) -> int:
+def _checkpoints(run: str) -> dict:
+    """The checkpoint folders a run's pointers name: {"best": {"folder", "epoch"}, "last": …}."""
+    from fxh_model.checkpoint import CHECKPOINTS, read_pointer
+    from fxh_model.modes import POINTERS
+
+    return {name: {"folder": os.path.join(run, CHECKPOINTS, record["folder"]), "epoch": record["epoch"]}
+            for name in POINTERS if (record := read_pointer(run, name)) is not None}
+
+
+def predict_parser() -> Parser:
     from fxh_model.modes import ALIGNMENTS, POINTERS
 
-    p = Parser(prog="fxh-predict", epilog=PREDICT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = Parser(prog="fxh-predict", epilog=PREDICT_EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
                            "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
     p.add_argument("checkpoint", metavar="MODEL",
@@ -140,7 +183,7 @@ def predict_main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
                    help="which checkpoint of a run directory: best (lowest validation loss) or last (the final "
                         "epoch's, the one the authors' code tests); default: best, else last")
-    p.add_argument("audio", metavar="AUDIO")
+    p.add_argument("audio", metavar="AUDIO", help="the recording: wav or flac, any sample rate, width and channels")
     p.add_argument("-o", "--out", required=True, metavar="OUT.npy",
                    help="the file to write (never the recording; an existing file only with --force)")
     p.add_argument("--force", action="store_true", help="replace an existing OUT.npy")
@@ -148,28 +191,35 @@ def predict_main(argv: list[str] | None = None) -> int:
     p.add_argument("--condition", help="training subject whose style conditions the output (default: --subject "
                                        "when it was trained on, else the first training subject)")
     p.add_argument("--emotion", choices=["neutral", "expressive"], default="neutral",
-                   help="default neutral; the authors' predict script defaults to expressive")
-    p.add_argument("--frames", choices=["obj", "ply"], help="also write one mesh per frame into OUT_frames/ "
-                                                            "(a new or empty folder, or fxh's own)")
-    p.add_argument("--dataset", help="prepared dataset whose templates to use (needed for a released .pth); "
-                                     "refused unless it has the model's vertex count, frame rate and normalisation")
+                   help="the emotion conditioning (default neutral; the authors' predict script defaults to "
+                        "expressive)")
+    p.add_argument("--frames", choices=["obj", "ply"], help="also write one mesh per frame, in raw units, into "
+                                                            "OUT_frames/ (a new or empty folder, or fxh's own)")
+    p.add_argument("--dataset", metavar="DIR",
+                   help="prepared dataset whose templates to use (needed for a released .pth); "
+                        "refused unless it has the model's vertex count, frame rate and normalisation")
     p.add_argument("--alignment", choices=ALIGNMENTS,
                    help="how encoder frames become output frames (see fxh-train --help); default: the model's own, "
                         "the run's --alignment, upstream for a released .pth")
-    p.add_argument("--device", default="auto")
-    args = p.parse_args(argv)
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def predict_main(argv: list[str] | None = None) -> int:
+    args = predict_parser().parse_args(argv)
     raise_on_signals()
     try:
         from fxh_data.io.outdir import check_new_file
+        from fxh_model.checkpoint import resolve
         from fxh_model.predict import predict_file
         from fxh_model.train import pick_device
-
-        from fxh_model.checkpoint import resolve
 
         # never written over what it reads, even with --force: the recording, the run, the dataset
         run = "" if args.checkpoint.endswith((".pth", ".pt")) else resolve(args.checkpoint, args.pointer)[1]
         check_new_file(args.out, args.force, inputs=(args.audio, args.checkpoint, run, args.dataset or ""))
-        model, templates, stats, faces, source = _predictor(args, pick_device(args.device))
+        model, templates, stats, faces, weights = _predictor(args, pick_device(args.device))
         trained = model.cfg.subjects
         subject = args.subject or trained[0]
         if subject not in templates:
@@ -179,11 +229,20 @@ def predict_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--condition {condition!r} is not a training subject ({', '.join(trained)})")
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         r = predict_file(model, args.audio, args.out, templates[subject], stats[subject], trained.index(condition),
-                         1 if args.emotion == "expressive" else 0, faces, args.frames)
+                         1 if args.emotion == "expressive" else 0, faces, args.frames,
+                         progress=not (args.quiet or args.json))
+    except ModuleNotFoundError as exc:
+        return _missing("fxh-predict", exc)
     except _user_errors() as exc:
         return _fail("fxh-predict", exc)
     except Interrupted as exc:
         return report("fxh-predict", exc, "")
+    if args.json:
+        print(json.dumps({**r, "fps": model.cfg.output_fps, "subject": subject, "condition": condition,
+                          "emotion": args.emotion, "alignment": model.cfg.alignment, "weights": weights}, indent=1))
+        return 0
+    source = (f"the authors' released weights {weights['path']}" if weights["released"] else
+              f"checkpoint {weights['path']} (epoch {weights['epoch']})")
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {model.cfg.output_fps:g} fps), "
           f"template {subject}, conditioned on {condition}, {args.emotion}; {source}, alignment {model.cfg.alignment}"
           + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
@@ -191,9 +250,10 @@ def predict_main(argv: list[str] | None = None) -> int:
 
 
 def _predictor(args: argparse.Namespace, device) -> tuple:
-    """(model, templates, statistics, faces, source) for fxh-predict: templates and statistics per
-    subject from --dataset once it is checked to fit the model, else the run's own; ``source``
-    says which weights (path, and the epoch of a run's checkpoint)."""
+    """(model, templates, statistics, faces, weights) for fxh-predict: templates and statistics
+    per subject from --dataset once it is checked to fit the model, else the run's own;
+    ``weights`` says which: {"path", "released": the authors' .pth or a run's checkpoint,
+    "epoch": the checkpoint's, None for a .pth}."""
     import numpy as np
 
     from fxh_data.normalize import SubjectStats
@@ -212,28 +272,28 @@ def _predictor(args: argparse.Namespace, device) -> tuple:
             raise ValueError("a released .pth carries no templates: give --dataset PREPARED_DIR")
         model = load_released(args.checkpoint, list(SUBJECTS), device, alignment=args.alignment or UPSTREAM)
         trained = {"vertices": model.cfg.n_vertices, "fps": model.cfg.output_fps, "recipe": RELEASED_RECIPE}
-        source = f"the authors' released weights {args.checkpoint}"
+        weights = {"path": args.checkpoint, "released": True, "epoch": None}
     else:
-        weights, _ = resolve(args.checkpoint, args.pointer)
-        model, config, run = load_run(weights, device, alignment=args.alignment)
+        path, _ = resolve(args.checkpoint, args.pointer)
+        model, config, run = load_run(path, device, alignment=args.alignment)
         trained = dataset_terms(config["dataset"])
-        source = f"checkpoint {weights} (epoch {weights_metadata(weights).get('epoch', 'unknown')})"
+        weights = {"path": path, "released": False, "epoch": weights_metadata(path).get("epoch", "unknown")}
     if args.dataset:
         ds = PreparedDataset(args.dataset)
         check_fits(trained, ds.manifest, args.checkpoint, args.dataset)
         return (model, {s: ds.template(s) for s in ds.subjects}, {s: ds.stats(s) for s in ds.subjects}, ds.faces,
-                source)
+                weights)
     with np.load(os.path.join(run, "templates.npz"), allow_pickle=False) as z:
         templates = {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}
         faces = z["faces"]
     stats = {s: SubjectStats.from_json(d) for s, d in config["dataset"]["normalisation"]["subjects"].items()}
-    return model, templates, stats, faces, source
+    return model, templates, stats, faces, weights
 
 
-def eval_main(argv: list[str] | None = None) -> int:
+def eval_parser() -> Parser:
     from fxh_model.modes import POINTERS
 
-    p = Parser(prog="fxh-eval", epilog=EVAL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = Parser(prog="fxh-eval", epilog=EVAL_EPILOG,
                usage="%(prog)s [options] CHECKPOINT DATASET\n       %(prog)s --predictions --units raw|normalised "
                      "[options] DIR [DIR ...] DATASET",
                description="MVE, LVE, FDD and FaceXHuBERT's mean face vertex error (distance to the ground-truth "
@@ -242,8 +302,10 @@ def eval_main(argv: list[str] | None = None) -> int:
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="CHECKPOINT DATASET: a run directory (or a checkpoint folder in one) and a prepared dataset; "
                         "with --predictions: DIR [DIR ...] DATASET")
-    p.add_argument("--split", default="test")
-    p.add_argument("--preset", default=None)
+    p.add_argument("--split", default="test",
+                   help="the split to score: train, val, test (faceXhubert, vocaset), test-A or test-B (codetalker)")
+    p.add_argument("--preset", default=None,
+                   help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
                    help="which checkpoint of a run directory: best (lowest validation loss) or last; default: best, "
                         "else last. The table and --json say which was used")
@@ -258,8 +320,8 @@ def eval_main(argv: list[str] | None = None) -> int:
                    help="with --predictions: cut predictions longer than their ground truth to its length, as "
                         "CodeTalker's metric script does (default: any other frame count is refused)")
     p.add_argument("--no-surface", action="store_true",
-                   help="skip the mean face vertex error (open3d: ~0.05 s per predicted frame of the BIWI face, "
-                        "in each unit, most of fxh-eval's time)")
+                   help="skip the mean face vertex error (exact; ~6 ms per predicted frame of the BIWI face on two "
+                        "cores, in each unit)")
     p.add_argument("--regions", metavar="DIR",
                    help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
                         "e.g. FLAME's; without them LVE/FDD are computed on BIWI only")
@@ -268,7 +330,13 @@ def eval_main(argv: list[str] | None = None) -> int:
     p.add_argument("--force", action="store_true", help="replace an existing --csv file")
     p.add_argument("--json", action="store_true", help="print, instead of the table, the summary, the checkpoint or "
                                                        "folders scored and the per-sequence rows")
-    p.add_argument("--device", default="auto")
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def eval_main(argv: list[str] | None = None) -> int:
+    p = eval_parser()
     args = p.parse_args(argv)
     if args.predictions:
         if len(args.paths) < 2 or args.units is None or args.pointer:
@@ -288,14 +356,16 @@ def eval_main(argv: list[str] | None = None) -> int:
         regions = None if args.regions is None else tuple(read_region(os.path.join(args.regions, f"{n}.txt"))
                                                           for n in ("lve", "fdd"))
         ds = PreparedDataset(dataset)
-        options = dict(surface=not args.no_surface, progress=not args.json, regions=regions)
+        options = dict(surface=not args.no_surface, progress=not (args.quiet or args.json), regions=regions)
         if args.predictions:
             r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, **options)
         else:
             r = evaluate_checkpoint(sources[0], ds, args.split, args.preset, args.pointer, args.device, **options)
         if args.csv:
             write_csv(args.csv, r)
-    except (*_user_errors(), ImportError) as exc:  # ImportError: open3d missing, said in one line
+    except ModuleNotFoundError as exc:
+        return _missing("fxh-eval", exc)
+    except (*_user_errors(), ImportError) as exc:  # ImportError: numba unusable (the surface metric), in one line
         return _fail("fxh-eval", exc)
     except Interrupted as exc:
         return report("fxh-eval", exc, "")

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+import textwrap
+
+_SAYS_DEFAULT = re.compile(r"\bdefault\b")  # a help text that already says its default (or why there is none)
 
 
 def _number(text: str, kind: type) -> float | int:
@@ -23,13 +27,35 @@ def positive_float(text: str) -> float:
     return value
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and epilogs keep their lines (examples, indented, as written; each other line a
+    paragraph, wrapped to the terminal), and after each option's help its default,
+    ``(default: X)``, as ArgumentDefaultsHelpFormatter does, but not where there is none to show
+    (no default, a flag that is off) nor where the help already says it."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return "".join(line + "\n" if not line or line[0].isspace() else
+                       textwrap.fill(line, width, initial_indent=indent, subsequent_indent=indent) + "\n"
+                       for line in text.splitlines())
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (action.default is None or action.default is False or action.default is argparse.SUPPRESS
+                or not (action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE))
+                or "%(default)" in text or _SAYS_DEFAULT.search(text)):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class Parser(argparse.ArgumentParser):
     """An ArgumentParser whose usage errors are one line (``prog: error: …``) and exit status 2;
-    the full usage is one ``--help`` away. Every command and subcommand has ``--version``."""
+    the full usage is one ``--help`` away. Every command and subcommand has ``--version``, and
+    help shows defaults (``HelpFormatter``)."""
 
     def __init__(self, *args, **kwargs) -> None:
         from fxh_data import __version__
 
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
         self.add_argument("--version", action="version", version=f"%(prog)s (fxh) {__version__}",
                           help="print the version and exit")

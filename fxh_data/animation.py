@@ -8,14 +8,20 @@ LightWave): PC2 and MDD, plus the rest mesh as OBJ, so a user loads both and pre
   ``float32 time[frames]`` in seconds, then frames × points × (x, y, z) float32.
 
 Coordinates are written as they are (the corpus' raw units and axes); both formats depend on the
-vertex order, which fxh never changes. In Blender, import the OBJ with "Forward: Y, Up: Z" (no
-axis conversion, so it matches the cache) and keep the Mesh Cache modifier's default axes.
+vertex order, which fxh never changes. Where a corpus' axes are known (``CORPUS_SPACES``),
+``blender_import`` gives the OBJ import axes that stand its face upright in Blender (Z up, the
+face looking along −Y, as Blender's front view sees it). Blender's OBJ importers put that axis
+conversion in the object's rotation and leave the vertex coordinates as in the file, so the
+Mesh Cache modifier keeps its default axes. Blender's timeline starts at frame 1 while the
+modifier plays cache frame ``scene frame − Frame Start`` (its default Time Mode "Frame" ignores the
+PC2 header's start frame), hence Frame Start 1.
 """
 
 from __future__ import annotations
 
 import io
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,6 +29,52 @@ from .io.atomic import write_bytes
 from .io.outdir import OutputFolder
 
 PC2_SIGNATURE = b"POINTCACHE2\0"
+BLENDER_FRAME_START = 1  # Blender's first scene frame: the Mesh Cache modifier's Frame Start
+
+
+@dataclass(frozen=True)
+class CorpusSpace:
+    """Where a corpus' raw coordinates put a face: ``unit`` and metres per raw unit; ``up``, the
+    raw axis from chin to forehead, and ``front``, the raw axis the face looks along (``"-Y"``…)."""
+
+    unit: str
+    metres: float
+    up: str
+    front: str
+
+
+CORPUS_SPACES = {
+    # BIWI's frames are in the scanner's camera coordinates (y down, z away from the camera): CodeTalker
+    # rotates them by π about x into the Y-up, +Z-facing template FaceFormer ships (fxh's BIWI topology).
+    "biwi": CorpusSpace("mm", 1e-3, up="-Y", front="-Z"),
+    "vocaset": CorpusSpace("m", 1.0, up="Y", front="Z"),  # FLAME: y up, looking along +z
+}
+
+
+def unit_name(corpus: str) -> str:
+    """The raw unit of a corpus' coordinates: ``"mm"``, ``"m"`` or ``"raw units"`` where not known."""
+    space = CORPUS_SPACES.get(corpus)
+    return "raw units" if space is None else space.unit
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """``"-Y"`` → (0, −1, 0)."""
+    v = np.zeros(3)
+    v["XYZ".index(axis[-1])] = -1.0 if axis.startswith("-") else 1.0
+    return v
+
+
+def _negated(axis: str) -> str:
+    return axis[1:] if axis.startswith("-") else f"-{axis}"
+
+
+def blender_import(space: CorpusSpace | None) -> dict:
+    """The OBJ import axes (Blender's labels: ``"Z"``, ``"-Y"``) that stand the face upright in
+    Blender, and the Mesh Cache modifier's Frame Start. Blender's Forward Axis is the file axis
+    that becomes its +Y; a face looks along −Y. Unknown axes: no conversion (Forward Y, Up Z)."""
+    if space is None:
+        return {"forward": "Y", "up": "Z", "frame_start": BLENDER_FRAME_START}
+    return {"forward": _negated(space.front), "up": space.up, "frame_start": BLENDER_FRAME_START}
 
 
 def pc2_bytes(frames: np.ndarray, start_frame: float = 0.0) -> bytes:

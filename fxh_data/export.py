@@ -1,7 +1,8 @@
 """Export a prepared dataset to the layout the field's trainers read (FaceFormer, CodeTalker,
 SelfTalk, FaceXHuBERT, FaceDiffuser):
 
-    wav/<name>.wav            16 kHz mono, 32-bit float (exactly the shard's samples)
+    wav/<name>.wav            16 kHz mono; 32-bit float by default (exactly the shard's samples), or
+                              16/24-bit PCM (``wav_subtype``) for tools that read only PCM
     vertices_npy/<name>.npy   (T, 3V) float32, the dataset's normalised vertices
     templates.pkl             {subject: (V, 3) float32 normalised template}, for their loaders
     templates/<topology>.ply  the topology (first subject's normalised template, its faces)
@@ -13,6 +14,12 @@ read the sentence number off the last two characters), ``vocaset`` →
 ``FaceTalk_170728_03272_TA_sentence01`` (the default for VOCASET data; its loaders split the name
 at ``_sentence``). Those trainers expect their own normalisation: prepare with ``--recipe
 codetalker`` for FaceFormer/CodeTalker/SelfTalk, ``faceXhubert`` for FaceXHuBERT.
+
+The trainers read their wavs with librosa or soundfile, which decode float and PCM alike; float
+keeps every sample exact, while Python's standard ``wave`` module (and some older tools) reads
+only PCM. PCM stores round(x · 2^(b−1)) in b bits, clipped to full scale: within half a step of
+x (2^−16 for PCM_16, rounding noise about −101 dB re full scale; 2^−24 for PCM_24); samples at
+or beyond full scale are clipped, and counted.
 
 Frames are written at the dataset's rate. FaceFormer's VOCASET loader halves the rate itself
 (``[::2]`` on each .npy), so for it prepare at 60 fps (``prepare --from vocaset --fps 60``).
@@ -35,6 +42,35 @@ from .io.outdir import OutputFolder, inside
 from .reader import PreparedDataset
 
 NAMINGS = ("faceXhubert", "codetalker", "vocaset")
+WAV_SUBTYPES = {"FLOAT": None, "PCM_24": 24, "PCM_16": 16}  # soundfile's subtype → bits of a PCM sample
+DEFAULT_WAV_SUBTYPE = "FLOAT"
+
+
+def check_wav_subtype(subtype: str) -> None:
+    if subtype not in WAV_SUBTYPES:
+        raise ValueError(f"unknown wav subtype {subtype!r}; choose one of {', '.join(WAV_SUBTYPES)}")
+
+
+def wav_bytes(audio: np.ndarray, rate: int, subtype: str = DEFAULT_WAV_SUBTYPE) -> tuple[bytes, int]:
+    """(N,) float audio (full scale ±1) as WAV bytes in ``subtype``, and how many samples were
+    clipped to full scale (PCM only). PCM is quantised here, not by libsndfile, which scales by
+    2^(b−1) − 1 on writing but by 2^(b−1) on reading (a gain error of up to a step)."""
+    import soundfile as sf
+
+    check_wav_subtype(subtype)
+    buf = io.BytesIO()
+    bits = WAV_SUBTYPES[subtype]
+    if bits is None:
+        sf.write(buf, np.asarray(audio, np.float32), rate, subtype=subtype, format="WAV")
+        return buf.getvalue(), 0
+    full = 2 ** (bits - 1)
+    steps = np.rint(np.asarray(audio, np.float64) * full)
+    clipped = int(np.count_nonzero((steps < -full) | (steps > full - 1)))
+    steps = np.clip(steps, -full, full - 1)
+    # libsndfile writes 16-bit PCM from int16 as is and 24-bit PCM from an int32's top 24 bits
+    pcm = steps.astype(np.int16) if bits == 16 else steps.astype(np.int32) << (32 - bits)
+    sf.write(buf, pcm, rate, subtype=subtype, format="WAV")
+    return buf.getvalue(), clipped
 
 
 def export_name(subject: str, sequence: str, sentence: int, naming: str) -> str:
@@ -46,9 +82,10 @@ def export_name(subject: str, sequence: str, sentence: int, naming: str) -> str:
 
 
 def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: list[str] | None = None,
-                      progress: bool = True) -> dict:
-    """Write the layout into ``out``; returns counts. Files are written atomically. ``naming``:
-    default ``vocaset`` for VOCASET data, ``faceXhubert`` otherwise. ``out`` must be new, empty
+                      progress: bool = True, wav_subtype: str = DEFAULT_WAV_SUBTYPE) -> dict:
+    """Write the layout into ``out``; returns counts (``clipped_samples``: audio samples clipped
+    to PCM's full scale). Files are written atomically. ``naming``: default ``vocaset`` for
+    VOCASET data, ``faceXhubert`` otherwise. ``wav_subtype``: a key of ``WAV_SUBTYPES``. ``out`` must be new, empty
     or an earlier export (its ``.fxh-export`` marker lists the files it wrote; those an earlier
     export wrote and this one does not are removed)."""
     if inside(out, dataset) or inside(dataset, out):
@@ -57,6 +94,7 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     naming = naming or ("vocaset" if ds.manifest["default_split"] == "vocaset" else "faceXhubert")
     if naming not in NAMINGS:
         raise ValueError(f"unknown naming {naming!r}; choose one of {', '.join(NAMINGS)}")
+    check_wav_subtype(wav_subtype)
     keys = keys or ds.keys()
     if naming == "codetalker":
         keys = [k for k in keys if ds[k].emotion == 1]
@@ -67,23 +105,23 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     planned += ["templates.pkl", f"templates/{topology}.ply"] + [f"regions/{r}.txt" for r in regions]
     with OutputFolder(out, "export") as folder:
         previous = set(((folder.previous or {}).get("request") or {}).get("files", []))
-        request = {"dataset": os.path.abspath(dataset), "naming": naming}
+        request = {"dataset": os.path.abspath(dataset), "naming": naming, "wav_subtype": wav_subtype}
         # Claimed before writing: a run killed midway leaves no file the marker does not list.
         folder.write_marker({**request, "files": sorted(previous | set(planned))})
-        _write_layout(ds, out, names, topology, regions, progress)
+        clipped = _write_layout(ds, out, names, topology, regions, wav_subtype, progress)
         for rel in sorted(previous - set(planned)):  # an earlier export's, not rewritten
             path = os.path.join(out, rel)
             if os.path.isfile(path):
                 os.remove(path)
         folder.write_marker({**request, "files": sorted(planned)})
     return {"sequences": len(keys), "subjects": len(ds.subjects), "naming": naming, "out": out,
-            "fps": ds.manifest["fps"]}
+            "fps": ds.manifest["fps"], "wav_subtype": wav_subtype, "clipped_samples": clipped}
 
 
 def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], topology: str, regions: list[str],
-                  progress: bool) -> None:
-    """Write the layout's files: ``names`` maps each sample key to its export name."""
-    import soundfile as sf
+                  wav_subtype: str, progress: bool) -> int:
+    """Write the layout's files: ``names`` maps each sample key to its export name. Returns the
+    count of audio samples clipped to full scale."""
     import trimesh
 
     from .progress import bar
@@ -93,11 +131,12 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], topology
 
     for sub in ("wav", "vertices_npy", "templates", "regions"):
         os.makedirs(os.path.join(out, sub), exist_ok=True)
+    clipped = 0
     for key, name in bar(iterable=names.items(), desc="export", unit="seq", disable=not progress):
         s = ds[key]
-        buf = io.BytesIO()
-        sf.write(buf, np.asarray(s.audio, np.float32), ds.manifest["sample_rate"], subtype="FLOAT", format="WAV")
-        put(f"wav/{name}.wav", buf.getvalue())
+        wav, n_clipped = wav_bytes(s.audio, ds.manifest["sample_rate"], wav_subtype)
+        clipped += n_clipped
+        put(f"wav/{name}.wav", wav)
         verts = np.ascontiguousarray(s.vertices, np.float32).reshape(len(s.vertices), -1)
         buf = io.BytesIO()
         np.save(buf, verts, allow_pickle=False)
@@ -112,3 +151,4 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], topology
     for region in regions:
         with open(os.path.join(ASSETS, "biwi_regions", f"{region}.txt"), "rb") as f:
             put(f"regions/{region}.txt", f.read())
+    return clipped

@@ -109,12 +109,23 @@ class PrepareResult:
 
 
 def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult:
-    """Run both stages into ``out`` (also written: ``out/manifest.json``).
+    """Prepare the corpus in ``sources`` (archives and/or folders, in any order and mix) into the
+    dataset folder ``out``: ``manifest.json``, ``templates.npz`` and ``shard-NNNNNN.tar`` (README,
+    "The dataset format"). ``opts``: the corpus layout (``corpus``: 'biwi', 'vocaset',
+    'faceformer', 'meshseq'), the normalisation ``recipe``, frame rates, float16 offsets, the
+    audio/scan ``tolerance_s`` (seconds), ``shard_bytes``, ``jobs`` (worker processes),
+    ``progress`` (bars on stderr).
+
+    Returns a ``PrepareResult``: ``manifest`` (the dict written to ``out/manifest.json``; its
+    ``counts``, ``skipped``, ``rejected`` and ``ignored`` say what happened to every input) and
+    ``up_to_date``. Bad input never raises: each problem is an entry of the manifest. Raises
+    ``InputError`` for a source that does not exist or is no archive or folder, ``DatasetError``
+    for an ``out`` that cannot be used (one line each).
 
     ``out`` must be new, empty or an fxh dataset folder; it is locked while the run writes.
     Every source is checked before anything is written or removed. The same command on a
     finished dataset is up to date; a different one is refused (naming what differs) unless
-    ``opts.force``."""
+    ``opts.force``. A run that writes no sample keeps nothing in ``out`` and returns its report."""
     opts = resolve_rates(opts)
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)

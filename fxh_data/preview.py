@@ -2,7 +2,8 @@
 
 Rendered headless on the CPU with pyrender through EGL (Mesa's software rasteriser where there
 is no GPU); the MP4 is encoded by the ffmpeg that imageio-ffmpeg bundles (H.264 yuv420p, AAC
-audio), so nothing has to be installed system-wide beyond Mesa's EGL. With a ground truth and a
+audio, the index at the front of the file so that a browser starts playing while it loads), so
+nothing has to be installed system-wide beyond Mesa's EGL. With a ground truth and a
 prediction the panels are: ground truth | prediction | prediction coloured by the per-vertex
 error ‖pred − gt‖ (raw units, one colour scale for the whole sequence, shown in a colour bar).
 
@@ -28,6 +29,7 @@ LABEL_H = 32  # label strip above each panel, pixels
 BACKGROUND = (255, 255, 255)
 COLORMAP = "inferno"
 SHEET_FRAMES = 8
+FASTSTART = ["-movflags", "+faststart"]  # the index ('moov') before the media, so a browser plays while loading
 
 
 @dataclass
@@ -186,7 +188,8 @@ def write_preview(out: str, panels: list[Panel], faces: np.ndarray, template: np
         writer = imageio_ffmpeg.write_frames(partial, (width, height), fps=fps, codec="libx264", quality=7,
                                              macro_block_size=16, audio_path=wav,
                                              audio_codec="aac" if wav else None,
-                                             output_params=["-shortest"] if wav else None, ffmpeg_log_level="error")
+                                             output_params=FASTSTART + (["-shortest"] if wav else []),
+                                             ffmpeg_log_level="error")
         writer.send(None)  # start ffmpeg
         try:
             for t in bar(iterable=range(n), desc="render", unit="frame", disable=not progress):

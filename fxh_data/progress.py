@@ -1,4 +1,9 @@
-"""Progress bars with ETA (tqdm, on stderr) that worker processes can advance."""
+"""Progress bars with ETA (tqdm, on stderr) that worker processes can advance.
+
+On a terminal the bar is live, redrawn in place. When stderr is not a terminal (a log file, a
+pipe, CI) each redraw is a line of its own, at most one every ``LOG_INTERVAL_S`` seconds plus the
+first and the last, with no carriage-return frames.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,8 @@ import sys
 from tqdm import tqdm
 
 _queue = None  # set in worker processes by the pool initializer
+LIVE_INTERVAL_S = 0.1  # seconds between redraws of a bar on a terminal
+LOG_INTERVAL_S = 10.0  # seconds between progress lines in a log
 
 
 def _init_worker(queue, parent: int) -> None:
@@ -42,9 +49,29 @@ def worker_update(n: int) -> None:
         _queue.put(n)
 
 
+class _LogLines:
+    """stderr for a bar in a log: each of tqdm's redraws (``\\r`` + the bar, padded with spaces to
+    cover the last) becomes one line; its clearing writes (``\\r``, ``\\n``, nothing) and repeats vanish."""
+
+    def __init__(self, stream) -> None:
+        self.stream = stream
+        self.last = ""
+
+    def write(self, text: str) -> None:
+        line = text.strip("\r\n ")
+        if line and line != self.last:  # a bar closed with nothing new since its last line says it once
+            self.stream.write(line + "\n")
+            self.last = line
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+
 def bar(**kwargs) -> tqdm:
-    """A tqdm bar on stderr; redrawn at most every 10 s when stderr is not a terminal (logs)."""
-    return tqdm(dynamic_ncols=True, leave=True, mininterval=0.1 if sys.stderr.isatty() else 10.0, **kwargs)
+    """A tqdm bar on stderr: live on a terminal, a line every ``LOG_INTERVAL_S`` in a log."""
+    if sys.stderr.isatty():
+        return tqdm(dynamic_ncols=True, leave=True, mininterval=LIVE_INTERVAL_S, **kwargs)
+    return tqdm(file=_LogLines(sys.stderr), ascii=True, leave=True, mininterval=LOG_INTERVAL_S, **kwargs)
 
 
 class Progress:

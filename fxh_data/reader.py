@@ -24,6 +24,13 @@ from .normalize import SubjectStats, denormalise
 
 @dataclass
 class Sample:
+    """One sample. Arrays are read-only views into the memory-mapped shard (copy before writing
+    to them), except ``vertices`` of a ``--float16`` dataset, which are decoded into a new array.
+    Units: normalised (the dataset's recipe; ``PreparedDataset.to_raw`` maps back to the corpus'
+    units); audio 16 kHz mono as decoded (PCM full scale is ±1), not standardised (the model does
+    that). T frames at the manifest's ``fps`` (BIWI 25, VOCASET 30) own ⌊T·16000/fps⌋ samples
+    (T·640 at 25 fps)."""
+
     key: str
     subject: str
     sentence: int
@@ -37,6 +44,13 @@ class Sample:
 
 
 class PreparedDataset:
+    """A prepared dataset folder: ``ds[key]`` or ``ds[i]`` (in key order) is a ``Sample``.
+
+    Opening reads ``manifest.json`` (checked against its schema unless ``check_schema=False``) and
+    ``templates.npz``; shards are memory-mapped on first use. A missing or unreadable manifest or
+    templates file raises ``DatasetError`` (one line). It does not verify checksums: that is
+    ``fxh_data.validate.validate``."""
+
     def __init__(self, folder: str, check_schema: bool = True) -> None:
         self.folder = folder
         self.manifest = load_manifest(folder, check_schema)
@@ -56,6 +70,7 @@ class PreparedDataset:
 
     # --- index ----------------------------------------------------------------------------
     def keys(self) -> list[str]:
+        """Every sample's key (``F1_41``: subject, sentence id), sorted as in the shards."""
         return list(self._keys)
 
     def __len__(self) -> int:
@@ -76,6 +91,7 @@ class PreparedDataset:
 
     @property
     def subjects(self) -> list[str]:
+        """Subjects with a template, in natural order (F1 … F8, M1 … M6 for BIWI)."""
         return list(self.manifest["subjects"])
 
     @property
@@ -84,14 +100,18 @@ class PreparedDataset:
         return self._templates["faces"]
 
     def template(self, subject: str, raw: bool = False) -> np.ndarray:
-        """(V, 3): normalised float32, or the raw float64 template as read from the corpus."""
+        """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read."""
         return self._templates[f"{subject}.{'raw' if raw else 'normalised'}"]
 
     def stats(self, subject: str) -> SubjectStats:
+        """The subject's normalisation statistics: ``raw = normalised · scale + mean`` (mean, scale
+        (3,) float64, raw units; codetalker also undoes its rotation by π about x)."""
         return self._stats[subject]
 
     def to_raw(self, subject: str, normalised: np.ndarray, framestats: np.ndarray | None = None) -> np.ndarray:
-        """Map normalised vertices (a sample or a prediction) back to raw units (float64)."""
+        """Normalised (T, V, 3) or (V, 3) vertices (a sample or a prediction) → the same shape,
+        float64, in the corpus' raw units (BIWI mm). ``framestats``: the sample's (T, 4), codetalker
+        recipe only; without it (a prediction) the template's statistics are used."""
         return denormalise(normalised, self._stats[subject], framestats)
 
     # --- data -----------------------------------------------------------------------------
@@ -106,6 +126,7 @@ class PreparedDataset:
         return mm[start:start + nbytes].view(dtype).reshape(shape)
 
     def __getitem__(self, key: str | int) -> Sample:
+        """The sample with this key, or the i-th in key order; KeyError for an unknown key."""
         if isinstance(key, (int, np.integer)):
             key = self._keys[key]
         rec = self._records.get(key)

@@ -9,8 +9,13 @@ from .reader import PreparedDataset
 
 
 class TorchDataset(torch.utils.data.Dataset):
-    """Items are dicts: ``vertices`` (T, V, 3) float32, ``audio`` (floor(T·16000/fps),) float32, ``template``
-    (V, 3) float32, ``subject`` (index into ``self.subjects``), ``emotion`` (0/1), ``key``."""
+    """The samples of a prepared dataset (``split`` of ``preset``, default all of them), as dicts
+    of tensors (private copies, safe to modify): ``vertices`` (T, V, 3) float32, normalised units;
+    ``audio`` (⌊T·16000/fps⌋,) float32, 16 kHz mono, the span aligned with the frames, not
+    standardised; ``template`` (V, 3) float32, normalised; ``subject`` (int, index into
+    ``self.subjects``); ``emotion`` (int, 0 neutral, 1 expressive); ``key`` (str). T varies from
+    sample to sample, so a ``DataLoader`` takes ``batch_size=1`` (the model's) or a ``collate_fn``
+    that pads."""
 
     def __init__(self, folder: str, split: str | None = None, preset: str | None = None) -> None:
         self.data = PreparedDataset(folder)

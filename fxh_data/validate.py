@@ -54,9 +54,13 @@ class Report:
 
 
 def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) -> Report:
-    """Check ``folder``; ``checksums=False`` is the cheap structural part (schema, the manifest's
-    own checksum, templates and statistics, file sizes, counts and splits, the tar index and the
-    array headers) without hashing or reading the shards' data: what ``fxh-train`` demands."""
+    """Check the prepared dataset in ``folder``: damage is reported, not raised. Returns a
+    ``Report``: ``ok`` (True only when everything passes), ``errors`` (one line each, naming the
+    file and the fault), ``checked`` (``shards``, ``samples``, ``bytes`` read). ``jobs``: shards
+    checked at once (threads); ``progress``: called with byte counts as they are read.
+    ``checksums=False`` is the cheap structural part (schema, the manifest's own checksum,
+    templates and statistics, file sizes, counts and splits, the tar index and the array headers)
+    without hashing or reading the shards' data: what ``fxh-train`` demands."""
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
     try:

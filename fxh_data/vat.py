@@ -1,10 +1,14 @@
 """Vertex animation textures (VAT) for game engines and DCC tools, written with OpenEXR.
 
-The texture holds offsets from the rest mesh (raw units, e.g. BIWI mm), one pixel per vertex
-(R, G, B = x, y, z) and one frame per block of rows: with width W = min(V, max_width) a frame
-takes R = ceil(V / W) rows, vertex v of frame t sits at column v mod W, row t·R + v div W (rows
-counted from the top, as the image is stored). Half or float, ZIP (lossless) compression; the
-offset bounds, frame count, rows per frame and fps are header attributes and a JSON sidecar.
+Mesh and texture are in glTF's space where the corpus' units and axes are known
+(``CORPUS_SPACES``): metres, +Y up, the face looking along +Z; BIWI's millimetres in camera
+coordinates are rotated by π about x and scaled by 1/1000, VOCASET's FLAME metres are already
+there. Elsewhere both keep the raw units and axes. The texture holds offsets from the companion
+mesh's rest positions, in the same units and axes, one pixel per vertex (R, G, B = x, y, z)
+and one frame per block of rows: with width W = min(V, max_width) a frame takes R = ceil(V / W)
+rows, vertex v of frame t sits at column v mod W, row t·R + v div W (rows counted from the top,
+as the image is stored). Half or float, ZIP (lossless) compression; the offset bounds, units,
+frame count, rows per frame and fps are header attributes and a JSON sidecar.
 
 The companion mesh is glTF 2.0 binary (.glb): the rest positions, the triangles, and in its
 second UV channel (TEXCOORD_1) each vertex's lookup coordinate in frame 0,
@@ -21,9 +25,20 @@ import struct
 
 import numpy as np
 
+from .animation import CorpusSpace, axis_vector
 from .io.atomic import temporary_name, write_bytes, write_json
 
 MAX_WIDTH = 8192
+GLTF_AXES = "glTF's: +Y up, the face looking along +Z"
+
+
+def to_gltf(space: CorpusSpace | None) -> np.ndarray:
+    """(3, 3) matrix from a corpus' raw coordinates to glTF's space (metres, +Y up, front +Z);
+    the identity when the corpus' space is not known."""
+    if space is None:
+        return np.eye(3)
+    up, front = axis_vector(space.up), axis_vector(space.front)
+    return np.stack([np.cross(up, front), up, front]) * space.metres  # rows: raw axes that become x, y, z
 
 
 def layout(n_vertices: int, max_width: int = MAX_WIDTH) -> tuple[int, int]:
@@ -85,20 +100,26 @@ def glb_bytes(positions: np.ndarray, faces: np.ndarray, uv1: np.ndarray) -> byte
 
 
 def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray, fps: float, half: bool = True,
-              max_width: int = MAX_WIDTH) -> dict:
-    """Write ``path`` (.exr), ``<stem>.json`` and ``<stem>.glb``; returns the sidecar."""
+              max_width: int = MAX_WIDTH, space: CorpusSpace | None = None) -> dict:
+    """Write ``path`` (.exr), ``<stem>.json`` and ``<stem>.glb`` from (T, V, 3) ``frames`` and the
+    (V, 3) ``rest`` mesh in raw coordinates, in glTF's space when ``space`` (the corpus') is given;
+    returns the sidecar."""
     import OpenEXR
 
-    offsets = np.asarray(frames, np.float64) - np.asarray(rest, np.float64)
+    raw_to_out = to_gltf(space)
+    rest = np.asarray(rest, np.float64)
+    offsets = (np.asarray(frames, np.float64) - rest) @ raw_to_out.T
+    units = "raw units" if space is None else "m"
     img = vat_image(offsets.astype(np.float32), max_width)
     width, rows = layout(offsets.shape[1], max_width)
     meta = {"frames": int(offsets.shape[0]), "vertices": int(offsets.shape[1]), "fps": float(fps), "width": width,
             "height": int(img.shape[0]), "rows_per_frame": rows, "pixel_type": "half" if half else "float",
             "bounds_min": offsets.min((0, 1)).tolist(), "bounds_max": offsets.max((0, 1)).tolist(),
-            "content": "offset from the rest mesh (glb), raw units", "compression": "ZIP (lossless)"}
+            "units": units, "axes": "the corpus' raw axes (not known)" if space is None else GLTF_AXES,
+            "content": "offset from the rest mesh (glb), in its units and axes", "compression": "ZIP (lossless)"}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "fxhFrames": meta["frames"], "fxhVertices": meta["vertices"], "fxhRowsPerFrame": rows,
-              "fxhFps": float(fps), "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
+              "fxhFps": float(fps), "fxhUnits": units, "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
               "fxhBoundsMax": np.array(meta["bounds_max"], np.float32)}
     tmp = temporary_name(path) + ".exr"  # OpenEXR wants the suffix
     try:
@@ -110,7 +131,8 @@ def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray
             os.remove(tmp)
     stem = os.path.splitext(path)[0]
     write_json(stem + ".json", meta)
-    write_bytes(stem + ".glb", glb_bytes(rest, faces, lookup_uv(offsets.shape[1], offsets.shape[0], max_width)))
+    write_bytes(stem + ".glb", glb_bytes(rest @ raw_to_out.T, faces,
+                                         lookup_uv(offsets.shape[1], offsets.shape[0], max_width)))
     return meta
 
 

@@ -31,6 +31,7 @@ from fxh_data.reader import PreparedDataset, Sample
 
 from . import metrics
 from .modes import ALIGNED, FULL
+from .surface import SurfaceDistance
 
 BIWI_VERTICES = 23370
 METRICS = ("mve", "lve", "fdd", "mfve")
@@ -131,7 +132,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
           progress: bool = True, regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Every metric of every method (name → predictor) on a split. ``regions``: (lip, upper-face)
     vertex indices; default: BIWI's on the BIWI topology, none otherwise. ``surface``: compute
-    the mean face vertex error (open3d). Returns the summary (``results``: method → metric →
+    the mean face vertex error (exact, ``fxh_model.surface``). Returns the summary (``results``: method → metric →
     value) and the ``per_sequence`` rows (key, subject, frames, method, every metric)."""
     from fxh_data.progress import bar
 
@@ -146,6 +147,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
         raise DatasetError(f"region vertex index {max(int(r.max()) for r in regions)} is beyond this topology's "
                            f"{n_vertices} vertices")
     lips, upper = regions if regions is not None else (None, None)
+    hierarchy = None  # the topology's surface, made from the first ground-truth frame
     surface = surface and len(faces) > 0
     rows, frames = [], 0
     for key in bar(iterable=keys, desc=f"eval {split}", unit="seq", disable=not progress):
@@ -155,9 +157,10 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
         template = s.template, ds.template(s.subject, raw=True)
         preds = [(name, c) for name, predict in methods.items() for c in predict(s)]
         values = [_sequence_metrics(c, gt, template, lips, upper) for _, c in preds]
-        if surface:  # all predictions of the sequence at once: each frame's scene serves them all
+        if surface:  # all predictions of the sequence at once: each frame is fitted once for them all
+            hierarchy = hierarchy or SurfaceDistance(gt[0][0], faces)
             for units, suffix in ((0, ""), (1, "_raw")):
-                distances = metrics.mean_face_vertex_errors([c[units] for _, c in preds], gt[units], faces)
+                distances = metrics.mean_face_vertex_errors([c[units] for _, c in preds], gt[units], hierarchy)
                 for v, d in zip(values, distances, strict=True):
                     v["mfve" + suffix] = d
         for name in methods:
@@ -169,7 +172,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
             "frames": frames, "fps": ds.manifest["fps"],
             "normalisation": recipe, "normalised_units": RECIPE_UNITS.get(recipe, recipe),
             "regions": "biwi" if bundled else "given" if regions is not None else None,
-            "surface": "open3d" if surface else None,
+            "surface": "exact" if surface else None,
             "results": {name: summarise([r for r in rows if r["method"] == name]) for name in methods},
             "per_sequence": rows}
 

@@ -9,16 +9,12 @@
   unsigned distance to the ground-truth *surface* (MeshLab's distance from a reference mesh),
   mean over frames, then over sequences.
 
-Surface distances come from open3d's raycasting scene (an Embree BVH, float32 only), one per
-ground-truth frame, centred on that frame's mean so that float32 keeps its precision wherever
-the corpus puts the face: the scene picks each point's closest triangle, and the distance to that
-triangle is then computed in float64. The result is exact but where two triangles are closer to
-a tie than float32 can tell; it is then too large by at most ``SURFACE_TOLERANCE`` × R, R the
-largest distance from the frame's mean of its vertices and the points (R ≈ 110 mm on a raw BIWI
-face: at most 5e-5 mm; measured at most 2e-6 mm). ``meshlab_surface_distances`` is MeshLab's
-filter, as the authors used it: the reference the tests hold open3d to. MeshLab returns float32
-and misses the closest triangle at a few vertices a frame (too large there by up to ~1e-3 R), so
-the two means differ by up to ~1e-5 relative (benchmarks/bench_eval.py, tests/test_eval.py).
+Surface distances are exact (float64, up to rounding), from ``fxh_model.surface``: one bounding
+volume hierarchy per topology, refitted to each ground-truth frame. ``meshlab_surface_distances``
+is MeshLab's filter as the authors used it, the reference the tests hold fxh to: it returns
+float32 and its search misses the closest triangle at a few vertices a frame (too large there by
+up to ~1e-3 of the face's radius), so the two means differ by up to ~1e-5 relative
+(benchmarks/bench_eval.py, tests/test_eval.py).
 """
 
 from __future__ import annotations
@@ -27,10 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-# Bound on (open3d's distance − the exact one) / R (module docstring): 8 float32 unit roundoffs
-# (2^-24 each), a margin over the error of the float32 comparison that can pick the farther of two
-# near-tied triangles; the worst measured is 0.7 roundoff (tests/test_eval.py checks the bound).
-SURFACE_TOLERANCE = 2.0 ** -21
+from fxh_model.surface import SurfaceDistance
 
 
 def vertex_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -55,68 +48,6 @@ def fdd(pred: np.ndarray, gt: np.ndarray, template: np.ndarray, upper: np.ndarra
     return dynamism(gt, template, upper) - dynamism(pred, template, upper)
 
 
-def point_triangle_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """(N,) float64 distance of each of the (N, 3) ``points`` to its own triangle (a, b, c), each
-    corner (N, 3): the distance to the plane where the point projects inside the triangle, else
-    to the nearest of its three edges (so a degenerate triangle is its longest edge)."""
-    p, a, b, c = (np.asarray(x, np.float64) for x in (points, a, b, c))
-    ab, ac, ap = b - a, c - a, p - a
-    normal = np.cross(ab, ac)
-    area2 = (normal * normal).sum(-1)  # (2 × area)²
-    with np.errstate(divide="ignore", invalid="ignore"):  # degenerate triangles: nan, so never "inside"
-        # barycentric weights of the projection of p, from the signed areas it makes with the edges
-        w_b = (np.cross(ap, ac) * normal).sum(-1) / area2
-        w_c = (np.cross(ab, ap) * normal).sum(-1) / area2
-        inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
-        plane = np.abs((ap * normal).sum(-1)) / np.sqrt(area2)
-    edges = np.minimum(np.minimum(_segment_distances(p, a, b), _segment_distances(p, b, c)),
-                       _segment_distances(p, c, a))
-    return np.where(inside, plane, edges)
-
-
-def _segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N,) distance of each point to its segment a–b (all (N, 3) float64)."""
-    ab = b - a
-    length2 = (ab * ab).sum(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):  # a zero-length segment is its point
-        t = np.clip(np.nan_to_num(((p - a) * ab).sum(-1) / length2), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=-1)
-
-
-def _open3d():
-    try:
-        import open3d
-    except ImportError as exc:  # open3d also fails to import without the system's libusb-1.0
-        raise ImportError(f"the surface metric needs open3d, which cannot be imported ({exc}): pip install "
-                          "'fxh[eval]' (on Debian/Ubuntu also apt-get install libusb-1.0-0), "
-                          "or skip the metric with --no-surface") from None
-    return open3d
-
-
-class GroundTruthSurface:
-    """One ground-truth frame's surface, ready for distance queries: (V, 3) vertices in any units,
-    (F, 3) triangles."""
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        o3d = _open3d()
-        vertices = np.asarray(vertices, np.float64)
-        self._centre = vertices.mean(0)
-        self._vertices = vertices - self._centre
-        self._faces = np.asarray(faces, np.int64)
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(self._vertices.astype(np.float32)),
-                                  o3d.core.Tensor(self._faces.astype(np.uint32)))
-
-    def distances(self, points: np.ndarray) -> np.ndarray:
-        """(N,) float64 unsigned distance of each of the (N, 3) points to the surface."""
-        o3d = _open3d()
-        p = np.asarray(points, np.float64) - self._centre
-        query = o3d.core.Tensor(np.ascontiguousarray(p, np.float32))
-        closest = self._faces[self._scene.compute_closest_points(query)["primitive_ids"].numpy()]
-        v = self._vertices
-        return point_triangle_distances(p, v[closest[:, 0]], v[closest[:, 1]], v[closest[:, 2]])
-
-
 def meshlab_surface_distances(points: np.ndarray, gt_frame: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V,) unsigned distance of each of the (V, 3) points to the (V, 3) ground-truth frame's
     surface, by MeshLab's 'distance from another mesh' filter (pymeshlab 2025.x name): the
@@ -130,12 +61,13 @@ def meshlab_surface_distances(points: np.ndarray, gt_frame: np.ndarray, faces: n
     return np.abs(ms.mesh(1).vertex_scalar_array())
 
 
-def mean_face_vertex_errors(preds: Sequence[np.ndarray], gt: np.ndarray, faces: np.ndarray) -> list[float]:
-    """One sequence, scored for several (T, V, 3) predictions of its (T, V, 3) ground truth: for
-    each, the mean over frames of the mean surface distance of its vertices. Each ground-truth
-    frame's scene is built once and serves every prediction."""
+def mean_face_vertex_errors(preds: Sequence[np.ndarray], gt: np.ndarray, surface: SurfaceDistance) -> list[float]:
+    """One sequence, scored for several (T, V, 3) predictions of its (T, V, 3) ground truth on
+    ``surface`` (the topology's): for each, the mean over frames of the mean distance of its
+    vertices to the ground truth's surface. Each ground-truth frame is fitted once and measures
+    every prediction."""
     per_frame = np.empty((len(preds), len(gt)))
     for t, frame in enumerate(gt):
-        d = GroundTruthSurface(frame, faces).distances(np.concatenate([p[t] for p in preds]))
+        d = surface.distances(frame, np.concatenate([p[t] for p in preds]))
         per_frame[:, t] = d.reshape(len(preds), -1).mean(1)
     return per_frame.mean(1).tolist()

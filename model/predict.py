@@ -33,10 +33,23 @@ CONTEXT_S = 2.0
 
 def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats,
                  condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
-                 window_s: float = WINDOW_S, context_s: float = CONTEXT_S) -> dict:
-    """Write ``out`` (.npy, (T, V, 3) float32, raw units) and optionally ``<out stem>_frames/``
-    with one .obj or .ply per frame. ``template``: (V, 3) normalised; ``condition``: index of the
-    training subject whose style conditions the output; ``emotion``: 0 neutral, 1 expressive."""
+                 window_s: float = WINDOW_S, context_s: float = CONTEXT_S, progress: bool = False) -> dict:
+    """Drive ``model`` (``fxh_model.checkpoint.load_run``) with the recording ``audio_path`` (any
+    format libsndfile reads, any rate, channel count and length; decoded to 16 kHz mono) and write
+    ``out``: a .npy of (T, V, 3) float32 in the corpus' raw units (BIWI mm), T = round(seconds ·
+    fps) frames at the model's rate. ``template``: (V, 3) float32 normalised (the subject's
+    ``PreparedDataset.template``), ``stats``: its ``SubjectStats`` (``PreparedDataset.stats``), which
+    map the output back to raw units; ``condition``: index into ``model.cfg.subjects`` of the
+    training subject whose style conditions the output; ``emotion``: 0 neutral, 1 expressive.
+    ``frame_format`` 'obj' or 'ply' (with ``faces``, (F, 3) int) also writes one mesh per frame into
+    ``<out stem>_frames/``. ``window_s``, ``context_s``: seconds per encoder window and of context on
+    each side; ``progress``: a bar on stderr, advanced a window at a time (none for one window).
+    Returns {"npy": out,
+    "frames": T, "seconds": T / fps, "audio": {"sample_rate", "channels", "samples"} of the
+    recording as read, and "frames_dir" with ``frame_format``}. ``out`` is replaced if it exists
+    (``fxh-predict`` refuses that without --force)."""
+    from fxh_data.progress import bar
+
     if frame_format:
         check_frames_folder(frames_folder(out))
     with open(audio_path, "rb") as f:
@@ -59,7 +72,8 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     try:
         result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
         state = None
-        with torch.no_grad():
+        shown = bar(total=frames, desc="predict", unit="frame", disable=not progress or frames <= window)
+        with torch.no_grad(), shown:
             for start in range(0, frames, window):
                 stop = min(frames, start + window)
                 lo, hi = max(0, start - context), min(frames, stop + context)
@@ -68,6 +82,7 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
                 feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
                 verts, state = model.decode(feats, cond, emo, tmpl, state)
                 result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)
+                shown.update(stop - start)
         result.flush()
         del result
         os.replace(tmp, out)

@@ -20,15 +20,6 @@ if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
     echo "note: Mesa's libEGL was not found; fxh-data preview needs it (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri)" >&2
   fi
 fi
-# The surface metric (fxh-eval, open3d) needs the system's libusb to import; install it if missing.
-if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    echo "installing libusb-1.0-0 for open3d (fxh-eval's surface metric)" >&2
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null
-  else
-    echo "note: libusb-1.0 was not found; fxh-eval's surface metric (open3d) needs it (apt-get install libusb-1.0-0)" >&2
-  fi
-fi
 STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_quiet --upgrade pip

@@ -1,5 +1,5 @@
-"""fxh-eval: the surface metric (open3d) held to MeshLab's filter and to exact values on the real
-BIWI face; the regions it reports; its per-sequence CSV; scoring any model's prediction folders
+"""fxh-eval: the surface metric held to brute force, to MeshLab's filter and to exact values on the
+real BIWI face; the regions it reports; its per-sequence CSV; scoring any model's prediction folders
 with fxh's own code, and refusing ones that do not fit; which checkpoint it scored. Every
 situation is built here, on the session's tiny synthetic BIWI dataset."""
 
@@ -14,6 +14,7 @@ import pytest
 from fxh_data.assets import biwi_topology
 from fxh_data.reader import PreparedDataset
 from fxh_model import metrics
+from fxh_model.surface import SurfaceDistance
 from test_trust import one_line
 
 FLIP = np.array([1.0, -1.0, -1.0])  # π about x: the synthetic corpus' raw orientation
@@ -24,6 +25,7 @@ PLACEMENTS = {"raw mm": (190.0, np.array([12.0, -15.0, 9.0])),
               "raw mm, 900 mm away": (190.0, np.array([40.0, 60.0, 900.0])),
               "unit area": (1.0, np.zeros(3))}
 SPLIT = ["--preset", "codetalker", "--split", "test-B"]  # one sequence, F1_79 (8 frames), F1 unseen in training
+BRUTE_FORCE_CHUNK = 50
 TINY = dict(encoder="tiny", lr=1e-3, freeze="all", gru_hidden=16, preset="codetalker", progress=False)
 
 
@@ -36,52 +38,78 @@ def placed_face(placement: str) -> tuple[np.ndarray, np.ndarray, float]:
     return face, faces, float(np.linalg.norm(face - face.mean(0), axis=1).max())
 
 
-def exact_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Brute force in float64: each point against every triangle."""
-    corners = [np.ascontiguousarray(face[faces[:, i]]) for i in range(3)]
-    return np.array([metrics.point_triangle_distances(np.broadcast_to(p, corners[0].shape), *corners).min()
-                     for p in points])
+def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each point against every triangle, float64, by a method of its own: the distance to the
+    plane where the point's projection is inside the triangle (barycentric weights from signed
+    areas), else to the nearest of the three edges."""
+    if len(points) > BRUTE_FORCE_CHUNK:  # (chunk, F, 3) temporaries: ~50 MB each on the BIWI face
+        return np.concatenate([brute_force_distances(points[i:i + BRUTE_FORCE_CHUNK], face, faces)
+                               for i in range(0, len(points), BRUTE_FORCE_CHUNK)])
+    p = np.asarray(points, np.float64)[:, None]  # (N, 1, 3) against (F, 3) corners
+    a, b, c = (face[faces[:, i]][None] for i in range(3))
+    ab, ac, ap = b - a, c - a, p - a
+    normal = np.cross(ab, ac)
+    area2 = (normal * normal).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w_b = (np.cross(ap, ac) * normal).sum(-1) / area2
+        w_c = (np.cross(ab, ap) * normal).sum(-1) / area2
+        inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
+        plane = np.abs((ap * normal).sum(-1)) / np.sqrt(area2)
+
+    def segment(s, e):
+        d = e - s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.nan_to_num(((p - s) * d).sum(-1) / (d * d).sum(-1)), 0, 1)
+        return np.linalg.norm(p - (s + t[..., None] * d), axis=-1)
+
+    edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
+    return np.where(inside, plane, edges).min(1)
+
+
+def prediction_of(face: np.ndarray, radius: float, seed: int) -> np.ndarray:
+    """A prediction off by a smooth field of ~1 % of the face (~2 mm raw) plus noise."""
+    rng = np.random.default_rng(seed)
+    field = sum(np.exp(-((face - c) ** 2).sum(-1) / (2 * (0.1 * radius) ** 2))[:, None]
+                * rng.normal(0, 0.01 * radius, 3) for c in face[rng.choice(len(face), 8)])
+    return face + field + rng.normal(0, 0.001 * radius, face.shape)
 
 
 # --- the surface metric --------------------------------------------------------------------------
-@pytest.mark.parametrize("placement", ["raw mm", "unit area"])
-def test_open3d_agrees_with_pymeshlab_on_the_real_face(placement):
-    pytest.importorskip("open3d")
-    pytest.importorskip("pymeshlab")
-    face, faces, radius = placed_face(placement)
-    rng = np.random.default_rng(7)
-    # a prediction off by a smooth field of ~1 % of the face (~2 mm raw) plus noise
-    field = sum(np.exp(-((face - c) ** 2).sum(-1) / (2 * (0.1 * radius) ** 2))[:, None]
-                * rng.normal(0, 0.01 * radius, 3) for c in face[rng.choice(len(face), 8)])
-    pred = face + field + rng.normal(0, 0.001 * radius, face.shape)
-    fast = metrics.GroundTruthSurface(face, faces).distances(pred)
-    reference = metrics.meshlab_surface_distances(pred, face, faces)
-    bound = metrics.SURFACE_TOLERANCE * radius
-    # never further than MeshLab's beyond the tolerance (its own float32 rounding beside it)
-    assert (fast - reference).max() <= bound + ROUNDOFF32 * radius
-    # the same to 1e-7 of the face's size everywhere but where MeshLab's search misses the closest
-    # triangle (a handful of vertices a frame, an overestimate); there open3d is the exact one
-    apart = np.flatnonzero(np.abs(fast - reference) > 1e-7 * radius)
-    assert len(apart) <= 0.001 * len(face)
-    sample = np.concatenate([apart, rng.choice(len(face), 30, replace=False)])
-    exact = exact_distances(pred[sample], face, faces)
-    assert np.all(fast[sample] - exact >= -1e-12 * radius) and np.all(fast[sample] - exact <= bound)
-    assert np.all(reference[apart] > exact[:len(apart)])
-    assert fast.mean() == pytest.approx(reference.mean(), rel=1e-4)
-
-
-def surface_distances(implementation: str, points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    if implementation == "open3d":
-        return metrics.GroundTruthSurface(face, faces).distances(points)
-    measured = face.copy()  # MeshLab measures the vertices of a mesh
-    measured[:len(points)] = points
-    return metrics.meshlab_surface_distances(measured, face, faces)[:len(points)]
-
-
-@pytest.mark.parametrize("implementation", ["open3d", "pymeshlab"])
 @pytest.mark.parametrize("placement", list(PLACEMENTS))
-def test_a_point_displaced_along_a_triangle_normal_by_d_is_at_distance_d(implementation, placement):
-    pytest.importorskip(implementation)
+def test_exact_on_the_real_face_against_brute_force(placement):
+    face, faces, radius = placed_face(placement)
+    pred = prediction_of(face, radius, 7)
+    got = SurfaceDistance(face, faces).distances(face, pred)
+    rng = np.random.default_rng(1)
+    sample = rng.choice(len(face), 400, replace=False)
+    np.testing.assert_allclose(got[sample], brute_force_distances(pred[sample], face, faces), rtol=0,
+                               atol=1e-12 * radius)
+    # any points (not a mesh of the topology) take the other path and find the same distances
+    np.testing.assert_allclose(SurfaceDistance(face, faces).distances(face, pred[sample]), got[sample], rtol=0,
+                               atol=1e-12 * radius)
+
+
+def test_agrees_with_pymeshlab_on_the_real_face_but_where_meshlab_misses_the_closest_triangle():
+    pytest.importorskip("pymeshlab")
+    face, faces, radius = placed_face("raw mm")
+    pred = prediction_of(face, radius, 7)
+    exact = SurfaceDistance(face, faces).distances(face, pred)
+    reference = metrics.meshlab_surface_distances(pred, face, faces)
+    # MeshLab's float32 is never nearer than the exact distance beyond its own rounding
+    assert (exact - reference).max() <= 4 * ROUNDOFF32 * radius
+    # the same to 1e-7 of the face's size everywhere but at a handful of vertices, where MeshLab's
+    # search missed the closest triangle (an overestimate; brute force agrees with fxh there)
+    apart = np.flatnonzero(np.abs(exact - reference) > 1e-7 * radius)
+    assert len(apart) <= 0.001 * len(face)
+    if len(apart):
+        truth = brute_force_distances(pred[apart], face, faces)
+        np.testing.assert_allclose(exact[apart], truth, rtol=0, atol=1e-12 * radius)
+        assert np.all(reference[apart] > truth)
+    assert exact.mean() == pytest.approx(reference.mean(), rel=1e-4)
+
+
+@pytest.mark.parametrize("placement", list(PLACEMENTS))
+def test_a_point_displaced_along_a_triangle_normal_by_d_is_at_distance_d(placement):
     face, faces, radius = placed_face(placement)
     rng = np.random.default_rng(3)
     chosen = rng.choice(len(faces), 500, replace=False)
@@ -90,21 +118,31 @@ def test_a_point_displaced_along_a_triangle_normal_by_d_is_at_distance_d(impleme
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     d = np.linalg.norm(b - a, axis=1) * rng.uniform(1e-4, 1e-2, len(chosen))  # small: the centroid stays closest
     points = (a + b + c) / 3 + d[:, None] * normal * rng.choice([-1.0, 1.0], (len(chosen), 1))
-    got = surface_distances(implementation, points, face, faces)
-    if implementation == "open3d":  # float64 but for the float32 choice of triangle, never near a tie here
-        np.testing.assert_allclose(got, d, rtol=0, atol=1e-12 * radius)
-    else:  # float32 results
-        np.testing.assert_allclose(got, d, rtol=4 * ROUNDOFF32, atol=1e-9 * radius)
+    np.testing.assert_allclose(SurfaceDistance(face, faces).distances(face, points), d, rtol=0, atol=1e-12 * radius)
 
 
-def test_one_scene_a_frame_scores_every_prediction():
-    pytest.importorskip("open3d")
+def test_the_hierarchy_of_one_frame_measures_any_other_frame_exactly():
+    """Built from one frame, refitted to a frame of another shape (another subject, scaled and
+    moved): only the speed may depend on the frame it was built from."""
+    face, faces, radius = placed_face("raw mm")
+    other = face * np.array([1.1, 0.9, 1.3]) + 40.0 + prediction_of(face, radius, 2) - face
+    pred = prediction_of(other, radius, 5)
+    sample = np.random.default_rng(4).choice(len(face), 300, replace=False)
+    got = SurfaceDistance(face, faces).distances(other, pred)
+    np.testing.assert_array_equal(got, SurfaceDistance(other, faces).distances(other, pred))
+    np.testing.assert_allclose(got[sample], brute_force_distances(pred[sample], other, faces), rtol=0,
+                               atol=1e-12 * radius)
+
+
+def test_one_fit_a_frame_scores_every_prediction():
     square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     faces = np.array([[0, 1, 2], [0, 2, 3]])
     gt = np.stack([square, square + [0, 0, 1]])  # the second frame lifted by 1
     above = gt + [0, 0, 0.25]  # every vertex 0.25 above its frame's square
     beside = gt + [2, 0, 0]  # x + 2: vertices 0, 3 one from the edge x = 1, vertices 1, 2 two
-    assert metrics.mean_face_vertex_errors([above, beside, gt], gt, faces) == pytest.approx([0.25, 1.5, 0.0], abs=1e-12)
+    surface = SurfaceDistance(square, faces)
+    assert metrics.mean_face_vertex_errors([above, beside, gt], gt, surface) == pytest.approx([0.25, 1.5, 0.0],
+                                                                                             abs=1e-15)
 
 
 # --- evaluating a trained run ---------------------------------------------------------------------
@@ -198,7 +236,6 @@ def write_predictions(folder, ds: PreparedDataset, keys, make) -> str:
 
 
 def test_ground_truth_scores_zero_and_the_template_as_the_template_baseline(prepared, tmp_path, capsys):
-    pytest.importorskip("open3d")
     from fxh_cli.model import eval_main
 
     ds = PreparedDataset(prepared)
@@ -210,7 +247,7 @@ def test_ground_truth_scores_zero_and_the_template_as_the_template_baseline(prep
     r = json.loads(capsys.readouterr().out)
     assert set(r["results"]["truth"]) == {"mve", "mve_raw", "lve", "lve_raw", "fdd", "fdd_raw", "mfve", "mfve_raw"}
     assert all(v == pytest.approx(0, abs=1e-12) for v in r["results"]["truth"].values())
-    assert r["results"]["truth"]["mve_raw"] == 0 and r["surface"] == "open3d"
+    assert r["results"]["truth"]["mve_raw"] == 0 and r["surface"] == "exact"
     assert eval_main(["--predictions", flat, prepared, *SPLIT, "--units", "normalised", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["results"]["flat"] == r["results"]["template"] and r["results"]["flat"]["mfve"] > 0

@@ -1,7 +1,10 @@
 """Export to the trainers' layout, loaded the way their loaders load it."""
 
+import io
 import json
 import os
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -63,6 +66,44 @@ def test_export_loads_like_the_trainers_load_it(prepared, tmp_path, naming):
         np.testing.assert_array_equal(v["template"], s.template.reshape(-1))
     assert os.path.getsize(os.path.join(out, "templates", "BIWI.ply")) > 0
     assert len(open(os.path.join(out, "regions", "lve.txt")).read().split(",")) == 4996
+
+
+@pytest.mark.parametrize("subtype,bits", [("PCM_16", 16), ("PCM_24", 24)])
+def test_pcm_wavs_read_with_the_standard_wave_module_within_half_a_step(prepared, tmp_path, capsys, subtype, bits):
+    import wave
+
+    out = tmp_path / "ff"
+    assert main(["export", prepared, "-o", str(out), "--wav-subtype", subtype, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["clipped_samples"] == 0
+    ds = PreparedDataset(prepared)
+    step = 2.0 ** (1 - bits)  # full scale ±1 in 2^bits steps
+    worst = 0.0
+    for key in ds.keys():
+        s = ds[key]
+        audio = np.asarray(s.audio, np.float64)
+        assert np.abs(audio).max() < 1 - step  # nothing to clip in this corpus
+        path = str(out / "wav" / f"{s.subject}_{s.sentence:02d}.wav")
+        with wave.open(path) as w:
+            assert (w.getnchannels(), w.getsampwidth(), w.getframerate()) == (1, bits // 8, 16000)
+            pcm = np.frombuffer(w.readframes(w.getnframes()), np.uint8).reshape(-1, bits // 8)
+        # little-endian two's complement, assembled by hand
+        ints = sum(pcm[:, i].astype(np.int64) << (8 * i) for i in range(bits // 8))
+        ints = np.where(ints >= 2 ** (bits - 1), ints - 2 ** bits, ints)
+        assert len(ints) == len(audio)
+        worst = max(worst, np.abs(ints * step - audio).max())
+        decoded, rate = sf.read(path, dtype="float64")
+        assert rate == 16000
+        np.testing.assert_array_equal(decoded, ints * step)  # soundfile reads the same values
+    assert step / 4 < worst <= step / 2 * (1 + 1e-9)  # rounded to the nearest step, not truncated or rescaled
+
+
+def test_pcm_clips_at_full_scale_and_counts_it():
+    from fxh_data.export import wav_bytes
+
+    data, clipped = wav_bytes(np.array([1.5, -1.5, 1.0, -1.0, 0.5, -0.25]), 16000, "PCM_16")
+    assert clipped == 3  # +1.0 is one step beyond 16-bit PCM's largest value, 32767/32768
+    np.testing.assert_array_equal(sf.read(io.BytesIO(data), dtype="int16")[0],
+                                  [32767, -32768, 32767, -32768, 16384, -8192])
 
 
 def read_pc2(path):
@@ -158,10 +199,28 @@ def validate_ok(folder):
     return validate(folder).ok
 
 
-@pytest.mark.parametrize("half", [True, False])
-def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
+BIWI_TO_GLTF = np.diag([1.0, -1.0, -1.0]) / 1000  # mm in camera axes (y down) → glTF's metres, +Y up, front +Z
+
+
+def glb_parts(path):
+    """The JSON document and the binary chunk of a .glb, by the container's spec."""
     import struct
 
+    glb = open(path, "rb").read()
+    magic, version, length = struct.unpack("<III", glb[:12])
+    assert magic == 0x46546C67 and version == 2 and length == len(glb)
+    jlen = struct.unpack("<I", glb[12:16])[0]
+    return json.loads(glb[20:20 + jlen]), glb[20 + jlen + 8:]
+
+
+def glb_attribute(doc, binary, name, width):
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"][name]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    return np.frombuffer(binary, "<f4", acc["count"] * width, view["byteOffset"]).reshape(-1, width), acc
+
+
+@pytest.mark.parametrize("half", [True, False])
+def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     import OpenEXR
 
     from fxh_data.vat import read_vat
@@ -175,11 +234,11 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     args = ["export", prepared, "--format", "exr", "--key", key, "-o", str(out)] + ([] if half else ["--float32"])
     assert main(args) == 0
     offsets, header = read_vat(str(out))
-    expected = (raw - rest).astype(np.float32)
+    expected = ((raw - rest) @ BIWI_TO_GLTF.T).astype(np.float32)  # metres, glTF's axes, like the glb
     if half:  # half precision: 11 significant bits
         np.testing.assert_allclose(offsets, expected, rtol=2 ** -11, atol=2 ** -24 * 4)
     else:
-        np.testing.assert_array_equal(offsets, expected)
+        np.testing.assert_allclose(offsets, expected, rtol=2 ** -23, atol=2 ** -40)
     with OpenEXR.File(str(out)) as f:
         h = f.header()
         pix = f.channels()["RGB"].pixels
@@ -188,18 +247,20 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     # 23370 vertices wrap at 8192: 3 rows a frame
     assert pix.shape == (3 * len(raw), 8192, 3) and header["fxhRowsPerFrame"] == 3
     meta = json.load(open(tmp_path / "vat.json"))
-    np.testing.assert_allclose(meta["bounds_min"], (raw - rest).min((0, 1)), rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(header["fxhBoundsMax"]), (raw - rest).max((0, 1)), rtol=1e-6)
-    # the companion mesh: a glb whose TEXCOORD_1 looks each vertex up in frame 0
-    glb = open(tmp_path / "vat.glb", "rb").read()
-    magic, version, length = struct.unpack("<III", glb[:12])
-    assert magic == 0x46546C67 and version == 2 and length == len(glb)
-    jlen = struct.unpack("<I", glb[12:16])[0]
-    doc = json.loads(glb[20:20 + jlen])
-    binary = glb[20 + jlen + 8:]
-    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_1"]]
-    view = doc["bufferViews"][acc["bufferView"]]
-    uv1 = np.frombuffer(binary, "<f4", acc["count"] * 2, view["byteOffset"]).reshape(-1, 2)
+    assert meta["units"] == header["fxhUnits"] == "m"
+    np.testing.assert_allclose(meta["bounds_min"], expected.min((0, 1)), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(header["fxhBoundsMax"]), expected.max((0, 1)), rtol=1e-6)
+    # the companion mesh: the rest positions in the same metres and axes, no node transform
+    doc, binary = glb_parts(tmp_path / "vat.glb")
+    assert set(doc["nodes"][0]) == {"mesh", "name"}
+    positions, acc = glb_attribute(doc, binary, "POSITION", 3)
+    np.testing.assert_allclose(positions, rest @ BIWI_TO_GLTF.T, rtol=2 ** -23, atol=2 ** -40)
+    np.testing.assert_allclose(acc["min"], (rest @ BIWI_TO_GLTF.T).min(0), rtol=1e-6)
+    # frame 0 in the engine: rest + offset = the first frame, in metres
+    np.testing.assert_allclose(positions + offsets[0], raw[0] @ BIWI_TO_GLTF.T, rtol=0,
+                               atol=2 ** -11 * np.abs(expected).max() + 1e-7)  # 1e-7 m: float32 at 0.7 m
+    # TEXCOORD_1 looks each vertex up in frame 0
+    uv1, _ = glb_attribute(doc, binary, "TEXCOORD_1", 2)
     v = np.array([0, 8191, 8192, 23369])
     cols = np.floor(uv1[v, 0] * 8192).astype(int)
     rows = np.floor(uv1[v, 1] * pix.shape[0]).astype(int)
@@ -207,4 +268,33 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     np.testing.assert_array_equal(rows, v // 8192)
     frame = len(raw) - 1  # frame t: add t·R/H to v
     rows_t = np.floor((uv1[v, 1] + frame * 3 / pix.shape[0]) * pix.shape[0]).astype(int)
-    np.testing.assert_allclose(pix[rows_t, cols].astype(np.float32), expected[frame, v], rtol=2 ** -10, atol=1e-6)
+    np.testing.assert_allclose(pix[rows_t, cols].astype(np.float32), expected[frame, v], rtol=2 ** -10,
+                               atol=2 ** -24 * 4)
+
+
+@pytest.fixture
+def gltf_validator():
+    """(node, the folder holding the npm package gltf-validator), the Khronos glTF validator."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if not (node and npm):
+        pytest.skip("node/npm are not installed")
+    root = subprocess.run([npm, "root", "-g"], capture_output=True, text=True, timeout=60).stdout.strip()
+    if not os.path.isfile(os.path.join(root, "gltf-validator", "package.json")):
+        pytest.skip("the glTF validator is not installed (npm install -g gltf-validator)")
+    return node, root
+
+
+VALIDATE_JS = ("require('gltf-validator').validateBytes(new Uint8Array(require('fs').readFileSync(process.argv[1])))"
+               ".then(r => console.log(JSON.stringify(r)))")
+
+
+def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+    node, root = gltf_validator
+    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0
+    r = subprocess.run([node, "-e", VALIDATE_JS, str(tmp_path / "vat.glb")], capture_output=True, text=True,
+                       env={**os.environ, "NODE_PATH": root}, timeout=120)
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    issues = report["issues"]
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    assert report["info"]["totalVertexCount"] == 23370 and report["info"]["totalTriangleCount"] == 46068

@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fxh_model import metrics
+from fxh_model.surface import SurfaceDistance
 
 
 def test_mve_lve_fdd_by_hand():
@@ -24,13 +27,13 @@ def test_mve_lve_fdd_by_hand():
     assert metrics.fdd(pred, gt_motion, template, upper) == pytest.approx(1.0 - (12.5 + 0.5) / 2)
 
 
-SURFACE_DISTANCES = {"open3d": lambda points, gt, faces: metrics.GroundTruthSurface(gt, faces).distances(points),
+SURFACE_DISTANCES = {"fxh": lambda points, gt, faces: SurfaceDistance(gt, faces).distances(gt, points),
                      "pymeshlab": metrics.meshlab_surface_distances}
 
 
 @pytest.mark.parametrize("implementation", list(SURFACE_DISTANCES))
 def test_surface_distance_closed_form(implementation):
-    pytest.importorskip(implementation)
+    pytest.importorskip("numba" if implementation == "fxh" else implementation)
     square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     faces = np.array([[0, 1, 2], [0, 2, 3]])
     # above the square: the height; beside it: the distance to the nearest edge or corner
@@ -39,15 +42,51 @@ def test_surface_distance_closed_form(implementation):
     np.testing.assert_allclose(d, [0.3, 0.4, 1.0, 0.5], atol=1e-6 if implementation == "pymeshlab" else 1e-15)
 
 
-def test_point_triangle_distances_closed_form():
-    a, b, c = np.array([0.0, 0, 0]), np.array([2.0, 0, 0]), np.array([0.0, 2, 0])
+def one_triangle(points, *corners):
+    return SurfaceDistance(np.array(corners, float), np.array([[0, 1, 2]])).distances(np.array(corners, float), points)
+
+
+def test_point_triangle_distance_in_every_region():
+    a, b, c = [0.0, 0, 0], [2.0, 0, 0], [0.0, 2, 0]
     points = np.array([[0.5, 0.5, -3.0],   # above the inside: the height
                        [2.0, 2.0, 0.0],    # beyond the hypotenuse: to its midpoint (1, 1)
                        [-1.0, -1.0, 1.0],  # past corner a
-                       [3.0, -4.0, 0.0]])  # past corner b: to (2, 0)
-    corners = [np.broadcast_to(x, points.shape) for x in (a, b, c)]
-    np.testing.assert_allclose(metrics.point_triangle_distances(points, *corners), [3.0, np.sqrt(2), np.sqrt(3),
-                                                                                     np.sqrt(1 + 16)], rtol=1e-15)
-    # a degenerate triangle (all corners on a line) is its longest edge
-    line = [np.broadcast_to(x, (1, 3)) for x in (a, b, (a + b) / 2)]
-    np.testing.assert_allclose(metrics.point_triangle_distances(np.array([[1.0, 1.0, 0.0]]), *line), [1.0])
+                       [3.0, -4.0, 0.0],   # past corner b: to (2, 0)
+                       [-1.0, 3.0, 2.0],   # past corner c: to (0, 2)
+                       [1.0, -2.0, 0.0],   # below edge ab: to (1, 0)
+                       [-0.5, 1.0, 0.0],   # left of edge ac: to (0, 1)
+                       [1.0, 1.0, 0.0]])   # on the hypotenuse
+    np.testing.assert_allclose(one_triangle(points, a, b, c), [3.0, np.sqrt(2), np.sqrt(3), np.sqrt(1 + 16),
+                                                               np.sqrt(1 + 1 + 4), 2.0, 0.5, 0.0], rtol=1e-15,
+                               atol=1e-15)
+
+
+def test_a_triangle_of_zero_area_is_its_edges_and_a_non_finite_point_is_nan():
+    a, b = [0.0, 0, 0], [2.0, 0, 0]
+    np.testing.assert_allclose(one_triangle(np.array([[1.0, 1.0, 0.0], [3.0, 0.0, 0.0]]), a, b, [1.0, 0, 0]),
+                               [1.0, 1.0])  # three corners on a line: its longest edge
+    np.testing.assert_allclose(one_triangle(np.array([[0.0, 0.0, 5.0]]), a, a, a), [5.0])  # a point
+    d = one_triangle(np.array([[np.nan, 0, 0], [0, np.inf, 0], [0.5, 0.5, 1.0]]), a, b, [0.0, 2, 0])
+    assert np.isnan(d[:2]).all() and d[2] == 1.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), n_vertices=st.integers(3, 40), n_faces=st.integers(1, 60), n_points=st.integers(1, 50))
+def test_any_mesh_and_points_match_brute_force(data, n_vertices, n_faces, n_points):
+    """Random meshes (repeated corners and zero-area triangles included, coordinates on a coarse
+    grid so that ties happen) and random points, either as a mesh of the topology (the bounded
+    path) or as any points: the distances are brute force's."""
+    from test_eval import brute_force_distances
+
+    coordinate = st.integers(-8, 8).map(float)
+    vertices = np.array(data.draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n_vertices,
+                                           max_size=n_vertices)))
+    faces = np.array(data.draw(st.lists(st.tuples(*[st.integers(0, n_vertices - 1)] * 3), min_size=n_faces,
+                                        max_size=n_faces)))
+    count = data.draw(st.sampled_from([n_points, n_vertices]))  # any points, or a mesh of the topology
+    points = np.array(data.draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=count,
+                                         max_size=count))) / 3
+    layout = np.array(data.draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n_vertices,
+                                         max_size=n_vertices)))  # the hierarchy from another frame
+    got = SurfaceDistance(layout, faces).distances(vertices, points)
+    np.testing.assert_allclose(got, brute_force_distances(points, vertices, faces), rtol=1e-12, atol=1e-12)

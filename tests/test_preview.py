@@ -1,6 +1,7 @@
 """fxh-data preview: the MP4 read back with PyAV (FFmpeg's libraries), the sheet with Pillow."""
 
 import json
+import struct
 
 import av
 import numpy as np
@@ -26,6 +27,24 @@ def _decode(path: str) -> tuple[list[np.ndarray], dict]:
     return frames, info
 
 
+def top_level_boxes(path: str) -> list[str]:
+    """The MP4's top-level box types in file order (ISO/IEC 14496-12: 32-bit size, type; size 1:
+    a 64-bit size follows; size 0: to the end of the file)."""
+    data = open(path, "rb").read()
+    types, at = [], 0
+    while at < len(data):
+        size, kind = struct.unpack(">I4s", data[at:at + 8])
+        if size == 1:
+            size = struct.unpack(">Q", data[at + 8:at + 16])[0]
+        elif size == 0:
+            size = len(data) - at
+        assert size >= 8, f"bad box size {size} at byte {at}"
+        types.append(kind.decode("latin-1"))
+        at += size
+    assert at == len(data)
+    return types
+
+
 def test_video_has_every_frame_the_audio_and_three_panels(prepared, tmp_path, capsys):
     ds = PreparedDataset(prepared)
     key = max(ds.keys(), key=lambda k: ds[k].vertices.shape[0])
@@ -44,6 +63,8 @@ def test_video_has_every_frame_the_audio_and_three_panels(prepared, tmp_path, ca
     assert abs(info["audio_seconds"] - t / 25) < 0.05  # AAC codes in 1024-sample blocks
     assert abs(info["seconds"] - t / 25) < 0.05
     assert frames[0].shape == (192 + LABEL_H, 3 * 192, 3)
+    boxes = top_level_boxes(str(out))  # the index before the media: a browser plays it while loading
+    assert boxes[0] == "ftyp" and boxes.index("moov") < boxes.index("mdat")
     assert r["panels"] == ["ground truth", "prediction", "error, mm"]
     assert r["error_max"] == pytest.approx(1.5 * np.sqrt(3), rel=1e-3)  # the same offset on x, y and z
     # the error panel is in colour, the others in grey
@@ -65,6 +86,8 @@ def test_frames_show_the_face_and_an_open_mouth_differs_from_a_closed_one(tmp_pa
     r = write_preview(out, make_panels(seq, None), faces, verts, 25, None, size=256, progress=False)
     frames, info = _decode(out)
     assert len(frames) == 4 and info["audio"] == [] and r["audio"] is False
+    boxes = top_level_boxes(out)
+    assert boxes.index("moov") < boxes.index("mdat")
     img = [f[LABEL_H:].astype(int) for f in frames]
     for f in img:
         assert (f.min(-1) < 235).mean() > 0.2  # the face covers a good part of the panel

@@ -122,7 +122,7 @@ def test_cli_errors_are_one_line(prepared, tmp_path, capsys):
 
 
 def test_eval_with_the_surface_distance(run, prepared, capsys):
-    pytest.importorskip("open3d")
+    pytest.importorskip("numba")
     split = ["--preset", "codetalker", "--split", "test-B"]  # one sequence: the surface metric costs per frame
     assert eval_main([run, prepared, *split, "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
