@@ -4,7 +4,9 @@ library alternative), same machine, same run, on the real BIWI topology (23,370 
 triangles) placed as the synthetic corpus places it: scaled ~190 into millimetres.
 
 Each ground-truth frame gets predictions that miss it by a smooth field of a few millimetres plus
-noise. Timed, interleaved frame by frame:
+noise. Timed, each over all frames in turn, as fxh-eval goes through a sequence, in ``--rounds``
+rounds (the median per frame is reported, so that a noisy neighbour on the machine moves no
+ratio):
 (1) one prediction per ground-truth frame: pymeshlab's filter; open3d's scene built for the frame
     and queried; fxh's hierarchy (built once for the topology) refitted to the frame and queried;
 (2) as fxh-eval scores a sequence: ``--predictions`` predictions per ground-truth frame (the model
@@ -13,7 +15,7 @@ Then the agreement on every vertex, in units of the frame's radius R. open3d's s
 its distance is taken to the triangle it picks, in float64. Needs the ``bench`` extra (open3d
 also needs the system's libusb-1.0).
 
-    python benchmarks/bench_eval.py [--frames 10] [--predictions 3]
+    python benchmarks/bench_eval.py [--frames 10] [--predictions 3] [--rounds 5]
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--predictions", type=int, default=3, help="predictions per ground-truth frame in (2)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds over all frames; the median is reported")
     args = ap.parse_args()
     import numba
 
@@ -89,28 +92,32 @@ def main() -> None:
           f"{time.perf_counter() - start:.2f} s, once per process")
     open3d_distances(preds[0, 0], gt[0], faces)  # open3d's first call loads its libraries
     metrics.meshlab_surface_distances(preds[0, 0], gt[0], faces)
-    spent = {name: np.zeros(2) for name in ("meshlab", "open3d", "fxh", "shared")}  # wall, CPU seconds
-
-    def timed(name, f, *a):
-        start = np.array([time.perf_counter(), time.process_time()])
-        out = f(*a)
-        spent[name] += np.array([time.perf_counter(), time.process_time()]) - start
-        return out
-
+    methods = {
+        "meshlab": lambda t: metrics.meshlab_surface_distances(preds[0, t], gt[t], faces),
+        "open3d": lambda t: open3d_distances(preds[0, t], gt[t], faces),
+        "fxh": lambda t: surface.distances(gt[t], preds[0, t]),
+        "shared": lambda t: metrics.mean_face_vertex_errors([p[t:t + 1] for p in preds], gt[t:t + 1], surface),
+    }
+    rounds = {name: [] for name in methods}  # (wall, CPU) seconds per frame, one entry a round
+    for _ in range(args.rounds):
+        for name, method in methods.items():
+            start = np.array([time.perf_counter(), time.process_time()])
+            for t in range(args.frames):
+                method(t)
+            rounds[name].append((np.array([time.perf_counter(), time.process_time()]) - start) / args.frames)
+    spent = {name: np.median(np.array(r), axis=0) for name, r in rounds.items()}
     worst = {"meshlab": 0.0, "open3d": 0.0}
     outliers = 0
     for t in range(args.frames):
-        reference = timed("meshlab", metrics.meshlab_surface_distances, preds[0, t], gt[t], faces)
-        library = timed("open3d", open3d_distances, preds[0, t], gt[t], faces)
-        exact = timed("fxh", surface.distances, gt[t], preds[0, t])
-        timed("shared", metrics.mean_face_vertex_errors, [p[t:t + 1] for p in preds], gt[t:t + 1], surface)
+        exact, reference, library = methods["fxh"](t), methods["meshlab"](t), methods["open3d"](t)
         radius = np.linalg.norm(gt[t] - gt[t].mean(0), axis=1).max()
         for name, other in (("meshlab", reference), ("open3d", library)):
             worst[name] = max(worst[name], float(np.abs(exact - other).max() / radius))
         outliers += int((np.abs(exact - reference) / radius > 1e-7).sum())
-    per_frame = {name: spent[name] / args.frames for name in ("meshlab", "open3d", "fxh")}
-    shared = spent["shared"] / (args.frames * args.predictions)
+    per_frame = {name: spent[name] for name in ("meshlab", "open3d", "fxh")}
+    shared = spent["shared"] / args.predictions
     meshlab = per_frame["meshlab"]
+    print(f"median of {args.rounds} rounds over the {args.frames} frames:")
     print("(1) seconds per frame, wall (CPU): " + ", ".join(f"{n} {s[0]:.4f} s ({s[1]:.4f} s)" for n, s in per_frame.items())
           + f"; pymeshlab / fxh = {meshlab[0] / per_frame['fxh'][0]:.1f}x ({meshlab[1] / per_frame['fxh'][1]:.1f}x), "
           f"pymeshlab / open3d = {meshlab[0] / per_frame['open3d'][0]:.1f}x")

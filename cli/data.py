@@ -11,6 +11,7 @@ import time
 from fxh_cli.options import Parser, float_in, int_in
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 from fxh_data.io.names import safe_text
+from fxh_data.preview import MIN_PANEL
 
 DESCRIPTION = ("Turn a speech-driven 3D face animation corpus (BIWI, VOCASET, the trainers' layout, mesh "
                "sequences) into checksummed training shards, prove them intact, and export, preview or "
@@ -171,7 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
                                "  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr")
     ex.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
     ex.add_argument("-o", "--out", required=True, metavar="OUT",
-                    help="faceformer, obj, ply: a folder (new, empty or fxh's own); pc2, mdd, exr: the file to write")
+                    help="faceformer, obj, ply: a folder (new, empty or fxh's own); pc2, mdd, exr: the file to write "
+                         "(.pc2, .mdd or .exr appended if missing; the rest mesh and companions beside it)")
     ex.add_argument("--format", default="faceformer", choices=["faceformer", "pc2", "mdd", "obj", "ply", "exr"],
                     help="faceformer: the trainers' layout of the whole dataset; the others one sequence: pc2/mdd "
                          "point cache, obj/ply one mesh per frame, exr vertex animation texture")
@@ -207,8 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--npy", metavar="PRED.npy", help="a (T, V, 3) raw-unit prediction (fxh-predict's output)")
     pv.add_argument("--subject", help="whose template frames the camera (default: the sample's, else the first)")
     pv.add_argument("--audio", metavar="FILE", help="a wav/flac to mux instead of the sample's audio")
-    pv.add_argument("--size", type=int_in(16, 4096), default=384, metavar="PIXELS",
-                    help="width and height of one square panel in pixels, a multiple of 16")
+    pv.add_argument("--size", type=int_in(MIN_PANEL, 4096), default=384, metavar="PIXELS",
+                    help="width and height of one square panel in pixels, a multiple of 16, at least 96")
     pv.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     pv.add_argument("--force", action="store_true", help="replace an existing OUT.mp4 / OUT.png")
     pv.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -284,13 +286,26 @@ def _sequences(ds, args: argparse.Namespace):
         subject = subject or sample.subject
         gt = ds.to_raw(sample.subject, sample.vertices, sample.framestats)
     if args.npy:
-        pred = np.load(args.npy, mmap_mode="r", allow_pickle=False)
+        from fxh_data.predictions import check_values, read_prediction
+
+        pred = read_prediction(args.npy)
         if pred.ndim != 3 or pred.shape[1:] != (ds.manifest["vertices"], 3):
             raise ValueError(f"{args.npy}: shape {pred.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+        check_values(args.npy, pred)
+        if gt is not None and len(pred) != len(gt):
+            raise ValueError(f"{args.npy}: {len(pred)} frames, but {args.key} has {len(gt)}")
     subject = subject or ds.subjects[0]
     if subject not in ds.subjects:
         raise ValueError(f"no template for subject {subject!r}")
     return subject, sample, gt, pred
+
+
+def _file_named(out: str, extension: str) -> str:
+    """``-o`` with ``.extension`` appended where it is missing; a folder is refused (a file is
+    written, not something beside the folder)."""
+    if os.path.isdir(out):
+        raise ValueError(f"{out}: is a folder; -o names the file to write (.{extension} is appended if missing)")
+    return out if out.lower().endswith(f".{extension}") else f"{out}.{extension}"
 
 
 def _check_outputs(args: argparse.Namespace, ds, *paths: str) -> None:
@@ -317,7 +332,7 @@ def _export_sequence(args: argparse.Namespace) -> int:
     if args.format == "exr":
         from fxh_data.vat import write_vat
 
-        out = args.out if args.out.lower().endswith(".exr") else f"{args.out}.exr"
+        out = _file_named(args.out, "exr")
         _check_outputs(args, ds, out, out[:-4] + ".json", out[:-4] + ".glb")
         meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32,
                          space=CORPUS_SPACES.get(ds.manifest["corpus"]))
@@ -332,7 +347,7 @@ def _export_sequence(args: argparse.Namespace) -> int:
         _report(args, {"format": args.format, "folder": args.out, "frames": len(paths), "files": paths},
                 f"wrote {len(paths)} .{args.format} frames (raw units) to {args.out}")
         return 0
-    out = args.out if args.out.lower().endswith(f".{args.format}") else f"{args.out}.{args.format}"
+    out = _file_named(args.out, args.format)
     obj = out[: -len(args.format) - 1] + ".obj"
     _check_outputs(args, ds, out, obj)
     write_cache(out, frames, ds.manifest["fps"])
@@ -377,7 +392,7 @@ def _preview(args: argparse.Namespace) -> int:
         audio = np.asarray(sample.audio)
     if audio is not None:
         audio = np.pad(audio, (0, max(0, samples_for(n, fps) - len(audio))))[:samples_for(n, fps)]
-    out = args.out if args.out.lower().endswith(".mp4") else f"{args.out}.mp4"
+    out = _file_named(args.out, "mp4")
     sheet = out[:-4] + ".png"
     _check_outputs(args, ds, out, sheet)
     r = write_preview(out, panels, ds.faces, ds.template(subject, raw=True), fps, audio, size=args.size,
@@ -492,9 +507,10 @@ def _run(args: argparse.Namespace) -> int:
             from fxh_data.plots import write_plot
             from fxh_data.progress import bar
 
-            check_new_file(args.plot, args.force, inputs=(args.dataset,))  # refused before the bar starts
+            check_new_file(args.plot, args.force, inputs=(args.dataset,), option="--plot")  # before the bar starts
             with bar(total=s["total"]["frames"], unit="frame", desc="plot", disable=args.json) as b:
                 write_plot(args.dataset, args.plot, args.force, b.update)
+            s = {**s, "plot": args.plot}
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)
         if args.plot and not args.json:
             print(f"\nwrote {args.plot}: durations per subject, frames per sample, audio/scan mismatch, displacement "

@@ -352,7 +352,7 @@ def eval_main(argv: list[str] | None = None) -> int:
         from fxh_model.evaluate import evaluate_checkpoint, score_predictions, write_csv
 
         if args.csv:
-            check_new_file(args.csv, args.force, inputs=tuple(args.paths))
+            check_new_file(args.csv, args.force, inputs=tuple(args.paths), option="--csv")
         regions = None if args.regions is None else tuple(read_region(os.path.join(args.regions, f"{n}.txt"))
                                                           for n in ("lve", "fdd"))
         ds = PreparedDataset(dataset)

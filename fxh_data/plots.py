@@ -144,7 +144,7 @@ def write_plot(folder: str, out: str, force: bool = False, progress=None) -> dic
     """Draw the dataset in ``folder`` into the PNG ``out`` (1200 × 800 pixels), written under a
     temporary name and renamed. ``out`` is refused inside the dataset's folder, and when it exists
     unless ``force``. Returns the ``plot_summary`` drawn."""
-    check_new_file(out, force, inputs=(folder,))
+    check_new_file(out, force, inputs=(folder,), option="--plot")
     summary = plot_summary(folder, progress)
     png = draw(summary)
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)

@@ -26,6 +26,7 @@ from .corpora.biwi import BIWI_VERTICES
 from .io.atomic import write_bytes
 
 LABEL_H = 32  # label strip above each panel, pixels
+MIN_PANEL = 96  # pixels: the smallest square panel that holds its label and colour bar
 BACKGROUND = (255, 255, 255)
 COLORMAP = "inferno"
 SHEET_FRAMES = 8
@@ -168,8 +169,9 @@ def write_preview(out: str, panels: list[Panel], faces: np.ndarray, template: np
 
     from .progress import bar
 
-    if size % 16:
-        raise ValueError(f"panel size {size} is not a multiple of 16 (H.264 macro blocks)")
+    if size % 16 or not MIN_PANEL <= size:
+        raise ValueError(f"panel size {size}: a multiple of 16 (H.264 macro blocks) of at least {MIN_PANEL} pixels "
+                         "(the label and the colour bar)")
     n = len(panels[0].frames)
     yfov = np.pi / 7
     pose, radius = camera_pose(template, faces, [p.frames for p in panels], yfov)

@@ -27,6 +27,7 @@ import numpy as np
 from fxh_data.assets import biwi_region
 from fxh_data.errors import DatasetError
 from fxh_data.normalize import normalise
+from fxh_data.predictions import check_values, read_prediction
 from fxh_data.reader import PreparedDataset, Sample
 
 from . import metrics
@@ -254,7 +255,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
                               sorted(stems - set(keys)))
     n_vertices = ds.manifest["vertices"]
     for key, file in folder.files.items():
-        pred = _read_prediction(file)
+        pred = read_prediction(file)
         if pred.shape[1:] not in ((3 * n_vertices,), (n_vertices, 3)):
             raise DatasetError(f"{file}: shape {pred.shape} is not on the dataset's topology of {n_vertices} "
                                f"vertices: (T, {3 * n_vertices}) or (T, {n_vertices}, 3)")
@@ -263,27 +264,15 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
             raise DatasetError(f"{file}: {len(pred)} frames, but the ground truth has {frames}"
                                + (" (--crop cuts longer predictions to it)" if len(pred) > frames else ""))
         folder.cropped += len(pred) > frames
-        if not np.isfinite(pred[:frames]).all():
-            raise DatasetError(f"{file}: holds values that are not finite")
+        check_values(file, pred[:frames])
     return folder
-
-
-def _read_prediction(file: str) -> np.ndarray:
-    """A memory-mapped (T, ...) float array from a .npy (never a pickle)."""
-    try:
-        pred = np.load(file, mmap_mode="r", allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise DatasetError(f"{file}: not a readable .npy array ({exc})") from None
-    if not np.issubdtype(pred.dtype, np.floating) or pred.ndim < 2:
-        raise DatasetError(f"{file}: a {pred.dtype} array of shape {pred.shape}, not (T, V·3) or (T, V, 3) floats")
-    return pred
 
 
 def folder_predictor(ds: PreparedDataset, folder: PredictionFolder) -> Predictor:
     convert = from_raw if folder.units == "raw" else from_normalised
 
     def predict(s: Sample) -> list[Candidate]:
-        pred = _read_prediction(folder.files[s.key])[:len(s.vertices)]  # cropped, if open_predictions let it
+        pred = read_prediction(folder.files[s.key])[:len(s.vertices)]  # cropped, if open_predictions let it
         return [convert(ds, s, np.array(pred).reshape(len(s.vertices), -1, 3))]
     return predict
 

@@ -4,7 +4,8 @@ A face sequence keeps its triangles and moves its vertices by millimetres, so th
 hierarchy over its triangles is built once per topology (from any one frame) and only refitted
 to each frame, O(F). Queries walk it in packets of neighbouring points, each point's search
 bounded from the start by its distance to its own vertex when the points are meshes of the same
-topology (predictions). Everything is float64 and exact up to rounding: a box is skipped only
+topology (predictions). Everything is float64 and exact up to rounding (the squares overflow
+beyond ~1e154, far outside any face's units): a box is skipped only
 when it is provably no nearer than the answer, whatever shape the hierarchy has after refitting
 (a poor fit costs time, never accuracy).
 
@@ -45,8 +46,8 @@ class SurfaceDistance:
         if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0 or not np.issubdtype(faces.dtype, np.integer):
             raise ValueError(f"triangles must be (F, 3) vertex indices with F > 0, got {faces.shape} {faces.dtype}")
         if faces.min() < 0 or faces.max() >= len(vertices):
-            raise ValueError(f"a triangle names vertex {int(faces.max()) if faces.max() >= 0 else int(faces.min())} "
-                             f"of {len(vertices)}")
+            bad = int(faces.min()) if faces.min() < 0 else int(faces.max())
+            raise ValueError(f"a triangle names vertex {bad}; the vertices are 0 … {len(vertices) - 1}")
         self.n_vertices = len(vertices)
         self.faces = np.ascontiguousarray(faces, np.int64)
         order, _, self._escape, self._first, self._count = kernels.build(vertices[self.faces].mean(1),
@@ -64,12 +65,14 @@ class SurfaceDistance:
         ((V, 3), this topology's vertices). When N is a multiple of V the points are taken to be
         meshes of this topology, stacked, and each point's search is bounded from the start by
         the distance to its own vertex where that is a triangle's (for speed only: the distances
-        are the same). A point with a non-finite coordinate gets NaN."""
+        are the same up to rounding). A point with a non-finite coordinate gets NaN."""
         kernels = _kernels()
         frame = np.ascontiguousarray(frame, np.float64)
         points = np.ascontiguousarray(points, np.float64)
         if frame.shape != (self.n_vertices, 3):
             raise ValueError(f"a frame of this topology is ({self.n_vertices}, 3), got {frame.shape}")
+        if not np.isfinite(frame).all():
+            raise ValueError("the frame has vertices that are not finite: it has no surface to measure to")
         if points.ndim != 2 or points.shape[1] != 3:
             raise ValueError(f"points must be (N, 3), got {points.shape}")
         geometry, boxes = kernels.refit(frame, self._triangles, self._escape, self._first, self._count)

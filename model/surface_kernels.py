@@ -19,8 +19,8 @@ LEAF_TRIANGLES = 4  # triangles a leaf holds (measured: 2–8 are within 5 % on 
 PACKET = 16  # points walked together (measured: 8 is not vectorised, 32 opens too many boxes)
 MAX_DEPTH = 64  # a median split halves every level: 2^64 triangles are beyond any mesh
 # a triangle's row of per-frame geometry: corner a, edges e0 = b − a, e1 = c − a, e2 = c − b, the
-# unit normal, the three factors of the barycentric weights, 1 / |e0|², 1 / |e1|², 1 / |e2|²
-GEOMETRY = 21
+# three factors of the barycentric weights, 1 / |e0|², 1 / |e1|², 1 / |e2|²
+GEOMETRY = 18
 CONTRACT = {"contract"}  # fused multiply-adds: one rounding where two were; NaN and inf kept
 
 
@@ -88,15 +88,13 @@ def refit(vertices, triangles, escape, first, count):
         g[6], g[7], g[8] = e1x, e1y, e1z
         g[9], g[10], g[11] = e2x, e2y, e2z
         if area2 > 0.0:
-            norm, inverse = 1.0 / np.sqrt(area2), 1.0 / area2
-            g[12], g[13], g[14] = nx * norm, ny * norm, nz * norm
-            g[15], g[16], g[17] = a11 * inverse, a01 * inverse, a00 * inverse
+            inverse = 1.0 / area2
+            g[12], g[13], g[14] = a11 * inverse, a01 * inverse, a00 * inverse
         else:  # no plane: NaN weights are never inside, so the edges decide
-            g[12], g[13], g[14] = 0.0, 0.0, 0.0
-            g[15], g[16], g[17] = np.nan, np.nan, np.nan
-        g[18] = 1.0 / a00 if a00 > 0.0 else 0.0  # a zero-length edge is its first point
-        g[19] = 1.0 / a11 if a11 > 0.0 else 0.0
-        g[20] = 1.0 / a22 if a22 > 0.0 else 0.0
+            g[12], g[13], g[14] = np.nan, np.nan, np.nan
+        g[15] = 1.0 / a00 if a00 > 0.0 else 0.0  # a zero-length edge is its first point
+        g[16] = 1.0 / a11 if a11 > 0.0 else 0.0
+        g[17] = 1.0 / a22 if a22 > 0.0 else 0.0
     boxes = np.empty((len(escape), 6))
     for node in range(len(escape) - 1, -1, -1):  # children before parents
         if escape[node] == node + 1:
@@ -142,19 +140,21 @@ def clamp01(x):
 
 @numba.njit(inline="always")
 def lower_to_triangle(geometry, t, x, y, z, best):
-    """Lower each packet point's ``best`` to its squared distance to triangle ``t``: to the
-    plane where the point projects inside the triangle, else to the nearest of its three edges
-    (a triangle of zero area: to its edges). Branch-free, so that it is vectorised."""
+    """Lower each packet point's ``best`` to its squared distance to triangle ``t``: to its
+    projection where that is inside the triangle, else to the nearest of its three edges (a
+    triangle of zero area: to its edges). Branch-free, so that it is vectorised. The projection
+    is measured as the point a + u e0 + v e1 of the triangle, not as the height over the plane:
+    on a sliver, whose plane and weights rounding makes meaningless, it is still a point of the
+    triangle, so the result never undercuts the true distance, and the edges (which a sliver
+    lies within rounding of) are measured too."""
     ax, ay, az = geometry[t, 0], geometry[t, 1], geometry[t, 2]
     e0x, e0y, e0z = geometry[t, 3], geometry[t, 4], geometry[t, 5]
     e1x, e1y, e1z = geometry[t, 6], geometry[t, 7], geometry[t, 8]
     e2x, e2y, e2z = geometry[t, 9], geometry[t, 10], geometry[t, 11]
-    nx, ny, nz = geometry[t, 12], geometry[t, 13], geometry[t, 14]
-    w00, w01, w11 = geometry[t, 15], geometry[t, 16], geometry[t, 17]
-    i0, i1, i2 = geometry[t, 18], geometry[t, 19], geometry[t, 20]
+    w00, w01, w11 = geometry[t, 12], geometry[t, 13], geometry[t, 14]
+    i0, i1, i2 = geometry[t, 15], geometry[t, 16], geometry[t, 17]
     for j in range(x.shape[0]):
         apx, apy, apz = x[j] - ax, y[j] - ay, z[j] - az
-        height = apx * nx + apy * ny + apz * nz
         d0 = apx * e0x + apy * e0y + apz * e0z
         d1 = apx * e1x + apy * e1y + apz * e1z
         u = w00 * d0 - w01 * d1  # barycentric weights of b and c at the projection
@@ -166,8 +166,9 @@ def lower_to_triangle(geometry, t, x, y, z, best):
         t2 = clamp01((bpx * e2x + bpy * e2y + bpz * e2z) * i2)
         x2, y2, z2 = bpx - t2 * e2x, bpy - t2 * e2y, bpz - t2 * e2z
         edges = min(x0 * x0 + y0 * y0 + z0 * z0, x1 * x1 + y1 * y1 + z1 * z1, x2 * x2 + y2 * y2 + z2 * z2)
+        qx, qy, qz = apx - u * e0x - v * e1x, apy - u * e0y - v * e1y, apz - u * e0z - v * e1z
         inside = (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0)
-        best[j] = min(best[j], height * height if inside else edges)
+        best[j] = min(best[j], min(qx * qx + qy * qy + qz * qz, edges) if inside else edges)
 
 
 @numba.njit(parallel=True, cache=True)

@@ -90,3 +90,25 @@ def test_any_mesh_and_points_match_brute_force(data, n_vertices, n_faces, n_poin
                                          max_size=n_vertices)))  # the hierarchy from another frame
     got = SurfaceDistance(layout, faces).distances(vertices, points)
     np.testing.assert_allclose(got, brute_force_distances(points, vertices, faces), rtol=1e-12, atol=1e-12)
+
+
+def segment_distances(points, a, b):
+    """Closed form, float64: each point to the segment a–b."""
+    t = np.clip(((points - a) @ (b - a)) / ((b - a) @ (b - a)), 0, 1)
+    return np.linalg.norm(points - (a + t[:, None] * (b - a)), axis=1)
+
+
+def test_a_sliver_is_measured_within_its_width_of_its_edges():
+    """Corners collinear but for rounding, and slivers of height h: rounding makes their plane and
+    weights meaningless, so the distance must come from points of the triangle itself — never
+    nearer than the edges allow (the triangle lies within h of them), never farther."""
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-2, 2, (4000, 3))
+    d, a = np.array([0.1, 0.7, 0.3]), np.array([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(one_triangle(points, a, a + 0.37 * d, a + 1.91 * d),
+                               segment_distances(points, a, a + 1.91 * d), rtol=0, atol=1e-9)
+    for h in (1e-13, 1e-14, 1e-15):
+        corners = [np.array(c) for c in ([0.0, 0, 0], [1.0, 0, 0], [0.3, h, h / 3])]
+        edges = np.min([segment_distances(points, corners[i], corners[(i + 1) % 3]) for i in range(3)], axis=0)
+        got = one_triangle(points, *corners)
+        assert np.all(got <= edges + 1e-15) and np.all(got >= edges - 2 * h), h

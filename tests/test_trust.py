@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import time
@@ -20,6 +21,7 @@ from conftest import corpus_archives
 from fxh_cli.data import main
 from fxh_data.manifest import seal
 from fxh_data.prepare import PrepareOptions, prepare
+from fxh_data.reader import PreparedDataset
 from fxh_data.validate import validate
 from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 from test_prepare import file_hashes
@@ -149,6 +151,53 @@ def test_export_and_preview_never_replace_a_file_they_did_not_write(prepared, tm
     now = set(tree(out))
     assert not {p for p in first - now if not p.startswith("wav/") and not p.startswith("vertices_npy/")}
     assert all("_e" in p for p in now if p.startswith("wav/")), "the faceXhubert-named files were not cleared"
+
+
+def test_force_never_replaces_a_symlink_a_pipe_or_a_folder(prepared, tmp_path, capsys):
+    """A rename over the output path would replace whatever is there, so --force replaces regular
+    files only: a symlink (to /dev/stdout, say), a fifo and a device stay, refused in one line
+    naming the option; an existing folder as a single-file -o is refused, not written beside."""
+    key = json.load(open(os.path.join(prepared, "manifest.json")))["samples"][0]["key"]
+    target = tmp_path / "target.txt"
+    target.write_bytes(b"theirs")
+    link, fifo = tmp_path / "link.png", tmp_path / "fifo.png"
+    link.symlink_to(target)
+    os.mkfifo(fifo)
+    for out in (link, fifo, "/dev/null"):
+        capsys.readouterr()
+        assert main(["inspect", prepared, "--plot", str(out), "--force"]) == 2
+        line = one_line(capsys.readouterr().err)
+        assert "not a regular file" in line and "--plot" in line, line
+    assert os.path.islink(link) and target.read_bytes() == b"theirs" and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    folder = tmp_path / "exo"
+    folder.mkdir()
+    for args in (["export", prepared, "--format", "pc2", "--key", key], ["preview", prepared, "--key", key]):
+        assert main([*args, "-o", str(folder), "--force"]) == 2
+        assert "is a folder" in one_line(capsys.readouterr().err)
+    assert sorted(os.listdir(tmp_path)) == ["exo", "fifo.png", "link.png", "target.txt"]
+
+
+def test_predictions_beyond_float32_or_of_the_wrong_length_are_refused_everywhere(prepared, tmp_path, capsys):
+    """export/preview --npy and fxh-eval --predictions read predictions with one check: NaN, inf
+    and float64 values that overflow float32 are one line, nothing written; preview refuses a
+    prediction whose length is not its --key's."""
+    ds = PreparedDataset(prepared)
+    key = ds.split("train")[0]
+    s = ds[key]
+    raw = ds.to_raw(s.subject, s.vertices, s.framestats).astype(np.float64)
+    for name, values in (("nan", np.full_like(raw, np.nan)), ("huge", raw * 1e300)):
+        path = tmp_path / f"{name}.npy"
+        np.save(path, values)
+        for args in (["export", prepared, "--format", "pc2", "--npy", str(path), "-o", str(tmp_path / "out.pc2")],
+                     ["preview", prepared, "--npy", str(path), "-o", str(tmp_path / "out.mp4")]):
+            capsys.readouterr()
+            assert main(args) == 2
+            assert "not finite in float32" in one_line(capsys.readouterr().err)
+    short = tmp_path / "short.npy"
+    np.save(short, raw[:-1])
+    assert main(["preview", prepared, "--key", key, "--npy", str(short), "-o", str(tmp_path / "out.mp4")]) == 2
+    assert f"but {key} has {len(raw)}" in one_line(capsys.readouterr().err)
+    assert sorted(os.listdir(tmp_path)) == ["huge.npy", "nan.npy", "short.npy"]
 
 
 # --- 2. never report success for corrupt output ----------------------------------------------------

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import re
 from typing import Callable
 
@@ -140,19 +141,23 @@ def inside(path: str, folder: str) -> bool:
     return target == root or target.startswith(root.rstrip(os.sep) + os.sep)
 
 
-def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = ()) -> None:
-    """An output file may replace nothing that fxh cannot tell it wrote: refuse a folder, any of
-    ``inputs`` or anything inside an input that is a folder (a dataset, a run: a command's output
-    never overwrites what it reads, even with ``force``), and, unless ``force``, any existing
-    file."""
+def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = (), option: str = "-o") -> None:
+    """An output file may replace nothing that fxh cannot tell it wrote: refuse a folder, anything
+    but a regular file (a symlink, a device, a pipe: a rename would replace it, even with
+    ``force``), any of ``inputs`` or anything inside an input that is a folder (a dataset, a run: a
+    command's output never overwrites what it reads, even with ``force``), and, unless ``force``,
+    any existing file. ``option``: the option that names ``path``, for the messages."""
     if os.path.isdir(path):
-        raise DatasetError(f"{path}: is a folder; -o names the file to write")
+        raise DatasetError(f"{path}: is a folder; {option} names the file to write")
+    if os.path.lexists(path) and not stat.S_ISREG(os.lstat(path).st_mode):
+        raise DatasetError(f"{path}: is not a regular file (a symlink, device or pipe); fxh replaces only regular "
+                           f"files: choose another {option}")
     for source in inputs:
         if not source or not os.path.exists(source):
             continue
         if os.path.isdir(source) and inside(path, source):
-            raise DatasetError(f"{path}: lies inside {source}, an input of this command; choose an -o outside it")
+            raise DatasetError(f"{path}: lies inside {source}, an input of this command; choose a {option} outside it")
         if os.path.exists(path) and os.path.samefile(source, path):
-            raise DatasetError(f"{path}: is an input of this command ({source}); choose another -o")
+            raise DatasetError(f"{path}: is an input of this command ({source}); choose another {option}")
     if os.path.lexists(path) and not force:
         raise DatasetError(f"{path}: exists; fxh does not overwrite files unless --force")
