@@ -112,17 +112,20 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
     pr.add_argument("-o", "--out", required=True, metavar="DIR",
                     help="output folder: new, empty or an fxh dataset (any other folder is refused)")
-    pr.add_argument("--from", dest="corpus", default="biwi", choices=["biwi", "meshseq", "faceformer", "vocaset"],
-                    help="corpus layout: biwi as distributed, meshseq (folders of mesh frames), "
-                         "faceformer (the wav/ + vertices_npy/ + templates.pkl layout other trainers read), or "
-                         "vocaset as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, "
-                         "templates.pkl and a FLAME topology .ply)")
+    from fxh_data.corpora import corpora
+
+    layouts = corpora()
+    pr.add_argument("--from", dest="corpus", default="biwi", choices=list(layouts), metavar="CORPUS",
+                    help="corpus layout: " + "; ".join(f"{name}: {c.layout}" for name, c in layouts.items())
+                         + " (third-party corpora register through the entry point group fxh.corpora)")
     pr.add_argument("--fps", type=int_in(1, MAX_FPS), metavar="FPS",
                     help="output frame rate in frames per second, a divisor of the source rate: every k-th frame "
-                         "is kept (default: the corpus' — BIWI 25, VOCASET 30)")
+                         "is kept (default: the corpus' — "
+                         + ", ".join(f"{name} {c.default_fps}" for name, c in layouts.items()) + ")")
     pr.add_argument("--source-fps", type=int_in(1, MAX_FPS), metavar="FPS",
-                    help="the rate the scans are stored at, frames per second (default: the corpus' — BIWI 25, "
-                         "VOCASET 60; FaceFormer's VOCASET layout stores 60)")
+                    help="the rate the scans are stored at, frames per second (default: the corpus' — "
+                         + ", ".join(f"{name} {c.source_fps}" for name, c in layouts.items())
+                         + "; FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default="faceXhubert", choices=["faceXhubert", "isotropic", "codetalker"],
                     help="normalisation recipe, per subject from its template")
     pr.add_argument("--float16", action="store_true",
@@ -305,7 +308,7 @@ def _check_outputs(args: argparse.Namespace, ds, *paths: str) -> None:
 
 def _export_sequence(args: argparse.Namespace) -> int:
     """One sequence as a point cache + rest mesh, or as one mesh file per frame."""
-    from fxh_data.animation import CORPUS_SPACES, blender_import, write_cache, write_mesh_frames
+    from fxh_data.animation import blender_import, corpus_space, write_cache, write_mesh_frames
     from fxh_data.io.mesh import write_obj
     from fxh_data.reader import PreparedDataset
 
@@ -320,7 +323,7 @@ def _export_sequence(args: argparse.Namespace) -> int:
         out = args.out if args.out.lower().endswith(".exr") else f"{args.out}.exr"
         _check_outputs(args, ds, out, out[:-4] + ".json", out[:-4] + ".glb")
         meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32,
-                         space=CORPUS_SPACES.get(ds.manifest["corpus"]))
+                         space=corpus_space(ds.manifest["corpus"]))
         stem = out[:-4]
         _report(args, {"format": "exr", "texture": out, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta},
                 f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
@@ -337,7 +340,7 @@ def _export_sequence(args: argparse.Namespace) -> int:
     _check_outputs(args, ds, out, obj)
     write_cache(out, frames, ds.manifest["fps"])
     write_obj(obj, ds.template(subject, raw=True), ds.faces)
-    blender = blender_import(CORPUS_SPACES.get(ds.manifest["corpus"]))
+    blender = blender_import(corpus_space(ds.manifest["corpus"]))
     _report(args, {"format": args.format, "cache": out, "rest_mesh": obj, "frames": len(frames),
                    "fps": ds.manifest["fps"], "points": frames.shape[1], "blender": blender},
             f"wrote {out} ({len(frames)} frames at {ds.manifest['fps']} fps, {frames.shape[1]} points, raw units) "
@@ -442,11 +445,9 @@ def _run(args: argparse.Namespace) -> int:
                       "rewritten; --force rebuilds it)")
             return 0
         if not m["samples"]:
-            kinds = {"biwi": "BIWI (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)",
-                     "meshseq": "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/, templates/)",
-                     "faceformer": "wav/<S>_<seq>.wav, vertices_npy/<S>_<seq>.npy, templates.pkl",
-                     "vocaset": "data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, templates.pkl, a .ply"
-                     }[args.corpus]
+            from fxh_data.corpora import get_corpus
+
+            kinds = get_corpus(args.corpus).layout
             error = (f"no sequence could be written from {' '.join(args.sources)}: {m['counts']['input_sequences']} "
                      f"found, {m['counts']['skipped']} skipped; expected {kinds}; nothing was kept in {args.out}")
             print(safe_text(f"fxh-data prepare: error: {error}"), file=sys.stderr)

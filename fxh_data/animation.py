@@ -8,7 +8,7 @@ LightWave): PC2 and MDD, plus the rest mesh as OBJ, so a user loads both and pre
   ``float32 time[frames]`` in seconds, then frames × points × (x, y, z) float32.
 
 Coordinates are written as they are (the corpus' raw units and axes); both formats depend on the
-vertex order, which fxh never changes. Where a corpus' axes are known (``CORPUS_SPACES``),
+vertex order, which fxh never changes. Where a corpus' axes are known (``Corpus.space``),
 ``blender_import`` gives the OBJ import axes that stand its face upright in Blender (Z up, the
 face looking along −Y, as Blender's front view sees it). Blender's OBJ importers put that axis
 conversion in the object's rotation and leave the vertex coordinates as in the file, so the
@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import io
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
+from .corpora import CorpusSpace, corpora
 from .io.atomic import write_bytes
 from .io.outdir import OutputFolder
 
@@ -32,28 +32,15 @@ PC2_SIGNATURE = b"POINTCACHE2\0"
 BLENDER_FRAME_START = 1  # Blender's first scene frame: the Mesh Cache modifier's Frame Start
 
 
-@dataclass(frozen=True)
-class CorpusSpace:
-    """Where a corpus' raw coordinates put a face: ``unit`` and metres per raw unit; ``up``, the
-    raw axis from chin to forehead, and ``front``, the raw axis the face looks along (``"-Y"``…)."""
-
-    unit: str
-    metres: float
-    up: str
-    front: str
-
-
-CORPUS_SPACES = {
-    # BIWI's frames are in the scanner's camera coordinates (y down, z away from the camera): CodeTalker
-    # rotates them by π about x into the Y-up, +Z-facing template FaceFormer ships (fxh's BIWI topology).
-    "biwi": CorpusSpace("mm", 1e-3, up="-Y", front="-Z"),
-    "vocaset": CorpusSpace("m", 1.0, up="Y", front="Z"),  # FLAME: y up, looking along +z
-}
+def corpus_space(corpus: str) -> CorpusSpace | None:
+    """The raw units and axes of a registered corpus; None where they are not known."""
+    known = corpora().get(corpus)
+    return None if known is None else known.space
 
 
 def unit_name(corpus: str) -> str:
     """The raw unit of a corpus' coordinates: ``"mm"``, ``"m"`` or ``"raw units"`` where not known."""
-    space = CORPUS_SPACES.get(corpus)
+    space = corpus_space(corpus)
     return "raw units" if space is None else space.unit
 
 

@@ -24,9 +24,9 @@ import numpy as np
 
 from .errors import DatasetError
 from .manifest import load_manifest
+from .shards import META
 
 KEY_COLUMN, URL_COLUMN = "__key__", "__url__"  # what the webdataset builder adds to every sample
-JSON_MEMBER = "json"
 # the split ``load_dataset`` puts a plain list of data files in (not one of the dataset's own splits)
 DATA_FILES_SPLIT = "train"
 # Samples ``datasets`` holds in memory while it converts them (its default, 100, holds gigabytes of
@@ -59,7 +59,7 @@ def _metadata(folder: str, samples: list[dict]) -> list[dict]:
     """Every sample's ``.json`` member, read at the manifest's offsets."""
     out = []
     for rec in samples:
-        member = rec["members"][JSON_MEMBER]
+        member = rec["members"][META]
         path = os.path.join(folder, rec["shard"])
         try:
             with open(path, "rb") as f:
@@ -67,7 +67,7 @@ def _metadata(folder: str, samples: list[dict]) -> list[dict]:
                 data = f.read(member["size"])
             out.append(json.loads(data))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{path}: {rec['key']}.{JSON_MEMBER} unreadable ({exc}); "
+            raise DatasetError(f"{path}: {rec['key']}.{META} unreadable ({exc}); "
                                f"fxh-data validate {folder} tells more") from None
     return out
 
@@ -93,7 +93,7 @@ def features(folder: str):
 
     columns = {}
     for name, member in sorted(members.items(), key=lambda item: item[1]["offset"]):  # the shard's order
-        if name == JSON_MEMBER:
+        if name == META:
             schema = pa.Table.from_pylist(_metadata(folder, samples)).schema
             columns[name] = dict(datasets.Features.from_arrow_schema(schema))
         else:

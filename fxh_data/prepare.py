@@ -21,7 +21,7 @@ import numpy as np
 
 from . import __version__
 from .align import SAMPLE_RATE, Alignment, align
-from .corpora import SequenceId, get_corpus, natural_key
+from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
@@ -29,7 +29,8 @@ from .io.outdir import OutputFolder, inside
 from .manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
-from .shards import SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes
+from .shards import AUDIO as AUDIO_MEMBER
+from .shards import FRAMESTATS, META, SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes, vertex_member
 from .splits import default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
@@ -302,11 +303,11 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
         plan.topologies.extend(m.get("topologies", []))
         for p in m["problems"]:
             rec = {"source": p["source"], "reason": p["reason"], "message": p["message"]}
-            if p.get("entry") in ("sequence", "frame", "array"):
+            if p.get("entry") in (SEQUENCE, FRAME, ARRAY):
                 problems.setdefault((SequenceId(p["subject"], p["seq"]), "scan"), []).append(rec)
-            elif p.get("entry") == "audio":
+            elif p.get("entry") == AUDIO:
                 problems.setdefault((SequenceId(p["subject"], p["seq"]), "audio"), []).append(rec)
-            elif p.get("entry") == "template":
+            elif p.get("entry") == TEMPLATE:
                 template_problems.setdefault(p["subject"], []).append(rec)
                 plan.rejected.append(rec)
             else:
@@ -394,10 +395,6 @@ def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
     return cands[0]
 
 
-def _vertex_member(opts: PrepareOptions) -> tuple[str, np.dtype]:
-    return ("offsets.npy", np.dtype("<f2")) if opts.vertex_dtype == "float16" else ("vertices.npy", np.dtype("<f4"))
-
-
 def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     al = s.alignment
     meta = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
@@ -410,7 +407,7 @@ def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
 
 def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
     t, v = s.alignment.frames, s.scan["vertices"]
-    _, vdtype = _vertex_member(opts)
+    _, vdtype = vertex_member(opts.vertex_dtype)
     sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.audio_samples,))]
     if opts.recipe == "codetalker":
         sizes.append(member_size(np.float64, (t, 4)))
@@ -506,7 +503,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
     """Write one shard (atomically) and its resume record; returns the record."""
     name = SHARD_PATTERN.format(index)
     writer = ShardWriter(os.path.join(out, name))
-    vname, vdtype = _vertex_member(opts)
+    vname, vdtype = vertex_member(opts.vertex_dtype)
     entries = []
     try:
         for s in samples:
@@ -539,12 +536,12 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
             members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), vertex_chunks())
             # the whole recording (upstream encodes all of it); the aligned span is in the metadata
             audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")
-            members["audio.npy"] = writer.add_array(f"{s.key}.audio.npy", np.float32, audio.shape, [audio])
+            members[AUDIO_MEMBER] = writer.add_array(f"{s.key}.{AUDIO_MEMBER}", np.float32, audio.shape, [audio])
             if per_frame is not None:
-                members["framestats.npy"] = writer.add_array(f"{s.key}.framestats.npy", np.float64,
+                members[FRAMESTATS] = writer.add_array(f"{s.key}.{FRAMESTATS}", np.float64,
                                                               per_frame.shape, [per_frame])
             meta = _sample_json(s, opts)
-            members["json"] = writer.add(f"{s.key}.json", len(meta), [meta])
+            members[META] = writer.add(f"{s.key}.{META}", len(meta), [meta])
             entry = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
                      "emotion": s.seq.emotion, "frames": t, "audio_samples": s.alignment.cropped_samples,
                      "audio_aligned": [0, s.alignment.cropped_samples],
@@ -597,7 +594,7 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "source_fps": opts.source_fps,
         "sample_rate": SAMPLE_RATE,
         "samples_per_frame": SAMPLE_RATE // opts.fps if SAMPLE_RATE % opts.fps == 0 else SAMPLE_RATE / opts.fps,
-        "vertices": samples[0]["members"][_vertex_member(opts)[0]]["shape"][1] if samples else 0,
+        "vertices": samples[0]["members"][vertex_member(opts.vertex_dtype)[0]]["shape"][1] if samples else 0,
         "vertex_encoding": opts.vertex_dtype,
         "float16_max_error": max(f16) if f16 else None,
         "normalisation": {"recipe": opts.recipe,
@@ -612,8 +609,8 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "samples": samples,
         "shards": [{"name": r["name"], "sha256": r["sha256"], "size": r["size"], "samples": len(r["samples"])}
                    for r in shard_records],
-        "splits": splits_for(triples),
-        "default_split": default_preset(triples),
+        "splits": splits_for(triples, get_corpus(opts.corpus).split_presets),
+        "default_split": default_preset(triples, get_corpus(opts.corpus).split_presets),
         "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
         "skipped": plan.skipped,
         "rejected": sorted(plan.rejected, key=lambda r: (r["source"], r["reason"])),

@@ -20,6 +20,7 @@ import numpy as np
 from .errors import DatasetError
 from .manifest import load_manifest
 from .normalize import SubjectStats, denormalise
+from .shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 
 
 @dataclass
@@ -134,12 +135,12 @@ class PreparedDataset:
             raise KeyError(key)
         members = rec["members"]
         template = self.template(rec["subject"])
-        if "offsets.npy" in members:
-            verts = self._array(rec["shard"], members["offsets.npy"]).astype(np.float32) + template
+        if OFFSETS in members:
+            verts = self._array(rec["shard"], members[OFFSETS]).astype(np.float32) + template
         else:
-            verts = self._array(rec["shard"], members["vertices.npy"])
-        stats = self._array(rec["shard"], members["framestats.npy"]) if "framestats.npy" in members else None
-        audio = self._array(rec["shard"], members["audio.npy"])
+            verts = self._array(rec["shard"], members[VERTICES])
+        stats = self._array(rec["shard"], members[FRAMESTATS]) if FRAMESTATS in members else None
+        audio = self._array(rec["shard"], members[AUDIO])
         start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
         return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
                       rec, audio)

@@ -31,6 +31,19 @@ BLOCK = 512
 SHARD_PATTERN = "shard-{:06d}.tar"
 SHARD_NAME = re.compile(r"^shard-\d{6}\.tar$")  # the names SHARD_PATTERN makes
 
+# A sample's members, named ``<key>.<member>``.
+VERTICES = "vertices.npy"  # (T, V, 3) float32, normalised units
+OFFSETS = "offsets.npy"  # (T, V, 3) float16 offsets from the normalised template (--float16)
+AUDIO = "audio.npy"  # (N,) float32, 16 kHz mono: the whole recording
+FRAMESTATS = "framestats.npy"  # (T, 4) float64: per-frame mean xyz, sqrt area (codetalker recipe)
+META = "json"  # the sample's metadata
+_VERTEX_MEMBERS = {"float32": (VERTICES, np.dtype("<f4")), "float16": (OFFSETS, np.dtype("<f2"))}
+
+
+def vertex_member(encoding: str) -> tuple[str, np.dtype]:
+    """The member holding a sample's vertices in a dataset of this ``vertex_encoding``, and its dtype."""
+    return _VERTEX_MEMBERS[encoding]
+
 
 def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
     """The exact ``.npy`` (format 1.0) header numpy writes for a C-ordered array."""

@@ -1,15 +1,15 @@
 """Named split presets over sample (subject, sentence id) pairs (FACTS.md §3).
 
-The BIWI protocols (``faceXhubert``, ``codetalker``) apply to every subject except VOCASET's;
-``vocaset`` (VOCA's split, which FaceFormer and its successors follow) applies to VOCASET's
-twelve subjects only. A dataset's manifest lists the presets that place at least one sample.
+Each corpus names the presets that apply to it (``Corpus.split_presets``). The BIWI protocols
+(``faceXhubert``, ``codetalker``) place every subject except VOCASET's; ``vocaset`` (VOCA's
+split, which FaceFormer and its successors follow) places VOCASET's twelve subjects only. A
+dataset's manifest lists the corpus' presets that place at least one sample.
 """
 
 from __future__ import annotations
 
 from typing import Iterable
 
-PRESETS = ("faceXhubert", "codetalker", "vocaset")
 CODETALKER_TRAIN_SUBJECTS = ("F2", "F3", "F4", "M3", "M4", "M5")
 VOCASET_SUBJECTS = {
     "train": ("FaceTalk_170728_03272_TA", "FaceTalk_170904_00128_TA", "FaceTalk_170725_00137_TA",
@@ -71,13 +71,15 @@ def make_splits(preset: str, samples: Iterable[tuple[str, str, int]]) -> dict[st
     return out
 
 
-def splits_for(samples: list[tuple[str, str, int]]) -> dict[str, dict[str, list[str]]]:
-    """Every preset that places at least one of the samples (all of them when there are none)."""
-    splits = {p: make_splits(p, samples) for p in PRESETS}
+def splits_for(samples: list[tuple[str, str, int]], presets: tuple[str, ...]) -> dict[str, dict[str, list[str]]]:
+    """Every one of ``presets`` that places at least one of the samples (all of them when none
+    does)."""
+    splits = {p: make_splits(p, samples) for p in presets}
     used = {p: s for p, s in splits.items() if any(s.values())}
     return used or splits
 
 
-def default_preset(samples: list[tuple[str, str, int]]) -> str:
-    """``faceXhubert`` unless the samples are VOCASET's, then ``vocaset``."""
-    return next(iter(splits_for(samples)))
+def default_preset(samples: list[tuple[str, str, int]], presets: tuple[str, ...]) -> str | None:
+    """The first of ``presets`` that places a sample (``faceXhubert`` for BIWI, ``vocaset`` for
+    VOCASET); None for a corpus without presets."""
+    return next(iter(splits_for(samples, presets)), None)

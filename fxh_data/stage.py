@@ -18,7 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from .corpora import SUBJECT_RULE, Corpus, Entry, Unknown, get_corpus, valid_subject_name
+from .corpora import (ARRAY, AUDIO, FRAME, LISTING, OWN, SEQUENCE, SUBJECT_RULE, TEMPLATE, TEMPLATES, TOPOLOGY, Corpus,
+                      Entry, Unknown, get_corpus, valid_subject_name)
 from .errors import InputError
 from .faults import crash_point
 from .io.archive import (ArchiveReader, Problem, digest_file, file_kind, is_archive, iter_tar_bytes,
@@ -38,15 +39,16 @@ _IGNORED_EXAMPLES = 5
 @dataclass
 class Task:
     """kind: 'archive' (one outer archive), 'sequence' (one per-sequence archive file),
-    'frames' (one folder of loose frames), 'files' (templates and audio files), 'rows' (one
-    subject's sequences as rows of a frame stack and its index: VOCASET), 'digest' (checksums of
-    inputs too large to read whole)."""
+    'frames' (one folder of loose frames), 'files' (templates and audio files), 'listing' (one
+    part of a corpus' listing files, staged by the corpus: ``Corpus.stage_listing``), 'digest'
+    (checksums of inputs too large to read whole)."""
 
     kind: str
     paths: list[str]
     labels: list[str]  # as messages and the manifest name them (escaped: fxh_data.io.names)
     size: int
-    part: str = ""  # 'rows': the subject
+    part: str = ""  # 'listing': the part's name
+    roles: list[str] = field(default_factory=list)  # 'listing': the role of each of the listing's paths
     names: list[str] = field(default_factory=list)  # 'frames', 'files': paths below the source, as classified
     id: str = ""
 
@@ -54,6 +56,10 @@ class Task:
         # absolute: the same input spelt another way ('./c', 'c/') is the same task
         stamp = [(os.path.abspath(p), os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in self.paths]
         self.id = hashlib.sha256(json.dumps([self.kind, self.labels, self.part, stamp]).encode()).hexdigest()[:20]
+
+    def listing(self) -> dict[str, tuple[str, str]]:
+        """'listing': {role: (path, label)} of the listing's files."""
+        return {role: (self.paths[i], self.labels[i]) for i, role in enumerate(self.roles)}
 
 
 @dataclass
@@ -98,6 +104,10 @@ def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
             _plan_folder(src, label_root, corpus, plan)
             continue
         kind = file_kind(src)
+        entry = corpus.classify(os.path.basename(src)) if kind is None else None
+        if isinstance(entry, Entry) and entry.kind == LISTING:
+            _plan_listing(corpus, {entry.role: (src, label_root)}, plan)
+            continue
         if kind is not None:
             raise InputError(safe_text(src), kind if kind == "no such file or folder" else f"{kind}, not read",
                              "unreadable")
@@ -111,7 +121,7 @@ def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
 def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> None:
     frames: dict[str, list[tuple[str, str, str]]] = {}  # folder → [(path, label, relative path)]
     small: list[tuple[str, str, str]] = []
-    stacks: dict[str, dict[str, tuple[str, str]]] = {}  # folder → {'verts'|'index': (path, label)}
+    listings: dict[str, dict[str, tuple[str, str]]] = {}  # folder → {role: (path, label)}
     for rel, full, problem in walk_folder(root):
         label = f"{label_root}/{safe_text(rel)}"
         if problem is not None:
@@ -130,16 +140,16 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
                 ig["count"] += 1
                 if len(ig["examples"]) < _IGNORED_EXAMPLES:
                     ig["examples"].append(label)
-        elif entry.kind in ("sequence", "array"):
+        elif entry.kind in (SEQUENCE, ARRAY):
             plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full), names=[rel]))
-        elif entry.kind == "frame":
+        elif entry.kind == FRAME:
             frames.setdefault(os.path.dirname(full), []).append((full, label, rel))
-        elif entry.kind in ("verts", "index"):
-            stacks.setdefault(os.path.dirname(full), {})[entry.kind] = (full, label)
+        elif entry.kind == LISTING:
+            listings.setdefault(os.path.dirname(full), {})[entry.role] = (full, label)
         else:
             small.append((full, label, rel))
-    for files in stacks.values():
-        _plan_rows(files, plan)
+    for files in listings.values():
+        _plan_listing(corpus, files, plan)
     for kind, groups in (("frames", list(frames.values())),
                          ("files", [small[i:i + _SMALL_BATCH] for i in range(0, len(small), _SMALL_BATCH)])):
         for files in groups:
@@ -147,37 +157,28 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
                                    sum(os.path.getsize(f) for f, _, _ in files), names=[r for _, _, r in files]))
 
 
-def _load_index(path: str, label: str) -> dict:
-    """VOCASET's subj_seq_to_idx.pkl: {subject: {sequence: {frame: row}}}; the levels below the
-    subjects are checked per subject and sequence, so one bad entry loses only itself."""
-    with open(path, "rb") as f:
-        index = load_restricted(f.read(), label)
-    if not isinstance(index, dict):
-        raise InputError(label, "expected a dict of subject → {sequence → {frame → row}}", "unreadable")
-    return index
-
-
-def _plan_rows(files: dict[str, tuple[str, str]], plan: TaskPlan) -> None:
-    """A frame stack and its index: one 'rows' task per subject, one 'digest' task for both."""
-    if set(files) != {"verts", "index"}:
-        have, lacks = ("verts", "index") if "verts" in files else ("index", "verts")
-        names = {"verts": "data_verts.npy", "index": "subj_seq_to_idx.pkl"}
-        plan.problems.append(Problem(files[have][1], f"{names[lacks]} is missing beside it; its sequences "
-                                     "cannot be read", "unreadable"))
+def _plan_listing(corpus: Corpus, files: dict[str, tuple[str, str]], plan: TaskPlan) -> None:
+    """A corpus' listing files ({role: (path, label)}): one 'listing' task per part the corpus
+    cuts it into, one 'digest' task for the files themselves."""
+    missing = [name for role, name in corpus.listing_files.items() if role not in files]
+    if missing:
+        _, label = next(iter(files.values()))
+        are = "is" if len(missing) == 1 else "are"
+        plan.problems.append(Problem(label, f"{' and '.join(missing)} {are} missing beside it; its sequences cannot "
+                                     "be read", "unreadable"))
         return
-    (verts, vlabel), (index, ilabel) = files["verts"], files["index"]
-    plan.tasks.append(Task("digest", [verts, index], [vlabel, ilabel], os.path.getsize(verts) + os.path.getsize(index)))
+    roles = list(corpus.listing_files)
+    paths = [files[r][0] for r in roles]
+    labels = [files[r][1] for r in roles]
+    plan.tasks.append(Task("digest", paths, labels, sum(os.path.getsize(p) for p in paths)))
     try:
-        subjects = _load_index(index, ilabel)
+        parts = corpus.listing_parts(files)
     except InputError as exc:
         plan.problems.append(Problem(exc.source, exc.message, exc.reason))
         return
-    rows = {s: sum(len(f) for f in seqs.values() if isinstance(f, dict)) if isinstance(seqs, dict) else 0
-            for s, seqs in subjects.items()}
-    frame_bytes = os.path.getsize(verts) / max(1, sum(rows.values()))  # progress-bar sizes only
-    for subject in subjects:
-        plan.tasks.append(Task("rows", [verts, index], [vlabel, ilabel], int(rows[subject] * frame_bytes),
-                               part=str(subject)))
+    for part in parts:
+        plan.tasks.append(Task("listing", paths + [p for p, _ in part.reads], labels + [lb for _, lb in part.reads],
+                               part.size, part=part.name, roles=roles))
 
 
 def _item_id(label: str) -> str:
@@ -226,25 +227,30 @@ class _Stager:
                 self.ignore(label)
             return
         try:
-            if entry.kind == "sequence":
-                self.sequence_archive(entry, label, read())
-            elif entry.kind == "array":
-                self.array_sequence(entry, label, read())
-            elif entry.kind == "template":
-                self.template(entry, label, read())
-            elif entry.kind == "templates":
-                self.templates_pickle(label, read())
-            elif entry.kind == "topology":
-                self.topology(label, read())
-            elif entry.kind == "audio":
-                self.audio(entry, label, read())
-            elif entry.kind == "audio_pickle":
-                self.audio_pickle(label, read())
-            else:
+            if entry.kind == OWN:
+                self.corpus.stage_own(entry, label, read(), self)
+            elif entry.kind == LISTING:
+                self.problem(label, "a listing file inside an archive; give its folder instead", "unknown_name", entry)
+            elif entry.kind == FRAME:
                 self.problem(label, "loose frame inside an archive; frames must be packed one archive per "
                              "sequence or given as an extracted folder", "unknown_name", entry)
+            else:
+                self.stage_file(entry, label, read())
         except InputError as exc:
             self.problem(exc.source, exc.message, exc.reason, entry)
+
+    def stage_file(self, entry: Entry, label: str, data: bytes) -> None:
+        """A file of one of the engine's entry kinds."""
+        stage = {SEQUENCE: self.sequence_archive, ARRAY: self.array_sequence, TEMPLATE: self.template,
+                 AUDIO: self.audio}.get(entry.kind)
+        if stage is not None:
+            stage(entry, label, data)
+        elif entry.kind == TEMPLATES:
+            self.templates_pickle(label, data)
+        elif entry.kind == TOPOLOGY:
+            self.topology(label, data)
+        else:
+            raise InputError(label, f"a {entry.kind!r} entry is not a file the engine reads", "unknown_name")
 
     def sequence_archive(self, entry: Entry, label: str, data: bytes) -> None:
         frames: dict[int, tuple[str, bytes]] = {}
@@ -261,9 +267,9 @@ class _Stager:
             frames[n] = (source, m.read())
         for p in problems:
             self.problem(p.source, p.message, p.reason, entry)
-        self.scan(entry, label, frames, "tgz" if data[:2] == b"\x1f\x8b" else "tar")
+        self.stage_frames(entry, label, frames, "tgz" if data[:2] == b"\x1f\x8b" else "tar")
 
-    def scan(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
+    def stage_frames(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
         if not frames:
             raise InputError(label, "no frames in the sequence", "unreadable")
         numbers = sorted(frames)
@@ -333,62 +339,18 @@ class _Stager:
                 v = v.reshape(-1, 3)
             if v.ndim != 2 or v.shape[1] != 3 or v.dtype.kind != "f" or not np.isfinite(v).all():
                 self.problem(src, f"template {v.dtype} {v.shape} is not (V, 3) finite floats", "unreadable",
-                             Entry("template", str(subject)))
+                             Entry(TEMPLATE, str(subject)))
                 continue
             self._stage_template(str(subject), src, v.astype(np.float64), None)
 
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
         self._stage_audio(entry, label, *open_audio(data, label))
 
-    def audio_pickle(self, label: str, data: bytes) -> None:
-        """VOCASET's raw_audio_fixed.pkl: {subject: {sequence: {'audio': samples, 'sample_rate': Hz}}}."""
-        audio = load_restricted(bytes(data), label)
-        if not isinstance(audio, dict):
-            raise InputError(label, "expected a dict of subject → {sequence → {audio, sample_rate}}", "unreadable")
+    def stage_audio_array(self, entry: Entry, label: str, samples: np.ndarray, rate: int) -> None:
+        self._stage_audio(entry, label, *open_array(samples, rate, label))
 
-        def stage(entry: Entry, src: str, rec) -> None:
-            if not isinstance(rec, dict) or "audio" not in rec or "sample_rate" not in rec:
-                raise InputError(src, "expected {'audio': samples, 'sample_rate': Hz}", "unreadable")
-            try:
-                rate = int(rec["sample_rate"])
-            except (TypeError, ValueError, OverflowError):
-                raise InputError(src, f"sample_rate {rec['sample_rate']!r:.40} is not a number of Hz",
-                                 "unreadable") from None
-            self._stage_audio(entry, src, *open_array(np.asarray(rec["audio"]), rate, src))
-
-        for subject in sorted(audio, key=str):
-            self._each_sequence(audio[subject], label, str(subject), "audio", stage)
-
-    def rows(self, subject: str, verts_path: str, verts_label: str, index_path: str, index_label: str) -> None:
-        """One subject's sequences out of a memory-mapped frame stack (VOCASET's data_verts.npy),
-        frames in frame-number order."""
-        try:
-            stack = np.load(verts_path, mmap_mode="r", allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise InputError(verts_label, f"not a readable .npy ({exc})", "unreadable") from None
-        if stack.ndim == 2 and stack.shape[1] % 3 == 0:
-            stack = stack.reshape(stack.shape[0], -1, 3)
-        if stack.ndim != 3 or stack.shape[2] != 3 or stack.dtype.kind != "f":
-            raise InputError(verts_label, f"array {stack.dtype} {stack.shape}, expected (N, V, 3) floats", "unreadable")
-
-        def stage(entry: Entry, src: str, frames) -> None:
-            if not isinstance(frames, dict) or not frames:
-                raise InputError(src, "expected a non-empty dict of frame → row", "unreadable")
-            if not all(isinstance(n, (int, np.integer)) for n in frames):
-                raise InputError(src, "frame numbers are not integers", "unreadable")
-            numbers = sorted(frames)
-            if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
-                raise InputError(src, "frame numbers are not consecutive", "unreadable")
-            rows = [frames[n] for n in numbers]
-            bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
-            if bad is not None:
-                raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
-            self._reference_rows(entry, src, stack, verts_path, verts_label, [int(r) for r in rows])
-
-        self._each_sequence(_load_index(index_path, index_label).get(subject, {}), index_label, subject, "array", stage)
-
-    def _reference_rows(self, entry: Entry, label: str, stack: np.ndarray, path: str, stack_label: str,
-                        rows: list[int]) -> None:
+    def stage_rows(self, entry: Entry, label: str, stack: np.ndarray, path: str, stack_label: str,
+                   rows: list[int]) -> None:
         """Check a sequence's rows (finite) and record them in place of a staged copy: stage 2
         reads them straight from the memory-mapped stack, which is never modified."""
         for i in range(0, len(rows), 64):
@@ -399,28 +361,6 @@ class _Stager:
         self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": len(rows),
                                      "vertices": int(stack.shape[1]), "file": None, "stack": os.path.abspath(path),
                                      "rows": rows, "source": label, "container": "rows"})
-
-    def _each_sequence(self, seqs, label: str, subject: str, kind: str, stage: Callable) -> None:
-        """Stage each ``name → value`` of one subject's dict in a VOCASET pickle; a bad name or
-        value is reported against that sequence and the others go on."""
-        if not valid_subject_name(subject):
-            self.problem(safe_text(f"{label}[{subject}]"), f"subject name {subject!r} is not usable ({SUBJECT_RULE})",
-                         "unknown_name")
-            return
-        if not isinstance(seqs, dict):
-            self.problem(f"{label}[{subject}]", f"a {type(seqs).__name__}, expected a dict of sequences", "unreadable")
-            return
-        for name in sorted(seqs, key=str):
-            src = safe_text(f"{label}[{subject}][{name}]")
-            seq = self.corpus.sequence_name(str(name))
-            if seq is None:
-                self.problem(src, f"unknown sequence name {name!r}", "unknown_name")
-                continue
-            entry = Entry(kind, subject, seq)
-            try:
-                stage(entry, src, seqs[name])
-            except InputError as exc:
-                self.problem(exc.source, exc.message, exc.reason, entry)
 
     def _stage_audio(self, entry: Entry, label: str, info: AudioInfo, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
@@ -514,9 +454,9 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         if not reader.sha256:  # damaged archive: hash it whole for the provenance
             reader.size, reader.sha256 = digest_file(path)
         st.record["inputs"].append({"path": label, "size": reader.size, "sha256": reader.sha256})
-    elif task.kind == "rows":
+    elif task.kind == "listing":
         try:
-            st.rows(task.part, task.paths[0], task.labels[0], task.paths[1], task.labels[1])
+            corpus.stage_listing(task.part, task.listing(), st)
         except InputError as exc:
             st.problem(exc.source, exc.message, exc.reason)
         if progress:
@@ -538,7 +478,7 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
                 frames[n] = (label, data)
                 if progress:
                     progress(len(data))
-            st.scan(first, os.path.dirname(task.labels[0]), frames, "frames")
+            st.stage_frames(first, os.path.dirname(task.labels[0]), frames, "frames")
         except InputError as exc:
             st.problem(exc.source, exc.message, exc.reason, first)
     else:

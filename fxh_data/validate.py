@@ -21,10 +21,11 @@ import numpy as np
 
 from .align import SAMPLE_RATE, samples_for
 from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
-from .shards import SHARD_NAME, read_npy_header, read_tar_index
+from .shards import AUDIO, FRAMESTATS, META, OFFSETS, SHARD_NAME, read_npy_header, read_tar_index, vertex_member
 from .errors import InputError
 from .faults import crash_point
 from .normalize import SubjectStats, denormalise, subject_stats
+from .corpora import corpora
 from .splits import make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
@@ -213,10 +214,12 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
     triples = [(s["key"], s["subject"], s["sentence"]) for s in samples]
     if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
         rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
-    if set(m["splits"]) != set(splits_for(triples)):
-        rep.errors.append(f"{MANIFEST}: split presets {sorted(m['splits'])}, expected {sorted(splits_for(triples))} "
-                          "for these samples")
-    if m["default_split"] not in m["splits"]:
+    corpus = corpora().get(m["corpus"])  # a third-party corpus not installed here: its presets as listed
+    presets = corpus.split_presets if corpus is not None else tuple(m["splits"])
+    if set(m["splits"]) != set(splits_for(triples, presets)):
+        rep.errors.append(f"{MANIFEST}: split presets {sorted(m['splits'])}, expected "
+                          f"{sorted(splits_for(triples, presets))} for these samples")
+    if m["default_split"] is not None and m["default_split"] not in m["splits"]:
         rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
     for preset, splits in m["splits"].items():
         try:
@@ -318,7 +321,7 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
     errors: list[str] = []
     arrays: dict[str, np.ndarray] = {}
     for suffix, mem in s["members"].items():
-        if suffix == "json":
+        if suffix == META:
             continue
         try:
             dtype, shape, hlen = _npy_info(bytes(mm[mem["offset"]:mem["offset"] + min(mem["size"], 4096)]))
@@ -334,8 +337,8 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
             continue
         start = mem["data_offset"]
         arrays[suffix] = mm[start:start + mem["size"] - hlen].view(dtype).reshape(shape)
-    vname = "offsets.npy" if m["vertex_encoding"] == "float16" else "vertices.npy"
-    want_dtype = "<f2" if vname == "offsets.npy" else "<f4"
+    vname, want = vertex_member(m["vertex_encoding"])
+    want_dtype = want.str
     verts = arrays.get(vname)
     if verts is None:
         if not errors:
@@ -347,26 +350,26 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
         if template is not None and template.shape[0] != v:
             errors.append(f"{shard}: {key}: {v} vertices, template {s['subject']} has {template.shape[0]}")
         elif values:
-            decoded = verts.astype(np.float32) + (template if vname == "offsets.npy" and template is not None else 0)
+            decoded = verts.astype(np.float32) + (template if vname == OFFSETS and template is not None else 0)
             if not np.isfinite(decoded).all():
                 errors.append(f"{shard}: {key}.{vname}: non-finite values")
             elif np.abs(decoded).max() > NORMALISED_BOUND:
                 errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(decoded).max():.3g}, beyond the "
                               f"normalised bound {NORMALISED_BOUND}")
-    audio = arrays.get("audio.npy")
+    audio = arrays.get(AUDIO)
     if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
         n = s["audio_samples_original"] if m["schema_version"] >= 2 else samples_for(t, m["fps"])
         if audio.shape != (n,) or audio.dtype.str != "<f4":
-            errors.append(f"{shard}: {key}.audio.npy: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
+            errors.append(f"{shard}: {key}.{AUDIO}: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
         elif values and (not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND):
-            errors.append(f"{shard}: {key}.audio.npy: non-finite or out-of-range samples")
+            errors.append(f"{shard}: {key}.{AUDIO}: non-finite or out-of-range samples")
     if m["normalisation"]["recipe"] == "codetalker":
-        fs = arrays.get("framestats.npy")
+        fs = arrays.get(FRAMESTATS)
         if fs is None or fs.shape != (t, 4) or (values and not np.isfinite(fs).all()):
-            errors.append(f"{shard}: {key}: framestats.npy missing, misshapen or non-finite")
+            errors.append(f"{shard}: {key}: {FRAMESTATS} missing, misshapen or non-finite")
     if not values:
         return errors
-    meta_mem = s["members"]["json"]
+    meta_mem = s["members"][META]
     try:
         meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
         expected = {**{f: s.get(f) for f in ("key", "subject", "sequence", "sentence", "emotion", "frames",

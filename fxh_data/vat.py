@@ -1,7 +1,7 @@
 """Vertex animation textures (VAT) for game engines and DCC tools, written with OpenEXR.
 
 Mesh and texture are in glTF's space where the corpus' units and axes are known
-(``CORPUS_SPACES``): metres, +Y up, the face looking along +Z; BIWI's millimetres in camera
+(``Corpus.space``): metres, +Y up, the face looking along +Z; BIWI's millimetres in camera
 coordinates are rotated by π about x and scaled by 1/1000, VOCASET's FLAME metres are already
 there. Elsewhere both keep the raw units and axes. The texture holds offsets from the companion
 mesh's rest positions, in the same units and axes, one pixel per vertex (R, G, B = x, y, z)
@@ -25,7 +25,8 @@ import struct
 
 import numpy as np
 
-from .animation import CorpusSpace, axis_vector
+from .animation import axis_vector
+from .corpora import CorpusSpace
 from .io.atomic import temporary_name, write_bytes, write_json
 
 MAX_WIDTH = 8192

@@ -17,7 +17,7 @@ import re
 import numpy as np
 
 from ..io.vl import decode_vl
-from . import Entry, Unknown, valid_sequence_name
+from . import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, CorpusSpace, Entry, Unknown, register, valid_sequence_name
 
 BIWI_VERTICES = 23370  # the tracked face's vertex count (FACTS.md §1)
 SUBJECTS = tuple([f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)])
@@ -41,22 +41,26 @@ def _check(subject: str, seq: str | None, path: str) -> Unknown | None:
     return None
 
 
-class BIWI:
+@register
+class BIWI(Corpus):
     name = "biwi"
-    source_fps = 25
-    default_fps = 25
+    layout = "BIWI as distributed (faces/<S>/<seq>.tar, audio/<S>_<seq>_cut.wav, <S>.obj)"
+    # The frames are in the scanner's camera coordinates (y down, z away from the camera): CodeTalker
+    # rotates them by π about x into the Y-up, +Z-facing template FaceFormer ships (fxh's BIWI topology).
+    space = CorpusSpace("mm", 1e-3, up="-Y", front="-Z")
+    split_presets = ("faceXhubert", "codetalker")
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _SEQUENCE.search(path):
-            return _check(m[1], m[2], path) or Entry("sequence", m[1], m[2])
+            return _check(m[1], m[2], path) or Entry(SEQUENCE, m[1], m[2])
         if m := _LOOSE_FRAME.search(path):
             if not m[3].isdigit() or len(m[3]) > 9:
                 return Unknown(f"frame name {'frame_' + m[3][:20]!r} is not numbered (1 to 9 digits)")
-            return _check(m[1], m[2], path) or Entry("frame", m[1], m[2], int(m[3]))
+            return _check(m[1], m[2], path) or Entry(FRAME, m[1], m[2], int(m[3]))
         if m := _TEMPLATE.search(path):
-            return _check(m[1], None, path) or Entry("template", m[1])
+            return _check(m[1], None, path) or Entry(TEMPLATE, m[1])
         if m := _AUDIO.search(path):
-            return _check(m[1], m[2], path) or Entry("audio", m[1], m[2])
+            return _check(m[1], m[2], path) or Entry(AUDIO, m[1], m[2])
         return None
 
     def frame_number(self, member: str) -> int | None:

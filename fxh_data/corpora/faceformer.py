@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import re
 
-import numpy as np
-
-from . import SUBJECT_RULE, Entry, Unknown, valid_sequence_name, valid_subject_name
+from . import (ARRAY, AUDIO, SUBJECT_RULE, TEMPLATES, TOPOLOGY, Corpus, Entry, Unknown, register,
+               valid_sequence_name, valid_subject_name)
 from .vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
@@ -41,13 +40,14 @@ def sequence_name(token: str) -> str | None:
     return None
 
 
-class FaceFormerLayout:
+@register
+class FaceFormerLayout(Corpus):
     name = "faceformer"
-    source_fps = 25
-    default_fps = 25
+    layout = "the trainers' layout (wav/<S>_<seq>.wav, vertices_npy/<S>_<seq>.npy, templates.pkl)"
+    split_presets = ("faceXhubert", "codetalker", "vocaset")
 
     def classify(self, path: str) -> Entry | Unknown | None:
-        for pattern, kind in ((_AUDIO, "audio"), (_ARRAY, "array")):
+        for pattern, kind in ((_AUDIO, AUDIO), (_ARRAY, ARRAY)):
             if m := pattern.search(path):
                 seq = sequence_name(m[2])
                 if not valid_subject_name(m[1]):
@@ -57,13 +57,7 @@ class FaceFormerLayout:
                                    "(01–80) or sequence name (01–40, e01–e40, sentence01–sentence40)")
                 return Entry(kind, m[1], seq)
         if _TEMPLATES.search(path):
-            return Entry("templates", "")
+            return Entry(TEMPLATES, "")
         if _TOPOLOGY.search(path):
-            return Entry("topology", "")
+            return Entry(TOPOLOGY, "")
         return None
-
-    def frame_number(self, member: str) -> int | None:
-        return None  # sequences are arrays, not archives of frames
-
-    def decode_frame(self, data: bytes, source: str) -> np.ndarray:
-        raise NotImplementedError("the faceformer layout stores whole sequences as arrays")

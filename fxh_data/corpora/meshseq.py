@@ -18,7 +18,7 @@ import re
 import numpy as np
 
 from ..io.mesh import read_mesh
-from . import Entry, Unknown, valid_sequence_name
+from . import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, Entry, Unknown, register, valid_sequence_name
 
 _NAME = r"[A-Za-z][A-Za-z0-9]*"
 _TEMPLATE = re.compile(rf"(?:^|/)templates/({_NAME})\.(?:obj|ply|vtk)$", re.I)
@@ -29,20 +29,21 @@ _LOOSE_FRAME = re.compile(rf"(?:^|/)({_NAME})/([^/]+)/[^/]*?(?<!\d)(\d{{1,9}})\.
 _FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)
 
 
-class MeshSequences:
+@register
+class MeshSequences(Corpus):
     name = "meshseq"
-    source_fps = 25
-    default_fps = 25
+    layout = "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/<S>_<seq>.wav|flac, templates/<S>.obj|ply|vtk)"
+    split_presets = ("faceXhubert", "codetalker")
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _TEMPLATE.search(path):
-            return Entry("template", m[1])
+            return Entry(TEMPLATE, m[1])
         if m := _AUDIO.search(path):
-            return self._seq(m[1], m[2]) or Entry("audio", m[1], m[2])
+            return self._seq(m[1], m[2]) or Entry(AUDIO, m[1], m[2])
         if m := _SEQUENCE.search(path):
-            return self._seq(m[1], m[2]) or Entry("sequence", m[1], m[2])
+            return self._seq(m[1], m[2]) or Entry(SEQUENCE, m[1], m[2])
         if m := _LOOSE_FRAME.search(path):
-            return self._seq(m[1], m[2]) or Entry("frame", m[1], m[2], int(m[3]))
+            return self._seq(m[1], m[2]) or Entry(FRAME, m[1], m[2], int(m[3]))
         return None
 
     @staticmethod
