@@ -63,6 +63,8 @@ def _ranges(text: str) -> tuple[int, ...]:
         for part in text.split(","):
             if "-" in part:
                 a, b = part.split("-", 1)
+                if int(b) < int(a):
+                    raise argparse.ArgumentTypeError(f"{text!r}: the range {part} runs backwards; write {b}-{a}")
                 out.extend(range(int(a), int(b) + 1))
             elif part:
                 out.append(int(part))
@@ -162,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--plot", metavar="OUT.png", help="also draw durations per subject, frame counts, audio/scan "
                                                         "mismatch and displacement per region into a PNG (reads every shard)")
     ins.add_argument("--force", action="store_true", help="replace an existing --plot file")
+    ins.add_argument("--quiet", action="store_true", help="no progress bar (--plot reads every shard)")
 
     ex = sub.add_parser("export", help="write a dataset in the layout other trainers read, or a sequence as a "
                                        "point cache (PC2/MDD) with its rest mesh",
@@ -389,6 +392,8 @@ def _preview(args: argparse.Namespace) -> int:
     n = len(panels[0].frames)
     audio = None
     if args.audio:
+        if not os.path.isfile(args.audio):
+            raise ValueError(f"{args.audio}: no such recording (a wav or flac file)")
         with open(args.audio, "rb") as f:
             audio = decode_audio(f.read(), args.audio)[0]
     elif sample is not None:
@@ -509,7 +514,7 @@ def _run(args: argparse.Namespace) -> int:
             from fxh_data.progress import bar
 
             check_new_file(args.plot, args.force, inputs=(args.dataset,), option="--plot")  # before the bar starts
-            with bar(total=s["total"]["frames"], unit="frame", desc="plot", disable=args.json) as b:
+            with bar(total=s["total"]["frames"], unit="frame", desc="plot", disable=args.json or args.quiet) as b:
                 write_plot(args.dataset, args.plot, args.force, b.update)
             s = {**s, "plot": args.plot}
         print(json.dumps(s, indent=1)) if args.json else _print_inspect(s)

@@ -217,6 +217,10 @@ def predict_main(argv: list[str] | None = None) -> int:
         from fxh_model.train import pick_device
 
         # never written over what it reads, even with --force: the recording, the run, the dataset
+        from fxh_data.errors import DatasetError
+
+        if not os.path.isfile(args.audio):
+            raise DatasetError(f"{args.audio}: no such recording (a wav or flac file)")
         run = "" if args.checkpoint.endswith((".pth", ".pt")) else resolve(args.checkpoint, args.pointer)[1]
         check_new_file(args.out, args.force, inputs=(args.audio, args.checkpoint, run, args.dataset or ""))
         model, templates, stats, faces, weights = _predictor(args, pick_device(args.device))

@@ -28,6 +28,7 @@ Frames are written at the dataset's rate. FaceFormer's VOCASET loader halves the
 from __future__ import annotations
 
 import io
+import json
 import os
 import pickle
 
@@ -40,6 +41,7 @@ from .io.atomic import write_bytes
 from .errors import DatasetError
 from .io.outdir import OutputFolder, inside
 from .reader import PreparedDataset
+from .stage import SYNTHETIC_MARKER
 
 NAMINGS = ("faceXhubert", "codetalker", "vocaset")
 WAV_SUBTYPES = {"FLOAT": None, "PCM_24": 24, "PCM_16": 16}  # soundfile's subtype → bits of a PCM sample
@@ -103,12 +105,18 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     regions = ["lve", "fdd"] if ds.manifest["vertices"] == BIWI_VERTICES else []
     planned = [f"{d}/{n}.{ext}" for n in names.values() for d, ext in (("wav", "wav"), ("vertices_npy", "npy"))]
     planned += ["templates.pkl", f"templates/{topology}.ply"] + [f"regions/{r}.txt" for r in regions]
+    if ds.manifest["synthetic"]:  # the label travels: prepare --from faceformer reads it back
+        planned.append(SYNTHETIC_MARKER)
     with OutputFolder(out, "export") as folder:
         previous = set(((folder.previous or {}).get("request") or {}).get("files", []))
         request = {"dataset": os.path.abspath(dataset), "naming": naming, "wav_subtype": wav_subtype}
         # Claimed before writing: a run killed midway leaves no file the marker does not list.
         folder.write_marker({**request, "files": sorted(previous | set(planned))})
         clipped = _write_layout(ds, out, names, topology, regions, wav_subtype, progress)
+        if ds.manifest["synthetic"]:
+            write_bytes(os.path.join(out, SYNTHETIC_MARKER), json.dumps(
+                {"synthetic": True, "exported_from": os.path.abspath(dataset),
+                 "note": "exported by fxh from a dataset prepared from a SYNTHETIC corpus"}, indent=1).encode())
         for rel in sorted(previous - set(planned)):  # an earlier export's, not rewritten
             path = os.path.join(out, rel)
             if os.path.isfile(path):

@@ -15,7 +15,8 @@ def read_prediction(file: str) -> np.ndarray:
     except (OSError, ValueError, EOFError) as exc:
         raise DatasetError(f"{file}: not a readable .npy array ({exc})") from None
     if not np.issubdtype(pred.dtype, np.floating) or pred.ndim < 2:
-        raise DatasetError(f"{file}: a {pred.dtype} array of shape {pred.shape}, not (T, V·3) or (T, V, 3) floats")
+        raise DatasetError(f"{file}: an array of {pred.dtype} and shape {pred.shape}, not (T, V·3) or (T, V, 3) "
+                           "floats")
     return pred
 
 

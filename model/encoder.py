@@ -54,6 +54,9 @@ def load_encoder(spec: str, config_only: bool = False):
         return HubertModel(tiny_config())
     if config_only and spec == DEFAULT_ENCODER:
         return HubertModel(base_config())
+    if spec.startswith((os.sep, ".", "~")) and not os.path.isdir(os.path.expanduser(spec)):
+        raise EncoderError(f"{spec}: no such encoder folder (a local directory in transformers format, "
+                           "HubertModel.save_pretrained; or a hub id such as facebook/hubert-base-ls960)")
     try:
         if config_only:
             return HubertModel(HubertConfig.from_pretrained(spec))

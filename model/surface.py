@@ -81,7 +81,9 @@ class SurfaceDistance:
         if extra == 0 and meshes:  # bounded by the distance to their own vertices
             if len(self._walks) <= meshes or self._walks[meshes] is None:
                 self._walks += [None] * (meshes + 1 - len(self._walks))
-                self._walks[meshes] = (self._walk + self.n_vertices * np.arange(meshes)[:, None]).ravel()
+                # vertex by vertex, each in every mesh: the meshes' copies of a vertex lie close
+                # together, so a packet covers a smaller patch
+                self._walks[meshes] = (self._walk[:, None] + self.n_vertices * np.arange(meshes)).ravel()
             walk, bound, own = self._walks[meshes], np.empty(0), frame
             if len(self._loose):  # a loose vertex bounds nothing: inf where it is
                 own = frame.copy()

@@ -1,5 +1,6 @@
 """Export to the trainers' layout, loaded the way their loaders load it."""
 
+import glob
 import io
 import json
 import os
@@ -298,3 +299,15 @@ def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_val
     issues = report["issues"]
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
     assert report["info"]["totalVertexCount"] == 23370 and report["info"]["totalTriangleCount"] == 46068
+
+
+def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layout(tmp_path):
+    """export writes fxh-synthetic.json beside the layout, and prepare --from faceformer reads the
+    label back: a synthetic corpus never becomes real data by a round trip."""
+    corpus, first, exported, again = (str(tmp_path / n) for n in ("corpus", "first", "ff", "again"))
+    assert main(["synth", corpus, "--subjects", "1", "--sentences", "1,41", "--seconds", "0.4", "--quiet"]) == 0
+    assert main(["prepare", *sorted(glob.glob(os.path.join(corpus, "*.tgz"))), "-o", first, "--quiet"]) == 0
+    assert main(["export", first, "-o", exported, "--quiet"]) == 0
+    assert json.load(open(os.path.join(exported, "fxh-synthetic.json")))["synthetic"] is True
+    assert main(["prepare", "--from", "faceformer", exported, "-o", again, "--quiet"]) == 0
+    assert PreparedDataset(first).manifest["synthetic"] and PreparedDataset(again).manifest["synthetic"]
