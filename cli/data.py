@@ -463,8 +463,10 @@ def _run(args: argparse.Namespace) -> int:
             from fxh_data.corpora import get_corpus
 
             kinds = get_corpus(args.corpus).layout
+            first = (m["skipped"] or m["rejected"] or [None])[0]
+            cause = f" (first: {first['source']}: {first['message']})" if first else ""
             error = (f"no sequence could be written from {' '.join(args.sources)}: {m['counts']['input_sequences']} "
-                     f"found, {m['counts']['skipped']} skipped; expected {kinds}; nothing was kept in {args.out}")
+                     f"found, {m['counts']['skipped']} skipped{cause}; expected {kinds}; nothing was kept in {args.out}")
             print(safe_text(f"fxh-data prepare: error: {error}"), file=sys.stderr)
             if args.json:
                 print(json.dumps({"ok": False, "error": error, **{k: m[k] for k in ("counts", "skipped", "rejected",

@@ -190,9 +190,13 @@ def predict_parser() -> Parser:
     p.add_argument("--subject", help="whose template (default: the first training subject)")
     p.add_argument("--condition", help="training subject whose style conditions the output (default: --subject "
                                        "when it was trained on, else the first training subject)")
-    p.add_argument("--emotion", choices=["neutral", "expressive"], default="neutral",
-                   help="the emotion conditioning (default neutral; the authors' predict script defaults to "
-                        "expressive)")
+    p.add_argument("--emotion", metavar="LABEL",
+                   help="the emotion conditioning, one of the labels the model was trained with (BIWI: neutral, "
+                        "expressive; the authors' predict script defaults to expressive); default neutral where "
+                        "the model has it, else its first label")
+    p.add_argument("--intensity", type=int, metavar="N",
+                   help="the emotion's intensity, one of those the model was trained with (only for data with "
+                        "intensities; default the lowest)")
     p.add_argument("--frames", choices=["obj", "ply"], help="also write one mesh per frame, in raw units, into "
                                                             "OUT_frames/ (a new or empty folder, or fxh's own)")
     p.add_argument("--dataset", metavar="DIR",
@@ -213,6 +217,7 @@ def predict_main(argv: list[str] | None = None) -> int:
     try:
         from fxh_data.io.outdir import check_new_file
         from fxh_model.checkpoint import resolve
+        from fxh_model.evaluate import model_emotion
         from fxh_model.predict import predict_file
         from fxh_model.train import pick_device
 
@@ -227,10 +232,11 @@ def predict_main(argv: list[str] | None = None) -> int:
         condition = args.condition or (subject if subject in trained else trained[0])
         if condition not in trained:
             raise ValueError(f"--condition {condition!r} is not a training subject ({', '.join(trained)})")
+        emotion, intensity = _emotion(model.cfg, args)
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         r = predict_file(model, args.audio, args.out, templates[subject], stats[subject], trained.index(condition),
-                         1 if args.emotion == "expressive" else 0, faces, args.frames,
-                         progress=not (args.quiet or args.json))
+                         model_emotion(model.cfg, emotion, intensity, "--emotion/--intensity"), faces, args.frames,
+                         intensity=intensity, progress=not (args.quiet or args.json))
     except ModuleNotFoundError as exc:
         return _missing("fxh-predict", exc)
     except _user_errors() as exc:
@@ -239,14 +245,27 @@ def predict_main(argv: list[str] | None = None) -> int:
         return report("fxh-predict", exc, "")
     if args.json:
         print(json.dumps({**r, "fps": model.cfg.output_fps, "subject": subject, "condition": condition,
-                          "emotion": args.emotion, "alignment": model.cfg.alignment, "weights": weights}, indent=1))
+                          "emotion": emotion, "intensity": intensity, "alignment": model.cfg.alignment,
+                          "weights": weights}, indent=1))
         return 0
     source = (f"the authors' released weights {weights['path']}" if weights["released"] else
               f"checkpoint {weights['path']} (epoch {weights['epoch']})")
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {model.cfg.output_fps:g} fps), "
-          f"template {subject}, conditioned on {condition}, {args.emotion}; {source}, alignment {model.cfg.alignment}"
+          f"template {subject}, conditioned on {condition}, {emotion}"
+          f"{'' if intensity is None else f' (intensity {intensity})'}; {source}, alignment {model.cfg.alignment}"
           + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
     return 0
+
+
+def _emotion(cfg, args: argparse.Namespace) -> tuple[str, int | None]:
+    """The emotion label and intensity fxh-predict conditions on: the options, else the defaults."""
+    from fxh_data.corpora import UNLABELLED_EMOTION
+
+    emotion = args.emotion or (UNLABELLED_EMOTION if UNLABELLED_EMOTION in cfg.emotions else cfg.emotions[0])
+    if args.intensity is not None and not cfg.intensities:
+        raise ValueError(f"--intensity {args.intensity}: the model was trained on data without intensities")
+    intensity = args.intensity if args.intensity is not None else (cfg.intensities[0] if cfg.intensities else None)
+    return emotion, intensity
 
 
 def _predictor(args: argparse.Namespace, device) -> tuple:

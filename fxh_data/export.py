@@ -34,6 +34,7 @@ import pickle
 import numpy as np
 
 from .assets import ROOT as ASSETS
+from .corpora import BIWI_EMOTIONS
 from .corpora.biwi import BIWI_VERTICES
 from .faults import crash_point
 from .io.atomic import write_bytes
@@ -97,7 +98,12 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     check_wav_subtype(wav_subtype)
     keys = keys or ds.keys()
     if naming == "codetalker":
-        keys = [k for k in keys if ds[k].emotion == 1]
+        keys = [k for k in keys if ds.emotions[ds[k].emotion] == BIWI_EMOTIONS[1]]
+    else:
+        unnamed = [k for k in keys if ds[k].sentence is None]
+        if unnamed:
+            raise DatasetError(f"{dataset}: sample {unnamed[0]} has no sentence id, which the {naming} naming puts "
+                               "in its file names")
     names = {key: export_name(ds[key].subject, ds[key].meta["sequence"], ds[key].sentence, naming) for key in keys}
     topology = "BIWI" if ds.manifest["vertices"] == BIWI_VERTICES else "topology"
     regions = ["lve", "fdd"] if ds.manifest["vertices"] == BIWI_VERTICES else []

@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 
+from .corpora import BIWI_EMOTIONS
 from .errors import DatasetError
 
 MANIFEST = "manifest.json"
@@ -25,6 +26,17 @@ def manifest_checksum(manifest: dict) -> str:
 def seal(manifest: dict) -> dict:
     """The manifest with its checksum filled in."""
     return {**manifest, CHECKSUM_FIELD: manifest_checksum(manifest)}
+
+
+def emotion_labels(manifest: dict) -> list[str]:
+    """The dataset's emotion vocabulary: a sample's ``emotion`` indexes it. Datasets of schema 1
+    and 2 (BIWI-shaped identity) have FaceXHuBERT's two labels."""
+    return list(manifest["emotions"]) if manifest["schema_version"] >= 3 else list(BIWI_EMOTIONS)
+
+
+def emotion_intensities(manifest: dict) -> list[int]:
+    """The emotion intensities the dataset's samples carry, sorted (none before schema 3)."""
+    return list(manifest["intensities"]) if manifest["schema_version"] >= 3 else []
 
 
 def schema_errors(manifest: object) -> list[str]:

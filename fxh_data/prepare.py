@@ -21,7 +21,7 @@ import numpy as np
 
 from . import __version__
 from .align import SAMPLE_RATE, Alignment, align
-from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, get_corpus, natural_key
+from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, Identity, SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
@@ -31,13 +31,15 @@ from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
 from .shards import AUDIO as AUDIO_MEMBER
 from .shards import FRAMESTATS, META, SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes, vertex_member
-from .splits import default_preset, splits_for
+from .splits import GIVEN_SPLIT, default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
 WORK = ".fxh-work"
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
-SCHEMA_VERSION = 2  # 2: audio.npy holds the whole recording, the aligned span recorded
+# 3: free sequence names, optional sentence and intensity, the emotion an index into ``emotions``;
+# 2: audio.npy holds the whole recording, the aligned span recorded
+SCHEMA_VERSION = 3
 _CHUNK_FRAMES = 16
 _CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3, "rows": 4}
 
@@ -69,6 +71,12 @@ class PlannedSample:
     scan: dict
     audio: dict
     shard: int = 0
+    emotion: int = 0  # index into ``Plan.emotions``
+
+    @property
+    def split(self) -> str:
+        """The split the corpus put it in ('' for none)."""
+        return self.scan.get("split", "")
 
     @property
     def key(self) -> str:
@@ -84,14 +92,17 @@ class Plan:
     topologies: list[dict] = field(default_factory=list)  # meshes lending faces to templates without
     stats: dict[str, SubjectStats] = field(default_factory=dict)
     n_sequences: int = 0
+    emotions: list[str] = field(default_factory=list)  # the emotion vocabulary: the conditioning one-hot's order
+    intensities: list[int] = field(default_factory=list)  # the emotion intensities the samples carry, sorted
 
 
 # --------------------------------------------------------------------------------------------
-def resolve_rates(opts: PrepareOptions) -> PrepareOptions:
-    """Fill in the corpus' frame rates; DatasetError unless the source rate is an integer
-    multiple of the output rate (every k-th frame is kept, starting with the first)."""
+def resolve_rates(opts: PrepareOptions, sources: list[str] = ()) -> PrepareOptions:
+    """Fill in the corpus' frame rates (the one ``sources`` state, else the corpus'); DatasetError
+    unless the source rate is an integer multiple of the output rate (every k-th frame is kept,
+    starting with the first)."""
     corpus = get_corpus(opts.corpus)
-    source = opts.source_fps or corpus.source_fps
+    source = opts.source_fps or corpus.source_rate(list(sources)) or corpus.source_fps
     fps = opts.fps or (corpus.default_fps if source == corpus.source_fps else source)
     if fps <= 0 or source <= 0 or source % fps:
         raise DatasetError(f"--fps {fps} does not divide the source rate {source} fps: fxh keeps every k-th "
@@ -127,7 +138,7 @@ def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult
     Every source is checked before anything is written or removed. The same command on a
     finished dataset is up to date; a different one is refused (naming what differs) unless
     ``opts.force``. A run that writes no sample keeps nothing in ``out`` and returns its report."""
-    opts = resolve_rates(opts)
+    opts = resolve_rates(opts, sources)
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)
     task_plan = plan_tasks(sources, corpus)
@@ -295,9 +306,9 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
     template_problems: dict[str, list[dict]] = {}
     for m in markers:
         for r in m["scans"]:
-            scans.setdefault(SequenceId(r["subject"], r["seq"]), []).append(r)
+            scans.setdefault(_sequence_id(r), []).append(r)
         for r in m["audio"]:
-            audio.setdefault(SequenceId(r["subject"], r["seq"]), []).append(r)
+            audio.setdefault(_sequence_id(r), []).append(r)
         for r in m["templates"]:
             templates.setdefault(r["subject"], []).append(r)
         plan.topologies.extend(m.get("topologies", []))
@@ -336,9 +347,10 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
 
     broken = sorted({r["source"] for r in plan.rejected if r["reason"] == "unreadable" and ":" not in r["source"]})
     damaged = f" (damaged input: {', '.join(broken)})" if broken else ""
-    sequences = set(scans) | set(audio) | {s for s, _ in problems}
+    sequences = set(scans) | set(audio) | {s for s, _ in problems}  # the first of equal ids stays: a scan's identity
     plan.n_sequences = len(sequences)
-    for seq in sorted(sequences, key=lambda s: (natural_key(s.subject), s.sentence)):
+    keys: dict[str, SequenceId] = {}
+    for seq in sorted(sequences, key=lambda s: s.order):
         scan = _pick(scans.get(seq, []), plan, lambda r: (_CONTAINER_RANK[r["container"]], r["source"]))
         sound = _pick(audio.get(seq, []), plan, lambda r: r["source"])
         scan_problems = problems.get((seq, "scan"), [])
@@ -362,6 +374,11 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             # every other problem met with the absent parts is reported too
             plan.rejected.extend(p for _, ps in absent for p in ps if p is not (probs[0] if probs else None))
             continue
+        if keys.setdefault(seq.key, seq) != seq:
+            other = keys[seq.key]
+            skip("duplicate", f"{seq.subject} {seq.seq} has the sample key {seq.key} of {other.subject} {other.seq}, "
+                 "which is used")
+            continue
         if seq.subject not in plan.templates:
             err = template_error.get(seq.subject, {"reason": "missing_template",
                                                    "message": f"no template {seq.subject} found"})
@@ -371,6 +388,10 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
         if scan["vertices"] != t_vertices:
             skip("vertex_count", f"scan has {scan['vertices']} vertices, template {seq.subject} has {t_vertices}",
                  scan["source"])
+            continue
+        if scan.get("fps", opts.source_fps) != opts.source_fps:
+            skip("frame_rate", f"frames at {scan['fps']} fps, the dataset's source rate is {opts.source_fps} fps "
+                 "(--source-fps)", scan["source"])
             continue
         al = align(-(-scan["frames"] // opts.frame_step), sound["samples_16k"], opts.fps)
         if al.frames == 0:
@@ -382,7 +403,26 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
                  f"(mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)", sound["source"])
             continue
         plan.samples.append(PlannedSample(seq, al, scan, sound))
+    vocabulary = get_corpus(opts.corpus).emotions
+    plan.emotions = list(vocabulary) if vocabulary is not None else sorted({s.seq.emotion for s in plan.samples})
+    plan.intensities = sorted({s.seq.intensity for s in plan.samples if s.seq.intensity is not None})
+    for s in plan.samples:
+        s.emotion = plan.emotions.index(s.seq.emotion)
     return plan
+
+
+def _sequence_id(record: dict) -> SequenceId:
+    """A staged scan's or audio's sequence, with the identity its corpus gave it."""
+    identity = record.get("identity")
+    return SequenceId(record["subject"], record["seq"], None if identity is None else Identity.from_json(identity))
+
+
+def _identity_fields(s: PlannedSample) -> dict:
+    """A sample's identity as its metadata and manifest record hold it (an intensity only where given)."""
+    out = {"sequence": s.seq.seq, "sentence": s.seq.sentence, "emotion": s.emotion}
+    if s.seq.intensity is not None:
+        out["intensity"] = s.seq.intensity
+    return out
 
 
 def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
@@ -397,8 +437,7 @@ def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
 
 def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     al = s.alignment
-    meta = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
-            "emotion": s.seq.emotion, "frames": al.frames, "fps": opts.fps, "sample_rate": SAMPLE_RATE,
+    meta = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": al.frames, "fps": opts.fps, "sample_rate": SAMPLE_RATE,
             "audio_samples": al.cropped_samples, "audio_aligned": [0, al.cropped_samples], "scan_frames": al.scan_frames,
             "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
             "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
@@ -542,8 +581,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                                                               per_frame.shape, [per_frame])
             meta = _sample_json(s, opts)
             members[META] = writer.add(f"{s.key}.{META}", len(meta), [meta])
-            entry = {"key": s.key, "subject": s.seq.subject, "sequence": s.seq.seq, "sentence": s.seq.sentence,
-                     "emotion": s.seq.emotion, "frames": t, "audio_samples": s.alignment.cropped_samples,
+            entry = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": t, "audio_samples": s.alignment.cropped_samples,
                      "audio_aligned": [0, s.alignment.cropped_samples],
                      "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
                      "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
@@ -572,6 +610,9 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
     for e in samples:
         e.pop("float16_max_error", None)
     triples = [(e["key"], e["subject"], e["sentence"]) for e in samples]
+    presets = get_corpus(opts.corpus).split_presets
+    given_names = sorted({s.split for s in plan.samples if s.split})
+    given = {GIVEN_SPLIT: {n: [s.key for s in plan.samples if s.split == n] for n in given_names}} if given_names else {}
     inputs = sorted((i for m in markers for i in m["inputs"]), key=lambda i: i["path"])
     ignored = list(task_plan.ignored.values())
     for m in markers:
@@ -609,8 +650,10 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "samples": samples,
         "shards": [{"name": r["name"], "sha256": r["sha256"], "size": r["size"], "samples": len(r["samples"])}
                    for r in shard_records],
-        "splits": splits_for(triples, get_corpus(opts.corpus).split_presets),
-        "default_split": default_preset(triples, get_corpus(opts.corpus).split_presets),
+        "emotions": plan.emotions,
+        "intensities": plan.intensities,
+        "splits": {**given, **splits_for(triples, presets)},
+        "default_split": next(iter(given), None) or default_preset(triples, presets),
         "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
         "skipped": plan.skipped,
         "rejected": sorted(plan.rejected, key=lambda r: (r["source"], r["reason"])),

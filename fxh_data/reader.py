@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DatasetError
-from .manifest import load_manifest
+from .manifest import emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
 from .shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 
@@ -34,14 +34,15 @@ class Sample:
 
     key: str
     subject: str
-    sentence: int
-    emotion: int  # 0 neutral, 1 expressive
+    sentence: int | None  # the corpus' sentence id (BIWI 1–80); None where the corpus gives none
+    emotion: int  # index into ``PreparedDataset.emotions`` (BIWI: 0 neutral, 1 expressive)
     vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
     audio: np.ndarray  # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised): the span aligned with the frames
     template: np.ndarray  # (V, 3) float32, the subject's normalised template
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
     meta: dict  # the manifest's record
     audio_full: np.ndarray  # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
+    intensity: int | None = None  # the emotion's intensity, where the corpus gives one
 
 
 class PreparedDataset:
@@ -96,6 +97,16 @@ class PreparedDataset:
         return list(self.manifest["subjects"])
 
     @property
+    def emotions(self) -> list[str]:
+        """The emotion vocabulary: ``Sample.emotion`` indexes it (BIWI: neutral, expressive)."""
+        return emotion_labels(self.manifest)
+
+    @property
+    def intensities(self) -> list[int]:
+        """The emotion intensities the samples carry, sorted; empty when none does."""
+        return emotion_intensities(self.manifest)
+
+    @property
     def faces(self) -> np.ndarray:
         """(F, 3) int32 triangles of the shared topology."""
         return self._templates["faces"]
@@ -143,4 +154,4 @@ class PreparedDataset:
         audio = self._array(rec["shard"], members[AUDIO])
         start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
         return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
-                      rec, audio)
+                      rec, audio, rec.get("intensity"))

@@ -18,6 +18,7 @@ VOCASET_SUBJECTS = {
     "val": ("FaceTalk_170811_03275_TA", "FaceTalk_170908_03277_TA"),
     "test": ("FaceTalk_170809_00138_TA", "FaceTalk_170731_00024_TA"),
 }
+GIVEN_SPLIT = "given"  # the preset of the splits a corpus' records name (a table's split column), listed first
 _VOCASET_SPLIT = {s: name for name, subjects in VOCASET_SUBJECTS.items() for s in subjects}
 
 

@@ -210,6 +210,11 @@ class _Stager:
         if len(self.record["ignored"]) < _IGNORED_EXAMPLES:
             self.record["ignored"].append(label)
 
+    def read_input(self, path: str, label: str) -> bytes:
+        data, digest = read_file_hashed(path, label)
+        self.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+        return data
+
     def flush_problems(self) -> None:
         for p in self.problems:
             self.problem(p.source, p.message, p.reason)
@@ -321,7 +326,7 @@ class _Stager:
         self.staged.append(final)
         self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": n_frames,
                                      "vertices": n_vertices, "file": os.path.relpath(final, self.work),
-                                     "source": label, "container": container})
+                                     "source": label, "container": container, **_described(entry)})
 
     def templates_pickle(self, label: str, data: bytes) -> None:
         """``templates.pkl``: {subject: (V, 3)}, through the restricted unpickler only."""
@@ -360,7 +365,7 @@ class _Stager:
                 raise InputError(f"{stack_label}[{bad}]", "non-finite vertex coordinates (NaN or Inf)", "non_finite")
         self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": len(rows),
                                      "vertices": int(stack.shape[1]), "file": None, "stack": os.path.abspath(path),
-                                     "rows": rows, "source": label, "container": "rows"})
+                                     "rows": rows, "source": label, "container": "rows", **_described(entry)})
 
     def _stage_audio(self, entry: Entry, label: str, info: AudioInfo, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
@@ -383,7 +388,8 @@ class _Stager:
         os.replace(tmp, final)
         self.staged.append(final)
         self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": samples,
-                                     "file": os.path.relpath(final, self.work), "source": label, **asdict(info)})
+                                     "file": os.path.relpath(final, self.work), "source": label, **asdict(info),
+                                     **_described(entry)})
 
     def template(self, entry: Entry, label: str, data: bytes) -> None:
         verts, faces = read_mesh(data, label)
@@ -407,6 +413,19 @@ class _Stager:
         self.record[kind].append({"subject": subject, "vertices": len(verts),
                                   "faces": 0 if faces is None else len(faces),
                                   "file": os.path.relpath(final, self.work), "source": label})
+
+
+def _described(entry: Entry) -> dict:
+    """What a staged scan or audio record carries of its entry beyond subject and sequence: the
+    identity and split the corpus gave it (nothing for corpora whose names say it all)."""
+    out = {}
+    if entry.identity is not None:
+        out["identity"] = entry.identity.to_json()
+    if entry.split:
+        out["split"] = entry.split
+    if entry.fps:
+        out["fps"] = entry.fps
+    return out
 
 
 _NPY_HEAD = 1 << 16  # the longest header an .npy of any real array needs, with room to spare

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .assets import SPEECH_WAV, biwi_region, biwi_topology
-from .corpora import SequenceId
+from .corpora import BIWI_EMOTIONS, SequenceId
 from .corpora.biwi import KNOWN_GAPS, SUBJECTS
 from .io.atomic import temporary_name, write_bytes
 from .io.mesh import write_obj
@@ -200,7 +200,7 @@ def _synth(out: str, opts: SynthOptions, progress: bool) -> dict:
                     if (subject, seq) in gaps:
                         summary["missing_scans"].append(sid.key)
                     else:
-                        topo_frames = face.frames(rng, speech.openness(audio, t), sid.emotion == 1)
+                        topo_frames = face.frames(rng, speech.openness(audio, t), sid.emotion == BIWI_EMOTIONS[1])
                         frames = face.raw(topo_frames, scale, offset)
                         _add(tf, f"faces/{subject}/{seq}.tar", _sequence_tar(seq, frames, rng, sid.sentence % 2 == 1))
                         summary["sequences"] += 1

@@ -20,13 +20,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .align import SAMPLE_RATE, samples_for
-from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
+from .manifest import CHECKSUM_FIELD, MANIFEST, emotion_labels, manifest_checksum, schema_errors
 from .shards import AUDIO, FRAMESTATS, META, OFFSETS, SHARD_NAME, read_npy_header, read_tar_index, vertex_member
 from .errors import InputError
 from .faults import crash_point
 from .normalize import SubjectStats, denormalise, subject_stats
 from .corpora import corpora
-from .splits import make_splits, splits_for
+from .splits import GIVEN_SPLIT, make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
 # beyond this bound means wrong stats or garbage, not a face.
@@ -208,6 +208,13 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
                               f"{s['audio_samples']} of its {s['audio_samples_original']} samples")
         if s["subject"] not in m["subjects"]:
             rep.errors.append(f"{s['key']}: subject {s['subject']} has no template in the manifest")
+        if s["emotion"] >= len(emotion_labels(m)):
+            rep.errors.append(f"{s['key']}: emotion {s['emotion']} is not an index into the {len(emotion_labels(m))} "
+                              "emotions of the manifest")
+    if m["schema_version"] >= 3:
+        carried = sorted({s["intensity"] for s in samples if "intensity" in s})
+        if m["intensities"] != carried:
+            rep.errors.append(f"{MANIFEST}: intensities {m['intensities']}, but the samples carry {carried}")
     for sh in m["shards"]:
         if per_shard.get(sh["name"], 0) != sh["samples"]:
             rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, the index {per_shard.get(sh['name'], 0)}")
@@ -215,13 +222,17 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
     if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
         rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
     corpus = corpora().get(m["corpus"])  # a third-party corpus not installed here: its presets as listed
-    presets = corpus.split_presets if corpus is not None else tuple(m["splits"])
-    if set(m["splits"]) != set(splits_for(triples, presets)):
-        rep.errors.append(f"{MANIFEST}: split presets {sorted(m['splits'])}, expected "
+    ruled = {p: s for p, s in m["splits"].items() if p != GIVEN_SPLIT}
+    presets = corpus.split_presets if corpus is not None else tuple(ruled)
+    if set(ruled) != set(splits_for(triples, presets)):
+        rep.errors.append(f"{MANIFEST}: split presets {sorted(ruled)}, expected "
                           f"{sorted(splits_for(triples, presets))} for these samples")
+    given = [k for split in m["splits"].get(GIVEN_SPLIT, {}).values() for k in split]
+    if len(set(given)) != len(given) or not set(given) <= set(keys):
+        rep.errors.append(f"{MANIFEST}: the {GIVEN_SPLIT} splits name a sample twice or one that is not in the dataset")
     if m["default_split"] is not None and m["default_split"] not in m["splits"]:
         rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
-    for preset, splits in m["splits"].items():
+    for preset, splits in ruled.items():
         try:
             expected = make_splits(preset, triples)
         except KeyError:
@@ -372,7 +383,7 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
     meta_mem = s["members"][META]
     try:
         meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
-        expected = {**{f: s.get(f) for f in ("key", "subject", "sequence", "sentence", "emotion", "frames",
+        expected = {**{f: s.get(f) for f in ("key", "subject", "sequence", "sentence", "emotion", "intensity", "frames",
                                               "audio_samples", "audio_aligned", "scan_frames",
                                               "audio_samples_original", "mismatch_s")},
                     "fps": m["fps"], "recipe": m["normalisation"]["recipe"], "vertex_encoding": m["vertex_encoding"]}

@@ -55,19 +55,32 @@ Predictor = Callable[[Sample], list[Candidate]]
 
 
 def predict_sample(model, audio: np.ndarray, frames: int, template: np.ndarray, condition: int,
-                   emotion: int) -> np.ndarray:
+                   emotion: int, intensity: int | None = None) -> np.ndarray:
     """(T, V, 3) float32 normalised prediction of a FaceXHuBERT ``model`` for one sample's audio
-    (16 kHz), ``template`` (V, 3) normalised, ``condition`` a training subject's index."""
+    (16 kHz), ``template`` (V, 3) normalised, ``condition`` a training subject's index, ``emotion``
+    an index into ``model.cfg.emotions``, ``intensity`` one of ``model.cfg.intensities`` or None."""
     import torch
 
-    from .facexhubert import one_hot
+    from .facexhubert import emotion_input, one_hot
 
     device = next(model.parameters()).device
     with torch.no_grad():
         out = model(torch.from_numpy(np.array(audio, np.float32))[None].to(device), frames,
-                    one_hot(condition, len(model.cfg.subjects)).to(device), one_hot(emotion, 2).to(device),
+                    one_hot(condition, len(model.cfg.subjects)).to(device),
+                    emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device),
                     torch.from_numpy(np.array(template, np.float32))[None].to(device))
     return out[0].cpu().numpy()
+
+
+def model_emotion(cfg, label: str, intensity: int | None, what: str) -> int:
+    """The index into ``cfg.emotions`` (a ``ModelConfig``'s) of the emotion ``label`` at
+    ``intensity`` (None: none) of ``what``; ValueError (one line) for one the model was not trained with."""
+    if label not in cfg.emotions:
+        raise ValueError(f"{what}: emotion {label!r} is not one the model was trained with ({', '.join(cfg.emotions)})")
+    if intensity is not None and intensity not in cfg.intensities:
+        known = ", ".join(map(str, cfg.intensities)) or "none"
+        raise ValueError(f"{what}: intensity {intensity} is not one the model was trained with ({known})")
+    return cfg.emotions.index(label)
 
 
 def mean_offset(ds: PreparedDataset, keys: list[str]) -> np.ndarray:
@@ -103,8 +116,9 @@ def model_predictor(model, ds: PreparedDataset, audio_context: str = ALIGNED) ->
     def predict(s: Sample) -> list[Candidate]:
         audio = s.audio_full if audio_context == FULL else s.audio
         conditions = [subjects.index(s.subject)] if s.subject in subjects else range(len(subjects))
-        return [from_normalised(ds, s, predict_sample(model, audio, len(s.vertices), s.template, c, s.emotion))
-                for c in conditions]
+        emotion = model_emotion(model.cfg, ds.emotions[s.emotion], s.intensity, s.key)
+        return [from_normalised(ds, s, predict_sample(model, audio, len(s.vertices), s.template, c, emotion,
+                                                      s.intensity)) for c in conditions]
     return predict
 
 

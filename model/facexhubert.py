@@ -25,10 +25,12 @@ frames at 25 fps alone give 2T − 1. Two alignments (``ModelConfig.alignment``)
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 from torch import nn
+
+from fxh_data.corpora import BIWI_EMOTIONS
 
 from .encoder import DEFAULT_ENCODER, freeze, load_encoder
 from .modes import ALIGNMENTS, FXH, UPSTREAM
@@ -51,6 +53,10 @@ class ModelConfig:
     output_fps: float = 25.0
     encoder_config: dict | None = None  # the encoder's HubertConfig, filled in when built
     alignment: str = FXH  # fxh or upstream (module docstring); configs written before it are fxh's
+    # The dataset's emotion vocabulary and intensities: the emotion input's order (configs written
+    # before them are BIWI's: neutral, expressive; no intensities).
+    emotions: list[str] = field(default_factory=lambda: list(BIWI_EMOTIONS))
+    intensities: list[int] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -111,7 +117,7 @@ class FaceXHuBERT(nn.Module):
         self.gru = nn.GRU(hidden * k, cfg.gru_hidden, cfg.gru_layers, batch_first=True,
                           dropout=cfg.dropout if cfg.gru_layers > 1 else 0.0)
         self.obj_vector = nn.Linear(len(cfg.subjects), cfg.gru_hidden, bias=False)
-        self.emo_vector = nn.Linear(2, cfg.gru_hidden, bias=False)
+        self.emo_vector = nn.Linear(len(cfg.emotions) + len(cfg.intensities), cfg.gru_hidden, bias=False)
         self.fc = nn.Linear(cfg.gru_hidden, 3 * cfg.n_vertices)
         nn.init.zeros_(self.fc.weight)
         nn.init.zeros_(self.fc.bias)
@@ -163,7 +169,8 @@ class FaceXHuBERT(nn.Module):
 
     def decode(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
                template: torch.Tensor, state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """features (B, T, F); subject (B, n_subjects) and emotion (B, 2) one-hot; template (B, V, 3).
+        """features (B, T, F); subject (B, n_subjects) one-hot and emotion (B, n_emotions + n_intensities)
+        (``emotion_input``); template (B, V, 3).
         Returns vertices (B, T, V, 3) and the GRU state (to continue a long recording)."""
         h, state = self.gru(features, state)
         h = h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None]
@@ -183,5 +190,16 @@ def trainable_parameters(model: nn.Module) -> int:
 def one_hot(index: int, n: int) -> torch.Tensor:
     v = torch.zeros(1, n)
     v[0, index] = 1.0
+    return v
+
+
+def emotion_input(emotions: list[str], intensities: list[int], emotion: int, intensity: int | None) -> torch.Tensor:
+    """(1, len(emotions) + len(intensities)): the one-hot of ``emotion`` (an index into
+    ``emotions``), then that of ``intensity`` (one of ``intensities``; all zeros for None). BIWI's
+    is FaceXHuBERT's (1, 2) one-hot."""
+    v = torch.zeros(1, len(emotions) + len(intensities))
+    v[0, emotion] = 1.0
+    if intensity is not None:
+        v[0, len(emotions) + intensities.index(intensity)] = 1.0
     return v
 

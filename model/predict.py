@@ -24,7 +24,7 @@ from fxh_data.io.outdir import OutputFolder
 from fxh_data.animation import write_mesh_frames
 from fxh_data.normalize import SubjectStats, denormalise
 
-from .facexhubert import FaceXHuBERT, one_hot
+from .facexhubert import FaceXHuBERT, emotion_input, one_hot
 from .modes import FXH
 
 WINDOW_S = 20.0
@@ -33,6 +33,7 @@ CONTEXT_S = 2.0
 
 def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats,
                  condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
+                 intensity: int | None = None,
                  window_s: float = WINDOW_S, context_s: float = CONTEXT_S, progress: bool = False) -> dict:
     """Drive ``model`` (``fxh_model.checkpoint.load_run``) with the recording ``audio_path`` (any
     format libsndfile reads, any rate, channel count and length; decoded to 16 kHz mono) and write
@@ -40,7 +41,8 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     fps) frames at the model's rate. ``template``: (V, 3) float32 normalised (the subject's
     ``PreparedDataset.template``), ``stats``: its ``SubjectStats`` (``PreparedDataset.stats``), which
     map the output back to raw units; ``condition``: index into ``model.cfg.subjects`` of the
-    training subject whose style conditions the output; ``emotion``: 0 neutral, 1 expressive.
+    training subject whose style conditions the output; ``emotion``: index into ``model.cfg.emotions``
+    (BIWI: 0 neutral, 1 expressive), ``intensity``: one of ``model.cfg.intensities`` or None.
     ``frame_format`` 'obj' or 'ply' (with ``faces``, (F, 3) int) also writes one mesh per frame into
     ``<out stem>_frames/``. ``window_s``, ``context_s``: seconds per encoder window and of context on
     each side; ``progress``: a bar on stderr, advanced a window at a time (none for one window).
@@ -65,7 +67,7 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     device = next(model.parameters()).device
     n_subjects = len(model.cfg.subjects)
     cond = one_hot(condition, n_subjects).to(device)
-    emo = one_hot(emotion, 2).to(device)
+    emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
     tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
     window, context = max(1, int(window_s * fps)), int(context_s * fps)
     tmp = temporary_name(out)

@@ -36,7 +36,7 @@ from .checkpoint import (BEST, CHECKPOINTS, LAST, CheckpointError, check_fits, d
                          load_optimizer, optimizer_tensors, read_pointer, read_run_config, remove_unreferenced,
                          save_checkpoint, write_config)
 from .encoder import DEFAULT_ENCODER
-from .facexhubert import FaceXHuBERT, ModelConfig, one_hot
+from .facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot
 from .modes import ALIGNED, AUDIO_CONTEXTS, FXH
 
 
@@ -88,7 +88,7 @@ class Batches:
         audio = s.audio if self.audio_context == ALIGNED else getattr(s, "audio_full", s.audio)
         return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(audio),
                 "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
-                "emotion": one_hot(s.emotion, 2).to(self.device)}
+                "emotion": emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity).to(self.device)}
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
         """(1, …) float32 tensor: one copy out of the read-only memory map, straight to the device."""
@@ -328,7 +328,8 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
     if last is None:
         model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
                                         freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
-                                        output_fps=ds.manifest["fps"], alignment=opts.alignment))
+                                        output_fps=ds.manifest["fps"], alignment=opts.alignment,
+                                        emotions=ds.emotions, intensities=ds.intensities))
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
@@ -340,6 +341,11 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
                               f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
                               f"{', '.join(subjects)}: resume with the same dataset and --preset")
+    trained_on = ModelConfig(**config["model"])
+    if (trained_on.emotions, trained_on.intensities) != (ds.emotions, ds.intensities):
+        raise CheckpointError(f"{run} was trained with emotions {', '.join(trained_on.emotions)} and intensities "
+                              f"{trained_on.intensities}; {dataset} has {', '.join(ds.emotions)} and {ds.intensities}: "
+                              "resume with the same dataset")
     trained_with = (config["model"].get("alignment", FXH), config["train"].get("audio_context", ALIGNED))
     if trained_with != (opts.alignment, opts.audio_context):
         raise CheckpointError(f"{run} was trained with --alignment {trained_with[0]} --audio-context {trained_with[1]}: "

@@ -125,11 +125,14 @@ def test_upstream_alignment_needs_a_whole_rate_ratio_and_one_pair_of_audio():
 class OneRecording:
     """A dataset of one sample whose recording runs past its scan, as BIWI's ``_cut.wav`` does."""
 
+    emotions = ["neutral", "expressive"]
+    intensities: list[int] = []
+
     def __init__(self, frames: int, extra: int) -> None:
         rng = np.random.default_rng(0)
         self.recording = (0.3 * rng.standard_normal(frames * 640 + extra)).astype(np.float32)
         self.sample = SimpleNamespace(
-            subject="A", emotion=0, vertices=np.zeros((frames, VERTICES, 3), np.float32),
+            subject="A", emotion=0, intensity=None, vertices=np.zeros((frames, VERTICES, 3), np.float32),
             template=np.zeros((VERTICES, 3), np.float32), audio=self.recording[: frames * 640],
             audio_full=self.recording)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
 import numpy as np
@@ -37,28 +37,77 @@ class CorpusSpace:
     front: str
 
 
-@dataclass(frozen=True, order=True)
+BIWI_EMOTIONS = ("neutral", "expressive")  # BIWI's emotion labels, in FaceXHuBERT's one-hot order
+UNLABELLED_EMOTION = "neutral"  # the label of a sample whose corpus gives it none
+
+
+@dataclass(frozen=True)
+class Identity:
+    """What a corpus says about a recording beyond its subject and sequence name: its
+    ``sentence`` id, ``emotion`` label and emotion ``intensity`` (each None where not given)."""
+
+    sentence: int | None = None
+    emotion: str | None = None
+    intensity: int | None = None
+
+    def to_json(self) -> dict:
+        return {"sentence": self.sentence, "emotion": self.emotion, "intensity": self.intensity}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Identity:
+        return cls(d["sentence"], d["emotion"], d["intensity"])
+
+
+@dataclass(frozen=True)
 class SequenceId:
-    """One recording: ``seq`` as the corpus names it ('01'…'40' neutral, 'e01'…'e40' emotional)."""
+    """One recording: ``subject`` and ``seq``, the sequence name as the corpus gives it. A name in
+    BIWI's style ('01'…'40' neutral, 'e01'…'e40' emotional) implies its sentence id and emotion;
+    any other name is free and its ``identity`` (the corpus' record) says them. Two ids are equal
+    when subject and name are: the identity rides along."""
 
     subject: str
     seq: str
+    identity: Identity | None = field(default=None, compare=False)
 
     @property
-    def sentence(self) -> int:
-        """FaceXHuBERT's sentence id: 'NN' → NN, 'eNN' → NN + 40 (1…80)."""
+    def biwi_named(self) -> bool:
+        return valid_sequence_name(self.seq)
+
+    @property
+    def sentence(self) -> int | None:
+        """The identity's sentence id; for a BIWI-style name FaceXHuBERT's: 'NN' → NN, 'eNN' → NN + 40."""
+        if self.identity is not None:
+            return self.identity.sentence
         m = _SEQ.match(self.seq)
-        return int(m.group(2)) + (40 if m.group(1) else 0)
+        return int(m.group(2)) + (40 if m.group(1) else 0) if self.biwi_named else None
 
     @property
-    def emotion(self) -> int:
-        """0 neutral, 1 expressive (emotional sequences)."""
-        return 1 if self.seq.startswith("e") else 0
+    def emotion(self) -> str:
+        """The emotion label: the identity's; for a BIWI-style name 'neutral' or 'expressive'
+        (emotional sequences); else ``UNLABELLED_EMOTION``."""
+        if self.identity is not None and self.identity.emotion is not None:
+            return self.identity.emotion
+        if self.identity is None and self.biwi_named:
+            return BIWI_EMOTIONS[self.seq.startswith("e")]
+        return UNLABELLED_EMOTION
+
+    @property
+    def intensity(self) -> int | None:
+        return None if self.identity is None else self.identity.intensity
 
     @property
     def key(self) -> str:
-        """Sample key without dots, e.g. 'F1_41' (webdataset splits keys at the first dot)."""
-        return f"{self.subject}_{self.sentence:02d}"
+        """Sample key without dots (webdataset splits keys at the first dot): 'F1_41' (subject,
+        sentence id) for a BIWI-style name, 'M003_S_angry_1_001' (subject, 'S_', name) for a free one."""
+        if self.biwi_named:
+            m = _SEQ.match(self.seq)
+            return f"{self.subject}_{int(m.group(2)) + (40 if m.group(1) else 0):02d}"
+        return f"{self.subject}_S_{self.seq}"
+
+    @property
+    def order(self) -> tuple:
+        """Sort key: subject (naturally), then sentence id, then name (naturally)."""
+        return natural_key(self.subject), self.sentence or 0, natural_key(self.seq)
 
 
 _SUBJECT = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
@@ -73,8 +122,14 @@ def valid_subject_name(name: str) -> bool:
 
 
 def valid_sequence_name(seq: str) -> bool:
+    """A BIWI-style sequence name: '01'…'40' or 'e01'…'e40'."""
     m = _SEQ.match(seq)
     return bool(m) and 1 <= int(m.group(2)) <= 40
+
+
+def valid_free_sequence_name(seq: str) -> bool:
+    """A free sequence name: the rule of subject names (it becomes part of the sample key)."""
+    return bool(_SUBJECT.match(seq))
 
 
 # Entry kinds the engine stages itself; LISTING and OWN entries are read by the corpus.
@@ -92,17 +147,22 @@ OWN = "own"  # a file only the corpus can read: staged by ``Corpus.stage_own``
 @dataclass(frozen=True)
 class Entry:
     """What a path in the corpus is: ``kind`` (one of the kinds above), the subject and sequence
-    it belongs to, a loose frame's number, and a listing file's ``role``."""
+    it belongs to, a loose frame's number, a listing file's ``role``, the recording's ``identity``
+    where the corpus gives one (a free sequence name needs it) and the ``split`` it puts the
+    recording in ('' for none)."""
 
     kind: str
     subject: str
     seq: str = ""
     frame: int = 0
     role: str = ""
+    identity: Identity | None = None
+    split: str = ""
+    fps: int = 0  # the rate its frames are stored at, where the corpus states one per recording
 
     @property
     def sequence(self) -> SequenceId:
-        return SequenceId(self.subject, self.seq)
+        return SequenceId(self.subject, self.seq, self.identity)
 
 
 @dataclass(frozen=True)
@@ -129,6 +189,12 @@ class Sink(Protocol):
 
     def problem(self, source: str, message: str, reason: str, entry: Entry | None = None) -> None: ...
 
+    def ignore(self, label: str) -> None:
+        """A file the corpus does not use (counted in the manifest's ``ignored``)."""
+
+    def read_input(self, path: str, label: str) -> bytes:
+        """A whole input file, recorded (size, sha256) in the dataset's provenance."""
+
     def stage_file(self, entry: Entry, label: str, data: bytes) -> None:
         """A file of one of the engine's kinds (SEQUENCE, ARRAY, TEMPLATE, TOPOLOGY, AUDIO…)."""
 
@@ -152,6 +218,8 @@ class Corpus:
     default_fps: ClassVar[int] = 25  # the rate recipes train at (every (source_fps // fps)-th frame is kept)
     split_presets: ClassVar[tuple[str, ...]] = ()  # fxh_data.splits presets that apply to its samples
     listing_files: ClassVar[dict[str, str]] = {}  # role → file name: the files a listing needs together
+    # Its emotion vocabulary, the conditioning one-hot's order; None: the labels its samples carry, sorted.
+    emotions: ClassVar[tuple[str, ...] | None] = BIWI_EMOTIONS
 
     def classify(self, path: str) -> Entry | Unknown | None:
         """What ``path`` (relative, '/'-separated) is; None for files the corpus does not use."""
@@ -159,6 +227,11 @@ class Corpus:
 
     def frame_number(self, member: str) -> int | None:
         """Frame number of a member inside a sequence archive; None if it is not a frame."""
+        return None
+
+    def source_rate(self, sources: list[str]) -> int | None:
+        """The rate the scans in ``sources`` are stored at, where the sources state it (a table's
+        fps column); None: ``source_fps``."""
         return None
 
     def decode_frame(self, data: bytes, source: str) -> np.ndarray:
