@@ -132,3 +132,17 @@ def legacy_state(model) -> dict:
     return {k.replace("parametrizations.weight.original0", "weight_g").replace("parametrizations.weight.original1",
                                                                                 "weight_v"): v.clone()
             for k, v in model.state_dict().items()}
+
+
+def pc2_by_hand(frames: np.ndarray) -> bytes:
+    """A PC2 point cache written with struct, not with fxh's writer."""
+    t, v, _ = frames.shape
+    head = b"POINTCACHE2\0" + struct.pack("<iiffi", 1, v, 0.0, 1.0, t)
+    return head + struct.pack(f"<{t * v * 3}f", *np.asarray(frames, np.float32).ravel().tolist())
+
+
+def mdd_by_hand(frames: np.ndarray, fps: float) -> bytes:
+    """An MDD point cache (big-endian) written with struct, not with fxh's writer."""
+    t, v, _ = frames.shape
+    times = struct.pack(f">{t}f", *[i / fps for i in range(t)])
+    return struct.pack(">ii", t, v) + times + struct.pack(f">{t * v * 3}f", *np.asarray(frames, np.float32).ravel().tolist())

@@ -1,0 +1,300 @@
+"""Any corpus, listed in a table: ``fxh-data prepare --from table LIST.csv -o DIR``.
+
+A CSV file with a header row; one row per recording. Columns:
+
+- ``subject``, ``sequence``: the recording's names (letters, digits, '_' and '-'; the sample key
+  is ``<subject>_S_<sequence>``, or ``<subject>_<sentence id>`` for a BIWI-style name 01–40, e01–e40);
+- ``frames``: a folder of per-frame meshes (``.obj``/``.ply``/``.vtk``, ordered by the last
+  number in the file name, numbered 1…T), one ``.npy`` or ``.npz`` (T, V, 3) array (an ``.npz``
+  holds exactly one), or a point cache (``.pc2``, ``.mdd``);
+- ``audio``: a wav or flac; ``template``: the subject's neutral mesh (rows of a subject name the same);
+- ``fps``: the frames' rate (the dataset's rate is the one most rows have, or ``--source-fps``);
+- optional ``emotion`` (a label; rows without one are neutral), ``intensity`` (an integer ≥ 0),
+  ``sentence`` (an integer ≥ 1) and ``split`` (a split name such as train, val, test: the
+  manifest's ``given`` preset).
+
+Paths are relative to the table's folder. A row with a bad field, a missing file or a repeated
+(subject, sequence) is reported with its line number; the other rows go on.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import re
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..animation import POINT_CACHE_SUFFIXES, read_point_cache
+from ..errors import InputError
+from ..io.archive import file_kind
+from ..io.mesh import read_mesh
+from ..io.names import safe_text
+from ..shards import npy_header
+from . import (ARRAY, AUDIO, FRAME, LISTING, SUBJECT_RULE, TEMPLATE, Corpus, Entry, Identity, ListingPart, Sink,
+               Unknown, register, valid_free_sequence_name, valid_subject_name)
+
+REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
+OPTIONAL = ("emotion", "intensity", "sentence", "split")
+MESH_SUFFIXES = (".obj", ".ply", ".vtk")
+ARRAY_SUFFIXES = (".npy", ".npz")
+_FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)  # longer numbers are no frame number
+_MAX_TABLE_BYTES = 64 * 2**20
+
+
+@dataclass(frozen=True)
+class Row:
+    """One checked row: ``line`` (of the file), ``label`` ('LIST.csv:3', as messages name it),
+    paths resolved against the table's folder."""
+
+    line: int
+    label: str
+    folder: str  # the table's
+    subject: str
+    sequence: str
+    frames: str
+    audio: str
+    template: str
+    fps: int
+    identity: Identity
+    split: str
+
+    def shown(self, path: str) -> str:
+        """A path as messages name it: relative to the table's folder."""
+        return safe_text(os.path.relpath(path, self.folder))
+
+    def entry(self, kind: str) -> Entry:
+        return Entry(kind, self.subject, self.sequence, identity=self.identity, split=self.split, fps=self.fps)
+
+
+@dataclass(frozen=True)
+class BadRow:
+    """A row that cannot be read: its message, and the entry to report it against (None when
+    its subject or sequence name is unusable: then it is no recording of the dataset)."""
+
+    line: int
+    label: str
+    message: str
+    reason: str
+    entry: Entry | None
+
+
+def read_table(path: str, label: str) -> list[Row | BadRow]:
+    """Every data row of the table, checked; InputError (one line) for a table that cannot be
+    read at all (not UTF-8 CSV, a required column missing, an unknown column)."""
+    if file_kind(path) is not None or os.path.getsize(path) > _MAX_TABLE_BYTES:
+        raise InputError(label, f"not a regular file of at most {_MAX_TABLE_BYTES} bytes", "unreadable")
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(label, f"not UTF-8 text ({exc.reason} at byte {exc.start})", "unreadable") from None
+    try:
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise InputError(label, f"not a readable CSV table ({exc})", "unreadable") from None
+    if not rows:
+        raise InputError(label, "empty table: a header row names the columns", "unreadable")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED if c not in header]
+    unknown = [h for h in header if h not in REQUIRED + OPTIONAL]
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if missing or unknown or repeated:
+        what = "; ".join(p for p in (f"missing column {', '.join(missing)}" if missing else "",
+                                     f"unknown column {', '.join(map(repr, unknown))}" if unknown else "",
+                                     f"repeated column {', '.join(repeated)}" if repeated else "") if p)
+        raise InputError(label, f"{what} (columns: {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)})",
+                         "unreadable")
+    folder = os.path.dirname(os.path.abspath(path))
+    out: list[Row | BadRow] = []
+    seen: dict[tuple[str, str], int] = {}
+    for line, cells in enumerate(rows[1:], 2):
+        if not any(c.strip() for c in cells):
+            continue  # a blank line
+        out.append(_row(line, f"{label}:{line}", header, [c.strip() for c in cells], folder, seen))
+    return out
+
+
+def _row(line: int, label: str, header: list[str], values: list[str], folder: str,
+         seen: dict[tuple[str, str], int]) -> Row | BadRow:
+    cells = dict(zip(header, values))
+    subject, sequence = cells.get("subject", ""), cells.get("sequence", "")
+    if not valid_subject_name(subject):
+        return BadRow(line, label, f"subject {safe_text(subject)!r} is not usable ({SUBJECT_RULE})", "unknown_name", None)
+    if not valid_free_sequence_name(sequence):
+        return BadRow(line, label, f"sequence {safe_text(sequence)!r} is not usable ({SUBJECT_RULE})", "unknown_name",
+                      None)
+    entry = Entry(ARRAY, subject, sequence)
+
+    def bad(message: str, reason: str = "unreadable") -> BadRow:
+        return BadRow(line, label, message, reason, entry)
+
+    if (subject, sequence) in seen:
+        return BadRow(line, label, f"{subject} {sequence} again (first on line {seen[subject, sequence]}); not read",
+                      "duplicate", None)
+    seen[subject, sequence] = line
+    if len(values) != len(header):
+        return bad(f"{len(values)} cells, the header names {len(header)} columns")
+    empty = [c for c in REQUIRED if not cells[c]]
+    if empty:
+        return bad(f"empty {', '.join(empty)}")
+    numbers: dict[str, int | None] = {}
+    for name, least in (("fps", 1), ("intensity", 0), ("sentence", 1)):
+        text = cells.get(name, "")
+        if not text:
+            numbers[name] = None
+            continue
+        if not re.fullmatch(r"\d{1,9}", text) or int(text) < least:
+            return bad(f"{name} {safe_text(text)[:40]!r} is not an integer ≥ {least}")
+        numbers[name] = int(text)
+    for name in ("emotion", "split"):
+        if cells.get(name) and not valid_free_sequence_name(cells[name]):
+            return bad(f"{name} {safe_text(cells[name])[:40]!r} is not usable ({SUBJECT_RULE})")
+    identity = Identity(numbers["sentence"], cells.get("emotion") or None, numbers["intensity"])
+    paths = {c: os.path.join(folder, cells[c]) for c in ("frames", "audio", "template")}
+    return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"], numbers["fps"],
+               identity, cells.get("split", ""))
+
+
+def _frame_files(folder: str) -> tuple[list[str], list[str]]:
+    """A frames folder's mesh files and the other files in it, sorted; none where it cannot be listed."""
+    try:
+        names = sorted(n for n in os.listdir(folder) if os.path.isfile(os.path.join(folder, n)))
+    except OSError:
+        return [], []
+    meshes = [n for n in names if n.lower().endswith(MESH_SUFFIXES)]
+    return meshes, [n for n in names if n not in meshes]
+
+
+def _reads(row: Row) -> list[str]:
+    """The files a row reads that exist now (their size and time stamp are its task's identity)."""
+    if os.path.isdir(row.frames):
+        files = [os.path.join(row.frames, n) for n in _frame_files(row.frames)[0]]
+    else:
+        files = [row.frames]
+    return [p for p in files + [row.audio] if file_kind(p) is None]
+
+
+def _array_npy(data: bytes, source: str) -> bytes:
+    """A frames file as ``.npy`` bytes: an ``.npy`` as is, an ``.npz``'s one array, a point cache's frames."""
+    name = source.lower()
+    if name.endswith(POINT_CACHE_SUFFIXES):
+        arr = read_point_cache(data, source)
+    elif name.endswith(".npz"):
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                if len(z.files) != 1:
+                    raise InputError(source, f"an .npz of {len(z.files)} arrays, expected exactly one (T, V, 3)",
+                                     "unreadable")
+                arr = z[z.files[0]]
+        except (ValueError, OSError, EOFError) as exc:
+            raise InputError(source, f"not a readable .npz ({exc})", "unreadable") from None
+    else:
+        return data
+    arr = np.ascontiguousarray(arr)
+    return npy_header(arr.dtype, arr.shape) + arr.tobytes()
+
+
+@register
+class Table(Corpus):
+    name = "table"
+    layout = ("a CSV table, one row per recording: subject, sequence, frames (mesh folder, .npy/.npz, .pc2/.mdd), "
+              "audio, template, fps[, emotion, intensity, sentence, split]")
+    listing_files = {"table": "LIST.csv"}
+    emotions = None  # the labels the rows give
+
+    def classify(self, path: str) -> Entry | Unknown | None:
+        return Entry(LISTING, "", role="table") if path.lower().endswith(".csv") else None
+
+    def source_rate(self, sources: list[str]) -> int | None:
+        """The rate most rows of the tables have (the lowest of equally common ones)."""
+        counts = Counter()
+        for src in sources:
+            if os.path.isfile(src) and src.lower().endswith(".csv"):
+                try:
+                    counts.update(r.fps for r in read_table(src, src) if isinstance(r, Row))
+                except InputError:
+                    continue  # reported when the table is staged
+        return min(counts, key=lambda fps: (-counts[fps], fps)) if counts else None
+
+    def listing_parts(self, files: dict[str, tuple[str, str]]) -> list[ListingPart]:
+        """One part per row; one per subject's template (named by the first row that gives it)."""
+        path, label = files["table"]
+        parts, templates = [], {}
+        for row in read_table(path, label):
+            if isinstance(row, BadRow):
+                parts.append(ListingPart(f"row:{row.line}", 0))
+                continue
+            reads = _reads(row)
+            parts.append(ListingPart(f"row:{row.line}", sum(os.path.getsize(p) for p in reads),
+                                     tuple((p, f"{row.label}: {row.shown(p)}") for p in reads)))
+            if (row.subject, row.template) not in templates:
+                templates[row.subject, row.template] = row.line
+                exists = file_kind(row.template) is None
+                parts.append(ListingPart(f"template:{row.line}", os.path.getsize(row.template) if exists else 0,
+                                         ((row.template, f"{row.label}: {row.shown(row.template)}"),) if exists
+                                         else ()))
+        return parts
+
+    def stage_listing(self, part: str, files: dict[str, tuple[str, str]], sink: Sink) -> None:
+        kind, line = part.split(":")
+        row = next(r for r in read_table(*files["table"]) if r.line == int(line))
+        if isinstance(row, BadRow):
+            sink.problem(row.label, row.message, row.reason, row.entry)
+        elif kind == "template":
+            self._stage_one(sink, row.entry(TEMPLATE), f"{row.label}: template {row.shown(row.template)}", row.template,
+                            "missing_template",
+                            lambda label, data: sink.stage_file(row.entry(TEMPLATE), label, data))
+        else:
+            self._stage_frames(row, sink)
+            self._stage_one(sink, row.entry(AUDIO), f"{row.label}: audio {row.shown(row.audio)}", row.audio,
+                            "missing_audio",
+                            lambda label, data: sink.stage_file(row.entry(AUDIO), label, data))
+
+    @staticmethod
+    def _stage_one(sink: Sink, entry: Entry, label: str, path: str, missing: str, stage) -> None:
+        """Read one file of a row (``label`` names it) and stage it; a missing file is reason ``missing``."""
+        kind = file_kind(path)
+        try:
+            if kind is not None:
+                raise InputError(label, kind, missing if kind == "no such file or folder" else "unreadable")
+            stage(label, sink.read_input(path, label))
+        except InputError as exc:
+            sink.problem(exc.source, exc.message, exc.reason, entry)
+
+    def _stage_frames(self, row: Row, sink: Sink) -> None:
+        label = f"{row.label}: frames {row.shown(row.frames)}"
+        if not os.path.isdir(row.frames):
+            suffixes = ARRAY_SUFFIXES + POINT_CACHE_SUFFIXES
+            if file_kind(row.frames) is None and not row.frames.lower().endswith(suffixes):
+                sink.problem(label, f"frames are a folder of meshes or a {', '.join(suffixes)} file", "unreadable",
+                             row.entry(ARRAY))
+                return
+            self._stage_one(sink, row.entry(ARRAY), label, row.frames, "missing_scan",
+                            lambda lb, data: sink.stage_file(row.entry(ARRAY), lb, _array_npy(data, lb)))
+            return
+        meshes, others = _frame_files(row.frames)
+        for name in others:
+            sink.ignore(f"{label}/{safe_text(name)}")
+        frames: dict[int, tuple[str, bytes]] = {}
+        entry = row.entry(FRAME)
+        try:
+            for name in meshes:
+                source = f"{label}/{safe_text(name)}"
+                m = _FRAME.search(name)
+                if m is None:
+                    raise InputError(source, "mesh file name has no frame number", "unknown_name")
+                if int(m[1]) in frames:
+                    raise InputError(source, f"frame {int(m[1])} appears twice in the sequence", "unreadable")
+                frames[int(m[1])] = (source, sink.read_input(os.path.join(row.frames, name), source))
+            sink.stage_frames(entry, label, frames, "frames")
+        except InputError as exc:
+            sink.problem(exc.source, exc.message, exc.reason, entry)
+
+    def decode_frame(self, data: bytes, source: str) -> np.ndarray:
+        verts, _ = read_mesh(data, source)
+        return verts.astype(np.float32)
