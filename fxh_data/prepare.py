@@ -498,8 +498,9 @@ def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
 
 def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
     doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")},
-           "samples": [[s.key, s.shard, s.scan["source"], s.scan["file"], s.audio["file"], asdict(s.alignment)]
-                       for s in plan.samples],
+           "samples": [[s.key, s.shard, s.scan["source"], s.scan["file"], s.audio["file"], asdict(s.alignment),
+                        _identity_fields(s)] for s in plan.samples],
+           "emotions": plan.emotions,
            "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 

@@ -62,11 +62,12 @@ def split_of(preset: str, subject: str, sentence: int) -> str | None:
 
 
 def make_splits(preset: str, samples: Iterable[tuple[str, str, int]]) -> dict[str, list[str]]:
-    """(key, subject, sentence) triples → {split name: [keys in the given order]}."""
+    """(key, subject, sentence) triples → {split name: [keys in the given order]}; a sample
+    without a sentence id is in none of a preset's splits."""
     rule, names = _RULES[preset]
     out: dict[str, list[str]] = {n: [] for n in names}
     for key, subject, sentence in samples:
-        name = rule(subject, sentence)
+        name = None if sentence is None else rule(subject, sentence)
         if name is not None:
             out[name].append(key)
     return out

@@ -149,15 +149,15 @@ def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = (), option:
     any existing file. ``option``: the option that names ``path``, for the messages."""
     if os.path.isdir(path):
         raise DatasetError(f"{path}: is a folder; {option} names the file to write")
-    if os.path.lexists(path) and not stat.S_ISREG(os.lstat(path).st_mode):
-        raise DatasetError(f"{path}: is not a regular file (a symlink, device or pipe); fxh replaces only regular "
-                           f"files: choose another {option}")
-    for source in inputs:
+    for source in inputs:  # first: a link to an input is named as what it is, an input
         if not source or not os.path.exists(source):
             continue
         if os.path.isdir(source) and inside(path, source):
             raise DatasetError(f"{path}: lies inside {source}, an input of this command; choose a {option} outside it")
         if os.path.exists(path) and os.path.samefile(source, path):
             raise DatasetError(f"{path}: is an input of this command ({source}); choose another {option}")
+    if os.path.lexists(path) and not stat.S_ISREG(os.lstat(path).st_mode):
+        raise DatasetError(f"{path}: is not a regular file (a symlink, device or pipe); fxh replaces only regular "
+                           f"files: choose another {option}")
     if os.path.lexists(path) and not force:
         raise DatasetError(f"{path}: exists; fxh does not overwrite files unless --force")
