@@ -149,7 +149,7 @@ def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = (), option:
     any existing file. ``option``: the option that names ``path``, for the messages."""
     if os.path.isdir(path):
         raise DatasetError(f"{path}: is a folder; {option} names the file to write")
-    for source in inputs:
+    for source in inputs:  # first: a link to an input is named as what it is, an input
         if not source or not os.path.exists(source):
             continue
         if os.path.isdir(source) and inside(path, source):
