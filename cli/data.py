@@ -281,8 +281,6 @@ def _print_inspect(s: dict) -> None:
 def _sequences(ds, args: argparse.Namespace):
     """(subject, sample or None, ground truth or None, prediction or None) from --key / --npy /
     --subject; frames (T, V, 3) raw units."""
-    import numpy as np
-
     sample = gt = pred = None
     subject = args.subject
     if args.key:

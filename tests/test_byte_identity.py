@@ -8,29 +8,18 @@ schema version, and update these digests in the same commit.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import pickle
 
 import numpy as np
 import pytest
 
-from conftest import TINY, corpus_archives
+from conftest import corpus_archives
 from fxh_data.prepare import PrepareOptions, prepare
 from kit import frames_around, noise_audio, ply_ascii, small_face, wav_bytes, write_vocaset
+from test_prepare import file_hashes
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
-
-
-def data_digests(folder: str) -> dict[str, str]:
-    """sha256 of every data file (shards, templates.npz): the manifest names the inputs and
-    the tool version, so it is compared by the tests of its own fields instead."""
-    out = {}
-    for name in sorted(os.listdir(folder)):
-        if name not in ("manifest.json", ".fxh-dataset"):
-            with open(os.path.join(folder, name), "rb") as f:
-                out[name] = hashlib.sha256(f.read()).hexdigest()
-    return out
 
 
 def _faceformer_layout(root: str) -> None:
@@ -85,7 +74,7 @@ def _prepared(kind: str, tmp_path, tiny_corpus) -> dict[str, str]:
     else:
         _meshseq_layout(str(tmp_path / "mesh"))
         prepare([str(tmp_path / "mesh")], out, PrepareOptions(corpus="meshseq", **OPTS))
-    return data_digests(out)
+    return file_hashes(out)
 
 
 REFERENCE: dict[str, dict[str, str]] = {
