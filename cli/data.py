@@ -268,6 +268,8 @@ def _print_inspect(s: dict) -> None:
     print(f"\n{'subject':<{w}}{'samples':>8}{'frames':>9}{'seconds':>10}")
     for name, v in s["subjects"].items():
         print(f"{name:<{w}}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
+    print("\nemotions: " + ", ".join(f"{label} {n}" for label, n in s["emotions"].items())
+          + ("; intensities: " + ", ".join(f"{i} {n}" for i, n in s["intensities"].items()) if s["intensities"] else ""))
     for preset, parts in s["splits"].items():
         mark = " (default)" if preset == s["default_split"] else ""
         print(f"\nsplits {preset}{mark}")

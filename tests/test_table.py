@@ -14,6 +14,7 @@ from fxh_cli.data import main as data_main
 from fxh_data.animation import read_point_cache
 from fxh_data.errors import InputError
 from fxh_data.reader import PreparedDataset
+from fxh_data.summary import summarise
 from kit import frames_around, mdd_by_hand, noise_audio, obj_bytes, pc2_by_hand, ply_ascii, small_face, wav_bytes
 
 SUBJECTS = ("M003", "W009")
@@ -152,6 +153,10 @@ def test_samples_hold_the_frames_audio_and_identity_of_their_row(mead):
         assert np.array_equal(s.audio, pcm.astype(np.float32) / 32768)
     meta_keys = set(ds[0].meta)
     assert {"intensity", "emotion", "sentence", "sequence"} <= meta_keys
+    summary = summarise(ds.manifest)  # what inspect prints: samples per label and intensity
+    rows = [seq.split("_")[:2] for _, seq in built["expected"]]
+    assert summary["emotions"] == {label: sum(e == label for e, _ in rows) for label in ds.emotions}
+    assert summary["intensities"] == {i: sum(n == i for _, n in rows) for i in sorted({n for _, n in rows})}
 
 
 def test_the_dataset_validates_and_a_second_run_is_byte_identical(mead, tmp_path, capsys):
