@@ -50,7 +50,7 @@ class SurfaceDistance:
             raise ValueError(f"a triangle names vertex {bad}; the vertices are 0 … {len(vertices) - 1}")
         self.n_vertices = len(vertices)
         self.faces = np.ascontiguousarray(faces, np.int64)
-        order, _, self._escape, self._first, self._count = kernels.build(vertices[self.faces].mean(1),
+        order, self._escape, self._first, self._count = kernels.build(vertices[self.faces].mean(1),
                                                                          kernels.LEAF_TRIANGLES)
         self._triangles = np.ascontiguousarray(self.faces[order])  # in leaf order
         # the vertices in a kd-order whose cells are packets: a packet is a patch of the surface
@@ -58,7 +58,7 @@ class SurfaceDistance:
         on_surface = np.zeros(self.n_vertices, bool)
         on_surface[self.faces.ravel()] = True
         self._loose = np.flatnonzero(~on_surface)  # vertices of no triangle
-        self._walks: list[np.ndarray | None] = []  # the walk for k stacked meshes, made on first use
+        self._walks: dict[int, np.ndarray] = {}  # the walk for k stacked meshes, made on first use
 
     def distances(self, frame: np.ndarray, points: np.ndarray) -> np.ndarray:
         """(N,) float64 distance of each of the (N, 3) ``points`` to the surface of ``frame``
@@ -79,8 +79,7 @@ class SurfaceDistance:
         tree = geometry, self._escape, self._first, self._count, boxes
         meshes, extra = divmod(len(points), self.n_vertices)
         if extra == 0 and meshes:  # bounded by the distance to their own vertices
-            if len(self._walks) <= meshes or self._walks[meshes] is None:
-                self._walks += [None] * (meshes + 1 - len(self._walks))
+            if meshes not in self._walks:
                 # vertex by vertex, each in every mesh: the meshes' copies of a vertex lie close
                 # together, so a packet covers a smaller patch
                 self._walks[meshes] = (self._walk[:, None] + self.n_vertices * np.arange(meshes)).ravel()

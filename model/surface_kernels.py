@@ -1,10 +1,10 @@
 """The compiled kernels of ``fxh_model.surface`` (numba: compiled on first use, cached on disk).
 
 The hierarchy is stored in preorder: node n's left child is n + 1, its subtree ends before
-``escape[n]`` (a leaf: n + 1), its right child is ``escape[n + 1]``; ``parent[n]`` (-1 at the
-root); a leaf's triangles are ``first[n]`` … ``first[n] + count[n] - 1`` in leaf order.
-Per frame: ``geometry`` (F, GEOMETRY) float64, each triangle's corner, edges, plane and weights
-in leaf order, and ``boxes`` (nodes, 6) float64, lo xyz then hi xyz.
+``escape[n]`` (a leaf: n + 1), its right child is ``escape[n + 1]``; a leaf's triangles are
+``first[n]`` … ``first[n] + count[n] - 1`` in leaf order. Per frame: ``geometry`` (F, GEOMETRY)
+float64, each triangle's corner, edges, weights and inverse edge lengths in leaf order, and
+``boxes`` (nodes, 6) float64, lo xyz then hi xyz.
 
 Queries go in packets of ``PACKET`` neighbouring points that walk the hierarchy together: a box
 is opened when it may hold a nearer triangle for any of them, and each triangle is measured for
@@ -28,7 +28,7 @@ CONTRACT = {"contract"}  # fused multiply-adds: one rounding where two were; NaN
 def build(centroids, leaf_size):
     """A kd-split of the (F, 3) ``centroids`` on the longest axis of their extent, at the median
     rounded to whole leaves of ``leaf_size``, in preorder. Returns the order (leaf order → input
-    index), parent, escape, first, count."""
+    index), escape, first, count."""
     n = len(centroids)
     order = np.arange(n)
     capacity = 2 * n
@@ -62,7 +62,7 @@ def build(centroids, leaf_size):
     for node in range(nodes - 1, 0, -1):  # descendants come after their ancestors
         size[parent[node]] += size[node]
     escape = np.arange(nodes) + size
-    return order, parent[:nodes].copy(), escape, first[:nodes].copy(), count[:nodes].copy()
+    return order, escape, first[:nodes].copy(), count[:nodes].copy()
 
 
 @numba.njit(parallel=True, cache=True)

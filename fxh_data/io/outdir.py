@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 import re
+import stat
 from typing import Callable
 
 from ..errors import DatasetError
