@@ -6,7 +6,7 @@ triangles) placed as the synthetic corpus places it: scaled ~190 into millimetre
 Each ground-truth frame gets predictions that miss it by a smooth field of a few millimetres plus
 noise. Timed, each over all frames in turn, as fxh-eval goes through a sequence, in ``--rounds``
 rounds (the median per frame is reported, so that a noisy neighbour on the machine moves no
-ratio):
+ratio; and the best round's, as ``timeit`` reports, since noise only ever adds time):
 (1) one prediction per ground-truth frame: pymeshlab's filter; open3d's scene built for the frame
     and queried; fxh's hierarchy (built once for the topology) refitted to the frame and queried;
 (2) as fxh-eval scores a sequence: ``--predictions`` predictions per ground-truth frame (the model
@@ -93,8 +93,9 @@ def main() -> None:
     open3d_distances(preds[0, 0], gt[0], faces)  # open3d's first call loads its libraries
     metrics.meshlab_surface_distances(preds[0, 0], gt[0], faces)
     methods = {
-        "meshlab": lambda t: metrics.meshlab_surface_distances(preds[0, t], gt[t], faces),
+        # open3d before pymeshlab: its worker threads may spin on after it returns
         "open3d": lambda t: open3d_distances(preds[0, t], gt[t], faces),
+        "meshlab": lambda t: metrics.meshlab_surface_distances(preds[0, t], gt[t], faces),
         "fxh": lambda t: surface.distances(gt[t], preds[0, t]),
         "shared": lambda t: metrics.mean_face_vertex_errors([p[t:t + 1] for p in preds], gt[t:t + 1], surface),
     }
@@ -124,6 +125,9 @@ def main() -> None:
     print(f"(2) {args.predictions} predictions per ground-truth frame, one fit: fxh {shared[0]:.4f} s "
           f"({shared[1]:.4f} s) per predicted frame; pymeshlab / fxh = {meshlab[0] / shared[0]:.1f}x "
           f"({meshlab[1] / shared[1]:.1f}x)")
+    best = {name: min(wall for wall, _ in rounds[name]) for name in rounds}
+    print(f"best of {args.rounds} rounds, wall: pymeshlab / fxh = {best['meshlab'] / best['fxh']:.1f}x (1), "
+          f"{best['meshlab'] / (best['shared'] / args.predictions):.1f}x (2)")
     print(f"agreement: |fxh - pymeshlab| <= 1e-7 R on all but {outliers} of {args.frames * gt.shape[1]} vertices "
           f"(where MeshLab's search misses the closest triangle), largest {worst['meshlab']:.2g} R; "
           f"|fxh - open3d| <= {worst['open3d']:.2g} R (open3d's float32); R: the frame's radius, {radius:.4g} mm")

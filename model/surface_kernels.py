@@ -12,8 +12,33 @@ all of them in one loop that the compiler turns into vector instructions. Loops 
 length, not to the constant, so that they are vectorised rather than unrolled.
 """
 
-import numba
+import os
+import sys
+
 import numpy as np
+
+
+def _prefer_512_bit_vectors() -> None:
+    """Let LLVM vectorise with 512-bit registers where the CPU has them (AVX-512): by default it
+    prefers 256-bit ones on Intel's server parts, and the packet loops below run ~1.6× faster with
+    512 (``benchmarks/bench_eval.py``). A tuning choice within the same instruction set: the
+    results are the same. It goes through numba's ``NUMBA_CPU_FEATURES`` (unless the user set
+    it), which numba reads when it makes its code generator, on the process's first compilation:
+    numba code compiled later in the process is tuned the same way, code compiled before keeps
+    256-bit. Numba's cache is keyed by the features, so the two builds never mix."""
+    if "NUMBA_CPU_FEATURES" in os.environ:
+        return
+    import llvmlite.binding as llvm
+
+    features = llvm.get_host_cpu_features().flatten()
+    if "+avx512f" in features.split(","):
+        os.environ["NUMBA_CPU_FEATURES"] = features + ",-prefer-256-bit"
+        if "numba" in sys.modules:  # imported before us: its configuration read the environment then
+            sys.modules["numba"].core.config.reload_config()
+
+
+_prefer_512_bit_vectors()
+import numba  # noqa: E402
 
 LEAF_TRIANGLES = 4  # triangles a leaf holds (measured: 2–8 are within 5 % on the BIWI face)
 PACKET = 16  # points walked together (measured: 8 is not vectorised, 32 opens too many boxes)
@@ -96,18 +121,21 @@ def refit(vertices, triangles, escape, first, count):
         g[16] = 1.0 / a11 if a11 > 0.0 else 0.0
         g[17] = 1.0 / a22 if a22 > 0.0 else 0.0
     boxes = np.empty((len(escape), 6))
-    for node in range(len(escape) - 1, -1, -1):  # children before parents
-        if escape[node] == node + 1:
-            for k in range(3):
-                boxes[node, k], boxes[node, 3 + k] = np.inf, -np.inf
+    # the leaves, from their triangles' corners as measured (a, a + e0, a + e1)
+    for node in numba.prange(len(escape)):
+        if escape[node] != node + 1:
+            continue
+        for k in range(3):
+            lo, hi = np.inf, -np.inf
             for t in range(first[node], first[node] + count[node]):
-                for k in range(3):
-                    corner_a = geometry[t, k]
-                    corner_b = corner_a + geometry[t, 3 + k]
-                    corner_c = corner_a + geometry[t, 6 + k]
-                    boxes[node, k] = min(boxes[node, k], corner_a, corner_b, corner_c)
-                    boxes[node, 3 + k] = max(boxes[node, 3 + k], corner_a, corner_b, corner_c)
-        else:
+                corner_a = geometry[t, k]
+                corner_b = corner_a + geometry[t, 3 + k]
+                corner_c = corner_a + geometry[t, 6 + k]
+                lo = min(lo, corner_a, corner_b, corner_c)
+                hi = max(hi, corner_a, corner_b, corner_c)
+            boxes[node, k], boxes[node, 3 + k] = lo, hi
+    for node in range(len(escape) - 1, -1, -1):  # then the inner nodes, children before parents
+        if escape[node] != node + 1:
             a, b = node + 1, escape[node + 1]
             for k in range(3):
                 boxes[node, k] = min(boxes[a, k], boxes[b, k])

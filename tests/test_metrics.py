@@ -1,3 +1,8 @@
+import os
+import subprocess
+import sys
+
+import llvmlite.binding as llvm
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -112,3 +117,20 @@ def test_a_sliver_is_measured_within_its_width_of_its_edges():
         edges = np.min([segment_distances(points, corners[i], corners[(i + 1) % 3]) for i in range(3)], axis=0)
         got = one_triangle(points, *corners)
         assert np.all(got <= edges + 1e-15) and np.all(got >= edges - 2 * h), h
+
+
+@pytest.mark.parametrize("numba_first", [False, True])
+def test_kernels_ask_for_512_bit_vectors_on_avx512(numba_first):
+    """On a CPU with AVX-512 the kernels are compiled preferring 512-bit vectors (whether or not
+    numba was imported first), unless the user chose the features; elsewhere nothing changes."""
+    avx512 = "+avx512f" in llvm.get_host_cpu_features().flatten().split(",")
+    probe = ("import numba\n" if numba_first else "") + (
+        "from fxh_model import surface_kernels\n"  # numba's one code generator, for all it compiles
+        "from numba.core.registry import cpu_target\n"
+        "print('-prefer-256-bit' in cpu_target.target_context.codegen()._tm_features.split(','))\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CPU_FEATURES"}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [str(avx512)], out.stderr
+    chosen = subprocess.run([sys.executable, "-c", probe], env={**env, "NUMBA_CPU_FEATURES": ""},
+                            capture_output=True, text=True, check=True)
+    assert chosen.stdout.split() == ["False"], chosen.stderr
