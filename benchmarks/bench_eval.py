@@ -119,7 +119,8 @@ def main() -> None:
     shared = spent["shared"] / args.predictions
     meshlab = per_frame["meshlab"]
     print(f"median of {args.rounds} rounds over the {args.frames} frames:")
-    print("(1) seconds per frame, wall (CPU): " + ", ".join(f"{n} {s[0]:.4f} s ({s[1]:.4f} s)" for n, s in per_frame.items())
+    print("(1) seconds per frame, wall (CPU): "
+          + ", ".join(f"{n} {s[0]:.4f} s ({s[1]:.4f} s)" for n, s in per_frame.items())
           + f"; pymeshlab / fxh = {meshlab[0] / per_frame['fxh'][0]:.1f}x ({meshlab[1] / per_frame['fxh'][1]:.1f}x), "
           f"pymeshlab / open3d = {meshlab[0] / per_frame['open3d'][0]:.1f}x")
     print(f"(2) {args.predictions} predictions per ground-truth frame, one fit: fxh {shared[0]:.4f} s "

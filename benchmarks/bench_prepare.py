@@ -208,8 +208,8 @@ def main() -> None:
 
     p1, p2 = res["prepare_jobs1"]["seconds"], res["prepare_jobs2"]["seconds"]
     scale = FULL_BIWI_FRAMES / frames
-    print(f"corpus: SYNTHETIC BIWI format, {args.subjects} subjects, sentences {args.sentences}, ~{args.seconds} s each: "
-          f"{res['sequences']} sequences, {frames} frames, {in_bytes / 1e9:.2f} GB compressed")
+    print(f"corpus: SYNTHETIC BIWI format, {args.subjects} subjects, sentences {args.sentences}, "
+          f"~{args.seconds} s each: {res['sequences']} sequences, {frames} frames, {in_bytes / 1e9:.2f} GB compressed")
     print(f"(a) floor, inflate only: ISA-L 1 core {res['floor_isal_s']:.1f} s | zlib 1 core {res['floor_zlib_s']:.1f} s"
           + (f" | rapidgzip 2 threads {res['floor_rapidgzip2_s']:.1f} s" if res["floor_rapidgzip2_s"] else ""))
     print(f"(b) upstream path: {upstream_s:.0f} s extrapolated (extract {up['extract_s']:.1f} s for "

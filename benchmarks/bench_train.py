@@ -81,7 +81,8 @@ def main() -> None:
     work = tempfile.mkdtemp(prefix="fxh-bench-train-")
     exe = [sys.executable, "-m", "fxh_cli.data"]
     subprocess.run(exe + ["synth", f"{work}/c", "--subjects", args.subjects, "--sentences", args.sentences,
-                          "--seconds", str(args.seconds), "--quiet", "--no-gaps"], check=True, stdout=subprocess.DEVNULL)
+                          "--seconds", str(args.seconds), "--quiet", "--no-gaps"],
+                   check=True, stdout=subprocess.DEVNULL)
     subprocess.run(exe + ["prepare", *sorted(glob.glob(f"{work}/c/*.tgz")), "-o", f"{work}/d", "--quiet"], check=True,
                    stdout=subprocess.DEVNULL)
     ds = PreparedDataset(f"{work}/d")
@@ -93,7 +94,8 @@ def main() -> None:
     for k in keys:
         s = ds[k]
         np.save(f"{work}/up/vertices_npy/{k}.npy", np.asarray(s.vertices, np.float64).reshape(len(s.vertices), -1))
-        meta[k] = {"audio": np.array(s.audio), "template": np.array(s.template), "subject": s.subject, "emotion": s.emotion}
+        meta[k] = {"audio": np.array(s.audio), "template": np.array(s.template), "subject": s.subject,
+                   "emotion": s.emotion}
     frames = sum(ds[k].vertices.shape[0] for k in keys)
     print(f"machine: {machine()}; torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"corpus: SYNTHETIC, {len(keys)} training sequences, {frames} frames (~{args.seconds} s each), "
@@ -102,7 +104,8 @@ def main() -> None:
     runs = {}
     for name in ("fxh", "upstream"):
         torch.manual_seed(0)
-        model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=args.encoder), pretrained=False).train()
+        model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=args.encoder),
+                            pretrained=False).train()
         opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
         runs[name] = (lambda m=model, o=opt: epoch_fxh(m, ds, keys, subjects, o, loss_fn)) if name == "fxh" else \
             (lambda m=model, o=opt: epoch_upstream(m, f"{work}/up", keys, meta, subjects, o, loss_fn))

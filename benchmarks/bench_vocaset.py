@@ -138,8 +138,8 @@ def main() -> None:
         scale = FULL_VOCASET_FRAMES / frames
         print(f"ratios: prepare(jobs 2) / upstream = {times[2] / t_up:.2f}; prepare(jobs 2) / floor = "
               f"{times[2] / t_floor:.1f}")
-        print(f"full VOCASET (~{FULL_VOCASET_FRAMES:,} frames, x{scale:.1f}): prepare --jobs 2 ~{times[2] * scale / 60:.1f} min, "
-              f"upstream ~{t_up * scale / 60:.1f} min")
+        print(f"full VOCASET (~{FULL_VOCASET_FRAMES:,} frames, x{scale:.1f}): "
+              f"prepare --jobs 2 ~{times[2] * scale / 60:.1f} min, upstream ~{t_up * scale / 60:.1f} min")
     finally:
         shutil.rmtree(tmp)
 

@@ -161,8 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "inputs skipped with their reasons. Reads no shard, unless --plot.")
     ins.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
     ins.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    ins.add_argument("--plot", metavar="OUT.png", help="also draw durations per subject, frame counts, audio/scan "
-                                                        "mismatch and displacement per region into a PNG (reads every shard)")
+    ins.add_argument("--plot", metavar="OUT.png",
+                     help="also draw durations per subject, frame counts, audio/scan mismatch and displacement per "
+                          "region into a PNG (reads every shard)")
     ins.add_argument("--force", action="store_true", help="replace an existing --plot file")
     ins.add_argument("--quiet", action="store_true", help="no progress bar (--plot reads every shard)")
 
@@ -207,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "(OUT.png) holds 8 frames spread over the sequence.",
                         epilog="examples:\n  fxh-data preview prepared/ --key F2_41 -o F2_41.mp4\n"
                                "  fxh-data preview prepared/ --key F2_41 --npy pred_F2_41.npy -o compare.mp4\n"
-                               "  fxh-data preview prepared/ --npy speech.npy --subject F2 --audio speech.wav -o speech.mp4")
+                               "  fxh-data preview prepared/ --npy speech.npy --subject F2 --audio speech.wav "
+                               "-o speech.mp4")
     pv.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
     pv.add_argument("-o", "--out", required=True, metavar="OUT.mp4",
                     help="the video to write (.mp4 added if missing); the contact sheet goes to OUT.png")
@@ -243,8 +245,8 @@ def _print_prepare(m: dict, out: str, seconds: float, kept: bool = True) -> None
     c = m["counts"]
     size = sum(sh["size"] for sh in m["shards"])
     label = " [SYNTHETIC corpus]" if m["synthetic"] else ""
-    print(f"{'prepared' if kept else 'not prepared'} {out}{label}: {c['written']} of {c['input_sequences']} sequences written, "
-          f"{c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
+    print(f"{'prepared' if kept else 'not prepared'} {out}{label}: {c['written']} of {c['input_sequences']} "
+          f"sequences written, {c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
           f"{sum(s['frames'] for s in m['samples'])} frames at {m['fps']} fps, recipe {m['normalisation']['recipe']}, "
           f"{seconds:.1f} s")
     if m["float16_max_error"] is not None:
@@ -261,15 +263,16 @@ def _print_prepare(m: dict, out: str, seconds: float, kept: bool = True) -> None
 
 def _print_inspect(s: dict) -> None:
     t = s["total"]
-    print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, {t['frames']} frames "
-          f"({t['seconds'] / 60:.1f} min at {s['fps']} fps), {s['vertices']} vertices, recipe {s['recipe']}, "
-          f"{s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
+    print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, "
+          f"{t['frames']} frames ({t['seconds'] / 60:.1f} min at {s['fps']} fps), {s['vertices']} vertices, "
+          f"recipe {s['recipe']}, {s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
     w = max([10] + [len(n) + 2 for n in s["subjects"]])  # VOCASET's names are 24 characters
     print(f"\n{'subject':<{w}}{'samples':>8}{'frames':>9}{'seconds':>10}")
     for name, v in s["subjects"].items():
         print(f"{name:<{w}}{v['samples']:>8}{v['frames']:>9}{v['seconds']:>10.1f}")
     print("\nemotions: " + ", ".join(f"{label} {n}" for label, n in s["emotions"].items())
-          + ("; intensities: " + ", ".join(f"{i} {n}" for i, n in s["intensities"].items()) if s["intensities"] else ""))
+          + ("; intensities: " + ", ".join(f"{i} {n}" for i, n in s["intensities"].items())
+             if s["intensities"] else ""))
     for preset, parts in s["splits"].items():
         mark = " (default)" if preset == s["default_split"] else ""
         print(f"\nsplits {preset}{mark}")
@@ -340,8 +343,8 @@ def _export_sequence(args: argparse.Namespace) -> int:
 
         out = _file_named(args.out, "exr")
         _check_outputs(args, ds, out, out[:-4] + ".json", out[:-4] + ".glb")
-        meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"], half=not args.float32,
-                         space=corpus_space(ds.manifest["corpus"]))
+        meta = write_vat(out, frames, ds.template(subject, raw=True), ds.faces, ds.manifest["fps"],
+                         half=not args.float32, space=corpus_space(ds.manifest["corpus"]))
         stem = out[:-4]
         _report(args, {"format": "exr", "texture": out, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta},
                 f"wrote {out} ({meta['width']}x{meta['height']} {meta['pixel_type']}, {meta['frames']} frames, "
@@ -471,7 +474,8 @@ def _run(args: argparse.Namespace) -> int:
             first = (m["skipped"] or m["rejected"] or [None])[0]
             cause = f" (first: {first['source']}: {first['message']})" if first else ""
             error = (f"no sequence could be written from {' '.join(args.sources)}: {m['counts']['input_sequences']} "
-                     f"found, {m['counts']['skipped']} skipped{cause}; expected {kinds}; nothing was kept in {args.out}")
+                     f"found, {m['counts']['skipped']} skipped{cause}; expected {kinds}; "
+                     f"nothing was kept in {args.out}")
             print(safe_text(f"fxh-data prepare: error: {error}"), file=sys.stderr)
             if args.json:
                 print(json.dumps({"ok": False, "error": error, **{k: m[k] for k in ("counts", "skipped", "rejected",

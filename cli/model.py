@@ -215,14 +215,13 @@ def predict_main(argv: list[str] | None = None) -> int:
     args = predict_parser().parse_args(argv)
     raise_on_signals()
     try:
+        # never written over what it reads, even with --force: the recording, the run, the dataset
+        from fxh_data.errors import DatasetError
         from fxh_data.io.outdir import check_new_file
         from fxh_model.checkpoint import resolve
         from fxh_model.evaluate import model_emotion
         from fxh_model.predict import predict_file
         from fxh_model.train import pick_device
-
-        # never written over what it reads, even with --force: the recording, the run, the dataset
-        from fxh_data.errors import DatasetError
 
         if not os.path.isfile(args.audio):
             raise DatasetError(f"{args.audio}: no such recording (a wav or flac file)")
@@ -281,8 +280,15 @@ def _predictor(args: argparse.Namespace, device) -> tuple:
 
     from fxh_data.normalize import SubjectStats
     from fxh_data.reader import PreparedDataset
-    from fxh_model.checkpoint import (RELEASED_RECIPE, check_fits, dataset_terms, load_released, load_run, resolve,
-                                      weights_metadata)
+    from fxh_model.checkpoint import (
+        RELEASED_RECIPE,
+        check_fits,
+        dataset_terms,
+        load_released,
+        load_run,
+        resolve,
+        weights_metadata,
+    )
     from fxh_model.modes import UPSTREAM
 
     if args.checkpoint.endswith((".pth", ".pt")):

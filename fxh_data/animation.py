@@ -1,5 +1,6 @@
-"""Animation files: mesh-frame sequences (.obj / .ply) and point caches that DCC tools read natively (Blender's Mesh Cache modifier, 3ds Max, Houdini,
-LightWave): PC2 and MDD, plus the rest mesh as OBJ, so a user loads both and presses play.
+"""Animation files: mesh-frame sequences (.obj / .ply) and point caches that DCC tools read
+natively (Blender's Mesh Cache modifier, 3ds Max, Houdini, LightWave): PC2 and MDD, plus the
+rest mesh as OBJ, so a user loads both and presses play.
 
 - PC2 (Point Cache 2): little-endian. ``char[12] "POINTCACHE2\\0"``, ``int32 version = 1``,
   ``int32 points``, ``float32 start frame``, ``float32 sample rate`` (frames per sample, 1.0),
@@ -150,7 +151,7 @@ def _write_frames(frames: np.ndarray, faces: np.ndarray, folder: str, fmt: str) 
             write_obj(buf, np.asarray(frame, np.float64), faces)
             write_bytes(path, buf.getvalue(), durable=False)
         else:
-            write_bytes(path, trimesh.Trimesh(np.asarray(frame, np.float64), faces, process=False).export(file_type="ply"),
-                        durable=False)
+            mesh = trimesh.Trimesh(np.asarray(frame, np.float64), faces, process=False)
+            write_bytes(path, mesh.export(file_type="ply"), durable=False)
         paths.append(path)
     return paths

@@ -37,9 +37,9 @@ import numpy as np
 from .assets import ROOT as ASSETS
 from .corpora import BIWI_EMOTIONS
 from .corpora.biwi import BIWI_VERTICES
+from .errors import DatasetError
 from .faults import crash_point
 from .io.atomic import write_bytes
-from .errors import DatasetError
 from .io.outdir import OutputFolder, inside
 from .reader import PreparedDataset
 from .stage import SYNTHETIC_MARKER

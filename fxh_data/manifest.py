@@ -42,6 +42,7 @@ def emotion_intensities(manifest: dict) -> list[int]:
 def schema_errors(manifest: object) -> list[str]:
     """Every JSON Schema violation, as 'path: message' lines (empty when valid)."""
     import jsonschema
+
     from fxh_schemas import load
 
     validator = jsonschema.Draft202012Validator(load("manifest"))

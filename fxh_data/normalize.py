@@ -39,7 +39,7 @@ class SubjectStats:
                 "rotate_pi_about_x": self.recipe == "codetalker"}
 
     @classmethod
-    def from_json(cls, d: dict) -> "SubjectStats":
+    def from_json(cls, d: dict) -> SubjectStats:
         return cls(d["recipe"], np.asarray(d["mean"], np.float64), np.asarray(d["scale"], np.float64))
 
 

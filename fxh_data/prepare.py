@@ -359,7 +359,7 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
             plan.rejected.append(p)
         source = (scan or sound or {}).get("source") or (scan_problems or audio_problems)[0]["source"]
 
-        def skip(reason: str, message: str, source: str = source) -> None:
+        def skip(reason: str, message: str, source: str = source, seq: SequenceId = seq) -> None:
             plan.skipped.append({"key": seq.key, "subject": seq.subject, "sequence": seq.seq,
                                  "reason": reason, "message": message, "source": source})
 
@@ -399,8 +399,9 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
                  sound["source"])
             continue
         if not al.within(opts.tolerance_s) and not opts.allow_misaligned:
-            skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan {al.scan_frames / opts.fps:.3f} s "
-                 f"(mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)", sound["source"])
+            skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan "
+                 f"{al.scan_frames / opts.fps:.3f} s (mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)",
+                 sound["source"])
             continue
         plan.samples.append(PlannedSample(seq, al, scan, sound))
     vocabulary = get_corpus(opts.corpus).emotions
@@ -437,9 +438,9 @@ def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
 
 def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     al = s.alignment
-    meta = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": al.frames, "fps": opts.fps, "sample_rate": SAMPLE_RATE,
-            "audio_samples": al.cropped_samples, "audio_aligned": [0, al.cropped_samples], "scan_frames": al.scan_frames,
-            "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
+    meta = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": al.frames, "fps": opts.fps,
+            "sample_rate": SAMPLE_RATE, "audio_samples": al.cropped_samples, "audio_aligned": [0, al.cropped_samples],
+            "scan_frames": al.scan_frames, "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
             "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
     return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
 
@@ -508,7 +509,8 @@ def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
 def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates_npz: bytes) -> list[dict]:
     plan_hash = _plan_hash(plan, opts, templates_npz)
     n_shards = (plan.samples[-1].shard + 1) if plan.samples else 0
-    jobs: list[tuple[int, list[PlannedSample]]] = [(i, [s for s in plan.samples if s.shard == i]) for i in range(n_shards)]
+    jobs: list[tuple[int, list[PlannedSample]]] = [(i, [s for s in plan.samples if s.shard == i])
+                                                   for i in range(n_shards)]
     records: dict[int, dict] = {}
     todo = []
     for i, samples in jobs:
@@ -538,6 +540,25 @@ def _raw_frames(scan: dict, work: str, step: int, t: int) -> np.ndarray:
     return np.load(os.path.join(work, scan["file"]), mmap_mode="r")[::step][:t]
 
 
+def _vertex_chunks(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndarray | None, ref: np.ndarray,
+                   vdtype: np.dtype, max_err: list[float], progress=None):
+    """The normalised vertices of a sample's first t frames, in chunks of ``_CHUNK_FRAMES``; as
+    float16 offsets from ``ref`` where ``vdtype`` is float16 (the largest round-trip error in
+    ``max_err[0]``)."""
+    for i in range(0, t, _CHUNK_FRAMES):
+        chunk = raw[i:i + _CHUNK_FRAMES]
+        pf = None if per_frame is None else per_frame[i:i + _CHUNK_FRAMES]
+        v = normalise(chunk, st, pf)
+        if vdtype == np.float16:
+            off = (v.astype(np.float64) - ref).astype(np.float16)
+            back = (ref + off.astype(np.float64)).astype(np.float32)
+            max_err[0] = max(max_err[0], float(np.abs(back.astype(np.float64) - v).max()))
+            v = off
+        if progress:
+            progress(len(chunk))
+        yield v
+
+
 def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
                 opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> dict:
     """Write one shard (atomically) and its resume record; returns the record."""
@@ -558,22 +579,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                                             for i in range(0, t, _CHUNK_FRAMES)])
             ref = templates[f"{s.seq.subject}.normalised"].astype(np.float64)
             max_err = [0.0]
-
-            def vertex_chunks():
-                for i in range(0, t, _CHUNK_FRAMES):
-                    chunk = raw[i:i + _CHUNK_FRAMES]
-                    pf = None if per_frame is None else per_frame[i:i + _CHUNK_FRAMES]
-                    v = normalise(chunk, st, pf)
-                    if vdtype == np.float16:
-                        off = (v.astype(np.float64) - ref).astype(np.float16)
-                        back = (ref + off.astype(np.float64)).astype(np.float32)
-                        max_err[0] = max(max_err[0], float(np.abs(back.astype(np.float64) - v).max()))
-                        v = off
-                    if progress:
-                        progress(len(chunk))
-                    yield v
-
-            members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), vertex_chunks())
+            chunks = _vertex_chunks(raw, t, st, per_frame, ref, vdtype, max_err, progress)
+            members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), chunks)
             # the whole recording (upstream encodes all of it); the aligned span is in the metadata
             audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")
             members[AUDIO_MEMBER] = writer.add_array(f"{s.key}.{AUDIO_MEMBER}", np.float32, audio.shape, [audio])
@@ -582,8 +589,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                                                               per_frame.shape, [per_frame])
             meta = _sample_json(s, opts)
             members[META] = writer.add(f"{s.key}.{META}", len(meta), [meta])
-            entry = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": t, "audio_samples": s.alignment.cropped_samples,
-                     "audio_aligned": [0, s.alignment.cropped_samples],
+            entry = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": t,
+                     "audio_samples": s.alignment.cropped_samples, "audio_aligned": [0, s.alignment.cropped_samples],
                      "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
                      "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
             if vdtype == np.float16:
@@ -613,7 +620,8 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
     triples = [(e["key"], e["subject"], e["sentence"]) for e in samples]
     presets = get_corpus(opts.corpus).split_presets
     given_names = sorted({s.split for s in plan.samples if s.split})
-    given = {GIVEN_SPLIT: {n: [s.key for s in plan.samples if s.split == n] for n in given_names}} if given_names else {}
+    given = ({GIVEN_SPLIT: {n: [s.key for s in plan.samples if s.split == n] for n in given_names}}
+             if given_names else {})
     inputs = sorted((i for m in markers for i in m["inputs"]), key=lambda i: i["path"])
     ignored = list(task_plan.ignored.values())
     for m in markers:

@@ -90,7 +90,7 @@ class Progress:
         while self.queue is not None and not self.queue.empty():
             self.bar.update(self.queue.get())
 
-    def __enter__(self) -> "Progress":
+    def __enter__(self) -> Progress:
         return self
 
     def __exit__(self, *exc) -> None:

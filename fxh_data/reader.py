@@ -37,11 +37,14 @@ class Sample:
     sentence: int | None  # the corpus' sentence id (BIWI 1–80); None where the corpus gives none
     emotion: int  # index into ``PreparedDataset.emotions`` (BIWI: 0 neutral, 1 expressive)
     vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
-    audio: np.ndarray  # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised): the span aligned with the frames
+    # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised): the span
+    # aligned with the frames
+    audio: np.ndarray
     template: np.ndarray  # (V, 3) float32, the subject's normalised template
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
     meta: dict  # the manifest's record
-    audio_full: np.ndarray  # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
+    # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
+    audio_full: np.ndarray
     intensity: int | None = None  # the emotion's intensity, where the corpus gives one
 
 

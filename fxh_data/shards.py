@@ -21,7 +21,7 @@ import io
 import os
 import re
 import tarfile
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

@@ -8,7 +8,7 @@ dataset's manifest lists the corpus' presets that place at least one sample.
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 CODETALKER_TRAIN_SUBJECTS = ("F2", "F3", "F4", "M3", "M4", "M5")
 VOCASET_SUBJECTS = {

@@ -13,17 +13,40 @@ import hashlib
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from .corpora import (ARRAY, AUDIO, FRAME, LISTING, OWN, SEQUENCE, SUBJECT_RULE, TEMPLATE, TEMPLATES, TOPOLOGY, Corpus,
-                      Entry, Unknown, get_corpus, valid_subject_name)
+from .corpora import (
+    ARRAY,
+    AUDIO,
+    FRAME,
+    LISTING,
+    OWN,
+    SEQUENCE,
+    SUBJECT_RULE,
+    TEMPLATE,
+    TEMPLATES,
+    TOPOLOGY,
+    Corpus,
+    Entry,
+    Unknown,
+    get_corpus,
+    valid_subject_name,
+)
 from .errors import InputError
 from .faults import crash_point
-from .io.archive import (ArchiveReader, Problem, digest_file, file_kind, is_archive, iter_tar_bytes,
-                         read_file_hashed, walk_folder)
+from .io.archive import (
+    ArchiveReader,
+    Problem,
+    digest_file,
+    file_kind,
+    is_archive,
+    iter_tar_bytes,
+    read_file_hashed,
+    walk_folder,
+)
 from .io.atomic import npz_bytes, temporary_name, write_bytes, write_json
 from .io.audio import AudioInfo, open_array, open_audio
 from .io.mesh import read_mesh
@@ -302,7 +325,8 @@ class _Stager:
         if arr.ndim == 2 and arr.shape[1] % 3 == 0:
             arr = arr.reshape(arr.shape[0], -1, 3)
         if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.dtype.kind != "f":
-            raise InputError(label, f"array {arr.dtype} {arr.shape}, expected (T, 3V) or (T, V, 3) floats", "unreadable")
+            raise InputError(label, f"array {arr.dtype} {arr.shape}, expected (T, 3V) or (T, V, 3) floats",
+                             "unreadable")
         self._write_raw(entry, label, ((f"{label}[{t}]", arr[t]) for t in range(len(arr))), arr.shape[0],
                         arr.shape[1], "array")
 
@@ -481,14 +505,14 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         if progress:
             progress(task.size)
     elif task.kind == "digest":
-        for path, label in zip(task.paths, task.labels):
+        for path, label in zip(task.paths, task.labels, strict=True):
             size, digest = digest_file(path, progress)
             st.record["inputs"].append({"path": label, "size": size, "sha256": digest})
     elif task.kind == "frames":
         first = corpus.classify(task.names[0])
         frames: dict[int, tuple[str, bytes]] = {}
         try:
-            for path, label, name in zip(task.paths, task.labels, task.names):
+            for path, label, name in zip(task.paths, task.labels, task.names, strict=True):
                 data, digest = read_file_hashed(path, label)
                 st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
                 n = corpus.classify(name).frame
@@ -501,7 +525,7 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         except InputError as exc:
             st.problem(exc.source, exc.message, exc.reason, first)
     else:
-        for path, label, name in zip(task.paths, task.labels, task.names):
+        for path, label, name in zip(task.paths, task.labels, task.names, strict=True):
             try:
                 data, digest = read_file_hashed(path, label)
             except InputError as exc:  # too large, or replaced by a special file since it was planned

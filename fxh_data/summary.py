@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .manifest import emotion_intensities, emotion_labels
 
+
 def _tally(samples: list[dict], fps: int) -> dict:
     frames = sum(s["frames"] for s in samples)
     return {"samples": len(samples), "frames": frames, "seconds": round(frames / fps, 2)}

@@ -159,9 +159,8 @@ def synth(out: str, opts: SynthOptions, progress: bool = True) -> dict:
 def _synth(out: str, opts: SynthOptions, progress: bool) -> dict:
     from isal import igzip
 
-    from .progress import bar as progress_bar
-
     from . import __version__
+    from .progress import bar as progress_bar
 
     face, speech = _Face(), _Speech()
     seqs = _sequences(opts)

@@ -13,9 +13,9 @@ class TorchDataset(torch.utils.data.Dataset):
     of tensors (private copies, safe to modify): ``vertices`` (T, V, 3) float32, normalised units;
     ``audio`` (⌊T·16000/fps⌋,) float32, 16 kHz mono, the span aligned with the frames, not
     standardised; ``template`` (V, 3) float32, normalised; ``subject`` (int, index into
-    ``self.subjects``); ``emotion`` (int, an index into ``PreparedDataset.emotions``: BIWI 0 neutral, 1 expressive); ``key`` (str). T varies from
-    sample to sample, so a ``DataLoader`` takes ``batch_size=1`` (the model's) or a ``collate_fn``
-    that pads."""
+    ``self.subjects``); ``emotion`` (int, an index into ``PreparedDataset.emotions``: BIWI 0
+    neutral, 1 expressive); ``key`` (str). T varies from sample to sample, so a ``DataLoader``
+    takes ``batch_size=1`` (the model's) or a ``collate_fn`` that pads."""
 
     def __init__(self, folder: str, split: str | None = None, preset: str | None = None) -> None:
         self.data = PreparedDataset(folder)

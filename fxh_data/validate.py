@@ -20,12 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .align import SAMPLE_RATE, samples_for
-from .manifest import CHECKSUM_FIELD, MANIFEST, emotion_labels, manifest_checksum, schema_errors
-from .shards import AUDIO, FRAMESTATS, META, OFFSETS, SHARD_NAME, read_npy_header, read_tar_index, vertex_member
+from .corpora import corpora
 from .errors import InputError
 from .faults import crash_point
+from .manifest import CHECKSUM_FIELD, MANIFEST, emotion_labels, manifest_checksum, schema_errors
 from .normalize import SubjectStats, denormalise, subject_stats
-from .corpora import corpora
+from .shards import AUDIO, FRAMESTATS, META, OFFSETS, SHARD_NAME, read_npy_header, read_tar_index, vertex_member
 from .splits import GIVEN_SPLIT, make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
@@ -217,7 +217,8 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
             rep.errors.append(f"{MANIFEST}: intensities {m['intensities']}, but the samples carry {carried}")
     for sh in m["shards"]:
         if per_shard.get(sh["name"], 0) != sh["samples"]:
-            rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, the index {per_shard.get(sh['name'], 0)}")
+            rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, "
+                              f"the index {per_shard.get(sh['name'], 0)}")
     triples = [(s["key"], s["subject"], s["sentence"]) for s in samples]
     if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
         rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")

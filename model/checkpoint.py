@@ -242,7 +242,8 @@ def load_run(checkpoint: str, device: str = "cpu", pointer: str | None = None,
 def _load_into(model: FaceXHuBERT, state: dict[str, torch.Tensor], source: str) -> None:
     missing, unexpected = model.load_state_dict(state, strict=False)
     if missing or unexpected:
-        raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:3]}, unexpected {unexpected[:3]})")
+        raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:3]}, "
+                              f"unexpected {unexpected[:3]})")
 
 
 def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: str = DEFAULT_ENCODER,
@@ -254,7 +255,8 @@ def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: 
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # pickle-free loading refuses anything but tensors and containers
-        raise CheckpointError(f"{path}: not a weights-only loadable state dict ({str(exc).splitlines()[0][:200]})") from None
+        raise CheckpointError(f"{path}: not a weights-only loadable state dict "
+                              f"({str(exc).splitlines()[0][:200]})") from None
     if not isinstance(state, dict) or "fc.weight" not in state or "obj_vector.weight" not in state:
         raise CheckpointError(f"{path}: not a FaceXHuBERT state dict (no fc / obj_vector weights)")
     state = {legacy_key(k): v for k, v in state.items()}

@@ -299,7 +299,8 @@ def score_predictions(ds: PreparedDataset, split: str, preset: str | None, paths
     the predictions' (all folders'). The output adds ``predictions``: name → {path, units,
     ignored, cropped}."""
     keys = ds.split(split, preset)
-    folders = [open_predictions(ds, keys, name, p, units, crop) for name, p in zip(_method_names(paths), paths, strict=True)]
+    folders = [open_predictions(ds, keys, name, p, units, crop)
+               for name, p in zip(_method_names(paths), paths, strict=True)]
     methods = {f.name: folder_predictor(ds, f) for f in folders}
     r = score(ds, split, preset, {**methods, **baseline_predictors(ds, preset)}, surface, progress, regions)
     r["predictions"] = {f.name: f.describe() for f in folders}

@@ -153,8 +153,8 @@ class FaceXHuBERT(nn.Module):
         k = int(self.ratio)
         least = CONV_FIELD + CONV_STRIDE * (k - 1)  # the samples that give k encoder frames
         if x.shape[-1] < least:
-            raise ValueError(f"the upstream alignment needs at least {least} samples ({least / SAMPLE_RATE * 1000:g} ms) "
-                             f"of audio for one output frame; got {x.shape[-1]}")
+            raise ValueError(f"the upstream alignment needs at least {least} samples "
+                             f"({least / SAMPLE_RATE * 1000:g} ms) of audio for one output frame; got {x.shape[-1]}")
         feats = self.audio_encoder(x).last_hidden_state
         b, length, d = feats.shape
         feats = feats[:, : k * min(length // k, frames)].reshape(b, -1, k * d)

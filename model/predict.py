@@ -18,10 +18,10 @@ import os
 import numpy as np
 import torch
 
+from fxh_data.animation import write_mesh_frames
 from fxh_data.io.atomic import temporary_name
 from fxh_data.io.audio import decode_audio
 from fxh_data.io.outdir import OutputFolder
-from fxh_data.animation import write_mesh_frames
 from fxh_data.normalize import SubjectStats, denormalise
 
 from .facexhubert import FaceXHuBERT, emotion_input, one_hot
@@ -63,7 +63,8 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
         need = int(round(frames * spf))
         samples = np.pad(samples, (0, max(0, need - len(samples))))[:need]
     samples = samples.astype(np.float64)
-    x = ((samples - samples.mean()) / np.sqrt(samples.var() + 1e-7)).astype(np.float32)  # whole-utterance standardisation
+    # whole-utterance standardisation
+    x = ((samples - samples.mean()) / np.sqrt(samples.var() + 1e-7)).astype(np.float32)
     device = next(model.parameters()).device
     n_subjects = len(model.cfg.subjects)
     cond = one_hot(condition, n_subjects).to(device)

@@ -228,10 +228,10 @@ def lower_to_triangle_range(geometry, begin, end, x, y, z, best):
 def query(points, walk, bound, vertices, geometry, escape, first, count, boxes, tasks, out):
     """The distances of the (N, 3) ``points`` into ``out`` (N,). Each point's squared distance
     is bounded from above by ``bound`` (N,), or, when ``vertices`` (V, 3) has rows, by its
-    distance to vertex i mod V (the points: meshes of V vertices stacked). Packets of points consecutive in ``walk`` go through
-    the hierarchy together, the nearer child first (as seen from the packet's centre); a box is
-    skipped only when it is no nearer than the best found for every point of the packet, so the
-    search is exhaustive."""
+    distance to vertex i mod V (the points: meshes of V vertices stacked). Packets of points
+    consecutive in ``walk`` go through the hierarchy together, the nearer child first (as seen
+    from the packet's centre); a box is skipped only when it is no nearer than the best found for
+    every point of the packet, so the search is exhaustive."""
     n, v = len(walk), len(vertices)
     packets = (n + PACKET - 1) // PACKET
     tasks = min(packets, tasks)

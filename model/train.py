@@ -32,9 +32,22 @@ from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
 from fxh_data.reader import PreparedDataset
 
-from .checkpoint import (BEST, CHECKPOINTS, LAST, CheckpointError, check_fits, dataset_terms, load_checkpoint,
-                         load_optimizer, optimizer_tensors, read_pointer, read_run_config, remove_unreferenced,
-                         save_checkpoint, write_config)
+from .checkpoint import (
+    BEST,
+    CHECKPOINTS,
+    LAST,
+    CheckpointError,
+    check_fits,
+    dataset_terms,
+    load_checkpoint,
+    load_optimizer,
+    optimizer_tensors,
+    read_pointer,
+    read_run_config,
+    remove_unreferenced,
+    save_checkpoint,
+    write_config,
+)
 from .encoder import DEFAULT_ENCODER
 from .facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot
 from .modes import ALIGNED, AUDIO_CONTEXTS, FXH
@@ -313,7 +326,8 @@ def _train_epoch(model: FaceXHuBERT, optimizer, batches: Batches, loss_fn, epoch
             optimizer.zero_grad()
         total += value
         bar.update()
-        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}", refresh=False)  # drawn at the bar's pace (10 s in logs)
+        # drawn at the bar's pace (10 s in logs)
+        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}", refresh=False)
     return total / len(order)
 
 
@@ -348,8 +362,8 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
                               "resume with the same dataset")
     trained_with = (config["model"].get("alignment", FXH), config["train"].get("audio_context", ALIGNED))
     if trained_with != (opts.alignment, opts.audio_context):
-        raise CheckpointError(f"{run} was trained with --alignment {trained_with[0]} --audio-context {trained_with[1]}: "
-                              "resume with the same")
+        raise CheckpointError(f"{run} was trained with --alignment {trained_with[0]} "
+                              f"--audio-context {trained_with[1]}: resume with the same")
     checkpoint = load_checkpoint(run, LAST)
     return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
 

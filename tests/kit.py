@@ -60,7 +60,8 @@ def frames_around(template: np.ndarray, t: int, seed: int = 1) -> np.ndarray:
 
 def noise_audio(seconds: float, rate: int, seed: int = 2) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return 0.3 * np.sin(np.linspace(0, 200 * seconds, int(seconds * rate))) + 0.01 * rng.standard_normal(int(seconds * rate))
+    n = int(seconds * rate)
+    return 0.3 * np.sin(np.linspace(0, 200 * seconds, n)) + 0.01 * rng.standard_normal(n)
 
 
 def ply_ascii(vertices: np.ndarray, faces: np.ndarray) -> bytes:
@@ -145,4 +146,5 @@ def mdd_by_hand(frames: np.ndarray, fps: float) -> bytes:
     """An MDD point cache (big-endian) written with struct, not with fxh's writer."""
     t, v, _ = frames.shape
     times = struct.pack(f">{t}f", *[i / fps for i in range(t)])
-    return struct.pack(">ii", t, v) + times + struct.pack(f">{t * v * 3}f", *np.asarray(frames, np.float32).ravel().tolist())
+    points = struct.pack(f">{t * v * 3}f", *np.asarray(frames, np.float32).ravel().tolist())
+    return struct.pack(">ii", t, v) + times + points

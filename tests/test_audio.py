@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
+from kit import wav_bytes
 
 from fxh_data.errors import InputError
 from fxh_data.io.audio import decode_audio
-from kit import wav_bytes
 
 
 def test_16k_pcm16_is_passed_through_exactly():

@@ -7,14 +7,14 @@ import os
 import tarfile
 
 import numpy as np
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
 from fxh_cli.data import main
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
 
 def seq_tar(frames, names=None):
     names = names or [f"frame_{i + 1:03d}.vl" for i in range(len(frames))]
-    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames)})
+    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames, strict=True)})
 
 
 def build(root):

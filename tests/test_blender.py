@@ -14,8 +14,8 @@ import tarfile
 
 import numpy as np
 import pytest
-
 from conftest import corpus_archives
+
 from fxh_cli.data import main
 from fxh_data.assets import biwi_region
 
@@ -117,8 +117,9 @@ def vl_frames(corpus: str, subject: str, seq: str) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def vocaset(tmp_path_factory):
-    from fxh_data.prepare import PrepareOptions, prepare
     from kit import write_vocaset
+
+    from fxh_data.prepare import PrepareOptions, prepare
 
     folder = str(tmp_path_factory.mktemp("vocaset"))
     subject = "FaceTalk_170728_03272_TA"

@@ -10,9 +10,9 @@ import tarfile
 
 import numpy as np
 import pytest
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes
 
 from fxh_cli.data import main
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes
 
 TEMPLATE, FACES = small_face()
 T = 10
@@ -23,7 +23,7 @@ def seq(frames=GOOD_FRAMES, names=None, blobs=None):
     """A sequence tar from frames (or from raw .vl blobs by member name)."""
     if blobs is None:
         names = names or [f"frame_{i + 1:03d}.vl" for i in range(len(frames))]
-        blobs = {n: vl_bytes(f) for n, f in zip(names, frames)}
+        blobs = {n: vl_bytes(f) for n, f in zip(names, frames, strict=True)}
     return tar_bytes(blobs)
 
 
@@ -107,18 +107,18 @@ CASES = {
                  ("skipped", "F1_03", "unreadable", "frame_008.vl")),
     "frame missing in the middle": ({S3: seq(blobs={k: v for k, v in vl_blobs().items() if k != "frame_005.vl"}),
                                      A3: audio()}, ("skipped", "F1_03", "unreadable", "F1/03.tar")),
-    "duplicated frame numbers": ({S3: seq(blobs={**vl_blobs(), "03/frame_002.vl": vl_bytes(GOOD_FRAMES[1])}), A3: audio()},
-                                 ("skipped", "F1_03", "unreadable", "frame_002.vl")),
+    "duplicated frame numbers": ({S3: seq(blobs={**vl_blobs(), "03/frame_002.vl": vl_bytes(GOOD_FRAMES[1])}),
+                                  A3: audio()}, ("skipped", "F1_03", "unreadable", "frame_002.vl")),
     "non-numeric frame name": ({S3: seq(blobs={**vl_blobs(), "frame_abc.vl": vl_bytes(GOOD_FRAMES[0])}), A3: audio()},
                                ("rejected", "unknown_name", "frame_abc.vl")),
     "template missing": ({"faces/F2/01.tar": seq(), "audio/F2_01_cut.wav": audio()},
                          ("skipped", "F2_01", "missing_template", "F2")),
-    "template unreadable": ({"faces/F2.obj": b"v 1 2\nf 1 2 3\n", "faces/F2/01.tar": seq(), "audio/F2_01_cut.wav": audio()},
-                            ("skipped", "F2_01", "missing_template", "F2.obj")),
+    "template unreadable": ({"faces/F2.obj": b"v 1 2\nf 1 2 3\n", "faces/F2/01.tar": seq(),
+                             "audio/F2_01_cut.wav": audio()}, ("skipped", "F2_01", "missing_template", "F2.obj")),
     "template vertex count": ({"faces/F2.obj": obj_bytes(*small_face(n=31)), "faces/F2/01.tar": seq(),
                                "audio/F2_01_cut.wav": audio()}, ("skipped", "F2_01", "vertex_count", "F2/01.tar")),
-    "template degenerate": ({"faces/F2.obj": degenerate_obj(), "faces/F2/01.tar": seq(), "audio/F2_01_cut.wav": audio()},
-                            ("skipped", "F2_01", "degenerate_template", "F2.obj")),
+    "template degenerate": ({"faces/F2.obj": degenerate_obj(), "faces/F2/01.tar": seq(),
+                             "audio/F2_01_cut.wav": audio()}, ("skipped", "F2_01", "degenerate_template", "F2.obj")),
     "tgz truncated": (tgz({S3: seq(), A3: audio()})[:-4000], ("rejected", "unreadable", "case.tgz")),
     "not gzip": (b"PK\x03\x04 this is a zip, not a tgz" * 10, ("rejected", "unreadable", "case.tgz")),
     "tar with a bad checksum": ({S3: bad_checksum_tar(), A3: audio()}, ("skipped", "F1_03", "unreadable", "F1/03.tar")),
@@ -134,8 +134,10 @@ CASES = {
     "audio empty": ({S3: seq(), A3: wav_bytes(np.zeros(0), 16000)}, ("skipped", "F1_03", "unreadable", A3)),
     "audio shorter than 400 samples": ({S3: seq(), A3: wav_bytes(np.full(300, 0.1), 16000)},
                                        ("skipped", "F1_03", "audio_too_short", A3)),
-    "audio silent": ({S3: seq(), A3: audio(signal=np.zeros(int(0.42 * 44100)))}, ("skipped", "F1_03", "silent_audio", A3)),
-    "audio not audio at all": ({S3: seq(), A3: b"RIFF\x10\x00\x00\x00WAVEjunkjunkjunk"}, ("skipped", "F1_03", "unreadable", A3)),
+    "audio silent": ({S3: seq(), A3: audio(signal=np.zeros(int(0.42 * 44100)))},
+                     ("skipped", "F1_03", "silent_audio", A3)),
+    "audio not audio at all": ({S3: seq(), A3: b"RIFF\x10\x00\x00\x00WAVEjunkjunkjunk"},
+                               ("skipped", "F1_03", "unreadable", A3)),
     "audio much longer than the scan": ({S3: seq(), A3: audio(seconds=3.0)}, ("skipped", "F1_03", "misaligned", A3)),
     "audio missing": ({S3: seq()}, ("skipped", "F1_03", "missing_audio", "F1")),
     "unknown subject": ({"faces/X9/01.tar": seq(), "audio/X9_01_cut.wav": audio()},
@@ -145,7 +147,8 @@ CASES = {
     "duplicate sequence across archives": ({"faces/F1/01.tar": seq(frames_around(TEMPLATE, T, seed=9))},
                                            ("rejected", "duplicate", "faces01.tgz:faces/F1/01.tar")),
     # unusual but valid: must be written, with exactly T·640 samples
-    "audio clipped": ({S3: seq(), A3: audio(signal=np.clip(noise_audio(0.42, 44100) * 8, -1, 1))}, ("written", "F1_03")),
+    "audio clipped": ({S3: seq(), A3: audio(signal=np.clip(noise_audio(0.42, 44100) * 8, -1, 1))},
+                      ("written", "F1_03")),
     "audio 8-bit": ({S3: seq(), A3: audio(subtype="PCM_U8")}, ("written", "F1_03")),
     "audio 24-bit": ({S3: seq(), A3: audio(subtype="PCM_24")}, ("written", "F1_03")),
     "audio 32-bit float": ({S3: seq(), A3: audio(subtype="FLOAT")}, ("written", "F1_03")),

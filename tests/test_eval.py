@@ -10,12 +10,12 @@ import shutil
 
 import numpy as np
 import pytest
+from test_trust import one_line
 
 from fxh_data.assets import biwi_topology
 from fxh_data.reader import PreparedDataset
 from fxh_model import metrics
 from fxh_model.surface import SurfaceDistance
-from test_trust import one_line
 
 FLIP = np.array([1.0, -1.0, -1.0])  # π about x: the synthetic corpus' raw orientation
 ROUNDOFF32 = 2.0 ** -24  # float32's unit roundoff: pymeshlab returns float32 distances

@@ -19,13 +19,13 @@ import trimesh  # noqa: F401  (imported here, so that no example counts its impo
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
+from kit import noise_audio, obj_bytes, small_face, vl_bytes, wav_bytes
 
 from fxh_data.errors import InputError
 from fxh_data.io.archive import iter_tar_bytes, iter_tar_stream
 from fxh_data.io.audio import decode_audio
 from fxh_data.io.mesh import read_mesh
 from fxh_data.io.vl import decode_vl
-from kit import noise_audio, obj_bytes, small_face, vl_bytes, wav_bytes
 
 GUARD_S = 2.0  # seconds one example may run: a reader that loops is interrupted, and fails
 MEMORY_BOUND = 32 << 20  # bytes one example may allocate at its peak (inputs are a few KB)

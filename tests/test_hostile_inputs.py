@@ -18,11 +18,11 @@ import tarfile
 
 import numpy as np
 import pytest
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
 from fxh_data.errors import InputError
 from fxh_data.io import archive
 from fxh_data.io.archive import iter_tar_bytes
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
 ADDRESS_SPACE = 1 << 30  # bytes: the child's whole virtual memory (RLIMIT_AS)
 PEAK_RSS_BOUND = 256 << 20  # bytes of resident memory any case may reach (the good corpus alone: ~50 MB)
@@ -35,7 +35,7 @@ def frames_tar(t=T, seed=1, names=None):
     """A sequence tar of ``t`` good frames (member names ``frame_NNN.vl`` unless given)."""
     frames = frames_around(TEMPLATE, t, seed=seed)
     names = names or [f"frame_{i + 1:03d}.vl" for i in range(t)]
-    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames)})
+    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames, strict=True)})
 
 
 def audio_for(t=T, rate=44100):

@@ -4,13 +4,13 @@ import struct
 
 import numpy as np
 import pytest
+from kit import frames_around, noise_audio, obj_bytes, small_face
 
 from fxh_data.assets import TOPOLOGY_PLY
 from fxh_data.errors import InputError
 from fxh_data.io.mesh import read_mesh
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
-from kit import frames_around, noise_audio, obj_bytes, small_face
 
 
 def vtk_ascii(v, faces):
@@ -59,8 +59,9 @@ def test_ply_fixture_is_the_biwi_topology():
     assert v.shape == (23370, 3) and f.shape == (46068, 3)
 
 
-@pytest.mark.parametrize("writer, name, exact", [(vtk_ascii, "f.vtk", True), (vtk_binary, "f.vtk", False), (vtk51_ascii, "f.vtk", True),
-                                                 (ply_ascii, "f.ply", True), (obj_bytes, "f.obj", True)])
+@pytest.mark.parametrize("writer, name, exact", [(vtk_ascii, "f.vtk", True), (vtk_binary, "f.vtk", False),
+                                                 (vtk51_ascii, "f.vtk", True), (ply_ascii, "f.ply", True),
+                                                 (obj_bytes, "f.obj", True)])
 def test_formats_read_back_in_order(writer, name, exact):
     v, faces = small_face(n=40)
     got, f = read_mesh(writer(v, faces), name)

@@ -8,10 +8,11 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
+from kit import legacy_state  # noqa: E402
+
 from fxh_model.checkpoint import CheckpointError, load_released  # noqa: E402
 from fxh_model.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder, tiny_config  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
-from kit import legacy_state  # noqa: E402
 
 BIWI_SUBJECTS = [f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)]
 # FACTS.md §5, checked against paper Tables 3 and 4
@@ -75,7 +76,7 @@ def test_local_directory_loads_offline_and_missing_id_fails_in_one_line(tmp_path
     ref = HubertModel(tiny_config())
     ref.save_pretrained(tmp_path / "hubert")
     loaded = load_encoder(str(tmp_path / "hubert"))
-    for (k, a), (_, b) in zip(ref.state_dict().items(), loaded.state_dict().items()):
+    for (k, a), (_, b) in zip(ref.state_dict().items(), loaded.state_dict().items(), strict=True):
         assert torch.equal(a, b), k
     with pytest.raises(EncoderError) as e:
         load_encoder("no-such-org/no-such-hubert")

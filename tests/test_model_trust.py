@@ -21,15 +21,15 @@ pytest.importorskip("transformers")
 safetensors_torch = pytest.importorskip("safetensors.torch")
 
 from conftest import corpus_archives  # noqa: E402
+from kit import noise_audio, wav_bytes, write_vocaset  # noqa: E402
+from test_trust import _wait_for, one_line, tree  # noqa: E402
+
 from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
 from fxh_cli.signals import Interrupted  # noqa: E402
 from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
-from fxh_model.checkpoint import (CHECKPOINTS, OPTIM, STATE, WEIGHTS, load_checkpoint, load_weights,  # noqa: E402
-                                  read_pointer)
+from fxh_model.checkpoint import CHECKPOINTS, OPTIM, STATE, WEIGHTS, load_checkpoint, load_weights, read_pointer  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402
-from kit import noise_audio, wav_bytes, write_vocaset  # noqa: E402
-from test_trust import _wait_for, one_line, tree  # noqa: E402
 
 # Fast settings: a frozen tiny encoder, a 16-unit GRU, the codetalker preset's 4 training sequences.
 TINY = dict(encoder="tiny", lr=1e-3, freeze="all", gru_hidden=16, preset="codetalker", progress=False)

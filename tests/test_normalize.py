@@ -32,7 +32,8 @@ def test_isotropic_uses_one_scale(face):
     template, faces, frames = face
     st = subject_stats(template, faces, "isotropic", "T.obj")
     s = max(np.ptp(template[:, a]) for a in range(3))
-    np.testing.assert_array_equal(normalise(frames, st), ((frames.astype(np.float64) - template.mean(0)) / s).astype(np.float32))
+    np.testing.assert_array_equal(normalise(frames, st),
+                                  ((frames.astype(np.float64) - template.mean(0)) / s).astype(np.float32))
 
 
 def test_codetalker_rotates_centres_and_scales_each_frame_to_unit_area(face):

@@ -14,13 +14,14 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
+from kit import wav_bytes  # noqa: E402
+
 from fxh_cli.model import predict_main, train_main  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # noqa: E402
 from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
 from fxh_model.modes import ALIGNED, FULL, FXH, LAST, UPSTREAM  # noqa: E402
 from fxh_model.train import Batches, covered  # noqa: E402
-from kit import wav_bytes  # noqa: E402
 
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 pytest.importorskip("matplotlib")
+from conftest import corpus_archives  # noqa: E402
 from PIL import Image  # noqa: E402  (matplotlib depends on Pillow)
 
-from conftest import corpus_archives  # noqa: E402
 from fxh_cli.data import main  # noqa: E402
 from fxh_data import assets  # noqa: E402
 from fxh_data.errors import DatasetError  # noqa: E402

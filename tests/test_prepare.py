@@ -11,11 +11,11 @@ import tarfile
 
 import numpy as np
 import pytest
-
 from conftest import TINY, corpus_archives
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
+
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
@@ -52,7 +52,8 @@ def hand_corpus(root: str, frames: np.ndarray, template: np.ndarray, faces: np.n
     order = names[:]
     random.Random(shuffle_seed).shuffle(order)
     seq_tar = tar_bytes({n: vl_bytes(frames[i]) for i, n in enumerate(names)}, order=order)
-    write_tgz(os.path.join(root, "faces01.tgz"), {"faces/F1/01.tar": seq_tar, "faces/F1.obj": obj_bytes(template, faces)})
+    write_tgz(os.path.join(root, "faces01.tgz"),
+              {"faces/F1/01.tar": seq_tar, "faces/F1.obj": obj_bytes(template, faces)})
     write_tgz(os.path.join(root, "rest.tgz"), {"audio/F1_01_cut.wav": wav_bytes(noise_audio(audio_s, 44100), 44100)})
 
 
@@ -93,7 +94,7 @@ def test_written_plus_skipped_is_every_input_sequence(prepared):
     m = json.load(open(os.path.join(prepared, "manifest.json")))
     seqs = [f"{i:02d}" if i <= 40 else f"e{i - 40:02d}" for i in TINY.sentences]
     every = {f"{s}_{seq}" for s in TINY.subjects for seq in seqs}
-    seen = {f"{r['subject']}_{r['sequence']}" for r in m["samples"]} | {f"{r['subject']}_{r['sequence']}" for r in m["skipped"]}
+    seen = {f"{r['subject']}_{r['sequence']}" for r in m["samples"] + m["skipped"]}
     assert seen == every
     assert m["counts"]["written"] + m["counts"]["skipped"] == m["counts"]["input_sequences"] == len(every)
     assert {(r["key"], r["reason"]) for r in m["skipped"]} == {("F3_42", "missing_scan"), ("F3_43", "missing_scan")}
@@ -136,7 +137,8 @@ def test_same_inputs_any_order_any_jobs_identical_files(tiny_corpus, prepared, t
     out = str(tmp_path / "ds")
     prepare(list(reversed(corpus_archives(tiny_corpus))), out, PrepareOptions(**OPTS, jobs=2))
     assert file_hashes(out) == file_hashes(prepared)
-    assert open(os.path.join(out, "manifest.json"), "rb").read() == open(os.path.join(prepared, "manifest.json"), "rb").read()
+    assert (open(os.path.join(out, "manifest.json"), "rb").read()
+            == open(os.path.join(prepared, "manifest.json"), "rb").read())
 
 
 def _independent_source(corpus: str) -> tuple[dict, dict]:
@@ -174,10 +176,12 @@ def test_webdataset_reads_every_sample_equal_to_the_source(tiny_corpus, prepared
         meta = sample["json"]
         t = meta["frames"]
         tmpl = templates[meta["subject"]]
-        expected = ((frames[key][:t].astype(np.float64) - tmpl.mean(0)) / (tmpl.max(0) - tmpl.min(0))).astype(np.float32)
+        expected = ((frames[key][:t].astype(np.float64) - tmpl.mean(0))
+                    / (tmpl.max(0) - tmpl.min(0))).astype(np.float32)
         np.testing.assert_array_equal(sample["vertices.npy"], expected)
         assert meta["audio_aligned"] == [0, t * 640] and sample["audio.npy"].dtype == np.float32
-        assert sample["audio.npy"].shape == (meta["audio_samples_original"],) and meta["audio_samples_original"] >= t * 640
+        assert (sample["audio.npy"].shape == (meta["audio_samples_original"],)
+                and meta["audio_samples_original"] >= t * 640)
         seen.add(key)
     assert seen == {s["key"] for s in m["samples"]}
 

@@ -15,12 +15,12 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import corpus_archives
+from test_prepare import file_hashes
+
 from fxh_data.errors import InputError
 from fxh_data.io.safe_pickle import load_restricted
 from fxh_data.validate import validate
-from test_prepare import file_hashes
 
 
 # --- validate catches any single flipped byte ---------------------------------------------------
@@ -104,7 +104,8 @@ def test_sigkill_anywhere_then_rerun_is_identical(jobs, point, tiny_corpus, prep
     assert not os.path.exists(os.path.join(out, ".fxh-work"))
     assert not [n for n in os.listdir(out) if n.endswith(".partial")]
     assert file_hashes(out) == file_hashes(prepared)
-    assert open(os.path.join(out, "manifest.json"), "rb").read() == open(os.path.join(prepared, "manifest.json"), "rb").read()
+    assert (open(os.path.join(out, "manifest.json"), "rb").read()
+            == open(os.path.join(prepared, "manifest.json"), "rb").read())
 
 
 def test_training_killed_then_resumed_has_the_same_weights(prepared, tmp_path):

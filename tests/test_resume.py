@@ -28,7 +28,8 @@ def run_until(cmd, ready, timeout=60.0):
 
 
 def check_no_partial_final_files(out):
-    records = {os.path.basename(p)[:-5]: json.load(open(p)) for p in glob.glob(os.path.join(out, ".fxh-work", "shards", "*.json"))}
+    records = {os.path.basename(p)[:-5]: json.load(open(p))
+               for p in glob.glob(os.path.join(out, ".fxh-work", "shards", "*.json"))}
     for shard in glob.glob(os.path.join(out, "shard-*.tar")):
         rec = records.get(os.path.basename(shard))
         # a shard under its final name is complete: it was renamed only after being fsynced
@@ -60,6 +61,7 @@ def test_sigkill_in_both_stages_then_resume_is_identical(tiny_corpus, prepared, 
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert file_hashes(out) == file_hashes(prepared)
-    assert open(os.path.join(out, "manifest.json"), "rb").read() == open(os.path.join(prepared, "manifest.json"), "rb").read()
+    assert (open(os.path.join(out, "manifest.json"), "rb").read()
+            == open(os.path.join(prepared, "manifest.json"), "rb").read())
     assert not os.path.exists(os.path.join(out, ".fxh-work"))
     assert all(os.stat(p).st_mtime_ns == t for p, t in shards_done.items()), "finished shards were rewritten"

@@ -9,13 +9,13 @@ import os
 
 import numpy as np
 import pytest
+from kit import frames_around, mdd_by_hand, noise_audio, obj_bytes, pc2_by_hand, ply_ascii, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
 from fxh_data.animation import read_point_cache
 from fxh_data.errors import InputError
 from fxh_data.reader import PreparedDataset
 from fxh_data.summary import summarise
-from kit import frames_around, mdd_by_hand, noise_audio, obj_bytes, pc2_by_hand, ply_ascii, small_face, wav_bytes
 
 SUBJECTS = ("M003", "W009")
 EMOTIONS = ("angry", "happy", "neutral")
@@ -163,7 +163,8 @@ def test_the_dataset_validates_and_a_second_run_is_byte_identical(mead, tmp_path
     root, built, out = mead
     assert data_main(["validate", out, "--quiet"]) == 0
     again = str(tmp_path / "again")
-    assert data_main(["prepare", "--from", "table", built["table"], "-o", again, "--jobs", "2", "--quiet", "--json"]) == 0
+    assert data_main(["prepare", "--from", "table", built["table"], "-o", again, "--jobs", "2", "--quiet",
+                      "--json"]) == 0
     shards = sorted(n for n in os.listdir(out) if n.startswith("shard-"))
     assert shards and all(open(os.path.join(out, n), "rb").read() == open(os.path.join(again, n), "rb").read()
                           for n in shards)

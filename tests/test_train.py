@@ -9,11 +9,12 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
+from kit import wav_bytes  # noqa: E402
+
 from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, read_pointer, resolve  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402
-from kit import wav_bytes  # noqa: E402
 
 TINY = dict(encoder="tiny", lr=1e-3, freeze="conv", progress=False)
 
@@ -97,7 +98,8 @@ def test_long_recording_in_windows_matches_one_pass_within_the_window(run, tmp_p
     tmpl = np.load(os.path.join(run, "templates.npz"))["F1.normalised"]
     stats = SubjectStats.from_json(cfg["dataset"]["normalisation"]["subjects"]["F1"])
     one = predict_file(model, SPEECH_WAV, str(tmp_path / "one.npy"), tmpl, stats, 0, 0)
-    windowed = predict_file(model, SPEECH_WAV, str(tmp_path / "win.npy"), tmpl, stats, 0, 0, window_s=3.0, context_s=1.0)
+    windowed = predict_file(model, SPEECH_WAV, str(tmp_path / "win.npy"), tmpl, stats, 0, 0,
+                            window_s=3.0, context_s=1.0)
     a, b = np.load(one["npy"]), np.load(windowed["npy"])
     assert a.shape == b.shape
     # the GRU state carries across windows; only the encoder's view of the edges differs

@@ -16,15 +16,15 @@ import time
 import numpy as np
 import psutil
 import pytest
-
 from conftest import corpus_archives
+from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
+from test_prepare import file_hashes
+
 from fxh_cli.data import main
 from fxh_data.manifest import seal
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
 from fxh_data.validate import validate
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
-from test_prepare import file_hashes
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
@@ -401,7 +401,8 @@ def test_a_signal_stops_prepare_and_its_workers_then_the_rerun_resumes(sig, tiny
     _, err = proc.communicate(timeout=30)
     assert time.perf_counter() - t < 10
     assert proc.returncode == 128 + sig
-    assert one_line(err) == f"fxh-data prepare: interrupted ({signal.Signals(sig).name}); rerun the same command to resume"
+    assert one_line(err) == (f"fxh-data prepare: interrupted ({signal.Signals(sig).name}); "
+                             "rerun the same command to resume")
     gone, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive, "orphaned workers"
     r = cli(*args)
@@ -414,10 +415,10 @@ def test_sigterm_stops_validate_and_export(prepared, tmp_path):
                               (["export", prepared, "-o", str(tmp_path / "ff"), "--quiet"], "export",
                                "; rerun the same command to finish")):
         proc = subprocess.Popen([sys.executable, "-m", "fxh_cli.data", *args], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True, env={**os.environ, "FXH_CRASH_AT": f"{point}:1:stall"},
-                                start_new_session=True)
+                                stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "FXH_CRASH_AT": f"{point}:1:stall"}, start_new_session=True)
         time.sleep(0.05)
-        _wait_for(lambda: proc.poll() is None and _stalled(proc.pid))
+        _wait_for(lambda proc=proc: proc.poll() is None and _stalled(proc.pid))
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 143 and one_line(err) == f"fxh-data {args[0]}: interrupted (SIGTERM){hint}"
@@ -466,7 +467,8 @@ def test_claims_in_npy_headers_frame_names_and_file_sizes_allocate_nothing(tmp_p
     (ff / "vertices_npy" / "F1_01.npy").write_bytes(buf.getvalue() + bytes(360))  # claims 360 GB
     (ff / "wav" / "F1_01.wav").write_bytes(wav_bytes(noise_audio(0.5, 16000), 16000))
     m = prepare([str(ff)], str(tmp_path / "ds"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
-    assert m["skipped"][0]["reason"] == "unreadable" and "header claims (1000000000, 30, 3)" in m["skipped"][0]["message"]
+    assert (m["skipped"][0]["reason"] == "unreadable"
+            and "header claims (1000000000, 30, 3)" in m["skipped"][0]["message"])
 
     template, faces = small_face()
     frames = {f"frame_{i + 1:03d}.vl": vl_bytes(f) for i, f in enumerate(frames_around(template, 10))}

@@ -2,10 +2,10 @@ import struct
 
 import numpy as np
 import pytest
+from kit import vl_bytes
 
 from fxh_data.errors import InputError
 from fxh_data.io.vl import decode_vl, encode_vl
-from kit import vl_bytes
 
 
 def test_decode_matches_bytes_written_by_struct():

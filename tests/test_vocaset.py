@@ -8,12 +8,12 @@ import pickle
 import numpy as np
 import pytest
 import soxr
+from kit import FLAME_VERTICES, wav_bytes, write_vocaset
 
 from fxh_cli.data import main as data_main
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
 from fxh_data.validate import validate
-from kit import FLAME_VERTICES, wav_bytes, write_vocaset
 
 TRAIN, VAL, TEST = "FaceTalk_170728_03272_TA", "FaceTalk_170811_03275_TA", "FaceTalk_170809_00138_TA"
 # (subject, sentence) → (frames at 60 fps, audio seconds): odd counts, audio a little long or short
@@ -75,7 +75,8 @@ def test_every_input_is_accounted_for(voca):
     assert any(r["source"].endswith("[FaceTalk_170731_00024_TA]") and "expected a dict of sequences" in r["message"]
                for r in m["rejected"])
     inputs = {i["path"].rsplit("/", 1)[-1] for i in m["provenance"]["inputs"]}
-    assert {"data_verts.npy", "subj_seq_to_idx.pkl", "raw_audio_fixed.pkl", "templates.pkl", "FLAME_sample.ply"} <= inputs
+    assert {"data_verts.npy", "subj_seq_to_idx.pkl", "raw_audio_fixed.pkl", "templates.pkl",
+            "FLAME_sample.ply"} <= inputs
 
 
 def test_vocaset_split_preset(voca):

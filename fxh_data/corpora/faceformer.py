@@ -17,8 +17,19 @@ from __future__ import annotations
 
 import re
 
-from . import (ARRAY, AUDIO, SUBJECT_RULE, TEMPLATES, TOPOLOGY, Corpus, Entry, Unknown, register,
-               valid_sequence_name, valid_subject_name)
+from . import (
+    ARRAY,
+    AUDIO,
+    SUBJECT_RULE,
+    TEMPLATES,
+    TOPOLOGY,
+    Corpus,
+    Entry,
+    Unknown,
+    register,
+    valid_sequence_name,
+    valid_subject_name,
+)
 from .vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")

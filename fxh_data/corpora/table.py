@@ -34,8 +34,23 @@ from ..io.archive import file_kind
 from ..io.mesh import read_mesh
 from ..io.names import safe_text
 from ..shards import npy_header
-from . import (ARRAY, AUDIO, FRAME, LISTING, SUBJECT_RULE, TEMPLATE, Corpus, Entry, Identity, ListingPart, Sink,
-               Unknown, register, valid_free_sequence_name, valid_subject_name)
+from . import (
+    ARRAY,
+    AUDIO,
+    FRAME,
+    LISTING,
+    SUBJECT_RULE,
+    TEMPLATE,
+    Corpus,
+    Entry,
+    Identity,
+    ListingPart,
+    Sink,
+    Unknown,
+    register,
+    valid_free_sequence_name,
+    valid_subject_name,
+)
 
 REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
 OPTIONAL = ("emotion", "intensity", "sentence", "split")
@@ -121,10 +136,11 @@ def read_table(path: str, label: str) -> list[Row | BadRow]:
 
 def _row(line: int, label: str, header: list[str], values: list[str], folder: str,
          seen: dict[tuple[str, str], int]) -> Row | BadRow:
-    cells = dict(zip(header, values))
+    cells = dict(zip(header, values, strict=False))  # a row of the wrong width is reported below
     subject, sequence = cells.get("subject", ""), cells.get("sequence", "")
     if not valid_subject_name(subject):
-        return BadRow(line, label, f"subject {safe_text(subject)!r} is not usable ({SUBJECT_RULE})", "unknown_name", None)
+        return BadRow(line, label, f"subject {safe_text(subject)!r} is not usable ({SUBJECT_RULE})", "unknown_name",
+                      None)
     if not valid_free_sequence_name(sequence):
         return BadRow(line, label, f"sequence {safe_text(sequence)!r} is not usable ({SUBJECT_RULE})", "unknown_name",
                       None)
@@ -156,8 +172,8 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
             return bad(f"{name} {safe_text(cells[name])[:40]!r} is not usable ({SUBJECT_RULE})")
     identity = Identity(numbers["sentence"], cells.get("emotion") or None, numbers["intensity"])
     paths = {c: os.path.join(folder, cells[c]) for c in ("frames", "audio", "template")}
-    return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"], numbers["fps"],
-               identity, cells.get("split", ""))
+    return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"],
+               numbers["fps"], identity, cells.get("split", ""))
 
 
 def _frame_files(folder: str) -> tuple[list[str], list[str]]:

@@ -18,15 +18,30 @@ from __future__ import annotations
 
 import os
 import re
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from ..errors import InputError
 from ..io.names import safe_text
 from ..io.safe_pickle import load_restricted
-from . import (ARRAY, AUDIO, LISTING, OWN, SUBJECT_RULE, TEMPLATES, TOPOLOGY, Corpus, CorpusSpace, Entry, ListingPart,
-               Sink, Unknown, register, valid_subject_name)
+from . import (
+    ARRAY,
+    AUDIO,
+    LISTING,
+    OWN,
+    SUBJECT_RULE,
+    TEMPLATES,
+    TOPOLOGY,
+    Corpus,
+    CorpusSpace,
+    Entry,
+    ListingPart,
+    Sink,
+    Unknown,
+    register,
+    valid_subject_name,
+)
 
 SOURCE_FPS = 60
 DEFAULT_FPS = 30

@@ -16,8 +16,9 @@ import re
 import stat
 import tarfile
 import zlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import BinaryIO, Callable, Iterator
+from typing import BinaryIO
 
 from isal import igzip
 from isal.isal_zlib import error as IsalError
@@ -417,7 +418,8 @@ def walk_folder(root: str) -> Iterator[tuple[str, str, str | None]]:
             kind = "symbolic link to a folder (not followed)" if name in linked else file_kind(full)
             yield os.path.relpath(full, root).replace(os.sep, "/"), full, kind
     for exc in unreadable:
-        yield os.path.relpath(exc.filename, root).replace(os.sep, "/"), exc.filename, f"unreadable folder ({exc.strerror})"
+        yield (os.path.relpath(exc.filename, root).replace(os.sep, "/"), exc.filename,
+               f"unreadable folder ({exc.strerror})")
 
 
 def open_regular(path: str, label: str | None = None) -> BinaryIO:
@@ -450,8 +452,8 @@ def read_file_hashed(path: str, label: str | None = None) -> tuple[bytes, str]:
     with open_regular(path, label) as f:
         size = os.fstat(f.fileno()).st_size
         if size > MAX_MEMBER_BYTES:
-            raise InputError(label or safe_text(path), f"{size} bytes, more than the {MAX_MEMBER_BYTES} a file read whole may "
-                             "have", "too_large")
+            raise InputError(label or safe_text(path), f"{size} bytes, more than the {MAX_MEMBER_BYTES} a file read "
+                             "whole may have", "too_large")
         try:
             data = f.read()
         except MemoryError:  # within the limit, but not within this process's memory

@@ -11,6 +11,7 @@ reorder them when ``vt``/``vn`` are present (FACTS.md §1), which would break th
 from __future__ import annotations
 
 import io
+import itertools
 import re
 
 import numpy as np
@@ -201,7 +202,7 @@ def read_vtk(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
                     if len(offsets) and (offsets[0] != 0 or offsets[-1] != len(conn) or np.any(np.diff(offsets) < 0)):
                         raise InputError(source, "VTK cell offsets do not run from 0 up to the connectivity's end",
                                          "unreadable")
-                    cells = [conn[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
+                    cells = [conn[a:b] for a, b in itertools.pairwise(offsets)]
                 else:
                     cells = _legacy_cells(cur.values(int(words[2]), "int").astype(np.int64), source)
                 if key == "POLYGONS":

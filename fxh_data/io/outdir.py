@@ -14,7 +14,7 @@ import json
 import os
 import re
 import stat
-from typing import Callable
+from collections.abc import Callable
 
 from ..errors import DatasetError
 from .atomic import write_json
@@ -51,7 +51,7 @@ class OutputFolder:
         self.created = False
         self._fd: int | None = None
 
-    def claim(self) -> "OutputFolder":
+    def claim(self) -> OutputFolder:
         if os.path.lexists(self.path) and not os.path.isdir(self.path):
             raise DatasetError(f"{self.path}: exists and is not a folder; give a folder for -o")
         self.created = not os.path.lexists(self.path)
@@ -128,7 +128,7 @@ class OutputFolder:
             os.close(self._fd)  # closing the descriptor drops the flock
             self._fd = None
 
-    def __enter__(self) -> "OutputFolder":
+    def __enter__(self) -> OutputFolder:
         return self.claim()
 
     def __exit__(self, *exc) -> None:
