@@ -1,4 +1,4 @@
-"""The manifest: load it and check it against ``schemas/manifest.schema.json``."""
+"""The manifest: load it, check it against ``schemas/manifest.schema.json``, read its records."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import os
 
 from .corpora import BIWI_EMOTIONS
 from .errors import DatasetError
+from .records import SampleRecord, ShardEntry
 
 MANIFEST = "manifest.json"
 
@@ -37,6 +38,24 @@ def emotion_labels(manifest: dict) -> list[str]:
 def emotion_intensities(manifest: dict) -> list[int]:
     """The emotion intensities the dataset's samples carry, sorted (none before schema 3)."""
     return list(manifest["intensities"]) if manifest["schema_version"] >= 3 else []
+
+
+def manifest_samples(manifest: dict) -> list[SampleRecord]:
+    """The manifest's sample records, in order; DatasetError (one line naming the sample and the
+    field) for one that is missing a field or holds a mistyped one."""
+    return [SampleRecord.from_json(s, f"samples[{i}]") for i, s in enumerate(_array(manifest, "samples"))]
+
+
+def manifest_shards(manifest: dict) -> list[ShardEntry]:
+    """The manifest's shard entries, in order; DatasetError as for ``manifest_samples``."""
+    return [ShardEntry.from_json(s, f"shards[{i}]") for i, s in enumerate(_array(manifest, "shards"))]
+
+
+def _array(manifest: dict, name: str) -> list:
+    items = manifest.get(name)
+    if not isinstance(items, list):
+        raise DatasetError(f"{name}: missing or not an array")
+    return items
 
 
 def schema_errors(manifest: object) -> list[str]:

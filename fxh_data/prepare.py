@@ -15,13 +15,15 @@ import io
 import json
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
+from typing import TypeVar
 
 import numpy as np
 
 from . import __version__
-from .align import SAMPLE_RATE, Alignment, align
-from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, Identity, SequenceId, get_corpus, natural_key
+from .align import SAMPLE_RATE, align
+from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
@@ -29,6 +31,22 @@ from .io.outdir import OutputFolder, inside
 from .manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
 from .normalize import SubjectStats, frame_stats, normalise, subject_stats
 from .progress import Progress, run_jobs
+from .records import (
+    CONTAINERS,
+    Ignored,
+    Member,
+    PlannedSample,
+    Rejected,
+    SampleInfo,
+    SampleMeta,
+    SampleRecord,
+    Skipped,
+    StagedAudio,
+    StagedScan,
+    StagedTask,
+    StagedTemplate,
+    WrittenShard,
+)
 from .shards import AUDIO as AUDIO_MEMBER
 from .shards import FRAMESTATS, META, SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes, vertex_member
 from .splits import GIVEN_SPLIT, default_preset, splits_for
@@ -41,7 +59,8 @@ FORMAT = "fxh-dataset"
 # 2: audio.npy holds the whole recording, the aligned span recorded
 SCHEMA_VERSION = 3
 _CHUNK_FRAMES = 16
-_CONTAINER_RANK = {"tar": 0, "tgz": 1, "frames": 2, "array": 3, "rows": 4}
+R = TypeVar("R")
+S = TypeVar("S", StagedScan, StagedAudio)
 
 
 @dataclass
@@ -65,31 +84,12 @@ class PrepareOptions:
 
 
 @dataclass
-class PlannedSample:
-    seq: SequenceId
-    alignment: Alignment
-    scan: dict
-    audio: dict
-    shard: int = 0
-    emotion: int = 0  # index into ``Plan.emotions``
-
-    @property
-    def split(self) -> str:
-        """The split the corpus put it in ('' for none)."""
-        return self.scan.get("split", "")
-
-    @property
-    def key(self) -> str:
-        return self.seq.key
-
-
-@dataclass
 class Plan:
     samples: list[PlannedSample] = field(default_factory=list)
-    skipped: list[dict] = field(default_factory=list)
-    rejected: list[dict] = field(default_factory=list)
-    templates: dict[str, dict] = field(default_factory=dict)  # subject → staged template record
-    topologies: list[dict] = field(default_factory=list)  # meshes lending faces to templates without
+    skipped: list[Skipped] = field(default_factory=list)
+    rejected: list[Rejected] = field(default_factory=list)
+    templates: dict[str, StagedTemplate] = field(default_factory=dict)  # by subject
+    topologies: list[StagedTemplate] = field(default_factory=list)  # meshes lending faces to templates without
     stats: dict[str, SubjectStats] = field(default_factory=dict)
     n_sequences: int = 0
     emotions: list[str] = field(default_factory=list)  # the emotion vocabulary: the conditioning one-hot's order
@@ -176,7 +176,7 @@ def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str) -> dict:
     manifest = seal(manifest)
     write_json(os.path.join(out, MANIFEST), manifest)
     crash_point("manifest")
-    _remove_stale_shards(out, {r["name"] for r in shard_records})
+    _remove_stale_shards(out, {r.name for r in shard_records})
     shutil.rmtree(work)
     return manifest
 
@@ -278,14 +278,13 @@ def _remove_stale_shards(out: str, keep: set[str]) -> None:
 
 
 # --- stage 1 ----------------------------------------------------------------------------------
-def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[dict]:
-    markers: dict[str, dict] = {}
+def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[StagedTask]:
+    markers: dict[str, StagedTask] = {}
     todo = []
     for t in task_plan.tasks:
-        path = marker_path(work, t)
-        if os.path.exists(path):
-            with open(path, "rb") as f:
-                markers[t.id] = json.load(f)
+        marker = _read_record(marker_path(work, t), StagedTask.from_json)
+        if marker is not None and marker.task == t.id:
+            markers[t.id] = marker
         else:
             todo.append(t)
     total = sum(t.size for t in todo)
@@ -295,80 +294,90 @@ def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[di
     return [markers[t.id] for t in task_plan.tasks]
 
 
+def _read_record(path: str, parse: Callable[[object], R]) -> R | None:
+    """A record a run left in the work folder; None where there is none or it cannot be read
+    (written by another fxh version, or damaged): its work is then done again."""
+    try:
+        with open(path, "rb") as f:
+            return parse(json.loads(f.read().decode("utf-8")))
+    except FileNotFoundError:
+        return None
+    except (UnicodeDecodeError, json.JSONDecodeError, DatasetError):
+        return None
+
+
 # --- planning ---------------------------------------------------------------------------------
-def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: str) -> Plan:
+def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str) -> Plan:
     plan = Plan()
-    plan.rejected.extend({"source": p.source, "reason": p.reason, "message": p.message} for p in task_plan.problems)
-    scans: dict[SequenceId, list[dict]] = {}
-    audio: dict[SequenceId, list[dict]] = {}
-    templates: dict[str, list[dict]] = {}
-    problems: dict[tuple[SequenceId, str], list[dict]] = {}  # (sequence, 'scan'|'audio') → problems
-    template_problems: dict[str, list[dict]] = {}
+    plan.rejected.extend(Rejected(p.source, p.reason, p.message) for p in task_plan.problems)
+    scans: dict[SequenceId, list[StagedScan]] = {}
+    audio: dict[SequenceId, list[StagedAudio]] = {}
+    templates: dict[str, list[StagedTemplate]] = {}
+    problems: dict[tuple[SequenceId, str], list[Rejected]] = {}  # (sequence, 'scan'|'audio') → problems
+    template_problems: dict[str, list[Rejected]] = {}
     for m in markers:
-        for r in m["scans"]:
-            scans.setdefault(_sequence_id(r), []).append(r)
-        for r in m["audio"]:
-            audio.setdefault(_sequence_id(r), []).append(r)
-        for r in m["templates"]:
-            templates.setdefault(r["subject"], []).append(r)
-        plan.topologies.extend(m.get("topologies", []))
-        for p in m["problems"]:
-            rec = {"source": p["source"], "reason": p["reason"], "message": p["message"]}
-            if p.get("entry") in (SEQUENCE, FRAME, ARRAY):
-                problems.setdefault((SequenceId(p["subject"], p["seq"]), "scan"), []).append(rec)
-            elif p.get("entry") == AUDIO:
-                problems.setdefault((SequenceId(p["subject"], p["seq"]), "audio"), []).append(rec)
-            elif p.get("entry") == TEMPLATE:
-                template_problems.setdefault(p["subject"], []).append(rec)
-                plan.rejected.append(rec)
+        for r in m.scans:
+            scans.setdefault(r.sequence, []).append(r)
+        for r in m.audio:
+            audio.setdefault(r.sequence, []).append(r)
+        for r in m.templates:
+            templates.setdefault(r.subject, []).append(r)
+        plan.topologies.extend(m.topologies)
+        for p in m.problems:
+            if p.entry in (SEQUENCE, FRAME, ARRAY):
+                problems.setdefault((SequenceId(p.subject, p.seq), "scan"), []).append(p.rejected)
+            elif p.entry == AUDIO:
+                problems.setdefault((SequenceId(p.subject, p.seq), "audio"), []).append(p.rejected)
+            elif p.entry == TEMPLATE:
+                template_problems.setdefault(p.subject, []).append(p.rejected)
+                plan.rejected.append(p.rejected)
             else:
-                plan.rejected.append(rec)
+                plan.rejected.append(p.rejected)
 
     # Templates: one per subject; the first by source path wins, the rest are reported.
-    template_error: dict[str, dict] = {}
+    template_error: dict[str, tuple[str, str]] = {}  # subject → (reason, message)
     for subject in sorted(set(templates) | set(template_problems), key=natural_key):
-        cands = sorted(templates.get(subject, []), key=lambda r: r["source"])
+        cands = sorted(templates.get(subject, []), key=lambda r: r.source)
         if not cands:
             p = template_problems[subject][0]
-            template_error[subject] = {"reason": "missing_template",
-                                       "message": f"template unusable: {p['source']}: {p['message']}"}
+            template_error[subject] = ("missing_template", f"template unusable: {p.source}: {p.message}")
             continue
         chosen = cands[0]
         for other in cands[1:]:
-            plan.rejected.append({"source": other["source"], "reason": "duplicate",
-                                  "message": f"second template for {subject}; {chosen['source']} is used"})
+            plan.rejected.append(Rejected(other.source, "duplicate",
+                                          f"second template for {subject}; {chosen.source} is used"))
         verts, faces = _template_arrays(plan, work, chosen)
         try:
-            plan.stats[subject] = subject_stats(verts, faces, opts.recipe, chosen["source"])
+            plan.stats[subject] = subject_stats(verts, faces, opts.recipe, chosen.source)
             plan.templates[subject] = chosen
         except InputError as exc:
-            template_error[subject] = {"reason": exc.reason, "message": f"{exc.source}: {exc.message}"}
-            plan.rejected.append({"source": exc.source, "reason": exc.reason, "message": exc.message})
+            template_error[subject] = (exc.reason, f"{exc.source}: {exc.message}")
+            plan.rejected.append(Rejected(exc.source, exc.reason, exc.message))
 
-    broken = sorted({r["source"] for r in plan.rejected if r["reason"] == "unreadable" and ":" not in r["source"]})
+    broken = sorted({r.source for r in plan.rejected if r.reason == "unreadable" and ":" not in r.source})
     damaged = f" (damaged input: {', '.join(broken)})" if broken else ""
     sequences = set(scans) | set(audio) | {s for s, _ in problems}  # the first of equal ids stays: a scan's identity
     plan.n_sequences = len(sequences)
     keys: dict[str, SequenceId] = {}
     for seq in sorted(sequences, key=lambda s: s.order):
-        scan = _pick(scans.get(seq, []), plan, lambda r: (_CONTAINER_RANK[r["container"]], r["source"]))
-        sound = _pick(audio.get(seq, []), plan, lambda r: r["source"])
+        scan = _pick(scans.get(seq, []), plan, lambda r: (CONTAINERS.index(r.container), r.source))
+        sound = _pick(audio.get(seq, []), plan, lambda r: r.source)
         scan_problems = problems.get((seq, "scan"), [])
         audio_problems = problems.get((seq, "audio"), [])
         for p in (scan_problems if scan else []) + (audio_problems if sound else []):
             plan.rejected.append(p)
-        source = (scan or sound or {}).get("source") or (scan_problems or audio_problems)[0]["source"]
+        found = scan or sound
+        source = found.source if found is not None else (scan_problems or audio_problems)[0].source
 
         def skip(reason: str, message: str, source: str = source, seq: SequenceId = seq) -> None:
-            plan.skipped.append({"key": seq.key, "subject": seq.subject, "sequence": seq.seq,
-                                 "reason": reason, "message": message, "source": source})
+            plan.skipped.append(Skipped(seq.key, seq.subject, seq.seq, reason, message, source))
 
         absent = [(what, probs) for what, found, probs in (("scan", scan, scan_problems),
                                                             ("audio", sound, audio_problems)) if found is None]
         if absent:  # the first problem met explains it; else it is simply not in the corpus
             what, probs = absent[0]
             if probs:
-                skip(probs[0]["reason"], probs[0]["message"], probs[0]["source"])
+                skip(probs[0].reason, probs[0].message, probs[0].source)
             else:
                 skip(f"missing_{what}", f"no {what} for {seq.subject} {seq.seq}{damaged}")
             # every other problem met with the absent parts is reported too
@@ -380,73 +389,64 @@ def _plan(task_plan: TaskPlan, markers: list[dict], opts: PrepareOptions, work: 
                  "which is used")
             continue
         if seq.subject not in plan.templates:
-            err = template_error.get(seq.subject, {"reason": "missing_template",
-                                                   "message": f"no template {seq.subject} found"})
-            skip(err["reason"], err["message"])
+            reason, message = template_error.get(seq.subject,
+                                                 ("missing_template", f"no template {seq.subject} found"))
+            skip(reason, message)
             continue
-        t_vertices = plan.templates[seq.subject]["vertices"]
-        if scan["vertices"] != t_vertices:
-            skip("vertex_count", f"scan has {scan['vertices']} vertices, template {seq.subject} has {t_vertices}",
-                 scan["source"])
+        t_vertices = plan.templates[seq.subject].vertices
+        if scan.vertices != t_vertices:
+            skip("vertex_count", f"scan has {scan.vertices} vertices, template {seq.subject} has {t_vertices}",
+                 scan.source)
             continue
-        if scan.get("fps", opts.source_fps) != opts.source_fps:
-            skip("frame_rate", f"frames at {scan['fps']} fps, the dataset's source rate is {opts.source_fps} fps "
-                 "(--source-fps)", scan["source"])
+        if (scan.fps or opts.source_fps) != opts.source_fps:
+            skip("frame_rate", f"frames at {scan.fps} fps, the dataset's source rate is {opts.source_fps} fps "
+                 "(--source-fps)", scan.source)
             continue
-        al = align(-(-scan["frames"] // opts.frame_step), sound["samples_16k"], opts.fps)
+        al = align(-(-scan.frames // opts.frame_step), sound.samples, opts.fps)
         if al.frames == 0:
             skip("misaligned", f"audio shorter than one frame ({al.audio_samples} samples at 16 kHz)",
-                 sound["source"])
+                 sound.source)
             continue
         if not al.within(opts.tolerance_s) and not opts.allow_misaligned:
             skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan "
                  f"{al.scan_frames / opts.fps:.3f} s (mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)",
-                 sound["source"])
+                 sound.source)
             continue
         plan.samples.append(PlannedSample(seq, al, scan, sound))
     vocabulary = get_corpus(opts.corpus).emotions
-    plan.emotions = list(vocabulary) if vocabulary is not None else sorted({s.seq.emotion for s in plan.samples})
-    plan.intensities = sorted({s.seq.intensity for s in plan.samples if s.seq.intensity is not None})
-    for s in plan.samples:
-        s.emotion = plan.emotions.index(s.seq.emotion)
+    plan.emotions = (list(vocabulary) if vocabulary is not None
+                     else sorted({s.sequence.emotion for s in plan.samples}))
+    plan.intensities = sorted({s.sequence.intensity for s in plan.samples if s.sequence.intensity is not None})
+    plan.samples = [replace(s, emotion=plan.emotions.index(s.sequence.emotion)) for s in plan.samples]
     return plan
 
 
-def _sequence_id(record: dict) -> SequenceId:
-    """A staged scan's or audio's sequence, with the identity its corpus gave it."""
-    identity = record.get("identity")
-    return SequenceId(record["subject"], record["seq"], None if identity is None else Identity.from_json(identity))
-
-
-def _identity_fields(s: PlannedSample) -> dict:
-    """A sample's identity as its metadata and manifest record hold it (an intensity only where given)."""
-    out = {"sequence": s.seq.seq, "sentence": s.seq.sentence, "emotion": s.emotion}
-    if s.seq.intensity is not None:
-        out["intensity"] = s.seq.intensity
-    return out
-
-
-def _pick(cands: list[dict], plan: Plan, order) -> dict | None:
+def _pick(cands: list[S], plan: Plan, order: Callable[[S], tuple | str]) -> S | None:
     if not cands:
         return None
     cands = sorted(cands, key=order)
     for other in cands[1:]:
-        plan.rejected.append({"source": other["source"], "reason": "duplicate",
-                              "message": f"same sequence as {cands[0]['source']}, which is used"})
+        plan.rejected.append(Rejected(other.source, "duplicate", f"same sequence as {cands[0].source}, which is used"))
     return cands[0]
 
 
+def _sample_info(s: PlannedSample) -> SampleInfo:
+    """What a sample's metadata member and manifest record say of it."""
+    al, seq = s.alignment, s.sequence
+    return SampleInfo(key=s.key, subject=seq.subject, sequence=seq.seq, sentence=seq.sentence, emotion=s.emotion,
+                      intensity=seq.intensity, frames=al.frames, audio_samples=al.cropped_samples,
+                      audio_aligned=(0, al.cropped_samples), scan_frames=al.scan_frames,
+                      audio_samples_original=al.audio_samples, mismatch_s=al.mismatch_s)
+
+
 def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
-    al = s.alignment
-    meta = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": al.frames, "fps": opts.fps,
-            "sample_rate": SAMPLE_RATE, "audio_samples": al.cropped_samples, "audio_aligned": [0, al.cropped_samples],
-            "scan_frames": al.scan_frames, "audio_samples_original": al.audio_samples, "mismatch_s": al.mismatch_s,
-            "recipe": opts.recipe, "vertex_encoding": opts.vertex_dtype}
-    return json.dumps(meta, sort_keys=True, separators=(",", ":")).encode()
+    meta = SampleMeta(**_sample_info(s).shared(), fps=opts.fps, sample_rate=SAMPLE_RATE, recipe=opts.recipe,
+                      vertex_encoding=opts.vertex_dtype)
+    return json.dumps(meta.to_json(), sort_keys=True, separators=(",", ":")).encode()
 
 
 def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
-    t, v = s.alignment.frames, s.scan["vertices"]
+    t, v = s.alignment.frames, s.scan.vertices
     _, vdtype = vertex_member(opts.vertex_dtype)
     sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.audio_samples,))]
     if opts.recipe == "codetalker":
@@ -456,25 +456,28 @@ def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
 
 def _assign_shards(plan: Plan, opts: PrepareOptions) -> None:
     shard, used = 0, 0
+    samples = []
     for s in plan.samples:
         size = tar_bytes(_sample_members(s, opts))
         if used and used + size > opts.shard_bytes:
             shard, used = shard + 1, 0
-        s.shard = shard
+        samples.append(replace(s, shard=shard))
         used += size
+    plan.samples = samples
 
 
 # --- stage 2 ----------------------------------------------------------------------------------
-def _template_arrays(plan: Plan, work: str, record: dict) -> tuple[np.ndarray, np.ndarray | None]:
-    """A staged template's vertices and faces; a template without faces takes those of the first
-    topology mesh (by source path) with the same vertex count."""
-    with np.load(os.path.join(work, record["file"]), allow_pickle=False) as z:
+def _template_arrays(plan: Plan, work: str, record: StagedTemplate) -> tuple[np.ndarray, np.ndarray | None]:
+    """A staged template's vertices (V, 3) float64 and faces (F, 3) int32 (None for none); a
+    template without faces takes those of the first topology mesh (by source path) with the same
+    vertex count."""
+    with np.load(os.path.join(work, record.file), allow_pickle=False) as z:
         verts = z["vertices"]
         faces = z["faces"] if "faces" in z.files else None
     if faces is None:
-        for topo in sorted(plan.topologies, key=lambda r: r["source"]):
-            if topo["vertices"] == len(verts):
-                with np.load(os.path.join(work, topo["file"]), allow_pickle=False) as z:
+        for topo in sorted(plan.topologies, key=lambda r: r.source):
+            if topo.vertices == len(verts):
+                with np.load(os.path.join(work, topo.file), allow_pickle=False) as z:
                     return verts, z["faces"]
     return verts, faces
 
@@ -499,28 +502,29 @@ def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
 
 def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
     doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")},
-           "samples": [[s.key, s.shard, s.scan["source"], s.scan["file"], s.audio["file"], asdict(s.alignment),
-                        _identity_fields(s)] for s in plan.samples],
+           "samples": [s.to_json() for s in plan.samples],
            "emotions": plan.emotions,
            "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates_npz: bytes) -> list[dict]:
+def _shard_record_path(work: str, name: str) -> str:
+    return os.path.join(work, "shards", name + ".json")
+
+
+def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates_npz: bytes) -> list[WrittenShard]:
     plan_hash = _plan_hash(plan, opts, templates_npz)
     n_shards = (plan.samples[-1].shard + 1) if plan.samples else 0
     jobs: list[tuple[int, list[PlannedSample]]] = [(i, [s for s in plan.samples if s.shard == i])
                                                    for i in range(n_shards)]
-    records: dict[int, dict] = {}
+    records: dict[int, WrittenShard] = {}
     todo = []
     for i, samples in jobs:
-        rec_path = os.path.join(work, "shards", SHARD_PATTERN.format(i) + ".json")
-        if os.path.exists(rec_path) and os.path.exists(os.path.join(out, SHARD_PATTERN.format(i))):
-            with open(rec_path, "rb") as f:
-                rec = json.load(f)
-            if rec.get("plan") == plan_hash:
-                records[i] = rec
-                continue
+        name = SHARD_PATTERN.format(i)
+        rec = _read_record(_shard_record_path(work, name), WrittenShard.from_json)
+        if rec is not None and rec.plan == plan_hash and os.path.exists(os.path.join(out, name)):
+            records[i] = rec
+            continue
         todo.append((i, samples))
     total = sum(s.alignment.frames for _, samples in todo for s in samples)
     with np.load(io.BytesIO(templates_npz), allow_pickle=False) as z:
@@ -531,13 +535,13 @@ def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates
     return [records[i] for i in range(n_shards)]
 
 
-def _raw_frames(scan: dict, work: str, step: int, t: int) -> np.ndarray:
-    """The first t kept frames (every ``step``-th) of a staged scan: (t, V, 3) raw units, a
-    memory map of the staged copy, or the rows of a frame stack read in place."""
-    if scan["file"] is None:
-        stack = np.load(scan["stack"], mmap_mode="r", allow_pickle=False)
-        return stack[np.asarray(scan["rows"][::step][:t])].reshape(t, scan["vertices"], 3)
-    return np.load(os.path.join(work, scan["file"]), mmap_mode="r")[::step][:t]
+def _raw_frames(scan: StagedScan, work: str, step: int, t: int) -> np.ndarray:
+    """The first t kept frames (every ``step``-th) of a staged scan: (t, V, 3) float32 raw units,
+    a memory map of the staged copy, or the rows of a frame stack read in place."""
+    frames = np.load(os.path.join(work, scan.file), mmap_mode="r", allow_pickle=False)  # an absolute file stays
+    if scan.rows:
+        return frames[np.asarray(scan.rows[::step][:t])].reshape(t, scan.vertices, 3)
+    return frames[::step][:t]
 
 
 def _vertex_chunks(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndarray | None, ref: np.ndarray,
@@ -560,91 +564,87 @@ def _vertex_chunks(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndar
 
 
 def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
-                opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> dict:
+                opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> WrittenShard:
     """Write one shard (atomically) and its resume record; returns the record."""
     name = SHARD_PATTERN.format(index)
     writer = ShardWriter(os.path.join(out, name))
     vname, vdtype = vertex_member(opts.vertex_dtype)
     entries = []
+    max_err = [0.0]
     try:
         for s in samples:
-            st = stats[s.seq.subject]
+            st = stats[s.sequence.subject]
             t = s.alignment.frames
             raw = _raw_frames(s.scan, work, opts.frame_step, t)
-            faces = templates.get(f"{s.seq.subject}.faces", templates["faces"])
-            members: dict[str, dict] = {}
+            faces = templates.get(f"{s.sequence.subject}.faces", templates["faces"])
+            members: dict[str, Member] = {}
             per_frame = None
             if opts.recipe == "codetalker":
                 per_frame = np.concatenate([frame_stats(raw[i:i + _CHUNK_FRAMES], faces)
                                             for i in range(0, t, _CHUNK_FRAMES)])
-            ref = templates[f"{s.seq.subject}.normalised"].astype(np.float64)
-            max_err = [0.0]
+            ref = templates[f"{s.sequence.subject}.normalised"].astype(np.float64)
             chunks = _vertex_chunks(raw, t, st, per_frame, ref, vdtype, max_err, progress)
-            members[vname] = writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3), chunks)
+            # the writer's index entries are ShardWriter's own dicts: parsed, not trusted
+            members[vname] = Member.from_json(writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3),
+                                                               chunks))
             # the whole recording (upstream encodes all of it); the aligned span is in the metadata
-            audio = np.load(os.path.join(work, s.audio["file"]), mmap_mode="r")
-            members[AUDIO_MEMBER] = writer.add_array(f"{s.key}.{AUDIO_MEMBER}", np.float32, audio.shape, [audio])
+            audio = np.load(os.path.join(work, s.audio.file), mmap_mode="r")
+            members[AUDIO_MEMBER] = Member.from_json(writer.add_array(f"{s.key}.{AUDIO_MEMBER}", np.float32,
+                                                                      audio.shape, [audio]))
             if per_frame is not None:
-                members[FRAMESTATS] = writer.add_array(f"{s.key}.{FRAMESTATS}", np.float64,
-                                                              per_frame.shape, [per_frame])
+                members[FRAMESTATS] = Member.from_json(writer.add_array(f"{s.key}.{FRAMESTATS}", np.float64,
+                                                                        per_frame.shape, [per_frame]))
             meta = _sample_json(s, opts)
-            members[META] = writer.add(f"{s.key}.{META}", len(meta), [meta])
-            entry = {"key": s.key, "subject": s.seq.subject, **_identity_fields(s), "frames": t,
-                     "audio_samples": s.alignment.cropped_samples, "audio_aligned": [0, s.alignment.cropped_samples],
-                     "scan_frames": s.alignment.scan_frames, "audio_samples_original": s.alignment.audio_samples,
-                     "mismatch_s": s.alignment.mismatch_s, "shard": name, "members": members}
-            if vdtype == np.float16:
-                entry["float16_max_error"] = max_err[0]
-            entries.append(entry)
+            members[META] = Member.from_json(writer.add(f"{s.key}.{META}", len(meta), [meta]))
+            entries.append(SampleRecord(**_sample_info(s).shared(), shard=name, members=members))
         sha, size = writer.close()
     except BaseException:
         writer.abort()
         raise
-    record = {"name": name, "sha256": sha, "size": size, "samples": entries, "plan": plan_hash}
-    write_json(os.path.join(work, "shards", name + ".json"), record)
+    record = WrittenShard(name, sha, size, tuple(entries), plan_hash,
+                          max_err[0] if vdtype == np.float16 else None)
+    write_json(_shard_record_path(work, name), record.to_json())
     crash_point("shard")
     for s in samples:  # staged copies are no longer needed once their shard is final
-        for f in (s.scan["file"], s.audio["file"]):
-            if f and os.path.exists(os.path.join(work, f)):
+        for f in [s.audio.file] + ([s.scan.file] if s.scan.staged_copy else []):
+            if os.path.exists(os.path.join(work, f)):
                 os.remove(os.path.join(work, f))
     return record
 
 
 # --- manifest ---------------------------------------------------------------------------------
-def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_records: list[dict],
+def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_records: list[WrittenShard],
               templates_npz: bytes, opts: PrepareOptions) -> dict:
-    samples = [e for r in shard_records for e in r["samples"]]
-    f16 = [e["float16_max_error"] for e in samples if "float16_max_error" in e]
-    for e in samples:
-        e.pop("float16_max_error", None)
-    triples = [(e["key"], e["subject"], e["sentence"]) for e in samples]
+    samples = [e for r in shard_records for e in r.samples]
+    f16 = [r.float16_max_error for r in shard_records if r.float16_max_error is not None]
+    triples = [(e.key, e.subject, e.sentence) for e in samples]
     presets = get_corpus(opts.corpus).split_presets
     given_names = sorted({s.split for s in plan.samples if s.split})
     given = ({GIVEN_SPLIT: {n: [s.key for s in plan.samples if s.split == n] for n in given_names}}
              if given_names else {})
-    inputs = sorted((i for m in markers for i in m["inputs"]), key=lambda i: i["path"])
+    inputs = sorted((i for m in markers for i in m.inputs), key=lambda i: i.path)
     ignored = list(task_plan.ignored.values())
     for m in markers:
-        if m["ignored_count"]:
-            ignored.append({"source": m["inputs"][0]["path"], "count": m["ignored_count"], "examples": m["ignored"]})
-    ignored.sort(key=lambda r: r["source"])
+        if m.ignored_count:
+            ignored.append(Ignored(m.inputs[0].path, m.ignored_count, tuple(m.ignored)))
+    ignored.sort(key=lambda r: r.source)
     by_key = {s.key: s for s in plan.samples}
     subjects = {}
     for subject in sorted(plan.templates, key=natural_key):
-        subjects[subject] = {"template_source": plan.templates[subject]["source"],
-                             "vertices": plan.templates[subject]["vertices"],
-                             "samples": sum(1 for e in samples if e["subject"] == subject)}
+        subjects[subject] = {"template_source": plan.templates[subject].source,
+                             "vertices": plan.templates[subject].vertices,
+                             "samples": sum(1 for e in samples if e.subject == subject)}
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
         "tool": {"name": "fxh", "version": __version__},
         "corpus": opts.corpus,
-        "synthetic": task_plan.synthetic or any(m.get("synthetic") for m in markers),
+        "synthetic": task_plan.synthetic or any(m.synthetic for m in markers),
         "fps": opts.fps,
         "source_fps": opts.source_fps,
         "sample_rate": SAMPLE_RATE,
         "samples_per_frame": SAMPLE_RATE // opts.fps if SAMPLE_RATE % opts.fps == 0 else SAMPLE_RATE / opts.fps,
-        "vertices": samples[0]["members"][vertex_member(opts.vertex_dtype)[0]]["shape"][1] if samples else 0,
+        "vertices": samples[0].members[vertex_member(opts.vertex_dtype)[0]].shape[1] if samples else 0,
         "vertex_encoding": opts.vertex_dtype,
         "float16_max_error": max(f16) if f16 else None,
         "normalisation": {"recipe": opts.recipe,
@@ -656,20 +656,19 @@ def _manifest(task_plan: TaskPlan, markers: list[dict], plan: Plan, shard_record
         "templates": {"file": TEMPLATES, "size": len(templates_npz),
                       "sha256": hashlib.sha256(templates_npz).hexdigest()},
         "subjects": subjects,
-        "samples": samples,
-        "shards": [{"name": r["name"], "sha256": r["sha256"], "size": r["size"], "samples": len(r["samples"])}
-                   for r in shard_records],
+        "samples": [e.to_json() for e in samples],
+        "shards": [r.entry.to_json() for r in shard_records],
         "emotions": plan.emotions,
         "intensities": plan.intensities,
         "splits": {**given, **splits_for(triples, presets)},
         "default_split": next(iter(given), None) or default_preset(triples, presets),
         "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
-        "skipped": plan.skipped,
-        "rejected": sorted(plan.rejected, key=lambda r: (r["source"], r["reason"])),
-        "ignored": ignored,
+        "skipped": [r.to_json() for r in plan.skipped],
+        "rejected": [r.to_json() for r in sorted(plan.rejected, key=lambda r: (r.source, r.reason))],
+        "ignored": [r.to_json() for r in ignored],
         "provenance": {
-            "inputs": inputs,
-            "sequences": {k: {"scan": by_key[k].scan["source"], "audio": by_key[k].audio["source"],
-                              "template": plan.templates[by_key[k].seq.subject]["source"]} for k in by_key},
+            "inputs": [i.to_json() for i in inputs],
+            "sequences": {k: {"scan": s.scan.source, "audio": s.audio.source,
+                              "template": plan.templates[s.sequence.subject].source} for k, s in by_key.items()},
         },
     }

@@ -14,7 +14,7 @@ import json
 import math
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -52,6 +52,7 @@ from .io.audio import AudioInfo, open_array, open_audio
 from .io.mesh import read_mesh
 from .io.names import safe_text
 from .io.safe_pickle import load_restricted
+from .records import ROWS, Ignored, InputFile, StagedAudio, StagedProblem, StagedScan, StagedTask, StagedTemplate
 from .shards import npy_header, read_npy_header
 
 SYNTHETIC_MARKER = "fxh-synthetic.json"
@@ -89,7 +90,7 @@ class Task:
 class TaskPlan:
     tasks: list[Task]
     problems: list[Problem] = field(default_factory=list)
-    ignored: dict[str, dict] = field(default_factory=dict)  # folder → {source, count, examples}
+    ignored: dict[str, Ignored] = field(default_factory=dict)  # by source folder
     synthetic: bool = False
 
 
@@ -159,10 +160,9 @@ def _plan_folder(root: str, label_root: str, corpus: Corpus, plan: TaskPlan) -> 
             elif os.path.basename(rel) == SYNTHETIC_MARKER:
                 plan.synthetic = True
             else:
-                ig = plan.ignored.setdefault(label_root, {"source": label_root, "count": 0, "examples": []})
-                ig["count"] += 1
-                if len(ig["examples"]) < _IGNORED_EXAMPLES:
-                    ig["examples"].append(label)
+                ig = plan.ignored.get(label_root, Ignored(label_root, 0, ()))
+                examples = ig.examples + (label,) if len(ig.examples) < _IGNORED_EXAMPLES else ig.examples
+                plan.ignored[label_root] = Ignored(label_root, ig.count + 1, examples)
         elif entry.kind in (SEQUENCE, ARRAY):
             plan.tasks.append(Task("sequence", [full], [label], os.path.getsize(full), names=[rel]))
         elif entry.kind == FRAME:
@@ -211,31 +211,25 @@ def _item_id(label: str) -> str:
 class _Stager:
     """Decodes entries of one task into the work folder and collects its marker record."""
 
-    def __init__(self, corpus: Corpus, work: str) -> None:
+    def __init__(self, corpus: Corpus, work: str, task: str) -> None:
         self.corpus = corpus
         self.work = work
-        self.record: dict = {"inputs": [], "scans": [], "audio": [], "templates": [], "topologies": [], "problems": [],
-                             "ignored": [], "ignored_count": 0, "synthetic": False}
+        self.record = StagedTask(task)
         self.problems: list[Problem] = []
         self.staged: list[str] = []  # files written; made durable together before the marker
 
     def problem(self, source: str, message: str, reason: str, entry: Entry | None = None) -> None:
-        rec = {"source": source, "message": message, "reason": reason}
-        if entry is not None:
-            rec["subject"] = entry.subject
-            if entry.seq:
-                rec["seq"] = entry.seq
-            rec["entry"] = entry.kind
-        self.record["problems"].append(rec)
+        self.record.problems.append(StagedProblem(source, message, reason) if entry is None else
+                                    StagedProblem(source, message, reason, entry.kind, entry.subject, entry.seq))
 
     def ignore(self, label: str) -> None:
-        self.record["ignored_count"] += 1
-        if len(self.record["ignored"]) < _IGNORED_EXAMPLES:
-            self.record["ignored"].append(label)
+        self.record.ignored_count += 1
+        if len(self.record.ignored) < _IGNORED_EXAMPLES:
+            self.record.ignored.append(label)
 
     def read_input(self, path: str, label: str) -> bytes:
         data, digest = read_file_hashed(path, label)
-        self.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+        self.record.inputs.append(InputFile(label, len(data), digest))
         return data
 
     def flush_problems(self) -> None:
@@ -250,7 +244,7 @@ class _Stager:
             return
         if entry is None:
             if os.path.basename(label.rsplit(":", 1)[-1]) == SYNTHETIC_MARKER:
-                self.record["synthetic"] = True
+                self.record.synthetic = True
             else:
                 self.ignore(label)
             return
@@ -348,9 +342,8 @@ class _Stager:
             raise
         os.replace(tmp, final)
         self.staged.append(final)
-        self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": n_frames,
-                                     "vertices": n_vertices, "file": os.path.relpath(final, self.work),
-                                     "source": label, "container": container, **_described(entry)})
+        self.record.scans.append(StagedScan(entry.sequence, label, container, n_frames, n_vertices,
+                                            os.path.relpath(final, self.work), split=entry.split, fps=entry.fps))
 
     def templates_pickle(self, label: str, data: bytes) -> None:
         """``templates.pkl``: {subject: (V, 3)}, through the restricted unpickler only."""
@@ -387,9 +380,8 @@ class _Stager:
             if not np.isfinite(chunk).all():
                 bad = rows[i + int(np.nonzero(~np.isfinite(chunk).all(axis=(1, 2)))[0][0])]
                 raise InputError(f"{stack_label}[{bad}]", "non-finite vertex coordinates (NaN or Inf)", "non_finite")
-        self.record["scans"].append({"subject": entry.subject, "seq": entry.seq, "frames": len(rows),
-                                     "vertices": int(stack.shape[1]), "file": None, "stack": os.path.abspath(path),
-                                     "rows": rows, "source": label, "container": "rows", **_described(entry)})
+        self.record.scans.append(StagedScan(entry.sequence, label, ROWS, len(rows), int(stack.shape[1]),
+                                            os.path.abspath(path), tuple(rows), entry.split, entry.fps))
 
     def _stage_audio(self, entry: Entry, label: str, info: AudioInfo, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
@@ -411,9 +403,8 @@ class _Stager:
             raise
         os.replace(tmp, final)
         self.staged.append(final)
-        self.record["audio"].append({"subject": entry.subject, "seq": entry.seq, "samples_16k": samples,
-                                     "file": os.path.relpath(final, self.work), "source": label, **asdict(info),
-                                     **_described(entry)})
+        self.record.audio.append(StagedAudio(entry.sequence, label, samples, os.path.relpath(final, self.work),
+                                             entry.split, entry.fps))
 
     def template(self, entry: Entry, label: str, data: bytes) -> None:
         verts, faces = read_mesh(data, label)
@@ -424,32 +415,19 @@ class _Stager:
         verts, faces = read_mesh(data, label)
         if faces is None:
             raise InputError(label, "topology mesh has no faces", "unreadable")
-        self._stage_template("", label, verts, faces, kind="topologies")
+        self._stage_template("", label, verts, faces, topology=True)
 
     def _stage_template(self, subject: str, label: str, verts: np.ndarray, faces: np.ndarray | None,
-                        kind: str = "templates") -> None:
+                        topology: bool = False) -> None:
         final = os.path.join(self.work, "templates", f"{subject or 'topology'}.{_item_id(label)}.npz")
         arrays = {"vertices": verts}
         if faces is not None:
             arrays["faces"] = faces.astype(np.int32)
         write_bytes(final, npz_bytes(arrays), durable=False)
         self.staged.append(final)
-        self.record[kind].append({"subject": subject, "vertices": len(verts),
-                                  "faces": 0 if faces is None else len(faces),
-                                  "file": os.path.relpath(final, self.work), "source": label})
-
-
-def _described(entry: Entry) -> dict:
-    """What a staged scan or audio record carries of its entry beyond subject and sequence: the
-    identity and split the corpus gave it (nothing for corpora whose names say it all)."""
-    out = {}
-    if entry.identity is not None:
-        out["identity"] = entry.identity.to_json()
-    if entry.split:
-        out["split"] = entry.split
-    if entry.fps:
-        out["fps"] = entry.fps
-    return out
+        (self.record.topologies if topology else self.record.templates).append(
+            StagedTemplate(subject, label, len(verts), 0 if faces is None else len(faces),
+                           os.path.relpath(final, self.work)))
 
 
 _NPY_HEAD = 1 << 16  # the longest header an .npy of any real array needs, with room to spare
@@ -473,10 +451,10 @@ def marker_path(work: str, task: Task) -> str:
     return os.path.join(work, "tasks", f"{task.id}.json")
 
 
-def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], None] | None = None) -> dict:
-    """Stage one task; writes and returns its marker record."""
+def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], None] | None = None) -> StagedTask:
+    """Stage one task; writes and returns its marker."""
     corpus = get_corpus(corpus_name)
-    st = _Stager(corpus, work)
+    st = _Stager(corpus, work, task.id)
     if task.kind == "archive":
         path, label = task.paths[0], task.labels[0]
         reader = ArchiveReader(path, label, progress)
@@ -496,7 +474,7 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
         st.flush_problems()
         if not reader.sha256:  # damaged archive: hash it whole for the provenance
             reader.size, reader.sha256 = digest_file(path)
-        st.record["inputs"].append({"path": label, "size": reader.size, "sha256": reader.sha256})
+        st.record.inputs.append(InputFile(label, reader.size, reader.sha256))
     elif task.kind == "listing":
         try:
             corpus.stage_listing(task.part, task.listing(), st)
@@ -507,14 +485,14 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
     elif task.kind == "digest":
         for path, label in zip(task.paths, task.labels, strict=True):
             size, digest = digest_file(path, progress)
-            st.record["inputs"].append({"path": label, "size": size, "sha256": digest})
+            st.record.inputs.append(InputFile(label, size, digest))
     elif task.kind == "frames":
         first = corpus.classify(task.names[0])
         frames: dict[int, tuple[str, bytes]] = {}
         try:
             for path, label, name in zip(task.paths, task.labels, task.names, strict=True):
                 data, digest = read_file_hashed(path, label)
-                st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+                st.record.inputs.append(InputFile(label, len(data), digest))
                 n = corpus.classify(name).frame
                 if n in frames:
                     raise InputError(label, f"frame {n} appears twice in the sequence", "unreadable")
@@ -531,11 +509,10 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
             except InputError as exc:  # too large, or replaced by a special file since it was planned
                 st.problem(exc.source, exc.message, exc.reason, corpus.classify(name))
                 continue
-            st.record["inputs"].append({"path": label, "size": len(data), "sha256": digest})
+            st.record.inputs.append(InputFile(label, len(data), digest))
             st.entry(corpus.classify(name), label, lambda d=data: d)
             if progress:
                 progress(len(data))
-    st.record["task"] = task.id
     # One fsync pass at the end: the kernel has been writing the files back meanwhile, and the
     # marker (itself fsynced) must never claim a file that a power loss could take back.
     for path in st.staged:
@@ -544,6 +521,6 @@ def run_task(task: Task, corpus_name: str, work: str, progress: Callable[[int], 
             os.fsync(fd)
         finally:
             os.close(fd)
-    write_json(marker_path(work, task), st.record)
+    write_json(marker_path(work, task), st.record.to_json())
     crash_point("task")
     return st.record

@@ -21,10 +21,19 @@ import numpy as np
 
 from .align import SAMPLE_RATE, samples_for
 from .corpora import corpora
-from .errors import InputError
+from .errors import DatasetError, InputError
 from .faults import crash_point
-from .manifest import CHECKSUM_FIELD, MANIFEST, emotion_labels, manifest_checksum, schema_errors
+from .manifest import (
+    CHECKSUM_FIELD,
+    MANIFEST,
+    emotion_labels,
+    manifest_checksum,
+    manifest_samples,
+    manifest_shards,
+    schema_errors,
+)
 from .normalize import SubjectStats, denormalise, subject_stats
+from .records import SampleMeta, SampleRecord, ShardEntry
 from .shards import AUDIO, FRAMESTATS, META, OFFSETS, SHARD_NAME, read_npy_header, read_tar_index, vertex_member
 from .splits import GIVEN_SPLIT, make_splits, splits_for
 
@@ -79,15 +88,21 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) 
         return rep
     if manifest_checksum(manifest) != manifest[CHECKSUM_FIELD]:
         rep.errors.append(f"{MANIFEST}: content differs from its manifest_sha256 (edited or corrupted)")
+    try:  # the schema admits what the records do not (an integer written 3.0)
+        samples, listed = manifest_samples(manifest), manifest_shards(manifest)
+    except DatasetError as exc:
+        rep.errors.append(f"{MANIFEST}: {exc}")
+        return rep
     templates = _check_templates(folder, manifest, rep)
-    _check_files(folder, manifest, rep)
-    _check_counts_and_splits(manifest, rep)
-    by_shard: dict[str, list[dict]] = {}
-    for s in manifest["samples"]:
-        by_shard.setdefault(s["shard"], []).append(s)
-    shards = [sh for sh in manifest["shards"] if os.path.isfile(os.path.join(folder, sh["name"]))]
-    def check(sh: dict) -> tuple[list[str], int]:
-        return _check_shard(folder, sh, by_shard.get(sh["name"], []), manifest, templates, progress, checksums)
+    _check_files(folder, listed, rep)
+    _check_counts_and_splits(manifest, samples, listed, rep)
+    by_shard: dict[str, list[SampleRecord]] = {}
+    for s in samples:
+        by_shard.setdefault(s.shard, []).append(s)
+    shards = [sh for sh in listed if os.path.isfile(os.path.join(folder, sh.name))]
+
+    def check(sh: ShardEntry) -> tuple[list[str], int]:
+        return _check_shard(folder, sh, by_shard.get(sh.name, []), manifest, templates, progress, checksums)
 
     if jobs <= 1:
         results = [check(sh) for sh in shards]
@@ -101,7 +116,7 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) 
         rep.errors.extend(errors)
         rep.checked["bytes"] += nbytes
     rep.checked["shards"] = len(shards)
-    rep.checked["samples"] = sum(len(by_shard.get(sh["name"], [])) for sh in shards)
+    rep.checked["samples"] = sum(len(by_shard.get(sh.name, [])) for sh in shards)
     return rep
 
 
@@ -167,8 +182,8 @@ def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
     return []
 
 
-def _check_files(folder: str, m: dict, rep: Report) -> None:
-    listed = {sh["name"]: sh for sh in m["shards"]}
+def _check_files(folder: str, shards: list[ShardEntry], rep: Report) -> None:
+    listed = {sh.name: sh for sh in shards}
     names = os.listdir(folder)
     present = {n for n in names if SHARD_NAME.match(n)}
     # any shard-*.tar, not only fxh's own names: a webdataset glob over the folder would read it
@@ -178,13 +193,12 @@ def _check_files(folder: str, m: dict, rep: Report) -> None:
         rep.errors.append(f"{name}: missing")
     for name in sorted(present & set(listed)):
         size = os.path.getsize(os.path.join(folder, name))
-        if size != listed[name]["size"]:
-            rep.errors.append(f"{name}: {size} bytes, manifest says {listed[name]['size']} (truncated or extended)")
+        if size != listed[name].size:
+            rep.errors.append(f"{name}: {size} bytes, manifest says {listed[name].size} (truncated or extended)")
 
 
-def _check_counts_and_splits(m: dict, rep: Report) -> None:
-    samples = m["samples"]
-    keys = [s["key"] for s in samples]
+def _check_counts_and_splits(m: dict, samples: list[SampleRecord], shards: list[ShardEntry], rep: Report) -> None:
+    keys = [s.key for s in samples]
     if len(set(keys)) != len(keys):
         rep.errors.append(f"{MANIFEST}: duplicate sample keys")
     c = m["counts"]
@@ -193,33 +207,33 @@ def _check_counts_and_splits(m: dict, rep: Report) -> None:
     if c["input_sequences"] != c["written"] + c["skipped"]:
         rep.errors.append(f"{MANIFEST}: {c['input_sequences']} input sequences but {c['written']} written "
                           f"+ {c['skipped']} skipped")
-    shard_names = {sh["name"] for sh in m["shards"]}
+    shard_names = {sh.name for sh in shards}
     per_shard: dict[str, int] = {}
     for s in samples:
-        per_shard[s["shard"]] = per_shard.get(s["shard"], 0) + 1
-        if s["shard"] not in shard_names:
-            rep.errors.append(f"{MANIFEST}: sample {s['key']} points to unlisted shard {s['shard']}")
-        if s["audio_samples"] != samples_for(s["frames"], m["fps"]):
-            rep.errors.append(f"{s['key']}: {s['audio_samples']} audio samples for {s['frames']} frames "
-                              f"(expected {samples_for(s['frames'], m['fps'])} at {m['fps']} fps)")
-        if m["schema_version"] >= 2 and (s.get("audio_aligned") != [0, s["audio_samples"]]
-                                         or s["audio_samples_original"] < s["audio_samples"]):
-            rep.errors.append(f"{s['key']}: aligned audio span {s.get('audio_aligned')} is not the first "
-                              f"{s['audio_samples']} of its {s['audio_samples_original']} samples")
-        if s["subject"] not in m["subjects"]:
-            rep.errors.append(f"{s['key']}: subject {s['subject']} has no template in the manifest")
-        if s["emotion"] >= len(emotion_labels(m)):
-            rep.errors.append(f"{s['key']}: emotion {s['emotion']} is not an index into the {len(emotion_labels(m))} "
+        per_shard[s.shard] = per_shard.get(s.shard, 0) + 1
+        if s.shard not in shard_names:
+            rep.errors.append(f"{MANIFEST}: sample {s.key} points to unlisted shard {s.shard}")
+        if s.audio_samples != samples_for(s.frames, m["fps"]):
+            rep.errors.append(f"{s.key}: {s.audio_samples} audio samples for {s.frames} frames "
+                              f"(expected {samples_for(s.frames, m['fps'])} at {m['fps']} fps)")
+        if m["schema_version"] >= 2 and (s.audio_aligned != (0, s.audio_samples)
+                                         or s.audio_samples_original < s.audio_samples):
+            span = None if s.audio_aligned is None else list(s.audio_aligned)
+            rep.errors.append(f"{s.key}: aligned audio span {span} is not the first "
+                              f"{s.audio_samples} of its {s.audio_samples_original} samples")
+        if s.subject not in m["subjects"]:
+            rep.errors.append(f"{s.key}: subject {s.subject} has no template in the manifest")
+        if s.emotion >= len(emotion_labels(m)):
+            rep.errors.append(f"{s.key}: emotion {s.emotion} is not an index into the {len(emotion_labels(m))} "
                               "emotions of the manifest")
     if m["schema_version"] >= 3:
-        carried = sorted({s["intensity"] for s in samples if "intensity" in s})
+        carried = sorted({s.intensity for s in samples if s.intensity is not None})
         if m["intensities"] != carried:
             rep.errors.append(f"{MANIFEST}: intensities {m['intensities']}, but the samples carry {carried}")
-    for sh in m["shards"]:
-        if per_shard.get(sh["name"], 0) != sh["samples"]:
-            rep.errors.append(f"{sh['name']}: manifest lists {sh['samples']} samples, "
-                              f"the index {per_shard.get(sh['name'], 0)}")
-    triples = [(s["key"], s["subject"], s["sentence"]) for s in samples]
+    for sh in shards:
+        if per_shard.get(sh.name, 0) != sh.samples:
+            rep.errors.append(f"{sh.name}: manifest lists {sh.samples} samples, the index {per_shard.get(sh.name, 0)}")
+    triples = [(s.key, s.subject, s.sentence) for s in samples]
     if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
         rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
     corpus = corpora().get(m["corpus"])  # a third-party corpus not installed here: its presets as listed
@@ -253,7 +267,8 @@ def _npy_info(header: bytes) -> tuple[np.dtype, tuple, int]:
     return dtype, shape, offset
 
 
-def _check_checksums(path: str, name: str, shard: dict, samples: list[dict], ranges: list, progress) -> list[str]:
+def _check_checksums(path: str, name: str, shard: ShardEntry, samples: list[SampleRecord], ranges: list,
+                     progress) -> list[str]:
     """One sequential pass: the shard's sha256 and every member's."""
     errors = []
     member_hash = {(k, suf): hashlib.sha256() for _, _, k, suf in ranges}
@@ -277,23 +292,23 @@ def _check_checksums(path: str, name: str, shard: dict, samples: list[dict], ran
             pos = end_chunk
             if progress:
                 progress(len(chunk))
-    if whole.hexdigest() != shard["sha256"]:
+    if whole.hexdigest() != shard.sha256:
         errors.append(f"{name}: sha256 differs from the manifest (file changed or corrupted)")
     for s in samples:
-        for suffix, mem in s["members"].items():
-            if member_hash[(s["key"], suffix)].hexdigest() != mem["sha256"]:
-                errors.append(f"{name}: {s['key']}.{suffix}: sha256 differs from the manifest")
+        for suffix, mem in s.members.items():
+            if member_hash[(s.key, suffix)].hexdigest() != mem.sha256:
+                errors.append(f"{name}: {s.key}.{suffix}: sha256 differs from the manifest")
     return errors
 
 
-def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templates: dict, progress,
+def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m: dict, templates: dict, progress,
                  checksums: bool = True) -> tuple[list[str], int]:
-    name = shard["name"]
+    name = shard.name
     path = os.path.join(folder, name)
     errors: list[str] = []
     size = os.path.getsize(path)
-    ranges = sorted((mem["offset"], mem["offset"] + mem["size"], s["key"], suffix)
-                    for s in samples for suffix, mem in s["members"].items())
+    ranges = sorted((mem.offset, mem.offset + mem.size, s.key, suffix)
+                    for s in samples for suffix, mem in s.members.items())
     for start, end, key, suffix in ranges:
         if end > size:
             errors.append(f"{name}: {key}.{suffix} lies outside the shard (bytes {start}–{end} of {size})")
@@ -306,17 +321,16 @@ def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templat
     except Exception as exc:  # tarfile raises ReadError, EOFError, ...
         errors.append(f"{name}: not a readable tar ({exc})")
         return errors, size
-    expected = {f"{s['key']}.{suffix}" for s in samples for suffix in s["members"]}
+    expected = {f"{s.key}.{suffix}" for s in samples for suffix in s.members}
     for extra in sorted(set(tar) - expected):
         errors.append(f"{name}: member {extra} is not in the manifest")
     for s in samples:
-        for suffix, mem in s["members"].items():
-            got = tar.get(f"{s['key']}.{suffix}")
+        for suffix, mem in s.members.items():
+            got = tar.get(f"{s.key}.{suffix}")
             if got is None:
-                errors.append(f"{name}: member {s['key']}.{suffix} missing from the tar")
-            elif got != (mem["offset"], mem["size"]):
-                errors.append(f"{name}: {s['key']}.{suffix} at {got} in the tar, manifest says "
-                              f"({mem['offset']}, {mem['size']})")
+                errors.append(f"{name}: member {s.key}.{suffix} missing from the tar")
+            elif got != (mem.offset, mem.size):
+                errors.append(f"{name}: {s.key}.{suffix} at {got} in the tar, manifest says ({mem.offset}, {mem.size})")
     if errors:
         return errors, size
     # 3. Arrays: headers, shapes, dtypes, values.
@@ -326,29 +340,29 @@ def _check_shard(folder: str, shard: dict, samples: list[dict], m: dict, templat
     return errors, size
 
 
-def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, values: bool = True) -> list[str]:
+def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates: dict,
+                  values: bool = True) -> list[str]:
     """Headers, dtypes and shapes of a sample's arrays against the index; with ``values``, their
     contents too (finite, in range) and the metadata member."""
-    key, t, v = s["key"], s["frames"], m["vertices"]
+    key, t, v = s.key, s.frames, m["vertices"]
     errors: list[str] = []
     arrays: dict[str, np.ndarray] = {}
-    for suffix, mem in s["members"].items():
+    for suffix, mem in s.members.items():
         if suffix == META:
             continue
         try:
-            dtype, shape, hlen = _npy_info(bytes(mm[mem["offset"]:mem["offset"] + min(mem["size"], 4096)]))
+            dtype, shape, hlen = _npy_info(bytes(mm[mem.offset:mem.offset + min(mem.size, 4096)]))
         except ValueError as exc:
             errors.append(f"{shard}: {key}.{suffix}: bad .npy header ({exc})")
             continue
-        if mem["offset"] + hlen != mem.get("data_offset") or list(shape) != mem.get("shape") \
-                or dtype.str != mem.get("dtype"):
+        if mem.offset + hlen != mem.data_offset or shape != mem.shape or dtype.str != mem.dtype:
             errors.append(f"{shard}: {key}.{suffix}: header ({dtype.str}, {shape}) does not match the index")
             continue
-        if hlen + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != mem["size"]:
+        if hlen + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != mem.size:
             errors.append(f"{shard}: {key}.{suffix}: size does not match its shape")
             continue
-        start = mem["data_offset"]
-        arrays[suffix] = mm[start:start + mem["size"] - hlen].view(dtype).reshape(shape)
+        start = mem.data_offset
+        arrays[suffix] = mm[start:start + mem.size - hlen].view(dtype).reshape(shape)
     vname, want = vertex_member(m["vertex_encoding"])
     want_dtype = want.str
     verts = arrays.get(vname)
@@ -358,9 +372,9 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
     elif verts.shape != (t, v, 3) or verts.dtype.str != want_dtype:
         errors.append(f"{shard}: {key}.{vname}: {verts.dtype.str} {verts.shape}, expected {want_dtype} ({t}, {v}, 3)")
     else:
-        template = templates.get(f"{s['subject']}.normalised")
+        template = templates.get(f"{s.subject}.normalised")
         if template is not None and template.shape[0] != v:
-            errors.append(f"{shard}: {key}: {v} vertices, template {s['subject']} has {template.shape[0]}")
+            errors.append(f"{shard}: {key}: {v} vertices, template {s.subject} has {template.shape[0]}")
         elif values:
             decoded = verts.astype(np.float32) + (template if vname == OFFSETS and template is not None else 0)
             if not np.isfinite(decoded).all():
@@ -370,7 +384,7 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
                               f"normalised bound {NORMALISED_BOUND}")
     audio = arrays.get(AUDIO)
     if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
-        n = s["audio_samples_original"] if m["schema_version"] >= 2 else samples_for(t, m["fps"])
+        n = s.audio_samples_original if m["schema_version"] >= 2 else samples_for(t, m["fps"])
         if audio.shape != (n,) or audio.dtype.str != "<f4":
             errors.append(f"{shard}: {key}.{AUDIO}: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
         elif values and (not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND):
@@ -381,16 +395,18 @@ def _check_sample(mm: np.memmap, shard: str, s: dict, m: dict, templates: dict, 
             errors.append(f"{shard}: {key}: {FRAMESTATS} missing, misshapen or non-finite")
     if not values:
         return errors
-    meta_mem = s["members"][META]
+    meta_mem = s.members[META]
     try:
-        meta = json.loads(bytes(mm[meta_mem["offset"]:meta_mem["offset"] + meta_mem["size"]]))
-        expected = {**{f: s.get(f) for f in ("key", "subject", "sequence", "sentence", "emotion", "intensity", "frames",
-                                              "audio_samples", "audio_aligned", "scan_frames",
-                                              "audio_samples_original", "mismatch_s")},
-                    "fps": m["fps"], "recipe": m["normalisation"]["recipe"], "vertex_encoding": m["vertex_encoding"]}
-        for field_name, value in expected.items():
-            if meta.get(field_name) != value:
-                errors.append(f"{shard}: {key}.json: {field_name} = {meta.get(field_name)!r}, manifest says {value!r}")
-    except (ValueError, UnicodeDecodeError) as exc:
-        errors.append(f"{shard}: {key}.json: not valid JSON ({exc})")
+        meta = SampleMeta.from_json(json.loads(bytes(mm[meta_mem.offset:meta_mem.offset + meta_mem.size])),
+                                    f"{shard}: {key}.{META}")
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError
+        return errors + [f"{shard}: {key}.{META}: not valid JSON ({exc})"]
+    except DatasetError as exc:
+        return errors + [str(exc)]
+    expected = SampleMeta(**s.shared(), fps=m["fps"], sample_rate=SAMPLE_RATE, recipe=m["normalisation"]["recipe"],
+                          vertex_encoding=m["vertex_encoding"])
+    for name in SampleMeta.__dataclass_fields__:
+        got, want = getattr(meta, name), getattr(expected, name)
+        if got != want:
+            errors.append(f"{shard}: {key}.{META}: {name} = {got!r}, manifest says {want!r}")
     return errors
