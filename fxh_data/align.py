@@ -1,4 +1,4 @@
-"""Audio ↔ scan alignment: 16 kHz audio against scans at an integer frame rate (FACTS.md §4).
+"""Audio ↔ scan alignment: 16 kHz audio against scans at an integer frame rate (docs/facts.md §4).
 
 At BIWI's 25 fps a frame is exactly 640 samples; at VOCASET's 30 fps it is 533⅓, so sample
 counts are always computed with integer arithmetic from the frame count: T frames own

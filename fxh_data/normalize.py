@@ -1,4 +1,4 @@
-"""Per-subject normalisation recipes and their inverses (FACTS.md §2).
+"""Per-subject normalisation recipes and their inverses (docs/facts.md §2).
 
 All arithmetic is float64; the stored result is that value rounded once to float32.
 

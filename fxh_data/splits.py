@@ -1,4 +1,4 @@
-"""Named split presets over sample (subject, sentence id) pairs (FACTS.md §3).
+"""Named split presets over sample (subject, sentence id) pairs (docs/facts.md §3).
 
 Each corpus names the presets that apply to it (``Corpus.split_presets``). The BIWI protocols
 (``faceXhubert``, ``codetalker``) place every subject except VOCASET's; ``vocaset`` (VOCA's

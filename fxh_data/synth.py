@@ -8,7 +8,7 @@ Per subject: the real BIWI face, rotated into BIWI's raw orientation (π about x
 about 190 per axis with a per-subject variation, so values look like millimetres. Per sequence:
 a cut of a real speech recording at 44.1 kHz; the lower lip (``lve`` region below the mouth
 line) opens with the audio's loudness in each 40 ms frame; emotional sequences add a slow
-upper-face (``fdd``) motion. BIWI's known gaps (FACTS.md §1) are reproduced as missing scans
+upper-face (``fdd``) motion. BIWI's known gaps (docs/facts.md §1) are reproduced as missing scans
 with their audio present, and some audio runs a few frames longer than its scan.
 """
 

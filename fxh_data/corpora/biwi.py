@@ -1,4 +1,4 @@
-"""BIWI 3D Audiovisual Corpus (B3D(AC)^2) as distributed (FACTS.md §1).
+"""BIWI 3D Audiovisual Corpus (B3D(AC)^2) as distributed (docs/facts.md §1).
 
 - tracked frames: ``faces/<S>/<seq>.tar`` (also a ``.tgz`` beside it), members
   ``[<seq>/]frame_NNN.vl`` numbered from 1; or those tars already extracted to
@@ -19,7 +19,7 @@ import numpy as np
 from ..io.vl import decode_vl
 from . import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, CorpusSpace, Entry, Unknown, register, valid_sequence_name
 
-BIWI_VERTICES = 23370  # the tracked face's vertex count (FACTS.md §1)
+BIWI_VERTICES = 23370  # the tracked face's vertex count (docs/facts.md §1)
 SUBJECTS = tuple([f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)])
 
 # Emotional sequences absent from the distributed corpus (CodeTalker issue #63).

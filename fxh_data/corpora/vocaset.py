@@ -1,4 +1,4 @@
-"""VOCASET as distributed (FACTS.md §7), read from its folder:
+"""VOCASET as distributed (docs/facts.md §7), read from its folder:
 
 - ``data_verts.npy``: every frame of every sequence, (N, 5023, 3), 60 fps, FLAME topology,
   metres; memory-mapped, never loaded whole;

@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import InputError
 
 TARGET_RATE = 16_000
-MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample window (FACTS.md §4)
+MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample window (docs/facts.md §4)
 # Sample rates accepted, in Hz: telephone speech is 8 kHz, studio audio at most 384 kHz (768 kHz
 # converters exist). Outside this a rate is a damaged header, and a costly one: a 90 KB file
 # claiming 10 Hz would resample to 1600 times as many samples.

@@ -5,7 +5,7 @@ dropped: (V, 3) float64 in the file's units, and the triangles (F, 3) int64 (pol
 triangulated) or None for point-only files.
 
 OBJ is parsed here rather than with trimesh because trimesh drops unreferenced vertices and may
-reorder them when ``vt``/``vn`` are present (FACTS.md §1), which would break the BIWI topology.
+reorder them when ``vt``/``vn`` are present (docs/facts.md §1), which would break the BIWI topology.
 """
 
 from __future__ import annotations

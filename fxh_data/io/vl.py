@@ -1,6 +1,6 @@
 """BIWI ``.vl`` frame codec.
 
-Layout (FACTS.md §1): little-endian uint32 vertex count N, then N×3 little-endian float32
+Layout (docs/facts.md §1): little-endian uint32 vertex count N, then N×3 little-endian float32
 (x, y, z per vertex), nothing else: the size is exactly 4 + 12·N bytes.
 """
 
