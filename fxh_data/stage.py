@@ -48,7 +48,7 @@ from .io.archive import (
     walk_folder,
 )
 from .io.atomic import npz_bytes, temporary_name, write_bytes, write_json
-from .io.audio import AudioInfo, open_array, open_audio
+from .io.audio import open_array, open_audio
 from .io.mesh import read_mesh
 from .io.names import safe_text
 from .io.safe_pickle import load_restricted
@@ -366,10 +366,12 @@ class _Stager:
             self._stage_template(str(subject), src, v.astype(np.float64), None)
 
     def audio(self, entry: Entry, label: str, data: bytes) -> None:
-        self._stage_audio(entry, label, *open_audio(data, label))
+        _, chunks = open_audio(data, label)  # the stored rate and width: not needed once decoded
+        self._stage_audio(entry, label, chunks)
 
     def stage_audio_array(self, entry: Entry, label: str, samples: np.ndarray, rate: int) -> None:
-        self._stage_audio(entry, label, *open_array(samples, rate, label))
+        _, chunks = open_array(samples, rate, label)
+        self._stage_audio(entry, label, chunks)
 
     def stage_rows(self, entry: Entry, label: str, stack: np.ndarray, path: str, stack_label: str,
                    rows: list[int]) -> None:
@@ -383,7 +385,7 @@ class _Stager:
         self.record.scans.append(StagedScan(entry.sequence, label, ROWS, len(rows), int(stack.shape[1]),
                                             os.path.abspath(path), tuple(rows), entry.split, entry.fps))
 
-    def _stage_audio(self, entry: Entry, label: str, info: AudioInfo, chunks) -> None:
+    def _stage_audio(self, entry: Entry, label: str, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
         never whole in memory. Its header goes first with length 0 and is rewritten in place at
         the end (numpy pads a 1-D float32 header to 128 bytes for any length an .npy can hold)."""

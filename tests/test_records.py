@@ -4,12 +4,18 @@ prepared dataset's manifest and metadata members parse into records that write t
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import signal
+import subprocess
+import sys
 
 import pytest
+from conftest import corpus_archives
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_prepare import file_hashes
 
 from fxh_data.align import SAMPLE_RATE, Alignment
 from fxh_data.corpora import Identity, SequenceId
@@ -206,3 +212,32 @@ def test_validate_reports_a_sample_field_the_schema_admits_but_the_record_does_n
         f.write(dumps_json(seal(m)))
     assert validate(prepared_copy).errors == [
         f"{MANIFEST}: samples[1]: field 'frames' is a number, expected an integer"]
+
+
+def test_a_damaged_work_record_is_redone_not_trusted(tiny_corpus, prepared, tmp_path):
+    """A killed run's markers and shard records are read back through the records: one that does
+    not parse (another fxh version's, or damaged) is redone, and the dataset is the same bytes."""
+    out = str(tmp_path / "ds")
+    cmd = [sys.executable, "-m", "fxh_cli.data", "prepare", *corpus_archives(tiny_corpus), "-o", out, "--jobs", "1",
+           "--quiet", "--shard-mb", "3"]
+    killed = subprocess.run(cmd, capture_output=True, start_new_session=True, timeout=120,
+                            env={**os.environ, "FXH_CRASH_AT": "shard:1"})
+    assert killed.returncode == -signal.SIGKILL
+    markers = sorted(glob.glob(os.path.join(out, ".fxh-work", "tasks", "*.json")))
+    shard_records = glob.glob(os.path.join(out, ".fxh-work", "shards", "*.json"))
+    assert len(markers) == len(corpus_archives(tiny_corpus)) and len(shard_records) == 1
+    docs = {p: json.load(open(p)) for p in markers + shard_records}
+    with_audio = next(p for p in markers if docs[p]["audio"])
+    with_scans = [p for p in markers if docs[p]["scans"]]
+    damaged = {with_audio: {**docs[with_audio], "audio": [{**docs[with_audio]["audio"][0], "samples": "7680"}]},
+               with_scans[0]: {k: v for k, v in docs[with_scans[0]].items() if k != "scans"},
+               shard_records[0]: {**docs[shard_records[0]],
+                                  "samples": [{**docs[shard_records[0]]["samples"][0], "members": None}]}}
+    for path, doc in damaged.items():
+        with open(path, "w") as f:
+            json.dump(doc, f)
+    with open(with_scans[1], "w") as f:
+        f.write('{"task": ')  # cut short
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert file_hashes(out) == file_hashes(prepared)
