@@ -20,6 +20,7 @@ import numpy as np
 from .errors import DatasetError
 from .manifest import emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
+from .remote import local_folder
 from .shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 
 
@@ -53,25 +54,46 @@ class PreparedDataset:
 
     Opening reads ``manifest.json`` (checked against its schema unless ``check_schema=False``) and
     ``templates.npz``; shards are memory-mapped on first use. A missing or unreadable manifest or
-    templates file raises ``DatasetError`` (one line). It does not verify checksums: that is
-    ``fxh_data.validate.validate``."""
+    templates file raises ``DatasetError`` (one line). It does not verify checksums of a local
+    folder: that is ``fxh_data.validate.validate``. A URL (``https://…``, ``s3://…``) is first
+    streamed into a verified local cache (``fxh_data.remote.local_folder``); ``folder`` is then
+    the cache folder. A dataset pickles to its folder and manifest, never the shards' bytes, so it
+    can be sent to DataLoader workers under any start method (spawn, forkserver, fork)."""
 
     def __init__(self, folder: str, check_schema: bool = True) -> None:
-        self.folder = folder
-        self.manifest = load_manifest(folder, check_schema)
+        self.folder = local_folder(folder)
+        self.manifest = load_manifest(self.folder, check_schema)
         self._records = {r["key"]: r for r in self.manifest["samples"]}
         self._keys = [r["key"] for r in self.manifest["samples"]]
         self._maps: dict[str, np.memmap] = {}
-        path = os.path.join(folder, self.manifest["templates"]["file"])
+        self._templates = self._load_templates()
+        self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
+
+    def _load_templates(self) -> dict[str, np.ndarray]:
+        path = os.path.join(self.folder, self.manifest["templates"]["file"])
         try:
             z = np.load(path, allow_pickle=False)
         except (OSError, ValueError, EOFError) as exc:
-            raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {folder} tells more") from None
+            raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {self.folder} tells more") from None
         if not isinstance(z, np.lib.npyio.NpzFile):
-            raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {folder} tells more")
+            raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {self.folder} tells more")
         with z:
-            self._templates = {k: z[k] for k in z.files}
-        self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
+            return {k: z[k] for k in z.files}
+
+    # --- pickling (DataLoader workers) ----------------------------------------------------
+    # A pickled np.memmap is a copy of the whole mapping, so a worker started by spawn or
+    # forkserver would receive every shard read so far. The state sent is the folder and the
+    # manifest (and whatever a subclass adds); the receiving process reloads the templates and
+    # maps the shards again on first use.
+    _REOPENED = ("_maps", "_templates")
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in self._REOPENED}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._maps = {}
+        self._templates = self._load_templates()
 
     # --- index ----------------------------------------------------------------------------
     def keys(self) -> list[str]:

@@ -1,0 +1,366 @@
+"""Prepared datasets at a URL: streamed once into a local cache, verified on the way in.
+
+A dataset folder published on a web server or in object storage (``https://host/biwi/``,
+``s3://bucket/biwi``, any protocol fsspec knows) is read through fsspec:
+
+1. ``manifest.json``: checked against its schema and its own ``manifest_sha256``, as ``validate``
+   does; its checksum names the cache folder, ``$FXH_CACHE/<manifest_sha256>/`` (default
+   ``~/.cache/fxh/``).
+2. ``templates.npz`` and every shard: streamed once, hashed as the bytes arrive, never more bytes
+   than the manifest gives. A shard's tar headers are parsed as they stream by: each member must be
+   the one the manifest records at that offset with that size, and its sha256 is checked the moment
+   its last byte passes. Bytes go to a temporary name in the cache, renamed to the final name only
+   once the whole file's size and sha256 match, so a final name in the cache only ever holds
+   verified bytes.
+3. ``manifest.json`` last. A second open fetches only the manifest and finds the files in the cache
+   (sizes checked; ``verify=True`` hashes them again and fetches any that fail).
+
+>>> folder = local_folder("https://example.org/biwi/", progress=True)   # a local folder, verified
+>>> PreparedDataset("https://example.org/biwi/")                         # the same, through the reader
+
+Needs the ``remote`` extra (fsspec and aiohttp: ``pip install 'fxh[remote]'``); ``s3://`` also
+needs s3fs. Every fault is a ``DatasetError`` of one line naming the URL (and the member).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import re
+import tarfile
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+
+from .errors import DatasetError
+from .io.atomic import temporary_name, write_bytes
+from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
+from .progress import bar
+from .shards import BLOCK
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks; concurrent opens then each fetch what is missing
+    fcntl = None
+
+CACHE_ENV = "FXH_CACHE"  # the cache's root, where set
+DEFAULT_CACHE = os.path.join("~", ".cache", "fxh")
+CHUNK = 1 << 20  # bytes asked of the stream at a time
+# A manifest is about 1 KB per sample (BIWI's 1,100 samples: about 1 MB); a server sending more
+# than this is not serving one.
+MANIFEST_LIMIT = 1 << 28
+# fsspec's HTTP file asks for ranges of block_size; 0 makes it one streamed GET. Other protocols
+# stream with their own defaults.
+_STREAM_OPTIONS = {"http": {"block_size": 0}, "https": {"block_size": 0}}
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+_PARTIAL = ".partial"  # how fxh_data.io.atomic.temporary_name ends
+
+
+@dataclass(frozen=True)
+class Member:
+    """A tar member as the manifest records it: ``offset`` of its data in the shard, ``size``
+    (bytes), ``sha256`` (hex) of the data."""
+
+    name: str
+    offset: int
+    size: int
+    sha256: str
+
+
+@dataclass(frozen=True)
+class RemoteFile:
+    """A file of the dataset to fetch: ``name`` in the folder, ``size`` (bytes), ``sha256`` (hex);
+    ``members`` by name for a shard, None for the templates."""
+
+    name: str
+    size: int
+    sha256: str
+    members: dict[str, Member] | None = None
+
+
+def is_url(dataset: str) -> bool:
+    """Whether ``dataset`` is a URL (``scheme://…``, ``file://`` included) rather than a path."""
+    return bool(_URL.match(dataset))
+
+
+def cache_root(cache: str | None = None) -> str:
+    """Where cached datasets go: ``cache``, else ``$FXH_CACHE``, else ``~/.cache/fxh``."""
+    return os.path.expanduser(cache or os.environ.get(CACHE_ENV) or DEFAULT_CACHE)
+
+
+def local_folder(dataset: str, cache: str | None = None, progress: bool = False, verify: bool = False) -> str:
+    """A local folder holding ``dataset``: a path is returned unchanged; a URL is fetched into
+    ``cache_root(cache)/<manifest_sha256>/`` (what is missing there, each file verified as it
+    streams; ``verify``: files already cached are hashed again, and fetched again if they fail) and
+    that folder is returned. ``progress``: a bar of bytes fetched on stderr. DatasetError (one
+    line naming the URL, and the member) for a fault; nothing unverified is left under a final
+    name."""
+    if not is_url(dataset):
+        return dataset
+    base = dataset.rstrip("/")
+    if base.endswith("/" + MANIFEST):  # the manifest's own URL names its folder too
+        base = base[: -len(MANIFEST) - 1]
+    source = _Source(base)
+    raw, manifest = source.manifest()
+    folder = os.path.join(cache_root(cache), manifest[CHECKSUM_FIELD])
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise DatasetError(f"{folder}: cannot make the cache folder ({exc.strerror}); set {CACHE_ENV}") from None
+    with _Lock(folder):
+        wanted = [f for f in remote_files(manifest) if not _cached(os.path.join(folder, f.name), f, verify)]
+        with bar(total=sum(f.size for f in wanted), unit="B", unit_scale=True, unit_divisor=1024,
+                 desc="download", disable=not progress) as b:
+            for f in wanted:
+                source.fetch(f, os.path.join(folder, f.name), b.update)
+        path = os.path.join(folder, MANIFEST)
+        if not os.path.isfile(path) or _read(path) != raw:
+            write_bytes(path, raw)  # last: a cache folder with a manifest has had every file verified
+    return folder
+
+
+class _Source:
+    """The dataset's folder at a URL, read through fsspec."""
+
+    def __init__(self, base: str) -> None:
+        self.base = base
+        self.protocol = base.split("://", 1)[0].lower()
+        try:
+            import fsspec
+        except ImportError:
+            raise DatasetError(f"{base}: reading a dataset at a URL needs fsspec: pip install 'fxh[remote]'") from None
+        try:
+            self.fs, self.root = fsspec.core.url_to_fs(base)
+        except ImportError as exc:  # the protocol's own package is missing
+            hint = "pip install s3fs" if self.protocol in ("s3", "s3a") else "pip install 'fxh[remote]'"
+            raise DatasetError(f"{base}: {self.protocol}:// cannot be read here ({exc}): {hint}") from None
+        except ValueError as exc:  # fsspec: "Protocol not known"
+            raise DatasetError(f"{base}: {exc}") from None
+        self.root = self.root.rstrip("/")
+
+    def url(self, name: str) -> str:
+        return f"{self.base}/{name}"
+
+    def chunks(self, name: str) -> Iterator[bytes]:
+        """The file's bytes as they arrive, in chunks of at most ``CHUNK``."""
+        url = self.url(name)
+        try:
+            with self.fs.open(f"{self.root}/{name}", "rb", **_STREAM_OPTIONS.get(self.protocol, {})) as f:
+                while chunk := f.read(CHUNK):
+                    yield chunk
+        except FileNotFoundError:
+            raise DatasetError(f"{url}: not found") from None
+        except Exception as exc:  # fsspec and its backends (aiohttp, botocore, …) raise many types
+            raise DatasetError(f"{url}: download failed ({type(exc).__name__}: {exc})") from None
+
+    def manifest(self) -> tuple[bytes, dict]:
+        """The manifest's bytes and content, once its schema and its own checksum pass."""
+        url = self.url(MANIFEST)
+        raw = bytearray()
+        with contextlib.closing(self.chunks(MANIFEST)) as chunks:
+            for chunk in chunks:
+                raw += chunk
+                if len(raw) > MANIFEST_LIMIT:
+                    raise DatasetError(f"{url}: more than {MANIFEST_LIMIT} bytes; not a manifest of fxh-data prepare")
+        try:
+            manifest = json.loads(bytes(raw).decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{url}: not valid JSON ({exc})") from None
+        errors = schema_errors(manifest)
+        if errors:  # the schema also pins the file names (no path leads out of the cache folder)
+            raise DatasetError(f"{url}: does not match the manifest schema: {errors[0]}")
+        if manifest_checksum(manifest) != manifest[CHECKSUM_FIELD]:
+            raise DatasetError(f"{url}: content differs from its {CHECKSUM_FIELD} (edited or corrupted)")
+        return bytes(raw), manifest
+
+    def fetch(self, f: RemoteFile, path: str, progress: Callable[[int], object]) -> None:
+        """Stream ``f`` into ``path``: under a temporary name, renamed once verified."""
+        tmp = temporary_name(path)
+        try:
+            with open(tmp, "wb") as out, contextlib.closing(self.chunks(f.name)) as chunks:
+                receive(chunks, f, self.url(f.name), out.write, progress)
+                out.flush()
+                os.fsync(out.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise DatasetError(f"{tmp}: cannot write to the cache ({exc.strerror})") from None
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+
+
+def receive(chunks: Iterable[bytes], f: RemoteFile, url: str, sink: Callable[[bytes], object] | None = None,
+            progress: Callable[[int], object] | None = None) -> None:
+    """Consume a file's bytes as they arrive, passing each chunk to ``sink`` (and its length to
+    ``progress``): no more than ``f.size`` bytes are taken; a shard's members are checked as they
+    pass (``TarCheck``); at the end the size and sha256 must be the manifest's. DatasetError (one
+    line naming ``url``, and the member) at the first fault."""
+    whole = hashlib.sha256()
+    check = TarCheck(url, f.members) if f.members is not None else None
+    total = 0
+    for chunk in chunks:
+        total += len(chunk)
+        if total > f.size:
+            raise DatasetError(f"{url}: more than the {f.size} bytes the manifest gives (not this dataset's file)")
+        whole.update(chunk)
+        if check is not None:
+            check.feed(chunk)
+        if sink is not None:
+            sink(chunk)
+        if progress is not None:
+            progress(len(chunk))
+    if total < f.size:
+        where = check.where() if check is not None else ""
+        raise DatasetError(f"{url}: ended after {total} of its {f.size} bytes{where} (truncated)")
+    if check is not None:
+        check.finish()
+    if whole.hexdigest() != f.sha256:
+        raise DatasetError(f"{url}: sha256 differs from the manifest (corrupted in storage or on the way)")
+
+
+class TarCheck:
+    """Follows a shard's tar stream chunk by chunk: parses each header as it passes (the standard
+    library's ``tarfile.TarInfo.frombuf``, which checks the header's checksum), requires the member
+    the manifest records at that data offset with that size, and hashes its data; raises
+    DatasetError naming the URL and the member at the first fault. Nothing is allocated from a
+    header's size field: data is hashed as it arrives, the manifest's size says when it ends."""
+
+    def __init__(self, url: str, members: dict[str, Member]) -> None:
+        self.url = url
+        self.members = members
+        self.pos = 0  # bytes of the stream consumed
+        self.header = bytearray()  # the header block arriving
+        self.current: Member | None = None  # the member whose data is arriving
+        self.remaining = 0  # its data bytes still to come
+        self.digest = hashlib.sha256()
+        self.padding = 0  # zero bytes up to the next 512-byte block
+        self.ended = False  # past the first all-zero block, the end of the archive
+        self.seen: set[str] = set()
+
+    def feed(self, chunk: bytes) -> None:
+        view = memoryview(chunk)
+        i = 0
+        while i < len(view):
+            if self.remaining:
+                take = min(self.remaining, len(view) - i)
+                self.digest.update(view[i:i + take])
+                self.remaining -= take
+                if not self.remaining:
+                    self._member_done()
+            elif self.padding:
+                take = min(self.padding, len(view) - i)
+                self.padding -= take
+            elif self.ended:  # the closing zero blocks: the shard's sha256 covers them
+                take = len(view) - i
+            else:
+                take = min(BLOCK - len(self.header), len(view) - i)
+                self.header += view[i:i + take]
+            i += take
+            self.pos += take
+            if len(self.header) == BLOCK:
+                self._start_member()
+
+    def where(self) -> str:
+        """Where the stream stopped, for a truncation message."""
+        return f", inside member {self.current.name}" if self.current is not None else ""
+
+    def finish(self) -> None:
+        """After the last byte: every member the manifest lists must have passed."""
+        missing = sorted(set(self.members) - self.seen)
+        if self.current is not None or self.header or not self.ended:
+            raise DatasetError(f"{self.url}: the tar stream ends before its end-of-archive blocks{self.where()}")
+        if missing:
+            raise DatasetError(f"{self.url}: member {missing[0]} is not in the shard ({len(missing)} missing)")
+
+    def _start_member(self) -> None:
+        block = bytes(self.header)
+        self.header.clear()
+        if block == bytes(BLOCK):
+            self.ended = True
+            return
+        try:
+            info = tarfile.TarInfo.frombuf(block, "utf-8", "strict")
+        except (tarfile.HeaderError, UnicodeDecodeError) as exc:
+            raise DatasetError(f"{self.url}: bad tar header at byte {self.pos - BLOCK} ({exc})") from None
+        member = self.members.get(info.name)
+        if member is None or info.name in self.seen or not info.isreg():
+            raise DatasetError(f"{self.url}: member {info.name} at byte {self.pos - BLOCK} is not one the manifest "
+                               "lists (or comes twice)")
+        if (self.pos, info.size) != (member.offset, member.size):
+            raise DatasetError(f"{self.url}: member {info.name}: {info.size} bytes at byte {self.pos}, the manifest "
+                               f"says {member.size} at {member.offset}")
+        self.current, self.remaining, self.padding = member, member.size, -member.size % BLOCK
+        self.digest = hashlib.sha256()
+        if not self.remaining:
+            self._member_done()
+
+    def _member_done(self) -> None:
+        member = self.current
+        if self.digest.hexdigest() != member.sha256:
+            raise DatasetError(f"{self.url}: member {member.name}: sha256 differs from the manifest "
+                               "(corrupted in storage or on the way)")
+        self.seen.add(member.name)
+        self.current = None
+
+
+def remote_files(manifest: dict) -> list[RemoteFile]:
+    """The templates and the shards, with what the manifest says of them."""
+    members: dict[str, dict[str, Member]] = {}
+    for s in manifest["samples"]:
+        for suffix, m in s["members"].items():
+            name = f"{s['key']}.{suffix}"
+            members.setdefault(s["shard"], {})[name] = Member(name, m["offset"], m["size"], m["sha256"])
+    t = manifest["templates"]
+    shards = [RemoteFile(sh["name"], sh["size"], sh["sha256"], members.get(sh["name"], {}))
+              for sh in manifest["shards"]]
+    return [RemoteFile(t["file"], t["size"], t["sha256"]), *shards]
+
+
+def _cached(path: str, f: RemoteFile, verify: bool) -> bool:
+    """Whether the cache holds ``f`` (its size; with ``verify``, also re-hashed and its members
+    checked, and removed when it fails)."""
+    if not os.path.isfile(path) or os.path.getsize(path) != f.size:
+        return False
+    if verify:
+        try:
+            receive(_file_chunks(path), f, path)
+        except DatasetError:  # changed on this disk since it was verified: fetched again
+            os.remove(path)
+            return False
+    return True
+
+
+def _file_chunks(path: str) -> Iterator[bytes]:
+    with open(path, "rb") as f:
+        while chunk := f.read(CHUNK):
+            yield chunk
+
+
+def _read(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+class _Lock:
+    """An exclusive ``flock`` on the cache folder while it is filled: opens of the same dataset
+    (the ranks of a torchrun on one node) wait for the first, then find its files cached. Once it
+    is held, a temporary file in the folder is one an open that died left: it is removed."""
+
+    def __init__(self, folder: str) -> None:
+        self.folder = folder
+        self.fd: int | None = None
+
+    def __enter__(self) -> _Lock:
+        if fcntl is not None:
+            self.fd = os.open(self.folder, os.O_RDONLY)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+            for name in os.listdir(self.folder):
+                if name.startswith(".") and name.endswith(_PARTIAL):
+                    os.remove(os.path.join(self.folder, name))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # releases the lock
+            self.fd = None

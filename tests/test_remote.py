@@ -1,0 +1,265 @@
+"""A prepared dataset served over HTTP by a loopback server the test starts: read through the cache
+bit for bit as the folder, a second open fetches no shard, and every fault in transit (a flipped
+byte, a truncated or overlong response, a resealed manifest) is one line naming the URL and the
+member, with nothing unverified left in the cache under a final name."""
+
+import functools
+import http.server
+import importlib.util
+import json
+import os
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fsspec")
+pytest.importorskip("aiohttp")
+
+from readme_code import readme_python  # noqa: E402
+
+from fxh_data.errors import DatasetError  # noqa: E402
+from fxh_data.reader import PreparedDataset  # noqa: E402
+from fxh_data.remote import CACHE_ENV, Member, RemoteFile, local_folder, receive, remote_files  # noqa: E402
+from fxh_data.shards import BLOCK, read_tar_index  # noqa: E402
+
+DATASET = "ds"  # the prepared fixture's folder name under the served root
+
+
+class _Handler(http.server.SimpleHTTPRequestHandler):
+    """Serves the folder; ``server.faults`` maps a path to (body, announced Content-Length) served
+    instead of the file; ``server.requests`` records (method, path) of every request."""
+
+    def log_message(self, *args) -> None:  # no request lines on stderr
+        pass
+
+    def _fault(self, send_body: bool) -> bool:
+        self.server.requests.append((self.command, self.path))
+        fault = self.server.faults.get(self.path)
+        if fault is None:
+            return False
+        body, length = fault
+        self.send_response(200)
+        self.send_header("Content-Type", "application/octet-stream")
+        self.send_header("Content-Length", str(length))
+        self.end_headers()
+        if send_body:
+            self.wfile.write(body)
+        self.close_connection = True  # a body shorter than announced ends with the connection
+        return True
+
+    def do_GET(self) -> None:
+        if not self._fault(send_body=True):
+            super().do_GET()
+
+    def do_HEAD(self) -> None:
+        if not self._fault(send_body=False):
+            super().do_HEAD()
+
+
+@pytest.fixture
+def server(prepared):
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0),
+                                          functools.partial(_Handler, directory=os.path.dirname(prepared)))
+    srv.requests, srv.faults = [], {}
+    thread = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+    thread.start()
+    srv.url = f"http://127.0.0.1:{srv.server_port}/{DATASET}"
+    yield srv
+    srv.shutdown()
+    srv.server_close()
+    thread.join()
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch) -> str:
+    root = str(tmp_path / "cache")
+    monkeypatch.setenv(CACHE_ENV, root)
+    return root
+
+
+def _manifest(folder: str) -> dict:
+    with open(os.path.join(folder, "manifest.json"), "rb") as f:
+        return json.load(f)
+
+
+def _bytes(path: str) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def _cached_names(cache: str) -> list[str]:
+    return sorted(os.path.relpath(os.path.join(d, n), cache) for d, _, names in os.walk(cache) for n in names)
+
+
+def _shard_requests(srv) -> list:
+    return [r for r in srv.requests if os.path.basename(r[1]).startswith("shard-")]
+
+
+def test_a_url_reads_bit_for_bit_as_the_folder_and_a_second_open_fetches_no_shard(prepared, server, cache):
+    local = PreparedDataset(prepared)
+    remote = PreparedDataset(server.url + "/")
+    manifest = _manifest(prepared)
+    assert remote.folder == os.path.join(cache, manifest["manifest_sha256"])
+    # every file byte for byte as served, and nothing else in the cache (no temporary file left)
+    files = ["manifest.json", manifest["templates"]["file"], *(sh["name"] for sh in manifest["shards"])]
+    assert _cached_names(cache) == sorted(os.path.join(manifest["manifest_sha256"], n) for n in files)
+    for name in files:
+        assert _bytes(os.path.join(remote.folder, name)) == _bytes(os.path.join(prepared, name)), name
+    assert remote.keys() == local.keys()
+    for key in local.keys():
+        a, b = local[key], remote[key]
+        for field in ("vertices", "audio", "audio_full", "template"):
+            x, y = getattr(a, field), getattr(b, field)
+            assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), (key, field)
+        assert (a.subject, a.sentence, a.emotion, a.meta) == (b.subject, b.sentence, b.emotion, b.meta)
+    assert len(_shard_requests(server)) >= len(manifest["shards"])  # the first open streamed them
+
+    for verify in (False, True):  # sizes only, then every file hashed again: still nothing fetched but the manifest
+        server.requests.clear()
+        assert local_folder(server.url, verify=verify) == remote.folder
+        assert {os.path.basename(path) for _, path in server.requests} == {"manifest.json"}
+    assert local_folder(prepared) == prepared  # a path is not a URL: unchanged
+
+
+def _served_with(server, name: str, body: bytes, length: int | None = None) -> str:
+    path = f"/{DATASET}/{name}"
+    server.faults[path] = (body, len(body) if length is None else length)
+    return server.url + "/" + name
+
+
+def _member_at(shard: str, offset: int) -> str:
+    """The member whose data holds byte ``offset``, by the standard library's tar reader."""
+    return next(name for name, start, size in read_tar_index(shard) if start <= offset < start + size)
+
+
+def _assert_nothing_final(cache: str, name: str) -> None:
+    """Neither the shard under its final name nor any temporary file is left in the cache."""
+    left = [n for n in _cached_names(cache) if os.path.basename(n) == name or n.endswith(".partial")]
+    assert left == []
+
+
+@pytest.mark.parametrize("where", ["member data", "tar header", "end-of-archive block"])
+def test_a_flipped_byte_names_the_url_and_the_member(prepared, server, cache, where):
+    shard = _manifest(prepared)["shards"][1]["name"]
+    data = bytearray(_bytes(os.path.join(prepared, shard)))
+    _, start, size = read_tar_index(os.path.join(prepared, shard))[1]  # the second member
+    header = start - BLOCK
+    at = {"member data": start + size // 2, "tar header": header + 3, "end-of-archive block": len(data) - 100}[where]
+    data[at] ^= 0x01
+    url = _served_with(server, shard, bytes(data))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url)
+    why = "sha256 differs from the manifest (corrupted in storage or on the way)"
+    if where == "member data":
+        assert str(exc.value) == f"{url}: member {_member_at(os.path.join(prepared, shard), at)}: {why}"
+    elif where == "tar header":  # a byte of the member's name: the header's checksum fails
+        assert str(exc.value) == f"{url}: bad tar header at byte {header} (bad checksum)"
+    else:  # outside every member: the shard's own sha256
+        assert str(exc.value) == f"{url}: {why}"
+    _assert_nothing_final(cache, shard)
+
+
+@pytest.mark.parametrize("chunk", [509, BLOCK, 1 << 16])
+def test_any_chunking_of_the_stream_verifies_the_same(prepared, chunk):
+    """Headers and members split anywhere across chunks (509: never on a block boundary)."""
+    shard = next(f for f in remote_files(_manifest(prepared)) if f.members)
+    data = _bytes(os.path.join(prepared, shard.name))
+    got = bytearray()
+    receive((data[i:i + chunk] for i in range(0, len(data), chunk)), shard, shard.name, got.extend)
+    assert got == data and len(shard.members) == len(read_tar_index(os.path.join(prepared, shard.name)))
+    extra = Member("F9_99.json", 0, 0, "0" * 64)  # a member the manifest lists and the stream lacks
+    wrong = RemoteFile(shard.name, shard.size, shard.sha256, {**shard.members, extra.name: extra})
+    with pytest.raises(DatasetError, match=r"^x: member F9_99.json is not in the shard \(1 missing\)$"):
+        receive((data[i:i + chunk] for i in range(0, len(data), chunk)), wrong, "x")
+
+
+def test_a_truncated_file_names_the_member_it_stops_in(prepared, server, cache):
+    shard = _manifest(prepared)["shards"][0]["name"]
+    data = _bytes(os.path.join(prepared, shard))
+    cut = len(data) // 2
+    url = _served_with(server, shard, data[:cut])  # a short file, its length announced honestly
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url)
+    member = _member_at(os.path.join(prepared, shard), cut)
+    assert str(exc.value) == f"{url}: ended after {cut} of its {len(data)} bytes, inside member {member} (truncated)"
+    _assert_nothing_final(cache, shard)
+
+
+def test_a_dropped_connection_is_an_error(prepared, server, cache):
+    shard = _manifest(prepared)["shards"][0]["name"]
+    data = _bytes(os.path.join(prepared, shard))
+    url = _served_with(server, shard, data[:len(data) // 2], length=len(data))  # the server goes away midway
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url)
+    assert str(exc.value).startswith(f"{url}: download failed (") and "\n" not in str(exc.value)
+    _assert_nothing_final(cache, shard)
+
+
+def test_a_longer_file_is_refused_at_the_manifest_size(prepared, server, cache):
+    shard = _manifest(prepared)["shards"][0]["name"]
+    data = _bytes(os.path.join(prepared, shard))
+    url = _served_with(server, shard, data + bytes(1024))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url)
+    assert str(exc.value) == f"{url}: more than the {len(data)} bytes the manifest gives (not this dataset's file)"
+    _assert_nothing_final(cache, shard)
+
+
+def test_a_manifest_edited_after_sealing_is_refused_before_anything_is_cached(prepared, server, cache):
+    manifest = _manifest(prepared)
+    manifest["samples"][0]["mismatch_s"] += 1.0  # a change its manifest_sha256 does not cover
+    url = _served_with(server, "manifest.json", json.dumps(manifest).encode())
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url)
+    assert str(exc.value) == f"{url}: content differs from its manifest_sha256 (edited or corrupted)"
+    assert not os.path.exists(cache) and _shard_requests(server) == []
+
+
+def test_a_cached_shard_damaged_on_disk_is_fetched_again_under_verify(prepared, server, cache):
+    folder = local_folder(server.url)
+    shard = _manifest(prepared)["shards"][2]["name"]
+    path = os.path.join(folder, shard)
+    damaged = bytearray(_bytes(path))
+    damaged[len(damaged) // 3] ^= 0xFF
+    with open(path, "wb") as f:
+        f.write(damaged)
+    server.requests.clear()
+    local_folder(server.url)  # sizes only: the damage goes unseen, nothing is fetched
+    assert _shard_requests(server) == []
+    local_folder(server.url, verify=True)
+    assert {os.path.basename(p) for _, p in _shard_requests(server)} == {shard}
+    assert _bytes(path) == _bytes(os.path.join(prepared, shard))
+
+
+def test_a_missing_dataset_and_unknown_protocols_are_one_line(server, cache):
+    with pytest.raises(DatasetError) as exc:
+        local_folder(server.url + "-nowhere")
+    assert str(exc.value) == f"{server.url}-nowhere/manifest.json: not found"
+    with pytest.raises(DatasetError, match=r"^nosuch://bucket/ds: Protocol not known: nosuch$"):
+        local_folder("nosuch://bucket/ds")
+    if importlib.util.find_spec("s3fs") is None:  # with s3fs installed this would go to the network
+        with pytest.raises(DatasetError, match=r"^s3://bucket/ds: s3:// cannot be read here \(.*\): pip install s3fs$"):
+            local_folder("s3://bucket/ds")
+
+
+def test_file_urls_stream_through_the_same_checks(prepared, cache):
+    folder = local_folder("file://" + os.path.abspath(prepared))
+    manifest = _manifest(prepared)
+    assert folder == os.path.join(cache, manifest["manifest_sha256"])
+    shard = manifest["shards"][0]["name"]
+    assert _bytes(os.path.join(folder, shard)) == _bytes(os.path.join(prepared, shard))
+    assert np.array_equal(PreparedDataset(folder)[0].vertices, PreparedDataset(prepared)[0].vertices)
+
+
+README_URL = "https://example.org/biwi-prepared/"  # the README's example address, served here by the loopback server
+
+
+def test_the_readme_example_runs_against_a_loopback_server(prepared, server, cache):
+    code = readme_python("Datasets over HTTP or S3")
+    assert README_URL in code
+    ns: dict = {}
+    exec(compile(code.replace(README_URL, server.url + "/"), "README.md (Datasets over HTTP or S3)", "exec"), ns)
+    folder = os.path.join(cache, _manifest(prepared)["manifest_sha256"])
+    assert ns["ds"].folder == ns["folder"] == ns["again"] == folder
+    assert ns["ds"].keys() == PreparedDataset(prepared).keys()
