@@ -107,11 +107,11 @@ def local_folder(dataset: str, cache: str | None = None, progress: bool = False,
     try:
         os.makedirs(folder, exist_ok=True)
     except OSError as exc:
-        raise DatasetError(f"{folder}: cannot make the cache folder ({exc.strerror}); set {CACHE_ENV}") from None
+        raise DatasetError(f"{folder}: cannot make the cache folder ({exc.strerror or exc}); set {CACHE_ENV}") from None
     with _Lock(folder):
         wanted = [f for f in remote_files(manifest) if not _cached(os.path.join(folder, f.name), f, verify)]
         with bar(total=sum(f.size for f in wanted), unit="B", unit_scale=True, unit_divisor=1024,
-                 desc="download", disable=not progress) as b:
+                 desc="download", disable=not (progress and wanted)) as b:
             for f in wanted:
                 source.fetch(f, os.path.join(folder, f.name), b.update)
         path = os.path.join(folder, MANIFEST)
@@ -184,7 +184,7 @@ class _Source:
                 os.fsync(out.fileno())
             os.replace(tmp, path)
         except OSError as exc:
-            raise DatasetError(f"{tmp}: cannot write to the cache ({exc.strerror})") from None
+            raise DatasetError(f"{path}: cannot write to the cache ({exc.strerror or exc})") from None
         finally:
             if os.path.exists(tmp):
                 os.remove(tmp)

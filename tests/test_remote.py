@@ -8,6 +8,7 @@ import http.server
 import importlib.util
 import json
 import os
+import pickle
 import threading
 
 import numpy as np
@@ -114,6 +115,10 @@ def test_a_url_reads_bit_for_bit_as_the_folder_and_a_second_open_fetches_no_shar
             assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), (key, field)
         assert (a.subject, a.sentence, a.emotion, a.meta) == (b.subject, b.sentence, b.emotion, b.meta)
     assert len(_shard_requests(server)) >= len(manifest["shards"])  # the first open streamed them
+    server.requests.clear()
+    sent = pickle.loads(pickle.dumps(remote))  # as to a DataLoader worker: the cache folder, no download
+    assert sent.folder == remote.folder and sent[0].vertices.tobytes() == local[0].vertices.tobytes()
+    assert server.requests == []
 
     for verify in (False, True):  # sizes only, then every file hashed again: still nothing fetched but the manifest
         server.requests.clear()
