@@ -268,3 +268,21 @@ def test_the_readme_example_runs_against_a_loopback_server(prepared, server, cac
     folder = os.path.join(cache, _manifest(prepared)["manifest_sha256"])
     assert ns["ds"].folder == ns["folder"] == ns["again"] == folder
     assert ns["ds"].keys() == PreparedDataset(prepared).keys()
+
+
+def test_opens_at_once_fetch_each_shard_once_and_clear_a_dead_opens_leftovers(prepared, server, cache):
+    manifest = _manifest(prepared)
+    folder = os.path.join(cache, manifest["manifest_sha256"])
+    os.makedirs(folder)
+    leftover = os.path.join(folder, f".{manifest['shards'][0]['name']}.99999999.partial")  # an open that died
+    with open(leftover, "wb") as f:
+        f.write(b"half a shard")
+    results: list[str] = []
+    threads = [threading.Thread(target=lambda: results.append(local_folder(server.url))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results == [folder, folder] and not os.path.exists(leftover)
+    gets = sorted(os.path.basename(p) for method, p in _shard_requests(server) if method == "GET")
+    assert gets == sorted(sh["name"] for sh in manifest["shards"])  # the second open waited for the first
