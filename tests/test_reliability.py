@@ -120,7 +120,7 @@ def test_training_killed_then_resumed_has_the_same_weights(prepared, tmp_path):
     # it stops right after its first checkpoint (fxh_data.faults), so the kill lands before the end
     proc = subprocess.Popen([exe, prepared, "-o", out, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ, "FXH_CRASH_AT": "checkpoint:1:stall"})
-    end = time.time() + 120
+    end = time.time() + 600  # generous: a loaded machine trains slowly, and a pass never waits this out
     while not os.path.exists(os.path.join(out, "checkpoints", "last.json")):  # the first checkpoint's pointer
         assert proc.poll() is None and time.time() < end, "training ended before its first checkpoint"
         time.sleep(0.01)
