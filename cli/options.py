@@ -1,9 +1,13 @@
-"""argparse types for numeric options: checked at parse time (one line, exit 2, nothing done)."""
+"""What the commands share: the parser (one-line usage errors, defaults in help), argparse types
+for numeric options, checked at parse time (one line, exit 2, nothing done), and how a result is
+printed."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import re
 import textwrap
 
@@ -88,3 +92,12 @@ def float_in(lo: float, hi: float, lo_open: bool = False):
         return value
 
     return parse
+
+
+MAX_JOBS = 256  # worker processes: more is no machine's core count
+ALL_CORES = os.cpu_count() or 1
+
+
+def print_result(as_json: bool, document: dict, line: str) -> None:
+    """What a command did: as one JSON object with --json, else the line."""
+    print(json.dumps(document, indent=1) if as_json else line)

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-SAMPLE_RATE = 16_000
-DEFAULT_TOLERANCE_S = 0.2
+SAMPLE_RATE = 16_000  # Hz: every recording is decoded to it (io.audio), the encoder hears it (FACTS.md §4)
 
 
 def samples_for(frames: int, fps: int) -> int:

@@ -23,6 +23,9 @@ or beyond full scale are clipped, and counted.
 
 Frames are written at the dataset's rate. FaceFormer's VOCASET loader halves the rate itself
 (``[::2]`` on each .npy), so for it prepare at 60 fps (``prepare --from vocaset --fps 60``).
+
+``export_sequence`` writes one sequence instead (a sample or a prediction, in raw units): a point
+cache (PC2/MDD) with its rest mesh, one mesh per frame (OBJ/PLY) or a vertex animation texture (EXR).
 """
 
 from __future__ import annotations
@@ -47,6 +50,10 @@ from .stage import SYNTHETIC_MARKER
 NAMINGS = ("faceXhubert", "codetalker", "vocaset")
 WAV_SUBTYPES = {"FLOAT": None, "PCM_24": 24, "PCM_16": 16}  # soundfile's subtype → bits of a PCM sample
 DEFAULT_WAV_SUBTYPE = "FLOAT"
+FACEFORMER = "faceformer"  # the whole dataset in the trainers' layout (export_faceformer)
+CACHES, MESH_FRAMES, VAT = ("pc2", "mdd"), ("obj", "ply"), "exr"
+SEQUENCE_FORMATS = (*CACHES, *MESH_FRAMES, VAT)  # one sequence (export_sequence)
+FORMATS = (FACEFORMER, *SEQUENCE_FORMATS)
 
 
 def check_wav_subtype(subtype: str) -> None:
@@ -166,3 +173,45 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], topology
         with open(os.path.join(ASSETS, "biwi_regions", f"{region}.txt"), "rb") as f:
             put(f"regions/{region}.txt", f.read())
     return clipped
+
+
+def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, npy: str | None = None,
+                    subject: str | None = None, force: bool = False, half: bool = True) -> dict:
+    """One sequence in the corpus' raw units: the sample ``key`` or the (T, V, 3) prediction
+    ``npy`` (exactly one), as ``fmt``: a point cache (``CACHES``: the file ``out``, .pc2/.mdd
+    appended if missing) with its rest mesh (``subject``'s raw template, default the sample's,
+    else the first; OBJ beside it), one mesh per frame (``MESH_FRAMES``: into the folder
+    ``out``), or a vertex animation texture (``VAT``: ``out``.exr, half floats unless not
+    ``half``, with its .json sidecar and .glb mesh). Files are new unless ``force``, never the
+    inputs. Returns what was written (``fxh-data export --json``)."""
+    from .animation import blender_import, corpus_space, write_cache, write_mesh_frames
+    from .io.mesh import write_obj
+    from .sequences import check_outputs, file_named, shown
+
+    if fmt not in SEQUENCE_FORMATS:
+        raise ValueError(f"unknown sequence format {fmt!r}; choose one of {', '.join(SEQUENCE_FORMATS)}")
+    ds = PreparedDataset(dataset)
+    if bool(key) == bool(npy):
+        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
+    seq = shown(ds, key, npy, subject)
+    frames = seq.truth if seq.prediction is None else seq.prediction
+    space = corpus_space(ds.manifest["corpus"])
+    if fmt == VAT:
+        from .vat import write_vat
+
+        path = file_named(out, VAT)
+        stem = path[:-len(VAT) - 1]
+        check_outputs(ds, (path, f"{stem}.json", f"{stem}.glb"), force, (npy,))
+        meta = write_vat(path, frames, ds.template(seq.subject, raw=True), ds.faces, ds.manifest["fps"], half=half,
+                         space=space)
+        return {"format": VAT, "texture": path, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta}
+    if fmt in MESH_FRAMES:
+        paths = write_mesh_frames(frames, ds.faces, out, fmt)
+        return {"format": fmt, "folder": out, "frames": len(paths), "files": paths}
+    path = file_named(out, fmt)
+    obj = path[: -len(fmt) - 1] + ".obj"
+    check_outputs(ds, (path, obj), force, (npy,))
+    write_cache(path, frames, ds.manifest["fps"])
+    write_obj(obj, ds.template(seq.subject, raw=True), ds.faces)
+    return {"format": fmt, "cache": path, "rest_mesh": obj, "frames": len(frames), "fps": ds.manifest["fps"],
+            "points": frames.shape[1], "blender": blender_import(space)}

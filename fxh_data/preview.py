@@ -17,16 +17,22 @@ from __future__ import annotations
 import os
 import tempfile
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")  # before anything imports OpenGL
 
 import numpy as np
 
+from .align import SAMPLE_RATE, samples_for
 from .corpora.biwi import BIWI_VERTICES
 from .io.atomic import write_bytes
 
+if TYPE_CHECKING:
+    from .reader import Sample
+
 LABEL_H = 32  # label strip above each panel, pixels
 MIN_PANEL = 96  # pixels: the smallest square panel that holds its label and colour bar
+DEFAULT_PANEL = 384  # pixels
 BACKGROUND = (255, 255, 255)
 COLORMAP = "inferno"
 SHEET_FRAMES = 8
@@ -158,7 +164,7 @@ def make_panels(gt: np.ndarray | None, pred: np.ndarray | None, unit: str = "raw
 
 
 def write_preview(out: str, panels: list[Panel], faces: np.ndarray, template: np.ndarray, fps: float,
-                  audio: np.ndarray | None, sample_rate: int = 16_000, size: int = 384,
+                  audio: np.ndarray | None, sample_rate: int = SAMPLE_RATE, size: int = DEFAULT_PANEL,
                   sheet: str | None = None, progress: bool = True) -> dict:
     """Render ``panels`` to ``out`` (.mp4, H.264 + AAC when ``audio`` is given: (N,) float32) and
     ``sheet`` (.png: SHEET_FRAMES frames spread over the sequence). Both written atomically.
@@ -215,6 +221,61 @@ def write_preview(out: str, panels: list[Panel], faces: np.ndarray, template: np
         for name in os.listdir(tmp_dir):
             os.remove(os.path.join(tmp_dir, name))
         os.rmdir(tmp_dir)
+
+
+@dataclass(frozen=True)
+class Preview:
+    """What ``preview`` wrote: ``written``, ``write_preview``'s record (``fxh-data preview
+    --json``), and ``unit``, the name of the raw unit the error colour scale is in."""
+
+    written: dict
+    unit: str
+
+
+def recording(path: str | None, sample: Sample | None, frames: int, fps: int) -> np.ndarray | None:
+    """The audio under ``frames`` frames at ``fps``: the recording ``path`` (any wav/flac, decoded
+    to 16 kHz mono) where given, else the sample's, padded with silence or cut to the frames'
+    ⌊T·16000/fps⌋ samples; (N,) float32, or None with neither."""
+    from .io.audio import decode_audio
+
+    if path:
+        if not os.path.isfile(path):
+            raise ValueError(f"{path}: no such recording (a wav or flac file)")
+        with open(path, "rb") as f:
+            audio = decode_audio(f.read(), path)[0]
+    elif sample is not None:
+        audio = np.asarray(sample.audio)
+    else:
+        return None
+    n = samples_for(frames, fps)
+    return np.pad(audio, (0, max(0, n - len(audio))))[:n]
+
+
+def preview(dataset: str, out: str, key: str | None = None, npy: str | None = None, subject: str | None = None,
+            audio: str | None = None, size: int = DEFAULT_PANEL, force: bool = False,
+            progress: bool = True) -> Preview:
+    """Render the sample ``key``, the (T, V, 3) raw-unit prediction ``npy`` or both side by side
+    (with the error panel) of a prepared ``dataset`` to ``out`` (.mp4 appended if missing) and
+    its contact sheet ``out``.png, with the recording ``audio`` or else the sample's. The camera
+    frames ``subject``'s template (default: the sample's, else the first). Files are new unless
+    ``force``, never an input."""
+    from .animation import unit_name
+    from .reader import PreparedDataset
+    from .sequences import check_outputs, file_named, shown
+
+    ds = PreparedDataset(dataset)
+    if not (key or npy):
+        raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
+    seq = shown(ds, key, npy, subject)
+    fps = ds.manifest["fps"]
+    unit = unit_name(ds.manifest["corpus"])
+    panels = make_panels(seq.truth, seq.prediction, unit)
+    sound = recording(audio, seq.sample, len(panels[0].frames), fps)
+    video = file_named(out, "mp4")
+    sheet = video[:-4] + ".png"
+    check_outputs(ds, (video, sheet), force, (npy, audio))
+    return Preview(write_preview(video, panels, ds.faces, ds.template(seq.subject, raw=True), fps, sound, size=size,
+                                 sheet=sheet, progress=progress), unit)
 
 
 def contact_sheet(tiles: dict[int, np.ndarray], n: int, fps: float, columns: int) -> np.ndarray:

@@ -27,7 +27,7 @@ import numpy as np
 
 from .io.atomic import temporary_name
 
-BLOCK = 512
+BLOCK = tarfile.BLOCKSIZE  # 512 bytes, the tar record unit (as io.archive's)
 SHARD_PATTERN = "shard-{:06d}.tar"
 SHARD_NAME = re.compile(r"^shard-\d{6}\.tar$")  # the names SHARD_PATTERN makes
 

@@ -33,6 +33,7 @@ CONFIG = "config.json"
 CHECKPOINTS = "checkpoints"
 WEIGHTS, OPTIM, STATE = "weights.safetensors", "optim.safetensors", "state.json"
 RELEASED_RECIPE = "faceXhubert"  # the authors' model was trained on FaceXHuBERT's own normalisation
+RELEASED_SUFFIXES = (".pth", ".pt")  # the authors' torch.save files (load_released), never a run's
 
 
 class CheckpointError(Exception):
@@ -133,6 +134,18 @@ def read_pointer(run: str, pointer: str) -> dict | None:
     return record
 
 
+def pointed(run: str) -> dict[str, dict]:
+    """The checkpoint folders a run's pointers name: {"best": {"folder": its path, "epoch"}, "last": …}."""
+    return {name: {"folder": os.path.join(run, CHECKPOINTS, record["folder"]), "epoch": record["epoch"]}
+            for name in POINTERS if (record := read_pointer(run, name)) is not None}
+
+
+def pointers_naming(run: str, weights: str) -> list[str]:
+    """The pointers of ``run`` (in ``POINTERS`` order) that name the checkpoint holding ``weights``."""
+    folder = os.path.basename(os.path.dirname(weights))
+    return [p for p in POINTERS if (read_pointer(run, p) or {}).get("folder") == folder]
+
+
 def remove_unreferenced(run: str) -> None:
     """Remove from ``checkpoints/`` everything no pointer names: superseded checkpoints and what a
     killed save left (a partial folder, a pointer's temporary file). Everything there is fxh-train's."""
@@ -229,7 +242,7 @@ def load_run(checkpoint: str, device: str = "cpu", pointer: str | None = None,
              alignment: str | None = None) -> tuple[FaceXHuBERT, dict, str]:
     """Model (eval mode), the run's config.json and the run directory. ``pointer``: as ``resolve``;
     ``alignment``: instead of the one the run was trained with (its config's)."""
-    if checkpoint.endswith((".pth", ".pt")):
+    if checkpoint.endswith(RELEASED_SUFFIXES):
         raise CheckpointError(f"{checkpoint}: a released .pth needs --dataset (its templates); see load_released")
     weights, run = resolve(checkpoint, pointer)
     config = read_run_config(run)

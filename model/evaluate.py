@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fxh_data.assets import biwi_region
+from fxh_data.assets import biwi_region, read_region
+from fxh_data.corpora.biwi import BIWI_VERTICES
 from fxh_data.errors import DatasetError
 from fxh_data.normalize import normalise
 from fxh_data.predictions import check_values, read_prediction
@@ -34,7 +35,6 @@ from . import metrics
 from .modes import ALIGNED, FULL
 from .surface import SurfaceDistance
 
-BIWI_VERTICES = 23370
 METRICS = ("mve", "lve", "fdd", "mfve")
 COLUMNS = tuple(m + units for m in METRICS for units in ("", "_raw"))  # normalised units, then raw
 POOLED_OVER_FRAMES = ("mve", "lve")  # the others: the mean over sequences
@@ -51,7 +51,7 @@ RECIPE_UNITS = {
 # One prediction of a sequence: (T, V, 3) in normalised units and (T, V, 3) float64 in raw units
 Candidate = tuple[np.ndarray, np.ndarray]
 # A method: a sample → its predictions (several for a subject unseen in training)
-Predictor = Callable[[Sample], list[Candidate]]
+Method = Callable[[Sample], list[Candidate]]
 
 
 def predict_sample(model, audio: np.ndarray, frames: int, template: np.ndarray, condition: int,
@@ -83,6 +83,11 @@ def model_emotion(cfg, label: str, intensity: int | None, what: str) -> int:
     return cfg.emotions.index(label)
 
 
+def read_regions(folder: str) -> tuple[np.ndarray, np.ndarray]:
+    """(lip, upper-face) vertex indices of a topology from ``folder``'s lve.txt and fdd.txt."""
+    return read_region(os.path.join(folder, "lve.txt")), read_region(os.path.join(folder, "fdd.txt"))
+
+
 def mean_offset(ds: PreparedDataset, keys: list[str]) -> np.ndarray:
     """(V, 3) mean over all training frames of (frame − its subject's template), normalised units."""
     if not keys:
@@ -107,7 +112,7 @@ def from_raw(ds: PreparedDataset, s: Sample, pred: np.ndarray) -> Candidate:
     return normalise(raw, ds.stats(s.subject), s.framestats), raw
 
 
-def model_predictor(model, ds: PreparedDataset, audio_context: str = ALIGNED) -> Predictor:
+def model_predictor(model, ds: PreparedDataset, audio_context: str = ALIGNED) -> Method:
     """A FaceXHuBERT model as a method: conditioned on the sample's subject, or on each training
     subject in turn for a subject unseen in training; fed the audio the model was trained on
     (``audio_context``: the aligned span, or the whole recording)."""
@@ -122,7 +127,7 @@ def model_predictor(model, ds: PreparedDataset, audio_context: str = ALIGNED) ->
     return predict
 
 
-def baseline_predictors(ds: PreparedDataset, preset: str | None) -> dict[str, Predictor]:
+def baseline_predictors(ds: PreparedDataset, preset: str | None) -> dict[str, Method]:
     """The template alone, and the template plus the training set's mean offset per vertex."""
     offset = mean_offset(ds, ds.split("train", preset))
 
@@ -143,7 +148,7 @@ def _sequence_metrics(pred: Candidate, gt: Candidate, template: Candidate, lips:
     return out
 
 
-def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str, Predictor], surface: bool = True,
+def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str, Method], surface: bool = True,
           progress: bool = True, regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Every metric of every method (name → predictor) on a split. ``regions``: (lip, upper-face)
     vertex indices; default: BIWI's on the BIWI topology, none otherwise. ``surface``: compute
@@ -219,17 +224,15 @@ def evaluate_checkpoint(checkpoint: str, ds: PreparedDataset, split: str, preset
     default best, else last), one of its checkpoint folders or the weights file in one; refused
     on a dataset unlike the training data. The output adds ``checkpoint``: {"path": the
     checkpoint's folder, "epoch", "pointers": the run's pointers that name it}."""
-    from .checkpoint import check_fits, dataset_terms, load_run, read_pointer, resolve, weights_metadata
-    from .modes import POINTERS
+    from .checkpoint import check_fits, dataset_terms, load_run, pointers_naming, resolve, weights_metadata
     from .train import pick_device
 
     weights, run = resolve(checkpoint, pointer)
     model, config, _ = load_run(weights, pick_device(device))
     check_fits(dataset_terms(config["dataset"]), ds.manifest, checkpoint, ds.folder)
-    folder = os.path.dirname(weights)
-    named = [p for p in POINTERS if (read_pointer(run, p) or {}).get("folder") == os.path.basename(folder)]
     r = evaluate(model, ds, split, preset, surface, progress, regions, config["train"].get("audio_context", ALIGNED))
-    return {**r, "checkpoint": {"path": folder, "epoch": weights_metadata(weights).get("epoch"), "pointers": named}}
+    return {**r, "checkpoint": {"path": os.path.dirname(weights), "epoch": weights_metadata(weights).get("epoch"),
+                                "pointers": pointers_naming(run, weights)}}
 
 
 # --- any model's predictions --------------------------------------------------------------------
@@ -282,7 +285,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
     return folder
 
 
-def folder_predictor(ds: PreparedDataset, folder: PredictionFolder) -> Predictor:
+def folder_predictor(ds: PreparedDataset, folder: PredictionFolder) -> Method:
     convert = from_raw if folder.units == "raw" else from_normalised
 
     def predict(s: Sample) -> list[Candidate]:

@@ -30,12 +30,12 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from fxh_data.align import SAMPLE_RATE
 from fxh_data.corpora import BIWI_EMOTIONS
 
 from .encoder import DEFAULT_ENCODER, freeze, load_encoder
 from .modes import ALIGNMENTS, FXH, UPSTREAM
 
-SAMPLE_RATE = 16_000
 CONV_STRIDE = 320  # product of the conv front end's strides
 CONV_FIELD = 400  # its receptive field
 ENCODER_FPS = SAMPLE_RATE / CONV_STRIDE  # 50

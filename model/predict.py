@@ -9,23 +9,32 @@ it whole, as the authors' predict script does.
 
 The ``.npy`` is written under a temporary name unique to the process and renamed when complete:
 on any error or interruption the temporary file goes and ``out`` is as it was.
+
+``Predictor`` is what ``fxh-predict`` does, for a script: a run of fxh-train (its best or last
+checkpoint) or the authors' released ``.pth``, with the templates and statistics that map its
+output to raw units, and the defaults for the conditioning.
 """
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from fxh_data.animation import write_mesh_frames
+from fxh_data.corpora import UNLABELLED_EMOTION
+from fxh_data.errors import DatasetError
 from fxh_data.io.atomic import temporary_name
 from fxh_data.io.audio import decode_audio
-from fxh_data.io.outdir import OutputFolder
+from fxh_data.io.outdir import OutputFolder, check_new_file
 from fxh_data.normalize import SubjectStats, denormalise
+from fxh_data.reader import PreparedDataset
 
+from .checkpoint import RELEASED_SUFFIXES, CheckpointError, pointers_naming, resolve
 from .facexhubert import FaceXHuBERT, emotion_input, one_hot
-from .modes import FXH
+from .modes import FXH, POINTERS, UPSTREAM
 
 WINDOW_S = 20.0
 CONTEXT_S = 2.0
@@ -118,3 +127,156 @@ def write_frames(npy: str, faces: np.ndarray, fmt: str) -> str:
     folder = frames_folder(npy)
     write_mesh_frames(np.load(npy, mmap_mode="r"), faces, folder, fmt)
     return folder
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """The weights a ``Predictor`` uses: ``path``, the weights file (a run's .safetensors or the
+    released .pth); ``which``, the pointer of the run that picked it (best or last; None where a
+    checkpoint or a .pth was named); ``pointers``, every pointer of the run that names it;
+    ``epoch``, the checkpoint's (None for a .pth, or where its metadata has none)."""
+
+    path: str
+    which: str | None
+    pointers: tuple[str, ...]
+    epoch: int | None
+    released: bool
+
+    def to_json(self) -> dict:
+        """``fxh-predict --json``'s "weights": {"path", "released", "epoch"}."""
+        epoch = None if self.released else "unknown" if self.epoch is None else self.epoch
+        return {"path": self.path, "released": self.released, "epoch": epoch}
+
+
+def released(source: str) -> bool:
+    """Whether ``source`` names the authors' released weights (a .pth), not a run of fxh-train."""
+    return source.endswith(RELEASED_SUFFIXES)
+
+
+def pick_weights(source: str, checkpoint: str | None = None) -> tuple[str, str, str | None]:
+    """(weights file, run directory, the pointer that picked it or None) of a run: ``source`` a run
+    directory and ``checkpoint`` "best", "last" or None (best, else last), or the path of one of
+    its checkpoint folders (or the weights file in one); or ``source`` itself a checkpoint folder
+    or weights file (``checkpoint`` None)."""
+    if checkpoint is not None and checkpoint not in POINTERS:
+        weights, run = resolve(checkpoint)
+        if not (os.path.isdir(source) and os.path.samefile(source, run)):
+            raise CheckpointError(f"{checkpoint}: not a checkpoint of the run {source}")
+        return weights, run, None
+    weights, run = resolve(source, checkpoint)
+    if not os.path.samefile(source, run):  # a checkpoint folder or weights file, named
+        return weights, run, None
+    return weights, run, checkpoint or pointers_naming(run, weights)[0]
+
+
+def check_request(source: str, audio_path: str, out: str, force: bool = False, checkpoint: str | None = None,
+                  dataset: str | None = None) -> None:
+    """What ``Predictor.predict`` would refuse late, refused before a model is loaded: a recording
+    that is not there; an ``out`` that exists (unless ``force``) or is, or lies in, something read
+    (the recording, the run, the dataset), even with ``force``."""
+    if not os.path.isfile(audio_path):
+        raise DatasetError(f"{audio_path}: no such recording (a wav or flac file)")
+    run = "" if released(source) else pick_weights(source, checkpoint)[1]
+    check_new_file(out, force, inputs=(audio_path, source, run, dataset or ""))
+
+
+@dataclass
+class Predictor:
+    """A model ready to drive with recordings: ``model`` (eval mode), ``templates`` subject →
+    (V, 3) float32 normalised template and ``stats`` subject → ``SubjectStats`` (from the dataset
+    given, else the run's own), ``faces`` (F, 3) int, and the ``checkpoint`` used."""
+
+    model: FaceXHuBERT
+    templates: dict[str, np.ndarray]
+    stats: dict[str, SubjectStats]
+    faces: np.ndarray
+    checkpoint: Checkpoint
+
+    @classmethod
+    def from_checkpoint(cls, source: str, checkpoint: str | None = None, device: str = "auto",
+                        dataset: str | None = None, alignment: str | None = None) -> Predictor:
+        """``source``: a run directory of fxh-train (``checkpoint`` "best", "last", None for best
+        else last, or the path of one of its checkpoint folders), a checkpoint folder or the weights
+        file in one, or the authors' released .pth (BIWI's 14 subjects, in the order it was trained
+        with; needs ``dataset``). ``dataset``: a prepared dataset whose templates and statistics
+        to use, refused unless it has the model's vertex count, frame rate and normalisation.
+        ``device``: auto (cuda, then mps, then cpu) or a torch device; ``alignment``: instead of
+        the model's own (the run's; upstream for a .pth)."""
+        from fxh_data.corpora.biwi import SUBJECTS
+
+        from .checkpoint import RELEASED_RECIPE, check_fits, dataset_terms, load_released, load_run, weights_metadata
+        from .train import pick_device
+
+        if released(source):
+            if checkpoint:
+                raise ValueError(f"--checkpoint {checkpoint} picks a checkpoint of a run directory; "
+                                 f"{source} is a released .pth")
+            if not dataset:
+                raise ValueError("a released .pth carries no templates: give --dataset PREPARED_DIR")
+            # upstream's predict.py conditions on --train_subjects, all of BIWI's subjects in this order
+            model = load_released(source, list(SUBJECTS), pick_device(device), alignment=alignment or UPSTREAM)
+            trained = {"vertices": model.cfg.n_vertices, "fps": model.cfg.output_fps, "recipe": RELEASED_RECIPE}
+            used = Checkpoint(source, None, (), None, True)
+        else:
+            weights, run, which = pick_weights(source, checkpoint)
+            model, config, _ = load_run(weights, pick_device(device), alignment=alignment)
+            trained = dataset_terms(config["dataset"])
+            used = Checkpoint(weights, which, tuple(pointers_naming(run, weights)),
+                              weights_metadata(weights).get("epoch"), False)
+        if dataset:
+            ds = PreparedDataset(dataset)
+            check_fits(trained, ds.manifest, source, dataset)
+            return cls(model, {s: ds.template(s) for s in ds.subjects}, {s: ds.stats(s) for s in ds.subjects},
+                       ds.faces, used)
+        with np.load(os.path.join(run, "templates.npz"), allow_pickle=False) as z:
+            templates = {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}
+            faces = z["faces"]
+        stats = {s: SubjectStats.from_json(d) for s, d in config["dataset"]["normalisation"]["subjects"].items()}
+        return cls(model, templates, stats, faces, used)
+
+    @property
+    def subjects(self) -> list[str]:
+        """The training subjects, whose styles condition the output (the one-hot's order)."""
+        return self.model.cfg.subjects
+
+    @property
+    def emotions(self) -> list[str]:
+        """The emotion labels the model was trained with."""
+        return self.model.cfg.emotions
+
+    @property
+    def intensities(self) -> list[int]:
+        """The emotion intensities the model was trained with (none for data without)."""
+        return self.model.cfg.intensities
+
+    def predict(self, audio_path: str, out: str, subject: str | None = None, condition: str | None = None,
+                emotion: str | None = None, intensity: int | None = None, frames: str | None = None,
+                progress: bool = False) -> dict:
+        """``predict_file`` of the recording ``audio_path`` into ``out`` ((T, V, 3) float32 .npy, raw
+        units; replaced if it exists): ``subject``'s template (default the first training subject),
+        conditioned on the training subject ``condition`` (default ``subject`` where it is one,
+        else the first), the emotion label ``emotion`` (default neutral where the model has it,
+        else its first) at ``intensity`` (default the lowest, for data with intensities);
+        ``frames`` 'obj' or 'ply' also writes one mesh per frame. Returns predict_file's record
+        with fps, subject, condition, emotion, intensity, alignment and ``weights``
+        (``Checkpoint.to_json``): ``fxh-predict --json``."""
+        from .evaluate import model_emotion
+
+        cfg = self.model.cfg
+        subject = subject or self.subjects[0]
+        if subject not in self.templates:
+            raise ValueError(f"no template for subject {subject!r} (have {', '.join(self.templates)})")
+        condition = condition or (subject if subject in self.subjects else self.subjects[0])
+        if condition not in self.subjects:
+            raise ValueError(f"--condition {condition!r} is not a training subject ({', '.join(self.subjects)})")
+        emotion = emotion or (UNLABELLED_EMOTION if UNLABELLED_EMOTION in self.emotions else self.emotions[0])
+        if intensity is not None and not self.intensities:
+            raise ValueError(f"--intensity {intensity}: the model was trained on data without intensities")
+        intensity = intensity if intensity is not None else (self.intensities[0] if self.intensities else None)
+        index = model_emotion(cfg, emotion, intensity, "--emotion/--intensity")
+        os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+        r = predict_file(self.model, audio_path, out, self.templates[subject], self.stats[subject],
+                         self.subjects.index(condition), index, self.faces, frames, intensity=intensity,
+                         progress=progress)
+        return {**r, "fps": cfg.output_fps, "subject": subject, "condition": condition, "emotion": emotion,
+                "intensity": intensity, "alignment": cfg.alignment, "weights": self.checkpoint.to_json()}

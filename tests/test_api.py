@@ -50,6 +50,10 @@ def test_the_readme_python_api_example_runs_as_written(tmp_path, monkeypatch):
     frames = batch["vertices"].shape[1]
     assert batch["vertices"].shape == (1, frames, BIWI_VERTICES, 3) and batch["vertices"].dtype == torch.float32
     assert batch["audio"].shape == (1, frames * SAMPLES_PER_FRAME) and batch["audio"].dtype == torch.float32
+    predictor = ns["predictor"]
+    assert (predictor.checkpoint.which, predictor.subjects, predictor.emotions) == ("best", ["F1", "F2"],
+                                                                                  ["neutral", "expressive"])
+    assert ns["predicted"]["weights"]["path"] == predictor.checkpoint.path
     predicted = np.load(ns["predicted"]["npy"])
     assert predicted.shape == (SPEECH_FRAMES, BIWI_VERTICES, 3) and predicted.dtype == np.float32
     results = ns["scores"]["results"]

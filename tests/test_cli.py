@@ -199,7 +199,8 @@ def test_train_log_is_a_line_per_interval_without_carriage_returns(prepared, tmp
 def test_train_and_predict_json(prepared, tmp_path, capsys):
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    from fxh_cli.model import predict_main, train_main
+    from fxh_cli.predict import main as predict_main
+    from fxh_cli.train import main as train_main
     from fxh_data.assets import SPEECH_WAV
 
     run = str(tmp_path / "run")

@@ -168,7 +168,7 @@ def test_regions_on_biwi_data_are_biwis(run, prepared):
 
 
 def test_csv_has_a_row_per_sequence_and_method_and_the_summary_pools_them(run, prepared, tmp_path, capsys):
-    from fxh_cli.model import eval_main
+    from fxh_cli.evaluate import main as eval_main
 
     path = str(tmp_path / "rows.csv")
     assert eval_main([run, prepared, "--preset", "codetalker", "--split", "test-A", "--no-surface", "--json",
@@ -197,7 +197,7 @@ def test_csv_has_a_row_per_sequence_and_method_and_the_summary_pools_them(run, p
 
 
 def test_checkpoint_last_or_best_is_the_one_scored_and_said(run, prepared, tmp_path, capsys):
-    from fxh_cli.model import eval_main
+    from fxh_cli.evaluate import main as eval_main
     from fxh_model.checkpoint import CHECKPOINTS, read_pointer
     from fxh_model.train import TrainOptions, train
 
@@ -236,7 +236,7 @@ def write_predictions(folder, ds: PreparedDataset, keys, make) -> str:
 
 
 def test_ground_truth_scores_zero_and_the_template_as_the_template_baseline(prepared, tmp_path, capsys):
-    from fxh_cli.model import eval_main
+    from fxh_cli.evaluate import main as eval_main
 
     ds = PreparedDataset(prepared)
     keys = ds.split("test-B", "codetalker")
@@ -255,7 +255,7 @@ def test_ground_truth_scores_zero_and_the_template_as_the_template_baseline(prep
 
 
 def test_two_folders_are_rows_of_one_table_beside_the_baselines(prepared, tmp_path, capsys):
-    from fxh_cli.model import eval_main
+    from fxh_cli.evaluate import main as eval_main
 
     ds = PreparedDataset(prepared)
     keys = ds.split("test-B", "codetalker")
@@ -271,7 +271,7 @@ def test_two_folders_are_rows_of_one_table_beside_the_baselines(prepared, tmp_pa
 
 
 def test_predictions_that_do_not_fit_are_refused_in_one_line(prepared, tmp_path, capsys):
-    from fxh_cli.model import eval_main
+    from fxh_cli.evaluate import main as eval_main
 
     ds = PreparedDataset(prepared)
     keys = ds.split("test-A", "codetalker")

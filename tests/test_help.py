@@ -8,10 +8,11 @@ import re
 
 import pytest
 
-from fxh_cli import data, model
+from fxh_cli import data, evaluate, predict, train
 
 COMMANDS = ("prepare", "validate", "inspect", "export", "preview", "synth")
-MODEL_PARSERS = {"fxh-train": model.train_parser, "fxh-predict": model.predict_parser, "fxh-eval": model.eval_parser}
+MODEL_PARSERS = {"fxh-train": train.build_parser, "fxh-predict": predict.build_parser,
+                 "fxh-eval": evaluate.build_parser}
 
 
 def every_parser() -> dict[str, argparse.ArgumentParser]:

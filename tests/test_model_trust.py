@@ -24,8 +24,10 @@ from conftest import corpus_archives  # noqa: E402
 from kit import noise_audio, wav_bytes, write_vocaset  # noqa: E402
 from test_trust import _wait_for, one_line, tree  # noqa: E402
 
-from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
+from fxh_cli.evaluate import main as eval_main  # noqa: E402
+from fxh_cli.predict import main as predict_main  # noqa: E402
 from fxh_cli.signals import Interrupted  # noqa: E402
+from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
 from fxh_model.checkpoint import CHECKPOINTS, OPTIM, STATE, WEIGHTS, load_checkpoint, load_weights, read_pointer  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT  # noqa: E402

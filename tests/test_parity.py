@@ -16,7 +16,8 @@ pytest.importorskip("transformers")
 
 from kit import wav_bytes  # noqa: E402
 
-from fxh_cli.model import predict_main, train_main  # noqa: E402
+from fxh_cli.predict import main as predict_main  # noqa: E402
+from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # noqa: E402
 from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402

@@ -154,7 +154,9 @@ def test_no_command_modifies_its_inputs(tiny_corpus, prepared, tmp_path):
     except ImportError:
         transformers = None
     if transformers is not None:
-        from fxh_cli.model import eval_main, predict_main, train_main
+        from fxh_cli.evaluate import main as eval_main
+        from fxh_cli.predict import main as predict_main
+        from fxh_cli.train import main as train_main
         from fxh_data.assets import SPEECH_WAV
 
         speech_before = _tree_hashes(os.path.dirname(SPEECH_WAV))

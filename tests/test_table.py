@@ -192,7 +192,8 @@ def test_point_caches_read_back_what_was_written(tmp_path):
 def test_trains_and_predicts_with_an_emotion_and_an_intensity(mead, tmp_path, capsys):
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    from fxh_cli.model import predict_main, train_main
+    from fxh_cli.predict import main as predict_main
+    from fxh_cli.train import main as train_main
 
     root, built, out = mead
     run = str(tmp_path / "run")

@@ -11,7 +11,9 @@ pytest.importorskip("transformers")
 
 from kit import wav_bytes  # noqa: E402
 
-from fxh_cli.model import eval_main, predict_main, train_main  # noqa: E402
+from fxh_cli.evaluate import main as eval_main  # noqa: E402
+from fxh_cli.predict import main as predict_main  # noqa: E402
+from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, read_pointer, resolve  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402

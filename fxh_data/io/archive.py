@@ -27,7 +27,7 @@ from ..errors import InputError
 from .names import safe_text
 
 _CHUNK = 1 << 20
-BLOCK = 512
+BLOCK = tarfile.BLOCKSIZE  # 512 bytes, the tar record unit
 _ZERO_BLOCK = bytes(BLOCK)
 _PROGRESS_STEP = 16 << 20
 _GZIP_MAGIC = b"\x1f\x8b"

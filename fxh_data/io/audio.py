@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..align import SAMPLE_RATE
 from ..errors import InputError
 
-TARGET_RATE = 16_000
 MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample window (FACTS.md §4)
 # Sample rates accepted, in Hz: telephone speech is 8 kHz, studio audio at most 384 kHz (768 kHz
 # converters exist). Outside this a rate is a damaged header, and a costly one: a 90 KB file
@@ -160,12 +160,12 @@ def _to_16k_mono(blocks: Iterable[np.ndarray], rate: int, source: str) -> Iterat
 def _resampled(mono_blocks: Iterable[np.ndarray], rate: int) -> Iterator[np.ndarray]:
     """(n,) float64 blocks at ``rate`` Hz → float64 chunks at 16 kHz through one soxr VHQ stream,
     flushed at the end: the same samples as ``soxr.resample`` of the whole signal."""
-    if rate == TARGET_RATE:
+    if rate == SAMPLE_RATE:
         yield from mono_blocks
         return
     import soxr
 
-    stream = soxr.ResampleStream(rate, TARGET_RATE, 1, dtype="float64", quality="VHQ")
+    stream = soxr.ResampleStream(rate, SAMPLE_RATE, 1, dtype="float64", quality="VHQ")
     for mono in mono_blocks:
         yield stream.resample_chunk(mono)
     yield stream.resample_chunk(np.zeros(0), last=True)

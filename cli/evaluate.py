@@ -1,0 +1,137 @@
+"""``fxh-eval``: metrics of a trained run's checkpoint, or of folders of any model's predictions,
+on a split, beside the template and mean-offset baselines."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.options import Parser
+from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+EPILOG = """\
+examples:
+  fxh-eval runs/fxh prepared/ --split test
+  fxh-eval runs/fxh prepared/ --split test-B --preset codetalker --checkpoint last --json
+  fxh-eval runs/fxh prepared/ --csv out/test.csv        # also one row per sequence and method
+  fxh-eval --predictions out/faceformer out/codetalker prepared/ --units raw --preset codetalker --split test-A
+"""
+
+
+def build_parser() -> Parser:
+    from fxh_model.modes import POINTERS
+
+    p = Parser(prog="fxh-eval", epilog=EPILOG,
+               usage="%(prog)s [options] CHECKPOINT DATASET\n       %(prog)s --predictions --units raw|normalised "
+                     "[options] DIR [DIR ...] DATASET",
+               description="MVE, LVE, FDD and FaceXHuBERT's mean face vertex error (distance to the ground-truth "
+                           "surface) on a split, in normalised and raw units, beside the template and mean-offset "
+                           "baselines: of a trained run's checkpoint, or of folders of any model's predictions.")
+    p.add_argument("paths", nargs="+", metavar="PATH",
+                   help="CHECKPOINT DATASET: a run directory (or a checkpoint folder in one) and a prepared dataset; "
+                        "with --predictions: DIR [DIR ...] DATASET")
+    p.add_argument("--split", default="test",
+                   help="the split to score: train, val, test (faceXhubert, vocaset), test-A or test-B (codetalker)")
+    p.add_argument("--preset", default=None,
+                   help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
+    p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
+                   help="which checkpoint of a run directory: best (lowest validation loss) or last; default: best, "
+                        "else last. The table and --json say which was used")
+    p.add_argument("--predictions", action="store_true",
+                   help="score folders of <key>.npy predictions of any model, one per key of the split, (T, V*3) or "
+                        "(T, V, 3) on the dataset's topology and frame count; other .npy files are listed and ignored. "
+                        "Each folder is a row of the table, named after it")
+    p.add_argument("--units", choices=("raw", "normalised"),
+                   help="with --predictions (required): the predictions' units, the corpus' raw ones or the dataset's "
+                        "normalised ones")
+    p.add_argument("--crop", action="store_true",
+                   help="with --predictions: cut predictions longer than their ground truth to its length, as "
+                        "CodeTalker's metric script does (default: any other frame count is refused)")
+    p.add_argument("--no-surface", action="store_true",
+                   help="skip the mean face vertex error (exact; ~6 ms per predicted frame of the BIWI face on two "
+                        "cores, in each unit)")
+    p.add_argument("--regions", metavar="DIR",
+                   help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
+                        "e.g. FLAME's; without them LVE/FDD are computed on BIWI only")
+    p.add_argument("--csv", metavar="PATH", help="also write one row per sequence and method: key, subject, frames, "
+                                                 "method and every metric")
+    p.add_argument("--force", action="store_true", help="replace an existing --csv file")
+    p.add_argument("--json", action="store_true", help="print, instead of the table, the summary, the checkpoint or "
+                                                       "folders scored and the per-sequence rows")
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.predictions:
+        if len(args.paths) < 2 or args.units is None or args.pointer:
+            p.error("--predictions takes DIR [DIR ...] DATASET and --units raw|normalised, and no --checkpoint")
+    elif len(args.paths) != 2 or args.units or args.crop:
+        p.error("give CHECKPOINT DATASET (--units and --crop go with --predictions)")
+    raise_on_signals()
+    try:
+        r = _score(args)
+    except ModuleNotFoundError as exc:
+        return missing("fxh-eval", exc, prefer="model")
+    except (*user_errors(), ImportError) as exc:  # ImportError: numba unusable (the surface metric), in one line
+        return fail("fxh-eval", exc)
+    except Interrupted as exc:
+        return report("fxh-eval", exc, "")
+    for name, folder in r.get("predictions", {}).items():
+        if folder["ignored"]:
+            print(f"fxh-eval: note: {name}: ignored {len(folder['ignored'])} .npy files that are no key of "
+                  f"{r['preset']}:{r['split']}: {', '.join(folder['ignored'])}", file=sys.stderr)
+        if folder["cropped"]:
+            print(f"fxh-eval: note: {name}: {folder['cropped']} predictions cut to their ground truth's length "
+                  "(--crop)", file=sys.stderr)
+    print(json.dumps(r, indent=1) if args.json else _table(r))
+    return 0
+
+
+def _score(args: argparse.Namespace) -> dict:
+    """The checkpoint's or the prediction folders' scores (and the --csv rows written)."""
+    from fxh_data.io.outdir import check_new_file
+    from fxh_data.reader import PreparedDataset
+    from fxh_model.evaluate import evaluate_checkpoint, read_regions, score_predictions, write_csv
+
+    *sources, dataset = args.paths
+    if args.csv:
+        check_new_file(args.csv, args.force, inputs=tuple(args.paths), option="--csv")
+    regions = None if args.regions is None else read_regions(args.regions)
+    ds = PreparedDataset(dataset)
+    options = dict(surface=not args.no_surface, progress=not (args.quiet or args.json), regions=regions)
+    if args.predictions:
+        r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, **options)
+    else:
+        r = evaluate_checkpoint(sources[0], ds, args.split, args.preset, args.pointer, args.device, **options)
+    if args.csv:
+        write_csv(args.csv, r)
+    return r
+
+
+def _table(r: dict) -> str:
+    """fxh-eval's table: what was scored and in which units, then a row per method."""
+    cols = list(next(iter(r["results"].values())))
+    if "checkpoint" in r:
+        c = r["checkpoint"]
+        named = "; " + " and ".join(c["pointers"]) if c["pointers"] else ""
+        source = f"checkpoint {c['path']} (epoch {c['epoch']}{named})"
+    else:
+        source = "predictions: " + ", ".join(f"{n} ({f['path']}, {f['units']} units)"
+                                             for n, f in r["predictions"].items())
+    width = max(12, *(len(n) + 2 for n in r["results"]))
+    lines = [source,
+             f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; normalised units: "
+             f"{r['normalisation']} ({r['normalised_units']}); raw: the corpus' units, BIWI mm, VOCASET m; "
+             "LVE/FDD squared units" + ("" if r["regions"] else "; LVE/FDD not computed: no regions for this "
+                                                                "topology, see --regions"),
+             f"{'':<{width}}" + "".join(f"{k.removesuffix('_raw').upper() + (' raw' if k.endswith('_raw') else ''):>12}"
+                                       for k in cols)]
+    lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]
+    return "\n".join(lines)
+

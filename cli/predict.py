@@ -1,0 +1,87 @@
+"""``fxh-predict``: drive a trained model with a recording; a (T, V, 3) .npy in raw units."""
+
+from __future__ import annotations
+
+import json
+
+from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.options import Parser
+from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+EPILOG = """\
+examples:
+  fxh-predict runs/fxh speech.wav -o out/speech.npy --subject F2 --emotion expressive
+  fxh-predict runs/fxh speech.flac -o out/s.npy --subject F2 --condition M3 --frames obj
+  fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
+  fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
+"""
+
+
+def build_parser() -> Parser:
+    from fxh_model.modes import ALIGNMENTS, POINTERS
+
+    p = Parser(prog="fxh-predict", epilog=EPILOG,
+               description="Drive a trained model with a recording (wav/flac, any rate and length): "
+                           "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
+    p.add_argument("checkpoint", metavar="MODEL",
+                   help="run directory, a checkpoint folder or the .safetensors in one, or the authors' released .pth")
+    p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
+                   help="which checkpoint of a run directory: best (lowest validation loss) or last (the final "
+                        "epoch's, the one the authors' code tests); default: best, else last")
+    p.add_argument("audio", metavar="AUDIO", help="the recording: wav or flac, any sample rate, width and channels")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.npy",
+                   help="the file to write (never the recording; an existing file only with --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing OUT.npy")
+    p.add_argument("--subject", help="whose template (default: the first training subject)")
+    p.add_argument("--condition", help="training subject whose style conditions the output (default: --subject "
+                                       "when it was trained on, else the first training subject)")
+    p.add_argument("--emotion", metavar="LABEL",
+                   help="the emotion conditioning, one of the labels the model was trained with (BIWI: neutral, "
+                        "expressive; the authors' predict script defaults to expressive); default neutral where "
+                        "the model has it, else its first label")
+    p.add_argument("--intensity", type=int, metavar="N",
+                   help="the emotion's intensity, one of those the model was trained with (only for data with "
+                        "intensities; default the lowest)")
+    p.add_argument("--frames", choices=["obj", "ply"], help="also write one mesh per frame, in raw units, into "
+                                                            "OUT_frames/ (a new or empty folder, or fxh's own)")
+    p.add_argument("--dataset", metavar="DIR",
+                   help="prepared dataset whose templates to use (needed for a released .pth); "
+                        "refused unless it has the model's vertex count, frame rate and normalisation")
+    p.add_argument("--alignment", choices=ALIGNMENTS,
+                   help="how encoder frames become output frames (see fxh-train --help); default: the model's own, "
+                        "the run's --alignment, upstream for a released .pth")
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    raise_on_signals()
+    try:
+        from fxh_model.predict import Predictor, check_request
+
+        # never written over what it reads, even with --force: the recording, the run, the dataset
+        check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset)
+        predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
+        r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
+                              args.frames, progress=not (args.quiet or args.json))
+    except ModuleNotFoundError as exc:
+        return missing("fxh-predict", exc, prefer="model")
+    except user_errors() as exc:
+        return fail("fxh-predict", exc)
+    except Interrupted as exc:
+        return report("fxh-predict", exc, "")
+    if args.json:
+        print(json.dumps(r, indent=1))
+        return 0
+    weights = r["weights"]
+    source = (f"the authors' released weights {weights['path']}" if weights["released"] else
+              f"checkpoint {weights['path']} (epoch {weights['epoch']})")
+    strength = "" if r["intensity"] is None else f" (intensity {r['intensity']})"
+    print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {r['fps']:g} fps), "
+          f"template {r['subject']}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
+          f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
+    return 0

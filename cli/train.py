@@ -1,0 +1,117 @@
+"""``fxh-train``: train FaceXHuBERT on a prepared dataset's train split."""
+
+from __future__ import annotations
+
+import json
+
+from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.options import Parser, int_in, positive_float
+from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
+
+EPILOG = """\
+examples:
+  fxh-train prepared/ -o runs/fxh                       # hubert-base from the hub (or its cache), 100 epochs
+  fxh-train prepared/ -o runs/fxh --encoder /models/hubert-base-ls960
+  fxh-train prepared/ -o runs/tiny --encoder tiny --epochs 5   # random tiny encoder: a smoke test, not a model
+  fxh-train prepared/ -o runs/fxh --resume              # continue exactly where it stopped
+  fxh-train prepared/ -o runs/upstream --alignment upstream --audio-context full --epochs 101   # as the authors' code
+"""
+
+
+def build_parser() -> Parser:
+    from fxh_model.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
+    from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FXH
+
+    p = Parser(prog="fxh-train", epilog=EPILOG,
+               description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
+                           "validating on its val split. Huber loss, Adam, batch 1.")
+    p.add_argument("dataset", metavar="DATASET",
+                   help="a prepared dataset folder (checked first as fxh-data validate does, without hashing)")
+    p.add_argument("-o", "--out", required=True, metavar="RUN_DIR",
+                   help="a new or empty folder, or a run of fxh-train's (any other folder is refused)")
+    p.add_argument("--encoder", default=DEFAULT_ENCODER, metavar=f"ID|DIR|{TINY}",
+                   help=f"the HuBERT encoder: a hub id, a local folder in transformers format, or {TINY} (built in, "
+                        "randomly initialised: a smoke test, not a model)")
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=100, metavar="N",
+                   help="passes over the train split (default 100, the paper's; the authors' code runs 101 passes and "
+                        "tests the last epoch's model: --epochs 101, then fxh-predict/fxh-eval --checkpoint last)")
+    p.add_argument("--lr", type=positive_float, default=1e-4, metavar="RATE", help="Adam's learning rate")
+    p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=1, metavar="N",
+                   help="samples (of batch 1) per optimiser step, each loss divided by N")
+    p.add_argument("--preset", default=None,
+                   help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
+    p.add_argument("--freeze", default="paper", choices=list(FREEZE_PRESETS), metavar="PRESET",
+                   help="encoder parts without gradient (paper Table 3): none, conv, conv+projection, paper (those "
+                        "and layers 0-1), layers:N (those and layers 0…N-1; N = 4, 6, 8, 10, 11), all")
+    p.add_argument("--gru-layers", type=int_in(1, 64), default=2, metavar="N", help="GRU decoder layers")
+    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=256, metavar="UNITS",
+                   help="GRU decoder hidden units per layer")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of every random generator training draws from (on CPU: same seed, same weights)")
+    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=1, metavar="EPOCHS",
+                   help="write a checkpoint every EPOCHS epochs (and after the last)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue RUN_DIR from its last checkpoint (after a kill, Ctrl-C or SIGTERM), "
+                        "to the same final weights as an uninterrupted run")
+    p.add_argument("--alignment", choices=ALIGNMENTS, default=FXH,
+                   help="how encoder frames become output frames: fxh (the audio padded 40 samples at each end: "
+                        "T frames' samples give exactly T frames) or upstream (the authors' code and released "
+                        "weights: no padding, the odd encoder frame dropped). Stored in the run; fxh-predict and "
+                        "fxh-eval use it")
+    p.add_argument("--audio-context", choices=AUDIO_CONTEXTS, default=ALIGNED,
+                   help="what the encoder hears: aligned (the scan's own floor(T·16000/fps) samples) or full (the "
+                        "whole recording, as the authors' code encodes the whole _cut.wav; features cropped to T "
+                        "frames). Stored in the run")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
+                        "bar)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    raise_on_signals()
+    try:
+        from fxh_model.checkpoint import pointed
+        from fxh_model.train import TrainOptions, train
+
+        r = train(args.dataset, args.out, TrainOptions(
+            encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,
+            device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
+            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume,
+            progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context))
+        checkpoints = pointed(args.out)
+    except ModuleNotFoundError as exc:
+        return missing("fxh-train", exc, prefer="model")
+    except user_errors() as exc:
+        return fail("fxh-train", exc)
+    except Interrupted as exc:
+        return report("fxh-train", exc, _resume_hint(args.out))
+    if args.json:
+        print(json.dumps({**r, "checkpoints": checkpoints}, indent=1))
+        return 0
+    last = r["metrics"][-1] if r["metrics"] else {}
+    print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
+          f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
+          f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}; "
+          "metrics.csv, loss.png, checkpoints/")
+    return 0
+
+
+def _resume_hint(run: str) -> str:
+    """After an interruption: what rerunning gives, from the last checkpoint on disk."""
+    from fxh_model.checkpoint import LAST, CheckpointError, read_pointer
+
+    try:
+        last = read_pointer(run, LAST)
+    except CheckpointError:
+        last = None
+    if last is None:
+        return "no checkpoint was written: rerun the same command to start again"
+    return f"rerun with --resume to continue from the checkpoint of epoch {last['epoch']}"
+
