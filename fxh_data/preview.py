@@ -10,6 +10,9 @@ error ‖pred − gt‖ (raw units, one colour scale for the whole sequence, sho
 The camera is fixed for the whole sequence: it looks at the template along its area-weighted
 mean face normal (a face mask's outward direction), upright from lips to upper face on the BIWI
 topology and along +y on any other (FLAME's convention), at a distance that fits every frame.
+
+``preview`` is ``fxh-data preview``: a prepared dataset's sample and/or a prediction, with the
+sample's audio or a recording, into the MP4 and its contact sheet.
 """
 
 from __future__ import annotations
