@@ -1,4 +1,4 @@
-"""Evaluation metrics (FACTS.md §6). Arrays: (T, V, 3) float, any consistent units.
+"""Evaluation metrics (docs/facts.md §6). Arrays: (T, V, 3) float, any consistent units.
 
 - MVE: mean over all vertices of all frames of ‖x̂ − x‖₂ (FaceDiffuser).
 - LVE: per frame, the maximum over lip vertices of the *squared* L2 error; the mean over all

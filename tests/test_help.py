@@ -8,10 +8,11 @@ import re
 
 import pytest
 
-from fxh_cli import data, model
+from fxh_cli import data, evaluate, predict, train
 
 COMMANDS = ("prepare", "validate", "inspect", "export", "preview", "synth")
-MODEL_PARSERS = {"fxh-train": model.train_parser, "fxh-predict": model.predict_parser, "fxh-eval": model.eval_parser}
+MODEL_PARSERS = {"fxh-train": train.build_parser, "fxh-predict": predict.build_parser,
+                 "fxh-eval": evaluate.build_parser}
 
 
 def every_parser() -> dict[str, argparse.ArgumentParser]:
@@ -77,7 +78,7 @@ def test_top_level_help_is_plain_text_and_lists_every_command():
 
 
 def test_synth_help_and_readme_agree_on_full_scale():
-    """BIWI sequences average ~6.5 s (FACTS.md: CodeTalker's test-A, 24 sequences, 3879 frames at
+    """BIWI sequences average ~6.5 s (docs/facts.md: CodeTalker's test-A, 24 sequences, 3879 frames at
     25 fps, is 6.47 s each); the README and synth's help say the same command."""
     import pathlib
 

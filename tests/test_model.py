@@ -15,7 +15,7 @@ from fxh_model.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
 
 BIWI_SUBJECTS = [f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)]
-# FACTS.md §5, checked against paper Tables 3 and 4
+# docs/facts.md §5, checked against paper Tables 3 and 4
 TABLE3 = {"none": 114_166_622, "conv": 109_966_174, "conv+projection": 109_571_166, "paper": 95_395_422,
           "layers:4": 81_219_678, "layers:6": 67_043_934, "layers:8": 52_868_190, "layers:10": 38_692_446,
           "layers:11": 31_604_574, "all": 19_795_678}
@@ -42,7 +42,7 @@ def tiny():
 @pytest.mark.parametrize("frames", [1, 2, 7, 25, 61])
 def test_T_frames_of_audio_give_exactly_T_frames(tiny, frames):
     audio = torch.randn(1, frames * 640)
-    # the trap: HuBERT alone gives 2T - 1 frames for 640·T samples (FACTS.md §4)
+    # the trap: HuBERT alone gives 2T - 1 frames for 640·T samples (docs/facts.md §4)
     raw = tiny.audio_encoder(audio).last_hidden_state
     assert raw.shape[1] == encoder_frames(frames * 640) == (2 * frames - 1 if frames > 0 else 0)
     feats = tiny.encode(audio, frames)

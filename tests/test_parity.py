@@ -16,7 +16,8 @@ pytest.importorskip("transformers")
 
 from kit import wav_bytes  # noqa: E402
 
-from fxh_cli.model import predict_main, train_main  # noqa: E402
+from fxh_cli.predict import main as predict_main  # noqa: E402
+from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # noqa: E402
 from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
@@ -32,7 +33,7 @@ TINY_ARGS = ["--encoder", "tiny", "--lr", "1e-3", "--freeze", "all", "--gru-hidd
 
 
 def upstream_features(encoder, audio: torch.Tensor, frames: int) -> torch.Tensor:
-    """The authors' input side, written out from FACTS.md §9: (1, N) raw audio → (1, min(T, pairs),
+    """The authors' input side, written out from docs/facts.md §9: (1, N) raw audio → (1, min(T, pairs),
     2D). The utterance standardised, HuBERT on the unpadded audio, the odd last frame dropped, at
     most 2T frames kept, consecutive pairs concatenated."""
     x = (audio - audio.mean()) / torch.sqrt(audio.var(unbiased=False) + 1e-7)
