@@ -7,10 +7,11 @@ import json
 import os
 import sys
 
-from fxh_cli.options import Parser, int_in, positive_float
+from fxh_cli.options import Parser, float_in, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
+MAX_STREAM_S = 60.0  # --chunk-s, --lookahead-s: each encoder pass holds that much audio (offline's holds 24 s)
 
 TRAIN_EPILOG = """\
 examples:
@@ -26,6 +27,7 @@ examples:
   fxh-predict runs/fxh speech.flac -o out/s.npy --subject F2 --condition M3 --frames obj
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
   fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
+  fxh-predict runs/fxh long.wav -o out/long.npy --stream --chunk-s 0.5 --lookahead-s 0.5   # as a live stream
 """
 EVAL_EPILOG = """\
 examples:
@@ -174,6 +176,7 @@ def _checkpoints(run: str) -> dict:
 
 def predict_parser() -> Parser:
     from fxh_model.modes import ALIGNMENTS, POINTERS
+    from fxh_model.stream import CHUNK_S, CONTEXT_S, LOOKAHEAD_S
 
     p = Parser(prog="fxh-predict", epilog=PREDICT_EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
@@ -205,6 +208,16 @@ def predict_parser() -> Parser:
     p.add_argument("--alignment", choices=ALIGNMENTS,
                    help="how encoder frames become output frames (see fxh-train --help); default: the model's own, "
                         "the run's --alignment, upstream for a released .pth")
+    p.add_argument("--stream", action="store_true",
+                   help="predict as from a live stream: the recording read a block at a time, encoded in chunks with "
+                        f"a bounded look-ahead and {CONTEXT_S:g} s of left context, the GRU state carried, frames "
+                        "appended to OUT.npy as they come (flat memory); the same frames as offline, within the "
+                        "deviation that the shorter look-ahead and running audio statistics cause (README)")
+    p.add_argument("--chunk-s", type=float_in(0, MAX_STREAM_S, lo_open=True), metavar="SECONDS",
+                   help=f"with --stream: seconds of output frames per encoder pass (default: {CHUNK_S:g})")
+    p.add_argument("--lookahead-s", type=float_in(0, MAX_STREAM_S), metavar="SECONDS",
+                   help=f"with --stream: seconds of future audio the encoder hears past each chunk (default: "
+                        f"{LOOKAHEAD_S:g}); a frame comes out at most chunk + look-ahead after its audio")
     p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
     p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -212,7 +225,10 @@ def predict_parser() -> Parser:
 
 
 def predict_main(argv: list[str] | None = None) -> int:
-    args = predict_parser().parse_args(argv)
+    p = predict_parser()
+    args = p.parse_args(argv)
+    if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
+        p.error("--chunk-s and --lookahead-s go with --stream")
     raise_on_signals()
     try:
         # never written over what it reads, even with --force: the recording, the run, the dataset
@@ -237,9 +253,16 @@ def predict_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--condition {condition!r} is not a training subject ({', '.join(trained)})")
         emotion, intensity = _emotion(model.cfg, args)
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        r = predict_file(model, args.audio, args.out, templates[subject], stats[subject], trained.index(condition),
-                         model_emotion(model.cfg, emotion, intensity, "--emotion/--intensity"), faces, args.frames,
-                         intensity=intensity, progress=not (args.quiet or args.json))
+        inputs = (model, args.audio, args.out, templates[subject], stats[subject], trained.index(condition),
+                  model_emotion(model.cfg, emotion, intensity, "--emotion/--intensity"), faces, args.frames)
+        if args.stream:
+            from fxh_model.stream import stream_file
+
+            given = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s}
+            r = stream_file(*inputs, intensity=intensity, progress=not (args.quiet or args.json),
+                            **{k: v for k, v in given.items() if v is not None})
+        else:
+            r = predict_file(*inputs, intensity=intensity, progress=not (args.quiet or args.json))
     except ModuleNotFoundError as exc:
         return _missing("fxh-predict", exc)
     except _user_errors() as exc:
@@ -256,7 +279,9 @@ def predict_main(argv: list[str] | None = None) -> int:
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {model.cfg.output_fps:g} fps), "
           f"template {subject}, conditioned on {condition}, {emotion}"
           f"{'' if intensity is None else f' (intensity {intensity})'}; {source}, alignment {model.cfg.alignment}"
-          + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
+          + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else "")
+          + (f"; streamed: {r['stream']['chunk_s']:g} s chunks, {r['stream']['lookahead_s']:g} s look-ahead, "
+             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else ""))
     return 0
 
 

@@ -73,10 +73,20 @@ def _check_rate(rate: int, source: str) -> None:
 def open_audio(data: bytes, source: str) -> tuple[AudioInfo, Iterator[np.ndarray]]:
     """Open wav / flac ``data``: its AudioInfo (``samples`` filled in once the chunks are all read)
     and its 16 kHz mono float32 chunks (see ``_to_16k_mono``). InputError when unreadable."""
+    return _open(_ViewFile(data), source)
+
+
+def open_audio_file(path: str) -> tuple[AudioInfo, Iterator[np.ndarray]]:
+    """``open_audio`` for a file on disk, read a block at a time: memory stays one block, whatever
+    the recording's length (``decode_audio`` of its bytes holds them all)."""
+    return _open(path, path)
+
+
+def _open(file, source: str) -> tuple[AudioInfo, Iterator[np.ndarray]]:
     import soundfile as sf
 
     try:
-        f = sf.SoundFile(_ViewFile(data))
+        f = sf.SoundFile(file)
     except (sf.LibsndfileError, RuntimeError, TypeError, ValueError) as exc:
         raise _unreadable(source, exc) from None
     info = AudioInfo(int(f.samplerate), int(f.channels), 0, str(f.subtype))
