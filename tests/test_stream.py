@@ -141,6 +141,16 @@ def test_output_does_not_depend_on_how_the_audio_is_cut(model, speech):
                                                             **options))), one)
 
 
+def test_the_readme_example_runs_as_written(model, speech):
+    from readme_code import readme_python
+
+    pieces_ = pieces(speech[:2 * 16000 + 99], [700, 1234])
+    ns = {"model": model, "template": TEMPLATE, "stats": STATS, "pieces": pieces_}
+    exec(readme_python("Streaming inference"), ns)
+    assert sum(len(f) for f in ns["frames"]) == round((2 * 16000 + 99) / SPF) and all(len(r) for r in ns["ready"])
+    assert np.array_equal(np.concatenate(ns["frames"]), np.concatenate(ns["ready"]))
+
+
 def test_running_moments_are_those_of_everything_so_far():
     rng = np.random.default_rng(3)
     x = (rng.normal(0.3, 0.2, 50_000) ** 3).astype(np.float32)
