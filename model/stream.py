@@ -95,8 +95,8 @@ class Moments:
 
 
 def whole_frames(seconds: float, fps: float) -> int:
-    """The whole frames in ``seconds`` (as predict_file turns window_s and context_s into frames),
-    rounded to 1e-9 frame first, so that 1.16 s at 25 fps is 29 frames, not the 28 of int(28.999…)."""
+    """The whole frames in ``seconds``, rounded down as predict_file turns window_s and context_s
+    into frames, but to 1e-9 frame first: 1.16 s at 25 fps is 29 frames (int(1.16 * 25) is 28)."""
     return math.floor(round(seconds * fps, 9))
 
 
@@ -135,8 +135,7 @@ class StreamingPredictor:
         self.chunk = max(1, whole_frames(chunk_s, fps))
         self.lookahead, self.context = whole_frames(lookahead_s, fps), whole_frames(context_s, fps)
         self.pad_to_frames = model.cfg.alignment == FXH
-        device = next(model.parameters()).device
-        self.device = device
+        self.device = device = next(model.parameters()).device
         self.cond = one_hot(condition, len(model.cfg.subjects)).to(device)
         self.emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
         self.tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
