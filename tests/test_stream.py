@@ -213,6 +213,20 @@ def test_bad_use_is_refused_in_one_line(model):
         p.feed(np.zeros(10, np.float32))
 
 
+def test_a_recording_refused_at_its_end_leaves_nothing(model, tmp_path):
+    """Silence is only known once all of it is read, after frames were written: the temporary .npy
+    goes, ``out`` stays as it was."""
+    from fxh_data.errors import InputError
+
+    silent = tmp_path / "silent.wav"
+    silent.write_bytes(wav_bytes(np.zeros(3 * 16000), 16000))
+    out = tmp_path / "s.npy"
+    out.write_bytes(b"theirs")
+    with pytest.raises(InputError, match="silent"):
+        stream_file(model, str(silent), str(out), TEMPLATE, STATS, 0, 0, chunk_s=0.2, lookahead_s=0.1)
+    assert sorted(os.listdir(tmp_path)) == ["s.npy", "silent.wav"] and out.read_bytes() == b"theirs"
+
+
 def test_ten_minutes_stream_in_flat_memory(model, tmp_path):
     """10 min of audio (a 19 MB wav) through the file path: the process grows by less than 20 MB
     at its peak, where holding the decoded recording alone would take 38 MB (predict_file holds it
