@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 
 from fxh_cli.errors import fail, missing, user_errors
-from fxh_cli.options import Parser
+from fxh_cli.options import Parser, float_in
 from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+MAX_STREAM_S = 60.0  # --chunk-s, --lookahead-s: each encoder pass holds that much audio (offline's holds 24 s)
 
 EPILOG = """\
 examples:
@@ -14,11 +16,13 @@ examples:
   fxh-predict runs/fxh speech.flac -o out/s.npy --subject F2 --condition M3 --frames obj
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
   fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
+  fxh-predict runs/fxh long.wav -o out/long.npy --stream --chunk-s 0.5 --lookahead-s 0.5   # as a live stream
 """
 
 
 def build_parser() -> Parser:
     from fxh_model.modes import ALIGNMENTS, POINTERS
+    from fxh_model.stream import CHUNK_S, CONTEXT_S, LOOKAHEAD_S
 
     p = Parser(prog="fxh-predict", epilog=EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
@@ -50,15 +54,27 @@ def build_parser() -> Parser:
     p.add_argument("--alignment", choices=ALIGNMENTS,
                    help="how encoder frames become output frames (see fxh-train --help); default: the model's own, "
                         "the run's --alignment, upstream for a released .pth")
+    p.add_argument("--stream", action="store_true",
+                   help="predict as from a live stream: the recording read a block at a time, encoded in chunks with "
+                        f"a bounded look-ahead and {CONTEXT_S:g} s of left context, the GRU state carried, frames "
+                        "appended to OUT.npy as they come (flat memory); the same frames as offline, within the "
+                        "deviation that the shorter look-ahead and running audio statistics cause (README)")
+    p.add_argument("--chunk-s", type=float_in(0, MAX_STREAM_S, lo_open=True), metavar="SECONDS",
+                   help=f"with --stream: seconds of output frames per encoder pass (default: {CHUNK_S:g})")
+    p.add_argument("--lookahead-s", type=float_in(0, MAX_STREAM_S), metavar="SECONDS",
+                   help=f"with --stream: seconds of future audio the encoder hears past each chunk (default: "
+                        f"{LOOKAHEAD_S:g}); a frame comes out at most chunk + look-ahead after its audio")
     p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
     p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
-
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    args = p.parse_args(argv)
+    if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
+        p.error("--chunk-s and --lookahead-s go with --stream")
     raise_on_signals()
     try:
         from fxh_model.predict import Predictor, check_request
@@ -67,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset)
         predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
         r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
-                              args.frames, progress=not (args.quiet or args.json))
+                              args.frames, progress=not (args.quiet or args.json),
+                              stream={"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None)
     except ModuleNotFoundError as exc:
         return missing("fxh-predict", exc, prefer="model")
     except user_errors() as exc:
@@ -83,5 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     strength = "" if r["intensity"] is None else f" (intensity {r['intensity']})"
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {r['fps']:g} fps), "
           f"template {r['subject']}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
-          f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else ""))
+          f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else "")
+          + (f"; streamed: {r['stream']['chunk_s']:g} s chunks, {r['stream']['lookahead_s']:g} s look-ahead, "
+             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else ""))
     return 0

@@ -251,13 +251,15 @@ class Predictor:
 
     def predict(self, audio_path: str, out: str, subject: str | None = None, condition: str | None = None,
                 emotion: str | None = None, intensity: int | None = None, frames: str | None = None,
-                progress: bool = False) -> dict:
+                progress: bool = False, stream: dict | None = None) -> dict:
         """``predict_file`` of the recording ``audio_path`` into ``out`` ((T, V, 3) float32 .npy, raw
         units; replaced if it exists): ``subject``'s template (default the first training subject),
         conditioned on the training subject ``condition`` (default ``subject`` where it is one,
         else the first), the emotion label ``emotion`` (default neutral where the model has it,
         else its first) at ``intensity`` (default the lowest, for data with intensities);
-        ``frames`` 'obj' or 'ply' also writes one mesh per frame. Returns predict_file's record
+        ``frames`` 'obj' or 'ply' also writes one mesh per frame. ``stream``: predict as from a live
+        stream instead (``fxh_model.stream.stream_file``), with its ``chunk_s`` and ``lookahead_s``
+        where given (None: the defaults). Returns predict_file's record
         with fps, subject, condition, emotion, intensity, alignment and ``weights``
         (``Checkpoint.to_json``): ``fxh-predict --json``."""
         from .evaluate import model_emotion
@@ -275,8 +277,14 @@ class Predictor:
         intensity = intensity if intensity is not None else (self.intensities[0] if self.intensities else None)
         index = model_emotion(cfg, emotion, intensity, "--emotion/--intensity")
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        r = predict_file(self.model, audio_path, out, self.templates[subject], self.stats[subject],
-                         self.subjects.index(condition), index, self.faces, frames, intensity=intensity,
-                         progress=progress)
+        inputs = (self.model, audio_path, out, self.templates[subject], self.stats[subject],
+                  self.subjects.index(condition), index, self.faces, frames)
+        if stream is None:
+            r = predict_file(*inputs, intensity=intensity, progress=progress)
+        else:
+            from .stream import stream_file
+
+            r = stream_file(*inputs, intensity=intensity, progress=progress,
+                            **{k: v for k, v in stream.items() if v is not None})
         return {**r, "fps": cfg.output_fps, "subject": subject, "condition": condition, "emotion": emotion,
                 "intensity": intensity, "alignment": cfg.alignment, "weights": self.checkpoint.to_json()}
