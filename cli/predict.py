@@ -81,10 +81,10 @@ def main(argv: list[str] | None = None) -> int:
 
         # never written over what it reads, even with --force: the recording, the run, the dataset
         check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset)
+        stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
         predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
         r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
-                              args.frames, progress=not (args.quiet or args.json),
-                              stream={"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None)
+                              args.frames, progress=not (args.quiet or args.json), stream=stream)
     except ModuleNotFoundError as exc:
         return missing("fxh-predict", exc, prefer="model")
     except user_errors() as exc:

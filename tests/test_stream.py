@@ -267,7 +267,7 @@ def run(prepared, tmp_path_factory):
 
 
 def test_fxh_predict_stream_writes_offlines_shape(run, tmp_path, capsys):
-    from fxh_cli.model import predict_main
+    from fxh_cli.predict import main as predict_main
 
     off, live = str(tmp_path / "off.npy"), str(tmp_path / "live.npy")
     assert predict_main([run, SPEECH_WAV, "-o", off, "--subject", "F3", "--quiet"]) == 0
