@@ -286,3 +286,14 @@ def test_opens_at_once_fetch_each_shard_once_and_clear_a_dead_opens_leftovers(pr
     assert results == [folder, folder] and not os.path.exists(leftover)
     gets = sorted(os.path.basename(p) for method, p in _shard_requests(server) if method == "GET")
     assert gets == sorted(sh["name"] for sh in manifest["shards"])  # the second open waited for the first
+
+
+def test_validate_takes_a_url_and_checks_the_verified_cache(prepared, server, cache, capsys):
+    from fxh_cli.data import main as data_main
+
+    assert data_main(["validate", server.url, "--quiet", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and report["checked"]["samples"] == len(_manifest(prepared)["samples"])
+    assert data_main(["validate", server.url + "/nowhere", "--quiet"]) == 2  # one line, not a traceback
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "nowhere" in err
