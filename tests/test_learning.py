@@ -16,6 +16,7 @@ from fxh_model.evaluate import evaluate  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402
 
 
+@pytest.mark.slow
 def test_held_out_lve_below_half_the_mean_offset_baseline(tmp_path):
     corpus, data, run = str(tmp_path / "c"), str(tmp_path / "d"), str(tmp_path / "r")
     # 2 subjects x 30 training sentences; 37–40 are faceXhubert's val (37, 38) and test (39, 40)

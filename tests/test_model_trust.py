@@ -116,6 +116,7 @@ def kill_before_file_operation(monkeypatch, folder, n):
     monkeypatch.setattr(safetensors_torch, "save_file", guard(safetensors_torch.save_file, path_arg=1))
 
 
+@pytest.mark.slow
 def test_a_kill_between_any_two_file_operations_of_a_save_resumes_to_the_same_weights(prepared, reference,
                                                                                       tmp_path, monkeypatch):
     monkeypatch.setattr("fxh_model.train.plot_losses", lambda rows, path: None)  # not a checkpoint; slow

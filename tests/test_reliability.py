@@ -108,6 +108,7 @@ def test_sigkill_anywhere_then_rerun_is_identical(jobs, point, tiny_corpus, prep
             == open(os.path.join(prepared, "manifest.json"), "rb").read())
 
 
+@pytest.mark.slow
 def test_training_killed_then_resumed_has_the_same_weights(prepared, tmp_path):
     pytest.importorskip("transformers")
     from fxh_model.checkpoint import load_checkpoint
@@ -142,6 +143,7 @@ def _tree_hashes(folder):
     return out
 
 
+@pytest.mark.slow
 def test_no_command_modifies_its_inputs(tiny_corpus, prepared, tmp_path):
     from fxh_cli.data import main
 
@@ -225,6 +227,7 @@ def test_disk_full_is_a_clear_error_and_leaves_no_corrupt_shard(tiny_corpus, pre
     assert file_hashes(out) == file_hashes(prepared)
 
 
+@pytest.mark.slow
 def test_peak_memory_does_not_grow_with_the_corpus(tmp_path):
     from fxh_data.synth import SynthOptions, synth
 
