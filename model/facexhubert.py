@@ -121,6 +121,7 @@ class FaceXHuBERT(nn.Module):
         self.fc = nn.Linear(cfg.gru_hidden, 3 * cfg.n_vertices)
         nn.init.zeros_(self.fc.weight)
         nn.init.zeros_(self.fc.bias)
+        self._front_cache: dict[tuple[str, int], torch.Tensor] | None = None
 
     def samples_per_frame(self) -> float:
         return SAMPLE_RATE / self.cfg.output_fps
@@ -135,30 +136,101 @@ class FaceXHuBERT(nn.Module):
         return self.features(standardise(audio), frames)
 
     def features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
-        """Like ``encode`` for audio already standardised (a window of a long recording), per
+        """Like ``encode`` for (B, N) audio already standardised (a window of a long recording), per
         ``cfg.alignment`` (module docstring)."""
-        if self.cfg.alignment == UPSTREAM:
-            return self._upstream_features(x, frames)
+        hidden = self.hidden([self._aligned(row, frames) for row in x])
+        return torch.stack([self._adjusted(h, frames) for h in hidden])
+
+    def encode_batch(self, audios: list[torch.Tensor], frames: list[int],
+                     keys: list[str] | None = None) -> torch.Tensor:
+        """B utterances of their own lengths, raw 16 kHz audio (N_b,) float32 for T_b = ``frames[b]``
+        output frames each (see ``encode``) → decoder input (B, max T_b, ceil(ratio)·D) float32, zero
+        past each T_b. Each sample's features are those of ``encode`` on it alone, to float
+        tolerance (``hidden``). ``keys`` name the utterances for the front end's cache."""
+        xs = [self._aligned(standardise(a), t) for a, t in zip(audios, frames, strict=True)]
+        feats = [self._adjusted(h, t) for h, t in zip(self.hidden(xs, keys), frames, strict=True)]
+        return nn.utils.rnn.pad_sequence(feats, batch_first=True)
+
+    def _aligned(self, x: torch.Tensor, frames: int) -> torch.Tensor:
+        """A standardised (N,) utterance of ``frames`` output frames as the encoder takes it. fxh
+        alignment: padded so that the frames come out centred (``padding_for``; samples past the
+        frames' own, the rest of a recording, stand in for right padding). Upstream: as it is."""
         n = x.shape[-1]
+        if self.cfg.alignment == UPSTREAM:
+            least = CONV_FIELD + CONV_STRIDE * (int(self.ratio) - 1)  # the samples that give k encoder frames
+            if n < least:
+                raise ValueError(f"the upstream alignment needs at least {least} samples "
+                                 f"({least / SAMPLE_RATE * 1000:g} ms) of audio for one output frame; got {n}")
+            return x
         own = min(n, self.frame_samples(frames))
         left, right = padding_for(own, frames, self.ratio)
-        # samples past the frames' own (the rest of a recording) stand in for right padding
-        x = nn.functional.pad(x, (left, max(0, right - (n - own))))
-        feats = self.audio_encoder(x).last_hidden_state[:, : math.ceil(self.ratio * frames)]
-        return adjust(feats, frames, self.ratio)
+        return nn.functional.pad(x, (left, max(0, right - (n - own))))
 
-    def _upstream_features(self, x: torch.Tensor, frames: int) -> torch.Tensor:
-        """The authors' alignment: unpadded, the odd last encoder frame dropped, consecutive pairs
-        concatenated, the first T pairs; the last pair repeated for frames the audio does not reach."""
+    def _adjusted(self, h: torch.Tensor, frames: int) -> torch.Tensor:
+        """(L, D) encoder states of one utterance → (T, ceil(ratio)·D) decoder input. fxh: the first
+        ceil(ratio·T) states, adjusted (``adjust``). Upstream: the odd last state dropped,
+        consecutive pairs concatenated, the first T pairs, the last repeated for frames the audio
+        does not reach."""
+        if self.cfg.alignment == FXH:
+            return adjust(h[None, : math.ceil(self.ratio * frames)], frames, self.ratio)[0]
         k = int(self.ratio)
-        least = CONV_FIELD + CONV_STRIDE * (k - 1)  # the samples that give k encoder frames
-        if x.shape[-1] < least:
-            raise ValueError(f"the upstream alignment needs at least {least} samples "
-                             f"({least / SAMPLE_RATE * 1000:g} ms) of audio for one output frame; got {x.shape[-1]}")
-        feats = self.audio_encoder(x).last_hidden_state
-        b, length, d = feats.shape
-        feats = feats[:, : k * min(length // k, frames)].reshape(b, -1, k * d)
-        return torch.cat([feats, feats[:, -1:].expand(b, frames - feats.shape[1], k * d)], 1)
+        length, d = h.shape
+        pairs = h[: k * min(length // k, frames)].reshape(-1, k * d)
+        return torch.cat([pairs, pairs[-1:].expand(frames - pairs.shape[0], k * d)])
+
+    def hidden(self, xs: list[torch.Tensor], keys: list[str] | None = None) -> list[torch.Tensor]:
+        """The encoder's last hidden states (L_b, D) float32 of each (N_b,) waveform, L_b =
+        ``encoder_frames(N_b)``. The conv front end runs per group of equal lengths (its first
+        layer's GroupNorm spans the whole utterance: zero-padding a waveform would change every
+        feature), the rest batched over the front end's zero-padded output with an attention mask:
+        transformers zeroes padded frames before the positional convolution (so real frames see
+        the zeros an utterance alone is padded with) and masks them as keys; SpecAugment's spans
+        are drawn within each utterance's own frames (transformers' forward would draw them over
+        the padded length)."""
+        enc = self.audio_encoder
+        convs = self.front_end(xs, keys)
+        lengths = [c.shape[0] for c in convs]
+        mask = None
+        if len(convs) == 1:
+            extract = convs[0][None]
+        else:
+            extract = nn.utils.rnn.pad_sequence(convs, batch_first=True)
+            if len(set(lengths)) > 1:
+                mask = torch.arange(extract.shape[1], device=extract.device)[None] < torch.tensor(
+                    lengths, device=extract.device)[:, None]
+        h = enc.feature_projection(extract)
+        h = enc._mask_hidden_states(h, attention_mask=mask)
+        h = enc.encoder(h, attention_mask=mask).last_hidden_state
+        return [h[b, :n] for b, n in enumerate(lengths)]
+
+    def front_end(self, xs: list[torch.Tensor], keys: list[str] | None = None) -> list[torch.Tensor]:
+        """The conv front end's output (L_b, C) float32 of each (N_b,) waveform, run once per group of
+        equal lengths; with the cache on (``cache_front_end``) and ``keys`` given, each utterance's
+        is computed once and kept."""
+        out: list[torch.Tensor | None] = [None] * len(xs)
+        cache = self._front_cache if keys is not None else None
+        if cache is not None:
+            for i, (k, x) in enumerate(zip(keys, xs, strict=True)):
+                out[i] = cache.get((k, x.shape[-1]))
+        groups: dict[int, list[int]] = {}
+        for i, x in enumerate(xs):
+            if out[i] is None:
+                groups.setdefault(x.shape[-1], []).append(i)
+        for idx in groups.values():
+            conv = self.audio_encoder.feature_extractor(torch.stack([xs[i] for i in idx])).transpose(1, 2)
+            for j, i in enumerate(idx):
+                out[i] = conv[j]
+                if cache is not None:
+                    cache[(keys[i], xs[i].shape[-1])] = conv[j]
+        return out
+
+    def cache_front_end(self, on: bool = True) -> None:
+        """Keep each utterance's conv front-end output (by key and length), for as long as the front
+        end is frozen: it has no dropout and its GroupNorm keeps no running statistics, so the
+        output of the same utterance never changes. Refused when the front end trains."""
+        if on and any(p.requires_grad for p in self.audio_encoder.feature_extractor.parameters()):
+            raise ValueError("the conv front end trains (--freeze none): its output cannot be cached")
+        self._front_cache = {} if on else None
 
     def covered_frames(self, n_samples: int, frames: int) -> int:
         """How many of the ``frames`` output frames the audio (``n_samples``) reaches: all with the
@@ -168,11 +240,19 @@ class FaceXHuBERT(nn.Module):
         return min(frames, encoder_frames(n_samples) // int(self.ratio))
 
     def decode(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
-               template: torch.Tensor, state: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               template: torch.Tensor, state: torch.Tensor | None = None,
+               lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """features (B, T, F); subject (B, n_subjects) one-hot and emotion (B, n_emotions + n_intensities)
-        (``emotion_input``); template (B, V, 3).
-        Returns vertices (B, T, V, 3) and the GRU state (to continue a long recording)."""
-        h, state = self.gru(features, state)
+        (``emotion_input``); template (B, V, 3); ``lengths`` (B,) int64, each sample's real frames
+        when they differ (the GRU runs packed, so padding never reaches a real frame).
+        Returns vertices (B, T, V, 3) (past a sample's length: meaningless) and the GRU state (to
+        continue a long recording)."""
+        if lengths is not None and bool((lengths != features.shape[1]).any()):
+            packed = nn.utils.rnn.pack_padded_sequence(features, lengths.cpu(), batch_first=True, enforce_sorted=False)
+            h, state = self.gru(packed, state)
+            h = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=features.shape[1])[0]
+        else:
+            h, state = self.gru(features, state)
         h = h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None]
         out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
         return out + template[:, None], state
@@ -181,6 +261,13 @@ class FaceXHuBERT(nn.Module):
                 template: torch.Tensor) -> torch.Tensor:
         """(B, N) raw 16 kHz audio (see ``encode``) → (B, T, V, 3) vertices, normalised units."""
         return self.decode(self.encode(audio, frames), subject, emotion, template)[0]
+
+    def forward_batch(self, audios: list[torch.Tensor], frames: list[int], subject: torch.Tensor,
+                      emotion: torch.Tensor, template: torch.Tensor, keys: list[str] | None = None) -> torch.Tensor:
+        """B utterances of their own lengths (``encode_batch``) → (B, max T_b, V, 3) vertices,
+        normalised units; sample b's first T_b frames are those of ``forward`` on it alone."""
+        lengths = torch.tensor(frames, dtype=torch.int64)
+        return self.decode(self.encode_batch(audios, frames, keys), subject, emotion, template, lengths=lengths)[0]
 
 
 def trainable_parameters(model: nn.Module) -> int:
