@@ -6,6 +6,7 @@ Alignment (how encoder frames become output frames; FaceXHuBERT.features has the
 is the authors' code: no padding, the odd encoder frame dropped. Audio context (what the encoder
 hears in training): ``aligned`` the scan's own floor(T·16000/fps) samples; ``full`` the whole
 recording, as upstream encodes the whole ``_cut.wav``, the features cropped to the scan's T frames.
+Precision (fxh-train --precision): fp32, or autocast to bf16 or fp16 (fp16 with a gradient scaler).
 Checkpoint pointers: ``best`` (lowest validation loss) and ``last`` (the final epoch saved).
 """
 
@@ -13,5 +14,7 @@ FXH, UPSTREAM = "fxh", "upstream"
 ALIGNMENTS = (FXH, UPSTREAM)
 ALIGNED, FULL = "aligned", "full"
 AUDIO_CONTEXTS = (ALIGNED, FULL)
+FP32, BF16, FP16 = "fp32", "bf16", "fp16"
+PRECISIONS = (FP32, BF16, FP16)
 LAST, BEST = "last", "best"
 POINTERS = (BEST, LAST)

@@ -11,6 +11,7 @@ finite ends training with one line, the last checkpoint untouched."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -31,6 +32,7 @@ from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
 from fxh_data.reader import PreparedDataset
+from fxh_data.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
 
 from .checkpoint import (
     BEST,
@@ -48,9 +50,10 @@ from .checkpoint import (
     save_checkpoint,
     write_config,
 )
-from .encoder import DEFAULT_ENCODER
+from .distributed import Distributed
+from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
 from .facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot
-from .modes import ALIGNED, AUDIO_CONTEXTS, FXH
+from .modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
 
 
 @dataclass
@@ -70,6 +73,14 @@ class TrainOptions:
     progress: bool = True
     alignment: str = FXH  # fxh or upstream (facexhubert's docstring)
     audio_context: str = ALIGNED  # what the encoder hears: the scan's own samples, or the whole recording ("full")
+    batch_size: int = 1  # samples per step and process (the paper's: 1); the global batch is this × world size
+    workers: int = 0  # DataLoader worker processes (0: read in the training process)
+    precision: str = FP32  # fp32, bf16 or fp16 (autocast; fp16 with a gradient scaler)
+    compile: bool = False  # torch.compile the decoder
+    front_end_cache: bool = True  # keep the frozen conv front end's output per utterance (exact)
+
+
+AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
 
 
 def pick_device(name: str) -> torch.device:
@@ -234,101 +245,187 @@ def open_dataset(dataset: str) -> PreparedDataset:
 
 def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     """Train (or resume) into ``run``: a new or empty folder, or a run of fxh-train's (continued
-    with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary."""
+    with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary.
+
+    Under torchrun (WORLD_SIZE > 1) every process trains its share of each global batch of
+    ``batch_size`` × world samples with DistributedDataParallel, and rank 0 alone writes the run."""
     from fxh_data.progress import bar as progress_bar
 
-    if opts.audio_context not in AUDIO_CONTEXTS:
-        raise ValueError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
+    _check_options(opts)
     ds = open_dataset(dataset)
     preset = opts.preset or ds.manifest["default_split"]
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
         raise ValueError(f"{dataset}: the {preset} train split is empty")
     subjects = sorted({ds[k].subject for k in train_keys}, key=natural_key)
-    device = pick_device(opts.device)
+    dist = Distributed.start(pick_device(opts.device))
+    device = dist.device
     seed_everything(opts.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    with OutputFolder(run, "run") as folder:
-        try:
-            model, config, resumed = _start(ds, dataset, run, opts, preset, subjects)
-        except BaseException:
-            folder.remove_if_created()  # a folder made for nothing goes again
-            raise
-        if resumed is None:
-            _begin(folder, run, ds, config)
-        else:
-            remove_unreferenced(run)  # what a killed save left
-        model.to(device)
-        params = [p for p in model.parameters() if p.requires_grad]
-        optimizer = torch.optim.Adam(params, lr=opts.lr)
-        loss_fn = nn.HuberLoss()
-        start_epoch, rows, best, saved = 1, [], float("inf"), None
-        if resumed is not None:
-            weights, tensors, st = resumed
-            model.load_state_dict(weights)
-            restore_rng(tensors, st["rng"])
-            load_optimizer(optimizer, tensors, st["optimizer"])
-            start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
-            best = float("inf") if st["best_val"] is None else st["best_val"]
-        train_b = Batches(ds, train_keys, subjects, device, opts.audio_context)
-        val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
-        bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train", unit="seq",
-                           disable=not opts.progress)
-        for epoch in range(start_epoch, opts.epochs + 1):
-            t0 = time.perf_counter()
-            train_loss = _train_epoch(model, optimizer, train_b, loss_fn, epoch, opts, saved, bar)
-            val = evaluate_loss(model, val_b, loss_fn)
-            if val is not None and not math.isfinite(val):
-                raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
-            if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
-                raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
-            rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
-                         "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
-            improved = val is not None and val < best
-            if improved:
-                best = val
-            # best before last: a kill between the two leaves last one epoch behind, and resuming
-            # from it redoes that epoch and both pointers
-            pointers = []
-            if improved or (val is None and epoch == opts.epochs):
-                pointers.append(BEST)
-            if epoch % opts.save_every == 0 or epoch == opts.epochs:
-                pointers.append(LAST)
-            _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
-            if pointers:
-                _checkpoint(model, optimizer, run, {"epoch": epoch, "best_val": None if best == float("inf") else best,
-                                                    "metrics": rows}, tuple(pointers))
+    try:
+        with OutputFolder(run, "run") if dist.rank == 0 else contextlib.nullcontext() as folder:
+            try:
+                model, config, resumed = dist.agree(lambda: _start(ds, dataset, run, opts, preset, subjects),
+                                                    lambda r: 0 if r[2] is None else r[2][2]["epoch"], run)
+            except BaseException:
+                if folder is not None:
+                    folder.remove_if_created()  # a folder made for nothing goes again
+                raise
+            if dist.rank == 0:
+                if resumed is None:
+                    _begin(folder, run, ds, config)
+                else:
+                    remove_unreferenced(run)  # what a killed save left
+            model.to(device)
+            params = [p for p in model.parameters() if p.requires_grad]
+            optimizer = torch.optim.Adam(params, lr=opts.lr)
+            loss_fn = nn.HuberLoss()
+            start_epoch, rows, best, saved = 1, [], float("inf"), None
+            if resumed is not None:
+                weights, tensors, st = resumed
+                model.load_state_dict(weights)
+                restore_rng(tensors, st["rng"])
+                load_optimizer(optimizer, tensors, st["optimizer"])
+                start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
+                best = float("inf") if st["best_val"] is None else st["best_val"]
+            if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
+                model.cache_front_end()
+            step = Step(model, ds, subjects, opts, dist)
+            runner = dist.wrap(step)
+            data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
+            sampler = BucketBatches(data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
+            loader = torch.utils.data.DataLoader(
+                data, batch_sampler=sampler, collate_fn=pad_collate, num_workers=opts.workers,
+                pin_memory=device.type == "cuda", persistent_workers=opts.workers > 0,
+                generator=torch.Generator().manual_seed(opts.seed))  # its seed draw leaves the global generator alone
+            val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
+            bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train",
+                               unit="seq", disable=not opts.progress or dist.rank != 0)
+            for epoch in range(start_epoch, opts.epochs + 1):
+                t0 = time.perf_counter()
+                dist.seed_epoch(opts.seed, epoch)
+                sampler.set_epoch(epoch)
+                train_loss = _train_epoch(step, runner, dist, optimizer, loader, sampler, loss_fn, epoch, opts, saved,
+                                          bar)
+                val = evaluate_loss(model, val_b, loss_fn)
+                if val is not None and not math.isfinite(val):
+                    raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
+                if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+                    raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
+                rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                             "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+                improved = val is not None and val < best
+                if improved:
+                    best = val
+                # best before last: a kill between the two leaves last one epoch behind, and resuming
+                # from it redoes that epoch and both pointers
+                pointers = []
+                if improved or (val is None and epoch == opts.epochs):
+                    pointers.append(BEST)
+                if epoch % opts.save_every == 0 or epoch == opts.epochs:
+                    pointers.append(LAST)
+                if dist.rank == 0:
+                    _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
+                    if pointers:
+                        _checkpoint(model, optimizer, run, {"epoch": epoch, "best_val": None if best == float("inf")
+                                                            else best, "metrics": rows}, tuple(pointers))
+                        crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
                 saved = epoch if LAST in pointers else saved
-                crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
-        bar.close()
+            bar.close()
+    finally:
+        dist.stop()
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
-            "device": str(device), "best_val": None if best == float("inf") else best, "metrics": rows}
+            "device": str(device), "world_size": dist.world, "best_val": None if best == float("inf") else best,
+            "metrics": rows}
 
 
-def _train_epoch(model: FaceXHuBERT, optimizer, batches: Batches, loss_fn, epoch: int, opts: TrainOptions,
-                 saved: int | None, bar) -> float:
-    """One pass over the train split in the epoch's seeded order; returns the mean loss.
-    ``saved``: the epoch of the last checkpoint, for the message should the loss stop being finite."""
-    model.train()
-    order = torch.randperm(len(batches), generator=torch.Generator().manual_seed(opts.seed * 100_003 + epoch))
-    total = 0.0
+def _check_options(opts: TrainOptions) -> None:
+    """Options a caller of ``train`` can get wrong, each refused in one line."""
+    if opts.audio_context not in AUDIO_CONTEXTS:
+        raise ValueError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
+    if opts.precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {opts.precision!r}; choose one of {', '.join(PRECISIONS)}")
+    for name in ("batch_size", "grad_accum"):
+        if getattr(opts, name) < 1:
+            raise ValueError(f"{name} must be at least 1, not {getattr(opts, name)}")
+    if opts.workers < 0:
+        raise ValueError(f"workers must be 0 or more, not {opts.workers}")
+
+
+class Step(nn.Module):
+    """One batch's forward pass and per-sample losses, as the module DistributedDataParallel wraps
+    (its forward is what DDP synchronises the backward of)."""
+
+    def __init__(self, model: FaceXHuBERT, ds: PreparedDataset, subjects: list[str], opts: TrainOptions,
+                 dist: Distributed) -> None:
+        super().__init__()
+        self.model = model
+        self.device = dist.device
+        self.autocast = AUTOCAST.get(opts.precision)
+        # a training subject's one-hot per dataset subject (TorchDataset's index); others have no row used
+        eye = torch.eye(len(subjects))
+        self.subject_rows = torch.stack([eye[subjects.index(s)] if s in subjects else torch.zeros(len(subjects))
+                                         for s in ds.subjects])
+        self.emotions, self.intensities = ds.emotions, ds.intensities
+        self.decode = torch.compile(model.decode) if opts.compile else model.decode
+
+    def conditioning(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n_subjects) one-hots and (B, n_emotions + n_intensities) emotion inputs."""
+        emotion = torch.cat([emotion_input(self.emotions, self.intensities, e, None if i == NO_INTENSITY else i)
+                             for e, i in zip(batch.emotion.tolist(), batch.intensity.tolist(), strict=True)])
+        return self.subject_rows[batch.subject].to(self.device), emotion.to(self.device)
+
+    def forward(self, batch: Batch, loss_fn) -> torch.Tensor:
+        """(B,) float32: each sample's loss, the mean over its covered frames (``covered``)."""
+        m = self.model
+        subject, emotion = self.conditioning(batch)
+        frames = batch.frames.tolist()
+        with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
+            feats = m.encode_batch(batch.audios(), frames, batch.keys)
+            lengths = batch.frames if len(set(frames)) > 1 else None
+            pred = self.decode(feats, subject, emotion, batch.template, lengths=lengths)[0]
+        covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
+        return torch.stack([loss_fn(pred[b:b + 1, :n].float(), batch.vertices[b:b + 1, :n])
+                            for b, n in enumerate(covered_n)])
+
+
+def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, loader, sampler: BucketBatches, loss_fn,
+                 epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
+    """One pass over the train split in the epoch's seeded order (``BucketBatches``); returns the
+    mean loss over its samples. A batch's loss is the mean of its samples' (so its gradient is the
+    mean of theirs); ``grad_accum`` batches make one optimiser step. ``runner``: ``step``, or it
+    wrapped in DistributedDataParallel. ``saved``: the epoch of the last checkpoint, for the
+    message should the loss stop being finite."""
+    step.model.train()
+    scaler = torch.amp.GradScaler(step.device.type, enabled=opts.precision == FP16)
+    weights = sampler.weights()
+    total, count = 0.0, 0
     optimizer.zero_grad()
-    for i, j in enumerate(order.tolist()):
-        b = batches.item(batches.keys[j])
-        cond = batches.conditionings(b["subject"])[0]
-        loss = loss_fn(*covered(model, b, model(b["audio"], b["frames"], cond, b["emotion"], b["template"])))
-        value = loss.item()
-        if not math.isfinite(value):  # stop before the step: nothing of this epoch reaches a checkpoint
-            raise TrainingDiverged(_diverged(f"the training loss on {b['key']} is {value}", epoch, saved))
-        (loss / opts.grad_accum).backward()
-        if (i + 1) % opts.grad_accum == 0 or i + 1 == len(order):
-            optimizer.step()
+    for i, (batch, weight) in enumerate(zip(loader, weights, strict=True)):
+        batch = batch.to(step.device)
+        stepping = (i + 1) % opts.grad_accum == 0 or i + 1 == len(weights)
+        with dist.no_sync(runner, not stepping):
+            losses = runner(batch, loss_fn)
+            values = losses.detach()
+            bad = [(k, v) for k, v in zip(batch.keys, values.tolist(), strict=True) if not math.isfinite(v)]
+            if not dist.all_true(not bad):  # stop before the step: nothing of this epoch reaches a checkpoint
+                what = f"the training loss on {bad[0][0]} is {bad[0][1]}" if bad else \
+                    "the training loss of another process's sample is not finite"
+                raise TrainingDiverged(_diverged(what, epoch, saved))
+            loss = losses.mean() if weight == 1 else losses.mean() * weight
+            scaler.scale(loss / opts.grad_accum).backward()
+        if stepping:
+            scaler.step(optimizer)
+            scaler.update()
             optimizer.zero_grad()
-        total += value
-        bar.update()
+        if weight:
+            total += float(values.sum())
+            count += len(batch.keys)
+        bar.update(len(batch.keys) * dist.world)
         # drawn at the bar's pace (10 s in logs)
-        bar.set_postfix(epoch=epoch, loss=f"{total / (i + 1):.3g}", refresh=False)
-    return total / len(order)
+        bar.set_postfix(epoch=epoch, loss=f"{total / max(count, 1):.3g}", refresh=False)
+    total, count = dist.sum(total, count)
+    return total / count
 
 
 def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, preset: str,
