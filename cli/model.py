@@ -10,6 +10,7 @@ import sys
 from fxh_cli.options import Parser, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 
+MAX_BATCH = 4096  # samples per batch: more than any corpus' train split
 MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
 
 TRAIN_EPILOG = """\
@@ -84,11 +85,12 @@ def _resume_hint(run: str) -> str:
 
 def train_parser() -> Parser:
     from fxh_model.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
-    from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FXH
+    from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FP32, FXH, PRECISIONS
 
     p = Parser(prog="fxh-train", epilog=TRAIN_EPILOG,
                description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
-                           "validating on its val split. Huber loss, Adam, batch 1.")
+                           "validating on its val split. Huber loss, Adam, batch 1 unless --batch-size; "
+                           "under torchrun, DistributedDataParallel.")
     p.add_argument("dataset", metavar="DATASET",
                    help="a prepared dataset folder (checked first as fxh-data validate does, without hashing)")
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR",
@@ -101,7 +103,7 @@ def train_parser() -> Parser:
                         "tests the last epoch's model: --epochs 101, then fxh-predict/fxh-eval --checkpoint last)")
     p.add_argument("--lr", type=positive_float, default=1e-4, metavar="RATE", help="Adam's learning rate")
     p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=1, metavar="N",
-                   help="samples (of batch 1) per optimiser step, each loss divided by N")
+                   help="batches per optimiser step, each batch's loss divided by N")
     p.add_argument("--preset", default=None,
                    help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
     p.add_argument("--freeze", default="paper", choices=list(FREEZE_PRESETS), metavar="PRESET",
@@ -127,6 +129,16 @@ def train_parser() -> Parser:
                    help="what the encoder hears: aligned (the scan's own floor(T·16000/fps) samples) or full (the "
                         "whole recording, as the authors' code encodes the whole _cut.wav; features cropped to T "
                         "frames). Stored in the run")
+    p.add_argument("--batch-size", type=int_in(1, MAX_BATCH), default=1, metavar="N",
+                   help="samples per optimiser step and process (default 1, the paper's): length-bucketed, padded, "
+                        "each sample's loss and gradient those of batch 1; under torchrun the global batch is N × "
+                        "processes")
+    p.add_argument("--workers", type=int_in(0, 256), default=0, metavar="N",
+                   help="DataLoader processes reading the shards (default 0: read in the training process)")
+    p.add_argument("--precision", choices=PRECISIONS, default=FP32,
+                   help="fp32 (default), or autocast to bf16 or fp16 (fp16 with a gradient scaler); stored in the run")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the GRU decoder (needs a C++ compiler; off by default: no gain measured on CPU)")
     p.add_argument("--json", action="store_true",
                    help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
                         "bar)")
@@ -144,7 +156,10 @@ def train_main(argv: list[str] | None = None) -> int:
             encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,
             device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
             gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume,
-            progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context))
+            progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context,
+            batch_size=args.batch_size, workers=args.workers, precision=args.precision, compile=args.compile))
+        if r["rank"]:  # under torchrun rank 0 reports
+            return 0
         checkpoints = _checkpoints(args.out)
     except ModuleNotFoundError as exc:
         return _missing("fxh-train", exc)

@@ -20,6 +20,7 @@ import os
 import random
 import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -335,8 +336,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     finally:
         dist.stop()
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
-            "device": str(device), "world_size": dist.world, "best_val": None if best == float("inf") else best,
-            "metrics": rows}
+            "device": str(device), "world_size": dist.world, "rank": dist.rank,
+            "best_val": None if best == float("inf") else best, "metrics": rows}
 
 
 def _check_options(opts: TrainOptions) -> None:
@@ -362,6 +363,9 @@ class Step(nn.Module):
         self.model = model
         self.device = dist.device
         self.autocast = AUTOCAST.get(opts.precision)
+        if self.autocast is not None and not _autocasts(self.device, self.autocast):
+            raise ValueError(f"--precision {opts.precision}: this torch has no {opts.precision} autocast on "
+                             f"{self.device.type}; use --precision fp32 or another device")
         # a training subject's one-hot per dataset subject (TorchDataset's index); others have no row used
         eye = torch.eye(len(subjects))
         self.subject_rows = torch.stack([eye[subjects.index(s)] if s in subjects else torch.zeros(len(subjects))
@@ -387,6 +391,15 @@ class Step(nn.Module):
         covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
         return torch.stack([loss_fn(pred[b:b + 1, :n].float(), batch.vertices[b:b + 1, :n])
                             for b, n in enumerate(covered_n)])
+
+
+def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
+    """Whether autocast to ``dtype`` works on the device's type (where it does not, torch only warns
+    and computes in float32)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with torch.autocast(device.type, dtype=dtype):
+            return torch.is_autocast_enabled(device.type) and torch.get_autocast_dtype(device.type) == dtype
 
 
 def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, loader, sampler: BucketBatches, loss_fn,

@@ -1,6 +1,7 @@
 """fxh-train / fxh-predict / fxh-eval on prepared shards, with the tiny random encoder."""
 
 import json
+import math
 import os
 
 import numpy as np
@@ -134,3 +135,52 @@ def test_eval_with_the_surface_distance(run, prepared, capsys):
     assert eval_main([run, prepared, *split]) == 0
     table = capsys.readouterr().out
     assert "MFVE raw" in table and "mean_offset" in table
+
+
+FAST = dict(TINY, gru_hidden=16, preset="codetalker")  # 4 training sequences of 6 to 8 frames
+
+
+def _weights(run):
+    return load_checkpoint(run)[0]
+
+
+@pytest.fixture(scope="module")
+def batch2(prepared, tmp_path_factory):
+    """One epoch at batch 2: two steps."""
+    out = str(tmp_path_factory.mktemp("batch2") / "run")
+    train(prepared, out, TrainOptions(epochs=1, batch_size=2, **FAST))
+    return out
+
+
+def test_batched_training_reads_the_same_through_worker_processes(prepared, batch2, tmp_path):
+    """The shards read by two forked DataLoader workers or in the training process: the same
+    weights; the run records the batch size and the workers."""
+    run = str(tmp_path / "workers")
+    train(prepared, run, TrainOptions(epochs=1, batch_size=2, workers=2, **FAST))
+    a, b = _weights(batch2), _weights(run)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    cfg = json.load(open(os.path.join(run, "config.json")))
+    assert cfg["train"]["batch_size"] == 2 and cfg["train"]["workers"] == 2
+
+
+@pytest.mark.parametrize("precision", ["bf16", "fp16"])
+def test_mixed_precision_trains_with_finite_losses_and_is_recorded(prepared, batch2, tmp_path, precision):
+    run = str(tmp_path / precision)
+    r = train(prepared, run, TrainOptions(epochs=1, batch_size=2, precision=precision, **FAST))
+    assert all(math.isfinite(m["train_loss"]) and m["train_loss"] > 0 for m in r["metrics"])
+    assert json.load(open(os.path.join(run, "config.json")))["train"]["precision"] == precision
+    a, b = _weights(run), _weights(batch2)
+    assert all(torch.isfinite(v).all() for v in a.values())
+    assert not torch.equal(a["fc.weight"], b["fc.weight"])  # autocast did compute in lower precision
+
+
+@pytest.mark.parametrize("flag, value, words", [("--batch-size", "0", "must be an integer from 1"),
+                                                ("--workers", "-1", "must be an integer from 0"),
+                                                ("--precision", "fp8", "invalid choice")])
+def test_the_new_training_options_refuse_bad_values_in_one_line(prepared, tmp_path, capsys, flag, value, words):
+    with pytest.raises(SystemExit) as exit_:
+        train_main([prepared, "-o", str(tmp_path / "r"), flag, value, "--quiet"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert words in err[-1] and flag in err[-1]
+    assert not os.path.exists(tmp_path / "r")

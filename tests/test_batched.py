@@ -1,0 +1,180 @@
+"""Batched training is exact: for the same weights, each sample of a padded batch gets the outputs
+it gets alone (the tiny encoder and hubert-base's architecture with random weights, both
+alignments), a batch's gradient is the mean of its samples' gradients, and the batch order is the
+seeded one, bucketed by length and shared out across ranks as documented."""
+
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("transformers")
+
+from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate  # noqa: E402
+from fxh_model.distributed import Distributed  # noqa: E402
+from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
+from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.modes import FULL, FXH, UPSTREAM  # noqa: E402
+from fxh_model.train import Step, TrainOptions, open_dataset  # noqa: E402
+
+SUBJECTS = ["A", "B", "C"]
+VERTICES = 40
+RTOL = 1e-5
+
+
+def randomised(encoder: str, alignment: str = FXH, freeze: str = "paper") -> FaceXHuBERT:
+    """A model in eval mode (no dropout, no SpecAugment) with random, non-zero output weights, so
+    that the outputs see the encoder and the decoder."""
+    torch.manual_seed(0)
+    model = FaceXHuBERT(ModelConfig(VERTICES, SUBJECTS, encoder=encoder, alignment=alignment, freeze=freeze),
+                        pretrained=False).eval()
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        model.fc.weight.copy_(torch.randn(model.fc.weight.shape, generator=g) * 0.05)
+        model.fc.bias.copy_(torch.randn(model.fc.bias.shape, generator=g) * 0.05)
+    return model
+
+
+def close(got: torch.Tensor, want: torch.Tensor) -> float:
+    """max |got − want| relative to max |want|."""
+    return float((got - want).abs().max() / want.abs().max())
+
+
+def utterances(frames: list[int], extra: list[int]) -> list[torch.Tensor]:
+    """Random 16 kHz audio: each utterance T·640 samples (25 fps) plus ``extra`` (a longer recording)."""
+    g = torch.Generator().manual_seed(1)
+    return [0.3 * torch.randn(t * 640 + e, generator=g) for t, e in zip(frames, extra, strict=True)]
+
+
+def batch_against_alone(model: FaceXHuBERT, frames: list[int], extra: list[int]) -> float:
+    audios = utterances(frames, extra)
+    n = len(frames)
+    g = torch.Generator().manual_seed(2)
+    subject = torch.eye(len(SUBJECTS))[torch.arange(n) % len(SUBJECTS)]
+    emotion = torch.eye(2)[torch.arange(n) % 2]
+    template = torch.randn(n, VERTICES, 3, generator=g)
+    with torch.no_grad():
+        batched = model.forward_batch(audios, frames, subject, emotion, template)
+        assert batched.shape == (n, max(frames), VERTICES, 3)
+        worst = 0.0
+        for b, (a, t) in enumerate(zip(audios, frames, strict=True)):
+            alone = model(a[None], t, subject[b:b + 1], emotion[b:b + 1], template[b:b + 1])
+            # relative to what the network adds to the template
+            worst = max(worst, close(batched[b:b + 1, :t] - template[b], alone - template[b]))
+    return worst
+
+
+@pytest.mark.parametrize("alignment", [FXH, UPSTREAM])
+def test_a_padded_batch_gives_each_sample_its_own_outputs_with_the_tiny_encoder(alignment):
+    # different lengths and a whole recording past its scan: every kind of padding at once
+    diff = batch_against_alone(randomised(TINY, alignment), [20, 9, 31, 20], [0, 333, 1000, 5000])
+    assert diff <= RTOL, diff
+
+
+def test_a_padded_batch_gives_each_sample_its_own_outputs_with_hubert_base_architecture():
+    """hubert-base: GroupNorm over time after the first conv (so the front end runs per sample),
+    12 layers of attention over the padded frames, the 128-wide positional convolution."""
+    model = randomised(DEFAULT_ENCODER)
+    assert model.audio_encoder.config.feat_extract_norm == "group"
+    diff = batch_against_alone(model, [25, 40, 32], [0, 0, 700])  # 1 to 1.6 s
+    print(f"\nhubert-base architecture, padded batch of 3 against each alone: max relative difference {diff:.2g}")
+    assert diff <= RTOL, diff
+
+
+def test_padding_is_what_makes_it_exact():
+    """The same lengths batched naively (the waveforms zero-padded, no masks) differ: the test
+    above can fail."""
+    model = randomised(TINY)
+    audios = utterances([9, 31], [0, 0])
+    padded = torch.nn.utils.rnn.pad_sequence(audios, batch_first=True)
+    with torch.no_grad():
+        naive = model.encode(padded, 31)[0, :9]
+        alone = model.encode(audios[0][None], 9)[0]
+    assert close(naive, alone) > 100 * RTOL
+
+
+def grads(step: Step, batch, loss_fn) -> dict[str, torch.Tensor]:
+    step.model.zero_grad()
+    step(batch, loss_fn).mean().backward()
+    return {k: p.grad.clone() for k, p in step.model.named_parameters() if p.requires_grad}
+
+
+@pytest.mark.parametrize("alignment", [FXH, UPSTREAM])
+def test_a_batch_gradient_is_the_mean_of_its_samples_gradients(prepared, alignment):
+    """Through the trainer's own step (TorchDataset, pad_collate, the per-sample losses), every
+    part trainable (the conv front end too), the whole recording as context."""
+    ds = open_dataset(prepared)
+    data = TorchDataset(prepared, "train", audio=FULL)
+    items = [data[i] for i in range(4)]
+    assert len({it["frames"] for it in items}) > 1 and len({len(it["audio"]) for it in items}) == 4
+    subjects = sorted({ds[it["key"]].subject for it in items})
+    opts = TrainOptions(encoder=TINY, freeze="none", alignment=alignment)
+    torch.manual_seed(0)
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=TINY, freeze="none",
+                                    alignment=alignment, emotions=ds.emotions, intensities=ds.intensities),
+                        pretrained=False).eval()
+    torch.nn.init.normal_(model.fc.weight, std=0.01)  # the zero init would leave the encoder without gradient
+    step = Step(model, ds, subjects, opts, Distributed(0, 1, torch.device("cpu")))
+    loss_fn = torch.nn.HuberLoss()
+    together = grads(step, pad_collate(items), loss_fn)
+    alone = [grads(step, pad_collate([it]), loss_fn) for it in items]
+    assert together.keys() == alone[0].keys() and any("feature_extractor" in k for k in together)
+    means = {k: sum(a[k] for a in alone) / len(alone) for k in together}
+    # relative per tensor; a gradient that is zero but for rounding (attention's key bias: softmax
+    # ignores it) against the largest of all
+    floor = 1e-6 * max(float(m.abs().max()) for m in means.values())
+    for k, g in together.items():
+        assert float((g - means[k]).abs().max()) <= RTOL * max(float(means[k].abs().max()), floor), k
+    first_conv = together["audio_encoder.feature_extractor.conv_layers.0.conv.weight"]
+    assert float(together["fc.weight"].abs().max()) > 0 and float(first_conv.abs().max()) > 0
+
+
+def test_batch_one_is_the_seeded_permutation():
+    lengths = [5, 3, 9, 9, 1, 7, 2]
+    s = BucketBatches(lengths, 1, seed=4)
+    for epoch in (1, 2):
+        s.set_epoch(epoch)
+        want = torch.randperm(7, generator=torch.Generator().manual_seed(4 * 100_003 + epoch)).tolist()
+        assert list(s) == [[i] for i in want] and s.weights() == [1.0] * 7 and len(s) == 7
+
+
+def test_buckets_are_seeded_sorted_by_length_and_cover_the_epoch():
+    rng = np.random.default_rng(0)
+    lengths = rng.integers(1, 50, 100).tolist()
+    s = BucketBatches(lengths, 4, seed=1)
+    s.set_epoch(3)
+    batches = list(s)
+    assert len(batches) == len(s) == 25 and sorted(i for b in batches for i in b) == list(range(100))
+    assert batches == list(s)  # deterministic
+    s.set_epoch(4)
+    assert batches != list(s)  # another epoch, another order
+    s.set_epoch(3)
+    # each run of 8 batches is cut from its 32 samples sorted by length: far less spread in a batch
+    # than in batches drawn at random
+    spread = [max(lengths[i] for i in b) - min(lengths[i] for i in b) for b in batches]
+    unbucketed = [max(lengths[i] for i in b) - min(lengths[i] for i in b)
+                  for b in np.array_split(rng.permutation(100), 25)]
+    assert sum(spread) < sum(unbucketed) / 3
+
+
+def test_ranks_share_each_global_batch_and_their_weights_give_its_mean():
+    """World 3, batch 1 per rank: global batches of 3, the last of 1 (10 samples). A rank's share
+    is every third sample; the weights make DDP's average of the ranks' means the batch's mean."""
+    lengths = list(range(10))
+    ranks = [BucketBatches(lengths, 1, seed=0, rank=r, world=3) for r in range(3)]
+    for s in ranks:
+        s.set_epoch(1)
+    whole = ranks[0].global_batches()
+    assert sorted(len(b) for b in whole) == [1, 3, 3, 3]
+    shares = [list(s) for s in ranks]
+    weights = [s.weights() for s in ranks]
+    rng = np.random.default_rng(1)
+    loss = rng.standard_normal(10)  # a per-sample loss
+    for j, batch in enumerate(whole):
+        for r in range(3):
+            assert shares[r][j] == (batch[r::3] or batch[:1])  # a stand-in sample where the share is empty
+        ddp = sum(weights[r][j] * loss[shares[r][j]].mean() for r in range(3)) / 3
+        assert math.isclose(ddp, loss[batch].mean(), rel_tol=1e-12)
+        if len(batch) == 1:
+            assert weights[1][j] == weights[2][j] == 0.0
