@@ -68,3 +68,31 @@ def test_a_run_with_masking_killed_and_resumed_has_the_uninterrupted_weights(pre
     assert proc.returncode == -9, proc.stderr
     subprocess.run(args + ["--resume"], check=True, capture_output=True, timeout=300)
     assert _same(load_checkpoint(ref)[0], load_checkpoint(out)[0])
+
+
+def test_the_front_end_cache_changes_nothing_with_masking_on(prepared, masked_encoder, tmp_path):
+    """The frozen conv front end's output kept per utterance (SpecAugment masks after it, in
+    feature space, so the cache sits before the masking): 2 epochs at batch 2 with and without the
+    cache give identical weights; so do two batched runs."""
+    weights = []
+    for name, cache in (("cached", True), ("again", True), ("uncached", False)):
+        run = str(tmp_path / name)
+        train(prepared, run, TrainOptions(encoder=masked_encoder, epochs=2, batch_size=2, front_end_cache=cache,
+                                          **OPTS))
+        weights.append(load_checkpoint(run)[0])
+    assert _same(weights[0], weights[1]) and _same(weights[0], weights[2])
+
+
+def test_the_front_end_cache_holds_each_utterance_once_and_is_refused_when_it_trains():
+    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
+
+    model = FaceXHuBERT(ModelConfig(10, ["A"], encoder="tiny", freeze="conv"), pretrained=False).train()
+    model.cache_front_end()
+    audio = [torch.randn(3200), torch.randn(4480)]
+    first = model.front_end(audio, ["a", "b"])
+    again = model.front_end([torch.zeros(3200), audio[1]], ["a", "b"])  # by key and length: "a" is not recomputed
+    assert all(torch.equal(x, y) for x, y in zip(first, again, strict=True)) and len(model._front_cache) == 2
+    assert torch.equal(model.front_end(audio[:1])[0], first[0])  # without keys: computed, and the same
+    trains = FaceXHuBERT(ModelConfig(10, ["A"], encoder="tiny", freeze="none"), pretrained=False)
+    with pytest.raises(ValueError, match="front end trains"):
+        trains.cache_front_end()
