@@ -1,20 +1,34 @@
-"""Benchmark: training epoch time against the upstream training loop, and prediction speed.
+"""Benchmark: training epoch time against the upstream training loop, throughput and peak memory
+by batch size, and prediction speed.
 
-(1) Seconds per training epoch on a synthetic corpus, fxh's loop (memory-mapped float32 shards)
-    against a faithful recreation of the upstream loop on the same machine in the same run: the
-    same model, but each item's vertices read with ``np.load`` from a float64 ``.npy`` of shape
-    (T, 3V) (FaceXHuBERT's ``vertices_npy/``), converted to a float32 tensor, batch 1.
-(2) Prediction speed of the hubert-base architecture (random weights: no download here) on the
-    CPU, as seconds of compute per second of audio, on the real speech recording.
+(1) Seconds per training epoch (paper freeze, CPU) on a synthetic corpus, per encoder (the tiny
+    one, and hubert-base's architecture with random weights: no download here), each loop in a
+    fresh process of its own, in the same run:
+    - upstream: a faithful recreation of the authors' loop, the same model, each item's vertices
+      read with ``np.load`` from a float64 ``.npy`` of shape (T, 3V) (FaceXHuBERT's
+      ``vertices_npy/``), batch 1, the conv front end run every step;
+    - fxh batch 1 (the paper's configuration: ``fxh_model.train.train`` itself), without and with
+      the front-end cache;
+    - fxh batched (4 and 16) with the cache.
+    An epoch's time is the fastest of epochs 2…E (epoch 1 warms up and fills the cache).
+(2) Throughput in seconds of audio trained per second, and peak memory (the process' maximum
+    resident set), per batch size; achieved FLOP/s (torch's FLOP counter on one step of each
+    sequence: the matrix products, not Adam's elementwise update) against a float32 matrix
+    product on the same cores.
+(3) Prediction speed of the hubert-base architecture on the CPU, as seconds of compute per second
+    of audio, on the real speech recording.
 
-    python benchmarks/bench_train.py [--encoder tiny] [--subjects 4] [--sentences 1-8] [--seconds 4]
+    python benchmarks/bench_train.py [--encoders tiny,hubert-base] [--subjects 2] [--sentences 1-8]
+                                     [--seconds 2] [--epochs 3] [--batches 1,4,16]
 """
 
 from __future__ import annotations
 
 import argparse
 import glob
+import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -27,54 +41,117 @@ from torch import nn
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_prepare import machine  # noqa: E402
 
-
-def epoch_fxh(model, ds, keys, subjects, opt, loss_fn) -> float:
-    from fxh_model.train import Batches
-
-    b = Batches(ds, keys, subjects, torch.device("cpu"))
-    t = time.perf_counter()
-    for k in keys:
-        item = b.item(k)
-        loss = loss_fn(model(item["audio"], item["frames"], b.conditionings(item["subject"])[0], item["emotion"],
-                             item["template"]), item["vertices"])
-        loss.backward()
-        opt.step()
-        opt.zero_grad()
-    return time.perf_counter() - t
+BASE = "hubert-base"  # hubert-base-ls960's architecture, random weights saved as a local encoder folder
 
 
-def epoch_upstream(model, folder, keys, meta, subjects, opt, loss_fn) -> float:
+def peak_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def child_fxh(job: dict) -> dict:
+    """fxh's trainer itself: per-epoch seconds and losses from its metrics."""
+    from fxh_model.train import TrainOptions, train
+
+    run = tempfile.mkdtemp(prefix="fxh-bench-run-") + "/run"
+    r = train(job["dataset"], run, TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
+                                                batch_size=job["batch"], front_end_cache=job["cache"], progress=False))
+    return {"seconds": [m["seconds"] for m in r["metrics"]], "loss": [m["train_loss"] for m in r["metrics"]]}
+
+
+def child_upstream(job: dict) -> dict:
     """Per item: np.load of the float64 .npy, reshape, FloatTensor; audio held in memory as upstream."""
-    from fxh_model.facexhubert import one_hot
+    from fxh_data.corpora import natural_key
+    from fxh_data.reader import PreparedDataset
+    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, one_hot
 
-    t = time.perf_counter()
+    ds = PreparedDataset(job["dataset"])
+    keys = ds.split("train")
+    subjects = sorted({ds[k].subject for k in keys}, key=natural_key)
+    meta = {k: {"audio": np.array(ds[k].audio), "template": np.array(ds[k].template), "subject": ds[k].subject,
+                "emotion": ds[k].emotion} for k in keys}
+    torch.manual_seed(0)
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=job["encoder"])).train()
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+    loss_fn = nn.HuberLoss()
+    seconds, losses = [], []
+    for _ in range(job["epochs"]):
+        t, total = time.perf_counter(), 0.0
+        for k in keys:
+            m = meta[k]
+            vertice = np.load(os.path.join(job["upstream"], k + ".npy"), allow_pickle=False)
+            vertice = torch.FloatTensor(vertice).reshape(1, vertice.shape[0], -1, 3)
+            audio = torch.FloatTensor(m["audio"])[None]
+            template = torch.FloatTensor(m["template"])[None]
+            cond = one_hot(subjects.index(m["subject"]), len(subjects))
+            loss = loss_fn(model(audio, vertice.shape[1], cond, one_hot(m["emotion"], 2), template), vertice)
+            loss.backward()
+            opt.step()
+            opt.zero_grad()
+            total += loss.item()
+        seconds.append(time.perf_counter() - t)
+        losses.append(total / len(keys))
+    return {"seconds": seconds, "loss": losses}
+
+
+def child_flops(job: dict) -> dict:
+    """FLOPs of one training step (forward and backward) of every training sequence at batch 1,
+    and the cores' float32 matrix-product rate."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from fxh_data.corpora import natural_key
+    from fxh_data.reader import PreparedDataset
+    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, one_hot
+
+    ds = PreparedDataset(job["dataset"])
+    keys = ds.split("train")
+    subjects = sorted({ds[k].subject for k in keys}, key=natural_key)
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=job["encoder"])).train()
+    total = 0
     for k in keys:
-        m = meta[k]
-        vertice = np.load(os.path.join(folder, "vertices_npy", k + ".npy"), allow_pickle=True)
-        vertice = torch.FloatTensor(vertice).reshape(1, vertice.shape[0], -1, 3)
-        audio = torch.FloatTensor(m["audio"])[None]
-        template = torch.FloatTensor(m["template"])[None]
-        cond = one_hot(subjects.index(m["subject"]), len(subjects))
-        loss = loss_fn(model(audio, vertice.shape[1], cond, one_hot(m["emotion"], 2), template), vertice)
-        loss.backward()
-        opt.step()
-        opt.zero_grad()
-    return time.perf_counter() - t
+        s = ds[k]
+        with FlopCounterMode(display=False) as fc:
+            out = model(torch.from_numpy(np.array(s.audio))[None], len(s.vertices), one_hot(0, len(subjects)),
+                        one_hot(0, 2), torch.from_numpy(np.array(s.template))[None])
+            nn.functional.huber_loss(out, torch.from_numpy(np.array(s.vertices))[None]).backward()
+        total += fc.get_total_flops()
+        model.zero_grad()
+    a = torch.randn(2048, 2048)
+    a @ a
+    t = time.perf_counter()
+    for _ in range(5):
+        a @ a
+    return {"flops": total, "matmul_flops_per_s": 5 * 2 * 2048**3 / (time.perf_counter() - t)}
+
+
+def run_child(job: dict) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--child", json.dumps(job)], capture_output=True, text=True,
+                         check=False)
+    if out.returncode:
+        raise RuntimeError(f"{job['kind']} failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--encoder", default="tiny", help="encoder for the epoch comparison (tiny: CPU-sized)")
-    ap.add_argument("--subjects", default="4")
-    ap.add_argument("--sentences", default="1-8")
-    ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--epochs", type=int, default=2, help="epochs timed per loop (after one warm-up epoch)")
-    ap.add_argument("--predict-seconds", type=float, default=11.5)
+    ap.add_argument("--encoders", default=f"tiny,{BASE}", help="encoders compared (tiny, hubert-base)")
+    ap.add_argument("--subjects", default="2", help="synthetic subjects (fxh-data synth --subjects)")
+    ap.add_argument("--sentences", default="1-8", help="synthetic sentences (fxh-data synth --sentences)")
+    ap.add_argument("--seconds", type=float, default=2.0, help="seconds per synthetic sentence")
+    ap.add_argument("--epochs", type=int, default=3, help="epochs per loop (the first is a warm-up)")
+    ap.add_argument("--batches", default="1,4,16", help="fxh batch sizes timed (with the front-end cache)")
+    ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    torch.manual_seed(0)
+    if args.child:
+        job = json.loads(args.child)
+        result = {"fxh": child_fxh, "upstream": child_upstream, "flops": child_flops}[job["kind"]](job)
+        print(json.dumps({**result, "peak_mib": peak_mib()}))
+        return
+    from transformers import HubertModel
+
     from fxh_data.assets import SPEECH_WAV
     from fxh_data.corpora import natural_key
     from fxh_data.reader import PreparedDataset
+    from fxh_model.encoder import base_config
     from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
     from fxh_model.predict import predict_file
 
@@ -88,43 +165,47 @@ def main() -> None:
     ds = PreparedDataset(f"{work}/d")
     keys = ds.split("train")
     subjects = sorted({ds[k].subject for k in keys}, key=natural_key)
-    # the upstream layout: float64 (T, 3V) .npy per sequence; audio and templates in memory
-    os.makedirs(f"{work}/up/vertices_npy")
-    meta = {}
+    os.makedirs(f"{work}/up")  # the upstream layout: float64 (T, 3V) .npy per sequence
     for k in keys:
         s = ds[k]
-        np.save(f"{work}/up/vertices_npy/{k}.npy", np.asarray(s.vertices, np.float64).reshape(len(s.vertices), -1))
-        meta[k] = {"audio": np.array(s.audio), "template": np.array(s.template), "subject": s.subject,
-                   "emotion": s.emotion}
-    frames = sum(ds[k].vertices.shape[0] for k in keys)
-    print(f"machine: {machine()}; torch {torch.__version__}, {torch.get_num_threads()} threads")
-    print(f"corpus: SYNTHETIC, {len(keys)} training sequences, {frames} frames (~{args.seconds} s each), "
-          f"{ds.manifest['vertices']} vertices; encoder {args.encoder}")
-    loss_fn = nn.HuberLoss()
-    runs = {}
-    for name in ("fxh", "upstream"):
-        torch.manual_seed(0)
-        model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=args.encoder),
-                            pretrained=False).train()
-        opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
-        runs[name] = (lambda m=model, o=opt: epoch_fxh(m, ds, keys, subjects, o, loss_fn)) if name == "fxh" else \
-            (lambda m=model, o=opt: epoch_upstream(m, f"{work}/up", keys, meta, subjects, o, loss_fn))
-        runs[name]()  # warm-up: page cache, allocator
-    times = {name: [] for name in runs}
-    for _ in range(args.epochs):  # interleaved, so drift in the machine's speed hits both alike
-        for name, run in runs.items():
-            times[name].append(run())
-    results = {name: min(t) for name, t in times.items()}
-    print(f"(1) seconds per epoch: fxh {results['fxh']:.2f} s, upstream loop {results['upstream']:.2f} s; "
-          f"upstream / fxh = {results['upstream'] / results['fxh']:.2f}x")
+        np.save(f"{work}/up/{k}.npy", np.asarray(s.vertices, np.float64).reshape(len(s.vertices), -1))
     torch.manual_seed(0)
-    base = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects), pretrained=False).eval()  # hubert-base config
+    HubertModel(base_config()).save_pretrained(f"{work}/{BASE}")
+    frames = sum(ds[k].vertices.shape[0] for k in keys)
+    audio_s = sum(len(ds[k].audio) for k in keys) / 16_000
+    print(f"machine: {machine()}; torch {torch.__version__}, {torch.get_num_threads()} threads; "
+          f"load average before: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    print(f"corpus: SYNTHETIC, {len(keys)} training sequences, {frames} frames, {audio_s:.1f} s of audio "
+          f"(~{args.seconds} s each), {ds.manifest['vertices']} vertices; paper freeze; {args.epochs} epochs per "
+          "loop, each loop in its own process, the fastest epoch after the first kept")
+    batches = [int(b) for b in args.batches.split(",")]
+    for name in args.encoders.split(","):
+        encoder = f"{work}/{BASE}" if name == BASE else name
+        base = {"dataset": f"{work}/d", "encoder": encoder, "epochs": args.epochs}
+        jobs = {"upstream loop": {**base, "kind": "upstream", "upstream": f"{work}/up"},
+                "fxh batch 1, no cache": {**base, "kind": "fxh", "batch": 1, "cache": False},
+                **{f"fxh batch {b}, cache": {**base, "kind": "fxh", "batch": b, "cache": True} for b in batches}}
+        results = {label: run_child(job) for label, job in jobs.items()}
+        flops = run_child({**base, "kind": "flops"})
+        up = min(results["upstream loop"]["seconds"][1:])
+        print(f"\nencoder {name}: {flops['flops'] / 1e9:.1f} GFLOP per epoch (matrix products, forward + backward); "
+              f"the cores' float32 matrix product: {flops['matmul_flops_per_s'] / 1e9:.1f} GFLOP/s")
+        print(f"{'loop':24} {'s/epoch':>8} {'epoch 1':>8} {'vs upstream':>11} {'audio s/s':>9} {'GFLOP/s':>8} "
+              f"{'peak MiB':>9}  loss by epoch")
+        for label, r in results.items():
+            best = min(r["seconds"][1:])
+            print(f"{label:24} {best:8.2f} {r['seconds'][0]:8.2f} {up / best:10.2f}x {audio_s / best:9.2f} "
+                  f"{flops['flops'] / best / 1e9:8.1f} {r['peak_mib']:9.0f}  "
+                  + " ".join(f"{x:.4g}" for x in r["loss"]))
+    torch.manual_seed(0)
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects), pretrained=False).eval()  # hubert-base config
     template = ds.template(subjects[0])
     t = time.perf_counter()
-    r = predict_file(base, SPEECH_WAV, f"{work}/pred.npy", template, ds.stats(subjects[0]), 0, 0)
+    r = predict_file(model, SPEECH_WAV, f"{work}/pred.npy", template, ds.stats(subjects[0]), 0, 0)
     secs = time.perf_counter() - t
-    print(f"(2) prediction, hubert-base architecture on CPU: {secs:.2f} s for {r['seconds']:.2f} s of audio = "
+    print(f"\nprediction, hubert-base architecture on CPU: {secs:.2f} s for {r['seconds']:.2f} s of audio = "
           f"{secs / r['seconds']:.3f} s per second of audio ({r['seconds'] / secs:.1f}x real time)")
+    print(f"load average after: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     import shutil
 
     shutil.rmtree(work, ignore_errors=True)
