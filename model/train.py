@@ -95,7 +95,9 @@ def pick_device(name: str) -> torch.device:
 
 
 class Batches:
-    """Samples of a split as model inputs (batch 1), with each subject's conditioning. The audio is
+    """Samples of a split as model inputs (batch 1), with each subject's conditioning: validation's
+    (training reads through ``TorchDataset``), which scores a subject unseen in training against
+    every training subject's conditioning. The audio is
     the scan's own floor(T·16000/fps) samples (``audio_context`` ALIGNED) or the whole recording
     they begin (FULL: as upstream encodes the whole ``_cut.wav``, the model crops to T frames)."""
 
