@@ -2,8 +2,8 @@
 by batch size, and prediction speed.
 
 (1) Seconds per training epoch (paper freeze, CPU) on a synthetic corpus, per encoder (the tiny
-    one, and hubert-base's architecture with random weights: no download here), each loop in a
-    fresh process of its own, in the same run:
+    one, and hubert-base's architecture with random weights: no download here), the loops'
+    epochs interleaved in one process (so that the shared machine's drift hits all alike):
     - upstream: a faithful recreation of the authors' loop, the same model, each item's vertices
       read with ``np.load`` from a float64 ``.npy`` of shape (T, 3V) (FaceXHuBERT's
       ``vertices_npy/``), batch 1, the conv front end run every step;
@@ -11,10 +11,10 @@ by batch size, and prediction speed.
       the front-end cache;
     - fxh batched (4 and 16) with the cache.
     An epoch's time is the fastest of epochs 2…E (epoch 1 warms up and fills the cache).
-(2) Throughput in seconds of audio trained per second, and peak memory (the process' maximum
-    resident set), per batch size; achieved FLOP/s (torch's FLOP counter on one step of each
-    sequence: the matrix products, not Adam's elementwise update) against a float32 matrix
-    product on the same cores.
+(2) Throughput in seconds of audio trained per second, and peak memory (the maximum resident set
+    of a fresh process training 2 epochs with ``train``), per batch size; achieved FLOP/s
+    (torch's FLOP counter on one step of each sequence: the matrix products, not Adam's
+    elementwise update) against a float32 matrix product on the same cores.
 (3) Prediction speed of the hubert-base architecture on the CPU, as seconds of compute per second
     of audio, on the real speech recording.
 
@@ -49,36 +49,81 @@ def peak_mib() -> float:
 
 
 def child_fxh(job: dict) -> dict:
-    """fxh's trainer itself: per-epoch seconds and losses from its metrics."""
+    """fxh's trainer itself (for its peak memory): per-epoch seconds and losses from its metrics."""
+    import shutil
+
     from fxh_model.train import TrainOptions, train
 
-    run = tempfile.mkdtemp(prefix="fxh-bench-run-") + "/run"
-    r = train(job["dataset"], run, TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
-                                                batch_size=job["batch"], front_end_cache=job["cache"], progress=False))
+    work = tempfile.mkdtemp(prefix="fxh-bench-run-")
+    r = train(job["dataset"], f"{work}/run", TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
+                                                          batch_size=job["batch"], front_end_cache=job["cache"],
+                                                          progress=False))
+    shutil.rmtree(work)
     return {"seconds": [m["seconds"] for m in r["metrics"]], "loss": [m["train_loss"] for m in r["metrics"]]}
 
 
-def child_upstream(job: dict) -> dict:
-    """Per item: np.load of the float64 .npy, reshape, FloatTensor; audio held in memory as upstream."""
+def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
+    """fxh's training epoch (``fxh_model.train``'s step, sampler and loader) as a function:
+    returns (seconds, mean loss) of the next epoch."""
+    from fxh_data.corpora import natural_key
+    from fxh_data.progress import bar
+    from fxh_data.reader import PreparedDataset
+    from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate
+    from fxh_model.distributed import Distributed
+    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
+    from fxh_model.train import Step, TrainOptions, _train_epoch
+
+    ds = PreparedDataset(folder)
+    subjects = sorted({ds[k].subject for k in ds.split("train")}, key=natural_key)
+    torch.manual_seed(0)
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=encoder, emotions=ds.emotions,
+                                    intensities=ds.intensities))
+    if cache:
+        model.cache_front_end()
+    opts = TrainOptions(encoder=encoder, batch_size=batch, progress=False)
+    dist = Distributed(0, 1, torch.device("cpu"))
+    step = Step(model, ds, subjects, opts, dist)
+    data = TorchDataset(folder, "train")
+    sampler = BucketBatches(data.frames(), batch, 0)
+    loader = torch.utils.data.DataLoader(data, batch_sampler=sampler, collate_fn=pad_collate,
+                                         generator=torch.Generator().manual_seed(0))
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=opts.lr)
+    epoch = 0
+
+    def run() -> tuple[float, float]:
+        nonlocal epoch
+        epoch += 1
+        sampler.set_epoch(epoch)
+        t = time.perf_counter()
+        loss = _train_epoch(step, step, dist, optimizer, loader, sampler, nn.HuberLoss(), epoch, opts, None,
+                            bar(total=0, disable=True))
+        return time.perf_counter() - t, loss
+
+    return run
+
+
+def upstream_epochs(folder: str, upstream: str, encoder: str):
+    """The upstream loop, per item: np.load of the float64 .npy, reshape, FloatTensor; audio held
+    in memory as upstream. Returns (seconds, mean loss) of the next epoch."""
     from fxh_data.corpora import natural_key
     from fxh_data.reader import PreparedDataset
     from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, one_hot
 
-    ds = PreparedDataset(job["dataset"])
+    ds = PreparedDataset(folder)
     keys = ds.split("train")
     subjects = sorted({ds[k].subject for k in keys}, key=natural_key)
     meta = {k: {"audio": np.array(ds[k].audio), "template": np.array(ds[k].template), "subject": ds[k].subject,
                 "emotion": ds[k].emotion} for k in keys}
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=job["encoder"])).train()
+    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=encoder)).train()
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     loss_fn = nn.HuberLoss()
-    seconds, losses = [], []
-    for _ in range(job["epochs"]):
+
+    def run() -> tuple[float, float]:
         t, total = time.perf_counter(), 0.0
         for k in keys:
             m = meta[k]
-            vertice = np.load(os.path.join(job["upstream"], k + ".npy"), allow_pickle=False)
+            vertice = np.load(os.path.join(upstream, k + ".npy"), allow_pickle=False)
             vertice = torch.FloatTensor(vertice).reshape(1, vertice.shape[0], -1, 3)
             audio = torch.FloatTensor(m["audio"])[None]
             template = torch.FloatTensor(m["template"])[None]
@@ -88,9 +133,9 @@ def child_upstream(job: dict) -> dict:
             opt.step()
             opt.zero_grad()
             total += loss.item()
-        seconds.append(time.perf_counter() - t)
-        losses.append(total / len(keys))
-    return {"seconds": seconds, "loss": losses}
+        return time.perf_counter() - t, total / len(keys)
+
+    return run
 
 
 def child_flops(job: dict) -> dict:
@@ -143,7 +188,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.child:
         job = json.loads(args.child)
-        result = {"fxh": child_fxh, "upstream": child_upstream, "flops": child_flops}[job["kind"]](job)
+        result = {"fxh": child_fxh, "flops": child_flops}[job["kind"]](job)
         print(json.dumps({**result, "peak_mib": peak_mib()}))
         return
     from transformers import HubertModel
@@ -181,22 +226,31 @@ def main() -> None:
     batches = [int(b) for b in args.batches.split(",")]
     for name in args.encoders.split(","):
         encoder = f"{work}/{BASE}" if name == BASE else name
-        base = {"dataset": f"{work}/d", "encoder": encoder, "epochs": args.epochs}
-        jobs = {"upstream loop": {**base, "kind": "upstream", "upstream": f"{work}/up"},
-                "fxh batch 1, no cache": {**base, "kind": "fxh", "batch": 1, "cache": False},
-                **{f"fxh batch {b}, cache": {**base, "kind": "fxh", "batch": b, "cache": True} for b in batches}}
-        results = {label: run_child(job) for label, job in jobs.items()}
+        loops = {"upstream loop": upstream_epochs(f"{work}/d", f"{work}/up", encoder),
+                 "fxh batch 1, no cache": fxh_epochs(f"{work}/d", encoder, 1, False),
+                 **{f"fxh batch {b}, cache": fxh_epochs(f"{work}/d", encoder, b, True) for b in batches}}
+        times = {label: [] for label in loops}
+        losses = {label: [] for label in loops}
+        for _ in range(args.epochs):  # interleaved: drift in the machine's speed hits every loop alike
+            for label, run in loops.items():
+                secs, loss = run()
+                times[label].append(secs)
+                losses[label].append(loss)
+        del loops
+        base = {"dataset": f"{work}/d", "encoder": encoder, "epochs": 2, "cache": True}
+        peak = {label: run_child({**base, "kind": "fxh", "batch": int(label.split()[2].rstrip(","))})["peak_mib"]
+                for label in times if label.endswith("cache") and "no cache" not in label}
         flops = run_child({**base, "kind": "flops"})
-        up = min(results["upstream loop"]["seconds"][1:])
+        up = min(times["upstream loop"][1:])
         print(f"\nencoder {name}: {flops['flops'] / 1e9:.1f} GFLOP per epoch (matrix products, forward + backward); "
               f"the cores' float32 matrix product: {flops['matmul_flops_per_s'] / 1e9:.1f} GFLOP/s")
         print(f"{'loop':24} {'s/epoch':>8} {'epoch 1':>8} {'vs upstream':>11} {'audio s/s':>9} {'GFLOP/s':>8} "
               f"{'peak MiB':>9}  loss by epoch")
-        for label, r in results.items():
-            best = min(r["seconds"][1:])
-            print(f"{label:24} {best:8.2f} {r['seconds'][0]:8.2f} {up / best:10.2f}x {audio_s / best:9.2f} "
-                  f"{flops['flops'] / best / 1e9:8.1f} {r['peak_mib']:9.0f}  "
-                  + " ".join(f"{x:.4g}" for x in r["loss"]))
+        for label, t in times.items():
+            best = min(t[1:])
+            mem = f"{peak[label]:9.0f}" if label in peak else f"{'':9}"
+            print(f"{label:24} {best:8.2f} {t[0]:8.2f} {up / best:10.2f}x {audio_s / best:9.2f} "
+                  f"{flops['flops'] / best / 1e9:8.1f} {mem}  " + " ".join(f"{x:.4g}" for x in losses[label]))
     torch.manual_seed(0)
     model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects), pretrained=False).eval()  # hubert-base config
     template = ds.template(subjects[0])
