@@ -178,3 +178,26 @@ def test_ranks_share_each_global_batch_and_their_weights_give_its_mean():
         assert math.isclose(ddp, loss[batch].mean(), rel_tol=1e-12)
         if len(batch) == 1:
             assert weights[1][j] == weights[2][j] == 0.0
+
+
+def test_the_dataset_gives_frames_intensity_and_either_audio_context_and_collates_them(prepared):
+    from fxh_data.reader import PreparedDataset
+
+    ds = PreparedDataset(prepared)
+    aligned, full = TorchDataset(prepared, "train"), TorchDataset(prepared, "train", audio="full")
+    assert aligned.frames() == [ds[k].vertices.shape[0] for k in aligned.keys]
+    for i in range(len(aligned)):
+        s, a, f = ds[aligned.keys[i]], aligned[i], full[i]
+        assert a["frames"] == f["frames"] == s.vertices.shape[0]
+        assert a["intensity"] == f["intensity"] == (-1 if s.intensity is None else s.intensity)
+        assert np.array_equal(a["audio"].numpy(), s.audio) and np.array_equal(f["audio"].numpy(), s.audio_full)
+    items = [full[i] for i in range(3)]
+    batch = pad_collate(items)
+    longest = max(len(it["audio"]) for it in items)
+    assert batch.audio.shape == (3, longest) and batch.vertices.shape == (3, max(batch.frames.tolist()), 23370, 3)
+    for it, audio, n, t in zip(items, batch.audios(), batch.samples.tolist(), batch.frames.tolist(), strict=True):
+        assert torch.equal(audio, it["audio"]) and n == len(it["audio"])
+        assert torch.equal(batch.vertices[items.index(it), :t], it["vertices"])
+        assert not batch.vertices[items.index(it), t:].any()  # zero padding
+    with pytest.raises(ValueError, match="unknown audio context"):
+        TorchDataset(prepared, "train", audio="whole")
