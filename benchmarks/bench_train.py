@@ -222,7 +222,7 @@ def main() -> None:
           f"load average before: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(f"corpus: SYNTHETIC, {len(keys)} training sequences, {frames} frames, {audio_s:.1f} s of audio "
           f"(~{args.seconds} s each), {ds.manifest['vertices']} vertices; paper freeze; {args.epochs} epochs per "
-          "loop, each loop in its own process, the fastest epoch after the first kept")
+          "loop, epochs interleaved in one process, the fastest after the first kept")
     batches = [int(b) for b in args.batches.split(",")]
     for name in args.encoders.split(","):
         encoder = f"{work}/{BASE}" if name == BASE else name
