@@ -28,7 +28,6 @@ import argparse
 import glob
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -45,7 +44,10 @@ BASE = "hubert-base"  # hubert-base-ls960's architecture, random weights saved a
 
 
 def peak_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    """This process' peak resident set: VmHWM, which starts afresh at exec (Linux keeps
+    getrusage's ru_maxrss across exec, so a child would report its parent's peak)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")) / 1024
 
 
 def child_fxh(job: dict) -> dict:
