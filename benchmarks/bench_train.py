@@ -97,8 +97,8 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
         epoch += 1
         sampler.set_epoch(epoch)
         t = time.perf_counter()
-        loss = _train_epoch(step, step, dist, optimizer, loader, sampler, nn.HuberLoss(), epoch, opts, None,
-                            bar(total=0, disable=True))
+        loss = _train_epoch(step, step, dist, optimizer, torch.amp.GradScaler("cpu", enabled=False), loader, sampler,
+                            nn.HuberLoss(), epoch, opts, None, bar(total=0, disable=True))
         return time.perf_counter() - t, loss
 
     return run

@@ -295,6 +295,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 model.cache_front_end()
             step = Step(model, ds, subjects, opts, dist)
             runner = dist.wrap(step)
+            # fp16's loss scale carries across epochs (not checkpointed: a resumed fp16 run starts it afresh)
+            scaler = torch.amp.GradScaler(device.type, enabled=opts.precision == FP16)
             data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
             sampler = BucketBatches(data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
             loader = torch.utils.data.DataLoader(
@@ -308,8 +310,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 t0 = time.perf_counter()
                 dist.seed_epoch(opts.seed, epoch)
                 sampler.set_epoch(epoch)
-                train_loss = _train_epoch(step, runner, dist, optimizer, loader, sampler, loss_fn, epoch, opts, saved,
-                                          bar)
+                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, loss_fn, epoch, opts,
+                                          saved, bar)
                 val = evaluate_loss(model, val_b, loss_fn)
                 if val is not None and not math.isfinite(val):
                     raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
@@ -404,15 +406,15 @@ def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
             return torch.is_autocast_enabled(device.type) and torch.get_autocast_dtype(device.type) == dtype
 
 
-def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, loader, sampler: BucketBatches, loss_fn,
-                 epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
+def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, scaler, loader, sampler: BucketBatches,
+                 loss_fn, epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
     """One pass over the train split in the epoch's seeded order (``BucketBatches``); returns the
     mean loss over its samples. A batch's loss is the mean of its samples' (so its gradient is the
     mean of theirs); ``grad_accum`` batches make one optimiser step. ``runner``: ``step``, or it
-    wrapped in DistributedDataParallel. ``saved``: the epoch of the last checkpoint, for the
+    wrapped in DistributedDataParallel; ``scaler``: fp16's gradient scaler (a no-op otherwise).
+    ``saved``: the epoch of the last checkpoint, for the
     message should the loss stop being finite."""
     step.model.train()
-    scaler = torch.amp.GradScaler(step.device.type, enabled=opts.precision == FP16)
     weights = sampler.weights()
     total, count = 0.0, 0
     optimizer.zero_grad()
