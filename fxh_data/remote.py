@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 from .errors import DatasetError
-from .io.atomic import temporary_name, write_bytes
+from .io.atomic import replacing, write_bytes
 from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
 from .progress import bar
 from .shards import BLOCK
@@ -176,18 +176,13 @@ class _Source:
 
     def fetch(self, f: RemoteFile, path: str, progress: Callable[[int], object]) -> None:
         """Stream ``f`` into ``path``: under a temporary name, renamed once verified."""
-        tmp = temporary_name(path)
         try:
-            with open(tmp, "wb") as out, contextlib.closing(self.chunks(f.name)) as chunks:
+            with replacing(path) as tmp, open(tmp, "wb") as out, contextlib.closing(self.chunks(f.name)) as chunks:
                 receive(chunks, f, self.url(f.name), out.write, progress)
                 out.flush()
                 os.fsync(out.fileno())
-            os.replace(tmp, path)
         except OSError as exc:
             raise DatasetError(f"{path}: cannot write to the cache ({exc.strerror or exc})") from None
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
 
 
 def receive(chunks: Iterable[bytes], f: RemoteFile, url: str, sink: Callable[[bytes], object] | None = None,

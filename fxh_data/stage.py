@@ -47,7 +47,7 @@ from .io.archive import (
     read_file_hashed,
     walk_folder,
 )
-from .io.atomic import npz_bytes, temporary_name, write_bytes, write_json
+from .io.atomic import npz_bytes, replacing, write_bytes, write_json
 from .io.audio import open_array, open_audio
 from .io.mesh import read_mesh
 from .io.names import safe_text
@@ -327,20 +327,14 @@ class _Stager:
     def _write_raw(self, entry: Entry, label: str, frames, n_frames: int, n_vertices: int, container: str) -> None:
         """Stage (T, V, 3) float32 raw frames, written frame by frame: no whole array in memory."""
         final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
-        tmp = temporary_name(final)
-        try:
-            with open(tmp, "wb") as out:
-                out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
-                for src, v in frames:
-                    if v.shape[0] != n_vertices:
-                        raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
-                    if not np.isfinite(v).all():
-                        raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
-                    out.write(np.ascontiguousarray(v, dtype="<f4").data)
-        except BaseException:
-            os.remove(tmp)
-            raise
-        os.replace(tmp, final)
+        with replacing(final) as tmp, open(tmp, "wb") as out:
+            out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
+            for src, v in frames:
+                if v.shape[0] != n_vertices:
+                    raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
+                if not np.isfinite(v).all():
+                    raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
+                out.write(np.ascontiguousarray(v, dtype="<f4").data)
         self.staged.append(final)
         self.record.scans.append(StagedScan(entry.sequence, label, container, n_frames, n_vertices,
                                             os.path.relpath(final, self.work), split=entry.split, fps=entry.fps))
@@ -390,20 +384,14 @@ class _Stager:
         never whole in memory. Its header goes first with length 0 and is rewritten in place at
         the end (numpy pads a 1-D float32 header to 128 bytes for any length an .npy can hold)."""
         final = os.path.join(self.work, "audio", f"{entry.sequence.key}.{_item_id(label)}.npy")
-        tmp = temporary_name(final)
         samples = 0
-        try:
-            with open(tmp, "wb") as out:
-                out.write(npy_header(np.float32, (0,)))
-                for chunk in chunks:
-                    out.write(np.ascontiguousarray(chunk, dtype="<f4").data)
-                    samples += len(chunk)
-                out.seek(0)
-                out.write(npy_header(np.float32, (samples,)))
-        except BaseException:
-            os.remove(tmp)
-            raise
-        os.replace(tmp, final)
+        with replacing(final) as tmp, open(tmp, "wb") as out:
+            out.write(npy_header(np.float32, (0,)))
+            for chunk in chunks:
+                out.write(np.ascontiguousarray(chunk, dtype="<f4").data)
+                samples += len(chunk)
+            out.seek(0)
+            out.write(npy_header(np.float32, (samples,)))
         self.staged.append(final)
         self.record.audio.append(StagedAudio(entry.sequence, label, samples, os.path.relpath(final, self.work),
                                              entry.split, entry.fps))

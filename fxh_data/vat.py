@@ -27,7 +27,7 @@ import numpy as np
 
 from .animation import axis_vector
 from .corpora import CorpusSpace
-from .io.atomic import temporary_name, write_bytes, write_json
+from .io.atomic import replacing, write_bytes, write_json
 
 MAX_WIDTH = 8192
 GLTF_AXES = "glTF's: +Y up, the face looking along +Z"
@@ -122,14 +122,9 @@ def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray
               "fxhFrames": meta["frames"], "fxhVertices": meta["vertices"], "fxhRowsPerFrame": rows,
               "fxhFps": float(fps), "fxhUnits": units, "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
               "fxhBoundsMax": np.array(meta["bounds_max"], np.float32)}
-    tmp = temporary_name(path) + ".exr"  # OpenEXR wants the suffix
-    try:
-        with OpenEXR.File(header, {"RGB": img.astype(np.float16 if half else np.float32)}) as f:
-            f.write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with replacing(path, ".exr") as tmp, \
+            OpenEXR.File(header, {"RGB": img.astype(np.float16 if half else np.float32)}) as f:  # it wants the suffix
+        f.write(tmp)
     stem = os.path.splitext(path)[0]
     write_json(stem + ".json", meta)
     write_bytes(stem + ".glb", glb_bytes(rest @ raw_to_out.T, faces,

@@ -26,7 +26,7 @@ import torch
 from fxh_data.animation import write_mesh_frames
 from fxh_data.corpora import UNLABELLED_EMOTION
 from fxh_data.errors import DatasetError
-from fxh_data.io.atomic import temporary_name
+from fxh_data.io.atomic import replacing
 from fxh_data.io.audio import decode_audio
 from fxh_data.io.outdir import OutputFolder, check_new_file
 from fxh_data.normalize import SubjectStats, denormalise
@@ -80,8 +80,7 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
     tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
     window, context = max(1, int(window_s * fps)), int(context_s * fps)
-    tmp = temporary_name(out)
-    try:
+    with replacing(out) as tmp:
         result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
         state = None
         shown = bar(total=frames, desc="predict", unit="frame", disable=not progress or frames <= window)
@@ -97,11 +96,6 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
                 shown.update(stop - start)
         result.flush()
         del result
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     written = {"npy": out, "frames": frames, "seconds": frames / fps, "audio": {
         "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples}}
     if frame_format:

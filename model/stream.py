@@ -272,7 +272,7 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     temporary name (its header's frame count filled in at the end) and renamed when complete.
     Returns ``predict_file``'s record plus "stream": {"chunk_s", "lookahead_s", "context_s",
     "latency_s"}."""
-    from fxh_data.io.atomic import temporary_name
+    from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
     from fxh_data.progress import bar
 
@@ -284,8 +284,7 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     predictor = StreamingPredictor(model, template, stats, condition, emotion, intensity, chunk_s, lookahead_s,
                                    context_s)
     descr = np.lib.format.dtype_to_descr(np.dtype(np.float32))
-    tmp = temporary_name(out)
-    try:
+    with replacing(out) as tmp:
         with open(tmp, "wb") as f, bar(desc="stream", unit="frame", disable=not progress) as shown:
             # numpy reserves room in the header for the first axis to grow: the final header fits in place
             np.lib.format.write_array_header_1_0(f, _header(descr, 0, predictor.n_vertices))
@@ -300,11 +299,6 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
                 raise RuntimeError(f"{tmp}: the .npy header changed length when its frame count was written")
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
     record = {"npy": out, "frames": written, "seconds": written / predictor.fps, "audio": {
         "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples},
         "stream": {"chunk_s": predictor.chunk_s, "lookahead_s": predictor.lookahead_s,

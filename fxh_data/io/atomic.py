@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
 import zipfile
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -16,21 +18,29 @@ def temporary_name(path: str) -> str:
     return os.path.join(os.path.dirname(path) or ".", f".{os.path.basename(path)}.{os.getpid()}.partial")
 
 
-def write_bytes(path: str, data: bytes, durable: bool = True) -> None:
-    """Write under a temporary name, then rename. ``durable``: fsync before the rename (callers
-    that fsync a batch of files themselves pass False)."""
-    tmp = temporary_name(path)
+@contextlib.contextmanager
+def replacing(path: str, suffix: str = "") -> Iterator[str]:
+    """The temporary name to write ``path`` under (``temporary_name`` + ``suffix``, for writers
+    that want one): renamed to ``path`` when the block ends, removed when it raises (an error or
+    an interruption), so that ``path`` is then as it was."""
+    tmp = temporary_name(path) + suffix
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            if durable:
-                f.flush()
-                os.fsync(f.fileno())
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+def write_bytes(path: str, data: bytes, durable: bool = True) -> None:
+    """Write under a temporary name, then rename. ``durable``: fsync before the rename (callers
+    that fsync a batch of files themselves pass False)."""
+    with replacing(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
 
 
 def dumps_json(obj) -> bytes:
