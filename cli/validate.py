@@ -21,8 +21,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                description="Check the schema, every checksum, the tar structure, shapes, dtypes, "
                                            "values, counts and splits. Exit status 0 only when everything passes, 1 "
                                            "otherwise.")
-    va.add_argument("dataset", metavar="DIR", help="a prepared dataset folder, or its URL (http(s)://, s3://: "
-                                                   "streamed into a verified local cache first, then validated)")
+    va.add_argument("dataset", metavar="DIR",
+                    help="a prepared dataset folder, or its URL (http(s)://, s3://: streamed into a verified local "
+                         "cache first, or the cache hashed again and mended, then validated)")
     va.add_argument("--json", action="store_true", help="print the report as one JSON object (no progress bar)")
     va.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=ALL_CORES, metavar="N",
                     help="shards checked at once (default: all cores)")
@@ -34,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from fxh_data.remote import local_folder
     from fxh_data.validate import validate
 
-    args.dataset = local_folder(args.dataset, progress=not (args.quiet or args.json))
+    # a URL: its cache hashed again first (a damaged cached file is fetched again), then validated
+    args.dataset = local_folder(args.dataset, progress=not (args.quiet or args.json), verify=True)
     with bar(total=_shard_bytes(args.dataset), unit="B", unit_scale=True, desc="validate",
              disable=args.quiet or args.json) as b:
         rep = validate(args.dataset, args.jobs, b.update)

@@ -124,7 +124,9 @@ class _Source:
     """The dataset's folder at a URL, read through fsspec."""
 
     def __init__(self, base: str) -> None:
-        self.base = base
+        # a query (an access token: ?token=…) belongs after each file's name, not after the folder's
+        base, _, query = base.partition("?")
+        self.base, self.query = base.rstrip("/"), f"?{query}" if query else ""
         self.protocol = base.split("://", 1)[0].lower()
         try:
             import fsspec
@@ -137,20 +139,22 @@ class _Source:
             raise DatasetError(f"{base}: {self.protocol}:// cannot be read here ({exc}): {hint}") from None
         except ValueError as exc:  # fsspec: "Protocol not known"
             raise DatasetError(f"{base}: {exc}") from None
+        except OSError as exc:  # a file system that connects when it is made (ftp, sftp, …)
+            raise DatasetError(f"{base}: cannot connect ({exc.strerror or exc})") from None
         self.root = self.root.rstrip("/")
 
     def url(self, name: str) -> str:
-        return f"{self.base}/{name}"
+        return f"{self.base}/{name}{self.query}"
 
     def chunks(self, name: str) -> Iterator[bytes]:
         """The file's bytes as they arrive, in chunks of at most ``CHUNK``."""
         url = self.url(name)
         try:
-            with self.fs.open(f"{self.root}/{name}", "rb", **_STREAM_OPTIONS.get(self.protocol, {})) as f:
+            with self.fs.open(f"{self.root}/{name}{self.query}", "rb", **_STREAM_OPTIONS.get(self.protocol, {})) as f:
                 while chunk := f.read(CHUNK):
                     yield chunk
-        except FileNotFoundError:
-            raise DatasetError(f"{url}: not found") from None
+        except FileNotFoundError:  # fsspec's http says so also when the server cannot be reached
+            raise DatasetError(f"{url}: not found, or its server cannot be reached") from None
         except Exception as exc:  # fsspec and its backends (aiohttp, botocore, …) raise many types
             raise DatasetError(f"{url}: download failed ({type(exc).__name__}: {exc})") from None
 

@@ -85,6 +85,18 @@ class TrainOptions:
 AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
 
 
+def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam, in torch's fused implementation where this torch has one for the parameters' device
+    (CPU since torch 2.4, CUDA): one vectorised pass over each weight instead of several, ~4× faster
+    a step over the 70,110-wide output layer on two CPU cores, where the step is most of a tiny
+    encoder's epoch. The same update up to rounding (a few ulp; upstream's loop uses the unfused
+    one). A run resumed from a checkpoint keeps the implementation it was started with."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except RuntimeError:  # no fused kernel for this device in this torch
+        return torch.optim.Adam(params, lr=lr)
+
+
 def pick_device(name: str) -> torch.device:
     if name != "auto":
         return torch.device(name)
@@ -283,7 +295,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                     remove_unreferenced(run)  # what a killed save left
             model.to(device)
             params = [p for p in model.parameters() if p.requires_grad]
-            optimizer = torch.optim.Adam(params, lr=opts.lr)
+            optimizer = adam(params, opts.lr)
             loss_fn = nn.HuberLoss()
             start_epoch, rows, best, saved = 1, [], float("inf"), None
             if resumed is not None:
@@ -476,12 +488,27 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise CheckpointError(f"{run} was trained with emotions {', '.join(trained_on.emotions)} and intensities "
                               f"{trained_on.intensities}; {dataset} has {', '.join(ds.emotions)} and {ds.intensities}: "
                               "resume with the same dataset")
-    trained_with = (config["model"].get("alignment", FXH), config["train"].get("audio_context", ALIGNED))
-    if trained_with != (opts.alignment, opts.audio_context):
-        raise CheckpointError(f"{run} was trained with --alignment {trained_with[0]} "
-                              f"--audio-context {trained_with[1]}: resume with the same")
+    _check_same_training(run, config["train"], opts)
     checkpoint = load_checkpoint(run, LAST)
     return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
+
+
+# What a resumed run must keep for its weights to be those of an uninterrupted run (the model's
+# own architecture comes from its config); epochs may grow, and how it reads or where it runs may
+# change. Options a run config of an earlier version lacks are taken at their defaults.
+_KEPT_ON_RESUME = ("encoder", "lr", "grad_accum", "seed", "freeze", "gru_layers", "gru_hidden", "alignment",
+                   "audio_context", "batch_size", "precision", "front_end_cache")
+
+
+def _check_same_training(run: str, trained: dict, opts: TrainOptions) -> None:
+    """Refuse, in one line naming each, options that differ from those ``run`` was started with."""
+    defaults = TrainOptions()
+    differ = [f"--{name.replace('_', '-')} {trained.get(name, getattr(defaults, name))} (not "
+              f"{getattr(opts, name)})" for name in _KEPT_ON_RESUME
+              if trained.get(name, getattr(defaults, name)) != getattr(opts, name)]
+    if differ:
+        raise CheckpointError(f"{run} was started with {', '.join(differ)}: resume with the same options "
+                              "(only --epochs, --workers, --device, --save-every, --compile may change)")
 
 
 def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) -> None:

@@ -240,7 +240,7 @@ def test_a_cached_shard_damaged_on_disk_is_fetched_again_under_verify(prepared, 
 def test_a_missing_dataset_and_unknown_protocols_are_one_line(server, cache):
     with pytest.raises(DatasetError) as exc:
         local_folder(server.url + "-nowhere")
-    assert str(exc.value) == f"{server.url}-nowhere/manifest.json: not found"
+    assert str(exc.value) == f"{server.url}-nowhere/manifest.json: not found, or its server cannot be reached"
     with pytest.raises(DatasetError, match=r"^nosuch://bucket/ds: Protocol not known: nosuch$"):
         local_folder("nosuch://bucket/ds")
     if importlib.util.find_spec("s3fs") is None:  # with s3fs installed this would go to the network
@@ -294,6 +294,28 @@ def test_validate_takes_a_url_and_checks_the_verified_cache(prepared, server, ca
     assert data_main(["validate", server.url, "--quiet", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["ok"] and report["checked"]["samples"] == len(_manifest(prepared)["samples"])
+    shard = os.path.join(local_folder(server.url), _manifest(prepared)["shards"][0]["name"])
+    with open(shard, "r+b") as f:  # the cache damaged on disk: validate fetches the shard again
+        f.seek(700)
+        byte = f.read(1)
+        f.seek(700)
+        f.write(bytes([byte[0] ^ 1]))
+    assert data_main(["validate", server.url, "--quiet"]) == 0
+    assert _bytes(shard) == _bytes(os.path.join(prepared, os.path.basename(shard)))
+    capsys.readouterr()
     assert data_main(["validate", server.url + "/nowhere", "--quiet"]) == 2  # one line, not a traceback
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "nowhere" in err
+
+
+def test_a_query_goes_after_each_files_name(prepared, server, cache):
+    folder = local_folder(server.url + "/?token=abc")
+    paths = [path for _, path in server.requests]
+    assert paths and all(p.endswith("?token=abc") and "/?token" not in p for p in paths), paths
+    assert _bytes(os.path.join(folder, "manifest.json")) == _bytes(os.path.join(prepared, "manifest.json"))
+
+
+def test_a_server_that_cannot_be_reached_is_one_line(cache):
+    with pytest.raises(DatasetError) as exc:
+        local_folder("http://127.0.0.1:1/ds")
+    assert str(exc.value) == "http://127.0.0.1:1/ds/manifest.json: not found, or its server cannot be reached"

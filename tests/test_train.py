@@ -186,3 +186,34 @@ def test_the_new_training_options_refuse_bad_values_in_one_line(prepared, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert words in err[-1] and flag in err[-1]
     assert not os.path.exists(tmp_path / "r")
+
+
+def test_adam_is_fused_where_torch_has_it_and_updates_as_the_unfused_one():
+    from fxh_model.train import adam
+
+    torch.manual_seed(0)
+    start = torch.randn(300, 40)
+    fused, plain = torch.nn.Parameter(start.clone()), torch.nn.Parameter(start.clone())
+    optimizers = adam([fused], 1e-3), torch.optim.Adam([plain], lr=1e-3)
+    assert optimizers[0].param_groups[0]["fused"]  # torch 2.13 has the CPU kernel
+    for step in range(5):
+        grad = torch.randn(start.shape, generator=torch.Generator().manual_seed(step))
+        for p, opt in zip((fused, plain), optimizers, strict=True):
+            p.grad = grad.clone()
+            opt.step()
+    torch.testing.assert_close(fused.detach(), plain.detach(), rtol=1e-6, atol=1e-8)
+
+
+def test_resume_refuses_other_training_options_and_takes_more_epochs(prepared, run, tmp_path, capsys):
+    import shutil
+
+    copy = str(tmp_path / "run")
+    shutil.copytree(run, copy)
+    base = [prepared, "-o", copy, "--encoder", "tiny", "--lr", "1e-3", "--freeze", "conv", "--quiet", "--resume"]
+    assert train_main([*base, "--epochs", "3", "--batch-size", "3", "--precision", "bf16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "--batch-size 1 (not 3)" in err and "--precision fp32 (not bf16)" in err and "--lr" not in err
+    assert read_pointer(copy, "last")["epoch"] == 2  # nothing trained
+    assert train_main([*base, "--epochs", "3"]) == 0  # more epochs: the same run, continued
+    assert read_pointer(copy, "last")["epoch"] == 3
