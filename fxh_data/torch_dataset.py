@@ -91,6 +91,8 @@ class Batch:
 
 def pad_collate(items: list[dict]) -> Batch:
     """``TorchDataset`` items → one ``Batch``, zero-padded to the longest sample."""
+    if not items:
+        raise ValueError("pad_collate needs at least one item: a batch is never empty")
     pad = torch.nn.utils.rnn.pad_sequence
     ints = {name: torch.tensor([it[name] for it in items], dtype=torch.int64)
             for name in ("subject", "emotion", "intensity", "frames")}

@@ -126,14 +126,21 @@ class StreamingPredictor:
         from .facexhubert import emotion_input, one_hot
         from .modes import FXH
 
-        self.chunk_s = _check_seconds("chunk_s", chunk_s, positive=True)
-        self.lookahead_s = _check_seconds("lookahead_s", lookahead_s, positive=False)
-        self.context_s = _check_seconds("context_s", context_s, positive=False)
+        _check_seconds("chunk_s", chunk_s, positive=True)
+        _check_seconds("lookahead_s", lookahead_s, positive=False)
+        _check_seconds("context_s", context_s, positive=False)
+        n_subjects, n_emotions = len(model.cfg.subjects), len(model.cfg.emotions)
+        if not 0 <= condition < n_subjects:
+            raise ValueError(f"condition {condition} is not a training subject's index (0 … {n_subjects - 1})")
+        if not 0 <= emotion < n_emotions:
+            raise ValueError(f"emotion {emotion} is not an emotion label's index (0 … {n_emotions - 1})")
         self.model, self.stats = model, stats
         fps = model.cfg.output_fps
         self.fps, self.spf = fps, model.samples_per_frame()
         self.chunk = max(1, whole_frames(chunk_s, fps))
         self.lookahead, self.context = whole_frames(lookahead_s, fps), whole_frames(context_s, fps)
+        # the seconds as used: whole frames (a chunk at least one)
+        self.chunk_s, self.lookahead_s, self.context_s = (n / fps for n in (self.chunk, self.lookahead, self.context))
         self.pad_to_frames = model.cfg.alignment == FXH
         self.device = device = next(model.parameters()).device
         self.cond = one_hot(condition, len(model.cfg.subjects)).to(device)

@@ -285,3 +285,14 @@ def test_fxh_predict_stream_writes_offlines_shape(run, tmp_path, capsys):
         assert exit_.value.code == 2
         assert capsys.readouterr().err == f"fxh-predict: error: {line} (see fxh-predict --help)\n"
     assert sorted(os.listdir(tmp_path)) == ["live.npy", "off.npy"]
+
+
+def test_the_seconds_reported_are_those_used_and_bad_indices_are_refused(model):
+    fps = model.cfg.output_fps
+    p = StreamingPredictor(model, TEMPLATE, STATS, 0, 0, chunk_s=0.001, lookahead_s=0.01, context_s=1.0)
+    assert (p.chunk_s, p.lookahead_s, p.context_s) == (1 / fps, 0.0, 25 / fps)  # a chunk is at least one frame
+    assert p.latency_s == 1 / fps
+    for condition, emotion, words in ((len(model.cfg.subjects), 0, "condition"), (0, 7, "emotion"),
+                                      (-1, 0, "condition")):
+        with pytest.raises(ValueError, match=f"^{words} "):
+            StreamingPredictor(model, TEMPLATE, STATS, condition, emotion)
