@@ -73,7 +73,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
     from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate
     from fxh_model.distributed import Distributed
     from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
-    from fxh_model.train import Step, TrainOptions, _train_epoch
+    from fxh_model.train import Step, TrainOptions, _train_epoch, adam
 
     ds = PreparedDataset(folder)
     subjects = sorted({ds[k].subject for k in ds.split("train")}, key=natural_key)
@@ -89,7 +89,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
     sampler = BucketBatches(data.frames(), batch, 0)
     loader = torch.utils.data.DataLoader(data, batch_sampler=sampler, collate_fn=pad_collate,
                                          generator=torch.Generator().manual_seed(0))
-    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=opts.lr)
+    optimizer = adam([p for p in model.parameters() if p.requires_grad], opts.lr)  # fxh-train's (fused)
     epoch = 0
 
     def run() -> tuple[float, float]:
