@@ -206,7 +206,7 @@ def test_alignment_and_audio_context_are_kept_in_the_run_and_used_when_it_loads(
     capsys.readouterr()
     assert train_main([prepared, "-o", upstream_run, "--epochs", "3", "--resume", *TINY_ARGS]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--alignment upstream --audio-context full" in err
+    assert err.count("\n") == 1 and "--alignment upstream (not fxh), --audio-context full (not aligned)" in err
 
 
 @pytest.fixture(scope="module")
