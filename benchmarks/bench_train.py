@@ -59,12 +59,12 @@ def child_fxh(job: dict) -> dict:
     work = tempfile.mkdtemp(prefix="fxh-bench-run-")
     r = train(job["dataset"], f"{work}/run", TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
                                                           batch_size=job["batch"], front_end_cache=job["cache"],
-                                                          progress=False))
+                                                          precision=job["precision"], progress=False))
     shutil.rmtree(work)
     return {"seconds": [m["seconds"] for m in r["metrics"]], "loss": [m["train_loss"] for m in r["metrics"]]}
 
 
-def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
+def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: str = "fp32"):
     """fxh's training epoch (``fxh_model.train``'s step, sampler and loader) as a function:
     returns (seconds, mean loss) of the next epoch."""
     from fxh_data.corpora import natural_key
@@ -82,7 +82,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
                                     intensities=ds.intensities))
     if cache:
         model.cache_front_end()
-    opts = TrainOptions(encoder=encoder, batch_size=batch, progress=False)
+    opts = TrainOptions(encoder=encoder, batch_size=batch, precision=precision, progress=False)
     dist = Distributed(0, 1, torch.device("cpu"))
     step = Step(model, ds, subjects, opts, dist)
     data = TorchDataset(folder, "train")
@@ -98,7 +98,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool):
         sampler.set_epoch(epoch)
         t = time.perf_counter()
         loss = _train_epoch(step, step, dist, optimizer, torch.amp.GradScaler("cpu", enabled=False), loader, sampler,
-                            nn.HuberLoss(), epoch, opts, None, bar(total=0, disable=True))
+                            epoch, opts, None, bar(total=0, disable=True))
         return time.perf_counter() - t, loss
 
     return run
@@ -170,6 +170,33 @@ def child_flops(job: dict) -> dict:
     return {"flops": total, "matmul_flops_per_s": 5 * 2 * 2048**3 / (time.perf_counter() - t)}
 
 
+def loop_label(batch: int, precision: str) -> str:
+    return f"fxh batch {batch}, cache" + ("" if precision == "fp32" else f", {precision}")
+
+
+def plot_curves(curves: dict[str, dict[str, list[float]]], path: str) -> None:
+    """Each encoder's training loss by epoch, one line per loop."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), dpi=110, squeeze=False)
+    for ax, (encoder, losses) in zip(axes[0], curves.items(), strict=True):
+        for loop, values in losses.items():
+            ax.plot(range(1, len(values) + 1), values, marker="o", ms=3, label=loop,
+                    linestyle="--" if loop == "upstream loop" else "-")
+        ax.set_title(f"encoder {encoder} (synthetic corpus)")
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("training Huber loss (normalised units)")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_child(job: dict) -> dict:
     out = subprocess.run([sys.executable, __file__, "--child", json.dumps(job)], capture_output=True, text=True,
                          check=False)
@@ -186,6 +213,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=2.0, help="seconds per synthetic sentence")
     ap.add_argument("--epochs", type=int, default=3, help="epochs per loop (the first is a warm-up)")
     ap.add_argument("--batches", default="1,4,16", help="fxh batch sizes timed (with the front-end cache)")
+    ap.add_argument("--precisions", default="fp32", help="fxh-train --precision of the batched loops (fp32, bf16)")
+    ap.add_argument("--plot", help="write the loops' training loss by epoch to this PNG")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -226,33 +255,37 @@ def main() -> None:
           f"(~{args.seconds} s each), {ds.manifest['vertices']} vertices; paper freeze; {args.epochs} epochs per "
           "loop, epochs interleaved in one process, the fastest after the first kept")
     batches = [int(b) for b in args.batches.split(",")]
+    precisions = args.precisions.split(",")
+    curves = {}
     for name in args.encoders.split(","):
         encoder = f"{work}/{BASE}" if name == BASE else name
         loops = {"upstream loop": upstream_epochs(f"{work}/d", f"{work}/up", encoder),
                  "fxh batch 1, no cache": fxh_epochs(f"{work}/d", encoder, 1, False),
-                 **{f"fxh batch {b}, cache": fxh_epochs(f"{work}/d", encoder, b, True) for b in batches}}
-        times = {label: [] for label in loops}
-        losses = {label: [] for label in loops}
+                 **{loop_label(b, p): fxh_epochs(f"{work}/d", encoder, b, True, p)
+                    for p in precisions for b in batches}}
+        times = {loop: [] for loop in loops}
+        losses = {loop: [] for loop in loops}
         for _ in range(args.epochs):  # interleaved: drift in the machine's speed hits every loop alike
-            for label, run in loops.items():
+            for loop, run in loops.items():
                 secs, loss = run()
-                times[label].append(secs)
-                losses[label].append(loss)
+                times[loop].append(secs)
+                losses[loop].append(loss)
         del loops
         base = {"dataset": f"{work}/d", "encoder": encoder, "epochs": 2, "cache": True}
-        peak = {label: run_child({**base, "kind": "fxh", "batch": int(label.split()[2].rstrip(","))})["peak_mib"]
-                for label in times if label.endswith("cache") and "no cache" not in label}
+        peak = {loop_label(b, p): run_child({**base, "kind": "fxh", "batch": b, "precision": p})["peak_mib"]
+                for p in precisions for b in batches}
         flops = run_child({**base, "kind": "flops"})
         up = min(times["upstream loop"][1:])
         print(f"\nencoder {name}: {flops['flops'] / 1e9:.1f} GFLOP per epoch (matrix products, forward + backward); "
               f"the cores' float32 matrix product: {flops['matmul_flops_per_s'] / 1e9:.1f} GFLOP/s")
-        print(f"{'loop':24} {'s/epoch':>8} {'epoch 1':>8} {'vs upstream':>11} {'audio s/s':>9} {'GFLOP/s':>8} "
+        print(f"{'loop':30} {'s/epoch':>8} {'epoch 1':>8} {'vs upstream':>11} {'audio s/s':>9} {'GFLOP/s':>8} "
               f"{'peak MiB':>9}  loss by epoch")
-        for label, t in times.items():
+        for loop, t in times.items():
             best = min(t[1:])
-            mem = f"{peak[label]:9.0f}" if label in peak else f"{'':9}"
-            print(f"{label:24} {best:8.2f} {t[0]:8.2f} {up / best:10.2f}x {audio_s / best:9.2f} "
-                  f"{flops['flops'] / best / 1e9:8.1f} {mem}  " + " ".join(f"{x:.4g}" for x in losses[label]))
+            mem = f"{peak[loop]:9.0f}" if loop in peak else f"{'':9}"
+            print(f"{loop:30} {best:8.2f} {t[0]:8.2f} {up / best:10.2f}x {audio_s / best:9.2f} "
+                  f"{flops['flops'] / best / 1e9:8.1f} {mem}  " + " ".join(f"{x:.4g}" for x in losses[loop]))
+        curves[name] = losses
     torch.manual_seed(0)
     model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects), pretrained=False).eval()  # hubert-base config
     template = ds.template(subjects[0])
@@ -262,6 +295,9 @@ def main() -> None:
     print(f"\nprediction, hubert-base architecture on CPU: {secs:.2f} s for {r['seconds']:.2f} s of audio = "
           f"{secs / r['seconds']:.3f} s per second of audio ({r['seconds'] / secs:.1f}x real time)")
     print(f"load average after: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    if args.plot:
+        plot_curves(curves, args.plot)
+        print(f"loss curves: {args.plot}")
     import shutil
 
     shutil.rmtree(work, ignore_errors=True)

@@ -93,14 +93,23 @@ def pad_collate(items: list[dict]) -> Batch:
     """``TorchDataset`` items → one ``Batch``, zero-padded to the longest sample."""
     if not items:
         raise ValueError("pad_collate needs at least one item: a batch is never empty")
-    pad = torch.nn.utils.rnn.pad_sequence
     ints = {name: torch.tensor([it[name] for it in items], dtype=torch.int64)
             for name in ("subject", "emotion", "intensity", "frames")}
     return Batch(keys=[it["key"] for it in items], **ints,
                  samples=torch.tensor([len(it["audio"]) for it in items], dtype=torch.int64),
-                 vertices=pad([it["vertices"] for it in items], batch_first=True),
-                 audio=pad([it["audio"] for it in items], batch_first=True),
+                 vertices=_padded([it["vertices"] for it in items]), audio=_padded([it["audio"] for it in items]),
                  template=torch.stack([it["template"] for it in items]))
+
+
+def _padded(tensors: list[torch.Tensor]) -> torch.Tensor:
+    """(B, max L_b, …): each (L_b, …) tensor, zeros past L_b. What ``pad_sequence(batch_first=True)``
+    gives, writing each element once: it zero-fills the whole batch before copying the samples
+    in, a second pass over the batch's vertices, the largest tensor of training."""
+    out = torch.empty((len(tensors), max(len(t) for t in tensors), *tensors[0].shape[1:]), dtype=tensors[0].dtype)
+    for row, t in zip(out, tensors, strict=True):
+        row[: len(t)].copy_(t)
+        row[len(t):].zero_()
+    return out
 
 
 class BucketBatches(torch.utils.data.Sampler):

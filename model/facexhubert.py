@@ -247,15 +247,23 @@ class FaceXHuBERT(nn.Module):
         when they differ (the GRU runs packed, so padding never reaches a real frame).
         Returns vertices (B, T, V, 3) (past a sample's length: meaningless) and the GRU state (to
         continue a long recording)."""
+        h, state = self.decode_hidden(features, subject, emotion, state, lengths)
+        out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
+        return out + template[:, None], state
+
+    def decode_hidden(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
+                      state: torch.Tensor | None = None,
+                      lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``decode`` up to the output layer: the conditioned GRU states (B, T, gru_hidden) that
+        ``fc`` maps to vertices less the template (training scores them with the layer fused into
+        the loss: ``fxh_model.loss``), and the GRU state."""
         if lengths is not None and bool((lengths != features.shape[1]).any()):
             packed = nn.utils.rnn.pack_padded_sequence(features, lengths.cpu(), batch_first=True, enforce_sorted=False)
             h, state = self.gru(packed, state)
             h = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=features.shape[1])[0]
         else:
             h, state = self.gru(features, state)
-        h = h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None]
-        out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
-        return out + template[:, None], state
+        return h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None], state
 
     def forward(self, audio: torch.Tensor, frames: int, subject: torch.Tensor, emotion: torch.Tensor,
                 template: torch.Tensor) -> torch.Tensor:

@@ -55,6 +55,7 @@ from .checkpoint import (
 from .distributed import Distributed
 from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
 from .facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot
+from .loss import output_losses
 from .modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
 
 
@@ -223,14 +224,7 @@ def plot_losses(rows: list[dict], path: str) -> None:
     write_bytes(path, png.getvalue())
 
 
-def covered(model: FaceXHuBERT, batch: dict, predicted: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(prediction, scan) on the frames the batch's audio reaches (``covered_frames``): all T with
-    the fxh alignment; with upstream's, upstream's min(T, pairs), the scan cropped as upstream does."""
-    n = model.covered_frames(batch["audio"].shape[-1], batch["frames"])
-    return predicted[:, :n], batch["vertices"][:, :n]
-
-
-def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
+def evaluate_loss(model, batches: Batches) -> float | None:
     if not len(batches):
         return None
     model.eval()
@@ -240,8 +234,9 @@ def evaluate_loss(model, batches: Batches, loss_fn) -> float | None:
             b = batches.item(key)
             conds = batches.conditionings(b["subject"])
             feats = model.encode(b["audio"], b["frames"])
-            total += sum(loss_fn(*covered(model, b, model.decode(feats, c, b["emotion"], b["template"])[0])).item()
-                         for c in conds) / len(conds)
+            n = model.covered_frames(b["audio"].shape[-1], b["frames"])
+            total += sum(float(output_losses(model.decode_hidden(feats, c, b["emotion"])[0], model.fc, b["template"],
+                                             b["vertices"], [n])) for c in conds) / len(conds)
     return total / len(batches)
 
 
@@ -296,7 +291,6 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             model.to(device)
             params = [p for p in model.parameters() if p.requires_grad]
             optimizer = adam(params, opts.lr)
-            loss_fn = nn.HuberLoss()
             start_epoch, rows, best, saved = 1, [], float("inf"), None
             if resumed is not None:
                 weights, tensors, st = resumed
@@ -324,9 +318,9 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 t0 = time.perf_counter()
                 dist.seed_epoch(opts.seed, epoch)
                 sampler.set_epoch(epoch)
-                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, loss_fn, epoch, opts,
+                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
                                           saved, bar)
-                val = evaluate_loss(model, val_b, loss_fn)
+                val = evaluate_loss(model, val_b)
                 if val is not None and not math.isfinite(val):
                     raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
                 if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
@@ -389,7 +383,7 @@ class Step(nn.Module):
         self.subject_rows = torch.stack([eye[subjects.index(s)] if s in subjects else torch.zeros(len(subjects))
                                          for s in ds.subjects])
         self.emotions, self.intensities = ds.emotions, ds.intensities
-        self.decode = torch.compile(model.decode) if opts.compile else model.decode
+        self.decode_hidden = torch.compile(model.decode_hidden) if opts.compile else model.decode_hidden
 
     def conditioning(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, n_subjects) one-hots and (B, n_emotions + n_intensities) emotion inputs."""
@@ -397,18 +391,19 @@ class Step(nn.Module):
                              for e, i in zip(batch.emotion.tolist(), batch.intensity.tolist(), strict=True)])
         return self.subject_rows[batch.subject].to(self.device), emotion.to(self.device)
 
-    def forward(self, batch: Batch, loss_fn) -> torch.Tensor:
-        """(B,) float32: each sample's loss, the mean over its covered frames (``covered``)."""
+    def forward(self, batch: Batch) -> torch.Tensor:
+        """(B,) float32: each sample's loss, the mean over the frames its audio reaches (all of them
+        with the fxh alignment; upstream's min(T, pairs), the scan cropped as upstream does:
+        ``FaceXHuBERT.covered_frames``)."""
         m = self.model
         subject, emotion = self.conditioning(batch)
         frames = batch.frames.tolist()
         with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
             feats = m.encode_batch(batch.audios(), frames, batch.keys)
             lengths = batch.frames if len(set(frames)) > 1 else None
-            pred = self.decode(feats, subject, emotion, batch.template, lengths=lengths)[0]
-        covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
-        return torch.stack([loss_fn(pred[b:b + 1, :n].float(), batch.vertices[b:b + 1, :n])
-                            for b, n in enumerate(covered_n)])
+            hidden = self.decode_hidden(feats, subject, emotion, lengths=lengths)[0]
+            covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
+            return output_losses(hidden, m.fc, batch.template, batch.vertices, covered_n)
 
 
 def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
@@ -421,7 +416,7 @@ def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
 
 
 def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, scaler, loader, sampler: BucketBatches,
-                 loss_fn, epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
+                 epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
     """One pass over the train split in the epoch's seeded order (``BucketBatches``); returns the
     mean loss over its samples. A batch's loss is the mean of its samples' (so its gradient is the
     mean of theirs); ``grad_accum`` batches make one optimiser step. ``runner``: ``step``, or it
@@ -436,7 +431,7 @@ def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, sc
         batch = batch.to(step.device)
         stepping = (i + 1) % opts.grad_accum == 0 or i + 1 == len(weights)
         with dist.no_sync(runner, not stepping):
-            losses = runner(batch, loss_fn)
+            losses = runner(batch)
             values = losses.detach()
             bad = [(k, v) for k, v in zip(batch.keys, values.tolist(), strict=True) if not math.isfinite(v)]
             if not dist.all_true(not bad):  # stop before the step: nothing of this epoch reaches a checkpoint

@@ -15,6 +15,7 @@ from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate  # n
 from fxh_model.distributed import Distributed  # noqa: E402
 from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.loss import output_losses  # noqa: E402
 from fxh_model.modes import FULL, FXH, UPSTREAM  # noqa: E402
 from fxh_model.train import Step, TrainOptions, open_dataset  # noqa: E402
 
@@ -94,9 +95,52 @@ def test_padding_is_what_makes_it_exact():
     assert close(naive, alone) > 100 * RTOL
 
 
-def grads(step: Step, batch, loss_fn) -> dict[str, torch.Tensor]:
+def reference_losses(hidden, layer, template, target, covered) -> torch.Tensor:
+    """What FaceXHuBERT computes: vertices = layer(hidden) + template, nn.HuberLoss on each sample's
+    own covered frames."""
+    vertices = layer(hidden).reshape(target.shape) + template[:, None]
+    return torch.stack([torch.nn.HuberLoss()(vertices[b, :n], target[b, :n]) for b, n in enumerate(covered)])
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_fused_output_loss_is_the_layer_then_each_samples_huber_loss(dtype):
+    """``output_losses`` against the layer, the template and nn.HuberLoss per sample, values and
+    the gradients of hidden states, weight and bias under unequal per-sample weights: errors on
+    both sides of δ = 1, samples covering all, some and one of the padded frames; what lies past
+    a sample's frames neither counts nor gets a gradient. Twice in a row (the workspace's
+    buffers are lent again)."""
+    g = torch.Generator().manual_seed(1)
+    hidden = torch.randn(3, 7, 16, generator=g, dtype=dtype, requires_grad=True)
+    layer = torch.nn.Linear(16, 3 * 5).to(dtype)
+    template = torch.randn(3, 5, 3, generator=g, dtype=dtype)
+    target = torch.randn(3, 7, 5, 3, generator=g, dtype=dtype) * 2 + template[:, None]
+    covered, weights = [7, 4, 1], torch.tensor([0.3, -1.2, 2.0], dtype=dtype)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    wrt = [hidden, layer.weight, layer.bias]
+    want = reference_losses(hidden, layer, template, target, covered)
+    residual = (layer(hidden).reshape(target.shape) + template[:, None] - target)
+    assert bool(residual.abs().gt(1).any()) and bool(residual.abs().lt(1).any())
+    want_grads = torch.autograd.grad((want * weights).sum(), wrt)
+    for _ in range(2):
+        got = output_losses(hidden, layer, template, target, covered)
+        assert got.shape == (3,) and got.dtype == dtype
+        assert torch.allclose(got, want, rtol=tol, atol=0)
+        for a, b in zip(torch.autograd.grad((got * weights).sum(), wrt), want_grads, strict=True):
+            assert torch.allclose(a, b, rtol=tol, atol=tol * float(b.abs().max()))
+    assert float(torch.autograd.grad(output_losses(hidden, layer, template, target, covered).sum(), hidden)[0][1, 4:]
+                 .abs().max()) == 0  # past sample 1's frames
+
+
+def test_the_fused_output_loss_refuses_frames_it_has_not():
+    hidden, layer = torch.zeros(2, 3, 4), torch.nn.Linear(4, 6)
+    for covered in ([3], [3, 0], [3, 4]):
+        with pytest.raises(ValueError, match="covered frames"):
+            output_losses(hidden, layer, torch.zeros(2, 2, 3), torch.zeros(2, 3, 2, 3), covered)
+
+
+def grads(step: Step, batch) -> dict[str, torch.Tensor]:
     step.model.zero_grad()
-    step(batch, loss_fn).mean().backward()
+    step(batch).mean().backward()
     return {k: p.grad.clone() for k, p in step.model.named_parameters() if p.requires_grad}
 
 
@@ -116,9 +160,8 @@ def test_a_batch_gradient_is_the_mean_of_its_samples_gradients(prepared, alignme
                         pretrained=False).eval()
     torch.nn.init.normal_(model.fc.weight, std=0.01)  # the zero init would leave the encoder without gradient
     step = Step(model, ds, subjects, opts, Distributed(0, 1, torch.device("cpu")))
-    loss_fn = torch.nn.HuberLoss()
-    together = grads(step, pad_collate(items), loss_fn)
-    alone = [grads(step, pad_collate([it]), loss_fn) for it in items]
+    together = grads(step, pad_collate(items))
+    alone = [grads(step, pad_collate([it])) for it in items]
     assert together.keys() == alone[0].keys() and any("feature_extractor" in k for k in together)
     means = {k: sum(a[k] for a in alone) / len(alone) for k in together}
     # relative per tensor; a gradient that is zero but for rounding (attention's key bias: softmax
@@ -198,6 +241,6 @@ def test_the_dataset_gives_frames_intensity_and_either_audio_context_and_collate
     for it, audio, n, t in zip(items, batch.audios(), batch.samples.tolist(), batch.frames.tolist(), strict=True):
         assert torch.equal(audio, it["audio"]) and n == len(it["audio"])
         assert torch.equal(batch.vertices[items.index(it), :t], it["vertices"])
-        assert not batch.vertices[items.index(it), t:].any()  # zero padding
+        assert not batch.vertices[items.index(it), t:].any() and not batch.audio[items.index(it), n:].any()  # zeros
     with pytest.raises(ValueError, match="unknown audio context"):
         TorchDataset(prepared, "train", audio="whole")

@@ -22,7 +22,7 @@ from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # n
 from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
 from fxh_model.modes import ALIGNED, FULL, FXH, LAST, UPSTREAM  # noqa: E402
-from fxh_model.train import Batches, covered  # noqa: E402
+from fxh_model.train import Batches  # noqa: E402
 
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40
@@ -165,9 +165,9 @@ def test_full_audio_context_encodes_the_whole_recording_and_keeps_the_first_T_fr
         assert float((got - want).abs().max()) <= PARITY
         # what the encoder hears past the scan changes the features of the scan's own frames
         assert not torch.allclose(got, model.encode(aligned["audio"], frames), atol=1e-4)
-    assert covered(model, full, torch.zeros(1, frames, VERTICES, 3))[0].shape[1] == frames
-    short = covered(model, aligned, torch.zeros(1, frames, VERTICES, 3))
-    assert [t.shape[1] for t in short] == [frames if alignment == FXH else frames - 1] * 2  # upstream trains on T − 1
+    assert model.covered_frames(full["audio"].shape[-1], frames) == frames
+    short = model.covered_frames(aligned["audio"].shape[-1], frames)
+    assert short == (frames if alignment == FXH else frames - 1)  # upstream trains on T − 1
 
 
 def test_the_prepared_dataset_gives_the_whole_recording(prepared):

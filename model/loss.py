@@ -1,0 +1,119 @@
+"""The training loss, fused with the output layer that it scores: FaceXHuBERT's Huber loss (δ = 1,
+nn.HuberLoss's mean) of each sample's predicted vertices hWᵀ + b + template against its scan.
+
+The output layer is 256 → 3V wide (70,110 on BIWI), so its outputs (B, T, 3V) are training's
+largest tensors; with a small encoder the passes over them are most of a step, and a fresh one
+costs more than its pass (the kernel zero-fills each page on first touch). Autograd through
+nn.Linear, the template's addition and nn.HuberLoss writes five of them a step, four fresh;
+``output_losses`` writes two, reading them fewer times:
+
+- forward: the residual r = hWᵀ + b + template − target, in place in the layer's output; the
+  clamped residual c = clamp(r, −δ, δ), which is the elementwise loss's derivative; each frame's
+  loss Σ c·(r − c/2) (= Σ Huber(r): r²/2 inside δ, δ(|r| − δ/2) outside) as two dot products;
+- backward: c scaled in place by each sample's weight (the incoming gradient over its element
+  count; zero past its covered frames) is the output's gradient, fed to the layer's two matrix
+  products and the bias's sum.
+
+Under autocast the matrix products run in its precision and the residual in float32, as
+autocast would have run nn.Linear and the float32 loss."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+HUBER_DELTA = 1.0  # nn.HuberLoss's default, FaceXHuBERT's loss
+
+
+def output_losses(hidden: torch.Tensor, layer: nn.Linear, template: torch.Tensor, target: torch.Tensor,
+                  covered_frames: list[int]) -> torch.Tensor:
+    """(B,) float32: sample b's Huber loss, the mean over the 3V·``covered_frames[b]`` elements of
+    its first covered frames (nn.HuberLoss on that sample alone, to float rounding); frames past
+    them, padding included, neither count nor get a gradient.
+
+    hidden (B, T, H): the decoder's states; ``layer``: the output layer H → 3V; template (B, V, 3)
+    and target (B, T, V, 3), normalised units. Differentiable in ``hidden`` and the layer's
+    weight and bias (not in the template or target)."""
+    b, t = hidden.shape[:2]
+    if len(covered_frames) != b or not all(0 < n <= t for n in covered_frames):
+        raise ValueError(f"covered frames {covered_frames} do not fit a batch of {b} samples of {t} frames")
+    counts = torch.tensor(covered_frames, device=hidden.device)
+    inside = torch.arange(t, device=hidden.device)[None] < counts[:, None]
+    # each frame's share of its sample's mean: 1 / (frames · 3V) where covered, else 0
+    frame_weight = inside.to(torch.promote_types(hidden.dtype, torch.float32)) / (counts[:, None] * layer.out_features)
+    return _OutputHuber.apply(hidden, layer.weight, layer.bias, template.reshape(b, -1),
+                              target.reshape(b, t, -1), frame_weight)
+
+
+class _Workspace:
+    """Float buffers for the (B, T, 3V) residual and clamped residual, kept between steps: on the
+    CPU a fresh tensor this size is mapped afresh and zero-filled by the kernel page by page on
+    first touch, which costs more than the pass that fills it. At most ``KEPT`` are kept, each as
+    large as the largest batch; one is lent to one step at a time (the clamped residual from its
+    forward to its backward), so no two steps share one."""
+
+    KEPT = 2
+
+    def __init__(self) -> None:
+        self.free: list[torch.Tensor] = []
+
+    def take(self, numel: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """A flat buffer of at least ``numel`` elements (its contents: anything)."""
+        for i, buf in enumerate(self.free):
+            if buf.dtype == dtype and buf.device == device and buf.numel() >= numel:
+                return self.free.pop(i)
+        return torch.empty(numel, dtype=dtype, device=device)
+
+    def give(self, buf: torch.Tensor) -> None:
+        self.free = sorted([*self.free, buf], key=torch.Tensor.numel, reverse=True)[: self.KEPT]
+
+
+_WORKSPACE = _Workspace()
+
+
+class _OutputHuber(torch.autograd.Function):
+    """The fused layer and loss (module docstring); shapes as ``output_losses`` flattens them:
+    hidden (B, T, H), weight (O, H), bias (O,), template (B, O), target (B, T, O), frame_weight
+    (B, T) float32."""
+
+    @staticmethod
+    def forward(ctx, hidden, weight, bias, template, target, frame_weight):
+        b, t, h = hidden.shape
+        device = hidden.device.type
+        ctx.autocast = (device, torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
+        rows = hidden.reshape(b * t, h)
+        dtype = torch.promote_types(weight.dtype, torch.float32)  # the loss's: float32 (or 64)
+        numel = b * t * weight.shape[0]
+        residual_buf, clamped_buf = (_WORKSPACE.take(numel, dtype, hidden.device) for _ in range(2))
+        residual = residual_buf[:numel].view(b * t, -1)
+        if ctx.autocast[1]:  # the product in autocast's precision
+            residual.copy_(torch.addmm(bias, rows, weight.t()))
+        else:
+            torch.addmm(bias, rows, weight.t(), out=residual)
+        with torch.autocast(device, enabled=False):  # the loss in float32
+            residual = residual.view(b, t, -1).add_(template[:, None]).sub_(target)
+            clamped = torch.clamp(residual, -HUBER_DELTA, HUBER_DELTA, out=clamped_buf[:numel].view(b, t, -1))
+            # rows as (1, O) matrices, each dotted with the transpose of another: a (1, O) × (O, 1)
+            # product per frame (the transposed view's strides let the BLAS read it as it lies)
+            flat_c, flat_r = clamped.view(b * t, 1, -1), residual.view(b * t, 1, -1)
+            per_frame = torch.bmm(flat_c, flat_r.transpose(1, 2)) - 0.5 * torch.bmm(flat_c, flat_c.transpose(1, 2))
+        _WORKSPACE.give(residual_buf)
+        if any(ctx.needs_input_grad):
+            ctx.save_for_backward(rows, weight, frame_weight)
+            ctx.clamped, ctx.clamped_buf, ctx.hidden_shape = clamped, clamped_buf, hidden.shape
+        else:  # no backward will come (validation)
+            _WORKSPACE.give(clamped_buf)
+        return (per_frame.view(b, t) * frame_weight).sum(1)
+
+    @staticmethod
+    def backward(ctx, grad_losses):
+        rows, weight, frame_weight = ctx.saved_tensors
+        grad = ctx.clamped.mul_((grad_losses[:, None] * frame_weight)[..., None]).view(rows.shape[0], -1)
+        device, enabled, dtype = ctx.autocast
+        with torch.autocast(device, dtype=dtype, enabled=enabled):
+            grad_hidden = (grad @ weight).view(ctx.hidden_shape) if ctx.needs_input_grad[0] else None
+            grad_weight = grad.t() @ rows if ctx.needs_input_grad[1] else None
+        grad_bias = grad.sum(0) if ctx.needs_input_grad[2] else None
+        _WORKSPACE.give(ctx.clamped_buf)
+        ctx.clamped = ctx.clamped_buf = None  # scaled in place and lent again: a second backward fails
+        return grad_hidden, grad_weight, grad_bias, None, None, None
