@@ -80,17 +80,20 @@ class _OutputHuber(torch.autograd.Function):
     def forward(ctx, hidden, weight, bias, template, target, frame_weight):
         b, t, h = hidden.shape
         device = hidden.device.type
-        ctx.autocast = (device, torch.is_autocast_enabled(device), torch.get_autocast_dtype(device))
-        rows = hidden.reshape(b * t, h)
-        dtype = torch.promote_types(weight.dtype, torch.float32)  # the loss's: float32 (or 64)
+        # autocast's precision for the products (the float32 master weight cast once a step, and the
+        # cast kept for the backward), the loss's for the rest: float32 (or 64)
+        low = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
+        rows = hidden.reshape(b * t, h).to(low or weight.dtype)
+        product_weight = weight.to(low or weight.dtype)
+        dtype = torch.promote_types(weight.dtype, torch.float32)
         numel = b * t * weight.shape[0]
         residual_buf, clamped_buf = (_WORKSPACE.take(numel, dtype, hidden.device) for _ in range(2))
         residual = residual_buf[:numel].view(b * t, -1)
-        if ctx.autocast[1]:  # the product in autocast's precision
-            residual.copy_(torch.addmm(bias, rows, weight.t()))
+        if low is None:
+            torch.addmm(bias, rows, product_weight.t(), out=residual)
         else:
-            torch.addmm(bias, rows, weight.t(), out=residual)
-        with torch.autocast(device, enabled=False):  # the loss in float32
+            residual.copy_(torch.addmm(bias.to(low), rows, product_weight.t()))
+        with torch.autocast(device, enabled=False):
             residual = residual.view(b, t, -1).add_(template[:, None]).sub_(target)
             clamped = torch.clamp(residual, -HUBER_DELTA, HUBER_DELTA, out=clamped_buf[:numel].view(b, t, -1))
             # rows as (1, O) matrices, each dotted with the transpose of another: a (1, O) × (O, 1)
@@ -99,7 +102,7 @@ class _OutputHuber(torch.autograd.Function):
             per_frame = torch.bmm(flat_c, flat_r.transpose(1, 2)) - 0.5 * torch.bmm(flat_c, flat_c.transpose(1, 2))
         _WORKSPACE.give(residual_buf)
         if any(ctx.needs_input_grad):
-            ctx.save_for_backward(rows, weight, frame_weight)
+            ctx.save_for_backward(rows, product_weight, frame_weight)
             ctx.clamped, ctx.clamped_buf, ctx.hidden_shape = clamped, clamped_buf, hidden.shape
         else:  # no backward will come (validation)
             _WORKSPACE.give(clamped_buf)
@@ -107,12 +110,12 @@ class _OutputHuber(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_losses):
-        rows, weight, frame_weight = ctx.saved_tensors
+        rows, product_weight, frame_weight = ctx.saved_tensors
         grad = ctx.clamped.mul_((grad_losses[:, None] * frame_weight)[..., None]).view(rows.shape[0], -1)
-        device, enabled, dtype = ctx.autocast
-        with torch.autocast(device, dtype=dtype, enabled=enabled):
-            grad_hidden = (grad @ weight).view(ctx.hidden_shape) if ctx.needs_input_grad[0] else None
-            grad_weight = grad.t() @ rows if ctx.needs_input_grad[1] else None
+        low = grad.to(rows.dtype)  # the products' precision (autograd casts each result to its input's)
+        with torch.autocast(rows.device.type, enabled=False):
+            grad_hidden = (low @ product_weight).view(ctx.hidden_shape) if ctx.needs_input_grad[0] else None
+            grad_weight = low.t() @ rows if ctx.needs_input_grad[1] else None
         grad_bias = grad.sum(0) if ctx.needs_input_grad[2] else None
         _WORKSPACE.give(ctx.clamped_buf)
         ctx.clamped = ctx.clamped_buf = None  # scaled in place and lent again: a second backward fails

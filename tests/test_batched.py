@@ -131,6 +131,27 @@ def test_the_fused_output_loss_is_the_layer_then_each_samples_huber_loss(dtype):
                  .abs().max()) == 0  # past sample 1's frames
 
 
+def test_the_fused_output_loss_under_bf16_autocast_is_autocasts_layer_then_the_float32_loss():
+    """Under autocast the products run in bfloat16 and the loss in float32, as autocast runs the
+    layer and the float32 loss: the same values and gradients to bfloat16's rounding of the
+    products, which differ from float32's by more than that."""
+    g = torch.Generator().manual_seed(2)
+    hidden = torch.randn(2, 5, 64, generator=g, requires_grad=True)
+    layer = torch.nn.Linear(64, 3 * 40)
+    template = torch.randn(2, 40, 3, generator=g)
+    target = torch.randn(2, 5, 40, 3, generator=g) + template[:, None]
+    wrt = [hidden, layer.weight, layer.bias]
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = output_losses(hidden, layer, template, target, [5, 3])
+        vertices = layer(hidden).reshape(target.shape).float() + template[:, None]
+    want = torch.stack([torch.nn.HuberLoss()(vertices[b, :n], target[b, :n]) for b, n in enumerate([5, 3])])
+    exact = reference_losses(hidden, layer, template, target, [5, 3])
+    assert got.dtype == torch.float32 and torch.allclose(got, want, rtol=1e-3)
+    assert not torch.allclose(got, exact, rtol=1e-4)
+    for a, b in zip(torch.autograd.grad(got.sum(), wrt), torch.autograd.grad(want.sum(), wrt), strict=True):
+        assert a.dtype == torch.float32 and float((a - b).abs().max()) <= 2e-2 * float(b.abs().max())
+
+
 def test_the_fused_output_loss_refuses_frames_it_has_not():
     hidden, layer = torch.zeros(2, 3, 4), torch.nn.Linear(4, 6)
     for covered in ([3], [3, 0], [3, 4]):
