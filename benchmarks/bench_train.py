@@ -174,24 +174,32 @@ def loop_label(batch: int, precision: str) -> str:
     return f"fxh batch {batch}, cache" + ("" if precision == "fp32" else f", {precision}")
 
 
-def plot_curves(curves: dict[str, dict[str, list[float]]], path: str) -> None:
-    """Each encoder's training loss by epoch, one line per loop."""
+def plot_curves(curves: dict[str, dict[str, list[float]]], sequences: int, path: str) -> None:
+    """Each encoder's training loss per loop, by epoch and by optimiser step (a batch of B makes
+    ceil(sequences / B) steps an epoch: at the same learning rate it learns less per epoch)."""
+    import math
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves), 4), dpi=110, squeeze=False)
-    for ax, (encoder, losses) in zip(axes[0], curves.items(), strict=True):
+    fig, axes = plt.subplots(len(curves), 2, figsize=(12, 4 * len(curves)), dpi=110, squeeze=False)
+    for (by_epoch, by_step), (encoder, losses) in zip(axes, curves.items(), strict=True):
         for loop, values in losses.items():
-            ax.plot(range(1, len(values) + 1), values, marker="o", ms=3, label=loop,
-                    linestyle="--" if loop == "upstream loop" else "-")
-        ax.set_title(f"encoder {encoder} (synthetic corpus)")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("training Huber loss (normalised units)")
-        ax.set_yscale("log")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+            batch = int(loop.split()[2].rstrip(",")) if loop.startswith("fxh batch") else 1
+            steps = math.ceil(sequences / batch)
+            style = {"marker": "o", "ms": 3, "label": loop, "linestyle": "--" if loop == "upstream loop" else "-"}
+            by_epoch.plot(range(1, len(values) + 1), values, **style)
+            by_step.plot([steps * (e + 1) for e in range(len(values))], values, **style)
+        for ax, x in ((by_epoch, "epoch"), (by_step, "optimiser steps")):
+            ax.set_title(f"encoder {encoder}, synthetic corpus: by {x.split()[-1].rstrip('s')}")
+            ax.set_xlabel(x)
+            ax.xaxis.get_major_locator().set_params(integer=True)
+            ax.set_ylabel("training Huber loss (normalised units)")
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -296,7 +304,7 @@ def main() -> None:
           f"{secs / r['seconds']:.3f} s per second of audio ({r['seconds'] / secs:.1f}x real time)")
     print(f"load average after: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     if args.plot:
-        plot_curves(curves, args.plot)
+        plot_curves(curves, len(keys), args.plot)
         print(f"loss curves: {args.plot}")
     import shutil
 

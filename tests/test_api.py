@@ -50,6 +50,13 @@ def test_the_readme_python_api_example_runs_as_written(tmp_path, monkeypatch):
     frames = batch["vertices"].shape[1]
     assert batch["vertices"].shape == (1, frames, BIWI_VERTICES, 3) and batch["vertices"].dtype == torch.float32
     assert batch["audio"].shape == (1, frames * SAMPLES_PER_FRAME) and batch["audio"].dtype == torch.float32
+    padded, torch_dataset = ns["padded"], ns["train"]
+    assert len(padded.keys) == 4 and padded.vertices.shape[0] == 4 and padded.audio.shape[0] == 4
+    for b, key in enumerate(padded.keys):  # each sample as the dataset gives it, zeros after
+        item = torch_dataset[torch_dataset.keys.index(key)]
+        t, n = padded.frames[b], padded.samples[b]
+        assert torch.equal(padded.vertices[b, :t], item["vertices"]) and not padded.vertices[b, t:].any()
+        assert torch.equal(padded.audio[b, :n], item["audio"]) and not padded.audio[b, n:].any()
     predictor = ns["predictor"]
     assert (predictor.checkpoint.which, predictor.subjects, predictor.emotions) == ("best", ["F1", "F2"],
                                                                                   ["neutral", "expressive"])
