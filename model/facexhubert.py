@@ -39,6 +39,7 @@ from .modes import ALIGNMENTS, FXH, UPSTREAM
 CONV_STRIDE = 320  # product of the conv front end's strides
 CONV_FIELD = 400  # its receptive field
 ENCODER_FPS = SAMPLE_RATE / CONV_STRIDE  # 50
+FRONT_END_CACHE_BYTES = 4 * 2**30  # the front-end cache's default bound (``cache_front_end``)
 
 
 @dataclass
@@ -122,6 +123,7 @@ class FaceXHuBERT(nn.Module):
         nn.init.zeros_(self.fc.weight)
         nn.init.zeros_(self.fc.bias)
         self._front_cache: dict[tuple[str, int], torch.Tensor] | None = None
+        self._front_cache_bytes, self._front_cache_limit = 0, 0
 
     def samples_per_frame(self) -> float:
         return SAMPLE_RATE / self.cfg.output_fps
@@ -206,7 +208,7 @@ class FaceXHuBERT(nn.Module):
     def front_end(self, xs: list[torch.Tensor], keys: list[str] | None = None) -> list[torch.Tensor]:
         """The conv front end's output (L_b, C) float32 of each (N_b,) waveform, run once per group of
         equal lengths; with the cache on (``cache_front_end``) and ``keys`` given, each utterance's
-        is computed once and kept."""
+        is computed once and kept while the cache has room."""
         out: list[torch.Tensor | None] = [None] * len(xs)
         cache = self._front_cache if keys is not None else None
         if cache is not None:
@@ -219,18 +221,27 @@ class FaceXHuBERT(nn.Module):
         for idx in groups.values():
             conv = self.audio_encoder.feature_extractor(torch.stack([xs[i] for i in idx])).transpose(1, 2)
             for j, i in enumerate(idx):
-                out[i] = conv[j]
-                if cache is not None:
-                    cache[(keys[i], xs[i].shape[-1])] = conv[j]
+                out[i] = conv[j].contiguous()  # its own memory, cached or not: the same layout either way
+                size = out[i].numel() * out[i].element_size()
+                if cache is not None and self._front_cache_bytes + size <= self._front_cache_limit:
+                    cache[(keys[i], xs[i].shape[-1])] = out[i]
+                    self._front_cache_bytes += size
         return out
 
-    def cache_front_end(self, on: bool = True) -> None:
+    def cache_front_end(self, on: bool = True, max_bytes: int = FRONT_END_CACHE_BYTES) -> None:
         """Keep each utterance's conv front-end output (by key and length), for as long as the front
         end is frozen: it has no dropout and its GroupNorm keeps no running statistics, so the
-        output of the same utterance never changes. Refused when the front end trains."""
+        output of the same utterance never changes. At most ``max_bytes`` are kept (hubert-base's
+        output is 512 float32 a frame, 100 kB a second of audio); utterances past that are
+        computed each time, with the same result. Refused when the front end trains."""
         if on and any(p.requires_grad for p in self.audio_encoder.feature_extractor.parameters()):
             raise ValueError("the conv front end trains (--freeze none): its output cannot be cached")
         self._front_cache = {} if on else None
+        self._front_cache_bytes, self._front_cache_limit = 0, max_bytes
+
+    def front_end_cached(self) -> tuple[int, int]:
+        """(utterances, bytes) the front end's cache holds."""
+        return len(self._front_cache or {}), self._front_cache_bytes
 
     def covered_frames(self, n_samples: int, frames: int) -> int:
         """How many of the ``frames`` output frames the audio (``n_samples``) reaches: all with the

@@ -93,6 +93,11 @@ def test_the_front_end_cache_holds_each_utterance_once_and_is_refused_when_it_tr
     again = model.front_end([torch.zeros(3200), audio[1]], ["a", "b"])  # by key and length: "a" is not recomputed
     assert all(torch.equal(x, y) for x, y in zip(first, again, strict=True)) and len(model._front_cache) == 2
     assert torch.equal(model.front_end(audio[:1])[0], first[0])  # without keys: computed, and the same
+    assert model.front_end_cached() == (2, sum(f.numel() * 4 for f in first))
+    model.cache_front_end(max_bytes=first[0].numel() * 4)  # room for "a" alone
+    model.front_end(audio, ["a", "b"])
+    assert model.front_end_cached() == (1, first[0].numel() * 4)
+    assert all(torch.equal(x, y) for x, y in zip(model.front_end(audio, ["a", "b"]), first, strict=True))
     trains = FaceXHuBERT(ModelConfig(10, ["A"], encoder="tiny", freeze="none"), pretrained=False)
     with pytest.raises(ValueError, match="front end trains"):
         trains.cache_front_end()
