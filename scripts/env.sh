@@ -23,7 +23,7 @@ fi
 STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_quiet --upgrade pip
-  # The CPU build of torch 2.13.0: the extras only ask torch>=2.1, and naming the version keeps
+  # The CPU build of torch 2.13.0: the extras only ask torch>=2.4, and naming the version keeps
   # pip from pulling a multi-GB CUDA build.
   pip_quiet torch==2.13.0
   if [ "$EXTRAS" = "test" ]; then
