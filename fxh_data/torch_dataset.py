@@ -104,7 +104,10 @@ def pad_collate(items: list[dict]) -> Batch:
 def _padded(tensors: list[torch.Tensor]) -> torch.Tensor:
     """(B, max L_b, …): each (L_b, …) tensor, zeros past L_b. What ``pad_sequence(batch_first=True)``
     gives, writing each element once: it zero-fills the whole batch before copying the samples
-    in, a second pass over the batch's vertices, the largest tensor of training."""
+    in, a second pass over the batch's vertices, the largest tensor of training. One tensor is
+    returned as a view (B = 1: nothing to pad)."""
+    if len(tensors) == 1:
+        return tensors[0][None]
     out = torch.empty((len(tensors), max(len(t) for t in tensors), *tensors[0].shape[1:]), dtype=tensors[0].dtype)
     for row, t in zip(out, tensors, strict=True):
         row[: len(t)].copy_(t)

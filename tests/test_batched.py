@@ -138,6 +138,9 @@ def test_the_fused_output_loss_under_bf16_autocast_is_autocasts_layer_then_the_f
     g = torch.Generator().manual_seed(2)
     hidden = torch.randn(2, 5, 64, generator=g, requires_grad=True)
     layer = torch.nn.Linear(64, 3 * 40)
+    with torch.no_grad():
+        layer.weight.copy_(torch.randn(layer.weight.shape, generator=g) * 0.3)
+        layer.bias.copy_(torch.randn(layer.bias.shape, generator=g) * 0.3)
     template = torch.randn(2, 40, 3, generator=g)
     target = torch.randn(2, 5, 40, 3, generator=g) + template[:, None]
     wrt = [hidden, layer.weight, layer.bias]
@@ -146,8 +149,9 @@ def test_the_fused_output_loss_under_bf16_autocast_is_autocasts_layer_then_the_f
         vertices = layer(hidden).reshape(target.shape).float() + template[:, None]
     want = torch.stack([torch.nn.HuberLoss()(vertices[b, :n], target[b, :n]) for b, n in enumerate([5, 3])])
     exact = reference_losses(hidden, layer, template, target, [5, 3])
-    assert got.dtype == torch.float32 and torch.allclose(got, want, rtol=1e-3)
-    assert not torch.allclose(got, exact, rtol=1e-4)
+    assert got.dtype == torch.float32
+    # bfloat16's products, as autocast's: far nearer autocast's layer than float32's
+    assert float((got - want).detach().abs().max()) < 0.1 * float((got - exact).detach().abs().max())
     for a, b in zip(torch.autograd.grad(got.sum(), wrt), torch.autograd.grad(want.sum(), wrt), strict=True):
         assert a.dtype == torch.float32 and float((a - b).abs().max()) <= 2e-2 * float(b.abs().max())
 
