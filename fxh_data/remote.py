@@ -18,8 +18,10 @@ A dataset folder published on a web server or in object storage (``https://host/
 >>> folder = local_folder("https://example.org/biwi/", progress=True)   # a local folder, verified
 >>> PreparedDataset("https://example.org/biwi/")                         # the same, through the reader
 
-Needs the ``remote`` extra (fsspec and aiohttp: ``pip install 'fxh[remote]'``); ``s3://`` also
-needs s3fs. Every fault is a ``DatasetError`` of one line naming the URL (and the member).
+Needs the ``remote`` extra (fsspec and aiohttp: ``pip install 'fxh[remote]'``); object stores
+also need their fsspec backend (``s3://``: s3fs, ``gs://``: gcsfs, ``az://``: adlfs, …), which the
+error names when it is missing. Every fault is a ``DatasetError`` of one line naming the URL (and
+the member).
 """
 
 from __future__ import annotations
@@ -134,9 +136,9 @@ class _Source:
             raise DatasetError(f"{base}: reading a dataset at a URL needs fsspec: pip install 'fxh[remote]'") from None
         try:
             self.fs, self.root = fsspec.core.url_to_fs(base)
-        except ImportError as exc:  # the protocol's own package is missing
-            hint = "pip install s3fs" if self.protocol in ("s3", "s3a") else "pip install 'fxh[remote]'"
-            raise DatasetError(f"{base}: {self.protocol}:// cannot be read here ({exc}): {hint}") from None
+        except ImportError as exc:  # the protocol's own package is missing; fsspec's message says which
+            line = f"{base}: {self.protocol}:// cannot be read here ({exc}){_install_hint(self.protocol)}"
+            raise DatasetError(line) from None
         except ValueError as exc:  # fsspec: "Protocol not known"
             raise DatasetError(f"{base}: {exc}") from None
         except OSError as exc:  # a file system that connects when it is made (ftp, sftp, …)
@@ -187,6 +189,20 @@ class _Source:
                 os.fsync(out.fileno())
         except OSError as exc:
             raise DatasetError(f"{path}: cannot write to the cache ({exc.strerror or exc})") from None
+
+
+def _install_hint(protocol: str) -> str:
+    """": pip install …" for a protocol whose fsspec backend failed to import: fxh's remote extra
+    for http(s) (aiohttp); for a backend outside fsspec, its package, as fsspec's registry gives
+    its class (``gcsfs.GCSFileSystem`` for gs://; pip reads ``_`` and ``-`` alike in a name).
+    Empty for fsspec's own implementations, whose message (its registry's ``err``) names what
+    they lack, and for protocols the registry does not know."""
+    from fsspec.registry import known_implementations
+
+    if protocol in ("http", "https"):
+        return ": pip install 'fxh[remote]'"
+    package = known_implementations.get(protocol, {}).get("class", "fsspec.").split(".", 1)[0]
+    return "" if package == "fsspec" else f": pip install {package}"
 
 
 def receive(chunks: Iterable[bytes], f: RemoteFile, url: str, sink: Callable[[bytes], object] | None = None,

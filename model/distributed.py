@@ -95,6 +95,11 @@ class Distributed:
         tdist.all_reduce(t, op=tdist.ReduceOp.MIN)
         return bool(t.item())
 
+    def share(self, items: list) -> list:
+        """This process's share of ``items``: every world-th from its rank on (all of them with one
+        process); the shares of all ranks partition ``items``."""
+        return items[self.rank::self.world]
+
     def sum(self, total: float, count: int) -> tuple[float, int]:
         """(Σ total, Σ count) over the processes."""
         if self.world == 1:

@@ -84,6 +84,7 @@ class TrainOptions:
 
 
 AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
+SCALER = "scaler"  # the checkpoint state's entry for fp16's GradScaler
 
 
 def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
@@ -181,12 +182,15 @@ def restore_rng(tensors: dict[str, torch.Tensor], rest: dict) -> None:
         torch.cuda.set_rng_state_all(cuda)
 
 
-def _checkpoint(model, optimizer, run: str, state: dict, pointers: tuple[str, ...]) -> None:
-    """The weights, and what resuming needs: the optimiser state and every generator's state."""
+def _checkpoint(model, optimizer, scaler: torch.amp.GradScaler, run: str, state: dict,
+                pointers: tuple[str, ...]) -> None:
+    """The weights, and what resuming needs: the optimiser state, every generator's state and
+    fp16's loss scale (``GradScaler.state_dict()``: five scalars, kept in the JSON state; {} when
+    the scaler is off)."""
     tensors, rest = optimizer_tensors(optimizer)
     rng, rng_rest = rng_state()
-    save_checkpoint(run, model.state_dict(), {**tensors, **rng}, {**state, "optimizer": rest, "rng": rng_rest},
-                    pointers)
+    save_checkpoint(run, model.state_dict(), {**tensors, **rng},
+                    {**state, "optimizer": rest, "rng": rng_rest, SCALER: scaler.state_dict()}, pointers)
 
 
 def _write_metrics(run: str, rows: list[dict]) -> None:
@@ -224,20 +228,26 @@ def plot_losses(rows: list[dict], path: str) -> None:
     write_bytes(path, png.getvalue())
 
 
-def evaluate_loss(model, batches: Batches) -> float | None:
+def evaluate_loss(model, batches: Batches, dist: Distributed) -> float | None:
+    """The mean over ``batches``' samples of each one's loss (averaged over its conditionings);
+    None for an empty split. Each process scores its share of the samples (``Distributed.share``:
+    every world-th) and the sums are added across processes, so under torchrun the value is the
+    single process's up to the order of the additions."""
     if not len(batches):
         return None
     model.eval()
     total = 0.0
+    mine = dist.share(batches.keys)
     with torch.no_grad():
-        for key in batches.keys:
+        for key in mine:
             b = batches.item(key)
             conds = batches.conditionings(b["subject"])
             feats = model.encode(b["audio"], b["frames"])
             n = model.covered_frames(b["audio"].shape[-1], b["frames"])
             total += sum(float(output_losses(model.decode_hidden(feats, c, b["emotion"])[0], model.fc, b["template"],
                                              b["vertices"], [n])) for c in conds) / len(conds)
-    return total / len(batches)
+    total, count = dist.sum(total, len(mine))
+    return total / count
 
 
 def open_dataset(dataset: str) -> PreparedDataset:
@@ -259,7 +269,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary.
 
     Under torchrun (WORLD_SIZE > 1) every process trains its share of each global batch of
-    ``batch_size`` × world samples with DistributedDataParallel, and rank 0 alone writes the run."""
+    ``batch_size`` × world samples with DistributedDataParallel and scores its share of the val
+    split, and rank 0 alone writes the run. A global batch larger than the train split is refused."""
     from fxh_data.progress import bar as progress_bar
 
     _check_options(opts)
@@ -275,6 +286,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     seed_everything(opts.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
     try:
+        _check_batch(opts.batch_size, dist.world, len(train_keys), preset)  # before the run folder is made
         with OutputFolder(run, "run") if dist.rank == 0 else contextlib.nullcontext() as folder:
             try:
                 model, config, resumed = dist.agree(lambda: _start(ds, dataset, run, opts, preset, subjects),
@@ -291,20 +303,22 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             model.to(device)
             params = [p for p in model.parameters() if p.requires_grad]
             optimizer = adam(params, opts.lr)
+            # fp16's loss scale carries across epochs, and across a resume (from its checkpoint)
+            scaler = torch.amp.GradScaler(device.type, enabled=opts.precision == FP16)
             start_epoch, rows, best, saved = 1, [], float("inf"), None
             if resumed is not None:
                 weights, tensors, st = resumed
                 model.load_state_dict(weights)
                 restore_rng(tensors, st["rng"])
                 load_optimizer(optimizer, tensors, st["optimizer"])
+                if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
+                    scaler.load_state_dict(st[SCALER])
                 start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
                 best = float("inf") if st["best_val"] is None else st["best_val"]
             if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
                 model.cache_front_end()
             step = Step(model, ds, subjects, opts, dist)
             runner = dist.wrap(step)
-            # fp16's loss scale carries across epochs (not checkpointed: a resumed fp16 run starts it afresh)
-            scaler = torch.amp.GradScaler(device.type, enabled=opts.precision == FP16)
             data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
             sampler = BucketBatches(data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
             loader = torch.utils.data.DataLoader(
@@ -320,7 +334,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 sampler.set_epoch(epoch)
                 train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
                                           saved, bar)
-                val = evaluate_loss(model, val_b)
+                val = evaluate_loss(model, val_b, dist)
                 if val is not None and not math.isfinite(val):
                     raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
                 if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
@@ -340,8 +354,9 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 if dist.rank == 0:
                     _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
                     if pointers:
-                        _checkpoint(model, optimizer, run, {"epoch": epoch, "best_val": None if best == float("inf")
-                                                            else best, "metrics": rows}, tuple(pointers))
+                        _checkpoint(model, optimizer, scaler, run, {
+                            "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
+                            tuple(pointers))
                         crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
                 saved = epoch if LAST in pointers else saved
             bar.close()
@@ -363,6 +378,19 @@ def _check_options(opts: TrainOptions) -> None:
             raise ValueError(f"{name} must be at least 1, not {getattr(opts, name)}")
     if opts.workers < 0:
         raise ValueError(f"workers must be 0 or more, not {opts.workers}")
+
+
+def _check_batch(batch_size: int, world: int, samples: int, preset: str) -> None:
+    """Refuse, in one line, a global batch (``batch_size`` × ``world`` processes) larger than the
+    train split's ``samples``: the one batch of each epoch would hold every sample, and the
+    batch size asked for would not be the one trained with."""
+    if batch_size * world <= samples:
+        return
+    processes = f"{world} process" + ("es" if world > 1 else "")
+    fits = f"use --batch-size {samples // world} or less" if samples >= world else \
+        f"use at most {samples} processes"
+    raise ValueError(f"--batch-size {batch_size} with {processes} is more than the {samples} sequences of the "
+                     f"{preset} train split: every step would see all {samples}; {fits}")
 
 
 class Step(nn.Module):

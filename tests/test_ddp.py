@@ -1,9 +1,11 @@
 """fxh-train under torchrun: two processes on the CPU (gloo), one sample each per step, give the
-weights and losses of one process at batch 2, and a DDP run stopped after epoch 1 and resumed
-under DDP ends there too. Rank 0 alone writes the run. The encoder is the tiny one without
-dropout or layerdrop and the GRU has one layer (no dropout): what two processes draw at random
-differs from what one draws, so only a run without random draws can be compared exactly."""
+weights and training losses of one process at batch 2, and the validation loss of one process
+though each scores half the val split; a DDP run stopped after epoch 1 and resumed under DDP ends
+there too. Rank 0 alone writes the run. The encoder is the tiny one without dropout or layerdrop
+and the GRU has one layer (no dropout): what two processes draw at random differs from what one
+draws, so only a run without random draws can be compared exactly."""
 
+import glob
 import json
 import os
 import subprocess
@@ -11,10 +13,14 @@ import sys
 
 import pytest
 
+from fxh_data.prepare import PrepareOptions, prepare
+from fxh_data.reader import PreparedDataset
+from fxh_data.synth import SynthOptions, synth
+
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
-from fxh_model.checkpoint import load_checkpoint  # noqa: E402
+from fxh_model.checkpoint import load_checkpoint, read_pointer  # noqa: E402
 from fxh_model.encoder import tiny_config  # noqa: E402
 from fxh_model.train import TrainOptions, train  # noqa: E402
 
@@ -33,6 +39,20 @@ def still_encoder(tmp_path_factory) -> str:
     return folder
 
 
+@pytest.fixture(scope="module")
+def with_val(tmp_path_factory) -> str:
+    """The codetalker preset's subjects F2, F3, M4 with sentences 41, 42 (train; F3's 42 is one
+    BIWI lacks) and 73 (val): 5 training sequences, 3 to validate, odd counts for 2 processes."""
+    root = tmp_path_factory.mktemp("with-val")
+    synth(str(root / "corpus"), SynthOptions(subjects=("F2", "F3", "M4"), sentences=(41, 42, 73), seconds=0.3),
+          progress=False)
+    out = str(root / "ds")
+    prepare(sorted(glob.glob(str(root / "corpus" / "*.tgz"))), out, PrepareOptions(progress=False))
+    ds = PreparedDataset(out)
+    assert (len(ds.split("train", "codetalker")), len(ds.split("val", "codetalker"))) == (5, 3)
+    return out
+
+
 def torchrun(prepared: str, run: str, encoder: str, epochs: int, *extra: str) -> None:
     exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
     args = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", exe, prepared,
@@ -43,12 +63,12 @@ def torchrun(prepared: str, run: str, encoder: str, epochs: int, *extra: str) ->
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
-def test_two_gloo_processes_equal_one_at_the_same_global_batch_and_resume(prepared, still_encoder, tmp_path):
+def test_two_gloo_processes_equal_one_at_the_same_global_batch_and_resume(with_val, still_encoder, tmp_path):
     single = str(tmp_path / "single")
-    train(prepared, single, TrainOptions(encoder=still_encoder, epochs=2, batch_size=2, **OPTS))
+    train(with_val, single, TrainOptions(encoder=still_encoder, epochs=2, batch_size=2, **OPTS))
     ddp = str(tmp_path / "ddp")
-    torchrun(prepared, ddp, still_encoder, 1)
-    torchrun(prepared, ddp, still_encoder, 2, "--resume")
+    torchrun(with_val, ddp, still_encoder, 1)
+    torchrun(with_val, ddp, still_encoder, 2, "--resume")
     a, b = load_checkpoint(single)[0], load_checkpoint(ddp)[0]
     assert a.keys() == b.keys()
     assert float(a["fc.weight"].abs().max()) > 0  # trained away from its zero initialisation
@@ -62,8 +82,23 @@ def test_two_gloo_processes_equal_one_at_the_same_global_batch_and_resume(prepar
     assert [r["epoch"] for r in rows_b] == [1, 2]
     for ra, rb in zip(rows_a, rows_b, strict=True):
         assert abs(ra["train_loss"] - rb["train_loss"]) <= TOL * ra["train_loss"]
-    # rank 0 alone wrote: one checkpoint per epoch, no other process's partial files
+        # the 3 val sequences scored 2 by rank 0 and 1 by rank 1, summed: the single process's mean
+        assert ra["val_loss"] > 0 and abs(ra["val_loss"] - rb["val_loss"]) <= TOL * ra["val_loss"]
+    # rank 0 alone wrote: the last checkpoint and the best (by the summed val loss), no other
+    # process's partial files
+    best = min(rows_a, key=lambda r: r["val_loss"])["epoch"]
+    assert read_pointer(ddp, "best")["epoch"] == best
     names = sorted(os.listdir(os.path.join(ddp, "checkpoints")))
-    assert names[0] == "best.json" and names[1].startswith("epoch-0002-") and names[2] == "last.json", names
-    assert len(names) == 3
+    folders = sorted(f"epoch-{e:04d}-" for e in {best, 2})
+    assert [n[:len("epoch-0000-")] if n.startswith("epoch-") else n for n in names] == \
+        ["best.json", *folders, "last.json"], names
     assert not [n for n in os.listdir(ddp) if n.endswith(".partial")]
+
+
+def test_each_rank_validates_every_world_th_sample_and_the_shares_partition_the_split():
+    from fxh_model.distributed import Distributed
+
+    keys = [f"S_{i}" for i in range(7)]
+    shares = [Distributed(rank, 3, torch.device("cpu")).share(keys) for rank in range(3)]
+    assert shares == [["S_0", "S_3", "S_6"], ["S_1", "S_4"], ["S_2", "S_5"]]
+    assert Distributed(0, 1, torch.device("cpu")).share(keys) == keys  # one process: all, in order

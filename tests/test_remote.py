@@ -319,3 +319,34 @@ def test_a_server_that_cannot_be_reached_is_one_line(cache):
     with pytest.raises(DatasetError) as exc:
         local_folder("http://127.0.0.1:1/ds")
     assert str(exc.value) == "http://127.0.0.1:1/ds/manifest.json: not found, or its server cannot be reached"
+
+
+# A scheme, and the package that brings its fsspec backend (each project's install instructions).
+BACKENDS = [("s3", "s3fs"), ("s3a", "s3fs"), ("gs", "gcsfs"), ("gcs", "gcsfs"), ("az", "adlfs"), ("abfs", "adlfs"),
+            ("oci", "ocifs"), ("oss", "ossfs")]
+
+
+@pytest.mark.parametrize("scheme, package", BACKENDS)
+def test_a_missing_object_store_backend_names_its_own_package(cache, scheme, package):
+    """The backend is not installed here, so the file system fails to import before any connection."""
+    if importlib.util.find_spec(package) is not None:
+        pytest.skip(f"{package} is installed: opening {scheme}:// would go to the network")
+    from fsspec.registry import known_implementations
+
+    why = known_implementations[scheme]["err"]  # what fsspec's ImportError says
+    with pytest.raises(DatasetError) as exc:
+        local_folder(f"{scheme}://bucket/ds")
+    assert str(exc.value) == f"{scheme}://bucket/ds: {scheme}:// cannot be read here ({why}): pip install {package}"
+    assert not os.path.exists(cache)
+
+
+def test_a_missing_dependency_of_fsspecs_own_file_systems_is_named_by_fsspec(cache):
+    if importlib.util.find_spec("paramiko") is not None:
+        pytest.skip("paramiko is installed: opening sftp:// would connect")
+    from fsspec.registry import known_implementations
+
+    why = known_implementations["sftp"]["err"]
+    with pytest.raises(DatasetError) as exc:
+        local_folder("sftp://host/ds")
+    # fsspec's message, and no pip hint of fxh's: the remote extra does not bring paramiko
+    assert "paramiko" in why and str(exc.value) == f"sftp://host/ds: sftp:// cannot be read here ({why})"

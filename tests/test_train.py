@@ -217,3 +217,59 @@ def test_resume_refuses_other_training_options_and_takes_more_epochs(prepared, r
     assert read_pointer(copy, "last")["epoch"] == 2  # nothing trained
     assert train_main([*base, "--epochs", "3"]) == 0  # more epochs: the same run, continued
     assert read_pointer(copy, "last")["epoch"] == 3
+
+
+def test_a_resumed_fp16_run_keeps_its_loss_scale_and_ends_as_an_uninterrupted_one(prepared, tmp_path):
+    """fp16's GradScaler state is in the checkpoint: 2 epochs resumed to 3 give the weights, losses
+    and scaler state of 3 uninterrupted epochs. lr 1 makes the scaled gradients overflow, so the
+    scale backs off from its 2^16 start and a scaler started afresh on resume (a checkpoint of an
+    earlier version, which lacks the state: it still resumes) trains other weights."""
+    opts = dict(FAST, lr=1.0, precision="fp16")
+    ref, out, old = (str(tmp_path / name) for name in ("ref", "resumed", "old"))
+    train(prepared, ref, TrainOptions(epochs=3, **opts))
+    train(prepared, out, TrainOptions(epochs=2, **opts))
+    scale = load_checkpoint(out)[2]["scaler"]
+    assert scale["scale"] < 2.0**16 and scale["growth_interval"] == 2000  # backed off: the test can tell
+    import shutil
+
+    shutil.copytree(out, old)
+    state = os.path.join(old, "checkpoints", read_pointer(old, "last")["folder"], "state.json")
+    with open(state) as f:
+        st = json.load(f)
+    del st["scaler"]
+    with open(state, "w") as f:
+        json.dump(st, f)
+    train(prepared, out, TrainOptions(epochs=3, resume=True, **opts))
+    train(prepared, old, TrainOptions(epochs=3, resume=True, **opts))
+    (a, _, sa), (b, _, sb), (c, _, sc) = (load_checkpoint(r) for r in (ref, out, old))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert sa["scaler"] == sb["scaler"] and [r["train_loss"] for r in sa["metrics"]] == \
+        [r["train_loss"] for r in sb["metrics"]]
+    assert sc["scaler"] != sa["scaler"] and not torch.equal(a["fc.weight"], c["fc.weight"])
+
+
+def test_a_batch_larger_than_the_train_split_is_refused_before_anything_is_written(prepared, tmp_path, capsys):
+    from fxh_data.reader import PreparedDataset
+
+    n = len(PreparedDataset(prepared).split("train", "faceXhubert"))  # the dataset's default preset
+    args = ["--encoder", "tiny", "--freeze", "conv", "--gru-hidden", "16", "--epochs", "1", "--quiet"]
+    run = tmp_path / "run"
+    assert train_main([prepared, "-o", str(run), "--batch-size", str(n + 1), *args]) == 2
+    assert capsys.readouterr().err == (
+        f"fxh-train: error: --batch-size {n + 1} with 1 process is more than the {n} sequences of the faceXhubert "
+        f"train split: every step would see all {n}; use --batch-size {n} or less\n")
+    assert not run.exists()
+    assert train_main([prepared, "-o", str(run), "--batch-size", str(n), *args]) == 0  # all of them: one step
+    assert read_pointer(str(run), "last")["epoch"] == 1
+
+
+@pytest.mark.parametrize("batch, world, fits", [(4, 2, "use --batch-size 3 or less"),
+                                                (1, 8, "use at most 7 processes")])
+def test_the_global_batch_is_what_is_checked_under_torchrun(batch, world, fits):
+    from fxh_model.train import _check_batch
+
+    _check_batch(3, 2, 7, "codetalker")  # 6 of 7: fits
+    with pytest.raises(ValueError) as exc:
+        _check_batch(batch, world, 7, "codetalker")
+    assert str(exc.value) == (f"--batch-size {batch} with {world} processes is more than the 7 sequences of the "
+                              f"codetalker train split: every step would see all 7; {fits}")
