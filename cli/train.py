@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from fxh_cli.errors import fail, missing, user_errors
-from fxh_cli.options import Parser, int_in, positive_float
+from fxh_cli.options import Parser, float_in, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 MAX_BATCH = 4096  # samples per batch: more than any corpus' train split
@@ -78,6 +78,10 @@ def build_parser() -> Parser:
                    help="fp32 (default), or autocast to bf16 or fp16 (fp16 with a gradient scaler); stored in the run")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the GRU decoder (needs a C++ compiler; off by default: no gain measured on CPU)")
+    p.add_argument("--front-end-cache-gb", type=float_in(0, 1 << 20), default=4.0, metavar="GB",
+                   help="memory (GiB) for the frozen conv front end's output, kept per utterance from the first epoch "
+                        "on (exact; hubert-base: ~0.1 MB a second of audio); utterances past it are recomputed each "
+                        "epoch (default 4; 0: none)")
     p.add_argument("--json", action="store_true",
                    help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
                         "bar)")
@@ -97,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
             device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
             gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume,
             progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context,
-            batch_size=args.batch_size, workers=args.workers, precision=args.precision, compile=args.compile))
+            batch_size=args.batch_size, workers=args.workers, precision=args.precision, compile=args.compile,
+            front_end_cache_gb=args.front_end_cache_gb))
         if r["rank"]:  # under torchrun rank 0 reports
             return 0
         checkpoints = pointed(args.out)

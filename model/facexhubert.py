@@ -182,13 +182,13 @@ class FaceXHuBERT(nn.Module):
 
     def hidden(self, xs: list[torch.Tensor], keys: list[str] | None = None) -> list[torch.Tensor]:
         """The encoder's last hidden states (L_b, D) float32 of each (N_b,) waveform, L_b =
-        ``encoder_frames(N_b)``. The conv front end runs per group of equal lengths (its first
-        layer's GroupNorm spans the whole utterance: zero-padding a waveform would change every
-        feature), the rest batched over the front end's zero-padded output with an attention mask:
-        transformers zeroes padded frames before the positional convolution (so real frames see
-        the zeros an utterance alone is padded with) and masks them as keys; SpecAugment's spans
-        are drawn within each utterance's own frames (transformers' forward would draw them over
-        the padded length)."""
+        ``encoder_frames(N_b)``. The conv front end runs per utterance (its first layer's GroupNorm
+        spans the whole utterance: zero-padding a waveform would change every feature), the rest
+        batched over the front end's zero-padded output with an attention mask: transformers
+        zeroes padded frames before the positional convolution (so real frames see the zeros an
+        utterance alone is padded with) and masks them as keys; SpecAugment's spans are drawn
+        within each utterance's own frames (transformers' forward would draw them over the padded
+        length)."""
         enc = self.audio_encoder
         convs = self.front_end(xs, keys)
         lengths = [c.shape[0] for c in convs]
@@ -206,26 +206,22 @@ class FaceXHuBERT(nn.Module):
         return [h[b, :n] for b, n in enumerate(lengths)]
 
     def front_end(self, xs: list[torch.Tensor], keys: list[str] | None = None) -> list[torch.Tensor]:
-        """The conv front end's output (L_b, C) float32 of each (N_b,) waveform, run once per group of
-        equal lengths; with the cache on (``cache_front_end``) and ``keys`` given, each utterance's
-        is computed once and kept while the cache has room."""
-        out: list[torch.Tensor | None] = [None] * len(xs)
+        """The conv front end's output (L_b, C) float32 of each (N_b,) waveform, each run alone (as at
+        batch 1: a convolution over a batch rounds differently, so an utterance's output would
+        depend on what it was batched with); with the cache on (``cache_front_end``) and ``keys``
+        given, each utterance's is computed once and kept while the cache has room."""
         cache = self._front_cache if keys is not None else None
-        if cache is not None:
-            for i, (k, x) in enumerate(zip(keys, xs, strict=True)):
-                out[i] = cache.get((k, x.shape[-1]))
-        groups: dict[int, list[int]] = {}
+        out = []
         for i, x in enumerate(xs):
-            if out[i] is None:
-                groups.setdefault(x.shape[-1], []).append(i)
-        for idx in groups.values():
-            conv = self.audio_encoder.feature_extractor(torch.stack([xs[i] for i in idx])).transpose(1, 2)
-            for j, i in enumerate(idx):
-                out[i] = conv[j].contiguous()  # its own memory, cached or not: the same layout either way
-                size = out[i].numel() * out[i].element_size()
-                if cache is not None and self._front_cache_bytes + size <= self._front_cache_limit:
-                    cache[(keys[i], xs[i].shape[-1])] = out[i]
+            key = None if cache is None else (keys[i], x.shape[-1])
+            conv = None if key is None else cache.get(key)
+            if conv is None:
+                conv = self.audio_encoder.feature_extractor(x[None])[0].t().contiguous()
+                size = conv.numel() * conv.element_size()
+                if key is not None and self._front_cache_bytes + size <= self._front_cache_limit:
+                    cache[key] = conv
                     self._front_cache_bytes += size
+            out.append(conv)
         return out
 
     def cache_front_end(self, on: bool = True, max_bytes: int = FRONT_END_CACHE_BYTES) -> None:

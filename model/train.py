@@ -54,7 +54,7 @@ from .checkpoint import (
 )
 from .distributed import Distributed
 from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
-from .facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot
+from .facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
 from .loss import output_losses
 from .modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
 
@@ -81,6 +81,7 @@ class TrainOptions:
     precision: str = FP32  # fp32, bf16 or fp16 (autocast; fp16 with a gradient scaler)
     compile: bool = False  # torch.compile the decoder
     front_end_cache: bool = True  # keep the frozen conv front end's output per utterance (exact)
+    front_end_cache_gb: float = FRONT_END_CACHE_BYTES / 2**30  # at most this much of it (GiB)
 
 
 AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
@@ -316,7 +317,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
                 best = float("inf") if st["best_val"] is None else st["best_val"]
             if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
-                model.cache_front_end()
+                model.cache_front_end(max_bytes=int(opts.front_end_cache_gb * 2**30))
             step = Step(model, ds, subjects, opts, dist)
             runner = dist.wrap(step)
             data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
@@ -360,11 +361,13 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                         crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
                 saved = epoch if LAST in pointers else saved
             bar.close()
+            utterances, cached = model.front_end_cached()
     finally:
         dist.stop()
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
             "device": str(device), "world_size": dist.world, "rank": dist.rank,
-            "best_val": None if best == float("inf") else best, "metrics": rows}
+            "best_val": None if best == float("inf") else best, "metrics": rows,
+            "front_end_cache": {"utterances": utterances, "bytes": cached}}
 
 
 def _check_options(opts: TrainOptions) -> None:
@@ -376,6 +379,8 @@ def _check_options(opts: TrainOptions) -> None:
     for name in ("batch_size", "grad_accum"):
         if getattr(opts, name) < 1:
             raise ValueError(f"{name} must be at least 1, not {getattr(opts, name)}")
+    if not 0 <= opts.front_end_cache_gb < math.inf:
+        raise ValueError(f"front_end_cache_gb must be a finite number of GiB, 0 or more, not {opts.front_end_cache_gb}")
     if opts.workers < 0:
         raise ValueError(f"workers must be 0 or more, not {opts.workers}")
 

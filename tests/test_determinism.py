@@ -74,13 +74,16 @@ def test_the_front_end_cache_changes_nothing_with_masking_on(prepared, masked_en
     """The frozen conv front end's output kept per utterance (SpecAugment masks after it, in
     feature space, so the cache sits before the masking): 2 epochs at batch 2 with and without the
     cache give identical weights; so do two batched runs."""
-    weights = []
-    for name, cache in (("cached", True), ("again", True), ("uncached", False)):
+    weights, held = [], []
+    for name, cache, gib in (("cached", True, 4), ("again", True, 4), ("uncached", False, 4), ("bounded", True, 3e-6)):
         run = str(tmp_path / name)
-        train(prepared, run, TrainOptions(encoder=masked_encoder, epochs=2, batch_size=2, front_end_cache=cache,
-                                          **OPTS))
+        r = train(prepared, run, TrainOptions(encoder=masked_encoder, epochs=2, batch_size=2, front_end_cache=cache,
+                                              front_end_cache_gb=gib, **OPTS))
         weights.append(load_checkpoint(run)[0])
-    assert _same(weights[0], weights[1]) and _same(weights[0], weights[2])
+        held.append(r["front_end_cache"])
+    assert _same(weights[0], weights[1]) and _same(weights[0], weights[2]) and _same(weights[0], weights[3])
+    assert held[0]["utterances"] == r["train"] and held[2] == {"utterances": 0, "bytes": 0}
+    assert 0 < held[3]["utterances"] < r["train"] and held[3]["bytes"] <= 3e-6 * 2**30  # the rest recomputed
 
 
 def test_the_front_end_cache_holds_each_utterance_once_and_is_refused_when_it_trains():
