@@ -1,11 +1,14 @@
 """``fxh-predict``: a recording of any rate and length → a mesh sequence in raw units.
 
-Memory stays bounded on long recordings: the encoder runs on windows (with context on both
-sides, whose frames are discarded), the GRU carries its state from window to window, and frames
-are written to a memory-mapped ``.npy`` as they come. A recording shorter than one window goes
-through in one pass, exactly as in training. The fxh alignment sees the recording padded or cut to
-the frames' own samples (round(N·fps/16000) frames), as in training; the upstream alignment sees
-it whole, as the authors' predict script does.
+Memory stays flat whatever the recording's length: the recording is read twice, a block at a time
+(``fxh_data.io.audio.open_audio_file``), once for the whole utterance's mean and variance
+(``recording_moments``) and once for the windows, each standardised with them and encoded with
+context on both sides (whose frames are discarded) as ``fxh_model.stream.StreamingPredictor``'s
+groups with those fixed moments; the GRU carries its state from window to window and frames are
+appended to the ``.npy`` as they come. A recording shorter than one window goes through in one pass,
+exactly as in training. The fxh alignment sees the recording padded or cut to the frames' own
+samples (round(N·fps/16000) frames), as in training; the upstream alignment sees it whole, as the
+authors' predict script does.
 
 The ``.npy`` is written under a temporary name unique to the process and renamed when complete:
 on any error or interruption the temporary file goes and ``out`` is as it was.
@@ -17,24 +20,26 @@ output to raw units, and the defaults for the conditioning.
 
 from __future__ import annotations
 
+import math
 import os
+import stat
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from fxh_data.animation import write_mesh_frames
 from fxh_data.corpora import UNLABELLED_EMOTION
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, InputError
 from fxh_data.io.atomic import replacing
-from fxh_data.io.audio import decode_audio
+from fxh_data.io.audio import AudioInfo, open_audio_file
 from fxh_data.io.outdir import OutputFolder, check_new_file
-from fxh_data.normalize import SubjectStats, denormalise
+from fxh_data.normalize import SubjectStats
 from fxh_data.reader import PreparedDataset
 
 from .checkpoint import RELEASED_SUFFIXES, CheckpointError, pointers_naming, resolve
-from .facexhubert import FaceXHuBERT, emotion_input, one_hot
+from .facexhubert import FaceXHuBERT
 from .modes import FXH, POINTERS, UPSTREAM
+from .stream import Moments, StreamingPredictor
 
 WINDOW_S = 20.0
 CONTEXT_S = 2.0
@@ -44,12 +49,12 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
                  condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
                  intensity: int | None = None,
                  window_s: float = WINDOW_S, context_s: float = CONTEXT_S, progress: bool = False) -> dict:
-    """Drive ``model`` (``fxh_model.checkpoint.load_run``) with the recording ``audio_path`` (any
-    format libsndfile reads, any rate, channel count and length; decoded to 16 kHz mono) and write
-    ``out``: a .npy of (T, V, 3) float32 in the corpus' raw units (BIWI mm), T = round(seconds ·
-    fps) frames at the model's rate. ``template``: (V, 3) float32 normalised (the subject's
-    ``PreparedDataset.template``), ``stats``: its ``SubjectStats`` (``PreparedDataset.stats``), which
-    map the output back to raw units; ``condition``: index into ``model.cfg.subjects`` of the
+    """Drive ``model`` (``fxh_model.checkpoint.load_run``) with the recording ``audio_path`` (a
+    regular file in any format libsndfile reads, any rate, channel count and length; decoded to
+    16 kHz mono) and write ``out``: a .npy of (T, V, 3) float32 in the corpus' raw units (BIWI mm),
+    T = round(seconds · fps) frames at the model's rate. ``template``: (V, 3) float32 normalised (the
+    subject's ``PreparedDataset.template``), ``stats``: its ``SubjectStats`` (``PreparedDataset.stats``),
+    which map the output back to raw units; ``condition``: index into ``model.cfg.subjects`` of the
     training subject whose style conditions the output; ``emotion``: index into ``model.cfg.emotions``
     (BIWI: 0 neutral, 1 expressive), ``intensity``: one of ``model.cfg.intensities`` or None.
     ``frame_format`` 'obj' or 'ply' (with ``faces``, (F, 3) int) also writes one mesh per frame into
@@ -58,49 +63,76 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     Returns {"npy": out,
     "frames": T, "seconds": T / fps, "audio": {"sample_rate", "channels", "samples"} of the
     recording as read, and "frames_dir" with ``frame_format``}. ``out`` is replaced if it exists
-    (``fxh-predict`` refuses that without --force)."""
+    (``fxh-predict`` refuses that without --force). InputError (one line) for a recording that is
+    unreadable, not a regular file, or changed between the two passes."""
     from fxh_data.progress import bar
 
     if frame_format:
         check_frames_folder(frames_folder(out))
-    with open(audio_path, "rb") as f:
-        samples, info = decode_audio(f.read(), audio_path)
+    before = _identity(audio_path)
+    moments, frames, info = recording_moments(model, audio_path)
     fps = model.cfg.output_fps
-    spf = model.samples_per_frame()
-    frames = max(1, int(round(len(samples) / spf)))
-    if model.cfg.alignment == FXH:
-        need = int(round(frames * spf))
-        samples = np.pad(samples, (0, max(0, need - len(samples))))[:need]
-    samples = samples.astype(np.float64)
-    # whole-utterance standardisation
-    x = ((samples - samples.mean()) / np.sqrt(samples.var() + 1e-7)).astype(np.float32)
-    device = next(model.parameters()).device
-    n_subjects = len(model.cfg.subjects)
-    cond = one_hot(condition, n_subjects).to(device)
-    emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
-    tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
     window, context = max(1, int(window_s * fps)), int(context_s * fps)
+    # the stream's groups with fixed moments, chunk = window and look-ahead = context, are these windows
+    predictor = StreamingPredictor(model, template, stats, condition, emotion, intensity, chunk_s=window / fps,
+                                   lookahead_s=context / fps, context_s=context / fps, moments=moments)
     with replacing(out) as tmp:
-        result = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(frames, template.shape[0], 3))
-        state = None
-        shown = bar(total=frames, desc="predict", unit="frame", disable=not progress or frames <= window)
-        with torch.no_grad(), shown:
-            for start in range(0, frames, window):
-                stop = min(frames, start + window)
-                lo, hi = max(0, start - context), min(frames, stop + context)
-                end = len(x) if hi == frames else int(round(hi * spf))  # the last window to the recording's end
-                seg = torch.from_numpy(x[int(round(lo * spf)):end])[None].to(device)
-                feats = model.features(seg, hi - lo)[:, start - lo:stop - lo]
-                verts, state = model.decode(feats, cond, emo, tmpl, state)
-                result[start:stop] = denormalise(verts[0].cpu().numpy(), stats).astype(np.float32)
-                shown.update(stop - start)
-        result.flush()
-        del result
+        with open(tmp, "wb") as f:
+            write_npy_header(f, frames, predictor.n_vertices)
+            with bar(total=frames, desc="predict", unit="frame", disable=not progress or frames <= window) as shown:
+                for chunk in predictor.frames(open_audio_file(audio_path)[1]):
+                    f.write(chunk.tobytes())
+                    shown.update(len(chunk))
+            if predictor.emitted != frames or _identity(audio_path) != before:
+                raise InputError(audio_path, "the recording changed while it was read", "unreadable")
+            f.flush()
+            os.fsync(f.fileno())
     written = {"npy": out, "frames": frames, "seconds": frames / fps, "audio": {
         "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples}}
     if frame_format:
         written["frames_dir"] = write_frames(out, faces, frame_format)
     return written
+
+
+def recording_moments(model: FaceXHuBERT, audio_path: str) -> tuple[Moments, int, AudioInfo]:
+    """Pass 1 over the recording, a block at a time: the ``Moments`` (float64 count, mean and sum
+    of squared deviations, Chan et al.'s update per block) of the 16 kHz samples the model sees,
+    its frame count T = max(1, round(N·fps/16000)) for N samples, and its AudioInfo. With the fxh
+    alignment the samples are those padded with zeros or cut to the frames' own round(T·16000/fps),
+    as in training: the last ceil(16000/fps) samples are held back until N, and so the cut, is known."""
+    spf = model.samples_per_frame()
+    held = math.ceil(spf) if model.cfg.alignment == FXH else 0
+    info, chunks = open_audio_file(audio_path)
+    moments, tail, n = Moments(), np.empty(0, np.float32), 0
+    for chunk in chunks:
+        n += len(chunk)
+        tail = np.concatenate([tail, chunk])
+        moments.add(tail[:max(0, len(tail) - held)])
+        tail = tail[max(0, len(tail) - held):]
+    frames = max(1, int(round(n / spf)))
+    if held:
+        need = int(round(frames * spf))  # at least n − held: the cut falls in the tail
+        moments.add(tail[:max(0, need - moments.count)])
+        moments.add(np.zeros(max(0, need - n), np.float32))
+    return moments, frames, info
+
+
+def _identity(path: str) -> tuple[int, int, int, int]:
+    """(device, inode, size, modification time in ns) of a regular file: what tells whether it
+    changed between two reads. InputError for anything else (a pipe cannot be read twice)."""
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(path, "not a regular file: offline prediction reads the recording twice "
+                               "(save it to a file, or use --stream)", "unreadable")
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def write_npy_header(f, frames: int, n_vertices: int) -> None:
+    """The header of a (frames, n_vertices, 3) float32 C-order .npy, written at ``f``'s position;
+    numpy leaves room in it for the first axis to grow, so that a header with a larger frame count
+    later fits in place."""
+    np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.float32)),
+                                             "fortran_order": False, "shape": (frames, n_vertices, 3)})
 
 
 def frames_folder(npy: str) -> str:

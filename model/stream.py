@@ -283,25 +283,24 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     from fxh_data.io.audio import open_audio_file
     from fxh_data.progress import bar
 
-    from .predict import check_frames_folder, frames_folder, write_frames
+    from .predict import check_frames_folder, frames_folder, write_frames, write_npy_header
 
     if frame_format:
         check_frames_folder(frames_folder(out))
     info, chunks = open_audio_file(audio_path)
     predictor = StreamingPredictor(model, template, stats, condition, emotion, intensity, chunk_s, lookahead_s,
                                    context_s)
-    descr = np.lib.format.dtype_to_descr(np.dtype(np.float32))
     with replacing(out) as tmp:
         with open(tmp, "wb") as f, bar(desc="stream", unit="frame", disable=not progress) as shown:
             # numpy reserves room in the header for the first axis to grow: the final header fits in place
-            np.lib.format.write_array_header_1_0(f, _header(descr, 0, predictor.n_vertices))
+            write_npy_header(f, 0, predictor.n_vertices)
             begin = f.tell()
             for frames in predictor.frames(chunks):
                 f.write(frames.tobytes())
                 shown.update(len(frames))
             written = predictor.emitted
             f.seek(0)
-            np.lib.format.write_array_header_1_0(f, _header(descr, written, predictor.n_vertices))
+            write_npy_header(f, written, predictor.n_vertices)
             if f.tell() != begin:
                 raise RuntimeError(f"{tmp}: the .npy header changed length when its frame count was written")
             f.flush()
@@ -314,6 +313,3 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
         record["frames_dir"] = write_frames(out, faces, frame_format)
     return record
 
-
-def _header(descr: str, frames: int, n_vertices: int) -> dict:
-    return {"descr": descr, "fortran_order": False, "shape": (frames, n_vertices, 3)}

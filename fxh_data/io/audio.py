@@ -116,7 +116,8 @@ def _file_blocks(f, info: AudioInfo, source: str) -> Iterator[np.ndarray]:
 
 
 def _unreadable(source: str, exc: Exception) -> InputError:
-    detail = re.sub(r"^Error opening <[^>]*>: ", "", str(exc).strip())  # no object address: messages stay deterministic
+    # no object address (messages stay deterministic), no second copy of a path already in source
+    detail = re.sub(r"^Error opening <[^>]*>: ", "", str(exc).strip()).removeprefix(f"Error opening {source!r}: ")
     return InputError(source, f"not readable audio: {detail}", "unreadable")
 
 
