@@ -229,8 +229,8 @@ def test_a_recording_refused_at_its_end_leaves_nothing(model, tmp_path):
 
 def test_ten_minutes_stream_in_flat_memory(model, tmp_path):
     """10 min of audio (a 19 MB wav) through the file path: the process grows by less than 20 MB
-    at its peak, where holding the decoded recording alone would take 38 MB (predict_file holds it
-    and a float64 copy, 115 MB)."""
+    at its peak, where holding the decoded recording alone would take 38 MB (and a float64 copy of
+    it, 115 MB: what predict_file held before it read in blocks too)."""
     psutil = pytest.importorskip("psutil")
     wav = str(tmp_path / "long.wav")
     rate, seconds = 16000, 600
