@@ -9,7 +9,8 @@ by batch size, and prediction speed.
       ``vertices_npy/``), batch 1, the conv front end run every step;
     - fxh batch 1 (the paper's configuration: ``fxh_model.train.train`` itself), without and with
       the front-end cache;
-    - fxh batched (4 and 16) with the cache.
+    - fxh batched (4 and 16) with the cache, in each precision of ``--precisions`` (bf16: autocast,
+      which on a CPU with AMX runs the matrix products on its tile units).
     An epoch's time is the fastest of epochs 2…E (epoch 1 warms up and fills the cache).
 (2) Throughput in seconds of audio trained per second, and peak memory (the maximum resident set
     of a fresh process training 2 epochs with ``train``), per batch size; achieved FLOP/s
@@ -18,8 +19,11 @@ by batch size, and prediction speed.
 (3) Prediction speed of the hubert-base architecture on the CPU, as seconds of compute per second
     of audio, on the real speech recording.
 
+``--plot PATH`` draws each loop's training loss by epoch and by optimiser step.
+
     python benchmarks/bench_train.py [--encoders tiny,hubert-base] [--subjects 2] [--sentences 1-8]
-                                     [--seconds 2] [--epochs 3] [--batches 1,4,16]
+                                     [--seconds 2] [--epochs 3] [--batches 1,4,16] [--precisions fp32,bf16]
+                                     [--plot loss.png]
 """
 
 from __future__ import annotations
