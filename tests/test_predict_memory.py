@@ -17,13 +17,14 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 import soundfile as sf  # noqa: E402
+from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
 
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.errors import InputError  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
 from fxh_data.normalize import SubjectStats  # noqa: E402
 from fxh_model import predict  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, emotion_input, one_hot  # noqa: E402
+from fxh_model.facexhubert import FaceXHuBERT, emotion_input, one_hot  # noqa: E402
 from fxh_model.predict import predict_file  # noqa: E402
 
 V = 40
@@ -38,23 +39,10 @@ ATOL_MM = float(np.spacing(np.float32(np.abs(STATS.mean).max() + 10 * STATS.scal
 
 
 def model_with(alignment: str) -> FaceXHuBERT:
-    """The tiny encoder and a decoder with seeded random weights (the trained one starts at zero,
-    which would make every output the template), in eval mode; the same weights for each alignment."""
-    torch.manual_seed(0)
-    m = FaceXHuBERT(ModelConfig(n_vertices=V, subjects=["A", "B"], encoder="tiny", alignment=alignment),
-                    pretrained=False)
-    torch.nn.init.normal_(m.fc.weight, std=0.05)
-    return m.eval()
+    return random_decoder_model(alignment, V)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """The tiny encoder's operations are too small to share: on a busy machine two threads make
-    them ~20 times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+one_thread = pytest.fixture(scope="module", autouse=True)(one_torch_thread)
 
 
 @pytest.fixture(scope="module")

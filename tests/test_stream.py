@@ -14,11 +14,12 @@ pytest.importorskip("transformers")
 
 import soundfile as sf  # noqa: E402
 from kit import wav_bytes  # noqa: E402
+from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
 
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
 from fxh_data.normalize import SubjectStats  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.facexhubert import FaceXHuBERT  # noqa: E402
 from fxh_model.predict import predict_file  # noqa: E402
 from fxh_model.stream import Moments, StreamingPredictor, stream_file, stream_frames  # noqa: E402
 
@@ -28,24 +29,11 @@ STATS = SubjectStats("faceXhubert", np.array([1.0, -2.0, 700.0]), np.array([3.0,
 TEMPLATE = np.random.default_rng(0).normal(size=(V, 3)).astype(np.float32)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """The tiny encoder's operations are too small to share: on a busy machine two threads make
-    them ~20 times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+one_thread = pytest.fixture(scope="module", autouse=True)(one_torch_thread)
 
 
 def model_with(alignment: str) -> FaceXHuBERT:
-    """The tiny encoder and a decoder with seeded random weights (the trained one starts at zero,
-    which would make every output the template), in eval mode; the same weights for each alignment."""
-    torch.manual_seed(0)
-    m = FaceXHuBERT(ModelConfig(n_vertices=V, subjects=["A", "B"], encoder="tiny", alignment=alignment),
-                    pretrained=False)
-    torch.nn.init.normal_(m.fc.weight, std=0.05)
-    return m.eval()
+    return random_decoder_model(alignment, V)
 
 
 @pytest.fixture(scope="module")
