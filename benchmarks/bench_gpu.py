@@ -25,6 +25,7 @@ import argparse
 import glob
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -54,15 +55,24 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=3, help="epochs per configuration (the first is a warm-up)")
     ap.add_argument("--configs", default="fp32:1,bf16:16", help="precision:batch pairs timed")
     ap.add_argument("--encoder", default=BASE, help="hubert-base (its architecture, random weights) or tiny")
-    ap.add_argument("--work", help="work folder (default: a new temporary one)")
+    ap.add_argument("--work", help="work folder, kept (default: a new temporary one, removed at the end)")
     args = ap.parse_args()
+    work = args.work or tempfile.mkdtemp(prefix="fxh-bench-gpu-")
+    try:
+        measure(args, work)
+    finally:
+        if not args.work:  # a folder of its own: its corpus, dataset and runs go with it
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def measure(args: argparse.Namespace, work: str) -> None:
+    """Everything ``main`` prints, made and measured in the folder ``work``."""
     from transformers import HubertModel
 
     from fxh_data.reader import PreparedDataset
     from fxh_model.encoder import base_config
     from fxh_model.train import TrainOptions, train
 
-    work = args.work or tempfile.mkdtemp(prefix="fxh-bench-gpu-")
     exe = [sys.executable, "-m", "fxh_cli.data"]
     t = time.perf_counter()
     subprocess.run(exe + ["synth", f"{work}/c", "--subjects", "14", "--sentences", args.sentences,

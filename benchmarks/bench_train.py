@@ -32,6 +32,7 @@ import argparse
 import glob
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -56,15 +57,15 @@ def peak_mib() -> float:
 
 def child_fxh(job: dict) -> dict:
     """fxh's trainer itself (for its peak memory): per-epoch seconds and losses from its metrics."""
-    import shutil
-
     from fxh_model.train import TrainOptions, train
 
     work = tempfile.mkdtemp(prefix="fxh-bench-run-")
-    r = train(job["dataset"], f"{work}/run", TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
-                                                          batch_size=job["batch"], front_end_cache=job["cache"],
-                                                          precision=job["precision"], progress=False))
-    shutil.rmtree(work)
+    try:
+        r = train(job["dataset"], f"{work}/run", TrainOptions(encoder=job["encoder"], epochs=job["epochs"], lr=1e-4,
+                                                              batch_size=job["batch"], front_end_cache=job["cache"],
+                                                              precision=job["precision"], progress=False))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     return {"seconds": [m["seconds"] for m in r["metrics"]], "loss": [m["train_loss"] for m in r["metrics"]]}
 
 
@@ -174,6 +175,15 @@ def child_flops(job: dict) -> dict:
     return {"flops": total, "matmul_flops_per_s": 5 * 2 * 2048**3 / (time.perf_counter() - t)}
 
 
+def precision_list(text: str) -> list[str]:
+    from fxh_model.modes import PRECISIONS
+
+    chosen = text.split(",")
+    if not chosen or any(p not in PRECISIONS for p in chosen):
+        raise argparse.ArgumentTypeError(f"{text!r}: choose from {', '.join(PRECISIONS)}, comma-separated")
+    return chosen
+
+
 def loop_label(batch: int, precision: str) -> str:
     return f"fxh batch {batch}, cache" + ("" if precision == "fp32" else f", {precision}")
 
@@ -225,8 +235,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=2.0, help="seconds per synthetic sentence")
     ap.add_argument("--epochs", type=int, default=3, help="epochs per loop (the first is a warm-up)")
     ap.add_argument("--batches", default="1,4,16", help="fxh batch sizes timed (with the front-end cache)")
-    ap.add_argument("--precisions", default="fp32", help="fxh-train --precision of the batched loops (fp32, bf16)")
-    ap.add_argument("--plot", help="write the loops' training loss by epoch to this PNG")
+    ap.add_argument("--precisions", type=precision_list, default=["fp32"],
+                    help="fxh-train --precision of the batched loops (fp32, bf16, fp16; comma-separated)")
+    ap.add_argument("--plot", help="write the loops' training loss by epoch and by step to this PNG")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -234,6 +245,15 @@ def main() -> None:
         result = {"fxh": child_fxh, "flops": child_flops}[job["kind"]](job)
         print(json.dumps({**result, "peak_mib": peak_mib()}))
         return
+    work = tempfile.mkdtemp(prefix="fxh-bench-train-")
+    try:
+        measure(args, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def measure(args: argparse.Namespace, work: str) -> None:
+    """Everything ``main`` prints, made and measured in the folder ``work``."""
     from transformers import HubertModel
 
     from fxh_data.assets import SPEECH_WAV
@@ -243,7 +263,6 @@ def main() -> None:
     from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
     from fxh_model.predict import predict_file
 
-    work = tempfile.mkdtemp(prefix="fxh-bench-train-")
     exe = [sys.executable, "-m", "fxh_cli.data"]
     subprocess.run(exe + ["synth", f"{work}/c", "--subjects", args.subjects, "--sentences", args.sentences,
                           "--seconds", str(args.seconds), "--quiet", "--no-gaps"],
@@ -267,7 +286,7 @@ def main() -> None:
           f"(~{args.seconds} s each), {ds.manifest['vertices']} vertices; paper freeze; {args.epochs} epochs per "
           "loop, epochs interleaved in one process, the fastest after the first kept")
     batches = [int(b) for b in args.batches.split(",")]
-    precisions = args.precisions.split(",")
+    precisions = args.precisions
     curves = {}
     for name in args.encoders.split(","):
         encoder = f"{work}/{BASE}" if name == BASE else name
@@ -310,9 +329,6 @@ def main() -> None:
     if args.plot:
         plot_curves(curves, len(keys), args.plot)
         print(f"loss curves: {args.plot}")
-    import shutil
-
-    shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -108,7 +108,8 @@ def _padded(tensors: list[torch.Tensor]) -> torch.Tensor:
     returned as a view (B = 1: nothing to pad)."""
     if len(tensors) == 1:
         return tensors[0][None]
-    out = torch.empty((len(tensors), max(len(t) for t in tensors), *tensors[0].shape[1:]), dtype=tensors[0].dtype)
+    out = torch.empty((len(tensors), max(len(t) for t in tensors), *tensors[0].shape[1:]), dtype=tensors[0].dtype,
+                      device=tensors[0].device)
     for row, t in zip(out, tensors, strict=True):
         row[: len(t)].copy_(t)
         row[len(t):].zero_()

@@ -55,7 +55,7 @@ from .checkpoint import (
 from .distributed import Distributed
 from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
 from .facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
-from .loss import output_losses
+from .loss import output_losses, release_buffers
 from .modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
 
 
@@ -363,6 +363,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             bar.close()
             utterances, cached = model.front_end_cached()
     finally:
+        release_buffers()
         dist.stop()
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
             "device": str(device), "world_size": dist.world, "rank": dist.rank,
@@ -495,6 +496,9 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
     if last is not None and not opts.resume:
         raise ValueError(f"{run} already holds a run (checkpoint of epoch {last['epoch']}); "
                          "use --resume to continue it or another -o")
+    if last is not None and last["epoch"] > opts.epochs:
+        raise ValueError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
+                         f"--epochs {last['epoch'] + 1} or more continues it")
     if last is None:
         model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
                                         freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,

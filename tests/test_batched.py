@@ -129,12 +129,43 @@ def test_the_fused_output_loss_is_the_layer_then_each_samples_huber_loss(dtype):
             assert torch.allclose(a, b, rtol=tol, atol=tol * float(b.abs().max()))
     assert float(torch.autograd.grad(output_losses(hidden, layer, template, target, covered).sum(), hidden)[0][1, 4:]
                  .abs().max()) == 0  # past sample 1's frames
+    poisoned = target.clone()
+    poisoned[1, 4:] = float("nan")  # past sample 1's frames: ignored
+    got = output_losses(hidden, layer, template, poisoned, covered)
+    assert torch.allclose(got, want, rtol=tol, atol=0)
+    for a, b in zip(torch.autograd.grad((got * weights).sum(), wrt), want_grads, strict=True):
+        assert torch.allclose(a, b, rtol=tol, atol=tol * float(b.abs().max()))
+
+
+def test_the_fused_output_loss_without_a_bias_and_in_half_precision():
+    """A layer without bias, and a layer in bfloat16 (no autocast): nn.Linear + nn.HuberLoss's
+    values, to the precision of the products."""
+    g = torch.Generator().manual_seed(4)
+    hidden = torch.randn(2, 4, 8, generator=g)
+    template = torch.randn(2, 5, 3, generator=g)
+    target = torch.randn(2, 4, 5, 3, generator=g) + template[:, None]
+    plain = torch.nn.Linear(8, 15, bias=False)
+    assert torch.allclose(output_losses(hidden, plain, template, target, [4, 2]),
+                          reference_losses(hidden, plain, template, target, [4, 2]), rtol=1e-5)
+    half = torch.nn.Linear(8, 15).to(torch.bfloat16)
+    got = output_losses(hidden.to(torch.bfloat16), half, template, target, [4, 2])
+    vertices = half(hidden.to(torch.bfloat16)).float().reshape(target.shape) + template[:, None]
+    want = torch.stack([torch.nn.HuberLoss()(vertices[b, :n], target[b, :n]) for b, n in enumerate([4, 2])])
+    assert got.dtype == torch.float32 and torch.allclose(got, want, rtol=2e-2)
+
+
+def test_the_fused_output_loss_runs_one_backward_and_says_so():
+    hidden = torch.randn(1, 2, 4, requires_grad=True)
+    loss = output_losses(hidden, torch.nn.Linear(4, 6), torch.zeros(1, 2, 3), torch.ones(1, 2, 2, 3), [2])
+    loss.sum().backward(retain_graph=True)
+    with pytest.raises(RuntimeError, match="runs one backward"):
+        loss.sum().backward()
 
 
 def test_the_fused_output_loss_under_bf16_autocast_is_autocasts_layer_then_the_float32_loss():
     """Under autocast the products run in bfloat16 and the loss in float32, as autocast runs the
     layer and the float32 loss: the same values and gradients to bfloat16's rounding of the
-    products, which differ from float32's by more than that."""
+    products."""
     g = torch.Generator().manual_seed(2)
     hidden = torch.randn(2, 5, 64, generator=g, requires_grad=True)
     layer = torch.nn.Linear(64, 3 * 40)
@@ -150,17 +181,27 @@ def test_the_fused_output_loss_under_bf16_autocast_is_autocasts_layer_then_the_f
     want = torch.stack([torch.nn.HuberLoss()(vertices[b, :n], target[b, :n]) for b, n in enumerate([5, 3])])
     exact = reference_losses(hidden, layer, template, target, [5, 3])
     assert got.dtype == torch.float32
-    # bfloat16's products, as autocast's: far nearer autocast's layer than float32's
-    assert float((got - want).detach().abs().max()) < 0.1 * float((got - exact).detach().abs().max())
+    # bfloat16's products, as autocast's (the bias added in float32 here): as far from float32's
+    # layer as autocast's is, and five times nearer autocast's than float32's
+    deviation = float((got - exact).detach().abs().max())
+    assert 1e-4 * float(exact.detach().max()) < deviation <= 1.5 * float((want - exact).detach().abs().max())
+    assert float((got - want).detach().abs().max()) < 0.2 * deviation
     for a, b in zip(torch.autograd.grad(got.sum(), wrt), torch.autograd.grad(want.sum(), wrt), strict=True):
         assert a.dtype == torch.float32 and float((a - b).abs().max()) <= 2e-2 * float(b.abs().max())
 
 
-def test_the_fused_output_loss_refuses_frames_it_has_not():
+def test_the_fused_output_loss_refuses_frames_and_shapes_it_has_not():
     hidden, layer = torch.zeros(2, 3, 4), torch.nn.Linear(4, 6)
-    for covered in ([3], [3, 0], [3, 4]):
+    for covered in ([3], [3, 0], [3, 4], [2.5, 3], [True, 3]):
         with pytest.raises(ValueError, match="covered frames"):
             output_losses(hidden, layer, torch.zeros(2, 2, 3), torch.zeros(2, 3, 2, 3), covered)
+    with pytest.raises(ValueError, match="covered frames"):  # an empty batch
+        output_losses(torch.zeros(0, 3, 4), layer, torch.zeros(0, 2, 3), torch.zeros(0, 3, 2, 3), [])
+    # (B, T, 3, V) for (B, T, V, 3); a template of 3 vertices for the layer's 2; a target of 2 frames
+    shapes = (((2, 2, 3), (2, 3, 3, 2)), ((2, 3, 3), (2, 3, 3, 3)), ((2, 2, 3), (2, 2, 2, 3)))
+    for template, target in ((torch.zeros(a), torch.zeros(b)) for a, b in shapes):
+        with pytest.raises(ValueError, match="do not fit"):
+            output_losses(hidden, layer, template, target, [3, 3])
 
 
 def grads(step: Step, batch) -> dict[str, torch.Tensor]:

@@ -215,6 +215,10 @@ def test_resume_refuses_other_training_options_and_takes_more_epochs(prepared, r
     assert len(err.splitlines()) == 1
     assert "--batch-size 1 (not 3)" in err and "--precision fp32 (not bf16)" in err and "--lr" not in err
     assert read_pointer(copy, "last")["epoch"] == 2  # nothing trained
+    assert train_main([*base, "--epochs", "1"]) == 2  # fewer epochs than it has: refused, not reported as done
+    err = capsys.readouterr().err.strip()
+    assert err == (f"fxh-train: error: {copy} has trained 2 epochs already: --epochs 1 asks for fewer; "
+                   "--epochs 3 or more continues it")
     assert train_main([*base, "--epochs", "3"]) == 0  # more epochs: the same run, continued
     assert read_pointer(copy, "last")["epoch"] == 3
 
