@@ -248,28 +248,28 @@ class FaceXHuBERT(nn.Module):
 
     def decode(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
                template: torch.Tensor, state: torch.Tensor | None = None,
-               lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """features (B, T, F); subject (B, n_subjects) one-hot and emotion (B, n_emotions + n_intensities)
-        (``emotion_input``); template (B, V, 3); ``lengths`` (B,) int64, each sample's real frames
-        when they differ (the GRU runs packed, so padding never reaches a real frame).
-        Returns vertices (B, T, V, 3) (past a sample's length: meaningless) and the GRU state (to
-        continue a long recording)."""
+        (``emotion_input``); template (B, V, 3); ``lengths`` (B,) int64, each sample's real frames,
+        zero-padded after them (``decode_hidden``). Returns vertices (B, T, V, 3) (past a sample's
+        length: meaningless) and the GRU state (to continue a long recording; None when the
+        lengths differ)."""
         h, state = self.decode_hidden(features, subject, emotion, state, lengths)
         out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
         return out + template[:, None], state
 
     def decode_hidden(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
                       state: torch.Tensor | None = None,
-                      lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                      lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``decode`` up to the output layer: the conditioned GRU states (B, T, gru_hidden) that
         ``fc`` maps to vertices less the template (training scores them with the layer fused into
-        the loss: ``fxh_model.loss``), and the GRU state."""
+        the loss: ``fxh_model.loss``), and the GRU state. The GRU is causal and a sample's padding
+        comes after its frames, so the padded batch runs as it is (a packed sequence gives the same
+        outputs, ~1.5× slower on the CPU): padding never reaches a real frame. Only the state after
+        the last frame would be the padding's, so with ``lengths`` that differ none is returned."""
+        h, state = self.gru(features, state)
         if lengths is not None and bool((lengths != features.shape[1]).any()):
-            packed = nn.utils.rnn.pack_padded_sequence(features, lengths.cpu(), batch_first=True, enforce_sorted=False)
-            h, state = self.gru(packed, state)
-            h = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=features.shape[1])[0]
-        else:
-            h, state = self.gru(features, state)
+            state = None
         return h * self.obj_vector(subject)[:, None] * self.emo_vector(emotion)[:, None], state
 
     def forward(self, audio: torch.Tensor, frames: int, subject: torch.Tensor, emotion: torch.Tensor,
