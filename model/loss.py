@@ -8,10 +8,10 @@ nn.Linear, the template's addition and nn.HuberLoss writes five of them a step, 
 ``output_losses`` writes two, into buffers kept from step to step (``release_buffers`` frees
 them), reading them fewer times:
 
-- forward: the residual r = hWᵀ + b + template − target, in place in the layer's output, zero in
-  the frames past each sample's covered ones (whatever they hold); the clamped residual
-  c = clamp(r, −δ, δ), which is the elementwise loss's derivative; each frame's loss
-  Σ c·(r − c/2) (= Σ Huber(r): r²/2 inside δ, δ(|r| − δ/2) outside) as two dot products;
+- forward: the residual r = hWᵀ + (b + template − target), the product added in place to what
+  it must cancel, zero in the frames past each sample's covered ones (whatever they hold); the
+  clamped residual c = clamp(r, −δ, δ), which is the elementwise loss's derivative; each frame's
+  loss Σ c·(r − c/2) (= Σ Huber(r): r²/2 inside δ, δ(|r| − δ/2) outside) as two dot products;
 - backward: c scaled in place by each sample's weight (the incoming gradient over its element
   count) is the output's gradient, fed to the layer's two matrix products and the bias's sum.
   It runs once: no second backward through the same graph, no second-order gradients.
@@ -103,17 +103,17 @@ class _OutputHuber(torch.autograd.Function):
         dtype = torch.promote_types(weight.dtype, torch.float32)
         numel = b * t * weight.shape[0]
         residual_buf, clamped_buf = (_WORKSPACE.take(numel, dtype, hidden.device) for _ in range(2))
-        residual = residual_buf[:numel].view(b * t, -1)
+        residual = residual_buf[:numel].view(b, t, -1)
         with torch.autocast(device, enabled=False):
-            if low != dtype:  # the product in low precision, the bias added in float32
-                residual.copy_(rows @ product_weight.t())
-                if bias is not None:
-                    residual.add_(bias)
-            elif bias is not None:
-                torch.addmm(bias, rows, product_weight.t(), out=residual)
-            else:
-                torch.mm(rows, product_weight.t(), out=residual)
-            residual = residual.view(b, t, -1).add_(template[:, None]).sub_(target)
+            # what the product must cancel, b + template − target (one pass over the target; the small
+            # displacement exact where the template is near the scan), then the product added to it
+            offset = template[:, None] if bias is None else template[:, None] + bias
+            torch.sub(offset, target, out=residual)
+            flat = residual.view(b * t, -1)
+            if low == dtype:
+                flat.addmm_(rows, product_weight.t())
+            else:  # the product in low precision, added in float32
+                flat.add_(rows @ product_weight.t())
             for s, n in enumerate(covered):
                 residual[s, n:] = 0  # past the covered frames: nothing counts, whatever they hold
             clamped = torch.clamp(residual, -HUBER_DELTA, HUBER_DELTA, out=clamped_buf[:numel].view(b, t, -1))
