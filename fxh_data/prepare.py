@@ -51,6 +51,7 @@ from .shards import AUDIO as AUDIO_MEMBER
 from .shards import FRAMESTATS, META, SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes, vertex_member
 from .splits import GIVEN_SPLIT, default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
+from .validate import sample_faults, template_fault
 
 WORK = ".fxh-work"
 TEMPLATES = "templates.npz"
@@ -93,7 +94,6 @@ class Plan:
     stats: dict[str, SubjectStats] = field(default_factory=dict)
     n_sequences: int = 0
     emotions: list[str] = field(default_factory=list)  # the emotion vocabulary: the conditioning one-hot's order
-    intensities: list[int] = field(default_factory=list)  # the emotion intensities the samples carry, sorted
 
 
 # --------------------------------------------------------------------------------------------
@@ -348,7 +348,12 @@ def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, 
                                           f"second template for {subject}; {chosen.source} is used"))
         verts, faces = _template_arrays(plan, work, chosen)
         try:
-            plan.stats[subject] = subject_stats(verts, faces, opts.recipe, chosen.source)
+            stats = subject_stats(verts, faces, opts.recipe, chosen.source)
+            with np.errstate(over="ignore"):  # a float32 overflow is what the check refuses
+                fault = template_fault(subject, verts, normalise(verts, stats), stats)  # validate's own check
+            if fault is not None:
+                raise InputError(chosen.source, fault, "degenerate_template")
+            plan.stats[subject] = stats
             plan.templates[subject] = chosen
         except InputError as exc:
             template_error[subject] = (exc.reason, f"{exc.source}: {exc.message}")
@@ -416,7 +421,6 @@ def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, 
     vocabulary = get_corpus(opts.corpus).emotions
     plan.emotions = (list(vocabulary) if vocabulary is not None
                      else sorted({s.sequence.emotion for s in plan.samples}))
-    plan.intensities = sorted({s.sequence.intensity for s in plan.samples if s.sequence.intensity is not None})
     plan.samples = [replace(s, emotion=plan.emotions.index(s.sequence.emotion)) for s in plan.samples]
     return plan
 
@@ -563,13 +567,28 @@ def _vertex_chunks(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndar
         yield v
 
 
+def _encoded_vertices(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndarray | None, ref: np.ndarray,
+                      vdtype: np.dtype, max_err: list[float], progress=None) -> np.ndarray:
+    """A sample's (t, V, 3) vertices as its shard member holds them (``_vertex_chunks``), whole:
+    checked against validate's bounds before a byte of the sample is written."""
+    out = np.empty((t, raw.shape[1], 3), vdtype)
+    for i, chunk in zip(range(0, t, _CHUNK_FRAMES), _vertex_chunks(raw, t, st, per_frame, ref, vdtype, max_err,
+                                                                   progress), strict=True):
+        out[i:i + len(chunk)] = chunk
+    return out
+
+
 def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
                 opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> WrittenShard:
-    """Write one shard (atomically) and its resume record; returns the record."""
+    """Write one shard (atomically) and its resume record; returns the record. A sample whose
+    content validate would refuse (``fxh_data.validate.sample_faults``: vertices beyond the
+    normalised bound, non-finite or out-of-range audio, …) is not written: the record lists it as
+    skipped, with the first fault as its reason."""
     name = SHARD_PATTERN.format(index)
     writer = ShardWriter(os.path.join(out, name))
     vname, vdtype = vertex_member(opts.vertex_dtype)
     entries = []
+    skipped = []
     max_err = [0.0]
     try:
         for s in samples:
@@ -582,13 +601,24 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
             if opts.recipe == "codetalker":
                 per_frame = np.concatenate([frame_stats(raw[i:i + _CHUNK_FRAMES], faces)
                                             for i in range(0, t, _CHUNK_FRAMES)])
-            ref = templates[f"{s.sequence.subject}.normalised"].astype(np.float64)
-            chunks = _vertex_chunks(raw, t, st, per_frame, ref, vdtype, max_err, progress)
-            # the writer's index entries are ShardWriter's own dicts: parsed, not trusted
-            members[vname] = Member.from_json(writer.add_array(f"{s.key}.{vname}", vdtype, (t, raw.shape[1], 3),
-                                                               chunks))
+            template = templates[f"{s.sequence.subject}.normalised"]
+            sample_err = [0.0]
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # what the bounds then refuse
+                vertices = _encoded_vertices(raw, t, st, per_frame, template.astype(np.float64), vdtype, sample_err,
+                                             progress)
             # the whole recording (upstream encodes all of it); the aligned span is in the metadata
             audio = np.load(os.path.join(work, s.audio.file), mmap_mode="r")
+            faults = sample_faults(vname, vertices, template, audio, per_frame)
+            if faults:
+                f = faults[0]
+                skipped.append(Skipped(s.key, s.sequence.subject, s.sequence.seq, f.reason,
+                                       f"{f.member}: {f.message}; validate would refuse it, not written",
+                                       s.audio.source if f.member == AUDIO_MEMBER else s.scan.source))
+                continue
+            max_err[0] = max(max_err[0], sample_err[0])
+            # the writer's index entries are ShardWriter's own dicts: parsed, not trusted
+            members[vname] = Member.from_json(writer.add_array(f"{s.key}.{vname}", vdtype, vertices.shape,
+                                                               [vertices]))
             members[AUDIO_MEMBER] = Member.from_json(writer.add_array(f"{s.key}.{AUDIO_MEMBER}", np.float32,
                                                                       audio.shape, [audio]))
             if per_frame is not None:
@@ -602,7 +632,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         writer.abort()
         raise
     record = WrittenShard(name, sha, size, tuple(entries), plan_hash,
-                          max_err[0] if vdtype == np.float16 else None)
+                          max_err[0] if vdtype == np.float16 else None, tuple(skipped))
     write_json(_shard_record_path(work, name), record.to_json())
     crash_point("shard")
     for s in samples:  # staged copies are no longer needed once their shard is final
@@ -616,11 +646,14 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
 def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_records: list[WrittenShard],
               templates_npz: bytes, opts: PrepareOptions) -> dict:
     samples = [e for r in shard_records for e in r.samples]
+    skipped = plan.skipped + [k for r in shard_records for k in r.skipped]  # planned, then refused by the bounds
+    written = {e.key for e in samples}
+    planned = [s for s in plan.samples if s.key in written]
     f16 = [r.float16_max_error for r in shard_records if r.float16_max_error is not None]
     triples = [(e.key, e.subject, e.sentence) for e in samples]
     presets = get_corpus(opts.corpus).split_presets
-    given_names = sorted({s.split for s in plan.samples if s.split})
-    given = ({GIVEN_SPLIT: {n: [s.key for s in plan.samples if s.split == n] for n in given_names}}
+    given_names = sorted({s.split for s in planned if s.split})
+    given = ({GIVEN_SPLIT: {n: [s.key for s in planned if s.split == n] for n in given_names}}
              if given_names else {})
     inputs = sorted((i for m in markers for i in m.inputs), key=lambda i: i.path)
     ignored = list(task_plan.ignored.values())
@@ -628,7 +661,7 @@ def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_
         if m.ignored_count:
             ignored.append(Ignored(m.inputs[0].path, m.ignored_count, tuple(m.ignored)))
     ignored.sort(key=lambda r: r.source)
-    by_key = {s.key: s for s in plan.samples}
+    by_key = {s.key: s for s in planned}
     subjects = {}
     for subject in sorted(plan.templates, key=natural_key):
         subjects[subject] = {"template_source": plan.templates[subject].source,
@@ -659,11 +692,11 @@ def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_
         "samples": [e.to_json() for e in samples],
         "shards": [r.entry.to_json() for r in shard_records],
         "emotions": plan.emotions,
-        "intensities": plan.intensities,
+        "intensities": sorted({e.intensity for e in samples if e.intensity is not None}),
         "splits": {**given, **splits_for(triples, presets)},
         "default_split": next(iter(given), None) or default_preset(triples, presets),
-        "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(plan.skipped)},
-        "skipped": [r.to_json() for r in plan.skipped],
+        "counts": {"input_sequences": plan.n_sequences, "written": len(samples), "skipped": len(skipped)},
+        "skipped": [r.to_json() for r in skipped],
         "rejected": [r.to_json() for r in sorted(plan.rejected, key=lambda r: (r.source, r.reason))],
         "ignored": [r.to_json() for r in ignored],
         "provenance": {

@@ -532,8 +532,10 @@ class ShardEntry:
 @dataclass(frozen=True)
 class WrittenShard:
     """A shard once written (its resume record): its file ``name``, ``sha256`` and ``size``
-    (bytes), its ``samples`` in order, the ``plan`` (hash) it was written for, and the largest
-    float16 round-trip error of its vertices (normalised units; None for float32 vertices)."""
+    (bytes), its ``samples`` in order, the ``plan`` (hash) it was written for, the largest
+    float16 round-trip error of its vertices (normalised units; None for float32 vertices), and
+    the planned samples it did not write because their content breaks validate's bounds
+    (``skipped``)."""
 
     name: str
     sha256: str
@@ -541,6 +543,7 @@ class WrittenShard:
     samples: tuple[SampleRecord, ...]
     plan: str
     float16_max_error: float | None = None
+    skipped: tuple[Skipped, ...] = ()
 
     @property
     def entry(self) -> ShardEntry:
@@ -550,11 +553,11 @@ class WrittenShard:
     def to_json(self) -> dict:
         return {"name": self.name, "sha256": self.sha256, "size": self.size,
                 "samples": [s.to_json() for s in self.samples], "plan": self.plan,
-                "float16_max_error": self.float16_max_error}
+                "float16_max_error": self.float16_max_error, "skipped": [k.to_json() for k in self.skipped]}
 
     @classmethod
     def from_json(cls, obj: object, what: str = "shard record") -> WrittenShard:
         f = _Fields(obj, what)
         return cls(f.text("name"), f.text("sha256"), f.integer("size"),
                    tuple(f.records("samples", SampleRecord.from_json)), f.text("plan"),
-                   f.number("float16_max_error", optional=True))
+                   f.number("float16_max_error", optional=True), tuple(f.records("skipped", Skipped.from_json)))

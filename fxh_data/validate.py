@@ -49,6 +49,69 @@ TEMPLATE_TOLERANCE = 1e-5
 _READ = 8 << 20
 
 
+@dataclass(frozen=True)
+class Fault:
+    """What a sample's content breaks: the shard ``member`` at fault (``vertices.npy``, ``audio.npy``,
+    …), the ``reason`` code a prepare skip carries (``non_finite``, ``out_of_range``) and the
+    ``message`` (one line, without the file's name)."""
+
+    member: str
+    reason: str
+    message: str
+
+
+def vertex_faults(member: str, verts: np.ndarray, template: np.ndarray | None = None) -> list[Fault]:
+    """The bounds of a sample's vertices as stored: (T, V, 3) float32 normalised vertices, or
+    float16 offsets from the subject's (V, 3) float32 normalised ``template`` (``member`` OFFSETS),
+    decoded in float32 as every reader does. Finite, and within ±NORMALISED_BOUND."""
+    decoded = verts.astype(np.float32) + (template if member == OFFSETS and template is not None else 0)
+    if not np.isfinite(decoded).all():
+        return [Fault(member, "non_finite", "non-finite values")]
+    largest = float(np.abs(decoded).max())
+    if largest > NORMALISED_BOUND:
+        return [Fault(member, "out_of_range", f"|value| up to {largest:.3g}, beyond the normalised bound "
+                      f"{NORMALISED_BOUND}")]
+    return []
+
+
+def audio_faults(audio: np.ndarray) -> list[Fault]:
+    """The bounds of a sample's (N,) float32 16 kHz audio: finite, within ±AUDIO_BOUND."""
+    if not np.isfinite(audio).all():
+        return [Fault(AUDIO, "non_finite", "non-finite samples")]
+    largest = float(np.abs(audio).max()) if len(audio) else 0.0
+    if largest > AUDIO_BOUND:
+        return [Fault(AUDIO, "out_of_range", f"|sample| up to {largest:.3g}, beyond the audio bound {AUDIO_BOUND} "
+                      "(full scale is 1)")]
+    return []
+
+
+def framestats_faults(framestats: np.ndarray) -> list[Fault]:
+    """The codetalker recipe's (T, 4) per-frame statistics (mean xyz, √area): finite."""
+    if not np.isfinite(framestats).all():
+        return [Fault(FRAMESTATS, "non_finite", "non-finite values")]
+    return []
+
+
+def sample_faults(member: str, verts: np.ndarray, template: np.ndarray | None, audio: np.ndarray,
+                  framestats: np.ndarray | None) -> list[Fault]:
+    """Every bound ``validate`` holds a sample's content to (``vertex_faults``, ``audio_faults``,
+    ``framestats_faults``): what ``prepare`` checks before it writes a sample."""
+    return (vertex_faults(member, verts, template) + audio_faults(audio)
+            + ([] if framestats is None else framestats_faults(framestats)))
+
+
+def template_fault(subject: str, raw: np.ndarray, normalised: np.ndarray, stats: SubjectStats) -> str | None:
+    """Whether the (V, 3) float32 ``normalised`` template maps back onto the (V, 3) ``raw`` one
+    under ``stats`` within TEMPLATE_TOLERANCE of the template's size: None, or why not (a
+    normalised template beyond float32, a surface too small for its extent)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = float(np.abs(denormalise(normalised, stats) - raw).max())
+    if not err <= TEMPLATE_TOLERANCE * float(stats.scale.max()):
+        return (f"normalised template {subject} does not map back to its raw template "
+                f"(off by up to {err:.3g} raw units)")
+    return None
+
+
 @dataclass
 class Report:
     folder: str
@@ -174,12 +237,8 @@ def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
         return [f"{MANIFEST}: normalisation statistics of {subject} are not those of its raw template "
                 f"(mean {stored.mean.tolist()} vs {expected.mean.tolist()}, scale {stored.scale.tolist()} vs "
                 f"{expected.scale.tolist()})"]
-    back = denormalise(arrays[f"{subject}.normalised"], stored)
-    err = float(np.abs(back - raw).max())
-    if not err <= TEMPLATE_TOLERANCE * float(stored.scale.max()):
-        return [f"{name}: normalised template {subject} does not map back to its raw template "
-                f"(off by up to {err:.3g} raw units)"]
-    return []
+    fault = template_fault(subject, raw, arrays[f"{subject}.normalised"], stored)
+    return [] if fault is None else [f"{name}: {fault}"]
 
 
 def _check_files(folder: str, shards: list[ShardEntry], rep: Report) -> None:
@@ -376,23 +435,20 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates
         if template is not None and template.shape[0] != v:
             errors.append(f"{shard}: {key}: {v} vertices, template {s.subject} has {template.shape[0]}")
         elif values:
-            decoded = verts.astype(np.float32) + (template if vname == OFFSETS and template is not None else 0)
-            if not np.isfinite(decoded).all():
-                errors.append(f"{shard}: {key}.{vname}: non-finite values")
-            elif np.abs(decoded).max() > NORMALISED_BOUND:
-                errors.append(f"{shard}: {key}.{vname}: |value| up to {np.abs(decoded).max():.3g}, beyond the "
-                              f"normalised bound {NORMALISED_BOUND}")
+            errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in vertex_faults(vname, verts, template))
     audio = arrays.get(AUDIO)
     if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
         n = s.audio_samples_original if m["schema_version"] >= 2 else samples_for(t, m["fps"])
         if audio.shape != (n,) or audio.dtype.str != "<f4":
             errors.append(f"{shard}: {key}.{AUDIO}: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
-        elif values and (not np.isfinite(audio).all() or np.abs(audio).max() > AUDIO_BOUND):
-            errors.append(f"{shard}: {key}.{AUDIO}: non-finite or out-of-range samples")
+        elif values:
+            errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in audio_faults(audio))
     if m["normalisation"]["recipe"] == "codetalker":
         fs = arrays.get(FRAMESTATS)
-        if fs is None or fs.shape != (t, 4) or (values and not np.isfinite(fs).all()):
-            errors.append(f"{shard}: {key}: {FRAMESTATS} missing, misshapen or non-finite")
+        if fs is None or fs.shape != (t, 4):
+            errors.append(f"{shard}: {key}: {FRAMESTATS} missing or misshapen")
+        elif values:
+            errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in framestats_faults(fs))
     if not values:
         return errors
     meta_mem = s.members[META]

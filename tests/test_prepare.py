@@ -60,7 +60,7 @@ def hand_corpus(root: str, frames: np.ndarray, template: np.ndarray, faces: np.n
 def test_frames_in_number_order_and_values_exact(tmp_path):
     template, faces = small_face()
     frames = frames_around(template, 12)
-    frames[:, 0, 0] = np.arange(12) * 1000.0  # frame i is recognisable by vertex 0
+    frames[:, 0, 0] = np.arange(12) * 10.0  # frame i is recognisable by vertex 0 (within the bound)
     hand_corpus(str(tmp_path), frames, template, faces, audio_s=12 / 25 + 0.01)
     out = str(tmp_path / "ds")
     prepare(sorted(glob.glob(str(tmp_path / "*.tgz"))), out, PrepareOptions(**OPTS))
@@ -69,7 +69,7 @@ def test_frames_in_number_order_and_values_exact(tmp_path):
     t64 = template.astype(np.float64)
     expected = ((frames.astype(np.float64) - t64.mean(0)) / (t64.max(0) - t64.min(0))).astype(np.float32)
     np.testing.assert_array_equal(np.asarray(s.vertices), expected)
-    np.testing.assert_allclose(ds.to_raw("F1", s.vertices)[:, 0, 0], np.arange(12) * 1000.0, atol=1e-3)
+    np.testing.assert_allclose(ds.to_raw("F1", s.vertices)[:, 0, 0], np.arange(12) * 10.0, atol=1e-4)
     assert s.audio.shape == (12 * 640,)
 
 
@@ -241,3 +241,104 @@ def test_another_command_on_a_finished_dataset_is_refused_without_force(tiny_cor
     with pytest.raises(DatasetError, match=r"recipe 'isotropic' instead of 'faceXhubert'.*--force"):
         prepare(corpus_archives(tiny_corpus), prepared, PrepareOptions(**OPTS, recipe="isotropic"))
     assert file_hashes(prepared) == before
+
+
+# --- whatever validate refuses, prepare does not write ------------------------------------------
+def _table_corpus(root: str, rows: dict[str, tuple[np.ndarray, np.ndarray]], template: np.ndarray,
+                  faces: np.ndarray) -> str:
+    """A table corpus of one subject S1: ``rows`` sequence → ((T, V, 3) frames, (N,) float audio in
+    [-1, 1] or beyond, written as a float WAV); returns the table's path."""
+    import soundfile as sf
+
+    os.makedirs(os.path.join(root, "seq"))
+    with open(os.path.join(root, "template.obj"), "wb") as f:
+        f.write(obj_bytes(template, faces))
+    lines = ["subject,sequence,frames,audio,template,fps"]
+    for seq, (frames, audio) in rows.items():
+        np.save(os.path.join(root, "seq", f"{seq}.npy"), frames)
+        sf.write(os.path.join(root, "seq", f"{seq}.wav"), audio.astype(np.float32), 16000, subtype="FLOAT")
+        lines.append(f"S1,{seq},seq/{seq}.npy,seq/{seq}.wav,template.obj,25")
+    table = os.path.join(root, "LIST.csv")
+    with open(table, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return table
+
+
+def _sequence(template: np.ndarray, seed: int, t: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    return frames_around(template, t, seed), noise_audio(t / 25, 16000, seed)
+
+
+def test_a_row_validate_would_refuse_is_skipped_with_its_reason_the_rest_prepared(tmp_path):
+    """Finite frames ×1e20 normalise far beyond validate's bound: that row is skipped (reason
+    out_of_range, naming the bound), audio beyond full scale too; the others are written, and
+    validate passes on the result."""
+    from fxh_cli.data import main as data_main
+    from fxh_data.validate import validate
+
+    template, faces = small_face(seed=3)
+    good, huge, loud = _sequence(template, 1), _sequence(template, 2), _sequence(template, 3)
+    rows = {"good": good, "huge": (huge[0] * np.float32(1e20), huge[1]), "loud": (loud[0], loud[1] * 20)}
+    table = _table_corpus(str(tmp_path / "corpus"), rows, template, faces)
+    out = str(tmp_path / "ds")
+    assert data_main(["prepare", "--from", "table", table, "-o", out, "--quiet", "--json"]) == 0
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert [s["key"] for s in m["samples"]] == ["S1_S_good"]
+    assert m["counts"] == {"input_sequences": 3, "written": 1, "skipped": 2}
+    skipped = {s["key"]: (s["reason"], s["message"], s["source"]) for s in m["skipped"]}
+    reason, message, source = skipped["S1_S_huge"]
+    assert (reason, source) == ("out_of_range", "LIST.csv:3: frames seq/huge.npy")
+    assert re.fullmatch(r"vertices\.npy: \|value\| up to [0-9.e+]+, beyond the normalised bound 10\.0; validate would "
+                        r"refuse it, not written", message), message
+    reason, message, source = skipped["S1_S_loud"]
+    assert (reason, source) == ("out_of_range", "LIST.csv:4: audio seq/loud.wav")
+    assert message.startswith("audio.npy: |sample| up to ") and "beyond the audio bound 4.0" in message
+    rep = validate(out)
+    assert rep.ok, rep.errors
+
+
+def test_a_template_validate_would_refuse_is_rejected_before_any_sample(tmp_path):
+    """A template whose normalised copy does not map back (codetalker: a surface of almost no
+    area for its extent, so the normalised template overflows float32) is degenerate: its
+    subject's rows are skipped, nothing is written that validate would refuse."""
+    template, faces = small_face(seed=4)
+    flat = template.copy()
+    flat[:, 2] = 0.0  # a plane ...
+    flat[:, 1] = 1e-140 * np.arange(len(flat))  # ... squeezed onto a line: √area ≈ 1e-68 mm for ±100 mm
+    table = _table_corpus(str(tmp_path / "corpus"), {"a": _sequence(template, 1)}, flat, faces)
+    m = prepare([table], str(tmp_path / "ds"), PrepareOptions(corpus="table", recipe="codetalker", **OPTS)).manifest
+    assert m["counts"]["written"] == 0
+    assert [(s["key"], s["reason"]) for s in m["skipped"]] == [("S1_S_a", "degenerate_template")]
+    assert "does not map back to its raw template" in m["skipped"][0]["message"]
+    assert not os.path.exists(tmp_path / "ds")  # nothing written: nothing kept
+
+
+HOSTILE = {  # sequence → how its frames (or template) are made from a face, the template, and a seed
+    "huge": lambda t, s: (frames_around(t, 8, s) * np.float32(1e20), t),
+    "tiny": lambda t, s: (frames_around(t, 8, s) * np.float32(1e-30), t),
+    "constant": lambda t, s: (np.full((8,) + t.shape, 3.0, np.float32), t),
+    "far": lambda t, s: (frames_around(t, 8, s) + np.float32(1e6), t),
+    "huge_template": lambda t, s: (frames_around(t, 8, s), t * 1e20),
+}
+
+
+@pytest.mark.parametrize("recipe", ["faceXhubert", "codetalker"])
+@pytest.mark.parametrize("vertex_dtype", ["float32", "float16"])
+@pytest.mark.parametrize("hostile", sorted(HOSTILE))
+def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, vertex_dtype):
+    """For each hostile row beside a good one, under two recipes and both encodings: every
+    sequence is written or skipped with a reason, and validate accepts whatever was written."""
+    from fxh_data.validate import validate
+
+    template, faces = small_face(seed=5)
+    frames, used_template = HOSTILE[hostile](template, 7)
+    rows = {"good": _sequence(used_template, 1) if hostile == "huge_template" else _sequence(template, 1),
+            hostile: (frames, noise_audio(8 / 25, 16000, 7))}
+    table = _table_corpus(str(tmp_path / "corpus"), rows, used_template, faces)
+    out = str(tmp_path / "ds")
+    m = prepare([table], out, PrepareOptions(corpus="table", recipe=recipe, vertex_dtype=vertex_dtype,
+                                             **OPTS)).manifest
+    assert m["counts"]["input_sequences"] == 2 == m["counts"]["written"] + m["counts"]["skipped"]
+    assert all(s["reason"] in ("out_of_range", "non_finite", "degenerate_template") for s in m["skipped"])
+    if m["counts"]["written"]:
+        rep = validate(out)
+        assert rep.ok, (m["skipped"], rep.errors)
