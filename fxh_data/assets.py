@@ -30,9 +30,10 @@ def read_region(path: str) -> np.ndarray:
     """Vertex indices (0-based, int64) from a region list: integers separated by commas and/or
     white space, the format of the BIWI lists (and of ``export``'s ``regions/``)."""
     from .errors import InputError
+    from .io.archive import open_regular
 
-    with open(path) as f:
-        tokens = f.read().replace(",", " ").split()
+    with open_regular(path) as f:  # a fifo or device is refused, not opened
+        tokens = f.read().decode("utf-8", errors="replace").replace(",", " ").split()
     if not tokens or not all(t.isdigit() for t in tokens):
         raise InputError(path, "expected 0-based vertex indices separated by commas or spaces", "unreadable")
     return np.array([int(t) for t in tokens], dtype=np.int64)

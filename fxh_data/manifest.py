@@ -7,7 +7,8 @@ import json
 import os
 
 from .corpora import BIWI_EMOTIONS
-from .errors import DatasetError
+from .errors import DatasetError, InputError
+from .io.archive import open_regular
 from .records import SampleRecord, ShardEntry
 
 MANIFEST = "manifest.json"
@@ -76,10 +77,12 @@ def load_manifest(folder: str, check_schema: bool = True) -> dict:
     """Read ``folder/manifest.json``; DatasetError (one line) when missing, not JSON or off-schema."""
     path = os.path.join(folder, MANIFEST)
     try:
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             manifest = json.loads(f.read().decode("utf-8"))
     except FileNotFoundError:
         raise DatasetError(f"{path}: no manifest; is {folder} a dataset made by fxh-data prepare?") from None
+    except InputError as exc:  # a fifo or device is never opened for reading
+        raise DatasetError(f"{path}: {exc.message}; a manifest is a file") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DatasetError(f"{path}: not valid JSON ({exc})") from None
     if check_schema:

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DatasetError
+from .errors import DatasetError, InputError
+from .io.archive import open_regular
 from .manifest import emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
 from .remote import local_folder
@@ -72,13 +73,15 @@ class PreparedDataset:
     def _load_templates(self) -> dict[str, np.ndarray]:
         path = os.path.join(self.folder, self.manifest["templates"]["file"])
         try:
-            z = np.load(path, allow_pickle=False)
+            with _open_file(path, self.folder) as f:
+                z = np.load(f, allow_pickle=False)
+                if not isinstance(z, np.lib.npyio.NpzFile):
+                    raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {self.folder} "
+                                       "tells more")
+                with z:
+                    return {k: z[k] for k in z.files}
         except (OSError, ValueError, EOFError) as exc:
             raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {self.folder} tells more") from None
-        if not isinstance(z, np.lib.npyio.NpzFile):
-            raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {self.folder} tells more")
-        with z:
-            return {k: z[k] for k in z.files}
 
     # --- pickling (DataLoader workers) ----------------------------------------------------
     # A pickled np.memmap is a copy of the whole mapping, so a worker started by spawn or
@@ -155,7 +158,8 @@ class PreparedDataset:
     def _array(self, shard: str, member: dict) -> np.ndarray:
         mm = self._maps.get(shard)
         if mm is None:
-            mm = self._maps[shard] = np.memmap(os.path.join(self.folder, shard), dtype=np.uint8, mode="r")
+            with _open_file(os.path.join(self.folder, shard), self.folder) as f:
+                mm = self._maps[shard] = np.memmap(f, dtype=np.uint8, mode="r")
         dtype = np.dtype(member["dtype"])
         shape = tuple(member["shape"])
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
@@ -180,3 +184,12 @@ class PreparedDataset:
         start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
         return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
                       rec, audio, rec.get("intensity"))
+
+
+def _open_file(path: str, folder: str):
+    """A dataset's file opened for reading: a fifo, device or folder in its place is a
+    DatasetError (one line), never opened (it could block forever)."""
+    try:
+        return open_regular(path)
+    except InputError as exc:
+        raise DatasetError(f"{path}: {exc.message}; fxh-data validate {folder} tells more") from None

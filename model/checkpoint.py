@@ -23,6 +23,8 @@ import shutil
 
 import torch
 
+from fxh_data.errors import InputError
+from fxh_data.io.archive import file_kind, open_regular
 from fxh_data.io.atomic import write_json
 
 from .encoder import DEFAULT_ENCODER, legacy_key
@@ -59,9 +61,19 @@ def _fsync(path: str) -> None:
         os.close(fd)
 
 
+def _regular(path: str) -> str:
+    """``path``, where it is a regular file (or a link to one): a fifo, device or folder in a run
+    is refused before the libraries that take paths (safetensors, torch) open it and hang."""
+    kind = file_kind(path)
+    if kind is not None:
+        raise CheckpointError(f"{path}: {kind}, not a checkpoint file")
+    return path
+
+
 def load_weights(path: str) -> dict[str, torch.Tensor]:
     from safetensors.torch import load_file
 
+    _regular(path)
     try:
         return load_file(path)
     except Exception as exc:  # safetensors raises SafetensorError, OSError
@@ -112,8 +124,10 @@ def save_checkpoint(run: str, weights: dict[str, torch.Tensor], optim: dict[str,
 def read_json(path: str, what: str):
     """A JSON file of a run (``what`` it is, for the one-line CheckpointError when unreadable)."""
     try:
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             return json.load(f)
+    except InputError as exc:
+        raise CheckpointError(f"{path}: unreadable {what} ({exc.message})") from None
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"{path}: unreadable {what} ({exc})") from None
 
@@ -181,6 +195,7 @@ def weights_metadata(path: str) -> dict:
     """A safetensors file's metadata (JSON-decoded values), read from its header alone."""
     from safetensors import safe_open
 
+    _regular(path)
     try:
         with safe_open(path, framework="pt") as f:
             return {k: json.loads(v) for k, v in (f.metadata() or {}).items()}
@@ -265,6 +280,7 @@ def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: 
     transformers-4.7 HuBERT naming. Loaded weights-only, with an explicit key remap; the
     architecture is read off the tensor shapes. The upstream alignment by default: the weights
     were trained without fxh's padding."""
+    _regular(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # pickle-free loading refuses anything but tensors and containers

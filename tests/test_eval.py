@@ -7,6 +7,7 @@ import csv
 import json
 import os
 import shutil
+import subprocess
 
 import numpy as np
 import pytest
@@ -309,3 +310,68 @@ def test_predictions_that_do_not_fit_are_refused_in_one_line(prepared, tmp_path,
         with pytest.raises(SystemExit) as e:
             eval_main(argv)
         assert e.value.code == 2 and words in one_line(capsys.readouterr().err)
+
+
+# --- every file fxh-eval opens is checked for what it is first -------------------------------------
+def _eval(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(["fxh-eval", *argv], capture_output=True, text=True, timeout=timeout)  # a hang fails
+
+
+@pytest.mark.parametrize("kind", ["fifo", "link to /dev/zero", "folder"])
+def test_a_prediction_that_is_no_file_is_refused_in_one_line_without_opening_it(prepared, tmp_path, kind):
+    ds = PreparedDataset(prepared)
+    keys = ds.split("test-B", "codetalker")
+    folder = tmp_path / "p"
+    write_predictions(folder, ds, keys[1:], lambda s: np.asarray(s.vertices))
+    bad = folder / f"{keys[0]}.npy"
+    {"fifo": os.mkfifo, "link to /dev/zero": lambda p: os.symlink("/dev/zero", p), "folder": os.mkdir}[kind](bad)
+    r = _eval("--predictions", str(folder), prepared, *SPLIT, "--units", "normalised", "--no-surface")
+    assert r.returncode == 2
+    what = {"fifo": "fifo", "link to /dev/zero": "character device", "folder": "folder"}[kind]
+    assert one_line(r.stderr) == f"fxh-eval: error: {bad}: {what}, not read; a prediction is a .npy file"
+
+
+def test_a_fifo_among_files_of_no_key_is_listed_not_opened_and_the_rest_scored(prepared, tmp_path):
+    ds = PreparedDataset(prepared)
+    keys = ds.split("test-B", "codetalker")
+    folder = write_predictions(tmp_path / "p", ds, keys, lambda s: np.asarray(s.vertices))
+    os.mkfifo(os.path.join(folder, "F1_01.npy"))
+    r = _eval("--predictions", folder, prepared, *SPLIT, "--units", "normalised", "--no-surface", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["results"]["p"]["mve"] == 0
+    assert "ignored 1 .npy files that are no key of codetalker:test-B: F1_01" in r.stderr
+
+
+@pytest.mark.parametrize("name", ["manifest.json", "templates.npz", "the scored sample's shard"])
+def test_a_dataset_file_replaced_by_a_fifo_is_refused_in_one_line(prepared_copy, tmp_path, name):
+    ds = PreparedDataset(prepared_copy)
+    keys = ds.split("test-B", "codetalker")
+    folder = write_predictions(tmp_path / "p", ds, keys, lambda s: np.asarray(s.vertices))
+    shard = next(r["shard"] for r in ds.manifest["samples"] if r["key"] == keys[0])
+    path = os.path.join(prepared_copy, shard if name.startswith("the") else name)
+    os.remove(path)
+    os.mkfifo(path)
+    r = _eval("--predictions", folder, prepared_copy, *SPLIT, "--units", "normalised", "--no-surface")
+    assert r.returncode == 2
+    assert one_line(r.stderr).startswith(f"fxh-eval: error: {path}: fifo, not read")
+
+
+# --- --csv: checked before anything is evaluated; its missing folders are made --------------------------
+def test_csv_under_a_file_is_refused_before_evaluating_and_missing_folders_are_made(prepared, tmp_path, capsys):
+    from fxh_cli.evaluate import main as eval_main
+
+    ds = PreparedDataset(prepared)
+    keys = ds.split("test-B", "codetalker")
+    (tmp_path / "plain").write_text("theirs")
+    empty = tmp_path / "empty"
+    empty.mkdir()  # no prediction at all: evaluating would refuse it, the --csv check comes first
+    csv_path = tmp_path / "plain" / "x.csv"
+    args = [prepared, *SPLIT, "--units", "normalised", "--no-surface", "--csv"]
+    assert eval_main(["--predictions", str(empty), *args, str(csv_path)]) == 2
+    assert one_line(capsys.readouterr().err) == (f"fxh-eval: error: {csv_path}: {tmp_path / 'plain'} is a file, not a "
+                                                 "folder; choose another --csv")
+    folder = write_predictions(tmp_path / "p", ds, keys, lambda s: np.asarray(s.vertices))
+    made = tmp_path / "new" / "sub" / "x.csv"
+    assert eval_main(["--predictions", folder, *args, str(made)]) == 0
+    with open(made) as f:
+        assert [r["method"] for r in csv.DictReader(f)] == ["p", "template", "mean_offset"]

@@ -311,3 +311,28 @@ def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layou
     assert json.load(open(os.path.join(exported, "fxh-synthetic.json")))["synthetic"] is True
     assert main(["prepare", "--from", "faceformer", exported, "-o", again, "--quiet"]) == 0
     assert PreparedDataset(first).manifest["synthetic"] and PreparedDataset(again).manifest["synthetic"]
+
+
+# --- one rule for a single file's folder: made where missing, refused up front where a file is ------
+@pytest.mark.parametrize("fmt, companions", [("pc2", ("obj",)), ("mdd", ("obj",)), ("exr", ("json", "glb"))])
+def test_a_single_file_output_makes_its_missing_folders(prepared, tmp_path, fmt, companions):
+    out = tmp_path / "new" / "sub" / f"x.{fmt}"
+    assert main(["export", prepared, "--format", fmt, "--key", "F1_41", "-o", str(out)]) == 0
+    assert sorted(os.listdir(out.parent)) == sorted([f"x.{fmt}"] + [f"x.{c}" for c in companions])
+
+
+@pytest.mark.parametrize("fmt", ["pc2", "mdd", "exr"])
+def test_a_single_file_output_under_a_file_is_refused_in_one_line_and_nothing_made(prepared, tmp_path, capsys, fmt):
+    (tmp_path / "plain").write_bytes(b"someone's file")
+    out = tmp_path / "plain" / "sub" / f"x.{fmt}"
+    assert main(["export", prepared, "--format", fmt, "--key", "F1_41", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"fxh-data export: error: {out}: {tmp_path / 'plain'} is a file, not a folder; choose another -o"
+    assert sorted(os.listdir(tmp_path)) == ["plain"] and (tmp_path / "plain").read_bytes() == b"someone's file"
+
+
+def test_a_single_file_output_under_a_fifo_is_refused_without_opening_it(prepared, tmp_path, capsys):
+    os.mkfifo(tmp_path / "pipe")
+    out = tmp_path / "pipe" / "x.pc2"
+    assert main(["export", prepared, "--format", "pc2", "--key", "F1_41", "-o", str(out)]) == 2
+    assert capsys.readouterr().err.strip().endswith(f"{tmp_path / 'pipe'} is a fifo, not a folder; choose another -o")

@@ -22,8 +22,11 @@ def temporary_name(path: str) -> str:
 def replacing(path: str, suffix: str = "") -> Iterator[str]:
     """The temporary name to write ``path`` under (``temporary_name`` + ``suffix``, for writers
     that want one): renamed to ``path`` when the block ends, removed when it raises (an error or
-    an interruption), so that ``path`` is then as it was."""
+    an interruption), so that ``path`` is then as it was. The folders ``path`` lies in are made
+    where they are missing: fxh's one rule for every file it writes (a command checks the path
+    first, ``fxh_data.io.outdir.check_new_file``, so nothing is refused after the work)."""
     tmp = temporary_name(path) + suffix
+    os.makedirs(os.path.dirname(tmp), exist_ok=True)
     try:
         yield tmp
         os.replace(tmp, path)

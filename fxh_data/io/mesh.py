@@ -17,6 +17,7 @@ import re
 import numpy as np
 
 from ..errors import InputError
+from .atomic import write_bytes
 
 MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 
@@ -233,7 +234,7 @@ def read_mesh(data: bytes, source: str) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def write_obj(path_or_file, vertices: np.ndarray, faces: np.ndarray, with_uv_normals: bool = False) -> None:
-    """Write an OBJ. With ``with_uv_normals`` it carries ``vt``/``vn`` lines and ``f v/vt/vn``
+    """Write an OBJ (a path: atomically). With ``with_uv_normals`` it carries ``vt``/``vn`` lines and ``f v/vt/vn``
     faces, as BIWI's original templates likely do."""
     out = io.StringIO()
     out.write("# written by fxh\n")
@@ -250,5 +251,4 @@ def write_obj(path_or_file, vertices: np.ndarray, faces: np.ndarray, with_uv_nor
     if hasattr(path_or_file, "write"):
         path_or_file.write(text)
     else:
-        with open(path_or_file, "wb") as f:
-            f.write(text)
+        write_bytes(path_or_file, text)

@@ -17,6 +17,7 @@ import stat
 from collections.abc import Callable
 
 from ..errors import DatasetError
+from .archive import file_kind
 from .atomic import write_json
 
 try:
@@ -149,6 +150,7 @@ def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = (), option:
     any existing file. ``option``: the option that names ``path``, for the messages."""
     if os.path.isdir(path):
         raise DatasetError(f"{path}: is a folder; {option} names the file to write")
+    check_parent(path, option)
     for source in inputs:  # first: a link to an input is named as what it is, an input
         if not source or not os.path.exists(source):
             continue
@@ -161,3 +163,19 @@ def check_new_file(path: str, force: bool, inputs: tuple[str, ...] = (), option:
                            f"files: choose another {option}")
     if os.path.lexists(path) and not force:
         raise DatasetError(f"{path}: exists; fxh does not overwrite files unless --force")
+
+
+def check_parent(path: str, option: str = "-o") -> None:
+    """The folder ``path`` is written in may be missing (the writers make it: ``atomic.replacing``),
+    but the nearest part of it that exists must be a folder fxh may write in: a regular file, a
+    fifo, a device or a broken link where a folder should be is refused before any work, in one
+    line."""
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.lexists(parent):
+        parent = os.path.dirname(parent)
+    kind = file_kind(parent)
+    if kind == "folder" and not os.access(parent, os.W_OK | os.X_OK):
+        raise DatasetError(f"{path}: cannot write in {parent} (permission denied); choose another {option}")
+    if kind != "folder":
+        raise DatasetError(f"{path}: {parent} is {'a file' if kind is None else 'a ' + kind}, not a folder; "
+                           f"choose another {option}")
