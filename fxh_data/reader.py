@@ -13,12 +13,13 @@ Each shard is memory-mapped once; a sample's arrays are views into it at the man
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import DatasetError
-from .manifest import emotion_intensities, emotion_labels, load_manifest
+from .manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
 from .remote import local_folder
 from .shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
@@ -49,6 +50,32 @@ class Sample:
     intensity: int | None = None  # the emotion's intensity, where the corpus gives one
 
 
+# What a file of the dataset was when the reader opened it: (st_dev, st_ino, st_size, st_mtime_ns);
+# None where it was missing or no regular file.
+FileId = tuple[int, int, int, int]
+
+
+def _file_id(st: os.stat_result) -> FileId | None:
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
+
+
+def _path_id(path: str) -> FileId | None:
+    try:
+        return _file_id(os.stat(path))
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+
+
+def _folder_text(folder: object) -> str:
+    """``folder`` as a str (a path, os.PathLike, or a URL); DatasetError for anything else."""
+    if isinstance(folder, os.PathLike):
+        folder = os.fspath(folder)
+    if not isinstance(folder, str):
+        raise DatasetError(f"PreparedDataset: a dataset is a folder (str or os.PathLike) or a URL, not "
+                           f"{type(folder).__name__}")
+    return folder
+
+
 class PreparedDataset:
     """A prepared dataset folder: ``ds[key]`` or ``ds[i]`` (in key order) is a ``Sample``.
 
@@ -58,33 +85,89 @@ class PreparedDataset:
     folder: that is ``fxh_data.validate.validate``. A URL (``https://…``, ``s3://…``) is first
     streamed into a verified local cache (``fxh_data.remote.local_folder``); ``folder`` is then
     the cache folder. A dataset pickles to its folder and manifest, never the shards' bytes, so it
-    can be sent to DataLoader workers under any start method (spawn, forkserver, fork)."""
+    can be sent to DataLoader workers under any start method (spawn, forkserver, fork).
 
-    def __init__(self, folder: str, check_schema: bool = True) -> None:
-        self.folder = local_folder(folder)
+    A reader never mixes two builds of a folder (``prepare --force`` rebuilding it while a
+    training job reads it). Opening notes each shard's and the templates' identity (device,
+    inode, size, mtime in ns: one ``stat`` each); a shard is mapped through a descriptor whose
+    ``fstat`` must match, and a mapped shard stays the file that was opened (prepare replaces
+    files, it never writes into one). A copy in another process (a DataLoader worker) checks the
+    same identities. A file that changed raises ``DatasetError``: "FOLDER changed since it was
+    opened (rebuilt by prepare?): reopen it"; samples of shards mapped before the change still
+    read the build that was opened."""
+
+    def __init__(self, folder: str | os.PathLike, check_schema: bool = True) -> None:
+        self.folder = local_folder(_folder_text(folder))
+        if os.path.exists(self.folder) and not os.path.isdir(self.folder):
+            raise DatasetError(f"{self.folder}: not a folder; a dataset is the folder fxh-data prepare wrote")
+        # prepare removes the manifest before any other file of a rebuild and writes it last: the
+        # same manifest file before and after the shards are noted means they are of its build
+        manifest = os.path.join(self.folder, MANIFEST)
+        opened = _path_id(manifest)
+        if opened is None and os.path.exists(manifest):
+            raise DatasetError(f"{manifest}: not a regular file; is {self.folder} a dataset made by fxh-data prepare?")
         self.manifest = load_manifest(self.folder, check_schema)
         self._records = {r["key"]: r for r in self.manifest["samples"]}
         self._keys = [r["key"] for r in self.manifest["samples"]]
         self._maps: dict[str, np.memmap] = {}
-        self._templates = self._load_templates()
+        self._sizes = {sh["name"]: sh["size"] for sh in self.manifest["shards"]}
+        self._pins = {name: _path_id(os.path.join(self.folder, name)) for name in self._sizes}
+        self._templates_pin: FileId | None = None
+        self._templates: dict[str, np.ndarray] | None = self._load_templates()
         self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
+        if _path_id(manifest) != opened:
+            raise self._changed()
+
+    def _changed(self) -> DatasetError:
+        return DatasetError(f"{self.folder} changed since it was opened (rebuilt by prepare?): reopen it")
+
+    def _open(self, path: str, pin: FileId | None) -> int:
+        """A descriptor of the regular file ``path``, checked to be the one ``pin`` names (any
+        regular file when ``pin`` is None: the first reading, which notes it). It is looked at
+        before it is opened: a FIFO or device in its place is never opened (O_NONBLOCK for one
+        swapped in between)."""
+        try:
+            before = os.stat(path)
+            if pin is not None and _file_id(before) != pin:
+                raise self._changed()
+            if not stat.S_ISREG(before.st_mode):
+                raise DatasetError(f"{path}: not a regular file; fxh-data validate {self.folder} tells more")
+            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        except (FileNotFoundError, NotADirectoryError):
+            if pin is None:
+                raise DatasetError(f"{path}: missing; fxh-data validate {self.folder} tells more") from None
+            raise self._changed() from None
+        if _file_id(os.fstat(fd)) != _file_id(before):
+            os.close(fd)
+            raise self._changed()
+        return fd
 
     def _load_templates(self) -> dict[str, np.ndarray]:
         path = os.path.join(self.folder, self.manifest["templates"]["file"])
-        try:
-            z = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as exc:
-            raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {self.folder} tells more") from None
-        if not isinstance(z, np.lib.npyio.NpzFile):
-            raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {self.folder} tells more")
-        with z:
-            return {k: z[k] for k in z.files}
+        with os.fdopen(self._open(path, self._templates_pin), "rb") as f:
+            self._templates_pin = _file_id(os.fstat(f.fileno()))
+            try:
+                z = np.load(f, allow_pickle=False)
+            except (OSError, ValueError, EOFError) as exc:
+                raise DatasetError(f"{path}: unreadable ({exc}); fxh-data validate {self.folder} tells more") from None
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise DatasetError(f"{path}: not an .npz archive of templates; fxh-data validate {self.folder} "
+                                   "tells more")
+            with z:
+                return {k: z[k] for k in z.files}
+
+    @property
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The templates file's arrays (read again, checked, in a process this dataset was sent to)."""
+        if self._templates is None:
+            self._templates = self._load_templates()
+        return self._templates
 
     # --- pickling (DataLoader workers) ----------------------------------------------------
     # A pickled np.memmap is a copy of the whole mapping, so a worker started by spawn or
-    # forkserver would receive every shard read so far. The state sent is the folder and the
-    # manifest (and whatever a subclass adds); the receiving process reloads the templates and
-    # maps the shards again on first use.
+    # forkserver would receive every shard read so far. The state sent is the folder, the
+    # manifest and the identities noted at opening (and whatever a subclass adds); the receiving
+    # process reads the templates and maps the shards again on first use, checking them.
     _REOPENED = ("_maps", "_templates")
 
     def __getstate__(self) -> dict:
@@ -93,7 +176,7 @@ class PreparedDataset:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._maps = {}
-        self._templates = self._load_templates()
+        self._templates = None
 
     # --- index ----------------------------------------------------------------------------
     def keys(self) -> list[str]:
@@ -134,28 +217,49 @@ class PreparedDataset:
     @property
     def faces(self) -> np.ndarray:
         """(F, 3) int32 triangles of the shared topology."""
-        return self._templates["faces"]
+        return self._arrays["faces"]
 
     def template(self, subject: str, raw: bool = False) -> np.ndarray:
         """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read."""
-        return self._templates[f"{subject}.{'raw' if raw else 'normalised'}"]
+        return self._arrays[f"{self._subject(subject)}.{'raw' if raw else 'normalised'}"]
 
     def stats(self, subject: str) -> SubjectStats:
         """The subject's normalisation statistics: ``raw = normalised · scale + mean`` (mean, scale
         (3,) float64, raw units; codetalker also undoes its rotation by π about x)."""
-        return self._stats[subject]
+        return self._stats[self._subject(subject)]
+
+    def _subject(self, subject: str) -> str:
+        if subject not in self._stats:
+            raise DatasetError(f"no subject {subject!r} in {self.folder} (subjects: {', '.join(self.subjects)})")
+        return subject
 
     def to_raw(self, subject: str, normalised: np.ndarray, framestats: np.ndarray | None = None) -> np.ndarray:
         """Normalised (T, V, 3) or (V, 3) vertices (a sample or a prediction) → the same shape,
         float64, in the corpus' raw units (BIWI mm). ``framestats``: the sample's (T, 4), codetalker
         recipe only; without it (a prediction) the template's statistics are used."""
-        return denormalise(normalised, self._stats[subject], framestats)
+        return denormalise(normalised, self.stats(subject), framestats)
 
     # --- data -----------------------------------------------------------------------------
+    def _map(self, shard: str) -> np.memmap:
+        """The shard's bytes, mapped through a descriptor checked against what opening noted (the
+        mapping keeps that file, whatever later replaces it under its name)."""
+        path = os.path.join(self.folder, shard)
+        if shard not in self._pins:
+            raise DatasetError(f"{path}: not a shard the manifest lists; fxh-data validate {self.folder} tells more")
+        pin = self._pins[shard]
+        if pin is None:  # missing or no regular file when opened: which, if it still is; else it changed
+            os.close(self._open(path, None))
+            raise self._changed()
+        with os.fdopen(self._open(path, pin), "rb") as f:
+            if pin[2] != self._sizes[shard]:
+                raise DatasetError(f"{path}: {pin[2]} bytes, the manifest says {self._sizes[shard]}; fxh-data "
+                                   f"validate {self.folder} tells more")
+            return np.memmap(f, dtype=np.uint8, mode="r")
+
     def _array(self, shard: str, member: dict) -> np.ndarray:
         mm = self._maps.get(shard)
         if mm is None:
-            mm = self._maps[shard] = np.memmap(os.path.join(self.folder, shard), dtype=np.uint8, mode="r")
+            mm = self._maps[shard] = self._map(shard)
         dtype = np.dtype(member["dtype"])
         shape = tuple(member["shape"])
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
@@ -163,9 +267,15 @@ class PreparedDataset:
         return mm[start:start + nbytes].view(dtype).reshape(shape)
 
     def __getitem__(self, key: str | int) -> Sample:
-        """The sample with this key, or the i-th in key order; KeyError for an unknown key."""
-        if isinstance(key, (int, np.integer)):
+        """The sample with this key, or the i-th in key order; KeyError for an unknown key,
+        IndexError for a position out of range, DatasetError for anything else (a bool, a float)."""
+        if isinstance(key, (int, np.integer)) and not isinstance(key, (bool, np.bool_)):
+            if not -len(self._keys) <= key < len(self._keys):
+                raise IndexError(f"sample {key} of {self.folder}, which holds {len(self._keys)}")
             key = self._keys[key]
+        elif not isinstance(key, str):
+            raise DatasetError(f"{self.folder}: a sample is looked up by its key (str) or its position (int), "
+                               f"not {type(key).__name__}")
         rec = self._records.get(key)
         if rec is None:
             raise KeyError(key)

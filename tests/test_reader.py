@@ -1,7 +1,13 @@
 
+import os
+import pickle
+
 import numpy as np
 import pytest
+from conftest import corpus_archives
 
+from fxh_cli.data import main
+from fxh_data.errors import DatasetError
 from fxh_data.reader import PreparedDataset
 
 
@@ -51,3 +57,74 @@ def test_torch_dataset(prepared):
     assert td.subjects[item["subject"]] == PreparedDataset(prepared)[item["key"]].subject
     loader = torch.utils.data.DataLoader(td, batch_size=None, shuffle=False)
     assert sum(1 for _ in loader) == len(td)
+
+
+CHANGED = "{} changed since it was opened (rebuilt by prepare?): reopen it"
+
+
+def _rebuild(sources: list[str], out: str, *options: str) -> None:
+    """``prepare --force`` into ``out``, in shards of the ``prepared`` fixture's size."""
+    assert main(["prepare", *sources, "-o", out, "--force", "--quiet", "-j", "1", "--shard-mb", "3", *options]) == 0
+
+
+def test_a_folder_rebuilt_under_a_reader_is_never_decoded_with_the_old_manifest(tiny_corpus, prepared_copy):
+    ds = PreparedDataset(prepared_copy)
+    first = ds[0]
+    vertices, raw = np.array(first.vertices), ds.to_raw(first.subject, first.vertices)
+    last = ds.keys()[-1]
+    assert ds.manifest["samples"][-1]["shard"] != first.meta["shard"]  # one shard mapped, one not yet
+    old_stats = ds.stats(first.subject)
+    sizes = [sh["size"] for sh in ds.manifest["shards"]]
+    # another recipe: the same shards' sizes, other statistics (the old reader decoded it silently)
+    _rebuild(corpus_archives(tiny_corpus), prepared_copy, "--recipe", "isotropic")
+    fresh = PreparedDataset(prepared_copy)
+    assert [sh["size"] for sh in fresh.manifest["shards"]] == sizes
+    assert not np.array_equal(fresh.stats(first.subject).scale, old_stats.scale)
+    # the shard mapped before the rebuild still reads the build that was opened, exactly
+    assert np.array_equal(ds[0].vertices, vertices) and np.array_equal(ds.to_raw(first.subject, ds[0].vertices), raw)
+    with pytest.raises(DatasetError) as err:
+        ds[last]
+    assert str(err.value) == CHANGED.format(prepared_copy)
+    # a DataLoader worker's copy (spawn, forkserver) maps nothing yet: every read is refused
+    worker = pickle.loads(pickle.dumps(ds))
+    for read in (lambda: worker[0], lambda: worker[last], lambda: worker.faces, lambda: worker.template("F1")):
+        with pytest.raises(DatasetError) as err:
+            read()
+        assert str(err.value) == CHANGED.format(prepared_copy)
+
+
+def test_a_folder_rebuilt_with_fewer_samples_under_a_torch_dataset(tiny_corpus, prepared_copy):
+    pytest.importorskip("torch")
+    from fxh_data.torch_dataset import TorchDataset
+
+    td = TorchDataset(prepared_copy)
+    td[0]
+    worker = pickle.loads(pickle.dumps(td))  # sent before the rebuild, read after it
+    archives = corpus_archives(tiny_corpus)
+    _rebuild([archives[0], archives[-1]], prepared_copy)  # faces01.tgz and rest.tgz: one subject
+    assert len(PreparedDataset(prepared_copy)) < len(td)
+    for read in (lambda: td[len(td) - 1], lambda: worker[0], lambda: pickle.loads(pickle.dumps(td))[0]):
+        with pytest.raises(DatasetError) as err:
+            read()
+        assert str(err.value) == CHANGED.format(prepared_copy)
+
+
+def test_a_shard_of_another_size_or_kind_is_one_line(prepared_copy):
+    ds = PreparedDataset(prepared_copy)
+    shard = ds.manifest["shards"][-1]
+    path = os.path.join(prepared_copy, shard["name"])
+    os.truncate(path, shard["size"] - 512)  # damaged before it was opened
+    ds = PreparedDataset(prepared_copy)
+    with pytest.raises(DatasetError) as err:
+        ds[-1]
+    assert str(err.value) == (f"{path}: {shard['size'] - 512} bytes, the manifest says {shard['size']}; "
+                              f"fxh-data validate {prepared_copy} tells more")
+    os.remove(path)
+    os.mkfifo(path)  # never opened: a FIFO would block the reader for ever
+    with pytest.raises(DatasetError) as err:
+        PreparedDataset(prepared_copy)[-1]
+    assert str(err.value) == f"{path}: not a regular file; fxh-data validate {prepared_copy} tells more"
+    os.remove(path)
+    with pytest.raises(DatasetError) as err:
+        PreparedDataset(prepared_copy)[-1]
+    assert str(err.value) == f"{path}: missing; fxh-data validate {prepared_copy} tells more"
