@@ -94,7 +94,6 @@ def float_in(lo: float, hi: float, lo_open: bool = False):
     return parse
 
 
-MAX_JOBS = 256  # worker processes: more is no machine's core count
 ALL_CORES = os.cpu_count() or 1
 
 

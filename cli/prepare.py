@@ -7,8 +7,9 @@ import json
 import sys
 import time
 
-from fxh_cli.options import ALL_CORES, MAX_JOBS, float_in, int_in
+from fxh_cli.options import ALL_CORES, float_in, int_in
 from fxh_data.io.names import safe_text
+from fxh_data.progress import MAX_JOBS
 
 EPILOG = """\
 examples:
@@ -19,14 +20,14 @@ examples:
   fxh-data prepare --from faceformer /data/FaceFormer/vocaset --source-fps 60 --fps 30 -o prepared_voca/
   fxh-data prepare corpus/*.tgz -o prepared/ --json --quiet   # the summary as JSON, for scripts
 """
-MAX_FPS = 1000  # frame rates above this are no scan's
 RESUME_HINT = "rerun the same command to resume"
+MB = 10**6  # --shard-mb's unit, bytes
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fxh_data.corpora import corpora
     from fxh_data.normalize import RECIPES
-    from fxh_data.prepare import PrepareOptions
+    from fxh_data.prepare import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
 
     pr = subparsers.add_parser("prepare", help="corpus (archives and/or folders) → verified shards", epilog=EPILOG,
                                description="Read a corpus — BIWI as distributed (faces0N.tgz, rest.tgz, scans0N.tgz or "
@@ -53,12 +54,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help="normalisation recipe, per subject from its template")
     pr.add_argument("--float16", action="store_true",
                     help="store float16 offsets from the normalised template (half the size; max error reported)")
-    pr.add_argument("--tolerance", type=float_in(0, 3600), default=PrepareOptions.tolerance_s, metavar="SECONDS",
-                    help="largest audio/scan duration mismatch accepted, in seconds")
+    pr.add_argument("--tolerance", type=float_in(0, MAX_TOLERANCE_S), default=PrepareOptions.tolerance_s,
+                    metavar="SECONDS", help="largest audio/scan duration mismatch accepted, in seconds")
     pr.add_argument("--allow-misaligned", action="store_true", help="write sequences beyond the tolerance too")
-    pr.add_argument("--shard-mb", type=float_in(0, 10**6, lo_open=True), default=PrepareOptions.shard_bytes // 10**6,
-                    metavar="MB", help="largest shard size, in MB (10^6 bytes)")
-    pr.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=ALL_CORES, metavar="N",
+    pr.add_argument("--shard-mb", type=float_in(0, MAX_SHARD_BYTES / MB, lo_open=True),
+                    default=PrepareOptions.shard_bytes // MB, metavar="MB",
+                    help="largest shard size, in MB (10^6 bytes)")
+    pr.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=min(ALL_CORES, MAX_JOBS), metavar="N",
                     help="worker processes (default: all cores)")
     pr.add_argument("--force", action="store_true",
                     help="rebuild a dataset folder made by another command (the sources are checked first)")
@@ -72,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                           vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
-                          allow_misaligned=args.allow_misaligned, shard_bytes=int(args.shard_mb * 1e6),
+                          allow_misaligned=args.allow_misaligned, shard_bytes=max(1, int(args.shard_mb * MB)),
                           jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json))
     start = time.perf_counter()
     result = prepare(args.sources, args.out, opts)

@@ -6,8 +6,9 @@ import argparse
 import json
 import os
 
-from fxh_cli.options import ALL_CORES, MAX_JOBS, int_in
+from fxh_cli.options import ALL_CORES, int_in
 from fxh_data.io.names import safe_text
+from fxh_data.progress import MAX_JOBS
 
 EPILOG = """\
 examples:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import shutil
 from collections.abc import Callable
@@ -23,14 +24,14 @@ import numpy as np
 
 from . import __version__
 from .align import SAMPLE_RATE, align
-from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, get_corpus, natural_key
+from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, corpora, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
 from .io.outdir import OutputFolder, inside
 from .manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
-from .normalize import SubjectStats, frame_stats, normalise, subject_stats
-from .progress import Progress, run_jobs
+from .normalize import RECIPES, SubjectStats, frame_stats, normalise, subject_stats
+from .progress import MAX_JOBS, Progress, run_jobs
 from .records import (
     CONTAINERS,
     Ignored,
@@ -48,7 +49,17 @@ from .records import (
     WrittenShard,
 )
 from .shards import AUDIO as AUDIO_MEMBER
-from .shards import FRAMESTATS, META, SHARD_NAME, SHARD_PATTERN, ShardWriter, member_size, tar_bytes, vertex_member
+from .shards import (
+    FRAMESTATS,
+    META,
+    SHARD_NAME,
+    SHARD_PATTERN,
+    VERTEX_ENCODINGS,
+    ShardWriter,
+    member_size,
+    tar_bytes,
+    vertex_member,
+)
 from .splits import GIVEN_SPLIT, default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
 
@@ -61,26 +72,88 @@ SCHEMA_VERSION = 3
 _CHUNK_FRAMES = 16
 R = TypeVar("R")
 S = TypeVar("S", StagedScan, StagedAudio)
+# The bounds of the options (fxh-data prepare's too): a bound keeps an absurd value from becoming
+# an overflow, a giant allocation or a hang.
+MAX_FPS = 1000  # frame rates above this are no scan's
+MAX_TOLERANCE_S = 3600.0  # seconds of audio/scan mismatch
+MAX_SHARD_BYTES = 10**12
 
 
 @dataclass
 class PrepareOptions:
-    corpus: str = "biwi"
-    fps: int | None = None  # output frame rate; default: the corpus' (BIWI 25, VOCASET 30)
-    source_fps: int | None = None  # the rate the scans are stored at; default: the corpus'
-    recipe: str = "faceXhubert"
+    """What ``prepare`` makes of a corpus. Checked when made (``__post_init__``), with the rules
+    and words of ``fxh-data prepare``'s options: ValueError, one line, for a value out of range,
+    of the wrong type or not one of the choices."""
+
+    corpus: str = "biwi"  # a name of ``fxh_data.corpora.corpora()``
+    fps: int | None = None  # output frame rate, 1 to MAX_FPS; default: the corpus' (BIWI 25, VOCASET 30)
+    source_fps: int | None = None  # the rate the scans are stored at, 1 to MAX_FPS; default: the corpus'
+    recipe: str = "faceXhubert"  # one of fxh_data.normalize.RECIPES
     vertex_dtype: str = "float32"  # or 'float16' (offsets from the normalised template)
-    tolerance_s: float = 0.2
+    tolerance_s: float = 0.2  # seconds, 0 to MAX_TOLERANCE_S
     allow_misaligned: bool = False
-    shard_bytes: int = 512 * 10**6
-    jobs: int = 1
+    shard_bytes: int = 512 * 10**6  # largest shard, 1 to MAX_SHARD_BYTES bytes
+    jobs: int = 1  # worker processes, 1 to MAX_JOBS
     force: bool = False
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        self.corpus = _choice("corpus", self.corpus, "corpus", list(corpora()))
+        for name in ("fps", "source_fps"):
+            if getattr(self, name) is not None:
+                setattr(self, name, _integer(name, getattr(self, name), 1, MAX_FPS))
+        self.recipe = _choice("recipe", self.recipe, "recipe", RECIPES)
+        self.vertex_dtype = _choice("vertex_dtype", self.vertex_dtype, "vertex encoding", VERTEX_ENCODINGS)
+        self.tolerance_s = _number("tolerance_s", self.tolerance_s, 0, MAX_TOLERANCE_S)
+        self.shard_bytes = _integer("shard_bytes", self.shard_bytes, 1, MAX_SHARD_BYTES)
+        self.jobs = _integer("jobs", self.jobs, 1, MAX_JOBS)
+        for name in ("allow_misaligned", "force", "progress"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"PrepareOptions.{name}: {getattr(self, name)!r} must be True or False")
 
     @property
     def frame_step(self) -> int:
         """Every frame_step-th scan frame is kept (after ``resolve_rates``)."""
         return self.source_fps // self.fps
+
+
+def _integer(name: str, value: object, lo: int, hi: int) -> int:
+    """``value`` as an int, where it is an integer (not a bool) from ``lo`` to ``hi``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ValueError(f"PrepareOptions.{name}: {value!r} must be an integer from {lo} to {hi}")
+    return int(value)
+
+
+def _number(name: str, value: object, lo: float, hi: float) -> float:
+    """``value`` as a float, where it is a finite number (not a bool) from ``lo`` to ``hi``."""
+    if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
+            or not math.isfinite(value) or not lo <= value <= hi):
+        raise ValueError(f"PrepareOptions.{name}: {value!r} must be a number from {lo:g} to {hi:g}")
+    return float(value)
+
+
+def _choice(name: str, value: object, what: str, choices: list[str] | tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"PrepareOptions.{name}: unknown {what} {value!r}; choose one of {', '.join(choices)}")
+    return value
+
+
+def source_paths(sources: object) -> list[str]:
+    """``prepare``'s sources as a list of paths: one path (str or os.PathLike) is one source, else
+    an iterable of them; ValueError (one line) for anything else or for none."""
+    if isinstance(sources, (str, os.PathLike)):
+        sources = [sources]
+    if isinstance(sources, bytes) or not hasattr(sources, "__iter__"):
+        raise ValueError(f"sources: {type(sources).__name__} is not a path (str or os.PathLike) or a list of paths")
+    paths = []
+    for s in sources:
+        path = os.fspath(s) if isinstance(s, os.PathLike) else s
+        if not isinstance(path, str):
+            raise ValueError(f"sources: {s!r} is not a path (str or os.PathLike)")
+        paths.append(path)
+    if not paths:
+        raise ValueError("sources: none given; name the corpus' archives and/or folders")
+    return paths
 
 
 @dataclass
@@ -120,7 +193,7 @@ class PrepareResult:
     up_to_date: bool = False
 
 
-def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult:
+def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts: PrepareOptions) -> PrepareResult:
     """Prepare the corpus in ``sources`` (archives and/or folders, in any order and mix) into the
     dataset folder ``out``: ``manifest.json``, ``templates.npz`` and ``shard-NNNNNN.tar`` (README,
     "The dataset format"). ``opts``: the corpus layout (``corpus``: 'biwi', 'vocaset',
@@ -137,7 +210,14 @@ def prepare(sources: list[str], out: str, opts: PrepareOptions) -> PrepareResult
     ``out`` must be new, empty or an fxh dataset folder; it is locked while the run writes.
     Every source is checked before anything is written or removed. The same command on a
     finished dataset is up to date; a different one is refused (naming what differs) unless
-    ``opts.force``. A run that writes no sample keeps nothing in ``out`` and returns its report."""
+    ``opts.force``. A run that writes no sample keeps nothing in ``out`` and returns its report.
+    ``sources`` may be one path; a source, ``out`` or ``opts`` of the wrong kind is a ValueError."""
+    sources = source_paths(sources)
+    if not isinstance(out, (str, os.PathLike)):
+        raise ValueError(f"out: {type(out).__name__} is not a path (str or os.PathLike)")
+    out = os.fspath(out)
+    if not isinstance(opts, PrepareOptions):
+        raise ValueError(f"opts: {type(opts).__name__} is not a PrepareOptions")
     opts = resolve_rates(opts, sources)
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)

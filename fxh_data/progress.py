@@ -17,6 +17,7 @@ from tqdm import tqdm
 _queue = None  # set in worker processes by the pool initializer
 LIVE_INTERVAL_S = 0.1  # seconds between redraws of a bar on a terminal
 LOG_INTERVAL_S = 10.0  # seconds between progress lines in a log
+MAX_JOBS = 256  # worker processes: more is no machine's core count
 
 
 def _init_worker(queue, parent: int) -> None:

@@ -38,6 +38,7 @@ AUDIO = "audio.npy"  # (N,) float32, 16 kHz mono: the whole recording
 FRAMESTATS = "framestats.npy"  # (T, 4) float64: per-frame mean xyz, sqrt area (codetalker recipe)
 META = "json"  # the sample's metadata
 _VERTEX_MEMBERS = {"float32": (VERTICES, np.dtype("<f4")), "float16": (OFFSETS, np.dtype("<f2"))}
+VERTEX_ENCODINGS = tuple(_VERTEX_MEMBERS)  # a dataset's ``vertex_encoding``s
 
 
 def vertex_member(encoding: str) -> tuple[str, np.dtype]:

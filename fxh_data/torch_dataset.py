@@ -9,12 +9,14 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
+from .errors import DatasetError
 from .reader import PreparedDataset
 
 AUDIO_CONTEXTS = ("aligned", "full")  # the scan's own span of the recording, or all of it
 NO_INTENSITY = -1  # ``intensity`` of a sample whose corpus gives none
 BUCKET_BATCHES = 8  # batches drawn together and sorted by length: less padding, still shuffled
 EPOCH_SEED_STRIDE = 100_003  # epoch e of seed s shuffles with s·stride + e (fxh-train's order since its start)
+GENERATOR_SEEDS = (-(2**63), 2**64 - 1)  # the seeds torch.Generator.manual_seed takes
 
 
 class TorchDataset(torch.utils.data.Dataset):
@@ -43,6 +45,11 @@ class TorchDataset(torch.utils.data.Dataset):
         return len(self.keys)
 
     def __getitem__(self, i: int) -> dict:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise DatasetError(f"{self.data.folder}: a TorchDataset item is looked up by its position (int), "
+                               f"not {type(i).__name__}")
+        if not -len(self.keys) <= i < len(self.keys):
+            raise IndexError(f"item {i} of a TorchDataset of {len(self.keys)} samples of {self.data.folder}")
         s = self.data[self.keys[i]]
         audio = s.audio if self.audio == "aligned" else s.audio_full
         # Copies: tensors over read-only memory maps would be unsafe to write to.
@@ -116,6 +123,10 @@ def _padded(tensors: list[torch.Tensor]) -> torch.Tensor:
     return out
 
 
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 class BucketBatches(torch.utils.data.Sampler):
     """The batches of one epoch, for a ``DataLoader``'s ``batch_sampler`` (call ``set_epoch``
     first, as for ``DistributedSampler``). The epoch's order is a permutation seeded by (seed,
@@ -128,10 +139,30 @@ class BucketBatches(torch.utils.data.Sampler):
     (``weights``), so that every rank takes every step."""
 
     def __init__(self, lengths: list[int], batch_size: int, seed: int, rank: int = 0, world: int = 1) -> None:
+        """ValueError (one line) unless ``lengths`` are integers ≥ 0, ``batch_size`` and ``world``
+        integers ≥ 1, ``rank`` one from 0 to world - 1 and ``seed`` an integer."""
+        if not isinstance(lengths, (list, tuple)) or not all(_is_int(n) and n >= 0 for n in lengths):
+            raise ValueError("BucketBatches: lengths must be a list of integers ≥ 0 (TorchDataset.frames())")
+        for name, value in (("batch_size", batch_size), ("world", world)):
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"BucketBatches: {name} {value!r} must be an integer ≥ 1")
+        if not _is_int(rank) or not 0 <= rank < world:
+            raise ValueError(f"BucketBatches: rank {rank!r} must be an integer from 0 to {world - 1} (world {world})")
+        if not _is_int(seed):
+            raise ValueError(f"BucketBatches: seed {seed!r} must be an integer")
         self.lengths, self.batch_size, self.seed, self.rank, self.world = lengths, batch_size, seed, rank, world
-        self.epoch = 0
+        self.set_epoch(0)
 
     def set_epoch(self, epoch: int) -> None:
+        """ValueError (one line) unless ``epoch`` is an integer ≥ 0 that, with the seed, makes a
+        seed of torch's generators (``GENERATOR_SEEDS``)."""
+        if not _is_int(epoch) or epoch < 0:
+            raise ValueError(f"BucketBatches: epoch {epoch!r} must be an integer ≥ 0")
+        lo, hi = GENERATOR_SEEDS
+        if not lo <= self.seed * EPOCH_SEED_STRIDE + epoch <= hi:
+            raise ValueError(f"BucketBatches: seed {self.seed} and epoch {epoch} make a generator seed out of "
+                             f"torch's range; choose a seed from {-(-lo // EPOCH_SEED_STRIDE)} to "
+                             f"{hi // EPOCH_SEED_STRIDE - 1}")
         self.epoch = epoch
 
     def global_batches(self) -> list[list[int]]:
