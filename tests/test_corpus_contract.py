@@ -4,6 +4,8 @@ point group ``fxh.corpora``, and prepare, validate and the reader take it with n
 from __future__ import annotations
 
 import importlib
+import os
+import subprocess
 import sys
 import textwrap
 
@@ -120,3 +122,81 @@ def test_the_built_in_corpora_come_from_the_registry():
     assert (known["vocaset"].source_fps, known["vocaset"].default_fps) == (60, 30)
     with pytest.raises(ValueError, match="unknown corpus 'nope'; choose one of"):
         registry.get_corpus("nope")
+
+
+# Broken plugins, each its own distribution: (distribution, version, entry point, module name, module text)
+BROKEN_PLUGINS = [
+    ("fxh-raises", "1.0", "raises = raises_plugin:Nope", "raises_plugin",
+     'raise RuntimeError("plugin bug\\nsecond line")'),
+    ("fxh-biwi-again", "2.0", "biwi2 = biwi_again:Again", "biwi_again",
+     CORPUS_MODULE.format(decorator="@register", name="biwi").replace("FlatFolder", "Again")),
+    ("fxh-ghost", "0.1", "ghost = no_such_module:Ghost", None, None),
+    ("fxh-bad-name", "3.0", "badname = bad_name:BadName", "bad_name",
+     CORPUS_MODULE.format(decorator="", name="Bad Name").replace("FlatFolder", "BadName")),
+    ("fxh-exits", "1.0", "exits = exits_plugin", "exits_plugin", "import sys\nsys.exit(3)"),
+    ("fxh-half", "1.0", "half = half_plugin", "half_plugin",  # the first of its corpora registers, the second fails
+     CORPUS_MODULE.format(decorator="@register", name="halfgood")
+     + CORPUS_MODULE.format(decorator="@register", name="halfgood").replace("FlatFolder", "Other")),
+    ("fxh-no-layout", "1.0", "nolayout = no_layout:NoLayout", "no_layout",
+     "from fxh_data.corpora import Corpus\nclass NoLayout(Corpus):\n    name = 'nolayout'\n"),
+    ("fxh-function", "1.0", "function = function_plugin:make", "function_plugin", "def make():\n    pass\n"),
+]
+LEFT_OUT = sorted([
+    "fxh: corpus plugin raises from distribution fxh-raises (1.0) left out: RuntimeError: plugin bug\\x0asecond line",
+    "fxh: corpus plugin biwi2 from distribution fxh-biwi-again (2.0) left out: ValueError: corpus name 'biwi' is taken "
+    "by fxh_data.corpora.biwi",
+    "fxh: corpus plugin ghost from distribution fxh-ghost (0.1) left out: ModuleNotFoundError: No module named "
+    "'no_such_module'",
+    "fxh: corpus plugin badname from distribution fxh-bad-name (3.0) left out: ValueError: corpus BadName: name "
+    "'Bad Name' is not a lower-case word",
+    "fxh: corpus plugin exits from distribution fxh-exits (1.0) left out: SystemExit: 3",
+    "fxh: corpus plugin half from distribution fxh-half (1.0) left out: ValueError: corpus name 'halfgood' is taken "
+    "by half_plugin",
+    "fxh: corpus plugin nolayout from distribution fxh-no-layout (1.0) left out: ValueError: corpus 'nolayout': no "
+    "layout (one line saying what the corpus looks like on disk)",
+    "fxh: corpus plugin function from distribution fxh-function (1.0) left out: ValueError: function_plugin:make is "
+    "function, neither a Corpus subclass nor a module",
+])
+
+
+def _distribution(site, name: str, version: str, entry_point: str, module: str | None, text: str | None) -> None:
+    """An installed distribution, as pip leaves one: ``NAME-VERSION.dist-info`` and its module."""
+    info = site / f"{name.replace('-', '_')}-{version}.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text(f"[fxh.corpora]\n{entry_point}\n")
+    if module:
+        (site / f"{module}.py").write_text(text)
+
+
+def _plugin_site(tmp_path):
+    site = tmp_path / "site"
+    for plugin in BROKEN_PLUGINS:
+        _distribution(site, *plugin)
+    _distribution(site, "fxh-flat", "1.0", "flatplugin = flat_plugin:FlatFolder", "flat_plugin",
+                  CORPUS_MODULE.format(decorator="", name="flatplugin"))
+    return site
+
+
+@pytest.mark.parametrize("command", [["--help"], ["prepare", "--from", "biwi", "--help"], ["validate", "--help"]])
+def test_broken_plugins_are_left_out_in_one_line_each(tmp_path, command):
+    site = _plugin_site(tmp_path)
+    r = subprocess.run([os.path.join(os.path.dirname(sys.executable), "fxh-data"), *command], capture_output=True,
+                       text=True, env={**os.environ, "PYTHONPATH": str(site)}, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert sorted(r.stderr.splitlines()) == LEFT_OUT  # once each, no traceback
+    if command[0] == "prepare":  # the working plugin is still a corpus of --from
+        assert "flatplugin: one folder of <S>-<seq>.npy" in " ".join(r.stdout.split())
+        assert "halfgood" not in r.stdout  # what the failing plugin registered before it failed is taken back
+
+
+def test_the_registry_is_the_same_every_call_broken_plugins_left_out(tmp_path, clean_registry, capsys):
+    built_in = set(registry.corpora())
+    clean_registry.syspath_prepend(str(_plugin_site(tmp_path)))
+    clean_registry.setattr(registry, "_loaded", False)  # the next lookup reads the entry points
+    first = registry.corpora()
+    assert sorted(capsys.readouterr().err.splitlines()) == LEFT_OUT
+    assert set(first) == built_in | {"flatplugin"} and registry.corpora() == first
+    assert capsys.readouterr().err == ""  # said once
+    for module in ("flat_plugin", "biwi_again", "bad_name", "half_plugin", "no_layout", "function_plugin"):
+        sys.modules.pop(module, None)

@@ -15,15 +15,20 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import re
+import sys
+import types
 from dataclasses import dataclass, field
+from importlib.metadata import EntryPoint
 from typing import ClassVar, Protocol
 
 import numpy as np
 
 from ..errors import InputError
+from ..io.names import safe_text
 
 _SEQ = re.compile(r"^(e?)(\d{2})$")
 ENTRY_POINT_GROUP = "fxh.corpora"
+MAX_REASON = 300  # characters of a left-out plugin's error that its warning line shows
 
 
 @dataclass(frozen=True)
@@ -256,35 +261,69 @@ class Corpus:
 
 
 _REGISTRY: dict[str, Corpus] = {}
-_loaded = False
+_loaded = False  # every corpus module and plugin has been tried: the registry is final
 
 
 def register(cls: type[Corpus]) -> type[Corpus]:
-    """Class decorator: make ``cls`` a corpus of ``prepare --from``, under ``cls.name``."""
+    """Class decorator: make ``cls`` a corpus of ``prepare --from``, under ``cls.name``. ValueError
+    for a name that is no lower-case word or is taken by another corpus, a missing ``layout`` or a
+    frame rate that is no integer ≥ 1 (what the CLI's help and prepare need of every corpus)."""
     if not re.fullmatch(r"[a-z][a-z0-9_-]*", getattr(cls, "name", "") or ""):
         raise ValueError(f"corpus {cls.__qualname__}: name {getattr(cls, 'name', None)!r} is not a lower-case word")
     known = _REGISTRY.get(cls.name)
     if known is not None and type(known) is not cls:
         raise ValueError(f"corpus name {cls.name!r} is taken by {type(known).__module__}")
+    if not isinstance(getattr(cls, "layout", None), str):
+        raise ValueError(f"corpus {cls.name!r}: no layout (one line saying what the corpus looks like on disk)")
+    for rate in ("source_fps", "default_fps"):
+        value = getattr(cls, rate)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"corpus {cls.name!r}: {rate} {value!r} is not an integer ≥ 1")
     _REGISTRY[cls.name] = cls()
     return cls
 
 
 def _load() -> None:
-    """Import every corpus module of this package, then the entry points of ``fxh.corpora``
-    (each names a module that registers its corpus, or a ``Corpus`` subclass)."""
+    """Import every corpus module of this package (one that fails is fxh's own bug: it raises, and
+    the next call tries again), then each entry point of ``fxh.corpora`` on its own (each names a
+    module that registers its corpus, or a ``Corpus`` subclass). A plugin that fails (its import
+    raises, it names a missing module, its corpus' name is taken or no word) is left out: what it
+    registered is taken back, and one line on stderr names it and its distribution, once. Every
+    call then sees the same registry: all of it but the plugins left out."""
     global _loaded
     if _loaded:
         return
-    _loaded = True
     for info in pkgutil.iter_modules(__path__):
         importlib.import_module(f"{__name__}.{info.name}")
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        obj = ep.load()
-        if isinstance(obj, type) and issubclass(obj, Corpus) and obj.name not in _REGISTRY:
-            register(obj)
+        before = dict(_REGISTRY)
+        try:
+            _load_plugin(ep)
+        except (Exception, SystemExit) as exc:  # a plugin's sys.exit() must not end every command
+            _REGISTRY.clear()
+            _REGISTRY.update(before)
+            print(_left_out(ep, exc), file=sys.stderr)
+    _loaded = True
+
+
+def _load_plugin(ep: EntryPoint) -> None:
+    obj = ep.load()
+    if isinstance(obj, type) and issubclass(obj, Corpus):
+        register(obj)  # (again, where its module registered it on import: the same class)
+    elif not isinstance(obj, types.ModuleType):
+        raise ValueError(f"{ep.value} is {type(obj).__name__}, neither a Corpus subclass nor a module")
+
+
+def _left_out(ep: EntryPoint, exc: BaseException) -> str:
+    """The warning line for a plugin that could not be loaded."""
+    dist = getattr(ep, "dist", None)
+    where = f"distribution {dist.name} ({dist.version})" if dist is not None else "an unknown distribution"
+    reason = f"{type(exc).__name__}: {exc}"
+    if len(reason) > MAX_REASON:
+        reason = reason[:MAX_REASON] + " …"
+    return safe_text(f"fxh: corpus plugin {ep.name} from {where} left out: {reason}")
 
 
 def corpora() -> dict[str, Corpus]:
