@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DatasetError
+from .io.archive import file_kind
 from .manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
 from .remote import local_folder
@@ -104,8 +105,6 @@ class PreparedDataset:
         # same manifest file before and after the shards are noted means they are of its build
         manifest = os.path.join(self.folder, MANIFEST)
         opened = _path_id(manifest)
-        if opened is None and os.path.exists(manifest):
-            raise DatasetError(f"{manifest}: not a regular file; is {self.folder} a dataset made by fxh-data prepare?")
         self.manifest = load_manifest(self.folder, check_schema)
         self._records = {r["key"]: r for r in self.manifest["samples"]}
         self._keys = [r["key"] for r in self.manifest["samples"]]
@@ -131,7 +130,8 @@ class PreparedDataset:
             if pin is not None and _file_id(before) != pin:
                 raise self._changed()
             if not stat.S_ISREG(before.st_mode):
-                raise DatasetError(f"{path}: not a regular file; fxh-data validate {self.folder} tells more")
+                raise DatasetError(f"{path}: {file_kind(path) or 'special file'}, not read; fxh-data validate "
+                                   f"{self.folder} tells more")
             fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
         except (FileNotFoundError, NotADirectoryError):
             if pin is None:

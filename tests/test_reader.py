@@ -123,7 +123,7 @@ def test_a_shard_of_another_size_or_kind_is_one_line(prepared_copy):
     os.mkfifo(path)  # never opened: a FIFO would block the reader for ever
     with pytest.raises(DatasetError) as err:
         PreparedDataset(prepared_copy)[-1]
-    assert str(err.value) == f"{path}: not a regular file; fxh-data validate {prepared_copy} tells more"
+    assert str(err.value) == f"{path}: fifo, not read; fxh-data validate {prepared_copy} tells more"
     os.remove(path)
     with pytest.raises(DatasetError) as err:
         PreparedDataset(prepared_copy)[-1]
