@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 
 from fxh_cli.errors import fail, missing, user_errors
-from fxh_cli.options import Parser, float_in, int_in, positive_float
+from fxh_cli.options import Parser, add_timeout, float_in, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 MAX_BATCH = 4096  # samples per batch: more than any corpus' train split
@@ -86,11 +87,16 @@ def build_parser() -> Parser:
                    help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
                         "bar)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_timeout(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.timeout is not None:  # for the URL's download (fxh_data.remote), as its environment variable would
+        from fxh_data.remote import TIMEOUT_ENV
+
+        os.environ[TIMEOUT_ENV] = str(args.timeout)
     raise_on_signals()
     try:
         from fxh_model.checkpoint import pointed

@@ -6,7 +6,7 @@ import argparse
 import json
 import os
 
-from fxh_cli.options import ALL_CORES, MAX_JOBS, int_in
+from fxh_cli.options import ALL_CORES, MAX_JOBS, add_timeout, int_in
 from fxh_data.io.names import safe_text
 
 EPILOG = """\
@@ -28,6 +28,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     va.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=ALL_CORES, metavar="N",
                     help="shards checked at once (default: all cores)")
     va.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_timeout(va)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     from fxh_data.validate import validate
 
     # a URL: its cache hashed again first (a damaged cached file is fetched again), then validated
-    args.dataset = local_folder(args.dataset, progress=not (args.quiet or args.json), verify=True)
+    args.dataset = local_folder(args.dataset, progress=not (args.quiet or args.json), verify=True, timeout=args.timeout)
     with bar(total=_shard_bytes(args.dataset), unit="B", unit_scale=True, desc="validate",
              disable=args.quiet or args.json) as b:
         rep = validate(args.dataset, args.jobs, b.update)

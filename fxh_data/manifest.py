@@ -3,17 +3,27 @@
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
+import re
 
 from .corpora import BIWI_EMOTIONS
-from .errors import DatasetError
+from .errors import DatasetError, InputError
 from .records import SampleRecord, ShardEntry
 
 MANIFEST = "manifest.json"
 
 
 CHECKSUM_FIELD = "manifest_sha256"
+# A manifest takes about 1 KB a sample (BIWI's 1,100 samples: 1.1 MB), so this is some 125,000 samples, a hundred
+# times any published 4D face corpus; a bigger file is refused before it is parsed (parsing costs ~8 times its size).
+MANIFEST_LIMIT = 128 << 20
+# Levels of arrays and objects: a manifest of fxh-data prepare nests 6; the schema's open objects (tool,
+# provenance) leave room, not for 33. Deeper is refused before parsing (json's recursion never meets it).
+MAX_NESTING = 32
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)  # a JSON string, escapes included
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
 
 
 def manifest_checksum(manifest: dict) -> str:
@@ -72,16 +82,52 @@ def schema_errors(manifest: object) -> list[str]:
     return out
 
 
+def nesting(raw: bytes) -> int:
+    """How deep ``raw``'s arrays and objects nest, found without parsing it: the most brackets
+    open at once, outside strings. Up to where a JSON parser stops (at the end, or at its first
+    error) it sees the same strings, so it never recurses deeper than this."""
+    brackets = _STRING.sub(b"", raw).translate(None, _NOT_BRACKETS)
+    return max(itertools.accumulate(1 if b in b"[{" else -1 for b in brackets), default=0)
+
+
+def parse_manifest(raw: bytes, source: str) -> object:
+    """``raw`` parsed as JSON, once it is no larger than ``MANIFEST_LIMIT`` bytes and nests no
+    deeper than ``MAX_NESTING``; DatasetError (one line naming ``source``) otherwise, or when it
+    is not UTF-8 JSON. Not checked against the schema."""
+    if len(raw) > MANIFEST_LIMIT:
+        raise DatasetError(f"{source}: more than {MANIFEST_LIMIT} bytes; not a manifest of fxh-data prepare")
+    depth = nesting(raw)
+    if depth > MAX_NESTING:
+        raise DatasetError(f"{source}: nested {depth} levels deep (a manifest nests at most {MAX_NESTING}); not a "
+                           "manifest of fxh-data prepare")
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{source}: not valid JSON ({exc})") from None
+
+
+def read_manifest(path: str) -> object:
+    """The manifest file at ``path``, parsed (``parse_manifest``): a regular file only (a fifo or
+    device is refused unopened), never more than ``MANIFEST_LIMIT`` + 1 bytes read.
+    FileNotFoundError when it is missing; DatasetError (one line) for any other fault."""
+    from .io.archive import open_regular
+
+    try:
+        with open_regular(path) as f:
+            raw = f.read(MANIFEST_LIMIT + 1)
+    except InputError as exc:
+        raise DatasetError(str(exc)) from None
+    return parse_manifest(raw, path)
+
+
 def load_manifest(folder: str, check_schema: bool = True) -> dict:
-    """Read ``folder/manifest.json``; DatasetError (one line) when missing, not JSON or off-schema."""
+    """Read ``folder/manifest.json`` (``read_manifest``); DatasetError (one line) when missing,
+    too large, too deep, not JSON or off-schema."""
     path = os.path.join(folder, MANIFEST)
     try:
-        with open(path, "rb") as f:
-            manifest = json.loads(f.read().decode("utf-8"))
+        manifest = read_manifest(path)
     except FileNotFoundError:
         raise DatasetError(f"{path}: no manifest; is {folder} a dataset made by fxh-data prepare?") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
     if check_schema:
         errors = schema_errors(manifest)
         if errors:

@@ -18,6 +18,14 @@ A dataset folder published on a web server or in object storage (``https://host/
 >>> folder = local_folder("https://example.org/biwi/", progress=True)   # a local folder, verified
 >>> PreparedDataset("https://example.org/biwi/")                         # the same, through the reader
 
+A server is given ``timeout`` seconds (``--timeout``, else ``$FXH_REMOTE_TIMEOUT``, else 60) to
+answer each request and each read: one silent that long, or a file arriving slower than
+``MIN_RATE`` bytes a second over that long (a drip-feed), is given up on in one line; while a
+server is silent, a line says for how long (``progress``). http(s) is read with fsspec's aiohttp
+session: redirects are followed to http(s) only, ``MAX_REDIRECTS`` at most, and files are asked
+for as stored (no Content-Encoding). ``s3://`` passes the timeout to botocore; other protocols'
+single reads keep their backend's own timeouts, the minimum rate applies to them all.
+
 Needs the ``remote`` extra (fsspec and aiohttp: ``pip install 'fxh[remote]'``); object stores
 also need their fsspec backend (``s3://``: s3fs, ``gs://``: gcsfs, ``az://``: adlfs, …), which the
 error names when it is missing. Every fault is a ``DatasetError`` of one line naming the URL (and
@@ -26,19 +34,22 @@ the member).
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import contextlib
 import hashlib
-import json
+import math
 import os
 import re
 import tarfile
-from collections.abc import Callable, Iterable, Iterator
+import time
+from collections.abc import Callable, Coroutine, Iterable, Iterator
 from dataclasses import dataclass
 
 from .errors import DatasetError
 from .io.atomic import replacing, write_bytes
-from .manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, schema_errors
-from .progress import bar
+from .manifest import CHECKSUM_FIELD, MANIFEST, MANIFEST_LIMIT, manifest_checksum, parse_manifest, schema_errors
+from .progress import LIVE_INTERVAL_S, bar
 from .shards import BLOCK
 
 try:
@@ -49,12 +60,16 @@ except ImportError:  # Windows: no advisory locks; concurrent opens then each fe
 CACHE_ENV = "FXH_CACHE"  # the cache's root, where set
 DEFAULT_CACHE = os.path.join("~", ".cache", "fxh")
 CHUNK = 1 << 20  # bytes asked of the stream at a time
-# A manifest is about 1 KB per sample (BIWI's 1,100 samples: about 1 MB); a server sending more
-# than this is not serving one.
-MANIFEST_LIMIT = 1 << 28
-# fsspec's HTTP file asks for ranges of block_size; 0 makes it one streamed GET. Other protocols
-# stream with their own defaults.
-_STREAM_OPTIONS = {"http": {"block_size": 0}, "https": {"block_size": 0}}
+TIMEOUT_ENV = "FXH_REMOTE_TIMEOUT"  # seconds a server may stay silent, where set
+DEFAULT_TIMEOUT_S = 60.0
+MAX_TIMEOUT_S = 86400.0  # a day: a longer wait is a typo, not a server
+MIN_RATE = 1024  # bytes/s: a file slower than this over a whole timeout's window is given up on (a drip-feed)
+MAX_REDIRECTS = 10  # as browsers and aiohttp
+MESSAGE_CHARS = 200  # of a parser's message, which quotes what it read
+WAIT_NOTICE_S = 1.0  # seconds of silence before a line says the server is being waited for
+_HTTP = ("http", "https")
+_REDIRECTS = (301, 302, 303, 307, 308)
+_NOT_FOUND = (404, 410)
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
 _PARTIAL = ".partial"  # how fxh_data.io.atomic.temporary_name ends
 
@@ -91,19 +106,40 @@ def cache_root(cache: str | None = None) -> str:
     return os.path.expanduser(cache or os.environ.get(CACHE_ENV) or DEFAULT_CACHE)
 
 
-def local_folder(dataset: str, cache: str | None = None, progress: bool = False, verify: bool = False) -> str:
+def remote_timeout(timeout: float | None = None) -> float:
+    """Seconds a server may stay silent: ``timeout``, else ``$FXH_REMOTE_TIMEOUT``, else
+    ``DEFAULT_TIMEOUT_S``; DatasetError (one line) for one that is not a number of seconds above 0
+    and at most ``MAX_TIMEOUT_S``."""
+    where, value = "timeout", timeout
+    if timeout is None:
+        text = os.environ.get(TIMEOUT_ENV, "").strip()
+        if not text:
+            return DEFAULT_TIMEOUT_S
+        where = f"{TIMEOUT_ENV}={text!r}"
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+    if not 0 < value <= MAX_TIMEOUT_S:  # NaN too
+        raise DatasetError(f"{where}: not a number of seconds above 0 and at most {MAX_TIMEOUT_S:g}")
+    return value
+
+
+def local_folder(dataset: str, cache: str | None = None, progress: bool = False, verify: bool = False,
+                 timeout: float | None = None) -> str:
     """A local folder holding ``dataset``: a path is returned unchanged; a URL is fetched into
     ``cache_root(cache)/<manifest_sha256>/`` (what is missing there, each file verified as it
     streams; ``verify``: files already cached are hashed again, and fetched again if they fail) and
-    that folder is returned. ``progress``: a bar of bytes fetched on stderr. DatasetError (one
-    line naming the URL, and the member) for a fault; nothing unverified is left under a final
-    name."""
+    that folder is returned. ``progress``: a bar of bytes fetched on stderr, and a line while a
+    server is silent. ``timeout``: seconds (``remote_timeout``) a server may stay silent, and the
+    window of the minimum rate. DatasetError (one line naming the URL, and the member) for a
+    fault; nothing unverified is left under a final name."""
     if not is_url(dataset):
         return dataset
     base = dataset.rstrip("/")
     if base.endswith("/" + MANIFEST):  # the manifest's own URL names its folder too
         base = base[: -len(MANIFEST) - 1]
-    source = _Source(base)
+    source = _Source(base, remote_timeout(timeout), progress)
     raw, manifest = source.manifest()
     folder = os.path.join(cache_root(cache), manifest[CHECKSUM_FIELD])
     try:
@@ -123,19 +159,21 @@ def local_folder(dataset: str, cache: str | None = None, progress: bool = False,
 
 
 class _Source:
-    """The dataset's folder at a URL, read through fsspec."""
+    """The dataset's folder at a URL, read through fsspec; ``timeout``: seconds a server may stay
+    silent; ``progress``: a line on stderr while it is."""
 
-    def __init__(self, base: str) -> None:
+    def __init__(self, base: str, timeout: float, progress: bool) -> None:
         # a query (an access token: ?token=…) belongs after each file's name, not after the folder's
         base, _, query = base.partition("?")
         self.base, self.query = base.rstrip("/"), f"?{query}" if query else ""
         self.protocol = base.split("://", 1)[0].lower()
+        self.timeout, self.progress = timeout, progress
         try:
             import fsspec
         except ImportError:
             raise DatasetError(f"{base}: reading a dataset at a URL needs fsspec: pip install 'fxh[remote]'") from None
         try:
-            self.fs, self.root = fsspec.core.url_to_fs(base)
+            self.fs, self.root = fsspec.core.url_to_fs(base, **_storage_options(self.protocol, timeout))
         except ImportError as exc:  # the protocol's own package is missing; fsspec's message says which
             line = f"{base}: {self.protocol}:// cannot be read here ({exc}){_install_hint(self.protocol)}"
             raise DatasetError(line) from None
@@ -148,31 +186,110 @@ class _Source:
     def url(self, name: str) -> str:
         return f"{self.base}/{name}{self.query}"
 
-    def chunks(self, name: str) -> Iterator[bytes]:
-        """The file's bytes as they arrive, in chunks of at most ``CHUNK``."""
+    def chunks(self, name: str, most: int) -> Iterator[bytes]:
+        """The file's bytes as they arrive, in chunks of at most ``CHUNK``, no more than ``most``
+        in all; DatasetError (one line naming the URL) when the server is silent for
+        ``timeout`` seconds, slower than ``MIN_RATE`` over that long, or the read fails."""
         url = self.url(name)
+        pace = _Pace(url, self.timeout)
+        stream = self._http(url, most) if self.protocol in _HTTP else self._fsspec(name, most)
         try:
-            with self.fs.open(f"{self.root}/{name}{self.query}", "rb", **_STREAM_OPTIONS.get(self.protocol, {})) as f:
-                while chunk := f.read(CHUNK):
+            with contextlib.closing(stream):
+                for chunk in stream:
+                    pace.passed(len(chunk))
                     yield chunk
-        except FileNotFoundError:  # fsspec's http says so also when the server cannot be reached
-            raise DatasetError(f"{url}: not found, or its server cannot be reached") from None
+        except DatasetError:
+            raise
+        except FileNotFoundError:  # fsspec's protocols but http(s), which say so as their status
+            raise DatasetError(f"{url}: not found") from None
+        except TimeoutError:  # aiohttp's own timeouts (connect, read), where they come first
+            raise DatasetError(_silent(url, self.timeout)) from None
         except Exception as exc:  # fsspec and its backends (aiohttp, botocore, …) raise many types
-            raise DatasetError(f"{url}: download failed ({type(exc).__name__}: {exc})") from None
+            line = _http_fault(url, exc) if self.protocol in _HTTP else None
+            raise DatasetError(line or f"{url}: download failed ({type(exc).__name__}: {_one_line(exc)})") from None
+
+    def _fsspec(self, name: str, most: int) -> Iterator[bytes]:
+        with self.fs.open(f"{self.root}/{name}{self.query}", "rb") as f:
+            got = 0
+            while got < most and (chunk := f.read(min(CHUNK, most - got))):
+                got += len(chunk)
+                yield chunk
+
+    def _http(self, url: str, most: int) -> Iterator[bytes]:
+        """One streamed GET on fsspec's aiohttp session, redirects followed here (http(s) only,
+        no loop, ``MAX_REDIRECTS`` at most), each step awaited for ``timeout`` seconds."""
+        from fsspec.asyn import sync
+
+        session = sync(self.fs.loop, self.fs.set_session)
+        seen: list[str] = []
+        at = url
+        while True:
+            response = self._wait(url, _get(session, self.fs.encode_url(at)))
+            if response.status not in _REDIRECTS or "Location" not in response.headers:
+                break
+            self.fs.loop.call_soon_threadsafe(response.close)
+            location = response.headers["Location"]
+            try:
+                to = response.url.join(self.fs.encode_url(location))
+            except ValueError:
+                raise DatasetError(f"{url}: redirected to {location!r}, which is not a URL") from None
+            seen.append(at)
+            at = str(to)
+            if to.scheme not in _HTTP:
+                raise DatasetError(f"{url}: redirected to {at}: refused, only http(s) redirects are followed")
+            if at in seen:
+                raise DatasetError(f"{url}: redirect loop at {at}")
+            if len(seen) > MAX_REDIRECTS:
+                raise DatasetError(f"{url}: more than {MAX_REDIRECTS} redirects")
+        try:
+            if response.status in _NOT_FOUND:
+                raise DatasetError(f"{url}: not found (its server answered {response.status} {response.reason})")
+            if not 200 <= response.status < 300:
+                raise DatasetError(f"{url}: its server answered {response.status} {response.reason}")
+            encoding = response.headers.get("Content-Encoding", "identity").strip().lower()
+            if encoding != "identity":  # asked for as stored: the checksums are of the bytes as stored
+                raise DatasetError(f"{url}: sent {encoding}-encoded (Content-Encoding), though asked for as "
+                                   "stored; serve the files without a Content-Encoding")
+            got = 0
+            while got < most and (chunk := self._wait(url, response.content.read(min(CHUNK, most - got)))):
+                got += len(chunk)
+                yield chunk
+        finally:
+            self.fs.loop.call_soon_threadsafe(response.close)
+
+    def _wait(self, url: str, step: Coroutine):
+        """``step``'s result, run on fsspec's event loop: given up on (cancelled) after
+        ``timeout`` seconds, with a line on stderr (``progress``) once it has taken
+        ``WAIT_NOTICE_S``."""
+        future = asyncio.run_coroutine_threadsafe(step, self.fs.loop)
+        start = time.monotonic()
+        notice = None
+        try:
+            while not concurrent.futures.wait([future], timeout=LIVE_INTERVAL_S).done:
+                waited = time.monotonic() - start
+                if waited >= self.timeout:
+                    raise DatasetError(_silent(url, self.timeout))
+                if self.progress and waited >= WAIT_NOTICE_S:
+                    if notice is None:
+                        notice = bar(total=self.timeout, initial=waited, desc=f"{url}: no answer yet", unit="s",
+                                     bar_format="{desc}, {n:.0f} s (given up at {total:g} s)")
+                    else:
+                        notice.update(waited - notice.n)
+            return future.result()
+        finally:
+            future.cancel()  # nothing once it is done; else the request is aborted on the loop
+            if notice is not None:
+                notice.close()
 
     def manifest(self) -> tuple[bytes, dict]:
-        """The manifest's bytes and content, once its schema and its own checksum pass."""
+        """The manifest's bytes and content, once its schema and its own checksum pass (never
+        more than ``MANIFEST_LIMIT`` + 1 bytes read)."""
         url = self.url(MANIFEST)
         raw = bytearray()
-        with contextlib.closing(self.chunks(MANIFEST)) as chunks:
+        with contextlib.closing(self.chunks(MANIFEST, MANIFEST_LIMIT + 1)) as chunks:
             for chunk in chunks:
                 raw += chunk
-                if len(raw) > MANIFEST_LIMIT:
-                    raise DatasetError(f"{url}: more than {MANIFEST_LIMIT} bytes; not a manifest of fxh-data prepare")
-        try:
-            manifest = json.loads(bytes(raw).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{url}: not valid JSON ({exc})") from None
+        manifest = parse_manifest(raw, url)
         errors = schema_errors(manifest)
         if errors:  # the schema also pins the file names (no path leads out of the cache folder)
             raise DatasetError(f"{url}: does not match the manifest schema: {errors[0]}")
@@ -183,12 +300,77 @@ class _Source:
     def fetch(self, f: RemoteFile, path: str, progress: Callable[[int], object]) -> None:
         """Stream ``f`` into ``path``: under a temporary name, renamed once verified."""
         try:
-            with replacing(path) as tmp, open(tmp, "wb") as out, contextlib.closing(self.chunks(f.name)) as chunks:
+            with (replacing(path) as tmp, open(tmp, "wb") as out,
+                  contextlib.closing(self.chunks(f.name, f.size + 1)) as chunks):
                 receive(chunks, f, self.url(f.name), out.write, progress)
                 out.flush()
                 os.fsync(out.fileno())
         except OSError as exc:
             raise DatasetError(f"{path}: cannot write to the cache ({exc.strerror or exc})") from None
+
+
+class _Pace:
+    """The minimum rate: over each window of ``timeout`` seconds a file must bring at least
+    ``MIN_RATE`` bytes a second, or it is given up on (a server dripping a byte at a time never
+    stays silent long enough for a read's timeout)."""
+
+    def __init__(self, url: str, timeout: float) -> None:
+        self.url, self.timeout = url, timeout
+        self.start: float | None = None  # the window's start (the first chunk's arrival: the wait for it is bounded)
+        self.got = 0  # bytes since
+
+    def passed(self, n: int) -> None:
+        now = time.monotonic()
+        if self.start is None:
+            self.start = now
+        self.got += n
+        if now - self.start < self.timeout:
+            return
+        if self.got < MIN_RATE * (now - self.start):
+            raise DatasetError(f"{self.url}: under {MIN_RATE} bytes a second for {self.timeout:g} s, the least fxh "
+                               f"waits on: given up ({_LONGER} widens the window)")
+        self.start, self.got = now, 0
+
+
+_LONGER = f"--timeout SECONDS or {TIMEOUT_ENV}"
+
+
+def _silent(url: str, timeout: float) -> str:
+    return f"{url}: no answer from its server for {timeout:g} s ({_LONGER} waits longer)"
+
+
+async def _get(session, url):
+    """A GET of the file as stored (no Content-Encoding), redirects not followed."""
+    return await session.get(url, allow_redirects=False, headers={"Accept-Encoding": "identity"})
+
+
+def _storage_options(protocol: str, timeout: float) -> dict:
+    """fsspec's options for ``protocol`` that bound each connect and read by ``timeout``
+    seconds: aiohttp's for http(s) (and no overall limit: aiohttp's default gives up on any
+    response after 5 minutes, a large shard's download included), botocore's for s3."""
+    if protocol in _HTTP:
+        import aiohttp
+
+        limits = aiohttp.ClientTimeout(total=None, connect=None, sock_connect=timeout, sock_read=timeout)
+        return {"client_kwargs": {"timeout": limits, "auto_decompress": False}}
+    if protocol in ("s3", "s3a"):
+        return {"config_kwargs": {"connect_timeout": timeout, "read_timeout": timeout}}
+    return {}
+
+
+def _http_fault(url: str, exc: Exception) -> str | None:
+    """The line for an aiohttp failure that has one of its own (None for the rest)."""
+    import aiohttp
+
+    if isinstance(exc, aiohttp.ClientConnectorError):  # refused, no route, no such host
+        return f"{url}: its server cannot be reached ({_one_line(exc)})"
+    if isinstance(exc, aiohttp.ClientResponseError):  # its parser's (statuses are checked here, not raised)
+        return f"{url}: its server's answer is not valid HTTP ({_one_line(exc.message)[:MESSAGE_CHARS]})"
+    return None
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
 
 
 def _install_hint(protocol: str) -> str:

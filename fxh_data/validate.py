@@ -30,6 +30,7 @@ from .manifest import (
     manifest_checksum,
     manifest_samples,
     manifest_shards,
+    read_manifest,
     schema_errors,
 )
 from .normalize import SubjectStats, denormalise, subject_stats
@@ -74,13 +75,12 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) 
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
     try:
-        with open(path, "rb") as f:
-            manifest = json.loads(f.read().decode("utf-8"))
+        manifest = read_manifest(path)  # bounded in size and depth before it is parsed
     except FileNotFoundError:
         rep.errors.append(f"{path}: missing")
         return rep
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        rep.errors.append(f"{path}: not valid JSON ({exc})")
+    except DatasetError as exc:  # too large, too deep, not JSON, not a regular file
+        rep.errors.append(str(exc))
         return rep
     errs = schema_errors(manifest)
     if errs:

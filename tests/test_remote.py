@@ -4,12 +4,18 @@ byte, a truncated or overlong response, a resealed manifest) is one line naming 
 member, with nothing unverified left in the cache under a final name."""
 
 import functools
+import gzip
 import http.server
 import importlib.util
 import json
 import os
 import pickle
+import re
+import socket
+import subprocess
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -20,9 +26,21 @@ pytest.importorskip("aiohttp")
 from readme_code import readme_python  # noqa: E402
 
 from fxh_data.errors import DatasetError  # noqa: E402
+from fxh_data.manifest import MANIFEST_LIMIT, MAX_NESTING, load_manifest  # noqa: E402
 from fxh_data.reader import PreparedDataset  # noqa: E402
-from fxh_data.remote import CACHE_ENV, Member, RemoteFile, local_folder, receive, remote_files  # noqa: E402
+from fxh_data.remote import (  # noqa: E402
+    CACHE_ENV,
+    MAX_REDIRECTS,
+    MIN_RATE,
+    TIMEOUT_ENV,
+    Member,
+    RemoteFile,
+    local_folder,
+    receive,
+    remote_files,
+)
 from fxh_data.shards import BLOCK, read_tar_index  # noqa: E402
+from fxh_data.validate import validate  # noqa: E402
 
 DATASET = "ds"  # the prepared fixture's folder name under the served root
 
@@ -240,7 +258,7 @@ def test_a_cached_shard_damaged_on_disk_is_fetched_again_under_verify(prepared, 
 def test_a_missing_dataset_and_unknown_protocols_are_one_line(server, cache):
     with pytest.raises(DatasetError) as exc:
         local_folder(server.url + "-nowhere")
-    assert str(exc.value) == f"{server.url}-nowhere/manifest.json: not found, or its server cannot be reached"
+    assert str(exc.value) == f"{server.url}-nowhere/manifest.json: not found (its server answered 404 File not found)"
     with pytest.raises(DatasetError, match=r"^nosuch://bucket/ds: Protocol not known: nosuch$"):
         local_folder("nosuch://bucket/ds")
     if importlib.util.find_spec("s3fs") is None:  # with s3fs installed this would go to the network
@@ -318,7 +336,9 @@ def test_a_query_goes_after_each_files_name(prepared, server, cache):
 def test_a_server_that_cannot_be_reached_is_one_line(cache):
     with pytest.raises(DatasetError) as exc:
         local_folder("http://127.0.0.1:1/ds")
-    assert str(exc.value) == "http://127.0.0.1:1/ds/manifest.json: not found, or its server cannot be reached"
+    line = str(exc.value)
+    assert line.startswith("http://127.0.0.1:1/ds/manifest.json: its server cannot be reached (Cannot connect to host "
+                           "127.0.0.1:1") and "\n" not in line
 
 
 # A scheme, and the package that brings its fsspec backend (each project's install instructions).
@@ -350,3 +370,258 @@ def test_a_missing_dependency_of_fsspecs_own_file_systems_is_named_by_fsspec(cac
         local_folder("sftp://host/ds")
     # fsspec's message, and no pip hint of fxh's: the remote extra does not bring paramiko
     assert "paramiko" in why and str(exc.value) == f"sftp://host/ds: sftp:// cannot be read here ({why})"
+
+
+# Hostile servers: raw sockets on 127.0.0.1, each connection answered by a function of (path, socket,
+# stop event) in a thread of its own. What would hang the code before timeouts runs in a subprocess
+# with a timeout of its own (HANG_S): a hang is a failure, not a stuck suite.
+HANG_S = 60  # seconds a subprocess may take before the test calls it hung
+SHORT_S = 1  # --timeout of the tests: a hostile server is given up on in about a second
+DRIP_S = 0.05  # seconds between a drip-feeding server's bytes
+BIG_MANIFEST = 255 << 20  # bytes: the issue's manifest, under the old limit of 256 MiB
+PEAK_RSS = 300 << 20  # bytes: the most a client refusing it may take
+
+
+@pytest.fixture
+def hostile():
+    """``hostile(respond)``: the base URL of a server that answers each request with ``respond``."""
+    sockets, stop = [], threading.Event()
+
+    def serve(conn, respond):
+        with conn:
+            request = b""
+            while b"\r\n\r\n" not in request and len(request) < 1 << 16:
+                data = conn.recv(4096)
+                if not data:
+                    return
+                request += data
+            try:
+                respond(request.split(b" ")[1].decode(), conn, stop)
+            except OSError:  # the client gave up
+                pass
+
+    def accept(listener, respond):
+        while not stop.is_set():
+            try:
+                conn, _ = listener.accept()
+            except OSError:  # closed at teardown
+                return
+            threading.Thread(target=serve, args=(conn, respond), daemon=True).start()
+
+    def start(respond) -> str:
+        listener = socket.create_server(("127.0.0.1", 0))
+        sockets.append(listener)
+        threading.Thread(target=accept, args=(listener, respond), daemon=True).start()
+        return f"http://127.0.0.1:{listener.getsockname()[1]}/{DATASET}"
+
+    yield start
+    stop.set()
+    for listener in sockets:
+        listener.close()
+
+
+def _silent(path, conn, stop) -> None:
+    stop.wait()  # the request was read; no answer, ever
+
+
+def _header_drip(path, conn, stop) -> None:
+    conn.sendall(b"HTTP/1.1 200 OK\r\nX-Slow: ")  # a header line that never ends, a byte at a time
+    while not stop.wait(DRIP_S):
+        conn.sendall(b"x")
+
+
+def _body_drip(path, conn, stop) -> None:
+    conn.sendall(b"HTTP/1.1 200 OK\r\nContent-Length: 1000000\r\n\r\n")
+    while not stop.wait(DRIP_S):
+        conn.sendall(b"{")
+
+
+def _answer(status: str, headers: dict[str, str], body: bytes = b""):
+    def respond(path, conn, stop) -> None:
+        lines = "".join(f"{k}: {v}\r\n" for k, v in {**headers, "Content-Length": str(len(body))}.items())
+        conn.sendall(f"HTTP/1.1 {status}\r\n{lines}\r\n".encode() + body)
+
+    return respond
+
+
+def _cli(args: list[str], env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(args, capture_output=True, text=True, timeout=HANG_S, env={**os.environ, **(env or {})})
+
+
+SILENT = f"no answer from its server for {SHORT_S:g} s (--timeout SECONDS or {TIMEOUT_ENV} waits longer)"
+
+
+@pytest.mark.parametrize("respond", [_silent, _header_drip], ids=["accepts and never answers", "drips its headers"])
+def test_a_server_that_never_answers_is_given_up_on_in_one_line(hostile, cache, respond):
+    url = hostile(respond)
+    start = time.monotonic()
+    done = _cli(["fxh-data", "validate", url, "--timeout", str(SHORT_S)])
+    assert time.monotonic() - start < 15  # the interpreter's start, and a second of waiting
+    assert (done.returncode, done.stdout) == (2, "")
+    assert done.stderr.splitlines()[-1] == f"fxh-data validate: error: {url}/manifest.json: {SILENT}"
+
+
+def test_fxh_train_gives_up_by_its_flag_and_validate_by_the_environment(hostile, cache, tmp_path):
+    url = hostile(_silent)
+    done = _cli(["fxh-train", url, "-o", str(tmp_path / "run"), "--encoder", "tiny", "--quiet", "--timeout",
+                 str(SHORT_S)])
+    assert (done.returncode, done.stderr) == (2, f"fxh-train: error: {url}/manifest.json: {SILENT}\n")
+    done = _cli(["fxh-data", "validate", url, "--quiet"], env={TIMEOUT_ENV: str(SHORT_S)})
+    assert (done.returncode, done.stderr) == (2, f"fxh-data validate: error: {url}/manifest.json: {SILENT}\n")
+    done = _cli(["fxh-data", "validate", url, "--quiet"], env={TIMEOUT_ENV: "soon"})
+    assert (done.returncode, done.stderr) == (
+        2, f"fxh-data validate: error: {TIMEOUT_ENV}='soon': not a number of seconds above 0 and at most 86400\n")
+
+
+def test_a_line_says_how_long_a_silent_server_has_been_waited_for(hostile, cache):
+    url = hostile(_silent)
+    done = _cli(["fxh-data", "validate", url, "--timeout", "2.5"])  # stderr is a pipe: log lines, no bar frames
+    first, last, error = done.stderr.splitlines()  # on opening (after a second), on closing (before 2.5 s)
+    assert re.fullmatch(rf"{re.escape(url)}/manifest.json: no answer yet, [12] s \(given up at 2.5 s\)", first)
+    assert last == f"{url}/manifest.json: no answer yet, 2 s (given up at 2.5 s)"
+    assert error == (f"fxh-data validate: error: {url}/manifest.json: no answer from its server for 2.5 s "
+                     f"(--timeout SECONDS or {TIMEOUT_ENV} waits longer)")
+
+
+def test_a_server_dripping_a_byte_at_a_time_is_given_up_on_by_the_minimum_rate(hostile, cache):
+    url = hostile(_body_drip)
+    start = time.monotonic()
+    done = _cli(["fxh-data", "validate", url, "--quiet", "--timeout", str(SHORT_S)])
+    assert time.monotonic() - start < 15
+    assert (done.returncode, done.stderr) == (
+        2, f"fxh-data validate: error: {url}/manifest.json: under {MIN_RATE} bytes a second for {SHORT_S:g} s, the "
+           f"least fxh waits on: given up (--timeout SECONDS or {TIMEOUT_ENV} widens the window)\n")
+
+
+RSS_PROBE = """
+import resource, sys
+from fxh_data.errors import DatasetError
+from fxh_data.remote import local_folder
+try:
+    local_folder(sys.argv[1])
+except DatasetError as exc:
+    print(exc)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)  # Linux: KiB
+"""
+
+
+def _big_manifest(path, conn, stop) -> None:
+    """A 255 MiB JSON document, generated as it is sent (never whole in this process)."""
+    head, tail, block = b'{"samples": "', b'"}', b"a" * (1 << 20)
+    conn.sendall(f"HTTP/1.1 200 OK\r\nContent-Length: {BIG_MANIFEST}\r\n\r\n".encode() + head)
+    left = BIG_MANIFEST - len(head) - len(tail)
+    while left and not stop.is_set():
+        conn.sendall(block[:left])
+        left -= min(left, len(block))
+    conn.sendall(tail)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in KiB is Linux's")
+def test_a_255_mib_manifest_is_refused_before_parsing_in_under_300_mib(hostile, cache):
+    url = hostile(_big_manifest)
+    done = subprocess.run([sys.executable, "-c", RSS_PROBE, url], capture_output=True, text=True, timeout=HANG_S)
+    line, peak = done.stdout.splitlines()
+    assert line == f"{url}/manifest.json: more than {MANIFEST_LIMIT} bytes; not a manifest of fxh-data prepare"
+    assert int(peak) < PEAK_RSS, f"peak RSS {int(peak) / 2**20:.0f} MiB"
+
+
+DEEP = 100_000  # levels of '[': far past json's recursion limit
+TOO_DEEP = f"nested {DEEP} levels deep (a manifest nests at most {MAX_NESTING}); not a manifest of fxh-data prepare"
+
+
+def test_a_deeply_nested_manifest_is_refused_before_parsing_remote_and_local(hostile, cache, prepared_copy):
+    url = hostile(_answer("200 OK", {}, b"[" * DEEP + b"]" * DEEP))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(url)
+    assert str(exc.value) == f"{url}/manifest.json: {TOO_DEEP}"
+    path = os.path.join(prepared_copy, "manifest.json")
+    with open(path, "wb") as f:
+        f.write(b"[" * DEEP)  # not even closed: refused for its depth, not left to json's recursion
+    with pytest.raises(DatasetError) as exc:
+        load_manifest(prepared_copy)
+    assert str(exc.value) == f"{path}: {TOO_DEEP}"
+    assert validate(prepared_copy, 1).errors == [f"{path}: {TOO_DEEP}"]
+
+
+def test_the_manifest_may_nest_as_deep_as_the_limit_and_its_strings_hold_any_brackets(prepared_copy):
+    path = os.path.join(prepared_copy, "manifest.json")
+    manifest = _manifest(prepared_copy)
+    deepest = {"tool": {**manifest["tool"], "x": "[[[{{{" * DEEP}}  # brackets in a string do not nest
+    nested = json.dumps([[]])
+    for _ in range(MAX_NESTING - 4):  # tool (2), x (3), then arrays to the limit
+        nested = f"[{nested}]"
+    for value, ok in ((deepest["tool"]["x"], True), (json.loads(nested), True), ([json.loads(nested)], False)):
+        with open(path, "w") as f:
+            json.dump({**manifest, "tool": {**manifest["tool"], "x": value}}, f)
+        if ok:
+            assert load_manifest(prepared_copy, check_schema=False)["tool"]["x"] == value
+        else:
+            with pytest.raises(DatasetError, match=rf"nested {MAX_NESTING + 1} levels deep"):
+                load_manifest(prepared_copy, check_schema=False)
+
+
+def test_a_local_manifest_that_is_a_fifo_is_refused_unopened(prepared_copy):
+    path = os.path.join(prepared_copy, "manifest.json")
+    os.remove(path)
+    os.mkfifo(path)
+    result: list = []
+
+    def load() -> None:
+        try:
+            load_manifest(prepared_copy)
+        except DatasetError as exc:
+            result.append(str(exc))
+
+    t = threading.Thread(target=load, daemon=True)  # before the fix, open() blocks here for a writer
+    t.start()
+    t.join(HANG_S)
+    assert result == [f"{path}: fifo, not read"]
+
+
+@pytest.mark.parametrize("where, line", [
+    ("file:///etc/passwd", "redirected to file:///etc/passwd: refused, only http(s) redirects are followed"),
+    ("ftp://127.0.0.1/x", "redirected to ftp://127.0.0.1/x: refused, only http(s) redirects are followed"),
+    ("/ds/manifest.json", "redirect loop at {url}/manifest.json"),
+    ("/elsewhere", "redirect loop at {base}/elsewhere"),
+])
+def test_a_redirect_to_another_scheme_or_in_a_loop_has_its_own_line(hostile, cache, where, line):
+    url = hostile(_answer("302 Found", {"Location": where}))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(url)
+    base = url.rsplit("/", 1)[0]
+    assert str(exc.value) == f"{url}/manifest.json: " + line.format(url=url, base=base)
+
+
+def test_more_redirects_than_the_limit_are_refused(hostile, cache):
+    def onward(path, conn, stop) -> None:
+        n = int(path.rsplit("/", 1)[1]) + 1 if path.startswith("/hop/") else 0
+        _answer("307 Temporary Redirect", {"Location": f"/hop/{n}"})(path, conn, stop)
+
+    url = hostile(onward)
+    with pytest.raises(DatasetError) as exc:
+        local_folder(url)
+    assert str(exc.value) == f"{url}/manifest.json: more than {MAX_REDIRECTS} redirects"
+
+
+def test_a_served_dataset_is_read_through_redirects(prepared, server, hostile, cache):
+    url = hostile(lambda path, conn, stop: _answer("301 Moved Permanently", {
+        "Location": server.url + path[len(f"/{DATASET}"):]})(path, conn, stop))
+    assert local_folder(url) == os.path.join(cache, _manifest(prepared)["manifest_sha256"])
+
+
+def test_a_compressed_answer_is_refused_not_inflated(hostile, cache):
+    bomb = gzip.compress(bytes(64 << 20), 9)  # 64 KiB on the wire, 64 MiB inflated
+    url = hostile(_answer("200 OK", {"Content-Encoding": "gzip"}, bomb))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(url)
+    assert str(exc.value) == (f"{url}/manifest.json: sent gzip-encoded (Content-Encoding), though asked for as "
+                              "stored; serve the files without a Content-Encoding")
+
+
+def test_an_answer_that_is_not_http_is_one_line(hostile, cache):
+    url = hostile(lambda path, conn, stop: conn.sendall(b"HTTP/1.1 200 OK\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n"))
+    with pytest.raises(DatasetError) as exc:
+        local_folder(url)
+    line = str(exc.value)
+    assert line.startswith(f"{url}/manifest.json: its server's answer is not valid HTTP (Got more than 8190 bytes")
+    assert "\n" not in line and len(line) < len(url) + 300
