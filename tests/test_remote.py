@@ -493,15 +493,18 @@ def test_a_server_dripping_a_byte_at_a_time_is_given_up_on_by_the_minimum_rate(h
            f"least fxh waits on: given up (--timeout SECONDS or {TIMEOUT_ENV} widens the window)\n")
 
 
+# The client's own peak (VmHWM: its memory's high-water mark since exec; ru_maxrss would count the
+# forking parent's too), in bytes.
 RSS_PROBE = """
-import resource, sys
+import sys
 from fxh_data.errors import DatasetError
 from fxh_data.remote import local_folder
 try:
     local_folder(sys.argv[1])
 except DatasetError as exc:
     print(exc)
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)  # Linux: KiB
+with open("/proc/self/status") as f:
+    print(next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:")))
 """
 
 
@@ -516,7 +519,7 @@ def _big_manifest(path, conn, stop) -> None:
     conn.sendall(tail)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="ru_maxrss in KiB is Linux's")
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/status is Linux's")
 def test_a_255_mib_manifest_is_refused_before_parsing_in_under_300_mib(hostile, cache):
     url = hostile(_big_manifest)
     done = subprocess.run([sys.executable, "-c", RSS_PROBE, url], capture_output=True, text=True, timeout=HANG_S)
