@@ -24,7 +24,7 @@ import io
 import os
 import re
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +58,11 @@ MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 ARRAY_SUFFIXES = (".npy", ".npz")
 _FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)  # longer numbers are no frame number
 _MAX_TABLE_BYTES = 64 * 2**20
+_MAX_CELL = 4096  # characters: no path or name of a row is longer (Linux's PATH_MAX)
+_SHOWN = 40  # characters of a bad cell that its message shows
+_LISTED = 5  # bad column names a message lists
+_PARSED_TABLES = 4  # tables whose parsed rows a process keeps (a run may list several, staged interleaved)
+_PARSED: dict[tuple, _Parsed] = {}  # see _rows
 
 
 @dataclass(frozen=True)
@@ -97,41 +102,97 @@ class BadRow:
     entry: Entry | None
 
 
+@dataclass
+class _Parsed:
+    """A table's header and CSV records, parsed once, and its rows as checked under each label
+    that named it (a row's label is part of it)."""
+
+    header: list[str]
+    records: list[tuple[int, list[str]]]  # (line, cells) of each record after the header
+    rows: dict[str, dict[int, Row | BadRow]] = field(default_factory=dict)  # label → line → row
+
+
 def read_table(path: str, label: str) -> list[Row | BadRow]:
     """Every data row of the table, checked; InputError (one line) for a table that cannot be
-    read at all (not UTF-8 CSV, a required column missing, an unknown column)."""
+    read at all (not UTF-8 CSV, a required column missing, an unknown column). Parsed once per
+    process for as long as the file stays the same: every part of the table reads its row from here."""
+    return list(_rows(path, label).values())
+
+
+def _rows(path: str, label: str) -> dict[int, Row | BadRow]:
+    """The table's rows by line, from ``_PARSED`` while the file's identity (device, inode, size,
+    modification time) is the one they were parsed from."""
     if file_kind(path) is not None or os.path.getsize(path) > _MAX_TABLE_BYTES:
         raise InputError(label, f"not a regular file of at most {_MAX_TABLE_BYTES} bytes", "unreadable")
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+    parsed = _PARSED.pop(key, None) or _parse_table(path, label)
+    _PARSED[key] = parsed  # the most recently used last
+    while len(_PARSED) > _PARSED_TABLES:
+        del _PARSED[next(iter(_PARSED))]
+    if label not in parsed.rows:
+        folder = os.path.dirname(os.path.abspath(path))
+        seen: dict[tuple[str, str], int] = {}
+        parsed.rows[label] = {line: _row(line, f"{label}:{line}", parsed.header, cells, folder, seen)
+                              for line, cells in parsed.records}
+    return parsed.rows[label]
+
+
+def _records(text: str, label: str) -> list[tuple[int, list[str]]]:
+    """(line, cells) of each CSV record of ``text``: ``line`` is the file line the record starts on
+    (a quoted newline continues a record on the next line). A cell longer than the csv module's own
+    field limit is read whole here (the table's size bounds it) and refused by ``_row``."""
+    limit = csv.field_size_limit(_MAX_TABLE_BYTES)
+    records = []
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        while True:
+            start = reader.line_num + 1
+            try:
+                records.append((start, next(reader)))
+            except StopIteration:
+                return records
+            except csv.Error as exc:
+                raise InputError(f"{label}:{start}", f"not a readable CSV record ({exc})", "unreadable") from None
+    finally:
+        csv.field_size_limit(limit)
+
+
+def _parse_table(path: str, label: str) -> _Parsed:
     with open(path, "rb") as f:
-        raw = f.read()
+        raw = f.read(_MAX_TABLE_BYTES + 1)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(label, f"not UTF-8 text ({exc.reason} at byte {exc.start})", "unreadable") from None
-    try:
-        rows = list(csv.reader(io.StringIO(text, newline="")))
-    except csv.Error as exc:
-        raise InputError(label, f"not a readable CSV table ({exc})", "unreadable") from None
-    if not rows:
+    records = _records(text, label)
+    if not records:
         raise InputError(label, "empty table: a header row names the columns", "unreadable")
-    header = [h.strip() for h in rows[0]]
-    missing = [c for c in REQUIRED if c not in header]
-    unknown = [h for h in header if h not in REQUIRED + OPTIONAL]
-    repeated = sorted({h for h in header if header.count(h) > 1})
+    header = [h.strip() for h in records[0][1]]
+    counts = Counter(header)
+    missing = [c for c in REQUIRED if c not in counts]
+    unknown = [h for h in counts if h not in REQUIRED + OPTIONAL]
+    repeated = sorted(h for h, n in counts.items() if n > 1)
     if missing or unknown or repeated:
         what = "; ".join(p for p in (f"missing column {', '.join(missing)}" if missing else "",
-                                     f"unknown column {', '.join(map(repr, unknown))}" if unknown else "",
-                                     f"repeated column {', '.join(repeated)}" if repeated else "") if p)
+                                     f"unknown column {_listed(unknown)}" if unknown else "",
+                                     f"repeated column {_listed(repeated)}" if repeated else "") if p)
         raise InputError(label, f"{what} (columns: {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)})",
                          "unreadable")
-    folder = os.path.dirname(os.path.abspath(path))
-    out: list[Row | BadRow] = []
-    seen: dict[tuple[str, str], int] = {}
-    for line, cells in enumerate(rows[1:], 2):
-        if not any(c.strip() for c in cells):
-            continue  # a blank line
-        out.append(_row(line, f"{label}:{line}", header, [c.strip() for c in cells], folder, seen))
-    return out
+    data = [(line, [c.strip() for c in cells]) for line, cells in records[1:]
+            if any(c.strip() for c in cells)]  # not the blank lines
+    return _Parsed(header, data)
+
+
+def _listed(names: list[str]) -> str:
+    """Column names as a message lists them: quoted, the first ``_LISTED`` of them."""
+    shown = ", ".join(map(_quoted, names[:_LISTED]))
+    return shown if len(names) <= _LISTED else f"{shown} and {len(names) - _LISTED} more"
+
+
+def _quoted(text: str) -> str:
+    """A cell as messages show it: quoted, its first ``_SHOWN`` characters, escaped once."""
+    return f"'{safe_text(text[:_SHOWN])}'" + ("…" if len(text) > _SHOWN else "")
 
 
 def _row(line: int, label: str, header: list[str], values: list[str], folder: str,
@@ -139,10 +200,9 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
     cells = dict(zip(header, values, strict=False))  # a row of the wrong width is reported below
     subject, sequence = cells.get("subject", ""), cells.get("sequence", "")
     if not valid_subject_name(subject):
-        return BadRow(line, label, f"subject {safe_text(subject)!r} is not usable ({SUBJECT_RULE})", "unknown_name",
-                      None)
+        return BadRow(line, label, f"subject {_quoted(subject)} is not usable ({SUBJECT_RULE})", "unknown_name", None)
     if not valid_free_sequence_name(sequence):
-        return BadRow(line, label, f"sequence {safe_text(sequence)!r} is not usable ({SUBJECT_RULE})", "unknown_name",
+        return BadRow(line, label, f"sequence {_quoted(sequence)} is not usable ({SUBJECT_RULE})", "unknown_name",
                       None)
     entry = Entry(ARRAY, subject, sequence)
 
@@ -153,6 +213,10 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
         return BadRow(line, label, f"{subject} {sequence} again (first on line {seen[subject, sequence]}); not read",
                       "duplicate", None)
     seen[subject, sequence] = line
+    long = next((i for i, v in enumerate(values) if len(v) > _MAX_CELL), None)
+    if long is not None:
+        column = header[long] if long < len(header) else f"cell {long + 1}"
+        return bad(f"{column}: a cell of {len(values[long])} characters, more than the {_MAX_CELL} a cell may have")
     if len(values) != len(header):
         return bad(f"{len(values)} cells, the header names {len(header)} columns")
     empty = [c for c in REQUIRED if not cells[c]]
@@ -165,11 +229,11 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
             numbers[name] = None
             continue
         if not re.fullmatch(r"\d{1,9}", text) or int(text) < least:
-            return bad(f"{name} {safe_text(text)[:40]!r} is not an integer ≥ {least}")
+            return bad(f"{name} {_quoted(text)} is not an integer ≥ {least}")
         numbers[name] = int(text)
     for name in ("emotion", "split"):
         if cells.get(name) and not valid_free_sequence_name(cells[name]):
-            return bad(f"{name} {safe_text(cells[name])[:40]!r} is not usable ({SUBJECT_RULE})")
+            return bad(f"{name} {_quoted(cells[name])} is not usable ({SUBJECT_RULE})")
     identity = Identity(numbers["sentence"], cells.get("emotion") or None, numbers["intensity"])
     paths = {c: os.path.join(folder, cells[c]) for c in ("frames", "audio", "template")}
     return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"],
@@ -258,7 +322,11 @@ class Table(Corpus):
 
     def stage_listing(self, part: str, files: dict[str, tuple[str, str]], sink: Sink) -> None:
         kind, line = part.split(":")
-        row = next(r for r in read_table(*files["table"]) if r.line == int(line))
+        path, label = files["table"]
+        row = _rows(path, label).get(int(line))
+        if row is None:  # the table was changed after the run planned its parts
+            raise InputError(label, f"changed while it was read: line {line} starts no row now; run again",
+                             "unreadable")
         if isinstance(row, BadRow):
             sink.problem(row.label, row.message, row.reason, row.entry)
         elif kind == "template":
