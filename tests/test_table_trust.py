@@ -4,16 +4,27 @@ messages escape once, and an ``.npz`` is read with the bounds of an ``.npy`` (a 
 header claiming 10⁹ frames or a file that is no zip costs its row, in bounded memory)."""
 
 import csv
+import functools
 import io
 import json
 import os
+import struct
 import subprocess
 import sys
+import tracemalloc
+import zipfile
+import zlib
 
 import numpy as np
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 from kit import frames_around, noise_audio, obj_bytes, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
+from fxh_data.errors import InputError
+from fxh_data.io.archive import MAX_MEMBER_BYTES
+from fxh_data.io.npz import npz_member
+from fxh_data.shards import npy_header, read_npy_header
 
 COLUMNS = ["subject", "sequence", "frames", "audio", "template", "fps", "emotion", "intensity"]
 T, V, FPS = 4, 6, 25
@@ -100,3 +111,155 @@ def test_control_characters_in_messages_are_escaped_once(tmp_path, capsys):
     m = _prepare(table, str(tmp_path / "out"))
     assert _skipped(m)["two_lines"][2] == f"emotion 'an\\x0agry' is not usable ({RULE})"
     assert [r["message"] for r in m["rejected"]] == [f"sequence 'bad\\x1b[2Jname' is not usable ({RULE})"]
+
+
+# --- item 5: .npz frames ---------------------------------------------------------------------
+def _zip(name: str, method: int, crc: int, size: int, stream: bytes) -> bytes:
+    """A one-member zip written by hand: ``stream`` as the member's data, whatever ``size`` and
+    ``crc`` its headers declare (zipfile would write the true ones)."""
+    local = struct.pack("<IHHHHHIIIHH", 0x04034B50, 20, 0, method, 0, 0x21, crc, len(stream), size,
+                        len(name), 0) + name.encode()
+    central = struct.pack("<IHHHHHHIIIHHHHHII", 0x02014B50, 20, 20, 0, method, 0, 0x21, crc, len(stream), size,
+                          len(name), 0, 0, 0, 0, 0, 0) + name.encode()
+    end = struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, 1, 1, len(central), len(local) + len(stream), 0)
+    return local + stream + central + end
+
+
+BOMB_MIB = 1100  # what the deflate bomb inflates to (MiB): more than the bound of a file read whole
+LIAR_MIB = 512  # what the lying zip's stream inflates to (MiB), against the few bytes it declares
+
+
+def _zeros_deflated(head: bytes, mib: int) -> tuple[bytes, int]:
+    """A raw deflate stream of ``head`` and ``mib`` MiB of zeros, built from one compressed MiB
+    (a full flush makes each MiB's output the same bytes), and its crc32."""
+    zeros = bytes(1 << 20)
+    c = zlib.compressobj(9, zlib.DEFLATED, -15)
+    first = c.compress(head) + c.flush(zlib.Z_FULL_FLUSH)
+    block = c.compress(zeros) + c.flush(zlib.Z_FULL_FLUSH)
+    crc = zlib.crc32(head)
+    for _ in range(mib):
+        crc = zlib.crc32(zeros, crc)
+    return first + block * mib + c.flush(), crc
+
+
+@functools.cache
+def _bombs() -> dict[str, bytes]:
+    """The .npz files of the issue (and a lying zip), each read by a row named after it."""
+    claimed = npy_header(np.float32, (T, V, 3))
+    head = npy_header(np.float32, ((BOMB_MIB << 20) // 4,))
+    honest, honest_crc = _zeros_deflated(head, BOMB_MIB)
+    lying, lying_crc = _zeros_deflated(claimed, LIAR_MIB)
+    billion = io.BytesIO()
+    with zipfile.ZipFile(billion, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("verts.npy", npy_header(np.float32, (10**9, V, 3)) + FRAMES.tobytes())
+    return {"bomb": _zip("verts.npy", zipfile.ZIP_DEFLATED, honest_crc, len(head) + (BOMB_MIB << 20), honest),
+            "liar": _zip("verts.npy", zipfile.ZIP_DEFLATED, lying_crc, len(claimed) + FRAMES.nbytes, lying),
+            "billion": billion.getvalue(), "nozip": b"PK but not a zip at all"}
+
+
+def _bomb_table(root) -> str:
+    bombs = _bombs()
+    for name, data in bombs.items():
+        (root / f"{name}.npz").write_bytes(data)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, verts=FRAMES.reshape(T, -1))
+    (root / "good.npz").write_bytes(buf.getvalue())
+    return _table(root, [_row(name, frames=f"{name}.npz") for name in [*bombs, "good"]])
+
+
+NPZ_SKIPPED = {
+    "bomb": ("LIST.csv:2: frames bomb.npz", "too_large",
+             f"its array is {(BOMB_MIB << 20) + 128} bytes, more than the {MAX_MEMBER_BYTES} a file read whole "
+             "may have"),
+    "liar": ("LIST.csv:3: frames liar.npz", "unreadable",
+             "not a readable .npz (BadZipFile: Bad CRC-32 for file 'verts.npy')"),
+    "billion": ("LIST.csv:4: frames billion.npz", "unreadable",
+                f"its .npy header claims (1000000000, {V}, 3) float32 ({10**9 * V * 3 * 4 + 128} bytes with the "
+                f"header) but the zip says the array is {128 + FRAMES.nbytes} bytes"),
+    "nozip": ("LIST.csv:5: frames nozip.npz", "unreadable",
+              "not a readable .npz (BadZipFile: File is not a zip file)"),
+}
+
+
+def test_npz_bombs_cost_their_row_only(tmp_path):
+    m = _prepare(_bomb_table(tmp_path), str(tmp_path / "out"))
+    assert m["counts"] == {"input_sequences": 5, "written": 1, "skipped": 4}
+    assert _skipped(m) == NPZ_SKIPPED
+    assert [s["key"] for s in m["samples"]] == ["S1_S_good"]
+
+
+PEAK_RSS = """
+import resource, sys
+from fxh_cli.data import main
+code = main(["prepare", "--from", "table", sys.argv[1], "-o", sys.argv[2], "-j", "1", "--quiet"])
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KiB
+sys.exit(code)
+"""
+RSS_BOUND_MIB = 300
+
+
+def test_npz_bombs_are_read_in_bounded_memory(tmp_path):
+    """The whole prepare of the bombs' table, in one process (-j 1): its peak RSS."""
+    run = subprocess.run([sys.executable, "-c", PEAK_RSS, _bomb_table(tmp_path), str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    peak_mib = int(run.stdout.split()[-1]) / 1024
+    print(f"peak RSS {peak_mib:.0f} MiB")
+    assert peak_mib < RSS_BOUND_MIB
+
+
+def _npz(arrays: dict, compressed: bool = True) -> bytes:
+    buf = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
+    return buf.getvalue()
+
+
+GOOD_NPZ = _npz({"verts": FRAMES}, compressed=True)
+
+
+def test_an_npz_member_is_its_npy_bytes():
+    for data in (GOOD_NPZ, _npz({"verts": FRAMES}, compressed=False)):
+        got = npz_member(data, "f.npz")
+        assert bytes(got) == npy_header(np.float32, FRAMES.shape) + FRAMES.tobytes()
+    two = _npz({"a": FRAMES, "b": FRAMES})
+    try:
+        npz_member(two, "two.npz")
+    except InputError as exc:
+        assert str(exc) == "two.npz: an .npz of 2 arrays, expected exactly one (T, V, 3)"
+    else:
+        raise AssertionError("two arrays were read")
+
+
+@st.composite
+def mutated_npz(draw) -> bytes:
+    data = bytearray(draw(st.sampled_from([GOOD_NPZ, _npz({"verts": FRAMES}, compressed=False)])))
+    for _ in range(draw(st.integers(1, 4))):
+        pos = draw(st.integers(0, len(data)))
+        op = draw(st.sampled_from(["flip", "truncate", "insert"]))
+        if op == "flip" and pos < len(data):
+            data[pos] ^= draw(st.integers(1, 255))
+        elif op == "truncate":
+            del data[pos:]
+        elif op == "insert":
+            data[pos:pos] = draw(st.binary(min_size=1, max_size=16))
+    return bytes(data)
+
+
+@settings(max_examples=400, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(st.binary(max_size=200), mutated_npz()))
+@example(_zip("v.npy", zipfile.ZIP_DEFLATED, 0, 1 << 29, b"\x03\x00"))
+@example(_zip("v.npy", 12, 0, 10, bytes(10)))
+def test_the_npz_reader_gives_an_npy_or_one_input_error(data):
+    tracemalloc.start()
+    try:
+        got = npz_member(data, "f.npz")
+    except InputError as exc:
+        assert str(exc).startswith("f.npz: ") and "\n" not in str(exc) and exc.reason in ("unreadable", "too_large")
+        return
+    finally:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        assert peak < 8 << 20
+    _, dtype, shape, _, offset = read_npy_header(bytes(got[:1 << 16]))
+    assert offset + int(np.prod(shape)) * dtype.itemsize == len(got)

@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..io.archive import file_kind
 from ..io.mesh import read_mesh
 from ..io.names import safe_text
+from ..io.npz import npz_member
 from ..shards import npy_header
 from . import (
     ARRAY,
@@ -259,23 +260,15 @@ def _reads(row: Row) -> list[str]:
     return [p for p in files + [row.audio] if file_kind(p) is None]
 
 
-def _array_npy(data: bytes, source: str) -> bytes:
-    """A frames file as ``.npy`` bytes: an ``.npy`` as is, an ``.npz``'s one array, a point cache's frames."""
+def _array_npy(data: bytes, source: str) -> bytes | bytearray:
+    """A frames file as ``.npy`` bytes: an ``.npy`` as is, an ``.npz``'s one member (read with an
+    ``.npy``'s bounds: ``fxh_data.io.npz``), a point cache's frames. The stager checks the ``.npy``."""
     name = source.lower()
-    if name.endswith(POINT_CACHE_SUFFIXES):
-        arr = read_point_cache(data, source)
-    elif name.endswith(".npz"):
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                if len(z.files) != 1:
-                    raise InputError(source, f"an .npz of {len(z.files)} arrays, expected exactly one (T, V, 3)",
-                                     "unreadable")
-                arr = z[z.files[0]]
-        except (ValueError, OSError, EOFError) as exc:
-            raise InputError(source, f"not a readable .npz ({exc})", "unreadable") from None
-    else:
+    if name.endswith(".npz"):
+        return npz_member(data, source)
+    if not name.endswith(POINT_CACHE_SUFFIXES):
         return data
-    arr = np.ascontiguousarray(arr)
+    arr = np.ascontiguousarray(read_point_cache(data, source))
     return npy_header(arr.dtype, arr.shape) + arr.tobytes()
 
 

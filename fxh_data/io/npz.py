@@ -1,0 +1,74 @@
+"""The one array of an ``.npz`` (numpy's zip of ``.npy`` members), read with the bounds of an ``.npy``.
+
+``np.load`` allocates an ``.npz`` member's array from the shape its header claims and inflates
+as much as the zip stream gives: a member claiming 10⁹ frames asks for hundreds of GiB, a deflate
+bomb inflates to gigabytes. Here the member's ``.npy`` header is checked against the size the zip
+declares for it before anything is inflated, that size against MAX_MEMBER_BYTES (the bound of a
+file read whole and of an archive member), and the member is inflated in bounded chunks, never past
+its declared size: a zip whose header lies about it can cost no more than the bound. The bytes
+returned are the member's ``.npy``, for the same reader as a loose ``.npy``.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import zipfile
+import zlib
+
+from ..errors import InputError
+from ..shards import read_npy_header
+from .archive import MAX_MEMBER_BYTES
+
+_CHUNK = 1 << 20  # bytes inflated at a time; the first chunk holds the .npy header of any real array
+_METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}  # what numpy writes
+# What zipfile raises for a damaged or hostile zip (its own checks, and the inflater's).
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError)
+
+
+def npz_member(data: bytes, label: str, limit: int = MAX_MEMBER_BYTES) -> bytearray:
+    """The ``.npy`` bytes of the one member of the ``.npz`` ``data``; InputError (one line naming
+    ``label``) for anything else: not a zip, not exactly one member, an encrypted or unusually
+    compressed member, a member over ``limit`` bytes, a header claiming other than the member's
+    size, a damaged stream."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            members = z.infolist()
+            if len(members) != 1:
+                raise InputError(label, f"an .npz of {len(members)} arrays, expected exactly one (T, V, 3)",
+                                 "unreadable")
+            info = members[0]
+            if info.flag_bits & 0x1:
+                raise InputError(label, "its array is encrypted", "unreadable")
+            if info.compress_type not in _METHODS:
+                raise InputError(label, f"its array is compressed with zip method {info.compress_type}; an .npz's "
+                                 f"are {' or '.join(_METHODS.values())}", "unreadable")
+            if info.file_size > limit:
+                raise InputError(label, f"its array is {info.file_size} bytes, more than the {limit} a file read "
+                                 "whole may have", "too_large")
+            with z.open(info) as member:
+                return _read_npy(member, info.file_size, label)
+    except _ZIP_ERRORS as exc:
+        raise InputError(label, f"not a readable .npz ({type(exc).__name__}: {exc})", "unreadable") from None
+
+
+def _read_npy(member, size: int, label: str) -> bytearray:
+    """A member the zip declares ``size`` bytes (≤ the limit), inflated ``_CHUNK`` bytes at a time
+    after its header's claim was checked against ``size``."""
+    out = bytearray(member.read(_CHUNK))
+    try:
+        _, dtype, shape, _, offset = read_npy_header(bytes(out))
+    except (ValueError, EOFError, SyntaxError) as exc:
+        raise InputError(label, f"its array is not a readable .npy ({exc})", "unreadable") from None
+    claimed = offset + math.prod(shape) * dtype.itemsize
+    if claimed != size:
+        raise InputError(label, f"its .npy header claims {shape} {dtype} ({claimed} bytes with the header) but the "
+                         f"zip says the array is {size} bytes", "unreadable")
+    while len(out) <= size:  # zipfile gives no more than the declared size; one read more checks its CRC
+        chunk = member.read(_CHUNK)
+        if not chunk:
+            break
+        out += chunk
+    if len(out) != size:
+        raise InputError(label, f"its array ends after {len(out)} of the {size} bytes the zip declares", "unreadable")
+    return out
