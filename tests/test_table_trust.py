@@ -109,8 +109,45 @@ def test_rows_are_named_by_the_file_line_they_start_on(tmp_path):
 def test_control_characters_in_messages_are_escaped_once(tmp_path, capsys):
     table = _table(tmp_path, [_row("ok1"), _row("two_lines", emotion="an\ngry"), _row("bad\x1b[2Jname")])
     m = _prepare(table, str(tmp_path / "out"))
-    assert _skipped(m)["two_lines"][2] == f"emotion 'an\\x0agry' is not usable ({RULE})"
+    assert _skipped(m)["two_lines"][2] == (f"emotion 'an\\x0agry' is not usable ({RULE}) "
+                                           "(the record runs from line 3 to line 4)")
     assert [r["message"] for r in m["rejected"]] == [f"sequence 'bad\\x1b[2Jname' is not usable ({RULE})"]
+
+
+def test_a_nul_in_a_path_costs_its_row_only(tmp_path):
+    table = _table(tmp_path, [_row("ok1"), _row("nul", frames="f\0.npy")])
+    m = _prepare(table, str(tmp_path / "out"))
+    assert _skipped(m) == {"nul": ("LIST.csv:3", "unreadable",
+                                   "frames 'f\\x00.npy': a path cannot hold a NUL character")}
+
+
+def test_a_quote_left_open_names_the_lines_it_took(tmp_path):
+    _files(tmp_path)
+    rows = ["subject,sequence,frames,audio,template,fps", "S1,ok1,f.npy,a.wav,T.obj,25", 'S1,"x,f.npy,a.wav,T.obj,25',
+            "S1,ok2,f.npy,a.wav,T.obj,25"]
+    (tmp_path / "LIST.csv").write_text("\n".join(rows) + "\n")
+    m = _prepare(str(tmp_path / "LIST.csv"), str(tmp_path / "out"))
+    assert [(r["source"], r["message"]) for r in m["rejected"]] == [
+        ("LIST.csv:3", "sequence 'x,f.npy,a.wav,T.obj,25\\x0aS1,ok2,f.npy,a.wa'… is not usable "
+         f"({RULE}) (the record runs from line 3 to line 4)")]
+
+
+def _refused(tmp_path, capsys, data: bytes) -> str:
+    (tmp_path / "LIST.csv").write_bytes(data)
+    assert data_main(["prepare", "--from", "table", str(tmp_path / "LIST.csv"), "-o", str(tmp_path / "o"),
+                      "--quiet"]) == 1
+    return capsys.readouterr().out
+
+
+def test_a_utf16_table_is_named_so(tmp_path, capsys):
+    out = _refused(tmp_path, capsys, "subject,sequence,frames,audio,template,fps\n".encode("utf-16"))
+    assert "  not used LIST.csv: unreadable: UTF-16 text; a table is read as UTF-8 (save it so)\n" in out
+
+
+def test_a_header_of_many_columns_is_checked_in_linear_time(tmp_path, capsys):
+    header = "subject,sequence,frames,audio,template,fps," + ",".join(f"c{i}" for i in range(100_000))
+    out = _refused(tmp_path, capsys, (header + "\n").encode())
+    assert "unknown column 'c0', 'c1', 'c2', 'c3', 'c4' and 99995 more (columns:" in out
 
 
 # --- item 5: .npz frames ---------------------------------------------------------------------

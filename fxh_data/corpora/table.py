@@ -24,7 +24,7 @@ import io
 import os
 import re
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -62,6 +62,7 @@ _MAX_TABLE_BYTES = 64 * 2**20
 _MAX_CELL = 4096  # characters: no path or name of a row is longer (Linux's PATH_MAX)
 _SHOWN = 40  # characters of a bad cell that its message shows
 _LISTED = 5  # bad column names a message lists
+_UTF16_BOMS = (b"\xff\xfe", b"\xfe\xff")
 _PARSED_TABLES = 4  # tables whose parsed rows a process keeps (a run may list several, staged interleaved)
 _PARSED: dict[tuple, _Parsed] = {}  # see _rows
 
@@ -109,7 +110,7 @@ class _Parsed:
     that named it (a row's label is part of it)."""
 
     header: list[str]
-    records: list[tuple[int, list[str]]]  # (line, cells) of each record after the header
+    records: list[tuple[int, int, list[str]]]  # (first line, last line, cells) of each record after the header
     rows: dict[str, dict[int, Row | BadRow]] = field(default_factory=dict)  # label → line → row
 
 
@@ -134,14 +135,19 @@ def _rows(path: str, label: str) -> dict[int, Row | BadRow]:
     if label not in parsed.rows:
         folder = os.path.dirname(os.path.abspath(path))
         seen: dict[tuple[str, str], int] = {}
-        parsed.rows[label] = {line: _row(line, f"{label}:{line}", parsed.header, cells, folder, seen)
-                              for line, cells in parsed.records}
+        rows = {}
+        for line, last, cells in parsed.records:
+            row = _row(line, f"{label}:{line}", parsed.header, cells, folder, seen)
+            if isinstance(row, BadRow) and last > line:  # a quote left open takes the lines after it
+                row = replace(row, message=f"{row.message} (the record runs from line {line} to line {last})")
+            rows[line] = row
+        parsed.rows[label] = rows
     return parsed.rows[label]
 
 
-def _records(text: str, label: str) -> list[tuple[int, list[str]]]:
-    """(line, cells) of each CSV record of ``text``: ``line`` is the file line the record starts on
-    (a quoted newline continues a record on the next line). A cell longer than the csv module's own
+def _records(text: str, label: str) -> list[tuple[int, int, list[str]]]:
+    """(first line, last line, cells) of each CSV record of ``text``, by the file's lines (a quoted
+    newline continues a record on the next line). A cell longer than the csv module's own
     field limit is read whole here (the table's size bounds it) and refused by ``_row``."""
     limit = csv.field_size_limit(_MAX_TABLE_BYTES)
     records = []
@@ -150,7 +156,8 @@ def _records(text: str, label: str) -> list[tuple[int, list[str]]]:
         while True:
             start = reader.line_num + 1
             try:
-                records.append((start, next(reader)))
+                cells = next(reader)
+                records.append((start, reader.line_num, cells))
             except StopIteration:
                 return records
             except csv.Error as exc:
@@ -165,11 +172,13 @@ def _parse_table(path: str, label: str) -> _Parsed:
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
+        if raw[:2] in _UTF16_BOMS:
+            raise InputError(label, "UTF-16 text; a table is read as UTF-8 (save it so)", "unreadable") from None
         raise InputError(label, f"not UTF-8 text ({exc.reason} at byte {exc.start})", "unreadable") from None
     records = _records(text, label)
     if not records:
         raise InputError(label, "empty table: a header row names the columns", "unreadable")
-    header = [h.strip() for h in records[0][1]]
+    header = [h.strip() for h in records[0][2]]
     counts = Counter(header)
     missing = [c for c in REQUIRED if c not in counts]
     unknown = [h for h in counts if h not in REQUIRED + OPTIONAL]
@@ -180,7 +189,7 @@ def _parse_table(path: str, label: str) -> _Parsed:
                                      f"repeated column {_listed(repeated)}" if repeated else "") if p)
         raise InputError(label, f"{what} (columns: {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)})",
                          "unreadable")
-    data = [(line, [c.strip() for c in cells]) for line, cells in records[1:]
+    data = [(line, last, [c.strip() for c in cells]) for line, last, cells in records[1:]
             if any(c.strip() for c in cells)]  # not the blank lines
     return _Parsed(header, data)
 
@@ -223,6 +232,9 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
     empty = [c for c in REQUIRED if not cells[c]]
     if empty:
         return bad(f"empty {', '.join(empty)}")
+    nul = [c for c in ("frames", "audio", "template") if "\0" in cells[c]]
+    if nul:
+        return bad(f"{nul[0]} {_quoted(cells[nul[0]])}: a path cannot hold a NUL character")
     numbers: dict[str, int | None] = {}
     for name, least in (("fps", 1), ("intensity", 0), ("sentence", 1)):
         text = cells.get(name, "")
