@@ -169,6 +169,8 @@ def _records(text: str, label: str) -> list[tuple[int, int, list[str]]]:
 def _parse_table(path: str, label: str) -> _Parsed:
     with open(path, "rb") as f:
         raw = f.read(_MAX_TABLE_BYTES + 1)
+    if len(raw) > _MAX_TABLE_BYTES:  # grown since its size was checked
+        raise InputError(label, f"not a regular file of at most {_MAX_TABLE_BYTES} bytes", "unreadable")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
