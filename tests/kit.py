@@ -148,3 +148,11 @@ def mdd_by_hand(frames: np.ndarray, fps: float) -> bytes:
     times = struct.pack(f">{t}f", *[i / fps for i in range(t)])
     points = struct.pack(f">{t * v * 3}f", *np.asarray(frames, np.float32).ravel().tolist())
     return struct.pack(">ii", t, v) + times + points
+
+
+# Python lines that print the running process's peak memory in KiB: VmHWM, its high-water mark
+# since exec (ru_maxrss would count the memory of the process that forked it, a busy test worker).
+PRINT_PEAK_KIB = """
+with open("/proc/self/status") as _f:
+    print(next(int(line.split()[1]) for line in _f if line.startswith("VmHWM:")))
+"""

@@ -23,6 +23,7 @@ import pytest
 pytest.importorskip("fsspec")
 pytest.importorskip("aiohttp")
 
+from kit import PRINT_PEAK_KIB  # noqa: E402
 from readme_code import readme_python  # noqa: E402
 
 from fxh_data.errors import DatasetError  # noqa: E402
@@ -379,7 +380,7 @@ HANG_S = 60  # seconds a subprocess may take before the test calls it hung
 SHORT_S = 1  # --timeout of the tests: a hostile server is given up on in about a second
 DRIP_S = 0.05  # seconds between a drip-feeding server's bytes
 BIG_MANIFEST = 255 << 20  # bytes: the issue's manifest, under the old limit of 256 MiB
-PEAK_RSS = 300 << 20  # bytes: the most a client refusing it may take
+PEAK_RSS_KIB = 300 << 10  # the most a client refusing it may take
 
 
 @pytest.fixture
@@ -503,9 +504,7 @@ try:
     local_folder(sys.argv[1])
 except DatasetError as exc:
     print(exc)
-with open("/proc/self/status") as f:
-    print(next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:")))
-"""
+""" + PRINT_PEAK_KIB
 
 
 def _big_manifest(path, conn, stop) -> None:
@@ -525,7 +524,7 @@ def test_a_255_mib_manifest_is_refused_before_parsing_in_under_300_mib(hostile, 
     done = subprocess.run([sys.executable, "-c", RSS_PROBE, url], capture_output=True, text=True, timeout=HANG_S)
     line, peak = done.stdout.splitlines()
     assert line == f"{url}/manifest.json: more than {MANIFEST_LIMIT} bytes; not a manifest of fxh-data prepare"
-    assert int(peak) < PEAK_RSS, f"peak RSS {int(peak) / 2**20:.0f} MiB"
+    assert int(peak) < PEAK_RSS_KIB, f"peak RSS {int(peak) / 2**10:.0f} MiB"
 
 
 DEEP = 100_000  # levels of '[': far past json's recursion limit

@@ -18,7 +18,7 @@ import zlib
 import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from kit import frames_around, noise_audio, obj_bytes, small_face, wav_bytes
+from kit import PRINT_PEAK_KIB, frames_around, noise_audio, obj_bytes, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
 from fxh_data.errors import InputError
@@ -226,10 +226,10 @@ def test_npz_bombs_cost_their_row_only(tmp_path):
 
 
 PEAK_RSS = """
-import resource, sys
+import sys
 from fxh_cli.data import main
 code = main(["prepare", "--from", "table", sys.argv[1], "-o", sys.argv[2], "-j", "1", "--quiet"])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KiB
+""" + PRINT_PEAK_KIB + """
 sys.exit(code)
 """
 RSS_BOUND_MIB = 300
