@@ -9,13 +9,16 @@ and subjects, training options), ``templates.npz`` (copied from the dataset), ``
 ``optim.safetensors``: the optimiser state and the torch RNG, ``state.json``: epoch, best validation
 loss, the optimiser's hyper-parameters and the metrics so far), and two pointers, ``last.json`` and
 ``best.json``, each naming one folder. Every file of a checkpoint is stamped with its epoch and a
-random checkpoint id, and resuming refuses a folder whose files disagree with its pointer. A save
-writes and fsyncs a complete new folder, then replaces the pointers (atomic renames), then removes
-the folders no pointer names: a kill at any instant leaves each pointer on a whole checkpoint.
+random checkpoint id, and each pointer records the sha256 of each of them and of the run's
+``config.json``: resuming refuses a folder whose files disagree with its pointer, and a file edited
+since it was saved (the optimiser's learning rate in ``state.json``, a tensor's shape in a header).
+A save writes and fsyncs a complete new folder, then replaces the pointers (atomic renames), then
+removes the folders no pointer names: a kill at any instant leaves each pointer on a whole checkpoint.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import secrets
@@ -34,6 +37,7 @@ CHECKPOINTS = "checkpoints"
 WEIGHTS, OPTIM, STATE = "weights.safetensors", "optim.safetensors", "state.json"
 RELEASED_RECIPE = "faceXhubert"  # the authors' model was trained on FaceXHuBERT's own normalisation
 RELEASED_SUFFIXES = (".pth", ".pt")  # the authors' torch.save files (load_released), never a run's
+DIGESTS = "sha256"  # a pointer's record of its checkpoint's files and the run config: name → sha256 hex digest
 
 
 class CheckpointError(Exception):
@@ -59,13 +63,38 @@ def _fsync(path: str) -> None:
         os.close(fd)
 
 
-def load_weights(path: str) -> dict[str, torch.Tensor]:
-    from safetensors.torch import load_file
+def load_weights(path: str, sha256: str | None = None, pointer: str | None = None) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file, read once; with ``sha256`` (what ``pointer`` recorded at
+    the save), refused unless the bytes read have that digest."""
+    from safetensors.torch import load
 
+    data = _read_checked(path, sha256, pointer)
     try:
-        return load_file(path)
-    except Exception as exc:  # safetensors raises SafetensorError, OSError
+        return load(data)
+    except Exception as exc:  # safetensors raises SafetensorError
         raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def _read_checked(path: str, sha256: str | None, pointer: str | None) -> bytes:
+    """The bytes of ``path``; CheckpointError when they are not the ``sha256`` that ``pointer``'s
+    record gives (None: an unrecorded file, read as it is)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise CheckpointError(f"{path}: unreadable ({exc.strerror or exc})") from None
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
+        raise CheckpointError(f"{path}: tampered or corrupted checkpoint: its sha256 is not the one {pointer}.json "
+                              "recorded when it was saved; refusing to use it")
+    return data
+
+
+def _sha256_file(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(8 << 20):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -78,12 +107,25 @@ def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch
     return tensors, {"param_groups": sd["param_groups"]}
 
 
-def load_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], rest: dict) -> None:
+def load_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], rest: dict,
+                   source: str = OPTIM) -> None:
+    """Inverse of ``optimizer_tensors``. CheckpointError (naming ``source``) for a state that does not
+    fit the optimiser's parameters: a per-parameter tensor (Adam's moments) of another shape, a
+    parameter index it does not have, other parameter groups."""
+    params = [p for group in optimizer.param_groups for p in group["params"]]
     state: dict[int, dict] = {}
     for key, value in tensors.items():
         idx, name = key.split(".", 1)
+        if not idx.isdigit() or int(idx) >= len(params):
+            raise CheckpointError(f"{source}: optimiser state {key} is of no parameter of the model")
+        if value.dim() and value.shape != params[int(idx)].shape:
+            raise CheckpointError(f"{source}: optimiser state {key} has shape {list(value.shape)}, its parameter "
+                                  f"{list(params[int(idx)].shape)}")
         state.setdefault(int(idx), {})[name] = value
-    optimizer.load_state_dict({"state": state, "param_groups": rest["param_groups"]})
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": rest["param_groups"]})
+    except (ValueError, KeyError, TypeError) as exc:  # torch's own checks of the groups
+        raise CheckpointError(f"{source}: optimiser state does not fit the model ({exc})") from None
 
 
 def save_checkpoint(run: str, weights: dict[str, torch.Tensor], optim: dict[str, torch.Tensor], state: dict,
@@ -102,8 +144,11 @@ def save_checkpoint(run: str, weights: dict[str, torch.Tensor], optim: dict[str,
     write_json(os.path.join(folder, STATE), {**state, **stamp})
     _fsync(folder)
     _fsync(root)  # the folder is on disk before a pointer names it
+    digests = {f: _sha256_file(os.path.join(folder, f)) for f in (WEIGHTS, OPTIM, STATE)}
+    if os.path.exists(os.path.join(run, CONFIG)):  # every run has one; a bare checkpoint folder (tests) none
+        digests[CONFIG] = _sha256_file(os.path.join(run, CONFIG))
     for pointer in pointers:
-        write_json(os.path.join(root, f"{pointer}.json"), {"folder": name, **stamp})
+        write_json(os.path.join(root, f"{pointer}.json"), {"folder": name, **stamp, DIGESTS: digests})
     _fsync(root)
     remove_unreferenced(run)
     return name
@@ -123,15 +168,24 @@ def read_run_config(run: str) -> dict:
 
 
 def read_pointer(run: str, pointer: str) -> dict | None:
-    """``checkpoints/<pointer>.json`` ({"folder", "epoch", "checkpoint"}), None when there is none."""
+    """``checkpoints/<pointer>.json`` ({"folder", "epoch", "checkpoint", "sha256": file name →
+    digest}; an earlier version's has no "sha256"), None when there is none."""
     path = os.path.join(run, CHECKPOINTS, f"{pointer}.json")
     if not os.path.exists(path):
         return None
     record = read_json(path, "checkpoint pointer")
     if not isinstance(record, dict) or not {"folder", "epoch", "checkpoint"} <= record.keys() \
-            or os.path.basename(str(record["folder"])) != record["folder"]:
+            or os.path.basename(str(record["folder"])) != record["folder"] \
+            or not _digests_ok(record.get(DIGESTS)):
         raise CheckpointError(f"{path}: not a checkpoint pointer")
     return record
+
+
+def _digests_ok(digests) -> bool:
+    """Whether a pointer's "sha256" is absent (an earlier version's pointer) or names every file of
+    its checkpoint with a digest."""
+    return digests is None or isinstance(digests, dict) and {WEIGHTS, OPTIM, STATE} <= digests.keys() \
+        and all(isinstance(v, str) for v in digests.values())
 
 
 def pointed(run: str) -> dict[str, dict]:
@@ -164,17 +218,26 @@ def remove_unreferenced(run: str) -> None:
 
 def load_checkpoint(run: str, pointer: str = LAST) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], dict]:
     """(weights, optimiser tensors, state) of the checkpoint ``pointer`` names, once every file of
-    it is checked to carry the pointer's epoch and checkpoint id."""
+    it is checked to carry the pointer's epoch and checkpoint id and, like the run's config, to
+    have the sha256 the pointer recorded (a pointer of an earlier version records none)."""
     record = read_pointer(run, pointer)
     if record is None:
         raise CheckpointError(f"{run}: no checkpoints/{pointer}.json: nothing to resume from")
     folder = os.path.join(run, CHECKPOINTS, record["folder"])
+    digests = record.get(DIGESTS) or {}
     for name in (WEIGHTS, OPTIM):
         _check_stamp(os.path.join(folder, name), weights_metadata(os.path.join(folder, name)), record, pointer)
     state_path = os.path.join(folder, STATE)
     state = read_json(state_path, "checkpoint state")
     _check_stamp(state_path, state if isinstance(state, dict) else {}, record, pointer)
-    return load_weights(os.path.join(folder, WEIGHTS)), load_weights(os.path.join(folder, OPTIM)), state
+    if digests:
+        _read_checked(os.path.join(run, CONFIG), digests.get(CONFIG), pointer)
+        try:
+            state = json.loads(_read_checked(state_path, digests[STATE], pointer))
+        except ValueError as exc:
+            raise CheckpointError(f"{state_path}: unreadable checkpoint state ({exc})") from None
+    return (load_weights(os.path.join(folder, WEIGHTS), digests.get(WEIGHTS), pointer),
+            load_weights(os.path.join(folder, OPTIM), digests.get(OPTIM), pointer), state)
 
 
 def weights_metadata(path: str) -> dict:
@@ -248,15 +311,26 @@ def load_run(checkpoint: str, device: str = "cpu", pointer: str | None = None,
     config = read_run_config(run)
     model = FaceXHuBERT(ModelConfig(**{**config["model"], **({"alignment": alignment} if alignment else {})}),
                         pretrained=False)
-    _load_into(model, load_weights(weights), weights)
+    named = pointers_naming(run, weights)  # a pointer's record of the file's digest, where one names it
+    digest = (read_pointer(run, named[0]).get(DIGESTS) or {}).get(WEIGHTS) if named else None
+    load_into(model, load_weights(weights, digest, named[0] if named else None), weights)
     return model.to(device).eval(), config, run
 
 
-def _load_into(model: FaceXHuBERT, state: dict[str, torch.Tensor], source: str) -> None:
-    missing, unexpected = model.load_state_dict(state, strict=False)
+def load_into(model: FaceXHuBERT, state: dict[str, torch.Tensor], source: str) -> None:
+    """``state`` into ``model``; CheckpointError (naming ``source``) unless it holds exactly the
+    model's tensors, each of the model's shape."""
+    own = model.state_dict()
+    missing, unexpected = [k for k in own if k not in state], [k for k in state if k not in own]
     if missing or unexpected:
         raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:3]}, "
                               f"unexpected {unexpected[:3]})")
+    misshapen = [k for k in own if state[k].shape != own[k].shape]
+    if misshapen:
+        k = misshapen[0]
+        raise CheckpointError(f"{source}: weights do not fit the model ({k} has shape {list(state[k].shape)}, the "
+                              f"model's is {list(own[k].shape)})")
+    model.load_state_dict(state)
 
 
 def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: str = DEFAULT_ENCODER,
@@ -281,7 +355,7 @@ def load_released(path: str, subjects: list[str], device: str = "cpu", encoder: 
     cfg = ModelConfig(n_vertices=state["fc.weight"].shape[0] // 3, subjects=list(subjects), gru_layers=layers,
                       gru_hidden=hidden, encoder=encoder, alignment=alignment)
     model = FaceXHuBERT(cfg, pretrained=False)
-    _load_into(model, state, path)
+    load_into(model, state, path)
     return model.to(device).eval()
 
 

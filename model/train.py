@@ -32,6 +32,7 @@ from fxh_data.errors import DatasetError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
+from fxh_data.manifest import CHECKSUM_FIELD
 from fxh_data.reader import PreparedDataset
 from fxh_data.remote import local_folder
 from fxh_data.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
@@ -40,10 +41,13 @@ from .checkpoint import (
     BEST,
     CHECKPOINTS,
     LAST,
+    OPTIM,
+    WEIGHTS,
     CheckpointError,
     check_fits,
     dataset_terms,
     load_checkpoint,
+    load_into,
     load_optimizer,
     optimizer_tensors,
     read_pointer,
@@ -309,9 +313,11 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             start_epoch, rows, best, saved = 1, [], float("inf"), None
             if resumed is not None:
                 weights, tensors, st = resumed
-                model.load_state_dict(weights)
+                load_into(model, weights, WEIGHTS)
                 restore_rng(tensors, st["rng"])
+                expected = _hyperparameters(optimizer)
                 load_optimizer(optimizer, tensors, st["optimizer"])
+                _check_hyperparameters(_hyperparameters(optimizer), expected)
                 if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
                     scaler.load_state_dict(st[SCALER])
                 start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
@@ -507,10 +513,16 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
-            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"]}}
+            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"],
+            CHECKSUM_FIELD: ds.manifest[CHECKSUM_FIELD]}}
         return model, config, None
     config = read_run_config(run)
     check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
+    sealed = config["dataset"].get(CHECKSUM_FIELD)  # a run of an earlier version recorded none
+    if sealed is not None and sealed != ds.manifest[CHECKSUM_FIELD]:
+        raise CheckpointError(f"{run} was trained on {config['dataset']['path']} ({CHECKSUM_FIELD} {sealed}), "
+                              f"{dataset} is another dataset ({CHECKSUM_FIELD} {ds.manifest[CHECKSUM_FIELD]}): "
+                              "resume with the dataset it started on")
     if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
                               f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
@@ -541,6 +553,26 @@ def _check_same_training(run: str, trained: dict, opts: TrainOptions) -> None:
     if differ:
         raise CheckpointError(f"{run} was started with {', '.join(differ)}: resume with the same options "
                               "(only --epochs, --workers, --device, --save-every, --compile may change)")
+
+
+# What of an Adam parameter group steers its update (the implementation, fused or not, is kept from the checkpoint)
+_HYPERPARAMETERS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize")
+
+
+def _hyperparameters(optimizer: torch.optim.Optimizer) -> list[dict]:
+    """Each parameter group's ``_HYPERPARAMETERS`` (sequences as lists: a checkpoint's are JSON)."""
+    return [{k: list(g[k]) if isinstance(g.get(k), tuple) else g.get(k) for k in _HYPERPARAMETERS}
+            for g in optimizer.param_groups]
+
+
+def _check_hyperparameters(restored: list[dict], expected: list[dict]) -> None:
+    """Refuse a checkpoint whose optimiser hyper-parameters (``_hyperparameters``) are not those of
+    the run's options (``expected``): resuming would train with them instead."""
+    for got, want in zip(restored, expected, strict=True):
+        for k in _HYPERPARAMETERS:
+            if got[k] != want[k]:
+                raise CheckpointError(f"{OPTIM}: inconsistent checkpoint: its optimiser's {k} is {got[k]}, the run's "
+                                      f"options give {want[k]}; refusing to use it")
 
 
 def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) -> None:

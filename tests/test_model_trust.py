@@ -334,3 +334,120 @@ def test_a_signal_stops_training_in_one_line_and_resuming_gives_the_same_weights
     r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert same_weights(load_checkpoint(run)[0], reference)
+
+
+# --- what a resume restores ------------------------------------------------------------------------
+def _checkpoint_file(run, name):
+    return os.path.join(run, CHECKPOINTS, read_pointer(run, "last")["folder"], name)
+
+
+def _edit_json(path, edit):
+    with open(path) as f:
+        record = json.load(f)
+    edit(record)
+    with open(path, "w") as f:
+        json.dump(record, f)
+
+
+def _as_earlier_version(run):
+    """The pointers as an earlier version wrote them: no digests."""
+    for pointer in ("last", "best"):
+        _edit_json(os.path.join(run, CHECKPOINTS, f"{pointer}.json"), lambda r: r.pop("sha256"))
+
+
+def _lr_of_state(state):
+    state["optimizer"]["param_groups"][0]["lr"] = 0.5
+
+
+def _swap_a_shape(path):
+    """A 2-D tensor's shape reversed in a safetensors header, which stays valid JSON of the same
+    length (the same data then reads as another shape)."""
+    with open(path, "r+b") as f:
+        n = int.from_bytes(f.read(8), "little")
+        header = json.loads(f.read(n))
+        name = next(k for k, v in header.items() if k != "__metadata__" and len(v["shape"]) == 2
+                    and v["shape"][0] != v["shape"][1])
+        header[name]["shape"] = header[name]["shape"][::-1]
+        edited = json.dumps(header, separators=(",", ":")).encode().ljust(n)
+        assert len(edited) == n
+        f.seek(8)
+        f.write(edited)
+    return name
+
+
+def _flip_last_byte(path):
+    with open(path, "r+b") as f:
+        f.seek(-1, os.SEEK_END)
+        byte = f.read(1)
+        f.seek(-1, os.SEEK_END)
+        f.write(bytes([byte[0] ^ 1]))
+
+
+@pytest.mark.parametrize("member, edit", [
+    (STATE, lambda p: _edit_json(p, _lr_of_state)),  # the learning rate a resume would take
+    (STATE, lambda p: _edit_json(p, lambda s: s.update(best_val=0.0))),
+    (OPTIM, _flip_last_byte),  # a generator's state or Adam's moments
+    (OPTIM, _swap_a_shape),
+    (WEIGHTS, _swap_a_shape),
+    ("config.json", lambda p: _edit_json(p, lambda c: c["model"].update(gru_hidden=8)))])
+def test_resume_refuses_any_restored_state_edited_since_its_save(member, edit, prepared, small_run, tmp_path, capsys):
+    run = shutil.copytree(small_run, str(tmp_path / "run"))
+    edit(os.path.join(run, member) if member == "config.json" else _checkpoint_file(run, member))
+    before = tree(run)
+    assert train_main([prepared, "-o", run, "--epochs", "2", "--resume", *TINY_ARGS]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert line.startswith("fxh-train: error: ") and line.endswith(
+        f"{member}: tampered or corrupted checkpoint: its sha256 is not the one last.json recorded when it was saved; "
+        "refusing to use it"), line
+    assert tree(run) == before
+
+
+def test_resume_refuses_an_edited_learning_rate_without_digests_and_a_differing_lr(prepared, small_run, tmp_path,
+                                                                                   capsys):
+    run = shutil.copytree(small_run, str(tmp_path / "run"))
+    _as_earlier_version(run)
+    args = [prepared, "-o", run, "--epochs", "2", "--resume", *TINY_ARGS]
+    assert train_main([*args, "--lr", "5e-4"]) == 2  # an explicit --lr is one of the run's options
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-train: error: {run} was started with --lr 0.001 (not 0.0005): resume with the same options "
+        "(only --epochs, --workers, --device, --save-every, --compile may change)")
+    _edit_json(_checkpoint_file(run, STATE), _lr_of_state)
+    before = tree(run)
+    assert train_main(args) == 2
+    assert one_line(capsys.readouterr().err) == (
+        "fxh-train: error: optim.safetensors: inconsistent checkpoint: its optimiser's lr is 0.5, the run's options "
+        "give 0.001; refusing to use it")
+    assert tree(run) == before
+
+
+def test_resume_refuses_another_dataset_and_takes_the_same_one_anywhere(tiny_corpus, prepared, prepared_copy,
+                                                                        small_run, tmp_path, capsys):
+    other = str(tmp_path / "float16")  # the same corpus, topology, frame rate and recipe; other vertex values
+    prepare(corpus_archives(tiny_corpus), other, PrepareOptions(progress=False, vertex_dtype="float16"))
+    run = shutil.copytree(small_run, str(tmp_path / "run"))
+    seal = json.load(open(os.path.join(prepared, "manifest.json")))["manifest_sha256"]
+    theirs = json.load(open(os.path.join(other, "manifest.json")))["manifest_sha256"]
+    assert json.load(open(os.path.join(run, "config.json")))["dataset"]["manifest_sha256"] == seal
+    before = tree(run)
+    assert train_main([other, "-o", run, "--epochs", "2", "--resume", *TINY_ARGS]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-train: error: {run} was trained on {prepared} (manifest_sha256 {seal}), {other} is another dataset "
+        f"(manifest_sha256 {theirs}): resume with the dataset it started on")
+    assert tree(run) == before
+    assert train_main([prepared_copy, "-o", run, "--epochs", "2", "--resume", *TINY_ARGS]) == 0  # moved: the same
+    assert read_pointer(run, "last")["epoch"] == 2
+
+
+def test_predict_refuses_weights_whose_header_shape_was_edited(small_run, recording, tmp_path, capsys):
+    run = shutil.copytree(small_run, str(tmp_path / "run"))
+    name = _swap_a_shape(_checkpoint_file(run, WEIGHTS))
+    out = str(tmp_path / "p.npy")
+    assert predict_main([run, recording, "-o", out]) == 2
+    assert one_line(capsys.readouterr().err).endswith(
+        "weights.safetensors: tampered or corrupted checkpoint: its sha256 is not the one best.json recorded when it "
+        "was saved; refusing to use it")
+    _as_earlier_version(run)  # no digest to catch it: the shapes are checked against the model's
+    assert predict_main([run, recording, "-o", out]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert f"weights.safetensors: weights do not fit the model ({name} has shape" in line, line
+    assert not os.path.exists(out)

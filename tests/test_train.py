@@ -243,6 +243,12 @@ def test_a_resumed_fp16_run_keeps_its_loss_scale_and_ends_as_an_uninterrupted_on
     del st["scaler"]
     with open(state, "w") as f:
         json.dump(st, f)
+    for pointer in ("last", "best"):  # an earlier version's pointers record no digests
+        path = os.path.join(old, "checkpoints", f"{pointer}.json")
+        record = json.load(open(path))
+        del record["sha256"]
+        with open(path, "w") as f:
+            json.dump(record, f)
     train(prepared, out, TrainOptions(epochs=3, resume=True, **opts))
     train(prepared, old, TrainOptions(epochs=3, resume=True, **opts))
     (a, _, sa), (b, _, sb), (c, _, sc) = (load_checkpoint(r) for r in (ref, out, old))
