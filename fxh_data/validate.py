@@ -63,14 +63,16 @@ class Report:
         return {"dataset": self.folder, "ok": self.ok, "errors": self.errors, "checked": self.checked}
 
 
-def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) -> Report:
+def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, values: bool | None = None) -> Report:
     """Check the prepared dataset in ``folder``: damage is reported, not raised. Returns a
     ``Report``: ``ok`` (True only when everything passes), ``errors`` (one line each, naming the
     file and the fault), ``checked`` (``shards``, ``samples``, ``bytes`` read). ``jobs``: shards
     checked at once (threads); ``progress``: called with byte counts as they are read.
     ``checksums=False`` is the cheap structural part (schema, the manifest's own checksum,
     templates and statistics, file sizes, counts and splits, the tar index and the array headers)
-    without hashing or reading the shards' data: what ``fxh-train`` demands."""
+    without hashing or reading the shards' data. ``values`` (default: as ``checksums``) adds, without
+    hashing, each sample's contents: finite and within the bounds, the metadata member as the
+    index says (what ``fxh-train`` demands with ``checksums=False``)."""
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
     try:
@@ -102,7 +104,8 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True) 
     shards = [sh for sh in listed if os.path.isfile(os.path.join(folder, sh.name))]
 
     def check(sh: ShardEntry) -> tuple[list[str], int]:
-        return _check_shard(folder, sh, by_shard.get(sh.name, []), manifest, templates, progress, checksums)
+        return _check_shard(folder, sh, by_shard.get(sh.name, []), manifest, templates, progress, checksums,
+                            checksums if values is None else values)
 
     if jobs <= 1:
         results = [check(sh) for sh in shards]
@@ -302,7 +305,7 @@ def _check_checksums(path: str, name: str, shard: ShardEntry, samples: list[Samp
 
 
 def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m: dict, templates: dict, progress,
-                 checksums: bool = True) -> tuple[list[str], int]:
+                 checksums: bool = True, values: bool = True) -> tuple[list[str], int]:
     name = shard.name
     path = os.path.join(folder, name)
     errors: list[str] = []
@@ -336,7 +339,7 @@ def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m:
     # 3. Arrays: headers, shapes, dtypes, values.
     mm = np.memmap(path, dtype=np.uint8, mode="r")
     for s in samples:
-        errors.extend(_check_sample(mm, name, s, m, templates, values=checksums))
+        errors.extend(_check_sample(mm, name, s, m, templates, values=values))
     return errors, size
 
 

@@ -4,7 +4,7 @@ resumable exactly from the last checkpoint. ``alignment`` and ``audio_context`` 
 authors' code's: facexhubert's docstring and ``modes``) are kept in the run's config; with the
 upstream alignment the loss covers only the frames the audio reaches, as upstream's does.
 
-Training refuses what it cannot trust: a dataset that fails the structural part of validate, an
+Training refuses what it cannot trust: a dataset that fails validate (all of it but the hashing), an
 output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
 disagree, a dataset unlike the one a resumed run started on. A loss or weight that stops being
 finite ends training with one line, the last checkpoint untouched."""
@@ -256,12 +256,13 @@ def evaluate_loss(model, batches: Batches, dist: Distributed) -> float | None:
 
 
 def open_dataset(dataset: str) -> PreparedDataset:
-    """The prepared dataset, once the structural part of validate passes: schema, the manifest's
-    checksum, templates and statistics, file sizes, the tar index, array headers (the shards are
-    not hashed: that is ``fxh-data validate``'s full pass)."""
+    """The prepared dataset, once every check of validate but the hashing passes: schema, the
+    manifest's checksum, templates and statistics, file sizes, the tar index, array headers, and
+    every sample's values (finite, within validate's bounds: a finite vertex 10²⁰ away trains to a
+    loss of 10¹⁷) and metadata. The shards are read, not hashed: hashing is ``fxh-data validate``'s."""
     from fxh_data.validate import validate
 
-    errors = validate(dataset, checksums=False).errors
+    errors = validate(dataset, checksums=False, values=True).errors
     if errors:
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise DatasetError(f"{dataset}: not a usable prepared dataset: {errors[0]}{more}; "

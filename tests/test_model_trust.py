@@ -198,20 +198,60 @@ def test_a_huge_learning_rate_stops_training_before_any_nan_is_saved(prepared, t
     assert read_pointer(run, "last") is None and not _non_finite_tensors(run)
 
 
-def test_a_nan_in_the_data_stops_training_and_keeps_the_last_good_checkpoint(prepared_copy, tmp_path, capsys):
+def _sample_of_the_train_split(folder):
+    m = json.load(open(os.path.join(folder, "manifest.json")))
+    key = m["splits"]["codetalker"]["train"][0]
+    return m, next(s for s in m["samples"] if s["key"] == key)
+
+
+def test_a_nan_in_the_data_is_refused_before_training_and_the_last_checkpoint_kept(prepared_copy, tmp_path, capsys):
     run = str(tmp_path / "run")
     assert train_main([prepared_copy, "-o", run, "--epochs", "1", *TINY_ARGS]) == 0
-    m = json.load(open(os.path.join(prepared_copy, "manifest.json")))
-    key = m["splits"]["codetalker"]["train"][0]
-    rec = next(s for s in m["samples"] if s["key"] == key)
-    with open(os.path.join(prepared_copy, rec["shard"]), "r+b") as f:  # bit rot the structural checks cannot see
+    _, rec = _sample_of_the_train_split(prepared_copy)
+    with open(os.path.join(prepared_copy, rec["shard"]), "r+b") as f:  # bit rot after the run began
         f.seek(rec["members"]["vertices.npy"]["data_offset"])
         f.write(np.full(3, np.nan, np.float32).tobytes())
-    before = tree(os.path.join(run, CHECKPOINTS))
+    before = tree(run)
     assert train_main([prepared_copy, "-o", run, "--epochs", "2", "--resume", *TINY_ARGS]) == 2
     line = one_line(capsys.readouterr().err)
-    assert f"epoch 2: the training loss on {key} is nan" in line and "the checkpoint of epoch 1 is kept" in line
-    assert tree(os.path.join(run, CHECKPOINTS)) == before and not _non_finite_tensors(run)
+    assert f"{rec['shard']}: {rec['key']}.vertices.npy: non-finite values" in line
+    assert tree(run) == before and not _non_finite_tensors(run)
+
+
+def test_train_refuses_absurd_values_that_validate_refuses_though_every_checksum_agrees(prepared_copy, tmp_path,
+                                                                                      capsys):
+    """A sample ×1e20 (finite in float32) with its member's, its shard's and the manifest's
+    checksums made to fit: validate's bound alone refuses it, and so does fxh-train, before
+    anything is written."""
+    import hashlib
+
+    from fxh_data.manifest import seal
+    from fxh_data.validate import validate
+
+    m, rec = _sample_of_the_train_split(prepared_copy)
+    member = rec["members"]["vertices.npy"]
+    shard = os.path.join(prepared_copy, rec["shard"])
+    with open(shard, "r+b") as f:
+        f.seek(member["data_offset"])
+        data = np.frombuffer(f.read(member["offset"] + member["size"] - member["data_offset"]), np.float32)
+        f.seek(member["data_offset"])
+        f.write((data * np.float32(1e20)).tobytes())
+        f.seek(member["offset"])
+        member["sha256"] = hashlib.sha256(f.read(member["size"])).hexdigest()
+    with open(shard, "rb") as f:
+        digest = hashlib.sha256(f.read()).hexdigest()
+    next(sh for sh in m["shards"] if sh["name"] == rec["shard"])["sha256"] = digest
+    with open(os.path.join(prepared_copy, "manifest.json"), "w") as f:
+        json.dump(seal(m), f)
+    errors = validate(prepared_copy).errors
+    assert len(errors) == 1 and f"{rec['key']}.vertices.npy: |value| up to" in errors[0] \
+        and "beyond the normalised bound 10.0" in errors[0], errors
+    run = str(tmp_path / "run")
+    assert train_main([prepared_copy, "-o", run, "--epochs", "1", *TINY_ARGS]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-train: error: {prepared_copy}: not a usable prepared dataset: {errors[0]}; "
+        f"fxh-data validate {prepared_copy} lists every fault")
+    assert not os.path.exists(run)
 
 
 @pytest.fixture(scope="module")
