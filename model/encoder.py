@@ -6,6 +6,7 @@ import os
 
 DEFAULT_ENCODER = "facebook/hubert-base-ls960"
 TINY = "tiny"
+HUB_TIMEOUT_S = 5.0  # seconds the one request that tells whether the hub is reachable may take
 
 # Freezing presets: which parts of the encoder get no gradient (FaceXHuBERT paper Table 3).
 # 'layers:N' freezes transformer layers 0…N-1; 'all' is the whole encoder including the
@@ -59,14 +60,48 @@ def load_encoder(spec: str, config_only: bool = False):
                            "HubertModel.save_pretrained; or a hub id such as facebook/hubert-base-ls960)")
     try:
         if config_only:
-            return HubertModel(HubertConfig.from_pretrained(spec))
-        return HubertModel.from_pretrained(spec)
+            return HubertModel(_from_hub(HubertConfig.from_pretrained, spec))
+        return _from_hub(HubertModel.from_pretrained, spec)
     except (OSError, ValueError) as exc:
         where = "local directory" if os.path.isdir(spec) else "hub id"
         raise EncoderError(
             f"cannot load HuBERT encoder {spec!r} ({where}): {str(exc).splitlines()[0][:160]}. Provide the weights "
             f"as a local directory in transformers format (HubertModel.save_pretrained), e.g. --encoder "
             f"/models/hubert-base-ls960, or use --encoder tiny for a randomly initialised test encoder") from None
+
+
+def _from_hub(load, spec: str):
+    """``load(spec)`` (a transformers ``from_pretrained``) from the local cache or folder where it
+    is there; otherwise, unless the hub is off (HF_HUB_OFFLINE), from the hub once one quick request
+    (``HUB_TIMEOUT_S``, no retries) has found it reachable: an unreachable hub is an EncoderError
+    at once, not half a minute of the hub client's retries."""
+    from huggingface_hub import constants
+
+    try:
+        return load(spec, local_files_only=True)
+    except OSError:  # not in the cache (nor a local folder)
+        pass
+    if not constants.HF_HUB_OFFLINE and not os.path.isdir(spec):
+        _check_reachable(constants.ENDPOINT, spec)
+    return load(spec)
+
+
+def _check_reachable(endpoint: str, spec: str) -> None:
+    """Raise EncoderError unless ``endpoint`` answers (any HTTP status) within ``HUB_TIMEOUT_S``."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        urllib.request.urlopen(urllib.request.Request(f"{endpoint}/api/models/{spec}", method="HEAD"),
+                               timeout=HUB_TIMEOUT_S).close()
+    except urllib.error.HTTPError:  # an answer: the hub is there, and from_pretrained says what it refuses
+        pass
+    except OSError as exc:  # URLError, a timeout, a refused connection
+        reason = getattr(exc, "reason", exc)
+        raise EncoderError(f"cannot fetch HuBERT encoder {spec!r}: the hub {endpoint} cannot be reached ({reason}) "
+                           "and it is not in the local cache; pass --encoder FOLDER, a local directory in "
+                           "transformers format (HubertModel.save_pretrained), or --encoder tiny for a randomly "
+                           "initialised test encoder") from None
 
 
 def freeze(encoder, preset: str) -> None:

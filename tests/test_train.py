@@ -283,3 +283,30 @@ def test_the_global_batch_is_what_is_checked_under_torchrun(batch, world, fits):
         _check_batch(batch, world, 7, "codetalker")
     assert str(exc.value) == (f"--batch-size {batch} with {world} processes is more than the 7 sequences of the "
                               f"codetalker train split: every step would see all 7; {fits}")
+
+
+def test_an_unreachable_hub_fails_in_one_quick_line(prepared, tmp_path):
+    """The default encoder, not cached, the hub on for the client but not there (a closed port on
+    127.0.0.1): one request, then one line saying what to pass, instead of the hub client's retries."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")}
+    env.update(HF_ENDPOINT=f"http://127.0.0.1:{port}", HF_HOME=str(tmp_path / "hf-home"))
+    run = tmp_path / "run"
+    exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
+    t = time.perf_counter()
+    r = subprocess.run([exe, prepared, "-o", str(run), "--epochs", "1", "--quiet"], capture_output=True, text=True,
+                       env=env, timeout=120)
+    seconds = time.perf_counter() - t
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0].startswith(f"fxh-train: error: cannot fetch HuBERT encoder 'facebook/hubert-base-ls960': the hub "
+                               f"http://127.0.0.1:{port} cannot be reached (") and "pass --encoder FOLDER" in lines[0]
+    assert seconds < 20, seconds  # the retries took ~40 s; the start-up alone ~5 s on two busy cores
+    assert not run.exists()
