@@ -32,7 +32,8 @@ def build_parser() -> Parser:
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
                    help="which checkpoint of a run directory: best (lowest validation loss) or last (the final "
                         "epoch's, the one the authors' code tests); default: best, else last")
-    p.add_argument("audio", metavar="AUDIO", help="the recording: wav or flac, any sample rate, width and channels")
+    p.add_argument("audio", metavar="AUDIO", help="the recording: wav or flac, any sample rate, width and channels; "
+                                                  "with --stream also - (the standard input) or a pipe, carrying wav")
     p.add_argument("-o", "--out", required=True, metavar="OUT.npy",
                    help="the file to write (never the recording; an existing file only with --force)")
     p.add_argument("--force", action="store_true", help="replace an existing OUT.npy")
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         from fxh_model.predict import Predictor, check_request
 
         # never written over what it reads, even with --force: the recording, the run, the dataset
-        check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset)
+        check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
         stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
         predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
         r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,

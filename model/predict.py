@@ -41,6 +41,7 @@ from .facexhubert import FaceXHuBERT
 from .modes import FXH, POINTERS, UPSTREAM
 from .stream import Moments, StreamingPredictor
 
+STDIN = "-"  # the recording named as the standard input (fxh-predict --stream -)
 WINDOW_S = 20.0
 CONTEXT_S = 2.0
 
@@ -196,14 +197,28 @@ def pick_weights(source: str, checkpoint: str | None = None) -> tuple[str, str, 
 
 
 def check_request(source: str, audio_path: str, out: str, force: bool = False, checkpoint: str | None = None,
-                  dataset: str | None = None) -> None:
+                  dataset: str | None = None, stream: bool = False) -> None:
     """What ``Predictor.predict`` would refuse late, refused before a model is loaded: a recording
-    that is not there; an ``out`` that exists (unless ``force``) or is, or lies in, something read
-    (the recording, the run, the dataset), even with ``force``."""
-    if not os.path.isfile(audio_path):
-        raise DatasetError(f"{audio_path}: no such recording (a wav or flac file)")
+    that is not there (with ``stream``, one named ``STDIN`` or a pipe, read once, is); an ``out``
+    that exists (unless ``force``) or is, or lies in, something read (the recording, the run, the
+    dataset), even with ``force``."""
+    if not (stream and is_pipe(audio_path)) and not os.path.isfile(audio_path):
+        hint = "" if stream else "; a pipe or - (the standard input) with --stream"
+        raise DatasetError(f"{audio_path}: no such recording (a wav or flac file{hint})")
     run = "" if released(source) else pick_weights(source, checkpoint)[1]
-    check_new_file(out, force, inputs=(audio_path, source, run, dataset or ""))
+    recording = "/dev/stdin" if audio_path == STDIN else audio_path
+    check_new_file(out, force, inputs=(recording, source, run, dataset or ""))
+
+
+def is_pipe(audio_path: str) -> bool:
+    """Whether ``audio_path`` is a recording a stream reads once from a pipe: ``STDIN`` when the
+    standard input is a pipe or a file, or a path that is a pipe (a FIFO, /dev/stdin of a shell
+    pipeline). Never a device or a terminal."""
+    try:
+        st = os.fstat(0) if audio_path == STDIN else os.stat(audio_path)
+    except OSError:  # no standard input, no such path
+        return False
+    return stat.S_ISFIFO(st.st_mode) or audio_path == STDIN and stat.S_ISREG(st.st_mode)
 
 
 @dataclass

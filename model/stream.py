@@ -272,22 +272,28 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
                 condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
                 intensity: int | None = None, chunk_s: float = CHUNK_S, lookahead_s: float = LOOKAHEAD_S,
                 context_s: float = CONTEXT_S, progress: bool = False) -> dict:
-    """``predict_file`` as a stream: the recording (any format libsndfile reads, any rate and
-    channel count) read a block at a time, averaged to mono and resampled to 16 kHz by one soxr
+    """``predict_file`` as a stream: the recording (a file in any format libsndfile reads; or,
+    read once, ``predict.STDIN`` or a pipe carrying wav; any rate and channel count) read a block
+    at a time, averaged to mono and resampled to 16 kHz by one soxr
     stream, fed to a ``StreamingPredictor`` with running moments; the frames appended to ``out``
     (a (T, V, 3) float32 .npy, raw units, T as offline) as they come. The .npy is written under a
     temporary name (its header's frame count filled in at the end) and renamed when complete.
     Returns ``predict_file``'s record plus "stream": {"chunk_s", "lookahead_s", "context_s",
     "latency_s"}."""
+    from fxh_data.errors import InputError
     from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
     from fxh_data.progress import bar
 
-    from .predict import check_frames_folder, frames_folder, write_frames, write_npy_header
+    from .predict import check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
 
     if frame_format:
         check_frames_folder(frames_folder(out))
-    info, chunks = open_audio_file(audio_path)
+    piped = is_pipe(audio_path)
+    try:
+        info, chunks = open_audio_file(audio_path)
+    except InputError as exc:
+        raise _pipe_hint(exc, piped) from None
     predictor = StreamingPredictor(model, template, stats, condition, emotion, intensity, chunk_s, lookahead_s,
                                    context_s)
     with replacing(out) as tmp:
@@ -295,7 +301,7 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
             # numpy reserves room in the header for the first axis to grow: the final header fits in place
             write_npy_header(f, 0, predictor.n_vertices)
             begin = f.tell()
-            for frames in predictor.frames(chunks):
+            for frames in predictor.frames(_hinting(chunks, piped)):
                 f.write(frames.tobytes())
                 shown.update(len(frames))
             written = predictor.emitted
@@ -313,3 +319,26 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
         record["frames_dir"] = write_frames(out, faces, frame_format)
     return record
 
+
+
+
+def _pipe_hint(exc, piped: bool):
+    """An InputError about the recording, with what reads from a pipe where it is one (``piped``,
+    found before it was opened: libsndfile closes a standard input it failed on): libsndfile
+    decodes wav from a pipe (it needs no seek), not flac."""
+    from fxh_data.errors import InputError
+
+    if not piped:
+        return exc
+    return InputError(exc.source, f"{exc.message} (from a pipe libsndfile reads wav, not flac: save it to a file)",
+                      exc.reason)
+
+
+def _hinting(chunks: Iterable[np.ndarray], piped: bool) -> Iterator[np.ndarray]:
+    """``chunks``, an InputError in reading them raised as ``_pipe_hint`` says."""
+    from fxh_data.errors import InputError
+
+    try:
+        yield from chunks
+    except InputError as exc:
+        raise _pipe_hint(exc, piped) from None

@@ -284,3 +284,54 @@ def test_the_seconds_reported_are_those_used_and_bad_indices_are_refused(model):
                                       (-1, 0, "condition")):
         with pytest.raises(ValueError, match=f"^{words} "):
             StreamingPredictor(model, TEMPLATE, STATS, condition, emotion)
+
+
+def test_fxh_predict_stream_reads_the_recording_from_a_pipe(run, tmp_path, capsys):
+    """The README's promise: `--stream` reads a pipe (`-`, /dev/stdin, a FIFO) once, to the frames
+    of the file itself; without --stream, or from flac, or a device, one line."""
+    import subprocess
+    import sys
+
+    from fxh_cli.predict import main as predict_main
+
+    exe = os.path.join(os.path.dirname(sys.executable), "fxh-predict")
+    args = ["--subject", "F3", "--stream", "--quiet"]
+    assert predict_main([run, SPEECH_WAV, "-o", str(tmp_path / "file.npy"), *args]) == 0
+    expected = np.load(tmp_path / "file.npy")
+    outs = {}
+    for name in (SPEECH_WAV, "-", "/dev/stdin"):  # in processes of their own (their torch threads: their rounding)
+        outs[name] = str(tmp_path / f"pipe{len(outs)}.npy")
+        cat = subprocess.Popen(["cat", SPEECH_WAV if name != SPEECH_WAV else os.devnull], stdout=subprocess.PIPE)
+        r = subprocess.run([exe, run, name, "-o", outs[name], *args], stdin=cat.stdout, capture_output=True,
+                           text=True, timeout=120)
+        cat.stdout.close()
+        assert cat.wait() == 0 and r.returncode == 0 and r.stderr == "", (name, r.stderr)
+    assert np.array_equal(np.load(outs["-"]), np.load(outs[SPEECH_WAV]))
+    assert np.array_equal(np.load(outs["/dev/stdin"]), np.load(outs[SPEECH_WAV]))
+    fifo = str(tmp_path / "fifo")
+    os.mkfifo(fifo)
+    writer = threading.Thread(target=lambda: open(fifo, "wb").write(open(SPEECH_WAV, "rb").read()))
+    writer.start()
+    assert predict_main([run, fifo, "-o", str(tmp_path / "fifo.npy"), *args]) == 0
+    writer.join()
+    assert np.array_equal(np.load(tmp_path / "fifo.npy"), expected)
+    capsys.readouterr()
+    flac = tmp_path / "speech.flac"
+    sf.write(str(flac), sf.read(SPEECH_WAV)[0], 44100)
+    refusals = [(["-"], "fxh-predict: error: -: no such recording (a wav or flac file; a pipe or - (the standard "
+                        "input) with --stream)", None),
+                (["-", "--stream"], "fxh-predict: error: -: not readable audio: ", flac),
+                (["/dev/zero", "--stream"], "fxh-predict: error: /dev/zero: no such recording (a wav or flac file)",
+                 None)]
+    for extra, line, stdin in refusals:
+        with open(stdin or os.devnull, "rb") as f:
+            cat = subprocess.Popen(["cat"], stdin=f, stdout=subprocess.PIPE)
+            r = subprocess.run([exe, run, extra[0], "-o", str(tmp_path / "no.npy"), "--subject", "F3", "--quiet",
+                                *extra[1:]], stdin=cat.stdout, capture_output=True, text=True, timeout=120)
+            cat.stdout.close()
+            cat.wait()
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(line), (extra, r.stderr)
+        if stdin:
+            assert lines[0].endswith("(from a pipe libsndfile reads wav, not flac: save it to a file)"), lines[0]
+    assert not os.path.exists(tmp_path / "no.npy")
