@@ -6,8 +6,8 @@ from __future__ import annotations
 import sys
 
 # the model's own errors, by module: those modules import torch, so they are looked up only once loaded
-_MODEL_ERRORS = {"fxh_model.checkpoint": "CheckpointError", "fxh_model.encoder": "EncoderError",
-                 "fxh_model.train": "TrainingDiverged"}
+_MODEL_ERRORS = {"fxh_model.checkpoint": ("CheckpointError",), "fxh_model.encoder": ("EncoderError",),
+                 "fxh_model.train": ("TrainingDiverged", "ProcessLost")}
 
 
 def os_error_line(exc: OSError) -> str:
@@ -22,11 +22,12 @@ def os_error_line(exc: OSError) -> str:
 
 
 def fail(prog: str, exc: Exception) -> int:
-    """Print ``exc`` as one line; exit status 1 for an OSError, 2 for anything else."""
+    """Print ``exc`` as one line; exit status 1 for an OSError or an error that says so (its
+    ``exit_status``: a process the system killed), 2 for anything else."""
     from fxh_data.io.names import safe_text
 
     print(f"{prog}: error: {safe_text(os_error_line(exc) if isinstance(exc, OSError) else str(exc))}", file=sys.stderr)
-    return 1 if isinstance(exc, OSError) else 2
+    return 1 if isinstance(exc, OSError) else getattr(exc, "exit_status", 2)
 
 
 def missing(prog: str, exc: ModuleNotFoundError, prefer: str) -> int:
@@ -51,5 +52,6 @@ def data_errors() -> tuple[type[BaseException], ...]:
 def user_errors() -> tuple[type[BaseException], ...]:
     """The exceptions the model commands say in one line. A model module that was never imported
     raised nothing: without torch (fxh-eval --predictions needs none) its errors are not looked up."""
-    model = tuple(getattr(sys.modules[name], error) for name, error in _MODEL_ERRORS.items() if name in sys.modules)
+    model = tuple(getattr(sys.modules[name], error) for name, errors in _MODEL_ERRORS.items() if name in sys.modules
+                  for error in errors)
     return (*data_errors(), *model, KeyError)

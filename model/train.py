@@ -155,6 +155,16 @@ class TrainingDiverged(Exception):
     """The loss or the weights stopped being finite (one line)."""
 
 
+class ProcessLost(Exception):
+    """A process training relies on died (a DataLoader worker): the system's doing, so exit status 1
+    (one line)."""
+
+    exit_status = 1
+
+
+LOST_WORKER = "DataLoader worker (pid"  # how torch's RuntimeError on a DataLoader worker that died begins
+
+
 def seed_everything(seed: int) -> None:
     """Seed every generator training draws from: torch's (CPU and CUDA), numpy's global one
     (transformers draws hubert-base's SpecAugment masks from it) and Python's ``random``."""
@@ -336,37 +346,45 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
             bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train",
                                unit="seq", disable=not opts.progress or dist.rank != 0)
-            for epoch in range(start_epoch, opts.epochs + 1):
-                t0 = time.perf_counter()
-                dist.seed_epoch(opts.seed, epoch)
-                sampler.set_epoch(epoch)
-                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
-                                          saved, bar)
-                val = evaluate_loss(model, val_b, dist)
-                if val is not None and not math.isfinite(val):
-                    raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
-                if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
-                    raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
-                rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
-                             "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
-                improved = val is not None and val < best
-                if improved:
-                    best = val
-                # best before last: a kill between the two leaves last one epoch behind, and resuming
-                # from it redoes that epoch and both pointers
-                pointers = []
-                if improved or (val is None and epoch == opts.epochs):
-                    pointers.append(BEST)
-                if epoch % opts.save_every == 0 or epoch == opts.epochs:
-                    pointers.append(LAST)
-                if dist.rank == 0:
-                    _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
-                    if pointers:
-                        _checkpoint(model, optimizer, scaler, run, {
-                            "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
-                            tuple(pointers))
+            epoch = start_epoch
+            try:
+                for epoch in range(start_epoch, opts.epochs + 1):
+                    t0 = time.perf_counter()
+                    dist.seed_epoch(opts.seed, epoch)
+                    sampler.set_epoch(epoch)
+                    train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
+                                              saved, bar)
+                    val = evaluate_loss(model, val_b, dist)
+                    if val is not None and not math.isfinite(val):
+                        raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
+                    if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+                        raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
+                    rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                                 "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+                    improved = val is not None and val < best
+                    if improved:
+                        best = val
+                    # best before last: a kill between the two leaves last one epoch behind, and resuming
+                    # from it redoes that epoch and both pointers
+                    pointers = []
+                    if improved or (val is None and epoch == opts.epochs):
+                        pointers.append(BEST)
+                    if epoch % opts.save_every == 0 or epoch == opts.epochs:
+                        pointers.append(LAST)
+                    if dist.rank == 0:
+                        _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
+                        if pointers:
+                            _checkpoint(model, optimizer, scaler, run, {
+                                "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
+                                tuple(pointers))
+                    saved = epoch if LAST in pointers else saved
+                    if dist.rank == 0 and pointers:
                         crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
-                saved = epoch if LAST in pointers else saved
+            except RuntimeError as exc:  # torch's word (its SIGCHLD handler's, at any point) on a lost worker
+                if not str(exc).startswith(LOST_WORKER):
+                    raise
+                raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
+                                  f"{_kept(saved)}; rerun with --resume") from None
             bar.close()
             utterances, cached = model.front_end_cached()
     finally:
@@ -587,6 +605,9 @@ def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) ->
         write_bytes(os.path.join(run, "templates.npz"), f.read())
 
 
+def _kept(saved: int | None) -> str:
+    return "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
+
+
 def _diverged(what: str, epoch: int, saved: int | None) -> str:
-    kept = "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
-    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {kept}"
+    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {_kept(saved)}"

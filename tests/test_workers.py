@@ -81,3 +81,32 @@ def test_workers_started_by_spawn_or_forkserver_read_what_the_parent_reads(prepa
     assert len(first) == 2 and os.getpid() not in first
     grown = {pid: rss - idle_rss for pid, rss in first.items()}
     assert all(g < shards / 2 for g in grown.values()), (grown, shards)
+
+
+def test_a_dataloader_worker_killed_mid_run_stops_training_in_one_line(prepared, tmp_path):
+    """fxh-train --workers 1, its worker SIGKILLed (as the OOM killer would) while the run is in
+    epoch 2's loop: one line naming the worker and the checkpoint kept, exit status 1."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = str(tmp_path / "run")
+    exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
+    cmd = [exe, prepared, "-o", run, "--epochs", "2", "--workers", "1", "--encoder", "tiny", "--freeze", "all",
+           "--gru-hidden", "16", "--preset", "codetalker", "--quiet"]
+    # after epoch 1's checkpoint the trainer stalls, its persistent worker alive
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "FXH_CRASH_AT": "checkpoint:1:stall"})
+    end = time.time() + 120
+    while not os.path.exists(os.path.join(run, "checkpoints", "last.json")):
+        assert proc.poll() is None and time.time() < end, proc.stderr.read() if proc.poll() is not None else ""
+        time.sleep(0.05)
+    workers = psutil.Process(proc.pid).children()
+    assert len(workers) == 1, workers
+    os.kill(workers[0].pid, signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    lines = err.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0] == (f"fxh-train: error: epoch 1: DataLoader worker (pid {workers[0].pid}) is killed by signal: "
+                        "Killed. (killed, or out of memory): the checkpoint of epoch 1 is kept; rerun with --resume")
