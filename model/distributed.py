@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,6 +22,27 @@ from .checkpoint import CheckpointError
 
 class RankFailed(ValueError):
     """Another process of the same torchrun run failed; its own message says why."""
+
+
+# How the backends word a collective that lost its peer: gloo's transport ("Connection closed by
+# peer", "Connection reset by peer", a read or write that timed out), NCCL's watchdog
+_LOST_PEER = ("Connection closed by peer", "Connection reset by peer", "Broken pipe", "Timed out waiting",
+              "remote process exited", "NCCL communicator was aborted")
+
+
+def lost_peer(exc: BaseException, world: int) -> bool:
+    """Whether ``exc``, raised inside training with ``world`` processes, is a collective's word on
+    another process that died (killed, out of memory, its node gone): torch raises those as a
+    RuntimeError (DistBackendError where it knows) whose text names the transport's failure."""
+    if world == 1 or not isinstance(exc, RuntimeError):
+        return False
+    return isinstance(exc, getattr(tdist, "DistBackendError", ())) or any(w in str(exc) for w in _LOST_PEER)
+
+
+def peer_words(exc: BaseException) -> str:
+    """The transport's own sentence, without the source location gloo puts before it."""
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return re.sub(r"^\[[^\]]*\]\s*", "", first).split(". ")[0][:200]
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 DEFAULT_ENCODER = "facebook/hubert-base-ls960"
@@ -78,12 +79,28 @@ def _from_hub(load, spec: str):
     from huggingface_hub import constants
 
     try:
-        return load(spec, local_files_only=True)
+        with _quiet_loading():
+            return load(spec, local_files_only=True)
     except OSError:  # not in the cache (nor a local folder)
         pass
     if not constants.HF_HUB_OFFLINE and not os.path.isdir(spec):
         _check_reachable(constants.ENDPOINT, spec)
-    return load(spec)
+    return load(spec)  # a download: the hub's bars show it
+
+
+@contextlib.contextmanager
+def _quiet_loading():
+    """Without transformers' bars (and the hub's, which it turns off with its own) while a model is
+    loaded from a folder or the cache: fractions of a second, and --quiet means no bar."""
+    from transformers.utils import logging as hf_logging
+
+    shown = hf_logging.is_progress_bar_enabled()
+    hf_logging.disable_progress_bar()
+    try:
+        yield
+    finally:
+        if shown:
+            hf_logging.enable_progress_bar()
 
 
 def _check_reachable(endpoint: str, spec: str) -> None:

@@ -56,7 +56,7 @@ from .checkpoint import (
     save_checkpoint,
     write_config,
 )
-from .distributed import Distributed
+from .distributed import Distributed, lost_peer, peer_words
 from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
 from .facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
 from .loss import output_losses, release_buffers
@@ -156,8 +156,8 @@ class TrainingDiverged(Exception):
 
 
 class ProcessLost(Exception):
-    """A process training relies on died (a DataLoader worker): the system's doing, so exit status 1
-    (one line)."""
+    """A process training relies on died (a DataLoader worker, another torchrun process): the
+    system's doing, so exit status 1 (one line)."""
 
     exit_status = 1
 
@@ -381,10 +381,14 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                     if dist.rank == 0 and pointers:
                         crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
             except RuntimeError as exc:  # torch's word (its SIGCHLD handler's, at any point) on a lost worker
-                if not str(exc).startswith(LOST_WORKER):
-                    raise
-                raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
-                                  f"{_kept(saved)}; rerun with --resume") from None
+                if str(exc).startswith(LOST_WORKER):
+                    raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
+                                      f"{_kept(saved)}; rerun with --resume") from None
+                if lost_peer(exc, dist.world):  # a collective whose peer died: the transport's first line says how
+                    raise ProcessLost(f"epoch {epoch}: another process of this torchrun run was lost "
+                                      f"({peer_words(exc)}): {_kept(saved)}; rerun the "
+                                      "same torchrun command with --resume") from None
+                raise
             bar.close()
             utterances, cached = model.front_end_cached()
     finally:

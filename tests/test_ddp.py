@@ -8,8 +8,10 @@ draws, so only a run without random draws can be compared exactly."""
 import glob
 import json
 import os
+import re
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -102,3 +104,41 @@ def test_each_rank_validates_every_world_th_sample_and_the_shares_partition_the_
     shares = [Distributed(rank, 3, torch.device("cpu")).share(keys) for rank in range(3)]
     assert shares == [["S_0", "S_3", "S_6"], ["S_1", "S_4"], ["S_2", "S_5"]]
     assert Distributed(0, 1, torch.device("cpu")).share(keys) == keys  # one process: all, in order
+
+
+def test_a_torchrun_process_killed_mid_run_is_one_line_on_rank_0(with_val, still_encoder, tmp_path):
+    """Rank 1 killed (SIGKILL) once rank 0 has saved epoch 1: rank 0's next collective loses its
+    peer, and rank 0 says so in one line (exit 1), its checkpoint kept, instead of gloo's
+    traceback. torchrun's own report of the failed run is torchrun's; each rank's stderr is read
+    from torchrun's log folder. The agent looks at its processes every 5 s, so rank 0 reaches its
+    collective (milliseconds) long before the agent would stop it."""
+    psutil = pytest.importorskip("psutil")
+    run, logs = str(tmp_path / "run"), str(tmp_path / "logs")
+    exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
+    args = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+            "--monitor-interval", "5", "--log-dir", logs, "--redirects", "3", exe, with_val, "-o", run,
+            "--encoder", still_encoder, "--epochs", "200", "--lr", "1e-3", "--freeze", "conv", "--gru-layers", "1",
+            "--gru-hidden", "16", "--preset", "codetalker", "--device", "cpu", "--quiet"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        pointer = os.path.join(run, "checkpoints", "last.json")
+        deadline = time.monotonic() + 240
+        while not os.path.exists(pointer) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert os.path.exists(pointer), "rank 0 saved no checkpoint"
+        ranks = {p.environ().get("RANK"): p for p in psutil.Process(proc.pid).children(recursive=True)
+                 if p.environ().get("LOCAL_RANK") is not None}
+        ranks["1"].kill()
+        proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    stderr = glob.glob(os.path.join(logs, "**", "0", "stderr.log"), recursive=True)
+    text = open(stderr[0]).read()
+    # torch's own C++ warnings (DDP's note on find_unused_parameters, "[rank0]:[W…]") aside
+    lines = [line for line in text.strip().splitlines() if not line.startswith("[rank0]:[W")]
+    assert len(lines) == 1, lines
+    assert re.fullmatch(r"fxh-train: error: epoch \d+: another process of this torchrun run was lost \(.+\): the "
+                        r"checkpoint of epoch \d+ is kept; rerun the same torchrun command with --resume", lines[0])
+    assert "Traceback" not in text
+    assert read_pointer(run, "last")["epoch"] >= 1
