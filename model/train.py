@@ -4,7 +4,7 @@ resumable exactly from the last checkpoint. ``alignment`` and ``audio_context`` 
 authors' code's: facexhubert's docstring and ``modes``) are kept in the run's config; with the
 upstream alignment the loss covers only the frames the audio reaches, as upstream's does.
 
-Training refuses what it cannot trust: a dataset that fails the structural part of validate, an
+Training refuses what it cannot trust: a dataset that fails validate (all of it but the hashing), an
 output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
 disagree, a dataset unlike the one a resumed run started on. A loss or weight that stops being
 finite ends training with one line, the last checkpoint untouched."""
@@ -32,6 +32,7 @@ from fxh_data.errors import DatasetError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
+from fxh_data.manifest import CHECKSUM_FIELD
 from fxh_data.reader import PreparedDataset
 from fxh_data.remote import local_folder
 from fxh_data.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
@@ -40,10 +41,13 @@ from .checkpoint import (
     BEST,
     CHECKPOINTS,
     LAST,
+    OPTIM,
+    WEIGHTS,
     CheckpointError,
     check_fits,
     dataset_terms,
     load_checkpoint,
+    load_into,
     load_optimizer,
     optimizer_tensors,
     read_pointer,
@@ -52,7 +56,7 @@ from .checkpoint import (
     save_checkpoint,
     write_config,
 )
-from .distributed import Distributed
+from .distributed import Distributed, lost_peer, peer_words
 from .encoder import DEFAULT_ENCODER, FREEZE_PRESETS
 from .facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
 from .loss import output_losses, release_buffers
@@ -149,6 +153,16 @@ class Batches:
 
 class TrainingDiverged(Exception):
     """The loss or the weights stopped being finite (one line)."""
+
+
+class ProcessLost(Exception):
+    """A process training relies on died (a DataLoader worker, another torchrun process): the
+    system's doing, so exit status 1 (one line)."""
+
+    exit_status = 1
+
+
+LOST_WORKER = "DataLoader worker (pid"  # how torch's RuntimeError on a DataLoader worker that died begins
 
 
 def seed_everything(seed: int) -> None:
@@ -252,12 +266,13 @@ def evaluate_loss(model, batches: Batches, dist: Distributed) -> float | None:
 
 
 def open_dataset(dataset: str) -> PreparedDataset:
-    """The prepared dataset, once the structural part of validate passes: schema, the manifest's
-    checksum, templates and statistics, file sizes, the tar index, array headers (the shards are
-    not hashed: that is ``fxh-data validate``'s full pass)."""
+    """The prepared dataset, once every check of validate but the hashing passes: schema, the
+    manifest's checksum, templates and statistics, file sizes, the tar index, array headers, and
+    every sample's values (finite, within validate's bounds: a finite vertex 10²⁰ away trains to a
+    loss of 10¹⁷) and metadata. The shards are read, not hashed: hashing is ``fxh-data validate``'s."""
     from fxh_data.validate import validate
 
-    errors = validate(dataset, checksums=False).errors
+    errors = validate(dataset, checksums=False, values=True).errors
     if errors:
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise DatasetError(f"{dataset}: not a usable prepared dataset: {errors[0]}{more}; "
@@ -309,9 +324,11 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             start_epoch, rows, best, saved = 1, [], float("inf"), None
             if resumed is not None:
                 weights, tensors, st = resumed
-                model.load_state_dict(weights)
+                load_into(model, weights, WEIGHTS)
                 restore_rng(tensors, st["rng"])
+                expected = _hyperparameters(optimizer)
                 load_optimizer(optimizer, tensors, st["optimizer"])
+                _check_hyperparameters(_hyperparameters(optimizer), expected)
                 if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
                     scaler.load_state_dict(st[SCALER])
                 start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
@@ -329,37 +346,49 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
             val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
             bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train",
                                unit="seq", disable=not opts.progress or dist.rank != 0)
-            for epoch in range(start_epoch, opts.epochs + 1):
-                t0 = time.perf_counter()
-                dist.seed_epoch(opts.seed, epoch)
-                sampler.set_epoch(epoch)
-                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
-                                          saved, bar)
-                val = evaluate_loss(model, val_b, dist)
-                if val is not None and not math.isfinite(val):
-                    raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
-                if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
-                    raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
-                rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
-                             "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
-                improved = val is not None and val < best
-                if improved:
-                    best = val
-                # best before last: a kill between the two leaves last one epoch behind, and resuming
-                # from it redoes that epoch and both pointers
-                pointers = []
-                if improved or (val is None and epoch == opts.epochs):
-                    pointers.append(BEST)
-                if epoch % opts.save_every == 0 or epoch == opts.epochs:
-                    pointers.append(LAST)
-                if dist.rank == 0:
-                    _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
-                    if pointers:
-                        _checkpoint(model, optimizer, scaler, run, {
-                            "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
-                            tuple(pointers))
+            epoch = start_epoch
+            try:
+                for epoch in range(start_epoch, opts.epochs + 1):
+                    t0 = time.perf_counter()
+                    dist.seed_epoch(opts.seed, epoch)
+                    sampler.set_epoch(epoch)
+                    train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
+                                              saved, bar)
+                    val = evaluate_loss(model, val_b, dist)
+                    if val is not None and not math.isfinite(val):
+                        raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
+                    if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+                        raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
+                    rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                                 "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+                    improved = val is not None and val < best
+                    if improved:
+                        best = val
+                    # best before last: a kill between the two leaves last one epoch behind, and resuming
+                    # from it redoes that epoch and both pointers
+                    pointers = []
+                    if improved or (val is None and epoch == opts.epochs):
+                        pointers.append(BEST)
+                    if epoch % opts.save_every == 0 or epoch == opts.epochs:
+                        pointers.append(LAST)
+                    if dist.rank == 0:
+                        _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
+                        if pointers:
+                            _checkpoint(model, optimizer, scaler, run, {
+                                "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
+                                tuple(pointers))
+                    saved = epoch if LAST in pointers else saved
+                    if dist.rank == 0 and pointers:
                         crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
-                saved = epoch if LAST in pointers else saved
+            except RuntimeError as exc:  # torch's word (its SIGCHLD handler's, at any point) on a lost worker
+                if str(exc).startswith(LOST_WORKER):
+                    raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
+                                      f"{_kept(saved)}; rerun with --resume") from None
+                if lost_peer(exc, dist.world):  # a collective whose peer died: the transport's first line says how
+                    raise ProcessLost(f"epoch {epoch}: another process of this torchrun run was lost "
+                                      f"({peer_words(exc)}): {_kept(saved)}; rerun the "
+                                      "same torchrun command with --resume") from None
+                raise
             bar.close()
             utterances, cached = model.front_end_cached()
     finally:
@@ -507,10 +536,16 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
-            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"]}}
+            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"],
+            CHECKSUM_FIELD: ds.manifest[CHECKSUM_FIELD]}}
         return model, config, None
     config = read_run_config(run)
     check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
+    sealed = config["dataset"].get(CHECKSUM_FIELD)  # a run of an earlier version recorded none
+    if sealed is not None and sealed != ds.manifest[CHECKSUM_FIELD]:
+        raise CheckpointError(f"{run} was trained on {config['dataset']['path']} ({CHECKSUM_FIELD} {sealed}), "
+                              f"{dataset} is another dataset ({CHECKSUM_FIELD} {ds.manifest[CHECKSUM_FIELD]}): "
+                              "resume with the dataset it started on")
     if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
                               f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
@@ -543,6 +578,26 @@ def _check_same_training(run: str, trained: dict, opts: TrainOptions) -> None:
                               "(only --epochs, --workers, --device, --save-every, --compile may change)")
 
 
+# What of an Adam parameter group steers its update (the implementation, fused or not, is kept from the checkpoint)
+_HYPERPARAMETERS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize")
+
+
+def _hyperparameters(optimizer: torch.optim.Optimizer) -> list[dict]:
+    """Each parameter group's ``_HYPERPARAMETERS`` (sequences as lists: a checkpoint's are JSON)."""
+    return [{k: list(g[k]) if isinstance(g.get(k), tuple) else g.get(k) for k in _HYPERPARAMETERS}
+            for g in optimizer.param_groups]
+
+
+def _check_hyperparameters(restored: list[dict], expected: list[dict]) -> None:
+    """Refuse a checkpoint whose optimiser hyper-parameters (``_hyperparameters``) are not those of
+    the run's options (``expected``): resuming would train with them instead."""
+    for got, want in zip(restored, expected, strict=True):
+        for k in _HYPERPARAMETERS:
+            if got[k] != want[k]:
+                raise CheckpointError(f"{OPTIM}: inconsistent checkpoint: its optimiser's {k} is {got[k]}, the run's "
+                                      f"options give {want[k]}; refusing to use it")
+
+
 def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) -> None:
     """A run from scratch: the marker first (the folder is fxh-train's from then on), no checkpoint
     of an earlier start, the config and the dataset's templates."""
@@ -554,6 +609,9 @@ def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) ->
         write_bytes(os.path.join(run, "templates.npz"), f.read())
 
 
+def _kept(saved: int | None) -> str:
+    return "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
+
+
 def _diverged(what: str, epoch: int, saved: int | None) -> str:
-    kept = "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
-    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {kept}"
+    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {_kept(saved)}"
