@@ -706,7 +706,8 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
                                                                         per_frame.shape, [per_frame]))
             meta = _sample_json(s, opts)
             members[META] = Member.from_json(writer.add(f"{s.key}.{META}", len(meta), [meta]))
-            entries.append(SampleRecord(**_sample_info(s).shared(), shard=name, members=members))
+            entries.append(SampleRecord(**_sample_info(s).shared(), shard=name, members=members,
+                                        first_frame=s.scan.first_frame))
         sha, size = writer.close()
     except BaseException:
         writer.abort()

@@ -227,7 +227,8 @@ class StagedScan:
     the ``.npy`` ``file`` (relative to the work folder for a staged copy; the absolute path of a
     frame stack read in place, container ``ROWS``, whose ``rows`` are the sequence's frames in
     order; ``rows`` is empty otherwise). ``split`` and ``fps`` are the corpus' ('' and 0 where it
-    states none)."""
+    states none); ``first_frame``, the number of its first frame where its frames are numbered
+    (fxh_data.numbering; None for a whole-sequence array)."""
 
     sequence: SequenceId
     source: str
@@ -238,6 +239,7 @@ class StagedScan:
     rows: tuple[int, ...] = ()
     split: str = ""
     fps: int = 0
+    first_frame: int | None = None
 
     @property
     def staged_copy(self) -> bool:
@@ -247,13 +249,14 @@ class StagedScan:
     def to_json(self) -> dict:
         return {**_sequence_json(self.sequence), "source": self.source, "container": self.container,
                 "frames": self.frames, "vertices": self.vertices, "file": self.file, "rows": list(self.rows),
-                "split": self.split, "fps": self.fps}
+                "split": self.split, "fps": self.fps, "first_frame": self.first_frame}
 
     @classmethod
     def from_json(cls, obj: object, what: str = "staged scan") -> StagedScan:
         f = _Fields(obj, what)
         return cls(_sequence(f), f.text("source"), f.one_of("container", CONTAINERS), f.integer("frames"),
-                   f.integer("vertices"), f.text("file"), f.integers("rows"), f.text("split"), f.integer("fps"))
+                   f.integer("vertices"), f.text("file"), f.integers("rows"), f.text("split"), f.integer("fps"),
+                   f.integer("first_frame", optional=True))
 
 
 @dataclass(frozen=True)
@@ -473,19 +476,26 @@ class SampleInfo:
 @dataclass(frozen=True, kw_only=True)
 class SampleRecord(SampleInfo):
     """A sample's record in the manifest: ``SampleInfo``, the ``shard`` (file name) holding it and
-    its ``members`` (member name, fxh_data.shards: VERTICES…, → ``Member``)."""
+    its ``members`` (member name, fxh_data.shards: VERTICES…, → ``Member``); ``first_frame``, the
+    number of its first scan frame where the corpus numbers its frames (0, 1, 102…: absent for a
+    whole-sequence array and in datasets written before it was recorded)."""
 
     shard: str
     members: dict[str, Member]
+    first_frame: int | None = None
 
     def to_json(self) -> dict:
-        return {**super().to_json(), "shard": self.shard,
-                "members": {name: m.to_json() for name, m in self.members.items()}}
+        out = {**super().to_json(), "shard": self.shard,
+               "members": {name: m.to_json() for name, m in self.members.items()}}
+        if self.first_frame is not None:
+            out["first_frame"] = self.first_frame
+        return out
 
     @classmethod
     def from_json(cls, obj: object, what: str = "sample") -> SampleRecord:
         f = _Fields(obj, what)
-        return cls(**cls._fields(f), shard=f.text("shard"), members=f.record("members", _members))
+        return cls(**cls._fields(f), shard=f.text("shard"), members=f.record("members", _members),
+                   first_frame=f.integer("first_frame", optional=True))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -52,6 +52,7 @@ from .io.audio import open_array, open_audio
 from .io.mesh import read_mesh
 from .io.names import safe_text
 from .io.safe_pickle import load_restricted
+from .numbering import frame_run
 from .records import ROWS, Ignored, InputFile, StagedAudio, StagedProblem, StagedScan, StagedTask, StagedTemplate
 from .shards import npy_header, read_npy_header
 
@@ -292,17 +293,9 @@ class _Stager:
         self.stage_frames(entry, label, frames, "tgz" if data[:2] == b"\x1f\x8b" else "tar")
 
     def stage_frames(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
-        if not frames:
-            raise InputError(label, "no frames in the sequence", "unreadable")
+        start = frame_run(frames, label)  # any consecutive run: 0-, 1- or N-based
         numbers = sorted(frames)
-        if numbers[0] != 1 or numbers[-1] != len(numbers):  # distinct numbers: 1…T exactly when both hold
-            # The first gap, found without building the range: a frame numbered 20000000 beside frame 1
-            # must not cost a set of twenty million numbers.
-            positive = [n for n in numbers if n >= 1]
-            missing = next((k for k, n in enumerate(positive, 1) if n != k), None)
-            detail = f"frame {missing} missing" if missing else f"frames start at {numbers[0]}"
-            raise InputError(label, f"{detail} (frames must be numbered 1…T without gaps)", "unreadable")
-        first_label, first = frames[1]
+        first_label, first = frames[start]
         v0 = self.corpus.decode_frame(first, first_label)
 
         def decoded():
@@ -311,7 +304,7 @@ class _Stager:
                 src, data = frames[n]
                 yield src, self.corpus.decode_frame(data, src)
 
-        self._write_raw(entry, label, decoded(), len(numbers), v0.shape[0], container)
+        self._write_raw(entry, label, decoded(), len(numbers), v0.shape[0], container, start)
 
     def array_sequence(self, entry: Entry, label: str, data: bytes) -> None:
         """A whole sequence as one .npy, (T, 3V) or (T, V, 3), as the trainers' layout stores it."""
@@ -324,20 +317,24 @@ class _Stager:
         self._write_raw(entry, label, ((f"{label}[{t}]", arr[t]) for t in range(len(arr))), arr.shape[0],
                         arr.shape[1], "array")
 
-    def _write_raw(self, entry: Entry, label: str, frames, n_frames: int, n_vertices: int, container: str) -> None:
-        """Stage (T, V, 3) float32 raw frames, written frame by frame: no whole array in memory."""
+    def _write_raw(self, entry: Entry, label: str, frames, n_frames: int, n_vertices: int, container: str,
+                   first_frame: int | None = None) -> None:
+        """Stage (T, V, 3) float32 raw frames, written frame by frame: no whole array in memory;
+        ``first_frame``: the number of the first, where the frames are numbered."""
         final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
         with replacing(final) as tmp, open(tmp, "wb") as out:
             out.write(npy_header(np.float32, (n_frames, n_vertices, 3)))
             for src, v in frames:
                 if v.shape[0] != n_vertices:
-                    raise InputError(src, f"{v.shape[0]} vertices, but frame 1 has {n_vertices}", "vertex_count")
+                    raise InputError(src, f"{v.shape[0]} vertices, but the first frame has {n_vertices}",
+                                     "vertex_count")
                 if not np.isfinite(v).all():
                     raise InputError(src, "non-finite vertex coordinates (NaN or Inf)", "non_finite")
                 out.write(np.ascontiguousarray(v, dtype="<f4").data)
         self.staged.append(final)
         self.record.scans.append(StagedScan(entry.sequence, label, container, n_frames, n_vertices,
-                                            os.path.relpath(final, self.work), split=entry.split, fps=entry.fps))
+                                            os.path.relpath(final, self.work), split=entry.split, fps=entry.fps,
+                                            first_frame=first_frame))
 
     def templates_pickle(self, label: str, data: bytes) -> None:
         """``templates.pkl``: {subject: (V, 3)}, through the restricted unpickler only."""
@@ -368,16 +365,17 @@ class _Stager:
         self._stage_audio(entry, label, chunks)
 
     def stage_rows(self, entry: Entry, label: str, stack: np.ndarray, path: str, stack_label: str,
-                   rows: list[int]) -> None:
+                   rows: list[int], first_frame: int | None = None) -> None:
         """Check a sequence's rows (finite) and record them in place of a staged copy: stage 2
-        reads them straight from the memory-mapped stack, which is never modified."""
+        reads them straight from the memory-mapped stack, which is never modified; ``first_frame``:
+        the number of the frame of the first row, where the listing numbers them."""
         for i in range(0, len(rows), 64):
             chunk = stack[rows[i:i + 64]]
             if not np.isfinite(chunk).all():
                 bad = rows[i + int(np.nonzero(~np.isfinite(chunk).all(axis=(1, 2)))[0][0])]
                 raise InputError(f"{stack_label}[{bad}]", "non-finite vertex coordinates (NaN or Inf)", "non_finite")
         self.record.scans.append(StagedScan(entry.sequence, label, ROWS, len(rows), int(stack.shape[1]),
-                                            os.path.abspath(path), tuple(rows), entry.split, entry.fps))
+                                            os.path.abspath(path), tuple(rows), entry.split, entry.fps, first_frame))
 
     def _stage_audio(self, entry: Entry, label: str, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is

@@ -82,7 +82,7 @@ def test_bad_inputs_are_reported_and_the_rest_prepared(tmp_path, capsys):
     m = json.load(open(out / "manifest.json"))
     reasons = {r["key"]: (r["reason"], r["message"], r["source"]) for r in m["skipped"]}
     assert [s["key"] for s in m["samples"]] == ["F1_01"]
-    assert reasons["F1_02"][0] == "unreadable" and "frame 5 missing" in reasons["F1_02"][1]
+    assert reasons["F1_02"][0] == "unreadable" and reasons["F1_02"][1] == "frames 1–8: 5 missing"
     assert reasons["F1_03"][0] == "unreadable" and reasons["F1_03"][2] == "faces01.tgz:faces/F1/03.tar:frame_001.vl"
     assert "appears twice" in reasons["F1_04"][1]
     assert reasons["F1_05"][0] == "non_finite" and reasons["F1_05"][2].endswith("frame_004.vl")

@@ -103,13 +103,13 @@ def test_every_record_survives_a_json_round_trip(kind, data):
 
 # One hand-made instance of each record: its JSON is damaged field by field below.
 SEQ = SequenceId("M003", "angry_1_001", Identity(1, "angry", 3))
-SCAN = StagedScan(SEQ, "vocaset.npy", "rows", 12, 5023, "/data/stack.npy", (3, 4, 5), "train", 60)
+SCAN = StagedScan(SEQ, "vocaset.npy", "rows", 12, 5023, "/data/stack.npy", (3, 4, 5), "train", 60, 0)
 AUDIO = StagedAudio(SEQ, "audio.pkl[M003]", 7680, "audio/M003.ab.npy", "train", 60)
 INFO = dict(key="F1_41", subject="F1", sequence="e01", sentence=41, emotion=1, intensity=2, frames=10,
             audio_samples=6400, audio_aligned=(0, 6400), scan_frames=11, audio_samples_original=7000,
             mismatch_s=0.0375)
 MEMBERS = {"vertices.npy": Member(512, 1328, "ab" * 32, 640, "<f4", (10, 20, 3)), "json": Member(2048, 90, "cd" * 32)}
-SAMPLE = SampleRecord(**INFO, shard="shard-000000.tar", members=MEMBERS)
+SAMPLE = SampleRecord(**INFO, shard="shard-000000.tar", members=MEMBERS, first_frame=102)
 EXAMPLES = [
     Rejected("a.tgz:x.wav", "unreadable", "not audio"),
     Skipped("F3_42", "F3", "e02", "missing_scan", "no scan for F3 e02", "faces03.tgz"),
@@ -130,8 +130,9 @@ EXAMPLES = [
     WrittenShard("shard-000000.tar", "12" * 32, 3072, (SAMPLE,), "34" * 32, 0.0004),
 ]
 # Fields whose absence (or null) is a value: no intensity, no aligned span (schema 1), no array
-# header (the json member), no float16 error (float32 vertices), no identity (a BIWI-style name).
-OPTIONAL = {"intensity", "audio_aligned", "data_offset", "float16_max_error", "identity"}
+# header (the json member), no float16 error (float32 vertices), no identity (a BIWI-style name),
+# no first frame number (a whole-sequence array; datasets before it was recorded).
+OPTIONAL = {"intensity", "audio_aligned", "data_offset", "float16_max_error", "identity", "first_frame"}
 
 
 def _damaged(example) -> list[tuple[str, str, object]]:

@@ -204,13 +204,15 @@ class Sink(Protocol):
         """A file of one of the engine's kinds (SEQUENCE, ARRAY, TEMPLATE, TOPOLOGY, AUDIO…)."""
 
     def stage_frames(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
-        """Frame number → (source, encoded frame), decoded with ``Corpus.decode_frame``."""
+        """Frame number → (source, encoded frame), decoded with ``Corpus.decode_frame`` in number
+        order; the numbers must be one consecutive run (``fxh_data.numbering.frame_run``)."""
 
     def stage_audio_array(self, entry: Entry, label: str, samples: np.ndarray, rate: int) -> None: ...
 
     def stage_rows(self, entry: Entry, label: str, stack: np.ndarray, stack_path: str, stack_label: str,
-                   rows: list[int]) -> None:
-        """A sequence as rows of a memory-mapped (N, V, 3) stack, read in place by stage 2."""
+                   rows: list[int], first_frame: int | None = None) -> None:
+        """A sequence as rows of a memory-mapped (N, V, 3) stack, read in place by stage 2;
+        ``first_frame``: the number of the first row's frame, where the listing numbers them."""
 
 
 class Corpus:

@@ -3,7 +3,8 @@
 Layout (below the given folder or inside an archive):
 
 - frames: ``<S>/<seq>/<name><N>.{vtk,obj,ply}`` (N, the last number in the file name, orders
-  the frames) or one archive per sequence, ``<S>/<seq>.tar``;
+  the frames: any consecutive run, 0-, 1- or N-based, ``fxh_data.numbering``) or one archive
+  per sequence, ``<S>/<seq>.tar``;
 - templates: ``templates/<S>.{obj,ply,vtk}``;
 - audio: ``audio/<S>_<seq>.{wav,flac}``.
 

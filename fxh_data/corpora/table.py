@@ -5,8 +5,9 @@ A CSV file with a header row; one row per recording. Columns:
 - ``subject``, ``sequence``: the recording's names (letters, digits, '_' and '-'; the sample key
   is ``<subject>_S_<sequence>``, or ``<subject>_<sentence id>`` for a BIWI-style name 01–40, e01–e40);
 - ``frames``: a folder of per-frame meshes (``.obj``/``.ply``/``.vtk``, ordered by the last
-  number in the file name, numbered 1…T), one ``.npy`` or ``.npz`` (T, V, 3) array (an ``.npz``
-  holds exactly one), or a point cache (``.pc2``, ``.mdd``);
+  number in the file name, any consecutive run: 0-, 1- or N-based, ``fxh_data.numbering``), one
+  ``.npy`` or ``.npz`` (T, V, 3) array (an ``.npz`` holds exactly one), or a point cache
+  (``.pc2``, ``.mdd``);
 - ``audio``: a wav or flac; ``template``: the subject's neutral mesh (rows of a subject name the same);
 - ``fps``: the frames' rate (the dataset's rate is the one most rows have, or ``--source-fps``);
 - optional ``emotion`` (a label; rows without one are neutral), ``intensity`` (an integer ≥ 0),

@@ -25,6 +25,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.names import safe_text
 from ..io.safe_pickle import load_restricted
+from ..numbering import frame_run
 from . import (
     ARRAY,
     AUDIO,
@@ -144,14 +145,12 @@ class VOCASET(Corpus):
                 raise InputError(src, "expected a non-empty dict of frame → row", "unreadable")
             if not all(isinstance(n, (int, np.integer)) for n in frames):
                 raise InputError(src, "frame numbers are not integers", "unreadable")
-            numbers = sorted(frames)
-            if numbers != list(range(numbers[0], numbers[0] + len(numbers))):
-                raise InputError(src, "frame numbers are not consecutive", "unreadable")
-            rows = [frames[n] for n in numbers]
+            start = frame_run(frames, src)
+            rows = [frames[n] for n in sorted(frames)]
             bad = next((r for r in rows if not isinstance(r, (int, np.integer)) or not 0 <= r < len(stack)), None)
             if bad is not None:
                 raise InputError(src, f"row {bad!r} is outside {verts_label} ({len(stack)} rows)", "unreadable")
-            sink.stage_rows(entry, src, stack, verts_path, verts_label, [int(r) for r in rows])
+            sink.stage_rows(entry, src, stack, verts_path, verts_label, [int(r) for r in rows], int(start))
 
         _each_sequence(_load_index(index_path, index_label).get(part, {}), index_label, part, ARRAY, stage, sink)
 

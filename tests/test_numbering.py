@@ -1,0 +1,146 @@
+"""Issue 19 item 1: one frame-numbering rule for every reader. Any consecutive run of frame
+numbers is a sequence (0-, 1- or N-based), the manifest records where it starts, a gap is
+reported by its numbers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+from kit import frames_around, noise_audio, obj_bytes, ply_ascii, small_face, wav_bytes, write_vocaset
+
+from fxh_data.errors import InputError
+from fxh_data.numbering import frame_run
+from fxh_data.prepare import PrepareOptions, prepare
+from fxh_data.reader import PreparedDataset
+from fxh_data.validate import validate
+
+OPTS = dict(progress=False)
+FPS = 25
+
+
+def _write(path: str, data: bytes) -> None:
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+def _normalised(v: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """FaceXHuBERT's per-axis recipe: (v − mean(T)) / (max(T) − min(T))."""
+    return (v.astype(np.float64) - template.mean(0)) / (template.max(0) - template.min(0))
+
+
+# (sequence name, frame file names in the order written (not number order), numbers kept)
+BLENDER = [f"head_{n:06d}.obj" for n in (3, 0, 5, 1, 4, 2, 6)]  # Blender/Maya: name_000000.obj on
+CAPTURE = [f"{n:06d}.obj" for n in range(141, 101, -1)]  # Multiface/meshtalk: 000102.obj … 000141.obj
+ONE_GAP = [f"{n:06d}.obj" for n in range(102, 142) if n != 117]
+GAPS = [f"{n:06d}.obj" for n in range(102, 142) if n not in (117, 120, 121, 122)]
+ROWS = {"blender": BLENDER, "capture": CAPTURE, "one_gap": ONE_GAP, "gaps": GAPS}
+
+
+def _number(name: str) -> int:
+    return int(name.rsplit("_", 1)[-1].split(".")[0])
+
+
+def build_table(root: str) -> dict:
+    """A table whose rows are frame folders numbered as their sources write them; returns
+    {sequence: (frames in number order (T, V, 3) float32, template)}."""
+    template, faces = small_face(seed=7, n=24)
+    _write(f"{root}/S1/template.obj", obj_bytes(template, faces))
+    rows, expected = [], {}
+    for i, (seq, names) in enumerate(ROWS.items()):
+        numbers = sorted(_number(n) for n in names)
+        frames = frames_around(template, len(numbers), seed=i)
+        by_number = dict(zip(numbers, frames, strict=True))
+        for name in names:  # written out of number order: the reader must sort by number
+            _write(f"{root}/S1/{seq}/{name}", obj_bytes(by_number[_number(name)], faces))
+        pcm = (noise_audio(len(numbers) / FPS, 16000, seed=i) * 20000).astype(np.int16)
+        _write(f"{root}/audio/{seq}.wav", wav_bytes(pcm, 16000))
+        rows.append({"subject": "S1", "sequence": seq, "frames": f"S1/{seq}", "audio": f"audio/{seq}.wav",
+                     "template": "S1/template.obj", "fps": FPS})
+        expected[seq] = (np.stack([by_number[n] for n in numbers]), template)
+    with open(f"{root}/LIST.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return expected
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("numbered"))
+    expected = build_table(root)
+    out = str(tmp_path_factory.mktemp("prepared") / "ds")
+    prepare([f"{root}/LIST.csv"], out, PrepareOptions(corpus="table", **OPTS))
+    return expected, out
+
+
+def test_a_blender_and_a_capture_numbered_folder_are_prepared_in_number_order(table):
+    expected, out = table
+    ds = PreparedDataset(out)
+    assert [s["key"] for s in ds.manifest["samples"]] == ["S1_S_blender", "S1_S_capture"]
+    for seq, first in (("blender", 0), ("capture", 102)):
+        s = ds[f"S1_S_{seq}"]
+        frames, template = expected[seq]
+        assert s.vertices.shape == frames.shape
+        np.testing.assert_allclose(s.vertices, _normalised(frames, template), rtol=0, atol=2e-7)
+        assert s.meta["first_frame"] == first and s.meta["frames"] == len(frames)
+    assert validate(out).errors == []  # the manifest with its first frames passes its schema
+
+
+def test_gaps_are_reported_by_their_numbers(table):
+    _, out = table
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert {s["key"]: (s["reason"], s["message"], s["source"]) for s in m["skipped"]} == {
+        "S1_S_one_gap": ("unreadable", "frames 102–141: 117 missing", "LIST.csv:4: frames S1/one_gap"),
+        "S1_S_gaps": ("unreadable", "frames 102–141: 117, 120–122 missing", "LIST.csv:5: frames S1/gaps"),
+    }
+
+
+def test_a_zero_based_mesh_sequence_folder_is_read_from_frame_0(tmp_path):
+    template, faces = small_face(n=20)
+    root = tmp_path / "mesh"
+    _write(f"{root}/templates/S1.ply", ply_ascii(template, faces))
+    frames = frames_around(template, 8)
+    for n in (5, 0, 7, 2, 1, 6, 3, 4):
+        _write(f"{root}/S1/01/face_{n:06d}.ply", ply_ascii(frames[n], faces))
+    _write(f"{root}/audio/S1_01.wav", wav_bytes(noise_audio(8 / FPS, 16000), 16000))
+    out = str(tmp_path / "ds")
+    prepare([str(root)], out, PrepareOptions(corpus="meshseq", **OPTS))
+    ds = PreparedDataset(out)
+    assert ds.manifest["skipped"] == [] and ds.manifest["samples"][0]["first_frame"] == 0
+    np.testing.assert_allclose(ds["S1_01"].vertices, _normalised(frames, template), rtol=0, atol=2e-7)
+
+
+def test_vocaset_follows_the_same_rule(tmp_path):
+    voca = str(tmp_path / "voca")
+    arrays = write_vocaset(voca, {("FaceTalk_170728_03272_TA", "sentence01"): (24, 0.41)},
+                           extra_index={"FaceTalk_170728_03272_TA": {"sentence02": {0: 0, 1: 1, 3: 2, 4: 3, 9: 4}}})
+    out = str(tmp_path / "ds")
+    m = prepare([voca], out, PrepareOptions(corpus="vocaset", **OPTS)).manifest
+    assert [s["first_frame"] for s in m["samples"]] == [1]
+    assert [(s["key"], s["reason"], s["message"]) for s in m["skipped"]] == [
+        ("FaceTalk_170728_03272_TA_02", "unreadable", "frames 0–9: 2, 5–8 missing")]
+    assert len(arrays["index"]["FaceTalk_170728_03272_TA"]["sentence01"]) == 24
+
+
+def test_the_rule_and_its_bounded_message():
+    assert frame_run({0: "a", 1: "b", 2: "c"}, "x") == 0
+    assert frame_run([102, 104, 103], "x") == 102
+    assert frame_run([7], "x") == 7
+    with pytest.raises(InputError) as e:
+        frame_run(range(0, 2000, 2), "seq")  # 999 gaps: five named, the rest counted
+    assert (e.value.source, e.value.message, e.value.reason) == (
+        "seq", "frames 0–1998: 1, 3, 5, 7, 9 and 994 more gaps missing", "unreadable")
+    with pytest.raises(InputError) as e:
+        frame_run([1, 20_000_000], "seq")  # no range is built
+    assert e.value.message == "frames 1–20000000: 2–19999999 missing"
+    with pytest.raises(InputError) as e:
+        frame_run([-1, 0], "seq")
+    assert e.value.message == "frame number -1 is not from 0 to 999999999"
+    with pytest.raises(InputError) as e:
+        frame_run([], "seq")
+    assert e.value.message == "no frames in the sequence"
