@@ -7,12 +7,26 @@ from __future__ import annotations
 import csv
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from kit import frames_around, noise_audio, obj_bytes, ply_ascii, small_face, wav_bytes, write_vocaset
+from kit import (
+    frames_around,
+    noise_audio,
+    obj_bytes,
+    ply_ascii,
+    small_face,
+    tar_bytes,
+    vl_bytes,
+    wav_bytes,
+    write_tgz,
+    write_vocaset,
+)
 
 from fxh_data.errors import InputError
+from fxh_data.io.archive import MAX_FOLDER_DEPTH
 from fxh_data.numbering import frame_run
 from fxh_data.prepare import PrepareOptions, prepare
 from fxh_data.reader import PreparedDataset
@@ -144,3 +158,77 @@ def test_the_rule_and_its_bounded_message():
     with pytest.raises(InputError) as e:
         frame_run([], "seq")
     assert e.value.message == "no frames in the sequence"
+
+
+# --- item 8: no recursion on the input's depth ------------------------------------------------
+DEEP = 5000  # folders nested below 'deep/': past the recursion limit and, as one path, PATH_MAX (4096)
+
+
+def _nest(top: str, depth: int) -> None:
+    """``depth`` folders 'd' nested in ``top``, a mesh file at the bottom: made one level at a
+    time relative to an open folder (dir_fd), since the whole path is longer than PATH_MAX."""
+    fd = os.open(top, os.O_RDONLY | os.O_DIRECTORY)
+    for _ in range(depth):
+        os.mkdir("d", dir_fd=fd)
+        below = os.open("d", os.O_RDONLY | os.O_DIRECTORY, dir_fd=fd)
+        os.close(fd)
+        fd = below
+    out = os.open("f1.obj", os.O_WRONLY | os.O_CREAT, dir_fd=fd)
+    os.write(out, b"v 0 0 0\n")
+    os.close(out)
+    os.close(fd)
+
+
+def _unnest(top: str, depth: int) -> None:
+    """Remove what ``_nest`` made, bottom up, one level at a time (shutil.rmtree recurses)."""
+    fd = os.open(top, os.O_RDONLY | os.O_DIRECTORY)
+    for _ in range(depth):
+        below = os.open("d", os.O_RDONLY | os.O_DIRECTORY, dir_fd=fd)
+        os.close(fd)
+        fd = below
+    os.unlink("f1.obj", dir_fd=fd)
+    for _ in range(depth):
+        up = os.open("..", os.O_RDONLY | os.O_DIRECTORY, dir_fd=fd)
+        os.close(fd)
+        fd = up
+        os.rmdir("d", dir_fd=fd)
+    os.close(fd)
+
+
+def test_a_folder_nested_5000_deep_is_one_line_and_the_rest_is_prepared(tmp_path):
+    template, faces = small_face(n=20)
+    root = tmp_path / "mesh"
+    _write(f"{root}/templates/S1.ply", ply_ascii(template, faces))
+    for n, frame in enumerate(frames_around(template, 8), 1):
+        _write(f"{root}/S1/01/face_{n}.ply", ply_ascii(frame, faces))
+    _write(f"{root}/audio/S1_01.wav", wav_bytes(noise_audio(8 / FPS, 16000), 16000))
+    os.makedirs(root / "deep")
+    _nest(str(root / "deep"), DEEP)
+    try:
+        out = tmp_path / "ds"
+        p = subprocess.run([sys.executable, "-m", "fxh_cli.data", "prepare", "--from", "meshseq", str(root),
+                            "-o", str(out)], capture_output=True, text=True, timeout=120)
+    finally:
+        _unnest(str(root / "deep"), DEEP)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr[-2000:]
+    m = json.load(open(out / "manifest.json"))
+    assert [s["key"] for s in m["samples"]] == ["S1_01"]
+    skipped = "mesh/deep/" + "/".join(["d"] * MAX_FOLDER_DEPTH)  # 65 levels below the source, and all below it
+    assert [(r["source"], r["reason"], r["message"]) for r in m["rejected"]] == [
+        (skipped, "unsafe_member", "folder more than 64 levels deep (it and all below it), not read")]
+    printed = p.stdout + p.stderr
+    assert sum("levels deep" in line for line in printed.splitlines()) == 1, printed
+
+
+def test_an_archive_with_a_member_nested_5000_deep_is_read_whole(tmp_path):
+    template, faces = small_face()
+    frames = frames_around(template, 8)
+    deep = "/".join(["d"] * DEEP) + "/notes.txt"  # a PAX long name of 10,009 characters
+    seq = tar_bytes({f"frame_{n:03d}.vl": vl_bytes(f) for n, f in enumerate(frames, 1)} | {f"01/{deep}": b"x"})
+    write_tgz(str(tmp_path / "faces01.tgz"), {"faces/F1.obj": obj_bytes(template, faces), "faces/F1/01.tar": seq,
+                                              deep: b"x", "audio/F1_01_cut.wav": wav_bytes(noise_audio(8 / FPS, 16000),
+                                                                                           16000)})
+    m = prepare([str(tmp_path / "faces01.tgz")], str(tmp_path / "ds"), PrepareOptions(**OPTS)).manifest
+    assert [s["key"] for s in m["samples"]] == ["F1_01"] and m["samples"][0]["first_frame"] == 1
+    assert m["rejected"] == [] and [(r["count"], r["examples"]) for r in m["ignored"]] == [
+        (1, [f"faces01.tgz:{deep}"])]

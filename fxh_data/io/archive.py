@@ -36,6 +36,10 @@ ARCHIVE_SUFFIXES = (".tgz", ".tar.gz", ".tar")
 # whatever its header claims: BIWI's largest members (sequence tars) are ~100 MB; ten times that
 # still fits a laptop. A member claiming more is reported and streamed past, nothing allocated.
 MAX_MEMBER_BYTES = 1 << 30
+# Folders below a given source that are walked: the corpora's layouts are a few levels deep
+# (faces0N/faces/<S>/<seq>/frame_NNN.vl); far deeper is no corpus (a loop of bind mounts, a
+# hostile tree) and each message names its path, which this keeps short.
+MAX_FOLDER_DEPTH = 64
 # A PAX extended header or GNU long name carries a name and a few attributes: GNU tar, bsdtar and
 # tarfile write a few hundred bytes. Far more is a damaged or hostile archive, not a longer name.
 MAX_EXTENDED_HEADER_BYTES = 1 << 20
@@ -403,23 +407,39 @@ def file_kind(path: str) -> str | None:
 
 def walk_folder(root: str) -> Iterator[tuple[str, str, str | None]]:
     """(relative path with '/', absolute path, problem) of every entry below ``root``, in sorted
-    order. ``problem`` is None for a regular file, else why it is not read (a fifo, socket,
-    device, broken link, a linked folder, which is not followed, or an unreadable folder)."""
-    unreadable: list[OSError] = []
-    for dirpath, dirnames, filenames in os.walk(root, onerror=unreadable.append):
-        while unreadable:
-            exc = unreadable.pop()
-            yield os.path.relpath(exc.filename, root).replace(os.sep, "/"), exc.filename, \
-                f"unreadable folder ({exc.strerror})"
-        linked = sorted(d for d in dirnames if os.path.islink(os.path.join(dirpath, d)))
-        dirnames[:] = sorted(d for d in dirnames if d not in linked)
-        for name in sorted(filenames + linked):
-            full = os.path.join(dirpath, name)
+    order (a folder's files, then each of its folders in turn). ``problem`` is None for a regular
+    file, else why it is not read (a fifo, socket, device, broken link, a linked folder, which is
+    not followed, an unreadable folder, or a folder more than ``MAX_FOLDER_DEPTH`` levels below
+    ``root``, named once for all it holds). Iterative: no recursion on the input's depth."""
+    pending: list[tuple[str, int]] = [("", 0)]  # (folder relative to root, its depth): a stack, depth first
+    while pending:
+        rel, depth = pending.pop()
+        folder = os.path.join(root, rel) if rel else root
+        try:
+            with os.scandir(folder) as it:
+                entries = list(it)
+        except OSError as exc:
+            yield rel or ".", folder, f"unreadable folder ({exc.strerror})"
+            continue
+        folders, files = [], []
+        for e in entries:
+            try:
+                is_dir = e.is_dir()  # (follows a link: a linked folder is named, not followed)
+            except OSError:
+                is_dir = False
+            (folders if is_dir else files).append(e.name)
+        linked = {d for d in folders if os.path.islink(os.path.join(folder, d))}
+        for name in sorted(files + list(linked)):
+            full = os.path.join(folder, name)
             kind = "symbolic link to a folder (not followed)" if name in linked else file_kind(full)
-            yield os.path.relpath(full, root).replace(os.sep, "/"), full, kind
-    for exc in unreadable:
-        yield (os.path.relpath(exc.filename, root).replace(os.sep, "/"), exc.filename,
-               f"unreadable folder ({exc.strerror})")
+            yield f"{rel}/{name}" if rel else name, full, kind
+        below = sorted(d for d in folders if d not in linked)
+        if depth == MAX_FOLDER_DEPTH:
+            for name in below:
+                yield (f"{rel}/{name}", os.path.join(folder, name),
+                       f"folder more than {MAX_FOLDER_DEPTH} levels deep (it and all below it)")
+            continue
+        pending.extend((f"{rel}/{name}" if rel else name, depth + 1) for name in reversed(below))
 
 
 def open_regular(path: str, label: str | None = None) -> BinaryIO:
