@@ -23,7 +23,7 @@ from typing import TypeVar
 import numpy as np
 
 from . import __version__
-from .align import SAMPLE_RATE, align
+from .align import CAPTURE_RATES, SAMPLE_RATE, align, rate_hint
 from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, corpora, get_corpus, natural_key
 from .errors import DatasetError, InputError
 from .faults import crash_point
@@ -493,8 +493,10 @@ def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, 
                  sound.source)
             continue
         if not al.within(opts.tolerance_s) and not opts.allow_misaligned:
+            hint = rate_hint(scan.frames, al.audio_samples, opts.source_fps, opts.tolerance_s,
+                             {c.source_fps for c in corpora().values()}.union(CAPTURE_RATES))
             skip("misaligned", f"audio {al.audio_samples / SAMPLE_RATE:.3f} s vs scan "
-                 f"{al.scan_frames / opts.fps:.3f} s (mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s)",
+                 f"{al.scan_frames / opts.fps:.3f} s (mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s){hint}",
                  sound.source)
             continue
         plan.samples.append(PlannedSample(seq, al, scan, sound))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import pickle
 import subprocess
 import sys
 
@@ -25,6 +26,7 @@ from kit import (
     write_vocaset,
 )
 
+from fxh_data.align import CAPTURE_RATES, rate_hint
 from fxh_data.errors import InputError
 from fxh_data.io.archive import MAX_FOLDER_DEPTH
 from fxh_data.numbering import frame_run
@@ -232,3 +234,33 @@ def test_an_archive_with_a_member_nested_5000_deep_is_read_whole(tmp_path):
     assert [s["key"] for s in m["samples"]] == ["F1_01"] and m["samples"][0]["first_frame"] == 1
     assert m["rejected"] == [] and [(r["count"], r["examples"]) for r in m["ignored"]] == [
         (1, [f"faces01.tgz:{deep}"])]
+
+
+# --- item 6: a hint where the audio/scan ratio matches a known rate -------------------------------
+def test_vocaset_named_trainers_layout_without_source_fps_hints_at_60_fps(tmp_path):
+    """FaceFormer's VOCASET arrays are 60 fps; read as the layout's default 25 fps, 90 frames last
+    3.6 s beside 1.5 s of audio: the skip names the rate that fits."""
+    template, faces = small_face(seed=3, n=24)
+    root = tmp_path / "ff"
+    name = "FaceTalk_170728_03272_TA_sentence01"
+    os.makedirs(root / "vertices_npy")
+    np.save(root / "vertices_npy" / f"{name}.npy", frames_around(template, 90).reshape(90, -1))
+    _write(f"{root}/wav/{name}.wav", wav_bytes(noise_audio(1.5, 16000), 16000))
+    with open(root / "templates.pkl", "wb") as f:
+        pickle.dump({"FaceTalk_170728_03272_TA": template}, f, protocol=2)
+    _write(f"{root}/templates/topology.ply", ply_ascii(template, faces))
+    m = prepare([str(root)], str(tmp_path / "ds"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
+    assert [(s["key"], s["reason"], s["message"]) for s in m["skipped"]] == [
+        ("FaceTalk_170728_03272_TA_01", "misaligned", "audio 1.500 s vs scan 3.600 s (mismatch -2.100 s > 0.2 s) "
+         "(the ratio 2.40 is 60 fps read as 25: --source-fps 60?)")]
+    m = prepare([str(root)], str(tmp_path / "ds60"), PrepareOptions(corpus="faceformer", source_fps=60,
+                                                                     **OPTS)).manifest
+    assert m["skipped"] == [] and [(s["key"], s["frames"]) for s in m["samples"]] == [
+        ("FaceTalk_170728_03272_TA_01", 90)]
+
+
+def test_no_hint_where_no_known_rate_fits():
+    assert rate_hint(90, 24000, 25, 0.2, CAPTURE_RATES) == " (the ratio 2.40 is 60 fps read as 25: --source-fps 60?)"
+    assert rate_hint(90, 48000, 25, 0.2, CAPTURE_RATES) == " (the ratio 1.20 is 30 fps read as 25: --source-fps 30?)"
+    assert rate_hint(90, 40000, 25, 0.2, CAPTURE_RATES) == ""  # 36 fps: no known rate within 0.2 s
+    assert rate_hint(90, 0, 25, 0.2, CAPTURE_RATES) == ""
