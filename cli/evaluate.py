@@ -114,6 +114,11 @@ def _score(args: argparse.Namespace) -> dict:
     return r
 
 
+def _raw_units(units: str) -> str:
+    """The raw columns' unit as the header names it: the dataset's declared one."""
+    return "the corpus' own units (not declared: prepare --units)" if units == "raw units" else units
+
+
 def _table(r: dict) -> str:
     """fxh-eval's table: what was scored and in which units, then a row per method."""
     cols = list(next(iter(r["results"].values())))
@@ -127,7 +132,7 @@ def _table(r: dict) -> str:
     width = max(12, *(len(n) + 2 for n in r["results"]))
     lines = [source,
              f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; normalised units: "
-             f"{r['normalisation']} ({r['normalised_units']}); raw: the corpus' units, BIWI mm, VOCASET m; "
+             f"{r['normalisation']} ({r['normalised_units']}); raw: {_raw_units(r['raw_units'])}; "
              "LVE/FDD squared units" + ("" if r["regions"] else "; LVE/FDD not computed: no regions for this "
                                                                 "topology, see --regions"),
              f"{'':<{width}}" + "".join(f"{k.removesuffix('_raw').upper() + (' raw' if k.endswith('_raw') else ''):>12}"

@@ -32,10 +32,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fxh_data.animation import dataset_space, dataset_units
     from fxh_data.manifest import load_manifest
     from fxh_data.summary import summarise
 
-    s = summarise(load_manifest(args.dataset))
+    m = load_manifest(args.dataset)
+    space = dataset_space(m)
+    s = {**summarise(m), "units": dataset_units(m), "axes": None if space is None else {"up": space.up,
+                                                                                          "front": space.front}}
     if args.plot:
         from fxh_data.io.outdir import check_new_file
         from fxh_data.plots import write_plot
@@ -57,6 +61,8 @@ def _print_inspect(s: dict) -> None:
     print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, "
           f"{t['frames']} frames ({t['seconds'] / 60:.1f} min at {s['fps']} fps), {s['vertices']} vertices, "
           f"recipe {s['recipe']}, {s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
+    axes = "axes not declared" if s["axes"] is None else f"up {s['axes']['up']}, front {s['axes']['front']}"
+    print(f"space: {s['units']}, {axes}")
     w = max([10] + [len(n) + 2 for n in s["subjects"]])  # VOCASET's names are 24 characters
     print(f"\n{'subject':<{w}}{'samples':>8}{'frames':>9}{'seconds':>10}")
     for name, v in s["subjects"].items():

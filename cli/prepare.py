@@ -19,6 +19,7 @@ examples:
   fxh-data prepare --from vocaset /data/VOCASET -o prepared_voca/     # 60 → 30 fps, FLAME .ply inside
   fxh-data prepare --from faceformer /data/FaceFormer/vocaset --source-fps 60 --fps 30 -o prepared_voca/
   fxh-data prepare corpus/*.tgz -o prepared/ --json --quiet   # the summary as JSON, for scripts
+  fxh-data prepare --from table ict.csv -o prepared_ict/ --units cm --up +y --front +z --recipe codetalker
 """
 RESUME_HINT = "rerun the same command to resume"
 MB = 10**6  # --shard-mb's unit, bytes
@@ -66,6 +67,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help="rebuild a dataset folder made by another command (the sources are checked first)")
     pr.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bars)")
     pr.add_argument("--quiet", action="store_true", help="no progress bars")
+    from fxh_data.corpora import UNIT_METRES
+
+    known = "; ".join(f"{name} {c.space.unit}, up {c.space.up}, front {c.space.front}"
+                      for name, c in layouts.items() if c.space is not None)
+    pr.add_argument("--units", choices=list(UNIT_METRES),
+                    help=f"the raw coordinates' unit, for the whole corpus (default: the corpus' — {known}; else "
+                         "not declared, or unitless where --up/--front are given); a table's units column overrides")
+    pr.add_argument("--up", metavar="AXIS",
+                    help="the raw axis from chin to forehead, e.g. +y or -z (default: the corpus', else +y where "
+                         "--units or --front is given); a table's up column overrides")
+    pr.add_argument("--front", metavar="AXIS",
+                    help="the raw axis the face looks along, e.g. +z (default: the corpus', else +z where --units "
+                         "or --up is given); a table's front column overrides. The codetalker recipe rotates the "
+                         "declared axes to +y up, +z front (BIWI and undeclared axes: π about x)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                           vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
                           allow_misaligned=args.allow_misaligned, shard_bytes=max(1, int(args.shard_mb * MB)),
-                          jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json))
+                          jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json),
+                          units=args.units, up=args.up, front=args.front)
     start = time.perf_counter()
     result = prepare(args.sources, args.out, opts)
     m = result.manifest

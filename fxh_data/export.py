@@ -184,7 +184,7 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
     ``out``), or a vertex animation texture (``VAT``: ``out``.exr, half floats unless not
     ``half``, with its .json sidecar and .glb mesh). Files are new unless ``force``, never the
     inputs. Returns what was written (``fxh-data export --json``)."""
-    from .animation import blender_import, corpus_space, write_cache, write_mesh_frames
+    from .animation import blender_import, dataset_space, write_cache, write_mesh_frames
     from .io.mesh import write_obj
     from .sequences import check_outputs, file_named, shown
 
@@ -195,7 +195,7 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
         raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
     seq = shown(ds, key, npy, subject)
     frames = seq.truth if seq.prediction is None else seq.prediction
-    space = corpus_space(ds.manifest["corpus"])
+    space = dataset_space(ds.manifest, seq.subject)  # the subject's declared units and axes
     if fmt == VAT:
         from .vat import write_vat
 

@@ -24,7 +24,24 @@ import numpy as np
 
 from . import __version__
 from .align import SAMPLE_RATE, align
-from .corpora import ARRAY, AUDIO, FRAME, SEQUENCE, TEMPLATE, SequenceId, corpora, get_corpus, natural_key
+from .corpora import (
+    ARRAY,
+    AUDIO,
+    AXIS_RULE,
+    FRAME,
+    PI_ABOUT_X,
+    SEQUENCE,
+    TARGET_FRONT,
+    TARGET_UP,
+    TEMPLATE,
+    UNIT_METRES,
+    CorpusSpace,
+    SequenceId,
+    corpora,
+    get_corpus,
+    natural_key,
+    parse_axis,
+)
 from .errors import DatasetError, InputError
 from .faults import crash_point
 from .io.atomic import npz_bytes, write_bytes, write_json
@@ -97,6 +114,11 @@ class PrepareOptions:
     jobs: int = 1  # worker processes, 1 to MAX_JOBS
     force: bool = False
     progress: bool = True
+    # The corpus' space, where its files do not say it (a table's units/up/front cells override):
+    # units (one of fxh_data.corpora.UNIT_METRES), up and front raw axes ('+y', '-z'…); None: the corpus'.
+    units: str | None = None
+    up: str | None = None
+    front: str | None = None
 
     def __post_init__(self) -> None:
         self.corpus = _choice("corpus", self.corpus, "corpus", list(corpora()))
@@ -111,6 +133,32 @@ class PrepareOptions:
         for name in ("allow_misaligned", "force", "progress"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PrepareOptions.{name}: {getattr(self, name)!r} must be True or False")
+        if self.units is not None:
+            self.units = _choice("units", self.units, "unit", list(UNIT_METRES))
+        for name in ("up", "front"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or parse_axis(value) is None):
+                raise ValueError(f"PrepareOptions.{name}: {value!r} is not {AXIS_RULE}")
+            setattr(self, name, None if value is None else parse_axis(value))
+        try:
+            self.space_for({})
+        except ValueError as exc:
+            raise ValueError(f"PrepareOptions: {exc}") from None
+
+    def space_for(self, declared: dict[str, str]) -> CorpusSpace | None:
+        """The space of a subject whose files declare ``declared`` ({"units"/"up"/"front": cell}):
+        each part from its cell, else these options, else the corpus' ``space``; unitless where
+        axes but no units are given, y up and front +z where units but no axes are; None where
+        nothing is declared anywhere. ValueError (one line) for a bad or inconsistent declaration."""
+        known = get_corpus(self.corpus).space
+        given = {"units": self.units, "up": self.up, "front": self.front,
+                 **{k: v for k, v in declared.items() if v}}
+        if known is None and not any(given.values()):
+            return None
+        base = known or CorpusSpace.declared("unitless", TARGET_UP, TARGET_FRONT)
+        if known is None and given["units"] is None:
+            given["units"] = "unitless" if given["up"] or given["front"] else None
+        return CorpusSpace.declared(given["units"] or base.unit, given["up"] or base.up, given["front"] or base.front)
 
     @property
     def frame_step(self) -> int:
@@ -165,6 +213,7 @@ class Plan:
     templates: dict[str, StagedTemplate] = field(default_factory=dict)  # by subject
     topologies: list[StagedTemplate] = field(default_factory=list)  # meshes lending faces to templates without
     stats: dict[str, SubjectStats] = field(default_factory=dict)
+    spaces: dict[str, CorpusSpace | None] = field(default_factory=dict)  # by subject: its declared space
     n_sequences: int = 0
     emotions: list[str] = field(default_factory=list)  # the emotion vocabulary: the conditioning one-hot's order
 
@@ -222,6 +271,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)
     task_plan = plan_tasks(sources, corpus)
+    declared = corpus.declared_spaces(sources)
     request = _request(sources, opts, task_plan)
     with OutputFolder(out, "dataset", legacy=_is_legacy_dataset) as folder:
         try:
@@ -233,7 +283,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
             return PrepareResult(done, up_to_date=True)
         folder.write_marker(request)
         folder.clear_partials(_is_own_name)
-        manifest = _build(task_plan, opts, out)
+        manifest = _build(task_plan, opts, out, declared)
         if not manifest["samples"]:  # a failed run: its report is returned, no empty dataset stays behind
             _clear_dataset(out)
             os.remove(folder.marker)
@@ -241,12 +291,12 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     return PrepareResult(manifest)
 
 
-def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str) -> dict:
+def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[str, dict[str, str]]) -> dict:
     work = os.path.join(out, WORK)
     for sub in ("tasks", "raw", "audio", "templates", "shards"):
         os.makedirs(os.path.join(work, sub), exist_ok=True)
     markers = _run_stage1(task_plan, opts, work)
-    plan = _plan(task_plan, markers, opts, work)
+    plan = _plan(task_plan, markers, opts, work, declared)
     _assign_shards(plan, opts)
     templates_npz = _templates_npz(plan, work, opts)
     shard_records = _run_stage2(plan, opts, work, out, templates_npz)
@@ -263,7 +313,7 @@ def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str) -> dict:
 
 # --- the output folder ------------------------------------------------------------------------
 _REQUEST_OPTIONS = ("corpus", "fps", "source_fps", "recipe", "vertex_dtype", "tolerance_s", "allow_misaligned",
-                    "shard_bytes")  # what the output depends on (not --jobs, --force, progress)
+                    "shard_bytes", "units", "up", "front")  # what the output depends on (not --jobs, --force, progress)
 
 
 def _request(sources: list[str], opts: PrepareOptions, task_plan: TaskPlan) -> dict:
@@ -387,7 +437,8 @@ def _read_record(path: str, parse: Callable[[object], R]) -> R | None:
 
 
 # --- planning ---------------------------------------------------------------------------------
-def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str) -> Plan:
+def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str,
+          declared: dict[str, dict[str, str]]) -> Plan:
     plan = Plan()
     plan.rejected.extend(Rejected(p.source, p.reason, p.message) for p in task_plan.problems)
     scans: dict[SequenceId, list[StagedScan]] = {}
@@ -428,7 +479,13 @@ def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, 
                                           f"second template for {subject}; {chosen.source} is used"))
         verts, faces = _template_arrays(plan, work, chosen)
         try:
-            stats = subject_stats(verts, faces, opts.recipe, chosen.source)
+            try:
+                space = opts.space_for(declared.get(subject, {}))
+            except ValueError as exc:
+                raise InputError(chosen.source, f"{subject}'s space: {exc}", "unreadable") from None
+            stats = subject_stats(verts, faces, opts.recipe, chosen.source,
+                                  PI_ABOUT_X if space is None else space.rotation())
+            plan.spaces[subject] = space
             with np.errstate(over="ignore"):  # a float32 overflow is what the check refuses
                 fault = template_fault(subject, verts, normalise(verts, stats), stats)  # validate's own check
             if fault is not None:
@@ -585,10 +642,15 @@ def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
 
 
 def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
-    doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")},
+    doc = {"opts": {k: v for k, v in asdict(opts).items() if k not in ("jobs", "force", "progress")
+                    and not (k in ("units", "up", "front") and v is None)},  # as before they were options
            "samples": [s.to_json() for s in plan.samples],
            "emotions": plan.emotions,
            "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
+    known = get_corpus(opts.corpus).space
+    spaces = {k: v.to_json() for k, v in plan.spaces.items() if v is not None and v != known}
+    if spaces:  # a table's declarations (the default path hashes as before they were made)
+        doc["spaces"] = spaces
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -679,7 +741,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
             members: dict[str, Member] = {}
             per_frame = None
             if opts.recipe == "codetalker":
-                per_frame = np.concatenate([frame_stats(raw[i:i + _CHUNK_FRAMES], faces)
+                per_frame = np.concatenate([frame_stats(raw[i:i + _CHUNK_FRAMES], faces, st.rotation)
                                             for i in range(0, t, _CHUNK_FRAMES)])
             template = templates[f"{s.sequence.subject}.normalised"]
             sample_err = [0.0]
@@ -746,7 +808,9 @@ def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_
     for subject in sorted(plan.templates, key=natural_key):
         subjects[subject] = {"template_source": plan.templates[subject].source,
                              "vertices": plan.templates[subject].vertices,
-                             "samples": sum(1 for e in samples if e.subject == subject)}
+                             "samples": sum(1 for e in samples if e.subject == subject),
+                             "space": None if plan.spaces.get(subject) is None else plan.spaces[subject].to_json()}
+    spaces = {json.dumps(v["space"]) for v in subjects.values()}
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -760,6 +824,8 @@ def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_
         "vertices": samples[0].members[vertex_member(opts.vertex_dtype)[0]].shape[1] if samples else 0,
         "vertex_encoding": opts.vertex_dtype,
         "float16_max_error": max(f16) if f16 else None,
+        # the dataset's units and axes where its subjects share them (else null: see each subject's)
+        "space": json.loads(next(iter(spaces))) if len(spaces) == 1 else None,
         "normalisation": {"recipe": opts.recipe,
                           "subjects": {k: plan.stats[k].to_json() for k in subjects}},
         "alignment": {"tolerance_s": opts.tolerance_s, "allow_misaligned": opts.allow_misaligned,

@@ -262,7 +262,7 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
     its contact sheet ``out``.png, with the recording ``audio`` or else the sample's. The camera
     frames ``subject``'s template (default: the sample's, else the first). Files are new unless
     ``force``, never an input."""
-    from .animation import unit_name
+    from .animation import dataset_space
     from .reader import PreparedDataset
     from .sequences import check_outputs, file_named, shown
 
@@ -271,7 +271,8 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
         raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
     seq = shown(ds, key, npy, subject)
     fps = ds.manifest["fps"]
-    unit = unit_name(ds.manifest["corpus"])
+    space = dataset_space(ds.manifest, seq.subject)  # the colour bar's unit: the shown subject's
+    unit = "raw units" if space is None else space.unit
     panels = make_panels(seq.truth, seq.prediction, unit)
     sound = recording(audio, seq.sample, len(panels[0].frames), fps)
     video = file_named(out, "mp4")

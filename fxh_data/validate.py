@@ -228,7 +228,7 @@ def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
         return [f"{MANIFEST}: no usable normalisation statistics for {subject}"]
     faces = arrays.get(f"{subject}.faces", arrays.get("faces"))
     try:
-        expected = subject_stats(raw, faces, m["normalisation"]["recipe"], subject)
+        expected = subject_stats(raw, faces, m["normalisation"]["recipe"], subject, stored.rotation)
     except (InputError, ValueError) as exc:
         return [f"{name}: template {subject}: {exc}"]
     if stored.mean.shape != (3,) or stored.scale.shape != (3,) or stored.recipe != expected.recipe \

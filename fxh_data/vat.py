@@ -1,14 +1,16 @@
 """Vertex animation textures (VAT) for game engines and DCC tools, written with OpenEXR.
 
-Mesh and texture are in glTF's space where the corpus' units and axes are known
-(``Corpus.space``): metres, +Y up, the face looking along +Z; BIWI's millimetres in camera
-coordinates are rotated by π about x and scaled by 1/1000, VOCASET's FLAME metres are already
-there. Elsewhere both keep the raw units and axes. The texture holds offsets from the companion
-mesh's rest positions, in the same units and axes, one pixel per vertex (R, G, B = x, y, z)
-and one frame per block of rows: with width W = min(V, max_width) a frame takes R = ceil(V / W)
-rows, vertex v of frame t sits at column v mod W, row t·R + v div W (rows counted from the top,
-as the image is stored). Half or float, ZIP (lossless) compression; the offset bounds, units,
-frame count, rows per frame and fps are header attributes and a JSON sidecar.
+Mesh and texture are in glTF's space where the dataset's units and axes are known (the
+manifest's ``space``, by default ``Corpus.space``): metres, +Y up, the face looking along +Z;
+BIWI's millimetres in camera coordinates are rotated by π about x and scaled by 1/1000,
+VOCASET's FLAME metres are already there, a declared centimetre mesh is scaled by 1/100 (a
+unitless one is rotated, not scaled). Elsewhere both keep the raw units and axes. The texture
+holds offsets from the companion mesh's rest positions, in the same units and axes, one pixel
+per vertex (R, G, B = x, y, z) and one frame per block of rows: with width W = min(V, max_width)
+a frame takes R = ceil(V / W) rows, vertex v of frame t sits at column v mod W, row t·R + v div W
+(rows counted from the top, as the image is stored). Half or float, ZIP (lossless) compression;
+the offset bounds, units, frame count, rows per frame and fps are header attributes and a JSON
+sidecar.
 
 The companion mesh is glTF 2.0 binary (.glb): the rest positions, the triangles, and in its
 second UV channel (TEXCOORD_1) each vertex's lookup coordinate in frame 0,
@@ -35,11 +37,12 @@ GLTF_AXES = "glTF's: +Y up, the face looking along +Z"
 
 def to_gltf(space: CorpusSpace | None) -> np.ndarray:
     """(3, 3) matrix from a corpus' raw coordinates to glTF's space (metres, +Y up, front +Z);
-    the identity when the corpus' space is not known."""
+    the identity when the corpus' space is not known; no scale for a unitless one."""
     if space is None:
         return np.eye(3)
     up, front = axis_vector(space.up), axis_vector(space.front)
-    return np.stack([np.cross(up, front), up, front]) * space.metres  # rows: raw axes that become x, y, z
+    scale = 1.0 if space.metres is None else space.metres
+    return np.stack([np.cross(up, front), up, front]) * scale  # rows: raw axes that become x, y, z
 
 
 def layout(n_vertices: int, max_width: int = MAX_WIDTH) -> tuple[int, int]:
@@ -110,7 +113,7 @@ def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray
     raw_to_out = to_gltf(space)
     rest = np.asarray(rest, np.float64)
     offsets = (np.asarray(frames, np.float64) - rest) @ raw_to_out.T
-    units = "raw units" if space is None else "m"
+    units = "raw units" if space is None else "unitless" if space.metres is None else "m"
     img = vat_image(offsets.astype(np.float32), max_width)
     width, rows = layout(offsets.shape[1], max_width)
     meta = {"frames": int(offsets.shape[0]), "vertices": int(offsets.shape[1]), "fps": float(fps), "width": width,

@@ -3,7 +3,8 @@ mean offset per vertex), for fxh's own model or for any model's predictions save
 
 Metrics (``metrics``, docs/facts.md §6): MVE, LVE, FDD and FaceXHuBERT's mean face vertex error
 (MFVE), each in the dataset's normalised units (named by its recipe: see ``RECIPE_UNITS``) and,
-through the stored normalisation, in the corpus' raw units (BIWI: millimetres; VOCASET: metres),
+through the stored normalisation, in the dataset's raw units (its manifest's declared units: BIWI
+millimetres, VOCASET metres, a table's --units; named by the result's ``units``),
 keys ``mve`` and ``mve_raw`` and so on. Upstream computes the MFVE on the normalised vertices.
 
 LVE and FDD need the lip and upper-face vertex lists of the topology: bundled for BIWI, given
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fxh_data.animation import dataset_units
 from fxh_data.assets import biwi_region, read_region
 from fxh_data.corpora.biwi import BIWI_VERTICES
 from fxh_data.errors import DatasetError
@@ -45,7 +47,8 @@ UNITS = ("raw", "normalised")
 RECIPE_UNITS = {
     "faceXhubert": "FaceXHuBERT's: per axis, the subject template's range",
     "isotropic": "the subject template's largest axis range",
-    "codetalker": "unit surface area per frame: FaceFormer's and CodeTalker's LVE units",
+    "codetalker": "unit surface area per frame: FaceFormer's and CodeTalker's BIWI LVE units",
+    "none": "the raw units (no normalisation): CodeTalker's VOCASET LVE units",
 }
 
 # One prediction of a sequence: (T, V, 3) in normalised units and (T, V, 3) float64 in raw units
@@ -191,6 +194,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
     return {"split": split, "preset": preset or ds.manifest["default_split"], "sequences": len(keys),
             "frames": frames, "fps": ds.manifest["fps"],
             "normalisation": recipe, "normalised_units": RECIPE_UNITS.get(recipe, recipe),
+            "raw_units": dataset_units(ds.manifest),
             "regions": "biwi" if bundled else "given" if regions is not None else None,
             "surface": "exact" if surface else None,
             "results": {name: summarise([r for r in rows if r["method"] == name]) for name in methods},

@@ -31,15 +31,69 @@ ENTRY_POINT_GROUP = "fxh.corpora"
 MAX_REASON = 300  # characters of a left-out plugin's error that its warning line shows
 
 
+UNIT_METRES: dict[str, float | None] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "unitless": None}  # metres per unit
+_AXIS = re.compile(r"^([+-]?)([xyzXYZ])$")
+AXIS_RULE = "an axis such as +y, -z or x"
+# The frame the codetalker recipe rotates every face into: y up, looking along +z (FLAME's, VOCASET's;
+# BIWI's camera frame, y down and looking along −z, gets CodeTalker's π about x: docs/facts.md §2).
+TARGET_UP, TARGET_FRONT = "Y", "Z"
+
+
+def parse_axis(text: str) -> str | None:
+    """``"+y"``, ``"y"``, ``"-Z"`` → ``"Y"``, ``"Y"``, ``"-Z"`` (CorpusSpace's spelling); None for no axis."""
+    m = _AXIS.match(text.strip()) if isinstance(text, str) else None
+    return None if m is None else ("-" if m[1] == "-" else "") + m[2].upper()
+
+
 @dataclass(frozen=True)
 class CorpusSpace:
-    """Where a corpus' raw coordinates put a face: ``unit`` and metres per raw unit; ``up``, the
-    raw axis from chin to forehead, and ``front``, the raw axis the face looks along (``"-Y"``…)."""
+    """Where a corpus' raw coordinates put a face: ``unit`` (one of ``UNIT_METRES``) and metres per
+    raw unit (None: unitless); ``up``, the raw axis from chin to forehead, and ``front``, the raw
+    axis the face looks along (``"-Y"``…)."""
 
     unit: str
-    metres: float
+    metres: float | None
     up: str
     front: str
+
+    @classmethod
+    def declared(cls, unit: str, up: str, front: str) -> CorpusSpace:
+        """The space a user declares (``unit`` m/cm/mm/unitless, axes as ``parse_axis`` reads them);
+        ValueError, one line, for an unknown unit or axis, or ``up`` and ``front`` on one line."""
+        if unit not in UNIT_METRES:
+            raise ValueError(f"units {unit!r}: choose one of {', '.join(UNIT_METRES)}")
+        axes = parse_axis(up), parse_axis(front)
+        for name, text, axis in (("up", up, axes[0]), ("front", front, axes[1])):
+            if axis is None:
+                raise ValueError(f"{name} axis {text!r} is not {AXIS_RULE}")
+        if axes[0][-1] == axes[1][-1]:
+            raise ValueError(f"up {up!r} and front {front!r} lie on one axis: they must be perpendicular")
+        return cls(unit, UNIT_METRES[unit], *axes)
+
+    def rotation(self) -> tuple[tuple[int, int], ...]:
+        """The rotation taking these axes to ``TARGET_UP``/``TARGET_FRONT`` (y up, front +z), a
+        signed permutation: for each target axis x, y, z, (the raw axis it is, its sign).
+        BIWI's (−Y up, −Z front) → ((0, 1), (1, −1), (2, −1)), π about x; y up, +z front → the identity."""
+        up, front = _signed(self.up), _signed(self.front)
+        side = next(a for a in range(3) if a not in (up[0], front[0]))  # up × front, right-handed
+        u, f = np.zeros(3), np.zeros(3)
+        u[up[0]], f[front[0]] = up[1], front[1]
+        return (side, int(np.cross(u, f)[side])), up, front
+
+    def to_json(self) -> dict:
+        return {"units": self.unit, "metres": self.metres, "up": self.up, "front": self.front}
+
+    @classmethod
+    def from_json(cls, d: dict) -> CorpusSpace:
+        return cls.declared(d["units"], d["up"], d["front"])
+
+
+IDENTITY_ROTATION = ((0, 1), (1, 1), (2, 1))
+PI_ABOUT_X = ((0, 1), (1, -1), (2, -1))  # BIWI's camera frame → y up, front +z (CodeTalker's rotation)
+
+
+def _signed(axis: str) -> tuple[int, int]:
+    return "XYZ".index(axis[-1]), -1 if axis.startswith("-") else 1
 
 
 BIWI_EMOTIONS = ("neutral", "expressive")  # BIWI's emotion labels, in FaceXHuBERT's one-hot order
@@ -233,6 +287,11 @@ class Corpus:
     def frame_number(self, member: str) -> int | None:
         """Frame number of a member inside a sequence archive; None if it is not a frame."""
         return None
+
+    def declared_spaces(self, sources: list[str]) -> dict[str, dict[str, str]]:
+        """What the sources declare of each subject's space (a table's units, up and front
+        columns): subject → {"units"/"up"/"front": the cell}, only the cells given; {}: none."""
+        return {}
 
     def source_rate(self, sources: list[str]) -> int | None:
         """The rate the scans in ``sources`` are stored at, where the sources state it (a table's

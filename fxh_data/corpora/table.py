@@ -11,7 +11,11 @@ A CSV file with a header row; one row per recording. Columns:
 - ``fps``: the frames' rate (the dataset's rate is the one most rows have, or ``--source-fps``);
 - optional ``emotion`` (a label; rows without one are neutral), ``intensity`` (an integer ≥ 0),
   ``sentence`` (an integer ≥ 1) and ``split`` (a split name such as train, val, test: the
-  manifest's ``given`` preset).
+  manifest's ``given`` preset);
+- optional ``units`` (m, cm, mm or unitless), ``up`` and ``front`` (the raw axes from chin to
+  forehead and the face looks along: +y, -z…): the subject's space, where ``--units``/``--up``/
+  ``--front`` say it for the whole table. A subject has one space: rows that leave the cells empty
+  take its first declaring row's; a row that declares another is reported, not read.
 
 Paths are relative to the table's folder. A row with a bad field, a missing file or a repeated
 (subject, sequence) is reported with its line number; the other rows go on.
@@ -38,23 +42,27 @@ from ..shards import npy_header
 from . import (
     ARRAY,
     AUDIO,
+    AXIS_RULE,
     FRAME,
     LISTING,
     SUBJECT_RULE,
     TEMPLATE,
+    UNIT_METRES,
     Corpus,
     Entry,
     Identity,
     ListingPart,
     Sink,
     Unknown,
+    parse_axis,
     register,
     valid_free_sequence_name,
     valid_subject_name,
 )
 
 REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
-OPTIONAL = ("emotion", "intensity", "sentence", "split")
+OPTIONAL = ("emotion", "intensity", "sentence", "split", "units", "up", "front")
+SPACE_COLUMNS = ("units", "up", "front")
 MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 ARRAY_SUFFIXES = (".npy", ".npz")
 _FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)  # longer numbers are no frame number
@@ -83,6 +91,7 @@ class Row:
     fps: int
     identity: Identity
     split: str
+    space: tuple[tuple[str, str], ...] = ()  # the (column, cell) of each space column it fills, canonical
 
     def shown(self, path: str) -> str:
         """A path as messages name it: relative to the table's folder."""
@@ -135,9 +144,16 @@ def _rows(path: str, label: str) -> dict[int, Row | BadRow]:
     if label not in parsed.rows:
         folder = os.path.dirname(os.path.abspath(path))
         seen: dict[tuple[str, str], int] = {}
+        spaces: dict[str, tuple[int, tuple]] = {}  # subject → (line, space) of its first row that declares one
         rows = {}
         for line, last, cells in parsed.records:
             row = _row(line, f"{label}:{line}", parsed.header, cells, folder, seen)
+            if isinstance(row, Row) and row.space:
+                first = spaces.setdefault(row.subject, (line, row.space))
+                if first[1] != row.space:
+                    row = BadRow(line, row.label, f"{row.subject} {row.sequence}: {_space_text(row.space)}, but line "
+                                 f"{first[0]} gives {row.subject} {_space_text(first[1])}; a subject has one space; "
+                                 "not read", "unreadable", row.entry(ARRAY))
             if isinstance(row, BadRow) and last > line:  # a quote left open takes the lines after it
                 row = replace(row, message=f"{row.message} (the record runs from line {line} to line {last})")
             rows[line] = row
@@ -249,10 +265,21 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
     for name in ("emotion", "split"):
         if cells.get(name) and not valid_free_sequence_name(cells[name]):
             return bad(f"{name} {_quoted(cells[name])} is not usable ({SUBJECT_RULE})")
+    if cells.get("units") and cells["units"] not in UNIT_METRES:
+        return bad(f"units {_quoted(cells['units'])} is not one of {', '.join(UNIT_METRES)}")
+    for name in ("up", "front"):
+        if cells.get(name) and parse_axis(cells[name]) is None:
+            return bad(f"{name} {_quoted(cells[name])} is not {AXIS_RULE}")
+    space = tuple((c, parse_axis(cells[c]) if c != "units" else cells[c]) for c in SPACE_COLUMNS if cells.get(c))
     identity = Identity(numbers["sentence"], cells.get("emotion") or None, numbers["intensity"])
     paths = {c: os.path.join(folder, cells[c]) for c in ("frames", "audio", "template")}
     return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"],
-               numbers["fps"], identity, cells.get("split", ""))
+               numbers["fps"], identity, cells.get("split", ""), space)
+
+
+def _space_text(space: tuple[tuple[str, str], ...]) -> str:
+    """A row's declared space as messages show it: 'units cm, up Y'."""
+    return ", ".join(f"{c} {v}" for c, v in space)
 
 
 def _frame_files(folder: str) -> tuple[list[str], list[str]]:
@@ -290,7 +317,7 @@ def _array_npy(data: bytes, source: str) -> bytes | bytearray:
 class Table(Corpus):
     name = "table"
     layout = ("a CSV table, one row per recording: subject, sequence, frames (mesh folder, .npy/.npz, .pc2/.mdd), "
-              "audio, template, fps[, emotion, intensity, sentence, split]")
+              "audio, template, fps[, emotion, intensity, sentence, split, units, up, front]")
     listing_files = {"table": "LIST.csv"}
     emotions = None  # the labels the rows give
 
@@ -307,6 +334,21 @@ class Table(Corpus):
                 except InputError:
                     continue  # reported when the table is staged
         return min(counts, key=lambda fps: (-counts[fps], fps)) if counts else None
+
+    def declared_spaces(self, sources: list[str]) -> dict[str, dict[str, str]]:
+        """Each subject's space as its rows declare it (the first row that declares one; the rows
+        that declare another are not read)."""
+        out: dict[str, dict[str, str]] = {}
+        for src in sources:
+            if os.path.isfile(src) and src.lower().endswith(".csv"):
+                try:
+                    rows = read_table(src, src)
+                except InputError:
+                    continue  # reported when the table is staged
+                for r in rows:
+                    if isinstance(r, Row) and r.space:
+                        out.setdefault(r.subject, dict(r.space))
+        return out
 
     def listing_parts(self, files: dict[str, tuple[str, str]]) -> list[ListingPart]:
         """One part per row; one per subject's template (named by the first row that gives it)."""
