@@ -64,14 +64,17 @@ class Fault:
 def vertex_faults(member: str, verts: np.ndarray, template: np.ndarray | None = None) -> list[Fault]:
     """The bounds of a sample's vertices as stored: (T, V, 3) float32 normalised vertices, or
     float16 offsets from the subject's (V, 3) float32 normalised ``template`` (``member`` OFFSETS),
-    decoded in float32 as every reader does. Finite, and within ±NORMALISED_BOUND."""
+    decoded in float32 as every reader does. Finite, and within ±NORMALISED_BOUND times the
+    template's largest |value| where that is above 1 (the ``none`` recipe's raw units)."""
     decoded = verts.astype(np.float32) + (template if member == OFFSETS and template is not None else 0)
     if not np.isfinite(decoded).all():
         return [Fault(member, "non_finite", "non-finite values")]
+    finite = template is not None and np.isfinite(template).all()
+    reach = max(1.0, float(np.abs(template).max())) if finite else 1.0
     largest = float(np.abs(decoded).max())
-    if largest > NORMALISED_BOUND:
+    if largest > NORMALISED_BOUND * reach:
         return [Fault(member, "out_of_range", f"|value| up to {largest:.3g}, beyond the normalised bound "
-                      f"{NORMALISED_BOUND}")]
+                      f"{NORMALISED_BOUND * reach}")]
     return []
 
 
