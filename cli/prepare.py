@@ -28,6 +28,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fxh_data.corpora import corpora
     from fxh_data.normalize import RECIPES
     from fxh_data.prepare import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
+    from fxh_data.subset import REGION_INDEXING
 
     pr = subparsers.add_parser("prepare", help="corpus (archives and/or folders) → verified shards", epilog=EPILOG,
                                description="Read a corpus — BIWI as distributed (faces0N.tgz, rest.tgz, scans0N.tgz or "
@@ -66,6 +67,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help="rebuild a dataset folder made by another command (the sources are checked first)")
     pr.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bars)")
     pr.add_argument("--quiet", action="store_true", help="no progress bars")
+    pr.add_argument("--vertices", metavar="FILE",
+                    help="keep only these vertices of every mesh (e.g. the face of a whole head): a JSON list of "
+                         "0-based indices or of true/false (a mask, one per vertex), or a text of indices separated by "
+                         "spaces or commas, or of 0s and 1s; kept in mesh order, faces with all three vertices kept "
+                         "re-indexed, statistics computed on them; recorded in the manifest with its sha256")
+    pr.add_argument("--regions", metavar="DIR",
+                    help="lve.txt and fdd.txt (lip and upper-face vertex indices, as BIWI's are shipped) for this "
+                         "topology, recorded in the dataset: fxh-eval then computes LVE and FDD on them")
+    pr.add_argument("--regions-indexing", choices=REGION_INDEXING, default=PrepareOptions.regions_indexing,
+                    help="what --regions' indices number: the whole mesh's vertices (full, mapped into a --vertices "
+                         "subset) or the kept vertices in mesh order (subset)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
     opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                           vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,
                           allow_misaligned=args.allow_misaligned, shard_bytes=max(1, int(args.shard_mb * MB)),
-                          jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json))
+                          jobs=args.jobs, force=args.force, progress=not (args.quiet or args.json),
+                          vertices=args.vertices, regions=args.regions, regions_indexing=args.regions_indexing)
     start = time.perf_counter()
     result = prepare(args.sources, args.out, opts)
     m = result.manifest
@@ -121,6 +134,14 @@ def _print_prepare(m: dict, out: str, seconds: float, kept: bool = True) -> None
           f"sequences written, {c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
           f"{sum(s['frames'] for s in m['samples'])} frames at {m['fps']} fps, recipe {m['normalisation']['recipe']}, "
           f"{seconds:.1f} s")
+    if "vertex_subset" in m:
+        v = m["vertex_subset"]
+        print(safe_text(f"vertex subset {v['file']}: {v['kept']} of {v['mesh_vertices']} vertices kept, "
+                        f"{v['kept_faces']} of {v['mesh_faces']} faces"))
+    if "regions" in m:
+        g = m["regions"]
+        print(safe_text(f"regions {g['folder']} ({g['indexing']} indexing): lve {g['lve']['vertices']}, "
+                        f"fdd {g['fdd']['vertices']} vertices"))
     if m["float16_max_error"] is not None:
         print(f"float16 offsets: max error {m['float16_max_error']:.3g} normalised units")
     for s in m["skipped"]:

@@ -37,6 +37,8 @@ from .records import (
     Ignored,
     Member,
     PlannedSample,
+    RegionList,
+    RegionsRecord,
     Rejected,
     SampleInfo,
     SampleMeta,
@@ -46,6 +48,7 @@ from .records import (
     StagedScan,
     StagedTask,
     StagedTemplate,
+    VertexSubsetRecord,
     WrittenShard,
 )
 from .shards import AUDIO as AUDIO_MEMBER
@@ -62,6 +65,7 @@ from .shards import (
 )
 from .splits import GIVEN_SPLIT, default_preset, splits_for
 from .stage import TaskPlan, marker_path, plan_tasks, run_task
+from .subset import FULL, REGION_ARRAY, REGION_INDEXING, VertexSelection, read_selection, subset_faces
 from .validate import sample_faults, template_fault
 
 WORK = ".fxh-work"
@@ -97,6 +101,9 @@ class PrepareOptions:
     jobs: int = 1  # worker processes, 1 to MAX_JOBS
     force: bool = False
     progress: bool = True
+    vertices: str | None = None  # an index file (fxh_data.subset): the vertices kept of every mesh; None: all
+    regions: str | None = None  # a folder of lve.txt and fdd.txt (lip, upper-face vertices) recorded; None: none
+    regions_indexing: str = FULL  # what the region lists index: 'full' (the whole mesh) or 'subset'
 
     def __post_init__(self) -> None:
         self.corpus = _choice("corpus", self.corpus, "corpus", list(corpora()))
@@ -111,6 +118,12 @@ class PrepareOptions:
         for name in ("allow_misaligned", "force", "progress"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"PrepareOptions.{name}: {getattr(self, name)!r} must be True or False")
+        for name in ("vertices", "regions"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, (str, os.PathLike)):
+                raise ValueError(f"PrepareOptions.{name}: {value!r} must be a path (str or os.PathLike) or None")
+            setattr(self, name, None if value is None else os.fspath(value))
+        self.regions_indexing = _choice("regions_indexing", self.regions_indexing, "region indexing", REGION_INDEXING)
 
     @property
     def frame_step(self) -> int:
@@ -167,6 +180,10 @@ class Plan:
     stats: dict[str, SubjectStats] = field(default_factory=dict)
     n_sequences: int = 0
     emotions: list[str] = field(default_factory=list)  # the emotion vocabulary: the conditioning one-hot's order
+    selection: VertexSelection = field(default_factory=VertexSelection)  # --vertices and --regions
+    keep: np.ndarray | None = None  # the sorted vertex indices kept of every mesh (None: all)
+    regions: dict[str, np.ndarray] | None = None  # region name → indices into the kept vertices
+    mesh_faces: tuple[int, int] = (0, 0)  # faces of the first template's mesh: all of them, and those kept
 
 
 # --------------------------------------------------------------------------------------------
@@ -221,8 +238,11 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     opts = resolve_rates(opts, sources)
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)
+    selection = read_selection(opts.vertices, opts.regions, opts.regions_indexing)
     task_plan = plan_tasks(sources, corpus)
     request = _request(sources, opts, task_plan)
+    if selection.digest():  # only where given: the request of a dataset made without them is unchanged
+        request["selection"] = selection.digest()
     with OutputFolder(out, "dataset", legacy=_is_legacy_dataset) as folder:
         try:
             done = _reconcile(folder, request, opts.force)
@@ -233,7 +253,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
             return PrepareResult(done, up_to_date=True)
         folder.write_marker(request)
         folder.clear_partials(_is_own_name)
-        manifest = _build(task_plan, opts, out)
+        manifest = _build(task_plan, opts, out, selection)
         if not manifest["samples"]:  # a failed run: its report is returned, no empty dataset stays behind
             _clear_dataset(out)
             os.remove(folder.marker)
@@ -241,12 +261,12 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     return PrepareResult(manifest)
 
 
-def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str) -> dict:
+def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, selection: VertexSelection | None = None) -> dict:
     work = os.path.join(out, WORK)
     for sub in ("tasks", "raw", "audio", "templates", "shards"):
         os.makedirs(os.path.join(work, sub), exist_ok=True)
     markers = _run_stage1(task_plan, opts, work)
-    plan = _plan(task_plan, markers, opts, work)
+    plan = _plan(task_plan, markers, opts, work, selection or VertexSelection())
     _assign_shards(plan, opts)
     templates_npz = _templates_npz(plan, work, opts)
     shard_records = _run_stage2(plan, opts, work, out, templates_npz)
@@ -283,6 +303,8 @@ def _differences(before: dict, now: dict) -> list[str]:
     for k in _REQUEST_OPTIONS:
         if before["options"].get(k) != now["options"][k]:
             out.append(f"{k} {now['options'][k]!r} instead of {before['options'].get(k)!r}")
+    if before.get("selection") != now.get("selection"):
+        out.append(f"--vertices/--regions {now.get('selection')} instead of {before.get('selection')}")
     if not out and before["inputs"] != now["inputs"]:
         changed = sorted(set(before["inputs"].items()) ^ set(now["inputs"].items()))
         names = sorted({name for name, _ in changed})
@@ -387,8 +409,9 @@ def _read_record(path: str, parse: Callable[[object], R]) -> R | None:
 
 
 # --- planning ---------------------------------------------------------------------------------
-def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str) -> Plan:
-    plan = Plan()
+def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str,
+          selection: VertexSelection) -> Plan:
+    plan = Plan(selection=selection)
     plan.rejected.extend(Rejected(p.source, p.reason, p.message) for p in task_plan.problems)
     scans: dict[SequenceId, list[StagedScan]] = {}
     audio: dict[SequenceId, list[StagedAudio]] = {}
@@ -426,8 +449,8 @@ def _plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, 
         for other in cands[1:]:
             plan.rejected.append(Rejected(other.source, "duplicate",
                                           f"second template for {subject}; {chosen.source} is used"))
-        verts, faces = _template_arrays(plan, work, chosen)
         try:
+            verts, faces = _selected_template(plan, work, chosen, subject)
             stats = subject_stats(verts, faces, opts.recipe, chosen.source)
             with np.errstate(over="ignore"):  # a float32 overflow is what the check refuses
                 fault = template_fault(subject, verts, normalise(verts, stats), stats)  # validate's own check
@@ -529,8 +552,8 @@ def _sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
     return json.dumps(meta.to_json(), sort_keys=True, separators=(",", ":")).encode()
 
 
-def _sample_members(s: PlannedSample, opts: PrepareOptions) -> list[int]:
-    t, v = s.alignment.frames, s.scan.vertices
+def _sample_members(s: PlannedSample, opts: PrepareOptions, keep: np.ndarray | None = None) -> list[int]:
+    t, v = s.alignment.frames, s.scan.vertices if keep is None else len(keep)
     _, vdtype = vertex_member(opts.vertex_dtype)
     sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.audio_samples,))]
     if opts.recipe == "codetalker":
@@ -542,7 +565,7 @@ def _assign_shards(plan: Plan, opts: PrepareOptions) -> None:
     shard, used = 0, 0
     samples = []
     for s in plan.samples:
-        size = tar_bytes(_sample_members(s, opts))
+        size = tar_bytes(_sample_members(s, opts, plan.keep))
         if used and used + size > opts.shard_bytes:
             shard, used = shard + 1, 0
         samples.append(replace(s, shard=shard))
@@ -566,11 +589,28 @@ def _template_arrays(plan: Plan, work: str, record: StagedTemplate) -> tuple[np.
     return verts, faces
 
 
+def _selected_template(plan: Plan, work: str, record: StagedTemplate,
+                       subject: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """A staged template's vertices and faces (``_template_arrays``) with only the kept vertices
+    (``plan.selection``), faces re-indexed; sets ``plan.keep``, ``plan.regions`` and
+    ``plan.mesh_faces``. InputError (one line naming the subset or region file) where the
+    selection does not fit the template's mesh."""
+    verts, faces = _template_arrays(plan, work, record)
+    what = f"template {subject} ({record.source})"
+    keep = plan.selection.kept(len(verts), what)
+    regions = plan.selection.region_indices(len(verts), what)
+    kept = faces if keep is None else subset_faces(faces, keep, len(verts))
+    if plan.keep is None and plan.regions is None:  # the first template accepted: the same for every other
+        plan.keep, plan.regions = keep, regions
+        plan.mesh_faces = (0, 0) if faces is None else (len(faces), len(kept))
+    return (verts, faces) if keep is None else (verts[keep], kept)
+
+
 def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
     arrays: dict[str, np.ndarray] = {}
     shared = None
     for subject in sorted(plan.templates, key=natural_key):
-        verts, faces = _template_arrays(plan, work, plan.templates[subject])
+        verts, faces = _selected_template(plan, work, plan.templates[subject], subject)
         faces = np.zeros((0, 3), np.int32) if faces is None else faces
         arrays[f"{subject}.raw"] = verts
         arrays[f"{subject}.normalised"] = normalise(verts, plan.stats[subject])
@@ -581,6 +621,8 @@ def _templates_npz(plan: Plan, work: str, opts: PrepareOptions) -> bytes:
             arrays[f"{subject}.faces"] = faces
     if shared is None:
         arrays["faces"] = np.zeros((0, 3), np.int32)
+    for name, indices in (plan.regions or {}).items():
+        arrays[REGION_ARRAY.format(name)] = indices
     return npz_bytes(arrays)
 
 
@@ -589,6 +631,8 @@ def _plan_hash(plan: Plan, opts: PrepareOptions, templates_npz: bytes) -> str:
            "samples": [s.to_json() for s in plan.samples],
            "emotions": plan.emotions,
            "templates": hashlib.sha256(templates_npz).hexdigest(), "version": __version__}
+    if plan.selection.digest():
+        doc["selection"] = plan.selection.digest()
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -613,19 +657,22 @@ def _run_stage2(plan: Plan, opts: PrepareOptions, work: str, out: str, templates
     total = sum(s.alignment.frames for _, samples in todo for s in samples)
     with np.load(io.BytesIO(templates_npz), allow_pickle=False) as z:
         tdata = {k: z[k] for k in z.files}
-    calls = {i: (i, samples, plan.stats, tdata, opts, work, out, plan_hash) for i, samples in todo}
+    calls = {i: (i, samples, plan.stats, tdata, opts, work, out, plan_hash, plan.keep) for i, samples in todo}
     with Progress("write", total, "frames", opts.progress, opts.jobs) as bar:
         records.update(run_jobs(bar, opts.jobs, write_shard, calls))
     return [records[i] for i in range(n_shards)]
 
 
-def _raw_frames(scan: StagedScan, work: str, step: int, t: int) -> np.ndarray:
+def _raw_frames(scan: StagedScan, work: str, step: int, t: int, keep: np.ndarray | None = None) -> np.ndarray:
     """The first t kept frames (every ``step``-th) of a staged scan: (t, V, 3) float32 raw units,
-    a memory map of the staged copy, or the rows of a frame stack read in place."""
+    a memory map of the staged copy, or the rows of a frame stack read in place; only the
+    vertices ``keep`` (sorted indices, None: all) where given."""
     frames = np.load(os.path.join(work, scan.file), mmap_mode="r", allow_pickle=False)  # an absolute file stays
     if scan.rows:
-        return frames[np.asarray(scan.rows[::step][:t])].reshape(t, scan.vertices, 3)
-    return frames[::step][:t]
+        frames = frames[np.asarray(scan.rows[::step][:t])].reshape(t, scan.vertices, 3)
+    else:
+        frames = frames[::step][:t]
+    return frames if keep is None else frames[:, keep]
 
 
 def _vertex_chunks(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.ndarray | None, ref: np.ndarray,
@@ -659,11 +706,13 @@ def _encoded_vertices(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.n
 
 
 def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, SubjectStats], templates: dict,
-                opts: PrepareOptions, work: str, out: str, plan_hash: str, progress=None) -> WrittenShard:
+                opts: PrepareOptions, work: str, out: str, plan_hash: str, keep: np.ndarray | None = None,
+                progress=None) -> WrittenShard:
     """Write one shard (atomically) and its resume record; returns the record. A sample whose
     content validate would refuse (``fxh_data.validate.sample_faults``: vertices beyond the
     normalised bound, non-finite or out-of-range audio, …) is not written: the record lists it as
-    skipped, with the first fault as its reason."""
+    skipped, with the first fault as its reason. ``keep``: the vertices kept of every frame (sorted
+    indices; None: all)."""
     name = SHARD_PATTERN.format(index)
     writer = ShardWriter(os.path.join(out, name))
     vname, vdtype = vertex_member(opts.vertex_dtype)
@@ -674,7 +723,7 @@ def write_shard(index: int, samples: list[PlannedSample], stats: dict[str, Subje
         for s in samples:
             st = stats[s.sequence.subject]
             t = s.alignment.frames
-            raw = _raw_frames(s.scan, work, opts.frame_step, t)
+            raw = _raw_frames(s.scan, work, opts.frame_step, t, keep)
             faces = templates.get(f"{s.sequence.subject}.faces", templates["faces"])
             members: dict[str, Member] = {}
             per_frame = None
@@ -784,4 +833,19 @@ def _manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_
             "sequences": {k: {"scan": s.scan.source, "audio": s.audio.source,
                               "template": plan.templates[s.sequence.subject].source} for k, s in by_key.items()},
         },
+        **_selection_json(plan, subjects),
     }
+
+
+def _selection_json(plan: Plan, subjects: dict) -> dict:
+    """The manifest's ``vertex_subset`` and ``regions``, each only where given (and used)."""
+    sel, out = plan.selection, {}
+    if sel.subset is not None and plan.keep is not None and subjects:
+        out["vertex_subset"] = VertexSubsetRecord(sel.subset.path, sel.subset.sha256, sel.subset.form,
+                                                  plan.templates[next(iter(subjects))].vertices, len(plan.keep),
+                                                  *plan.mesh_faces).to_json()
+    if sel.regions is not None and plan.regions is not None:
+        lists = {name: RegionList(f.path, f.sha256, len(plan.regions[name]), REGION_ARRAY.format(name))
+                 for name, f in sel.regions.items()}
+        out["regions"] = RegionsRecord(sel.regions_folder, sel.indexing, **lists).to_json()
+    return out

@@ -22,6 +22,7 @@ from .errors import DatasetError
 from .io.archive import file_kind
 from .manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest
 from .normalize import SubjectStats, denormalise
+from .records import RegionsRecord
 from .remote import local_folder
 from .shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 
@@ -218,6 +219,25 @@ class PreparedDataset:
     def faces(self) -> np.ndarray:
         """(F, 3) int32 triangles of the shared topology."""
         return self._arrays["faces"]
+
+    @property
+    def regions(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lip, upper-face) vertex indices (int64, into the dataset's vertices) recorded by
+        ``prepare --regions``; None for a dataset made without them. DatasetError (one line) for
+        a record whose arrays templates.npz lacks or that do not fit the topology."""
+        if "regions" not in self.manifest:
+            return None
+        rec = RegionsRecord.from_json(self.manifest["regions"])
+        out = []
+        for region in (rec.lve, rec.fdd):
+            a = self._arrays.get(region.array)
+            if (a is None or a.ndim != 1 or len(a) != region.vertices or a.dtype.kind not in "iu"
+                    or (len(a) and not 0 <= int(a.min()) <= int(a.max()) < self.manifest["vertices"])):
+                raise DatasetError(f"{self.folder}: templates.npz's {region.array} is missing or not "
+                                   f"{region.vertices} vertex indices below {self.manifest['vertices']}; "
+                                   f"fxh-data validate {self.folder}")
+            out.append(a.astype(np.int64))
+        return out[0], out[1]
 
     def template(self, subject: str, raw: bool = False) -> np.ndarray:
         """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read."""

@@ -561,3 +561,67 @@ class WrittenShard:
         return cls(f.text("name"), f.text("sha256"), f.integer("size"),
                    tuple(f.records("samples", SampleRecord.from_json)), f.text("plan"),
                    f.number("float16_max_error", optional=True), tuple(f.records("skipped", Skipped.from_json)))
+
+
+@dataclass(frozen=True)
+class VertexSubsetRecord:
+    """The manifest's ``vertex_subset`` (``prepare --vertices``): the index ``file`` as given,
+    its ``sha256``, its ``form`` (indices or mask), the template mesh's vertex and face counts
+    and how many of each were kept (faces: those with all three vertices kept), in mesh order."""
+
+    file: str
+    sha256: str
+    form: str
+    mesh_vertices: int
+    kept: int
+    mesh_faces: int
+    kept_faces: int
+
+    def to_json(self) -> dict:
+        return {"file": self.file, "sha256": self.sha256, "form": self.form, "mesh_vertices": self.mesh_vertices,
+                "kept": self.kept, "mesh_faces": self.mesh_faces, "kept_faces": self.kept_faces, "order": "mesh"}
+
+    @classmethod
+    def from_json(cls, obj: object, what: str = "vertex_subset") -> VertexSubsetRecord:
+        f = _Fields(obj, what)
+        return cls(f.text("file"), f.text("sha256"), f.one_of("form", ("indices", "mask")), f.integer("mesh_vertices"),
+                   f.integer("kept"), f.integer("mesh_faces"), f.integer("kept_faces"))
+
+
+@dataclass(frozen=True)
+class RegionList:
+    """One region list of the manifest's ``regions``: its ``file`` as given, ``sha256``, how many
+    ``vertices`` it holds and the ``array`` of templates.npz holding them (into the dataset's vertices)."""
+
+    file: str
+    sha256: str
+    vertices: int
+    array: str
+
+    def to_json(self) -> dict:
+        return {"file": self.file, "sha256": self.sha256, "vertices": self.vertices, "array": self.array}
+
+    @classmethod
+    def from_json(cls, obj: object, what: str) -> RegionList:
+        f = _Fields(obj, what)
+        return cls(f.text("file"), f.text("sha256"), f.integer("vertices"), f.text("array"))
+
+
+@dataclass(frozen=True)
+class RegionsRecord:
+    """The manifest's ``regions`` (``prepare --regions``): the ``folder`` the lists came from, what
+    they indexed (``indexing``: full or subset) and the lip (``lve``) and upper-face (``fdd``) lists."""
+
+    folder: str
+    indexing: str
+    lve: RegionList
+    fdd: RegionList
+
+    def to_json(self) -> dict:
+        return {"folder": self.folder, "indexing": self.indexing, "lve": self.lve.to_json(), "fdd": self.fdd.to_json()}
+
+    @classmethod
+    def from_json(cls, obj: object, what: str = "regions") -> RegionsRecord:
+        f = _Fields(obj, what)
+        return cls(f.text("folder"), f.one_of("indexing", ("full", "subset")), f.record("lve", RegionList.from_json),
+                   f.record("fdd", RegionList.from_json))
