@@ -54,7 +54,8 @@ def build_parser() -> Parser:
                         "cores, in each unit)")
     p.add_argument("--regions", metavar="DIR",
                    help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
-                        "e.g. FLAME's; without them LVE/FDD are computed on BIWI only")
+                        "e.g. FLAME's; default: those the dataset recorded (fxh-data prepare --regions), else BIWI's "
+                        "on its topology; without any, LVE/FDD are not computed""")
     p.add_argument("--csv", metavar="PATH", help="also write one row per sequence and method: key, subject, frames, "
                                                  "method and every metric")
     p.add_argument("--force", action="store_true", help="replace an existing --csv file")
@@ -89,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         if folder["cropped"]:
             print(f"fxh-eval: note: {name}: {folder['cropped']} predictions cut to their ground truth's length "
                   "(--crop)", file=sys.stderr)
+    if r["regions"] is None:
+        print("fxh-eval: note: LVE and FDD need lip and upper-face vertex lists, which this topology "
+              f"({r['vertices']} vertices) has none of: give them with --regions DIR (lve.txt, fdd.txt) here, or to "
+              "fxh-data prepare to record them in the dataset", file=sys.stderr)
     print(json.dumps(r, indent=1) if args.json else _table(r))
     return 0
 
@@ -114,6 +119,19 @@ def _score(args: argparse.Namespace) -> dict:
     return r
 
 
+def _regions_text(r: dict) -> str:
+    """The header's words for the LVE/FDD regions used (empty for none)."""
+    lists = r.get("region_lists")
+    if not lists:
+        return ""
+    counts = f"lve {lists['lve_vertices']}, fdd {lists['fdd_vertices']} vertices"
+    if r["regions"] == "dataset":
+        rec = lists["recorded"]
+        return (f"; regions: the dataset's ({counts}; from {rec['folder']}, {rec['indexing']} indexing, "
+                f"lve sha256 {rec['lve']['sha256'][:12]}, fdd sha256 {rec['fdd']['sha256'][:12]})")
+    return f"; regions: {'BIWI bundled' if r['regions'] == 'biwi' else '--regions'} ({counts})"
+
+
 def _table(r: dict) -> str:
     """fxh-eval's table: what was scored and in which units, then a row per method."""
     cols = list(next(iter(r["results"].values())))
@@ -129,7 +147,7 @@ def _table(r: dict) -> str:
              f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; normalised units: "
              f"{r['normalisation']} ({r['normalised_units']}); raw: the corpus' units, BIWI mm, VOCASET m; "
              "LVE/FDD squared units" + ("" if r["regions"] else "; LVE/FDD not computed: no regions for this "
-                                                                "topology, see --regions"),
+                                                                "topology, see --regions") + _regions_text(r),
              f"{'':<{width}}" + "".join(f"{k.removesuffix('_raw').upper() + (' raw' if k.endswith('_raw') else ''):>12}"
                                        for k in cols)]
     lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]

@@ -6,9 +6,10 @@ Metrics (``metrics``, docs/facts.md §6): MVE, LVE, FDD and FaceXHuBERT's mean f
 through the stored normalisation, in the corpus' raw units (BIWI: millimetres; VOCASET: metres),
 keys ``mve`` and ``mve_raw`` and so on. Upstream computes the MFVE on the normalised vertices.
 
-LVE and FDD need the lip and upper-face vertex lists of the topology: bundled for BIWI, given
-with ``regions`` for any other (FLAME's are not redistributable); without them only MVE and the
-surface distance are computed.
+LVE and FDD need the lip and upper-face vertex lists of the topology: those the dataset recorded
+(``prepare --regions``), else bundled for BIWI; ``regions`` overrides both, for any topology
+(FLAME's are not redistributable); without them only MVE and the surface distance are computed.
+The result says which were used (``regions``: given, dataset, biwi or None; ``region_lists``).
 
 Every number starts as one value per sequence and method (``per_sequence`` rows); a split's MVE
 and LVE pool them over all frames (weights: the frame counts), FDD and MFVE average them over the
@@ -151,7 +152,8 @@ def _sequence_metrics(pred: Candidate, gt: Candidate, template: Candidate, lips:
 def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str, Method], surface: bool = True,
           progress: bool = True, regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Every metric of every method (name → predictor) on a split. ``regions``: (lip, upper-face)
-    vertex indices; default: BIWI's on the BIWI topology, none otherwise. ``surface``: compute
+    vertex indices; default: the dataset's recorded ones, else BIWI's on the BIWI topology, none
+    otherwise. ``surface``: compute
     the mean face vertex error (exact, ``fxh_model.surface``). Returns the summary (``results``: method → metric →
     value) and the ``per_sequence`` rows (key, subject, frames, method, every metric)."""
     from fxh_data.progress import bar
@@ -160,6 +162,9 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
     if not keys:
         raise ValueError(f"the {split} split is empty")
     faces, n_vertices = ds.faces, ds.manifest["vertices"]
+    given = regions is not None
+    recorded = None if given else ds.regions
+    regions = recorded if recorded is not None else regions
     bundled = regions is None and n_vertices == BIWI_VERTICES
     if bundled:
         regions = biwi_region("lve"), biwi_region("fdd")
@@ -189,12 +194,24 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
                          **{k: float(np.mean([v[k] for v in mine])) for k in COLUMNS if k in mine[0]}})
     recipe = ds.manifest["normalisation"]["recipe"]
     return {"split": split, "preset": preset or ds.manifest["default_split"], "sequences": len(keys),
-            "frames": frames, "fps": ds.manifest["fps"],
+            "frames": frames, "fps": ds.manifest["fps"], "vertices": n_vertices,
             "normalisation": recipe, "normalised_units": RECIPE_UNITS.get(recipe, recipe),
-            "regions": "biwi" if bundled else "given" if regions is not None else None,
+            "regions": "biwi" if bundled else "given" if given else "dataset" if recorded is not None else None,
+            "region_lists": _region_lists(ds, regions, recorded is not None),
             "surface": "exact" if surface else None,
             "results": {name: summarise([r for r in rows if r["method"] == name]) for name in methods},
             "per_sequence": rows}
+
+
+def _region_lists(ds: PreparedDataset, regions: tuple[np.ndarray, np.ndarray] | None, recorded: bool) -> dict | None:
+    """What the LVE and FDD regions used were: their vertex counts, and for the dataset's own the
+    manifest's record of them (folder, indexing, each file and its sha256); None for none."""
+    if regions is None:
+        return None
+    out: dict = {"lve_vertices": len(regions[0]), "fdd_vertices": len(regions[1])}
+    if recorded:
+        out["recorded"] = ds.manifest["regions"]
+    return out
 
 
 def summarise(rows: list[dict]) -> dict[str, float]:
