@@ -304,7 +304,7 @@ def _differences(before: dict, now: dict) -> list[str]:
         if before["options"].get(k) != now["options"][k]:
             out.append(f"{k} {now['options'][k]!r} instead of {before['options'].get(k)!r}")
     if before.get("selection") != now.get("selection"):
-        out.append(f"--vertices/--regions {now.get('selection')} instead of {before.get('selection')}")
+        out.append("other --vertices/--regions files or contents (or none)")
     if not out and before["inputs"] != now["inputs"]:
         changed = sorted(set(before["inputs"].items()) ^ set(now["inputs"].items()))
         names = sorted({name for name, _ in changed})

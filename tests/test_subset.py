@@ -252,6 +252,36 @@ def test_a_subset_or_region_that_does_not_fit_the_mesh_skips_its_subject_in_one_
     assert m["skipped"][0]["reason"] == "regions"
 
 
+def test_another_subset_on_a_finished_dataset_is_refused_the_same_one_up_to_date(head, tmp_path):
+    from fxh_data.errors import DatasetError
+
+    root, out, _ = head
+    same = PrepareOptions(corpus="meshseq", progress=False, vertices=str(root / "face.json"),
+                          regions=str(root / "regions"))
+    assert prepare(str(root / "corpus"), out, same).up_to_date
+    (tmp_path / "face.json").write_text(json.dumps(FACE[:-1]))
+    with pytest.raises(DatasetError, match=r"\(other --vertices/--regions files or contents \(or none\)\)"):
+        prepare(str(root / "corpus"), out, PrepareOptions(corpus="meshseq", progress=False,
+                                                          vertices=str(tmp_path / "face.json")))
+
+
+@pytest.mark.parametrize("recipe", ["isotropic", "codetalker"])
+def test_other_recipes_compute_their_statistics_on_the_kept_vertices(head, tmp_path, recipe):
+    from fxh_data.normalize import subject_stats
+
+    root, _, frames = head
+    out = str(tmp_path / "ds")
+    prepare(str(root / "corpus"), out, PrepareOptions(corpus="meshseq", progress=False, recipe=recipe,
+                                                      vertices=str(root / "face.json")))
+    ds = PreparedDataset(out)
+    expected = subject_stats(frames["template"][KEEP], np.array(KEPT_FACES), recipe, "face")
+    np.testing.assert_array_equal(ds.stats("S1").scale, expected.scale)
+    np.testing.assert_array_equal(ds.stats("S1").mean, expected.mean)
+    if recipe == "isotropic":  # by hand: the kept face's largest axis range
+        assert ds.stats("S1").scale.tolist() == [np.ptp(frames["template"][KEEP], 0).max()] * 3
+    assert data_main(["validate", out]) == 0
+
+
 def test_a_regions_folder_without_both_lists_is_refused_before_anything_is_read(tmp_path):
     os.makedirs(tmp_path / "regions")
     (tmp_path / "regions" / "lve.txt").write_text("1, 2")
