@@ -95,8 +95,9 @@ def read_index_file(path: str, masks: bool = True) -> IndexFile:
     try:
         tokens = raw.decode("ascii").replace(",", " ").split()
     except UnicodeDecodeError:
-        tokens = None
-    bad = next((t for t in tokens if not _TOKEN.fullmatch(t)), None) if tokens is not None else "non-ASCII text"
+        raise InputError(path, "not ASCII text; expected 0-based vertex indices separated by commas or "
+                               "spaces") from None
+    bad = next((t for t in tokens if not _TOKEN.fullmatch(t)), None)
     if bad is not None:
         raise InputError(path, f"{bad[:40]!r} is no vertex index; expected 0-based vertex indices separated by "
                                "commas or spaces" + (", or a mask of 0s and 1s" if masks else ""))

@@ -202,6 +202,7 @@ def test_subset_indexing_and_a_txt_mask_give_the_same_dataset(head, tmp_path):
     ("a.txt", "1, 2, x", "'x' is no vertex index; expected 0-based vertex indices separated by commas or spaces, "
                          "or a mask of 0s and 1s"),
     ("a.txt", "", "no vertex index in it"),
+    ("a.txt", "1 ２", "not ASCII text; expected 0-based vertex indices separated by commas or spaces"),
     ("a.txt", "0 0 0", "a mask of 3 vertices that keeps none"),
     ("a.txt", "1" * 30, "vertex index 111111111111111111111111… is beyond any mesh"),
 ])
