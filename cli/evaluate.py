@@ -17,10 +17,13 @@ examples:
   fxh-eval runs/fxh prepared/ --split test-B --preset codetalker --checkpoint last --json
   fxh-eval runs/fxh prepared/ --csv out/test.csv        # also one row per sequence and method
   fxh-eval --predictions out/faceformer out/codetalker prepared/ --units raw --preset codetalker --split test-A
+  fxh-eval --predictions RUN/BIWI/CodeTalker_s2/result/npy test-only/ --units normalised --preset codetalker \
+      --split test-B --condition all      # CodeTalker's names, every training condition of an unseen subject
 """
 
 
 def build_parser() -> Parser:
+    from fxh_data.predictions import NAMINGS
     from fxh_model.modes import POINTERS
 
     p = Parser(prog="fxh-eval", epilog=EPILOG,
@@ -40,15 +43,27 @@ def build_parser() -> Parser:
                    help="which checkpoint of a run directory: best (lowest validation loss) or last; default: best, "
                         "else last. The table and --json say which was used")
     p.add_argument("--predictions", action="store_true",
-                   help="score folders of <key>.npy predictions of any model, one per key of the split, (T, V*3) or "
-                        "(T, V, 3) on the dataset's topology and frame count; other .npy files are listed and ignored. "
-                        "Each folder is a row of the table, named after it")
+                   help="score folders of .npy predictions of any model, one per key of the split (named as fxh, "
+                        "FaceFormer/CodeTalker or FaceXHuBERT save them: --naming), (T, V*3), (T, V, 3) or "
+                        "(1, T, V*3) on the dataset's topology and frame count; other .npy files are listed and "
+                        "ignored. Each folder is a row of the table, named after it")
     p.add_argument("--units", choices=("raw", "normalised"),
                    help="with --predictions (required): the predictions' units, the corpus' raw ones or the dataset's "
                         "normalised ones")
     p.add_argument("--crop", action="store_true",
                    help="with --predictions: cut predictions longer than their ground truth to its length, as "
                         "CodeTalker's metric script does (default: any other frame count is refused)")
+    p.add_argument("--naming", choices=NAMINGS, default=None,
+                   help="with --predictions: how the files are named: fxh (<key>.npy), faceformer or codetalker "
+                        "(<wav stem>_condition_<subject>.npy, BIWI stems F2_e37), faceXhubert (main.py's "
+                        "F2_77_condition_F2.npy, predict.py's <stem>_<emotional|neutral>_<subject>_Condition_"
+                        "<subject>.npy); default auto: the one the folder's names follow (docs/facts.md §10)")
+    p.add_argument("--condition", metavar="SUBJECT|own|all", default=None,
+                   help="with --predictions named by a peer: which conditioning subject's prediction of each sample "
+                        "is scored: own (default: the sample's own subject, else its only one, as CodeTalker's "
+                        "main/cal_metric.py), a training subject such as F2, or all (each scored, the metrics "
+                        "averaged over them per sequence: a subject unseen in training). Peers' predictions longer "
+                        "than their ground truth are cut to its length, as that script does")
     p.add_argument("--no-surface", action="store_true",
                    help="skip the mean face vertex error (exact; ~6 ms per predicted frame of the BIWI face on two "
                         "cores, in each unit)")
@@ -71,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.predictions:
         if len(args.paths) < 2 or args.units is None or args.pointer:
             p.error("--predictions takes DIR [DIR ...] DATASET and --units raw|normalised, and no --checkpoint")
-    elif len(args.paths) != 2 or args.units or args.crop:
-        p.error("give CHECKPOINT DATASET (--units and --crop go with --predictions)")
+    elif len(args.paths) != 2 or args.units or args.crop or args.naming or args.condition:
+        p.error("give CHECKPOINT DATASET (--units, --crop, --naming and --condition go with --predictions)")
     raise_on_signals()
     try:
         r = _score(args)
@@ -88,7 +103,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['preset']}:{r['split']}: {', '.join(folder['ignored'])}", file=sys.stderr)
         if folder["cropped"]:
             print(f"fxh-eval: note: {name}: {folder['cropped']} predictions cut to their ground truth's length "
-                  "(--crop)", file=sys.stderr)
+                  f"({'--crop' if folder['naming'] == 'fxh' else 'as the ' + folder['naming'] + ' protocol does'})",
+                  file=sys.stderr)
+        if folder["unscored"]:
+            print(f"fxh-eval: note: {name}: {len(folder['unscored'])} predictions of other conditions not scored "
+                  f"(condition: {folder['condition']}): {', '.join(folder['unscored'])}", file=sys.stderr)
+    for baseline, why in r.get("left_out", {}).items():
+        print(f"fxh-eval: note: no {baseline} baseline: {why}", file=sys.stderr)
     print(json.dumps(r, indent=1) if args.json else _table(r))
     return 0
 
@@ -106,7 +127,8 @@ def _score(args: argparse.Namespace) -> dict:
     ds = PreparedDataset(dataset)
     options = dict(surface=not args.no_surface, progress=not (args.quiet or args.json), regions=regions)
     if args.predictions:
-        r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, **options)
+        r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, naming=args.naming or "auto",
+                              condition=args.condition or "own", **options)
     else:
         r = evaluate_checkpoint(sources[0], ds, args.split, args.preset, args.pointer, args.device, **options)
     if args.csv:
@@ -133,5 +155,11 @@ def _table(r: dict) -> str:
              f"{'':<{width}}" + "".join(f"{k.removesuffix('_raw').upper() + (' raw' if k.endswith('_raw') else ''):>12}"
                                        for k in cols)]
     lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]
+    if "protocol" in r:
+        pr = r["protocol"]
+        lines.append(f"protocol: recipe {pr['recipe']}; predictions in {pr['units']} units; regions "
+                     f"{pr['regions'] or 'none'}; split {pr['split']}")
+        lines += [f"  {name}: naming {pr['naming'][name]}; condition: {pr['condition'][name]}; crop: "
+                  f"{pr['crop'][name]}" for name in pr["naming"]]
     return "\n".join(lines)
 

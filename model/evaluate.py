@@ -28,7 +28,18 @@ from fxh_data.assets import biwi_region, read_region
 from fxh_data.corpora.biwi import BIWI_VERTICES
 from fxh_data.errors import DatasetError
 from fxh_data.normalize import normalise
-from fxh_data.predictions import check_values, read_prediction
+from fxh_data.predictions import (
+    AUTO,
+    FXH,
+    NAMINGS,
+    NPY,
+    check_values,
+    detect_naming,
+    expected_name,
+    frame_view,
+    read_prediction,
+    resolve_names,
+)
 from fxh_data.reader import PreparedDataset, Sample
 
 from . import metrics
@@ -127,13 +138,20 @@ def model_predictor(model, ds: PreparedDataset, audio_context: str = ALIGNED) ->
     return predict
 
 
+def _still(ds: PreparedDataset, s: Sample, face: np.ndarray) -> list[Candidate]:
+    """``face`` (V, 3), normalised, held for every frame of ``s``."""
+    return [from_normalised(ds, s, np.repeat(face[None], len(s.vertices), 0))]
+
+
+def baseline_template(ds: PreparedDataset) -> Method:
+    """The template alone."""
+    return lambda s: _still(ds, s, s.template)
+
+
 def baseline_predictors(ds: PreparedDataset, preset: str | None) -> dict[str, Method]:
     """The template alone, and the template plus the training set's mean offset per vertex."""
     offset = mean_offset(ds, ds.split("train", preset))
-
-    def still(s: Sample, face: np.ndarray) -> list[Candidate]:
-        return [from_normalised(ds, s, np.repeat(face[None], len(s.vertices), 0))]
-    return {"template": lambda s: still(s, s.template), "mean_offset": lambda s: still(s, s.template + offset)}
+    return {"template": baseline_template(ds), "mean_offset": lambda s: _still(ds, s, s.template + offset)}
 
 
 def _sequence_metrics(pred: Candidate, gt: Candidate, template: Candidate, lips: np.ndarray | None,
@@ -211,9 +229,12 @@ def summarise(rows: list[dict]) -> dict[str, float]:
 def evaluate(model, ds: PreparedDataset, split: str, preset: str | None = None, surface: bool = True,
              progress: bool = True, regions: tuple[np.ndarray, np.ndarray] | None = None,
              audio_context: str = ALIGNED) -> dict:
-    """``score`` of a FaceXHuBERT model (method ``model``) and both baselines."""
-    methods = {MODEL: model_predictor(model, ds, audio_context), **baseline_predictors(ds, preset)}
-    return score(ds, split, preset, methods, surface, progress, regions)
+    """``score`` of a FaceXHuBERT model (method ``model``) and both baselines (``left_out``: the
+    mean offset of a dataset without training sequences, and why)."""
+    missing = left_out(ds, preset)  # a test-only dataset: the template baseline alone
+    baselines = {"template": baseline_template(ds)} if missing else baseline_predictors(ds, preset)
+    methods = {MODEL: model_predictor(model, ds, audio_context), **baselines}
+    return {**score(ds, split, preset, methods, surface, progress, regions), "left_out": missing}
 
 
 # --- a trained run's checkpoint ---------------------------------------------------------------
@@ -236,77 +257,170 @@ def evaluate_checkpoint(checkpoint: str, ds: PreparedDataset, split: str, preset
 
 
 # --- any model's predictions --------------------------------------------------------------------
+OWN, ALL = "own", "all"  # --condition: CodeTalker's Test-A rule (the default); every condition, averaged
+CROP_RULES = {True: "predictions longer than the ground truth cut to its length (CodeTalker main/cal_metric.py)",
+              False: "none: each prediction has its ground truth's frame count"}
+
+
+def condition_rule(condition: str, naming: str) -> str:
+    """How a folder's condition is picked for each sample, as the table and --json state it."""
+    if naming == FXH:
+        return "none: fxh's names carry no condition"
+    if condition == OWN:
+        return "the sample's own subject, else its only one (CodeTalker main/cal_metric.py, Test-A)"
+    if condition == ALL:
+        return "every condition in the folder scored, each sequence's metrics averaged over them (--condition all)"
+    return f"{condition} for every sample (--condition {condition})"
+
+
 @dataclass
 class PredictionFolder:
-    """A folder of ``<key>.npy`` predictions, checked against a split: ``files`` key → path,
-    ``ignored``: its .npy files that are no key of the split, ``cropped``: how many predictions
-    were longer than their ground truth and are cut to it."""
+    """A folder of predictions, checked against a split: ``files`` key → the files scored for it
+    (one per condition picked), ``naming`` the naming its names were read with, ``condition``
+    the rule that picked them (``condition_rule``) and ``conditions`` key → the conditions
+    scored, ``crop`` whether longer predictions are cut; ``ignored``: its .npy files (stems)
+    that are no sample of the split, ``unscored``: those of a sample whose condition the rule did
+    not pick, ``cropped``: how many predictions were longer than their ground truth and are cut."""
 
     name: str
     path: str
     units: str
-    files: dict[str, str]
+    files: dict[str, list[str]]
     ignored: list[str] = field(default_factory=list)
     cropped: int = 0
+    naming: str = FXH
+    condition: str = ""
+    conditions: dict[str, list[str]] = field(default_factory=dict)
+    unscored: list[str] = field(default_factory=list)
+    crop: bool = False
 
     def describe(self) -> dict:
-        return {"path": self.path, "units": self.units, "ignored": self.ignored, "cropped": self.cropped}
+        return {"path": self.path, "units": self.units, "ignored": self.ignored, "cropped": self.cropped,
+                "naming": self.naming, "condition": self.condition, "crop": CROP_RULES[self.crop],
+                "conditions": self.conditions, "unscored": self.unscored}
+
+
+def _pick_conditions(path: str, key: str, subject: str, have: dict[str | None, str], condition: str,
+                     naming: str) -> list[str | None]:
+    """The conditions of ``key``'s files ``have`` (condition → file name) that ``condition`` picks."""
+    if naming == FXH:
+        return [None]
+    if condition == ALL:
+        return sorted(have)
+    if condition == OWN:
+        if subject in have or len(have) == 1:
+            return [subject if subject in have else next(iter(have))]
+        raise DatasetError(f"{path}: {key} has predictions conditioned on {', '.join(sorted(have))}, none on its own "
+                           f"subject {subject}: choose one with --condition, or --condition all to average them")
+    if condition not in have:
+        raise DatasetError(f"{path}: no prediction of {key} conditioned on {condition}; it has "
+                           f"{', '.join(sorted(have))}")
+    return [condition]
 
 
 def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str, units: str,
-                     crop: bool) -> PredictionFolder:
-    """Check a folder of predictions against the split's ``keys`` before anything is scored:
-    every key has ``<key>.npy``, a finite float array of shape (T, V·3) or (T, V, 3) on the
-    dataset's V vertices and the ground truth's T frames (more frames only with ``crop``).
-    Anything else is a DatasetError, one line."""
+                     crop: bool, naming: str = AUTO, condition: str = OWN) -> PredictionFolder:
+    """Check a folder of predictions against the split's ``keys`` before anything is scored: the
+    folder's names read under ``naming`` (``auto``: the one they follow, docs/facts.md §10), a
+    file for every key in the condition(s) ``condition`` picks (own, all or a subject), each a
+    finite float array of shape (T, V·3), (T, V, 3) or (1, T, V·3) on the dataset's V vertices
+    and the ground truth's T frames (more frames cut with ``crop``, and always under a peer's
+    naming, as its metric script does). Anything else is a DatasetError, one line."""
     if units not in UNITS:
         raise ValueError(f"--units {units!r}: choose one of {', '.join(UNITS)}")
+    if naming not in NAMINGS:
+        raise ValueError(f"--naming {naming!r}: choose one of {', '.join(NAMINGS)}")
     if not os.path.isdir(path):
-        raise DatasetError(f"{path}: not a folder of <key>.npy predictions")
-    stems = {n[:-len(".npy")] for n in os.listdir(path) if n.endswith(".npy")}
-    missing = [k for k in keys if k not in stems]
+        raise DatasetError(f"{path}: not a folder of .npy predictions")
+    records = {r["key"]: r for r in ds.manifest["samples"]}
+    names = sorted(n for n in os.listdir(path) if n.endswith(NPY))
+    split_records = [records[k] for k in keys]
+    if naming == AUTO:
+        naming, named = detect_naming(path, names, split_records)
+    else:
+        named = resolve_names(path, names, split_records, naming)
+    by_key: dict[str, dict[str | None, str]] = {}
+    for n in named.values():
+        have = by_key.setdefault(n.key, {})
+        if n.condition in have:
+            what = f"{n.key} conditioned on {n.condition}" if n.condition else n.key
+            raise DatasetError(f"{path}: {have[n.condition]} and {n.file} are both {what}; keep one")
+        have[n.condition] = n.file
+    missing = [k for k in keys if k not in by_key]
     if missing:
         more = f" nor for {len(missing) - 1} more of the split's {len(keys)} keys" if len(missing) > 1 else ""
-        raise DatasetError(f"{path}: no prediction for {missing[0]} ({os.path.join(path, missing[0] + '.npy')}){more}")
-    folder = PredictionFolder(name, path, units, {k: os.path.join(path, k + ".npy") for k in keys},
-                              sorted(stems - set(keys)))
+        named_as = "" if naming == FXH else f", as {naming} names it"
+        raise DatasetError(f"{path}: no prediction for {missing[0]} "
+                           f"({os.path.join(path, expected_name(records[missing[0]], naming))}{named_as}){more}")
+    crop = crop or naming != FXH
+    folder = PredictionFolder(name, path, units, {}, sorted(n[:-len(NPY)] for n in names if n not in named),
+                              naming=naming, condition=condition_rule(condition, naming), crop=crop)
     n_vertices = ds.manifest["vertices"]
-    for key, file in folder.files.items():
-        pred = read_prediction(file)
-        if pred.shape[1:] not in ((3 * n_vertices,), (n_vertices, 3)):
-            raise DatasetError(f"{file}: shape {pred.shape} is not on the dataset's topology of {n_vertices} "
-                               f"vertices: (T, {3 * n_vertices}) or (T, {n_vertices}, 3)")
-        frames = ds[key].meta["frames"]
-        if len(pred) < frames or (len(pred) > frames and not crop):
-            raise DatasetError(f"{file}: {len(pred)} frames, but the ground truth has {frames}"
-                               + (" (--crop cuts longer predictions to it)" if len(pred) > frames else ""))
-        folder.cropped += len(pred) > frames
-        check_values(file, pred[:frames])
+    for key in keys:
+        have = by_key[key]
+        picked = _pick_conditions(path, key, records[key]["subject"], have, condition, naming)
+        folder.files[key] = [os.path.join(path, have[c]) for c in picked]
+        if naming != FXH:
+            folder.conditions[key] = picked
+        folder.unscored += [have[c] for c in have if c not in picked]
+        frames = ds[key].meta["frames"]  # the sample opened (its shard checked) before anything is scored
+        for file in folder.files[key]:
+            pred = frame_view(file, read_prediction(file), n_vertices)
+            if len(pred) < frames or (len(pred) > frames and not crop):
+                raise DatasetError(f"{file}: {len(pred)} frames, but the ground truth has {frames}"
+                                   + (" (--crop cuts longer predictions to it)" if len(pred) > frames else ""))
+            folder.cropped += len(pred) > frames
+            check_values(file, pred[:frames])
+    folder.unscored.sort()
     return folder
 
 
 def folder_predictor(ds: PreparedDataset, folder: PredictionFolder) -> Method:
     convert = from_raw if folder.units == "raw" else from_normalised
+    n_vertices = ds.manifest["vertices"]
 
     def predict(s: Sample) -> list[Candidate]:
-        pred = read_prediction(folder.files[s.key])[:len(s.vertices)]  # cropped, if open_predictions let it
-        return [convert(ds, s, np.array(pred).reshape(len(s.vertices), -1, 3))]
+        return [convert(ds, s, np.array(frame_view(f, read_prediction(f), n_vertices)[:len(s.vertices)]))
+                for f in folder.files[s.key]]  # cropped, if open_predictions let it
     return predict
+
+
+def left_out(ds: PreparedDataset, preset: str | None) -> dict[str, str]:
+    """Baselines a dataset cannot give, and why: the mean offset of a dataset holding no
+    training sequence of the preset (a protocol's test sequences only, as scoring someone's
+    released outputs needs)."""
+    if ds.split("train", preset):
+        return {}
+    return {"mean_offset": f"the {preset or ds.manifest['default_split']}:train split holds no sequence in this "
+                           "dataset, so there is no training set to take a mean offset from"}
 
 
 def score_predictions(ds: PreparedDataset, split: str, preset: str | None, paths: list[str], units: str,
                       crop: bool = False, surface: bool = True, progress: bool = True,
-                      regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
-    """``score`` of folders of ``<key>.npy`` predictions (methods named after the folders) and
-    both baselines, with exactly the code that scores fxh's model. ``units``: raw or normalised,
-    the predictions' (all folders'). The output adds ``predictions``: name → {path, units,
-    ignored, cropped}."""
+                      regions: tuple[np.ndarray, np.ndarray] | None = None, naming: str = AUTO,
+                      condition: str = OWN) -> dict:
+    """``score`` of folders of predictions (methods named after the folders; files named as
+    ``naming`` names them, conditions picked by ``condition``: ``open_predictions``) and the
+    baselines (the mean offset left out of a dataset without training sequences: ``left_out``),
+    with exactly the code that scores fxh's model. ``units``: raw or normalised, the
+    predictions' (all folders'). The output adds ``predictions``: name → {path, units, naming,
+    condition, crop, conditions, ignored, unscored, cropped}, ``left_out``: baseline → why,
+    and ``protocol``: recipe, units, regions, split, and per folder naming, condition rule and crop."""
     keys = ds.split(split, preset)
-    folders = [open_predictions(ds, keys, name, p, units, crop)
+    if not keys:
+        raise ValueError(f"the {split} split is empty")
+    folders = [open_predictions(ds, keys, name, p, units, crop, naming, condition)
                for name, p in zip(_method_names(paths), paths, strict=True)]
     methods = {f.name: folder_predictor(ds, f) for f in folders}
-    r = score(ds, split, preset, {**methods, **baseline_predictors(ds, preset)}, surface, progress, regions)
+    missing = left_out(ds, preset)
+    baselines = {"template": baseline_template(ds)} if missing else baseline_predictors(ds, preset)
+    r = score(ds, split, preset, {**methods, **baselines}, surface, progress, regions)
     r["predictions"] = {f.name: f.describe() for f in folders}
+    r["left_out"] = missing
+    r["protocol"] = {"recipe": r["normalisation"], "units": units, "regions": r["regions"],
+                     "split": f"{r['preset']}:{split}", "naming": {f.name: f.naming for f in folders},
+                     "condition": {f.name: f.condition for f in folders},
+                     "crop": {f.name: CROP_RULES[f.crop] for f in folders}}
     return r
 
 

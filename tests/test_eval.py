@@ -252,7 +252,10 @@ def test_ground_truth_scores_zero_and_the_template_as_the_template_baseline(prep
     assert eval_main(["--predictions", flat, prepared, *SPLIT, "--units", "normalised", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["results"]["flat"] == r["results"]["template"] and r["results"]["flat"]["mfve"] > 0
-    assert r["predictions"]["flat"] == {"path": flat, "units": "normalised", "ignored": [], "cropped": 0}
+    assert r["predictions"]["flat"] == {"path": flat, "units": "normalised", "ignored": [], "cropped": 0,
+                                        "naming": "fxh", "condition": "none: fxh's names carry no condition",
+                                        "crop": "none: each prediction has its ground truth's frame count",
+                                        "conditions": {}, "unscored": []}
 
 
 def test_two_folders_are_rows_of_one_table_beside_the_baselines(prepared, tmp_path, capsys):
@@ -267,7 +270,11 @@ def test_two_folders_are_rows_of_one_table_beside_the_baselines(prepared, tmp_pa
     assert lines[0] == f"predictions: ours ({ours}, normalised units), theirs ({theirs}, normalised units)"
     assert "normalised units: faceXhubert (FaceXHuBERT's" in lines[1]
     assert lines[2].split() == ["MVE", "MVE", "raw", "LVE", "LVE", "raw", "FDD", "FDD", "raw"]
-    assert [line.split()[0] for line in lines[3:]] == ["ours", "theirs", "template", "mean_offset"]
+    assert [line.split()[0] for line in lines[3:7]] == ["ours", "theirs", "template", "mean_offset"]
+    assert lines[7:] == ["protocol: recipe faceXhubert; predictions in normalised units; regions biwi; split "
+                         "codetalker:test-B",
+                         *(f"  {n}: naming fxh; condition: none: fxh's names carry no condition; crop: none: each "
+                           "prediction has its ground truth's frame count" for n in ("ours", "theirs"))]
     assert float(lines[3].split()[1]) == 0 < float(lines[4].split()[1])
 
 
