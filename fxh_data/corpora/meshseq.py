@@ -57,5 +57,5 @@ class MeshSequences(Corpus):
         return int(m[1]) if m else None
 
     def decode_frame(self, data: bytes, source: str) -> np.ndarray:
-        verts, _ = read_mesh(data, source)
+        verts, _ = read_mesh(data, source, faces=False)
         return verts.astype(np.float32)

@@ -387,5 +387,5 @@ class Table(Corpus):
             sink.problem(exc.source, exc.message, exc.reason, entry)
 
     def decode_frame(self, data: bytes, source: str) -> np.ndarray:
-        verts, _ = read_mesh(data, source)
+        verts, _ = read_mesh(data, source, faces=False)
         return verts.astype(np.float32)
