@@ -9,8 +9,8 @@ write them (``%.6f``); and the real BIWI-topology template (binary PLY, triangle
 fixture is there. ``frame`` is what a corpus reads per frame (``faces=False``: the topology is
 the template's), ``mesh`` what a template read gets (vertices and triangles).
 
-Per file: the best of ``--repeat`` reads, in ms and MB/s of the mesh file (for ``np.load`` too: the
-same vertices' text over its time), and each reader's time over
+Per file: the best of ``--repeat`` reads (this process' CPU time), in ms and MB/s of the mesh
+file (for ``np.load`` too: the same vertices' text over its time), and each reader's time over
 the new frame read's (>1: slower than it). Before the timings, every reader's vertices are checked
 bit-identical to the ``before`` reader's (and the triangles equal, where both give them).
 
@@ -163,11 +163,13 @@ def ply_binary(verts, normals, quads, order: str, coord: str) -> bytes:
 
 
 def best_ms(fn, repeat: int) -> float:
+    """The least CPU time (ms) of this process over ``repeat`` calls: every reader is single-threaded,
+    and CPU time holds still on a machine others share, where wall time does not."""
     times = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start = time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
     return 1e3 * min(times)
 
 
@@ -187,7 +189,7 @@ def main() -> None:
         with open(args.fixture, "rb") as f:
             files["BIWI template, binary PLY (triangles)"] = ("BIWI.ply", f.read())
     print(f"machine: {machine()}; trimesh {trimesh.__version__}")
-    print(f"best of {args.repeat} reads, from memory; ratio = time / the new frame read's\n")
+    print(f"best of {args.repeat} reads (CPU time), from memory; ratio = time / the new frame read's\n")
     print(f"{'file':40s} {'MB':>6s}  {'reader':30s} {'ms':>9s} {'MB/s':>8s} {'ratio':>7s}")
     with tempfile.TemporaryDirectory() as tmp:
         for label, (name, data) in files.items():

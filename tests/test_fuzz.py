@@ -343,3 +343,48 @@ def test_a_truncated_ascii_ply_is_an_error_not_fewer_vertices():
 @given(st.one_of(mutated(ply_bytes(FACE_V, FACE_F, False)), mutated(ply_bytes(FACE_V, FACE_F, True))))
 def test_read_ply(data):
     check_mesh(outcome(read_mesh, data, "t.ply"))
+
+
+QUAD_PLY = (b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty uchar red\nproperty float x\n"
+            b"property double y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+            + np.zeros(4, [("red", "u1"), ("x", ">f4"), ("y", ">f8"), ("z", ">f4")]).tobytes()
+            + b"\x04" + np.arange(4, dtype=">i4").tobytes() + b"\x03" + np.arange(3, dtype=">i4").tobytes())
+ply_type = st.sampled_from(["char", "uchar", "short", "int", "uint", "float", "double", "float64", "int128", ""])
+
+
+@st.composite
+def ply_text(draw) -> bytes:
+    """A PLY header of any elements (any counts, huge ones too), properties and lists of any
+    types, then ASCII numbers or binary bytes."""
+    fmt = draw(st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian", "xml"]))
+    lines = ["ply", f"format {fmt} 1.0"]
+    for _ in range(draw(st.integers(0, 3))):
+        count = draw(st.integers(0, 6) | st.integers(0, 10**12) | st.just(-1))
+        lines.append(f"element {draw(st.sampled_from(['vertex', 'face', 'edge']))} {count}")
+        for _ in range(draw(st.integers(0, 4))):
+            name = draw(st.sampled_from(["x", "y", "z", "vertex_indices", "nx", "x"]))
+            if draw(st.booleans()):
+                lines.append(f"property list {draw(ply_type)} {draw(ply_type)} {name}")
+            else:
+                lines.append(f"property {draw(ply_type)} {name}")
+    body = (" ".join(draw(st.lists(number, max_size=24))) + "\n").encode() if fmt == "ascii" else \
+        draw(st.binary(max_size=96))
+    return ("\n".join(lines) + "\nend_header\n").encode() + body
+
+
+@settings(FUZZ, max_examples=200)
+@given(st.one_of(ply_text(), mutated(QUAD_PLY), mutated(ply_bytes(FACE_V, FACE_F, False))), st.booleans())
+def test_read_ply_any_header_and_frames(data, faces):
+    check_mesh(outcome(read_mesh, data, "t.ply", faces))
+
+
+@settings(FUZZ, max_examples=200)
+@given(st.one_of(st.lists(obj_line, max_size=12).map(lambda ls: "\r\n".join(ls).encode()),
+                 mutated(obj_bytes(FACE_V, FACE_F))))
+def test_read_obj_frames(data):
+    check_mesh(outcome(read_mesh, data, "t.obj", False))
+
+
+def test_the_quad_ply_reads_exactly():
+    verts, faces = outcome(read_mesh, QUAD_PLY, "t.ply")
+    assert verts.tolist() == [[0, 0, 0]] * 4 and faces.tolist() == [[0, 1, 2], [0, 2, 3], [0, 1, 2]]

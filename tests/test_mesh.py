@@ -101,3 +101,112 @@ def test_meshseq_corpus_prepares_exactly(tmp_path):
         key = "S1_" + ("41" if seq == "e01" else seq)
         raw = ds.to_raw("S1", ds[key].vertices)
         np.testing.assert_allclose(raw, frames[: len(raw)].astype(np.float32), rtol=0, atol=1e-6 * np.abs(frames).max())
+
+
+# --- bulk text parsing: the values the readers before gave, bit for bit; errors naming the line ---------------
+def ict_sized_obj(n: int = 26_719) -> tuple[bytes, np.ndarray, np.ndarray]:
+    """An OBJ as ICT-FaceKit's head is written: ``%.6f`` numbers, vt/vn lines, ``f v/vt/vn`` quads."""
+    rng = np.random.default_rng(7)
+    v = rng.normal(0, 8, (n, 3))
+    quads = np.stack([rng.permutation(n) for _ in range(4)], axis=1)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v.tolist()] + ["vt 0.5 0.5"] * n + ["vn 0 0 1"] * n
+    lines += ["f " + " ".join(f"{i}/{i}/{i}" for i in q) for q in (quads + 1).tolist()]
+    expected = np.array([[float(f"{c:.6f}") for c in row] for row in v.tolist()])
+    return ("\n".join(lines) + "\n").encode(), expected, quads
+
+
+def test_an_ict_sized_quad_obj_reads_exactly_and_fans_each_quad():
+    data, expected, quads = ict_sized_obj()
+    v, f = read_mesh(data, "head.obj")
+    assert v.tobytes() == expected.tobytes()  # bit for bit what float() reads from each number
+    np.testing.assert_array_equal(f[0::2], quads[:, [0, 1, 2]])
+    np.testing.assert_array_equal(f[1::2], quads[:, [0, 2, 3]])
+    frame, none = read_mesh(data, "head.obj", faces=False)
+    assert none is None and frame.tobytes() == expected.tobytes()
+
+
+def test_the_biwi_ply_reads_as_trimesh_read_it():
+    import trimesh
+
+    with open(TOPOLOGY_PLY, "rb") as fh:
+        data = fh.read()
+    ref = trimesh.load(TOPOLOGY_PLY, process=False, maintain_order=True)
+    v, f = read_mesh(data, "BIWI.ply")
+    assert v.tobytes() == np.asarray(ref.vertices, np.float64).tobytes()
+    np.testing.assert_array_equal(f, ref.faces)
+    assert read_mesh(data, "BIWI.ply", faces=False)[1] is None
+
+
+def test_obj_mixed_polygons_and_styles_fan_in_file_order():
+    data = (b"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 2 2\r\nvt 0 0\n"
+            b"f 1/1 2/1 3/1 4/1\nf 2//1 3//1 5//1\ng x\nf -1 -2 -3 -4 -5\nf 1 2\n")
+    v, f = read_mesh(data, "m.obj")
+    assert v.tolist() == [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 2, 2]]
+    assert f.tolist() == [[0, 1, 2], [0, 2, 3], [1, 2, 4], [4, 3, 2], [4, 2, 1], [4, 1, 0]]
+
+
+@pytest.mark.parametrize("data, message", [
+    (b"v 1 2\nv 3 4 5 6\n", "line 1: a 'v' line has fewer than 3 coordinates"),  # once read as 2 vertices
+    (b"# c\nv 1 2 3\nv 1 2 x\n", "line 3: malformed 'v' line"),
+    (b"v 1 2 3\nv 1 2 3\nv 1 2 3\nf 1 2 3\n\nf 1 2 x/1\n", "line 6: malformed 'f' line"),
+    (b"v 1 2 3\nv 1 2 3\nv 1 2 3\nf 1 2 3\nf 1 /2 3\n", "line 5: malformed 'f' line (a vertex token without its "
+                                                         "vertex index)"),
+    (b"v 1 2 3\nv 1 2 3\nv 1 2 3\nf 1 2 3\nf 1 2 4\n", "line 5: a face refers to a vertex that does not exist"),
+    (b"v 1 2 3\nv 1 2 3\nv 1 2 3\nf 1 2 99999999999999999999999\n", "line 4: malformed 'f' line"),
+])
+def test_a_malformed_obj_line_is_named(data, message):
+    with pytest.raises(InputError) as e:
+        read_mesh(data, "S1/frame_001.obj")
+    assert str(e.value) == f"S1/frame_001.obj: {message}"
+
+
+def ply_binary(order: str) -> tuple[bytes, np.ndarray]:
+    """A binary PLY of 4 vertices whose x y z stand among other properties (normals first, colour
+    between, float64 y), a triangle and a quad; and the vertices it holds."""
+    v = np.array([[0.1, 0.2, 0.3], [1.5, -2.25, 3.0], [7.0, 8.0, 9.5], [-1e-3, 1e3, 0.0]])
+    rows = np.zeros(4, [("nx", order + "f4"), ("x", order + "f4"), ("red", "u1"), ("y", order + "f8"),
+                        ("z", order + "f4")])
+    rows["nx"], rows["x"], rows["red"], rows["y"], rows["z"] = 1, v[:, 0], 200, v[:, 1], v[:, 2]
+    fmt = "binary_little_endian" if order == "<" else "binary_big_endian"
+    head = (f"ply\nformat {fmt} 1.0\ncomment x\nelement vertex 4\nproperty float nx\nproperty float x\n"
+            "property uchar red\nproperty double y\nproperty float z\nelement face 2\n"
+            "property list uchar int vertex_indices\nend_header\n").encode()
+    faces = b"\x03" + np.array([0, 1, 2], order + "i4").tobytes() + b"\x04" + np.arange(4, dtype=order + "i4").tobytes()
+    expected = np.column_stack([v[:, 0].astype(np.float32), v[:, 1], v[:, 2].astype(np.float32)]).astype(np.float64)
+    return head + rows.tobytes() + faces, expected
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+def test_a_binary_ply_with_other_properties_and_mixed_faces_reads_exactly(order):
+    data, expected = ply_binary(order)
+    v, f = read_mesh(data, "t.ply")
+    assert v.tobytes() == expected.tobytes()
+    assert f.tolist() == [[0, 1, 2], [0, 1, 2], [0, 2, 3]]
+    assert read_mesh(data, "t.ply", faces=False)[0].tobytes() == expected.tobytes()
+
+
+def test_an_ascii_ply_float_reads_as_its_binary_twin():
+    v, faces = small_face(n=40)
+    data = ply_ascii(v, faces).replace(b"property double", b"property float")
+    got, f = read_mesh(data, "t.ply")
+    assert got.tobytes() == v.astype(np.float32).astype(np.float64).tobytes()  # what trimesh read too
+    np.testing.assert_array_equal(f, faces)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_a_ply_header_claiming_a_billion_vertices_in_1kb_is_one_line(binary):
+    v, faces = small_face(n=12)
+    data = ply_ascii(v, faces) if not binary else ply_binary("<")[0]
+    count = b"element vertex 12\n" if not binary else b"element vertex 4\n"
+    with pytest.raises(InputError) as e:
+        read_mesh(data.replace(count, b"element vertex 1000000000\n"), "t.ply")
+    assert "declares 10000000" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_malformed_ascii_ply_number_names_its_line():
+    v, faces = small_face(n=5)
+    lines = ply_ascii(v, faces).split(b"\n")
+    lines[11] = b"1.0 oops 2.0"  # the header's 9 lines, then the third vertex
+    with pytest.raises(InputError) as e:
+        read_mesh(b"\n".join(lines), "t.ply")
+    assert str(e.value) == "t.ply: line 12: malformed number in 'vertex' row 2"

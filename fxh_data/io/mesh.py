@@ -81,26 +81,40 @@ def _obj_vertices(text: bytes, line_numbers: np.ndarray, source: str) -> np.ndar
     return verts
 
 
-_INT_DIGITS = 18  # decimal digits an index may have to be parsed in bulk (10**18 < 2**63)
+_INT_DIGITS = 18  # decimal digits a number may have to be added up in int64 (10**18 < 2**63)
+_CHUNK = 1 << 18  # numbers parsed at once
+
+
+def _tokens(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Byte offsets (int64) where each whitespace-separated token of ``buf`` starts and ends."""
+    edges = np.diff((~_whitespace(buf)).view(np.int8), prepend=np.int8(0), append=np.int8(0))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def _text(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[bytes]:
+    return [buf[s:e].tobytes() for s, e in zip(starts, ends, strict=True)]
 
 
 def _ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """The integers written in ``buf[starts[i]:ends[i]]`` (each non-empty), int64, as Python's
-    ``int`` reads them; ValueError or OverflowError where one is no int64."""
+    ``int`` reads them; ValueError or OverflowError where one is no int64. _CHUNK at a time: the
+    (width, numbers) temporaries stay a few MB whatever the file's size."""
+    if len(starts) > _CHUNK:
+        return np.concatenate([_ints(buf, starts[i:i + _CHUNK], ends[i:i + _CHUNK])
+                               for i in range(0, len(starts), _CHUNK)])
     width = int((ends - starts).max(initial=0))
     signed = (buf[starts] == 0x2D) | (buf[starts] == 0x2B)
     if width <= _INT_DIGITS and not (signed & (ends - starts == 1)).any():
-        at = ends[:, None] - width + np.arange(width)  # right-aligned: each number's last digit in the last column
-        outside = at < (starts + signed)[:, None]
+        at = ends - width + np.arange(width)[:, None]  # (width, tokens), right-aligned: last digits in the last row
         digits = buf[np.maximum(at, 0)] - np.uint8(0x30)
-        digits[outside] = 0
+        digits[at < starts + signed] = 0
         if not (digits > 9).any():
             value = np.zeros(len(starts), np.int64)
             for col in range(width):
-                value = value * 10 + digits[:, col]
+                value = value * 10 + digits[col]
             return np.where(buf[starts] == 0x2D, -value, value)
     # Too long to add up in int64, or other than [+-]digits ('1_0', '+'): each as int() reads it.
-    return np.array([bytes(buf[s:e]) for s, e in zip(starts, ends, strict=True)], np.int64)
+    return np.array(_text(buf, starts, ends), np.int64)
 
 
 def _obj_faces(text: bytes, line_numbers: np.ndarray, n_vertices: int, source: str) -> np.ndarray:
@@ -108,8 +122,7 @@ def _obj_faces(text: bytes, line_numbers: np.ndarray, n_vertices: int, source: s
     each polygon's vertex indices (the number before a token's first ``/``; negative ones count
     back from the end) fan-triangulated; a line of fewer than 3 vertices makes none."""
     buf = np.frombuffer(text, np.uint8)
-    edges = np.diff((~_whitespace(buf)).view(np.int8), prepend=np.int8(0), append=np.int8(0))
-    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # every token's bytes
+    starts, ends = _tokens(buf)
     marker = (starts == 0) | (buf[starts - 1] == 0x0A)  # the 'f' that opens each line
     line = np.cumsum(marker)[~marker] - 1  # the line of each vertex token
     starts, ends = starts[~marker], ends[~marker]
@@ -227,6 +240,9 @@ def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
                              "unreadable") from None
     if order is None:
         raise InputError(source, "unreadable PLY: no 'format' line", "unreadable")
+    for e in elements:
+        if len({p.name for p in e.properties}) != len(e.properties):
+            raise InputError(source, f"unreadable PLY: element '{e.name}' names a property twice", "unreadable")
     rows = sum(e.count for e in elements)
     if rows > len(data) - newline:
         raise InputError(source, f"PLY header declares {rows} rows, more than its {len(data)} bytes can hold",
@@ -293,9 +309,11 @@ def _ply_ascii_line(body: bytes, token: int) -> int:
     return number
 
 
-def _ply_ascii(tokens: list[bytes], pos: int, element: _PlyElement, want: set[str], error) -> tuple[dict, int]:
-    """One ASCII element from token ``pos``: the ``want``ed properties as for ``_ply_binary``,
-    and the token after it. ``error(token, message)`` makes the InputError naming the line."""
+def _ply_ascii(body: bytes, tokens: list[bytes], pos: int, element: _PlyElement, want: set[str],
+               error) -> tuple[dict, int]:
+    """One ASCII element from token ``pos`` of ``tokens`` (``body.split()``): the ``want``ed
+    properties as for ``_ply_binary``, and the token after it. ``error(token, message)`` makes
+    the InputError naming the line."""
     def token(index: int) -> bytes:
         if index >= len(tokens):
             raise error(len(tokens), f"PLY body ends inside its {element.count} '{element.name}' rows")
@@ -313,7 +331,8 @@ def _ply_ascii(tokens: list[bytes], pos: int, element: _PlyElement, want: set[st
             if p.name in want:
                 column = tokens[pos + i:pos + element.count * width:width]
                 try:  # a 'float' property holds what its binary twin would: the float32 nearest the text
-                    out[p.name] = np.array(column, np.float64).astype(np.float32 if p.type == "f4" else np.float64)
+                    with np.errstate(over="ignore"):  # past float32: inf, refused as non-finite
+                        out[p.name] = np.array(column, np.float64).astype(np.float32 if p.type == "f4" else np.float64)
                 except ValueError:
                     bad = next(j for j, t in enumerate(column) if not _is_float(t))
                     raise error(pos + i + bad * width, f"malformed number in '{element.name}' row {bad}") from None
@@ -322,9 +341,11 @@ def _ply_ascii(tokens: list[bytes], pos: int, element: _PlyElement, want: set[st
         k = tokens[pos]
         stop = pos + element.count * (int(k) + 1 if k.isdigit() else 0)
         if k.isdigit() and stop <= len(tokens) and tokens[pos:stop:int(k) + 1].count(k) == element.count:
-            block = [tokens[pos + 1 + j:stop:int(k) + 1] for j in range(int(k))]
+            buf = np.frombuffer(body, np.uint8)
+            starts, ends = _tokens(buf)  # the same tokens, as byte offsets
+            at = (pos + 1 + np.arange(element.count)[:, None] * (int(k) + 1) + np.arange(int(k))).ravel()
             try:
-                return {props[0].name: np.array(block, np.int64).T.reshape(element.count, int(k))}, stop
+                return {props[0].name: _ints(buf, starts[at], ends[at]).reshape(element.count, int(k))}, stop
             except (ValueError, OverflowError):
                 pass  # the row at fault is named below
     out = {p.name: [] for p in props}
@@ -342,8 +363,9 @@ def _ply_ascii(tokens: list[bytes], pos: int, element: _PlyElement, want: set[st
                 pos += 1 + k
             except (ValueError, OverflowError):
                 raise error(pos, f"malformed number in '{element.name}' row {row}") from None
-    return {p.name: (np.array(out[p.name], np.float32 if p.type == "f4" else np.float64) if p.count_type is None
-                     else out[p.name]) for p in props}, pos
+    with np.errstate(over="ignore"):
+        return {p.name: (np.array(out[p.name], np.float32 if p.type == "f4" else np.float64) if p.count_type is None
+                         else out[p.name]) for p in props}, pos
 
 
 def _is_float(token: bytes) -> bool:
@@ -374,7 +396,14 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
             got[element.name], pos = _ply_binary(data, pos, element, order, source)
     else:
         body = data[pos:]
-        tokens = body.split()
+        tokens = None
+        scalars = all(p.count_type is None for p in vertex.properties)
+        if elements[0] is vertex and last == 0 and vertex.count and scalars:  # a frame: its rows' lines may do
+            newlines = np.flatnonzero(np.frombuffer(body, np.uint8) == 0x0A)
+            if len(newlines) >= vertex.count:
+                tokens = body[:newlines[vertex.count - 1]].split()
+                tokens = tokens if len(tokens) >= vertex.count * len(vertex.properties) else None
+        tokens = body.split() if tokens is None else tokens
         offset = data[:pos].count(b"\n")
 
         def error(token: int, message: str) -> InputError:
@@ -383,7 +412,7 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
         at = 0
         for element in elements[:last + 1]:
             want = {"x", "y", "z"} if element is vertex else {p.name for p in element.properties}
-            got[element.name], at = _ply_ascii(tokens, at, element, want, error)
+            got[element.name], at = _ply_ascii(body, tokens, at, element, want, error)
     verts = np.stack([np.asarray(got["vertex"][c], np.float64) for c in "xyz"], axis=1).reshape(-1, 3)
     face = got.get("face", {})
     lists = [face[n] for n in _PLY_FACE_LISTS if n in face]
