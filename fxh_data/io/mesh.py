@@ -162,6 +162,8 @@ def _fan(index: np.ndarray, counts: np.ndarray) -> np.ndarray:
     triangles ``(p0, pk, pk+1)``, polygon by polygon; polygons of fewer than 3 make none."""
     if len(counts) and (counts == counts[0]).all() and counts[0] >= 3:  # every polygon k vertices: in bulk
         polys = index.reshape(len(counts), counts[0])
+        if counts[0] == 3:
+            return polys
         tris = [polys[:, [0, k, k + 1]] for k in range(1, counts[0] - 1)]
         return np.stack(tris, axis=1).reshape(-1, 3).astype(np.int64, copy=False)
     firsts = np.cumsum(counts) - counts
@@ -413,7 +415,9 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
         for element in elements[:last + 1]:
             want = {"x", "y", "z"} if element is vertex else {p.name for p in element.properties}
             got[element.name], at = _ply_ascii(body, tokens, at, element, want, error)
-    verts = np.stack([np.asarray(got["vertex"][c], np.float64) for c in "xyz"], axis=1).reshape(-1, 3)
+    verts = np.empty((vertex.count, 3))
+    for i, c in enumerate("xyz"):
+        verts[:, i] = got["vertex"][c]  # a cast into place: several times faster than astype, then stack
     face = got.get("face", {})
     lists = [face[n] for n in _PLY_FACE_LISTS if n in face]
     if not lists or not len(lists[0]):
