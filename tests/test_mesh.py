@@ -210,3 +210,18 @@ def test_a_malformed_ascii_ply_number_names_its_line():
     with pytest.raises(InputError) as e:
         read_mesh(b"\n".join(lines), "t.ply")
     assert str(e.value) == "t.ply: line 12: malformed number in 'vertex' row 2"
+
+
+@pytest.mark.parametrize("header, message", [
+    ("element vertex 1\nproperty float x\nproperty float y\nproperty float z\nproperty float x\n",
+     "element 'vertex' names a property twice"),
+    ("element vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement vertex 1\nproperty float x\n",
+     "its header names an element twice"),
+    ("element vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement face 1\n"
+     "property list uchar float vertex_indices\n", "its face lists hold floats, not vertex indices"),
+])
+def test_a_ply_header_that_cannot_be_read_one_way_is_refused(header, message):
+    data = f"ply\nformat ascii 1.0\n{header}end_header\n1 2 3 4\n1 2 3\n3 0 0 0\n".encode()
+    with pytest.raises(InputError) as e:
+        read_mesh(data, "t.ply")
+    assert str(e.value) == f"t.ply: unreadable PLY: {message}"

@@ -51,7 +51,7 @@ class _Lines:
         Lines of one kind usually stand together: this copies a few runs, not one slice a line."""
         runs = np.split(lines, np.flatnonzero(np.diff(lines) != 1) + 1)
         text = b"\n".join(self.data[self.starts[run[0]]:self.ends[run[-1]]] for run in runs)
-        if text.count(b"\r") != text.count(b"\r\n"):  # a bare \r: cut each line there, one by one
+        if b"\r" in text and text.count(b"\r") != text.count(b"\r\n"):  # a bare \r: cut each line there
             text = b"\n".join(self.data[s:e].split(b"\r", 1)[0] for s, e in zip(self.starts[lines], self.ends[lines],
                                                                                  strict=True))
         return text
@@ -63,9 +63,13 @@ def _obj_vertices(text: bytes, line_numbers: np.ndarray, source: str) -> np.ndar
     n = len(line_numbers)
     tokens = text.split()
     m = len(text[:text.find(b"\n")].split()) if n > 1 else len(tokens)  # tokens on the first line
-    # Every line m tokens: then the n 'v' tokens (one opens each line) stand exactly every m-th.
-    if m >= 4 and len(tokens) == m * n and tokens.count(b"v") == n and tokens[::m].count(b"v") == n:
+    # Every line m tokens: then the n 'v' tokens (one opens each line) stand exactly every m-th (for
+    # m = 4 every other token is parsed, and a 'v' among them fails).
+    if m >= 4 and len(tokens) == m * n and tokens[::m].count(b"v") == n and (m == 4 or tokens.count(b"v") == n):
         try:
+            if m == 4:  # 'v x y z': the numbers are all tokens but the 'v's
+                del tokens[::4]
+                return np.array(tokens, np.float64).reshape(n, 3)
             return np.array([tokens[1::m], tokens[2::m], tokens[3::m]], np.float64).T.copy()
         except ValueError:
             pass  # the line at fault is named below
@@ -242,6 +246,8 @@ def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
                              "unreadable") from None
     if order is None:
         raise InputError(source, "unreadable PLY: no 'format' line", "unreadable")
+    if len({e.name for e in elements}) != len(elements):
+        raise InputError(source, "unreadable PLY: its header names an element twice", "unreadable")
     for e in elements:
         if len({p.name for p in e.properties}) != len(e.properties):
             raise InputError(source, f"unreadable PLY: element '{e.name}' names a property twice", "unreadable")
@@ -398,14 +404,12 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
             got[element.name], pos = _ply_binary(data, pos, element, order, source)
     else:
         body = data[pos:]
-        tokens = None
         scalars = all(p.count_type is None for p in vertex.properties)
-        if elements[0] is vertex and last == 0 and vertex.count and scalars:  # a frame: its rows' lines may do
-            newlines = np.flatnonzero(np.frombuffer(body, np.uint8) == 0x0A)
-            if len(newlines) >= vertex.count:
-                tokens = body[:newlines[vertex.count - 1]].split()
-                tokens = tokens if len(tokens) >= vertex.count * len(vertex.properties) else None
-        tokens = body.split() if tokens is None else tokens
+        if elements[0] is vertex and last == 0 and scalars:  # a frame: the tokens of its vertex rows will do
+            tokens = body.split(None, vertex.count * len(vertex.properties))
+            del tokens[vertex.count * len(vertex.properties):]  # the rest of the body, in one piece
+        else:
+            tokens = body.split()
         offset = data[:pos].count(b"\n")
 
         def error(token: int, message: str) -> InputError:
@@ -419,10 +423,14 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
     for i, c in enumerate("xyz"):
         verts[:, i] = got["vertex"][c]  # a cast into place: several times faster than astype, then stack
     face = got.get("face", {})
-    lists = [face[n] for n in _PLY_FACE_LISTS if n in face]
+    face_element = elements[names.index("face")] if "face" in got else None
+    lists = [face[n] for n in _PLY_FACE_LISTS if n in face]  # by name, else the face's first list (as trimesh)
+    lists += [face[p.name] for p in (face_element.properties if face_element else ()) if p.count_type is not None]
     if not lists or not len(lists[0]):
         return verts, None
     polys = lists[0]
+    if np.dtype((polys if isinstance(polys, np.ndarray) else polys[0]).dtype).kind == "f":
+        raise InputError(source, "unreadable PLY: its face lists hold floats, not vertex indices", "unreadable")
     if isinstance(polys, np.ndarray):  # every face k vertices
         index, counts = polys.astype(np.int64).ravel(), np.full(len(polys), polys.shape[1])
     else:
