@@ -221,7 +221,7 @@ def test_a_malformed_ascii_ply_number_names_its_line():
      "property list uchar float vertex_indices\n", "its face lists hold floats, not vertex indices"),
 ])
 def test_a_ply_header_that_cannot_be_read_one_way_is_refused(header, message):
-    data = f"ply\nformat ascii 1.0\n{header}end_header\n1 2 3 4\n1 2 3\n3 0 0 0\n".encode()
+    data = f"ply\nformat ascii 1.0\n{header}end_header\n1 2 3\n3 0 0 0\n".encode()
     with pytest.raises(InputError) as e:
         read_mesh(data, "t.ply")
     assert str(e.value) == f"t.ply: unreadable PLY: {message}"

@@ -423,14 +423,13 @@ def read_ply(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
     for i, c in enumerate("xyz"):
         verts[:, i] = got["vertex"][c]  # a cast into place: several times faster than astype, then stack
     face = got.get("face", {})
-    face_element = elements[names.index("face")] if "face" in got else None
-    lists = [face[n] for n in _PLY_FACE_LISTS if n in face]  # by name, else the face's first list (as trimesh)
-    lists += [face[p.name] for p in (face_element.properties if face_element else ()) if p.count_type is not None]
-    if not lists or not len(lists[0]):
+    face_lists = [p for p in elements[names.index("face")].properties if p.count_type] if "face" in got else []
+    face_lists.sort(key=lambda p: p.name not in _PLY_FACE_LISTS)  # by name, else the first list (as trimesh)
+    if not face_lists or not len(face[face_lists[0].name]):
         return verts, None
-    polys = lists[0]
-    if np.dtype((polys if isinstance(polys, np.ndarray) else polys[0]).dtype).kind == "f":
+    if np.dtype(face_lists[0].type).kind == "f":
         raise InputError(source, "unreadable PLY: its face lists hold floats, not vertex indices", "unreadable")
+    polys = face[face_lists[0].name]
     if isinstance(polys, np.ndarray):  # every face k vertices
         index, counts = polys.astype(np.int64).ravel(), np.full(len(polys), polys.shape[1])
     else:
