@@ -225,3 +225,15 @@ def test_a_ply_header_that_cannot_be_read_one_way_is_refused(header, message):
     with pytest.raises(InputError) as e:
         read_mesh(data, "t.ply")
     assert str(e.value) == f"t.ply: unreadable PLY: {message}"
+
+
+@pytest.mark.parametrize("name, data", [("f.obj", b"v 1 2 3\nv 4 5 6\nv 7 8 9\nf 1 2 x\n"),
+                                        ("f.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty double x\n"
+                                                  b"property double y\nproperty double z\nelement face 1\n"
+                                                  b"property list uchar int vertex_indices\nend_header\n"
+                                                  b"1 2 3\n4 5 6\n7 8 9\n3 0 1 x\n")])
+def test_a_frame_is_read_without_its_faces(name, data):
+    with pytest.raises(InputError):
+        read_mesh(data, name)  # as a template: its faces are read, and one is malformed
+    v, f = read_mesh(data, name, faces=False)  # as a frame (the template's topology is the sequence's)
+    assert v.tolist() == [[1, 2, 3], [4, 5, 6], [7, 8, 9]] and f is None

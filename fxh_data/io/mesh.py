@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -318,7 +319,7 @@ def _ply_ascii_line(body: bytes, token: int) -> int:
 
 
 def _ply_ascii(body: bytes, tokens: list[bytes], pos: int, element: _PlyElement, want: set[str],
-               error) -> tuple[dict, int]:
+               error: Callable[[int, str], InputError]) -> tuple[dict, int]:
     """One ASCII element from token ``pos`` of ``tokens`` (``body.split()``): the ``want``ed
     properties as for ``_ply_binary``, and the token after it. ``error(token, message)`` makes
     the InputError naming the line."""
