@@ -237,3 +237,11 @@ def test_a_frame_is_read_without_its_faces(name, data):
         read_mesh(data, name)  # as a template: its faces are read, and one is malformed
     v, f = read_mesh(data, name, faces=False)  # as a frame (the template's topology is the sequence's)
     assert v.tolist() == [[1, 2, 3], [4, 5, 6], [7, 8, 9]] and f is None
+
+
+def test_a_crlf_obj_reads_as_its_lf_twin():
+    data, expected, quads = ict_sized_obj(n=50)
+    v, f = read_mesh(data.replace(b"\n", b"\r\n"), "head.obj")
+    assert v.tobytes() == expected.tobytes() and f.tolist() == read_mesh(data, "head.obj")[1].tolist()
+    v, f = read_mesh(b"v 1 2 3\rv 4 5 6\r\nv 7 8 9\r", "old-mac.obj")  # a line ends at \n; its text at its first \r
+    assert v.tolist() == [[1, 2, 3], [7, 8, 9]] and f is None

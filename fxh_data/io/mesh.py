@@ -52,7 +52,8 @@ class _Lines:
         Lines of one kind usually stand together: this copies a few runs, not one slice a line."""
         runs = np.split(lines, np.flatnonzero(np.diff(lines) != 1) + 1)
         text = b"\n".join(self.data[self.starts[run[0]]:self.ends[run[-1]]] for run in runs)
-        if b"\r" in text and text.count(b"\r") != text.count(b"\r\n"):  # a bare \r: cut each line there
+        # A \r that ends no line (CRLF files' end before a \n, or the text's end): cut each line there.
+        if b"\r" in text and text.count(b"\r") != text.count(b"\r\n") + text.endswith(b"\r"):
             text = b"\n".join(self.data[s:e].split(b"\r", 1)[0] for s, e in zip(self.starts[lines], self.ends[lines],
                                                                                  strict=True))
         return text
