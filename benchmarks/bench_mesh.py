@@ -209,7 +209,7 @@ def main() -> None:
             suffix = name.rsplit(".", 1)[1]
             readers = {"fxh frame (faces=False)": lambda d=data, n=name: read_mesh(d, n, faces=False),
                        "fxh mesh": lambda d=data, n=name: read_mesh(d, n),
-                       "before (this commit's parent)": lambda d=data, n=name, b=before: b(d, n),
+                       "before (7741f09)": lambda d=data, n=name, b=before: b(d, n),
                        "trimesh.load": lambda d=data, s=suffix: trimesh.load(io.BytesIO(d), file_type=s, process=False,
                                                                              maintain_order=True),
                        "np.load (.npy, from disk)": lambda p=npy: np.load(p)}
