@@ -28,7 +28,7 @@ CORPORA = "biwi, faceformer, meshseq, table, vocaset"
     ({"vertex_dtype": "int8"}, "PrepareOptions.vertex_dtype: unknown vertex encoding 'int8'; choose one of float32, "
                                "float16"),
     ({"recipe": "nope"}, "PrepareOptions.recipe: unknown recipe 'nope'; choose one of faceXhubert, isotropic, "
-                         "codetalker"),
+                         "codetalker, none"),
     ({"corpus": "nope"}, f"PrepareOptions.corpus: unknown corpus 'nope'; choose one of {CORPORA}"),
     ({"progress": "no"}, "PrepareOptions.progress: 'no' must be True or False"),
     ({"force": 1}, "PrepareOptions.force: 1 must be True or False"),
