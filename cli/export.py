@@ -10,6 +10,7 @@ from fxh_cli.options import print_result
 EPILOG = """\
 examples:
   fxh-data export prepared/ -o faceformer/ --naming codetalker
+  fxh-data export prepared/ -o FaceXHuBERT/ --for faceXhubert    # FaceXHuBERT/BIWI/, templates_scaled.pkl
   fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2
   fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd
   fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/
@@ -18,7 +19,16 @@ RESUME_HINT = "rerun the same command to finish"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fxh_data.export import DEFAULT_WAV_SUBTYPE, FACEFORMER, FORMATS, NAMINGS, WAV_SUBTYPES
+    from fxh_data.export import (
+        AUDIO_SPANS,
+        DEFAULT_WAV_SUBTYPE,
+        FACEFORMER,
+        FORMATS,
+        FULL,
+        NAMINGS,
+        TRAINERS,
+        WAV_SUBTYPES,
+    )
 
     ex = subparsers.add_parser("export", help="write a dataset in the layout other trainers read, or a sequence as a "
                                               "point cache (PC2/MDD) with its rest mesh",
@@ -43,6 +53,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help="faceformer: file names F1_41 (faceXhubert; the default), F2_e01 (codetalker: emotional "
                          "sequences only) or "
                          "FaceTalk_…_sentence01 (vocaset; the default for VOCASET data)")
+    ex.add_argument("--for", dest="trainer", choices=list(TRAINERS), metavar="|".join(TRAINERS),
+                    help="faceformer: write what that trainer's own code opens: its data folder inside OUT (BIWI/ or "
+                         "vocaset/, the name its --dataset switch expects), its file names and template pickle "
+                         "(FaceXHuBERT's templates_scaled.pkl)")
+    ex.add_argument("--audio", choices=list(AUDIO_SPANS), default=FULL,
+                    help="faceformer: the whole recording in each wav (full, the default: the trainers encode all of "
+                         "it and crop the features) or only the span aligned with the frames (aligned: T frames own "
+                         "floor(T*16000/fps) samples)")
     ex.add_argument("--wav-subtype", default=DEFAULT_WAV_SUBTYPE, choices=list(WAV_SUBTYPES),
                     help="faceformer: sample format of wav/: FLOAT is the shard's samples exactly; PCM_24/PCM_16 "
                          "(for tools that read only PCM, like Python's wave) round to 24/16 bits")
@@ -56,17 +74,25 @@ def run(args: argparse.Namespace) -> int:
 
     if args.format == FACEFORMER:
         r = export_faceformer(args.dataset, args.out, args.naming, progress=not (args.quiet or args.json),
-                              wav_subtype=args.wav_subtype)
-        clipped = f"; {r['clipped_samples']} audio samples clipped to full scale" if r["clipped_samples"] else ""
-        print_result(args.json, {"format": args.format, **r},
-                     f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} "
-                     f"({args.format} layout, {r['naming']} names, {r['fps']} fps, {r['wav_subtype']} wavs): wav/, "
-                     f"vertices_npy/, templates.pkl, templates/, regions/{clipped}")
+                              wav_subtype=args.wav_subtype, audio=args.audio, trainer=args.trainer)
+        print_result(args.json, {"format": args.format, **r}, _layout_line(r))
         return 0
     w = export_sequence(args.dataset, args.format, args.out, key=args.key, npy=args.npy, subject=args.subject,
                         force=args.force, half=not args.float32)
     print_result(args.json, w, _written_line(w))
     return 0
+
+
+def _layout_line(r: dict) -> str:
+    """``export_faceformer``'s record as the line fxh-data export prints."""
+    left = r["left_out"]
+    left = f"; {left['count']} {left['what']} left out ({r['naming']} names)" if left else ""
+    clipped = f"; {r['clipped_samples']} audio samples clipped to full scale" if r["clipped_samples"] else ""
+    audio = "whole recordings" if r["audio"] == "full" else "aligned audio"
+    layout = f"{r['trainer']}'s layout in {r['folder']}" if r["trainer"] else "faceformer layout"
+    return (f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} ({layout}, {r['naming']} "
+            f"names, {r['fps']} fps, {r['wav_subtype']} wavs, {audio}): wav/, vertices_npy/, {r['templates']}, "
+            f"templates/, regions/{left}{clipped}")
 
 
 def _written_line(w: dict) -> str:

@@ -24,7 +24,7 @@ fxh-train "$OUT/prepared" -o "$OUT/run" --encoder tiny --freeze conv --lr 1e-3 -
 fxh-eval "$OUT/run" "$OUT/prepared" --split test
 SPEECH="$(python -c 'from fxh_data.assets import SPEECH_WAV; print(SPEECH_WAV)')"
 fxh-predict "$OUT/run" "$SPEECH" -o "$OUT/predicted/speech.npy" --subject F2 --emotion expressive
-fxh-data export "$OUT/prepared" -o "$OUT/faceformer" --quiet
+fxh-data export "$OUT/prepared" -o "$OUT/faceformer" --audio aligned --quiet  # the frames' span: a prediction frame for frame with the scan
 fxh-predict "$OUT/run" "$OUT/faceformer/wav/F2_79.wav" -o "$OUT/predicted/F2_79.npy" --subject F2 --emotion expressive
 fxh-data preview "$OUT/prepared" --key F2_79 --npy "$OUT/predicted/F2_79.npy" -o "$OUT/preview/F2_79.mp4" --quiet
 echo "loss curve: $OUT/run/loss.png; predictions: $OUT/predicted/ (raw units); preview: $OUT/preview/F2_79.mp4 and .png"

@@ -62,11 +62,143 @@ def test_export_loads_like_the_trainers_load_it(prepared, tmp_path, naming):
         sentence = int(name[1:]) + 40 if name.startswith("e") else int(name)
         s = ds[f"{subject}_{sentence:02d}"]
         np.testing.assert_array_equal(v["vertice"], np.asarray(s.vertices).reshape(len(s.vertices), -1))
-        np.testing.assert_array_equal(v["audio"], s.audio)
-        assert v["rate"] == 16000 and v["vertice"].shape[0] * 640 == len(v["audio"])
+        np.testing.assert_array_equal(v["audio"], s.audio_full)  # the whole recording, as the trainers encode it
+        assert v["rate"] == 16000 and len(v["audio"]) >= v["vertice"].shape[0] * 640
         np.testing.assert_array_equal(v["template"], s.template.reshape(-1))
     assert os.path.getsize(os.path.join(out, "templates", "BIWI.ply")) > 0
     assert len(open(os.path.join(out, "regions", "lve.txt")).read().split(",")) == 4996
+
+
+# Each trainer's data loading, re-implemented from its rules in docs/facts.md §11 (the source file of
+# each rule is named there): the data folder is the --dataset / data_root name, which also switches the
+# vertex loading; a wav without its .npy is dropped; subject = the name before the last '_'.
+TEST_A, TEST_B = CODETALKER_SUBJECTS, "F1 F5 F6 F7 F8 M1 M2 M6".split()
+ALL_BIWI = [f"{g}{i}" for g, n in (("F", 8), ("M", 6)) for i in range(1, n + 1)]
+LOADERS = {  # trainer: (templates file, {split: (subjects, sentence ids)})
+    "faceformer": ("templates.pkl", {"train": (TEST_A, BIWI_SPLITS["train"]), "val": (TEST_A, BIWI_SPLITS["val"]),
+                                     "test-A": (TEST_A, BIWI_SPLITS["test"])}),  # main.py's BIWI subject flags
+    "codetalker": ("templates.pkl", {"train": (TEST_A, BIWI_SPLITS["train"]), "val": (TEST_A, BIWI_SPLITS["val"]),
+                                     "test-B": (TEST_B, BIWI_SPLITS["test"])}),  # config/BIWI/stage2.yaml
+    "faceXhubert": ("templates_scaled.pkl", {split: (ALL_BIWI, ids) for split, ids in FACEXHUBERT.items()}),
+}
+FRAME_STEP = {"BIWI": 1, "vocaset": 2}  # the switch: np.load(...) as is, or [::2, :]
+
+
+def load_like(trainer, out, dataset):
+    """``trainer``'s read_data on ``out``, run as ``--dataset dataset`` from ``out``'s parent
+    folder: {stem: record}, {split: sorted stems}."""
+    template_file, splits = LOADERS[trainer]
+    root = os.path.join(out, dataset)
+    templates = load_restricted(open(os.path.join(root, template_file), "rb").read(), template_file)
+    data = {}
+    for r, _, files in os.walk(os.path.join(root, "wav")):
+        for f in files:
+            if not f.endswith("wav"):
+                continue
+            key = f.replace("wav", "npy")
+            vertice_path = os.path.join(root, "vertices_npy", key)
+            if not os.path.exists(vertice_path):
+                continue
+            subject = "_".join(key.split("_")[:-1])
+            audio, rate = sf.read(os.path.join(r, f), dtype="float32")  # librosa.load(sr=16000): the whole file
+            vertice = np.load(vertice_path, allow_pickle=False)[::FRAME_STEP[dataset]].astype(np.float32)
+            record = {"audio": audio, "rate": rate, "template": templates[subject].reshape(-1), "vertice": vertice,
+                      "subject": subject, "sentence": int(key.split(".")[0][-2:])}
+            if trainer == "faceXhubert":  # Dataset.__getitem__: the id after the '_', > 40 is expressive
+                record["emotion"] = int(int(f.split(".")[0].split("_")[1]) > 40)
+            data[key[:-4]] = record
+    chosen = {split: sorted(k for k, v in data.items() if v["subject"] in subjects and v["sentence"] in ids)
+              for split, (subjects, ids) in splits.items()}
+    return data, chosen
+
+
+@pytest.mark.parametrize("trainer", list(LOADERS))
+def test_each_trainers_loader_reads_the_export_for_it(prepared, tmp_path, capsys, trainer):
+    out = str(tmp_path / "export")
+    assert main(["export", prepared, "-o", out, "--for", trainer, "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert sorted(os.listdir(out)) == [".fxh-export", "BIWI"]  # run as --dataset BIWI beside it
+    data, chosen = load_like(trainer, out, "BIWI")
+    ds = PreparedDataset(prepared)
+    preset = "faceXhubert" if trainer == "faceXhubert" else "codetalker"
+
+    def key_of(stem):  # the export's name → fxh's key (F2_e01 → F2_41)
+        return stem if trainer == "faceXhubert" else f"{stem.split('_e')[0]}_{int(stem[-2:]) + 40}"
+
+    assert {split: sorted(map(key_of, stems)) for split, stems in chosen.items()} == {
+        split: sorted(ds.split(split, preset)) for split in chosen}
+    longer = 0
+    for stem, v in data.items():
+        s = ds[key_of(stem)]
+        np.testing.assert_array_equal(v["audio"], s.audio_full)  # the whole recording
+        np.testing.assert_array_equal(v["vertice"], np.asarray(s.vertices).reshape(len(s.vertices), -1))
+        np.testing.assert_array_equal(v["template"], s.template.reshape(-1))
+        assert v["rate"] == 16000 and v.get("emotion", s.emotion) == s.emotion
+        longer += len(v["audio"]) > len(s.audio)
+    assert longer > 0  # the synthetic corpus has recordings that run past their scan
+    if trainer == "faceXhubert":
+        assert len(data) == len(ds.keys()) and "left out" not in printed
+    else:
+        assert len(data) == 10 and printed.endswith("; 9 neutral sequences left out (codetalker names)\n")
+
+
+def test_aligned_audio_is_the_frames_span(prepared, tmp_path, capsys):
+    out = str(tmp_path / "ff")
+    assert main(["export", prepared, "-o", out, "--audio", "aligned", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["audio"] == "aligned"
+    ds = PreparedDataset(prepared)
+    for key in ds.keys():
+        audio, _ = sf.read(os.path.join(out, "wav", f"{key}.wav"), dtype="float32")
+        np.testing.assert_array_equal(audio, ds[key].audio)
+        assert len(audio) == len(ds[key].vertices) * 640
+
+
+def test_the_vocaset_trainers_layout_sits_in_vocaset_at_60_fps(tmp_path, capsys):
+    from kit import write_vocaset
+
+    subject = "FaceTalk_170728_03272_TA"
+    write_vocaset(str(tmp_path / "VOCASET"), {(subject, "sentence01"): (40, 0.7), (subject, "sentence02"): (31, 0.55)})
+    at60, at30 = str(tmp_path / "ds60"), str(tmp_path / "ds30")
+    for out, fps in ((at60, "60"), (at30, "30")):
+        assert main(["prepare", "--from", "vocaset", str(tmp_path / "VOCASET"), "--fps", fps, "-o", out,
+                     "--quiet"]) == 0
+    out = str(tmp_path / "export")
+    assert main(["export", at60, "-o", out, "--for", "faceformer", "--quiet"]) == 0
+    assert os.path.isfile(os.path.join(out, "vocaset", "templates", "FLAME_sample.ply"))
+    data, chosen = load_like("faceformer", out, "vocaset")
+    ds = PreparedDataset(at60)
+    assert sorted(data) == [f"{subject}_sentence01", f"{subject}_sentence02"]
+    for stem, v in data.items():  # the loader's [::2] makes the 30 fps frames of the 60 fps export
+        s = ds[f"{subject}_{stem[-2:]}"]
+        np.testing.assert_array_equal(v["vertice"], np.asarray(s.vertices)[::2].reshape(-1, 5023 * 3))
+        np.testing.assert_array_equal(v["audio"], s.audio_full)
+    capsys.readouterr()
+    assert main(["export", at30, "-o", str(tmp_path / "e30"), "--for", "codetalker", "--quiet"]) == 2
+    assert capsys.readouterr().err == (
+        f"fxh-data export: error: {at30}: 30 fps, but codetalker's VOCASET loader keeps every 2nd frame of what it "
+        "reads, expecting 60 fps: prepare with --fps 60\n")
+    assert not os.path.exists(tmp_path / "e30")
+    assert main(["export", at60, "-o", str(tmp_path / "ex"), "--for", "faceXhubert", "--quiet"]) == 2
+    assert capsys.readouterr().err == (
+        f"fxh-data export: error: {at60}: faceXhubert's data loader reads only biwi data (folder BIWI/), and this "
+        "dataset is neither (5023 vertices, split preset vocaset); export without --for\n")
+
+
+def test_a_faceXhubert_folder_with_templates_scaled_imports(prepared, tmp_path):
+    out = tmp_path / "export"
+    assert main(["export", prepared, "-o", str(out), "--for", "faceXhubert", "--quiet"]) == 0
+    again = str(tmp_path / "again")
+    assert main(["prepare", "--from", "faceformer", str(out / "BIWI"), "-o", again, "--quiet"]) == 0
+    src, imp = PreparedDataset(prepared), PreparedDataset(again)
+    assert imp.keys() == src.keys()
+    for k in src.keys():
+        np.testing.assert_array_equal(imp[k].audio_full, src[k].audio_full)
+
+
+def test_for_and_another_naming_is_one_line(prepared, tmp_path, capsys):
+    assert main(["export", prepared, "-o", str(tmp_path / "x"), "--for", "faceformer", "--naming", "faceXhubert"]) == 2
+    assert capsys.readouterr().err == ("fxh-data export: error: --for faceformer names the files as codetalker does; "
+                                       "leave out --naming faceXhubert\n")
 
 
 @pytest.mark.parametrize("subtype,bits", [("PCM_16", 16), ("PCM_24", 24)])

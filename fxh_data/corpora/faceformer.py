@@ -2,7 +2,8 @@
 FaceDiffuser), for users who already hold BIWI (or another corpus) in it:
 
 - ``wav/<S>_<seq>.wav`` and ``vertices_npy/<S>_<seq>.npy`` ((T, 3V) or (T, V, 3));
-- ``templates.pkl``: {subject: (V, 3)} — read through the restricted unpickler only;
+- ``templates.pkl`` (FaceXHuBERT's ``templates_scaled.pkl``): {subject: (V, 3)} — read through the
+  restricted unpickler only;
 - ``templates/*.ply``: the topology (its faces), optional.
 
 ``<seq>`` is a sentence id (``41``, FaceXHuBERT's naming) or a sequence name (``e01``,
@@ -34,7 +35,7 @@ from .vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
 _ARRAY = re.compile(r"(?:^|/)vertices_npy/([^/]+)_([^/_]+)\.npy$")
-_TEMPLATES = re.compile(r"(?:^|/)templates\.pkl$")
+_TEMPLATES = re.compile(r"(?:^|/)templates(?:_scaled)?\.pkl$")  # FaceXHuBERT's main.py reads templates_scaled.pkl
 _TOPOLOGY = re.compile(r"(?:^|/)templates/[^/]+\.ply$")
 
 
