@@ -1,4 +1,5 @@
-"""``fxh-data synth``: a synthetic BIWI-format corpus, clearly labelled synthetic."""
+"""``fxh-data synth``: a synthetic corpus in BIWI's format (or VOCASET's, the trainers' layout, a
+MEAD-style table), clearly labelled synthetic; or the bundled real speech recording."""
 
 from __future__ import annotations
 
@@ -10,13 +11,17 @@ EPILOG = """\
 examples:
   fxh-data synth corpus/ --subjects 4 --sentences 1-3,37-40,41-43,77-80 --seconds 2
   fxh-data synth big/ --subjects 14 --sentences 1-80 --seconds 6.5   # full BIWI scale (~6.5 s a sequence)
+  fxh-data synth VOCASET --layout vocaset --subjects 12 --sentences 1-2   # VOCASET as distributed
+  fxh-data synth FaceFormer/vocaset --layout faceformer --subjects 2       # the trainers' layout, 60 fps
+  fxh-data synth MEAD --layout table --subjects 2 --seconds 0.4            # LIST.csv and OBJ frame folders
+  fxh-data synth demo --layout speech                                      # demo/speech.wav, a real recording
 """
 SENTENCES = range(1, 81)  # BIWI's sentence ids; 41–80 are the emotional e01–e40
 MAX_SECONDS = 60
 
 
-def _ranges(text: str) -> tuple[int, ...]:
-    """Sentence ids such as '1-3,41-43': each within BIWI's 1–80."""
+def _ranges(text: str, ids: range = SENTENCES) -> tuple[int, ...]:
+    """Sentence ids such as '1-3,41-43': each within ``ids`` (BIWI's 1–80)."""
     out: list[int] = []
     try:
         for part in text.split(","):
@@ -29,8 +34,9 @@ def _ranges(text: str) -> tuple[int, ...]:
                 out.append(int(part))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a list of ids and ranges such as 1-3,41-43") from None
-    if not out or not all(i in SENTENCES for i in out):
-        raise argparse.ArgumentTypeError(f"{text!r}: sentence ids are 1–80 (41–80 are e01–e40)")
+    if not out or not all(i in ids for i in out):
+        where = "1–80 (41–80 are e01–e40)" if ids == SENTENCES else f"{ids.start}–{ids.stop - 1}"
+        raise argparse.ArgumentTypeError(f"{text!r}: sentence ids are {where}")
     return tuple(out)
 
 
@@ -51,34 +57,60 @@ def _subjects(text: str) -> tuple[str, ...]:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fxh_data.synth import SynthOptions
+    from fxh_data.synth import LAYOUTS, SynthOptions
 
-    sy = subparsers.add_parser("synth", help="write a synthetic BIWI-format corpus (clearly labelled synthetic)",
+    sy = subparsers.add_parser("synth", help="write a synthetic corpus (clearly labelled synthetic) in BIWI's or "
+                                             "another layout, or the bundled speech recording",
                                epilog=EPILOG,
-                               description="Archives in BIWI's distributed layout built on the real BIWI topology, "
-                                           "with lip motion driven by a real speech recording, for demos, tests and "
-                                           "benchmarks.")
-    sy.add_argument("out", metavar="DIR", help="output folder: new, empty or a synthetic corpus of fxh's")
-    sy.add_argument("--subjects", type=_subjects, default="14", metavar="N|LIST",
-                    help="a count (the first N of F1–F8, M1–M6) or a list such as F1,M2")
-    sy.add_argument("--sentences", type=_ranges, default="1-80", metavar="IDS",
-                    help="sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43")
+                               description="biwi (the default): archives in BIWI's distributed layout built on the "
+                                           "real BIWI topology, with lip motion driven by a real speech recording. "
+                                           "vocaset: data_verts.npy and its pickles as VOCASET is distributed (60 fps, "
+                                           "a 5023-vertex stand-in for FLAME). faceformer: the trainers' wav/ + "
+                                           "vertices_npy/ + templates.pkl layout of that VOCASET (60 fps). table: a "
+                                           "MEAD-style LIST.csv with per-frame OBJ folders numbered as Blender writes "
+                                           "them. speech: the bundled real recording as DIR/speech.wav. For demos, "
+                                           "tests and benchmarks.")
+    sy.add_argument("out", metavar="DIR", help="output folder: new, empty or a corpus fxh-data synth wrote")
+    sy.add_argument("--layout", choices=list(LAYOUTS), default=LAYOUTS[0], help="which corpus layout to write")
+    sy.add_argument("--subjects", default=None, metavar="N|LIST",
+                    help="biwi: a count (the first N of F1–F8, M1–M6; default all 14) or a list such as F1,M2; "
+                         "vocaset, faceformer (up to 12), table (up to 6): a count (default 2)")
+    sy.add_argument("--sentences", default=None, metavar="IDS",
+                    help="biwi: sentence ids 1–80 (41–80 are the emotional e01–e40; default all), e.g. 1-3,41-43; "
+                         "vocaset, faceformer: 1–40 (default 1-2)")
     sy.add_argument("--seconds", type=float_in(0, MAX_SECONDS, lo_open=True), default=SynthOptions.seconds,
                     metavar="SECONDS", help=f"mean sequence duration in seconds, at most {MAX_SECONDS} (BIWI's: about "
                                             "6.5)")
     sy.add_argument("--seed", type=int, default=SynthOptions.seed,
                     help="random seed: the same seed and options give the same bytes")
-    sy.add_argument("--no-gaps", action="store_true", help="do not reproduce BIWI's missing sequences")
+    sy.add_argument("--no-gaps", action="store_true", help="biwi: do not reproduce BIWI's missing sequences")
     sy.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     sy.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.synth import SynthOptions, synth
+    import os
 
-    summary = synth(args.out, SynthOptions(subjects=args.subjects, sentences=args.sentences, seconds=args.seconds,
-                                           seed=args.seed, gaps=not args.no_gaps),
-                    progress=not (args.quiet or args.json))
+    from fxh_data.synth import BIWI, SPEECH_NAME, LayoutOptions, SynthOptions, synth, synth_layout
+
+    try:
+        if args.layout != BIWI:
+            n = args.subjects or "2"
+            if not n.isdigit():
+                raise argparse.ArgumentTypeError(f"--layout {args.layout} takes a count of subjects, not {n!r}")
+            opts = LayoutOptions(int(n), _ranges(args.sentences or "1-2", range(1, 41)), args.seconds, args.seed)
+            r = synth_layout(args.out, args.layout, opts)
+            line = (f"SYNTHETIC {args.layout} layout in {args.out}: {r['files']} files, {r['sequences']} sequences, "
+                    f"{r['bytes'] / 1e6:.1f} MB" if r["synthetic"] else
+                    f"wrote {os.path.join(args.out, SPEECH_NAME)}: the bundled real speech recording (FaceFormer's "
+                    "demo/wav/test.wav, MIT; 11.5 s at 44.1 kHz)")
+            print_result(args.json, r, line)
+            return 0
+        opts = SynthOptions(subjects=_subjects(args.subjects or "14"), sentences=_ranges(args.sentences or "1-80"),
+                            seconds=args.seconds, seed=args.seed, gaps=not args.no_gaps)
+    except argparse.ArgumentTypeError as exc:
+        raise ValueError(str(exc)) from None
+    summary = synth(args.out, opts, progress=not (args.quiet or args.json))
     missing = summary["missing_scans"]
     more = "…" if len(missing) > 6 else ""
     print_result(args.json, {"out": args.out, **summary},
