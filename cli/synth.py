@@ -56,6 +56,15 @@ def _subjects(text: str) -> tuple[str, ...]:
     return names
 
 
+def _checked(parse):
+    """An argparse type that checks ``text`` with ``parse`` when the command line is read (so a bad
+    value writes nothing) and keeps the text: what it means depends on ``--layout``."""
+    def check(text: str) -> str:
+        parse(text)
+        return text
+    return check
+
+
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fxh_data.synth import LAYOUTS, SynthOptions
 
@@ -72,12 +81,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                            "tests and benchmarks.")
     sy.add_argument("out", metavar="DIR", help="output folder: new, empty or a corpus fxh-data synth wrote")
     sy.add_argument("--layout", choices=list(LAYOUTS), default=LAYOUTS[0], help="which corpus layout to write")
-    sy.add_argument("--subjects", default=None, metavar="N|LIST",
-                    help="biwi: a count (the first N of F1–F8, M1–M6; default all 14) or a list such as F1,M2; "
-                         "vocaset, faceformer (up to 12), table (up to 6): a count (default 2)")
-    sy.add_argument("--sentences", default=None, metavar="IDS",
-                    help="biwi: sentence ids 1–80 (41–80 are the emotional e01–e40; default all), e.g. 1-3,41-43; "
-                         "vocaset, faceformer: 1–40 (default 1-2)")
+    sy.add_argument("--subjects", type=_checked(_subjects), default=None, metavar="N|LIST",
+                    help="biwi: a count (the first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14); "
+                         "vocaset, faceformer (up to 12), table (up to 6): a count (2 by default)")
+    sy.add_argument("--sentences", type=_checked(_ranges), default=None, metavar="IDS",
+                    help="biwi: sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80); "
+                         "vocaset, faceformer: 1–40 (1-2 by default)")
     sy.add_argument("--seconds", type=float_in(0, MAX_SECONDS, lo_open=True), default=SynthOptions.seconds,
                     metavar="SECONDS", help=f"mean sequence duration in seconds, at most {MAX_SECONDS} (BIWI's: about "
                                             "6.5)")
