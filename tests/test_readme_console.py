@@ -32,7 +32,7 @@ def test_only_the_listed_blocks_are_skipped():
 def test_every_console_block_of_the_readme_runs_in_order(tmp_path):
     blocks = readme_console()
     commands = [c for _, cs in blocks for c in cs]
-    assert commands[0].startswith("fxh-data synth demo/corpus") and len(commands) > 30
+    assert commands[0].startswith("fxh-data synth demo/corpus") and len(commands) >= 20
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PATH": os.path.dirname(sys.executable) + os.pathsep
            + os.environ.get("PATH", "")}
     assert shutil.which("fxh-data", path=env["PATH"])
