@@ -8,6 +8,7 @@ import tarfile
 
 import numpy as np
 import soundfile as sf
+from hypothesis import strategies as st
 
 
 def vl_bytes(frame: np.ndarray) -> bytes:
@@ -156,3 +157,19 @@ PRINT_PEAK_KIB = """
 with open("/proc/self/status") as _f:
     print(next(int(line.split()[1]) for line in _f if line.startswith("VmHWM:")))
 """
+
+
+@st.composite
+def mutated(draw, base: bytes, max_ops: int = 4) -> bytes:
+    """``base`` with a few byte flips, truncations and insertions."""
+    data = bytearray(base)
+    for _ in range(draw(st.integers(0, max_ops))):
+        pos = draw(st.integers(0, len(data)))
+        op = draw(st.sampled_from(["flip", "truncate", "insert"]))
+        if op == "flip" and pos < len(data):
+            data[pos] ^= draw(st.integers(1, 255))
+        elif op == "truncate":
+            del data[pos:]
+        elif op == "insert":
+            data[pos:pos] = draw(st.binary(min_size=1, max_size=32))
+    return bytes(data)

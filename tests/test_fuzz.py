@@ -19,7 +19,7 @@ import trimesh  # noqa: F401  (imported here, so that no example counts its impo
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
-from kit import noise_audio, obj_bytes, small_face, vl_bytes, wav_bytes
+from kit import mutated, noise_audio, obj_bytes, small_face, vl_bytes, wav_bytes
 
 from fxh_data.errors import InputError
 from fxh_data.io.archive import iter_tar_bytes, iter_tar_stream
@@ -74,22 +74,6 @@ def tally(what: str) -> None:
     """Count an outcome under a property test (``--hypothesis-show-statistics`` shows their spread)."""
     if currently_in_test_context():
         event(what)
-
-
-@st.composite
-def mutated(draw, base: bytes, max_ops: int = 4) -> bytes:
-    """``base`` with a few byte flips, truncations and insertions."""
-    data = bytearray(base)
-    for _ in range(draw(st.integers(0, max_ops))):
-        pos = draw(st.integers(0, len(data)))
-        op = draw(st.sampled_from(["flip", "truncate", "insert"]))
-        if op == "flip" and pos < len(data):
-            data[pos] ^= draw(st.integers(1, 255))
-        elif op == "truncate":
-            del data[pos:]
-        elif op == "insert":
-            data[pos:pos] = draw(st.binary(min_size=1, max_size=32))
-    return bytes(data)
 
 
 # --- .vl --------------------------------------------------------------------------------------

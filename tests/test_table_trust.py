@@ -18,7 +18,7 @@ import zlib
 import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from kit import PRINT_PEAK_KIB, frames_around, noise_audio, obj_bytes, small_face, wav_bytes
+from kit import PRINT_PEAK_KIB, frames_around, mutated, noise_audio, obj_bytes, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
 from fxh_data.errors import InputError
@@ -267,24 +267,10 @@ def test_an_npz_member_is_its_npy_bytes():
         raise AssertionError("two arrays were read")
 
 
-@st.composite
-def mutated_npz(draw) -> bytes:
-    data = bytearray(draw(st.sampled_from([GOOD_NPZ, _npz({"verts": FRAMES}, compressed=False)])))
-    for _ in range(draw(st.integers(1, 4))):
-        pos = draw(st.integers(0, len(data)))
-        op = draw(st.sampled_from(["flip", "truncate", "insert"]))
-        if op == "flip" and pos < len(data):
-            data[pos] ^= draw(st.integers(1, 255))
-        elif op == "truncate":
-            del data[pos:]
-        elif op == "insert":
-            data[pos:pos] = draw(st.binary(min_size=1, max_size=16))
-    return bytes(data)
-
-
 @settings(max_examples=400, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
-@given(st.one_of(st.binary(max_size=200), mutated_npz()))
+@given(st.one_of(st.binary(max_size=200), st.sampled_from([GOOD_NPZ, _npz({"verts": FRAMES}, compressed=False)])
+                 .flatmap(mutated)))
 @example(_zip("v.npy", zipfile.ZIP_DEFLATED, 0, 1 << 29, b"\x03\x00"))
 @example(_zip("v.npy", 12, 0, 10, bytes(10)))
 def test_the_npz_reader_gives_an_npy_or_one_input_error(data):
