@@ -145,6 +145,17 @@ def test_obj_mixed_polygons_and_styles_fan_in_file_order():
     assert f.tolist() == [[0, 1, 2], [0, 2, 3], [1, 2, 4], [4, 3, 2], [4, 2, 1], [4, 1, 0]]
 
 
+def test_obj_negative_indices_count_back_from_the_vertices_above_their_face():
+    # Two objects, each indexed relatively (as Blender's and MeshLab's per-object exports do): -1 is
+    # the last 'v' line above the 'f' line, not the file's last vertex.
+    data = b"o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\no b\nv 0 0 1\nv 1 0 1\nv 0 1 1\nf -3 -2 -1\nf -6 -5 -4\n"
+    v, f = read_mesh(data, "two.obj")
+    assert len(v) == 6 and f.tolist() == [[0, 1, 2], [3, 4, 5], [0, 1, 2]]
+    with pytest.raises(InputError) as e:
+        read_mesh(b"v 0 0 0\nv 1 0 0\nf -3 -2 -1\nv 0 1 0\n", "early.obj")  # -3 before a third vertex exists
+    assert str(e.value) == "early.obj: line 3: a face refers to a vertex that does not exist"
+
+
 @pytest.mark.parametrize("data, message", [
     (b"v 1 2\nv 3 4 5 6\n", "line 1: a 'v' line has fewer than 3 coordinates"),  # once read as 2 vertices
     (b"# c\nv 1 2 3\nv 1 2 x\n", "line 3: malformed 'v' line"),

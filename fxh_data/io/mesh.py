@@ -123,10 +123,12 @@ def _ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     return np.array(_text(buf, starts, ends), np.int64)
 
 
-def _obj_faces(text: bytes, line_numbers: np.ndarray, n_vertices: int, source: str) -> np.ndarray:
+def _obj_faces(text: bytes, line_numbers: np.ndarray, defined: np.ndarray, n_vertices: int,
+               source: str) -> np.ndarray:
     """(F, 3) int64 0-based triangles from ``f`` lines (``text``, one a line, each starting ``f``):
     each polygon's vertex indices (the number before a token's first ``/``; negative ones count
-    back from the end) fan-triangulated; a line of fewer than 3 vertices makes none."""
+    back from the last of the ``defined[i]`` vertices read before ``f`` line i, as OBJ defines
+    them) fan-triangulated; a line of fewer than 3 vertices makes none."""
     buf = np.frombuffer(text, np.uint8)
     starts, ends = _tokens(buf)
     marker = (starts == 0) | (buf[starts - 1] == 0x0A)  # the 'f' that opens each line
@@ -148,7 +150,7 @@ def _obj_faces(text: bytes, line_numbers: np.ndarray, n_vertices: int, source: s
                 raise InputError(source, f"line {line_numbers[line[i]]}: malformed 'f' line", "unreadable") from None
         raise
     counts = np.bincount(line, minlength=len(line_numbers))
-    index = np.where(index > 0, index - 1, index + n_vertices)
+    index = np.where(index > 0, index - 1, index + defined[line])
     bad = np.flatnonzero((counts[line] >= 3) & ((index < 0) | (index >= n_vertices)))
     if len(bad):
         raise InputError(source, f"line {line_numbers[line[bad[0]]]}: a face refers to a vertex that does not exist",
@@ -182,7 +184,8 @@ def _fan(index: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def read_obj(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Every ``v`` line in file order (referenced or not) and the ``f`` lines' vertex indices
-    (``v``, ``v/vt``, ``v//vn``, ``v/vt/vn``; negative indices count from the end). Without
+    (``v``, ``v/vt``, ``v//vn``, ``v/vt/vn``; negative indices count back from the last ``v`` line
+    above the face: a file of several objects each indexed relatively reads as written). Without
     ``faces`` the ``f`` lines are not read (a frame of a known topology): (V, 3), None."""
     lines = _Lines(bytes(data))
     v_lines = lines.keyword(b"v")
@@ -192,7 +195,8 @@ def read_obj(data: bytes, source: str, faces: bool = True) -> tuple[np.ndarray, 
     f_lines = lines.keyword(b"f") if faces else ()
     if not len(f_lines):
         return verts, None
-    return verts, _obj_faces(lines.joined(f_lines), f_lines + 1, len(verts), source)
+    defined = np.searchsorted(v_lines, f_lines)  # the 'v' lines above each 'f' line
+    return verts, _obj_faces(lines.joined(f_lines), f_lines + 1, defined, len(verts), source)
 
 
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
