@@ -214,6 +214,13 @@ def test_a_ply_header_claiming_a_billion_vertices_in_1kb_is_one_line(binary):
     assert "declares 10000000" in str(e.value) and "\n" not in str(e.value)
 
 
+def test_a_ply_comment_naming_end_header_does_not_end_the_header():
+    data = (b"ply\nformat ascii 1.0\ncomment written before end_header by hand\nelement vertex 1\n"
+            b"property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n")
+    v, f = read_mesh(data, "c.ply")
+    assert v.tolist() == [[1, 2, 3]] and f is None
+
+
 def test_a_malformed_ascii_ply_number_names_its_line():
     v, faces = small_face(n=5)
     lines = ply_ascii(v, faces).split(b"\n")

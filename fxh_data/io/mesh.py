@@ -224,9 +224,9 @@ def _ply_header(data: bytes, source: str) -> tuple[str, list[_PlyElement], int]:
     """A PLY header: the format's byte order ('' for ASCII), its elements, and where the body
     begins; every declared row count checked against the bytes that follow (a row takes at
     least one byte, so a count past that is a lie, never allocated for)."""
-    end = data.find(b"end_header")
+    end = data.find(b"\nend_header") + 1  # the line, not a comment naming it (0: none)
     newline = data.find(b"\n", end)
-    if not data.startswith(b"ply") or end < 0 or newline < 0:
+    if not data.startswith(b"ply") or end == 0 or newline < 0:
         raise InputError(source, "unreadable PLY: no 'ply' ... 'end_header' header", "unreadable")
     order, elements, props = None, [], []
     for number, raw in enumerate(data[:end].split(b"\n")[1:], start=2):
