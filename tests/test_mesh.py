@@ -261,5 +261,12 @@ def test_a_crlf_obj_reads_as_its_lf_twin():
     data, expected, quads = ict_sized_obj(n=50)
     v, f = read_mesh(data.replace(b"\n", b"\r\n"), "head.obj")
     assert v.tobytes() == expected.tobytes() and f.tolist() == read_mesh(data, "head.obj")[1].tolist()
-    v, f = read_mesh(b"v 1 2 3\rv 4 5 6\r\nv 7 8 9\r", "old-mac.obj")  # a line ends at \n; its text at its first \r
-    assert v.tolist() == [[1, 2, 3], [7, 8, 9]] and f is None
+    # classic Mac OS ends lines with a bare \r: each is a line, as are \n and \r\n
+    v, f = read_mesh(b"v 0 0 0\rv 1 0 0\r\nv 0 1 0\rf 1 2 3\r", "old-mac.obj")
+    assert v.tolist() == [[0, 0, 0], [1, 0, 0], [0, 1, 0]] and f.tolist() == [[0, 1, 2]]
+
+
+def test_a_utf8_byte_order_mark_is_no_text():
+    data, expected, _ = ict_sized_obj(n=50)
+    v, f = read_mesh(b"\xef\xbb\xbf" + data, "head.obj")
+    assert v.tobytes() == expected.tobytes() and f.tolist() == read_mesh(data, "head.obj")[1].tolist()

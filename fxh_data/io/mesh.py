@@ -32,9 +32,13 @@ def _whitespace(buf: np.ndarray) -> np.ndarray:
 
 class _Lines:
     """The lines of a text buffer, found once: ``starts``/``ends`` (int64 byte offsets, ``ends``
-    excluding the ``\\n``) of every line, in file order."""
+    excluding the line break) of every line, in file order. A line ends at ``\n``, ``\r\n`` or a
+    bare ``\r`` (classic Mac OS files); a UTF-8 byte-order mark before the first line is no text."""
 
     def __init__(self, data: bytes) -> None:
+        data = data.removeprefix(UTF8_BOM)
+        if b"\r" in data:  # one copy, then every line break is one \n
+            data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
         self.data = data
         self.buf = np.frombuffer(data, np.uint8)
         newlines = np.flatnonzero(self.buf == 0x0A)
@@ -48,15 +52,13 @@ class _Lines:
         return np.flatnonzero((self.buf[starts] == letter[0]) & ((second == 0x20) | (second == 0x09)))
 
     def joined(self, lines: np.ndarray) -> bytes:
-        """The ``lines`` joined by ``\\n``, each cut at its first ``\\r`` (a line's text ends there).
-        Lines of one kind usually stand together: this copies a few runs, not one slice a line."""
+        """The ``lines`` joined by ``\n``. Lines of one kind usually stand together: this copies a
+        few runs, not one slice a line."""
         runs = np.split(lines, np.flatnonzero(np.diff(lines) != 1) + 1)
-        text = b"\n".join(self.data[self.starts[run[0]]:self.ends[run[-1]]] for run in runs)
-        # A \r that ends no line (CRLF files' end before a \n, or the text's end): cut each line there.
-        if b"\r" in text and text.count(b"\r") != text.count(b"\r\n") + text.endswith(b"\r"):
-            text = b"\n".join(self.data[s:e].split(b"\r", 1)[0] for s, e in zip(self.starts[lines], self.ends[lines],
-                                                                                 strict=True))
-        return text
+        return b"\n".join(self.data[self.starts[run[0]]:self.ends[run[-1]]] for run in runs)
+
+
+UTF8_BOM = b"\xef\xbb\xbf"  # what Windows editors put before UTF-8 text
 
 
 def _obj_vertices(text: bytes, line_numbers: np.ndarray, source: str) -> np.ndarray:
