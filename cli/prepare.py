@@ -76,12 +76,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help=f"the raw coordinates' unit, for the whole corpus (default: the corpus' — {known}; else "
                          "not declared, or unitless where --up/--front are given); a table's units column overrides")
     pr.add_argument("--up", metavar="AXIS",
-                    help="the raw axis from chin to forehead, e.g. +y or -z (default: the corpus', else +y where "
-                         "--units or --front is given); a table's up column overrides")
+                    help="the raw axis from chin to forehead, e.g. +y, or --up=-z (a value starting with - takes "
+                         "the =; default: the corpus', else +y where --units or --front is given); a table's up "
+                         "column overrides")
     pr.add_argument("--front", metavar="AXIS",
-                    help="the raw axis the face looks along, e.g. +z (default: the corpus', else +z where --units "
-                         "or --up is given); a table's front column overrides. The codetalker recipe rotates the "
-                         "declared axes to +y up, +z front (BIWI and undeclared axes: π about x)")
+                    help="the raw axis the face looks along, e.g. +z, or --front=-z (default: the corpus', else +z "
+                         "where --units or --up is given); a table's front column overrides. The codetalker recipe "
+                         "rotates the declared axes to +y up, +z front (BIWI and undeclared axes: π about x)")
     pr.add_argument("--vertices", metavar="FILE",
                     help="keep only these vertices of every mesh (e.g. the face of a whole head): a JSON list of "
                          "0-based indices or of true/false (a mask, one per vertex), or a text of indices separated by "
