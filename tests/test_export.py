@@ -213,7 +213,7 @@ def test_pcm_wavs_read_with_the_standard_wave_module_within_half_a_step(prepared
     worst = 0.0
     for key in ds.keys():
         s = ds[key]
-        audio = np.asarray(s.audio, np.float64)
+        audio = np.asarray(s.audio_full, np.float64)  # the export writes the whole recording (FACTS §9)
         assert np.abs(audio).max() < 1 - step  # nothing to clip in this corpus
         path = str(out / "wav" / f"{s.subject}_{s.sentence:02d}.wav")
         with wave.open(path) as w:
