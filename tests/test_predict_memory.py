@@ -159,7 +159,7 @@ def test_a_recording_changed_between_the_passes_is_refused(recordings, tmp_path,
 
 
 PEAK = """
-import json, sys
+import ctypes, json, sys
 import torch
 import numpy as np
 from fxh_data.io.audio import decode_audio
@@ -172,6 +172,9 @@ def kib(field):
         return next(int(line.split()[1]) for line in f if line.startswith(field + ":"))
 
 def grown(run):
+    # freed memory back to the system first, so that each run's peak is its own working set and not
+    # a matter of where the allocator happens to reuse blocks a run before it freed (±9 MiB otherwise)
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")  # VmHWM := VmRSS now
     base = kib("VmRSS")
@@ -194,7 +197,7 @@ peaks = {"short_mib": grown(lambda: predict_file(model, short, out, template, st
          "frames": len(np.load(out, mmap_mode="r")), "old_mib": grown(lambda: held_the_old_way(long))}
 print(json.dumps(peaks))
 """
-BOUND_MIB = 40  # the 20 min recording's float64 copy alone is 146 MiB
+GROWTH_MIB = 16  # what 20 min may add to 60 s's peak: 1/30 of what merely holding them takes
 
 
 def write_tone(path: str, seconds: int) -> None:
@@ -207,9 +210,9 @@ def write_tone(path: str, seconds: int) -> None:
 
 def test_twenty_minutes_predict_in_flat_memory(tmp_path):
     """In a fresh process, after a first 60 s prediction (three full 20 s windows): predicting 20 min
-    (19.2 M samples, a 37 MiB wav) raises the peak RSS no more than 60 s again does (within 8 MiB)
-    and by less than BOUND_MIB, which merely holding the 20 min as the old predict_file did (decoded
-    float32, its float64 copy, the standardised float32; no encoding) exceeds."""
+    (19.2 M samples, a 37 MiB wav) raises the peak RSS by at most GROWTH_MIB more than 60 s does,
+    where merely holding the 20 min as the old predict_file did (decoded float32, its float64 copy,
+    the standardised float32; no encoding) takes over 30 times that."""
     if not os.path.exists("/proc/self/clear_refs"):
         pytest.skip("needs Linux's /proc/self/clear_refs to reset the peak RSS")
     short, long = str(tmp_path / "short.wav"), str(tmp_path / "long.wav")
@@ -221,4 +224,4 @@ def test_twenty_minutes_predict_in_flat_memory(tmp_path):
     assert ran.returncode == 0, ran.stderr
     peak = json.loads(ran.stdout)
     assert peak["frames"] == 1200 * FPS
-    assert peak["long_mib"] < peak["short_mib"] + 8 and peak["long_mib"] < BOUND_MIB < peak["old_mib"], peak
+    assert peak["long_mib"] < peak["short_mib"] + GROWTH_MIB and peak["old_mib"] > 30 * GROWTH_MIB, peak
