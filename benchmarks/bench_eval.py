@@ -31,9 +31,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 from bench_prepare import machine  # noqa: E402
 
-from fxh_model.surface import SurfaceDistance  # noqa: E402
+from fxh_model.evaluation.surface import SurfaceDistance  # noqa: E402
 
-MILLIMETRES = 190.0  # the synthetic corpus' scale from the unit-area topology (fxh_data.synth)
+MILLIMETRES = 190.0  # the synthetic corpus' scale from the unit-area topology (fxh_data.prepare.synth)
 
 
 def frames_and_predictions(frames: int, predictions: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -78,7 +78,7 @@ def main() -> None:
     args = ap.parse_args()
     import numba
 
-    from fxh_model import metrics
+    from fxh_model.evaluation import metrics
 
     gt, preds, faces = frames_and_predictions(args.frames, args.predictions)
     print(f"machine: {machine()}; numba {version('numba')} ({numba.get_num_threads()} threads); "

@@ -3,7 +3,7 @@ paper's configuration) against bf16 batched, with hubert-base's architecture (ra
 the pretrained ones cannot be downloaded where this runs; the cost is the same).
 
 A synthetic BIWI-format corpus (``fxh-data synth``, 14 subjects, sequences of ``--seconds``) is
-prepared, then each configuration trains ``--epochs`` epochs with ``fxh_model.train.train``
+prepared, then each configuration trains ``--epochs`` epochs with ``fxh_model.training.trainer.train``
 itself; the fastest epoch after the first (which warms up and fills the front-end cache) is
 kept, as fxh-train reports it (with a validation pass where the sentences include validation
 ones; the default's do not). The full corpus (80 sentences) is
@@ -69,9 +69,9 @@ def measure(args: argparse.Namespace, work: str) -> None:
     """Everything ``main`` prints, made and measured in the folder ``work``."""
     from transformers import HubertModel
 
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.encoder import base_config
-    from fxh_model.train import TrainOptions, train
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_model.network.encoder import base_config
+    from fxh_model.training.trainer import TrainOptions, train
 
     exe = [sys.executable, "-m", "fxh_cli.data"]
     t = time.perf_counter()

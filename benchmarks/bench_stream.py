@@ -1,4 +1,4 @@
-"""Benchmark: streaming inference (fxh_model.stream) against offline prediction (predict_file,
+"""Benchmark: streaming inference (fxh_model.inference.stream) against offline prediction (predict_file,
 fxh-predict's 20 s windows with 2 s of context) with the hubert-base architecture on the CPU.
 
 The model: hubert-base's architecture with random weights (no download here), the GRU as PyTorch
@@ -36,11 +36,11 @@ from bench_prepare import machine  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.corpora.biwi import SUBJECTS  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
-from fxh_data.normalize import SubjectStats  # noqa: E402
-from fxh_model.encoder import DEFAULT_ENCODER  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
-from fxh_model.predict import predict_file  # noqa: E402
-from fxh_model.stream import Moments, StreamingPredictor  # noqa: E402
+from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
+from fxh_model.inference.predict import predict_file  # noqa: E402
+from fxh_model.inference.stream import Moments, StreamingPredictor  # noqa: E402
+from fxh_model.network.encoder import DEFAULT_ENCODER  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
 
 BIWI_VERTICES = 23_370
 MM = SubjectStats("faceXhubert", np.zeros(3), np.ones(3))  # normalised units read as mm

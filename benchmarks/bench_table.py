@@ -93,7 +93,7 @@ def bookkeeping_seconds(table: str) -> tuple[float, float, int]:
     """(planning seconds: the source rate and every task, staging seconds: every listing part
     staged into a NullSink, parts), in this process."""
     from fxh_data.corpora import get_corpus
-    from fxh_data.stage import plan_tasks
+    from fxh_data.prepare.stage import plan_tasks
 
     corpus = get_corpus("table")
     start = time.perf_counter()

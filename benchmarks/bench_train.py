@@ -7,7 +7,7 @@ by batch size, and prediction speed.
     - upstream: a faithful recreation of the authors' loop, the same model, each item's vertices
       read with ``np.load`` from a float64 ``.npy`` of shape (T, 3V) (FaceXHuBERT's
       ``vertices_npy/``), batch 1, the conv front end run every step;
-    - fxh batch 1 (the paper's configuration: ``fxh_model.train.train`` itself), without and with
+    - fxh batch 1 (the paper's configuration: ``fxh_model.training.trainer.train`` itself), without and with
       the front-end cache;
     - fxh batched (4 and 16) with the cache, in each precision of ``--precisions`` (bf16: autocast,
       which on a CPU with AMX runs the matrix products on its tile units).
@@ -57,7 +57,7 @@ def peak_mib() -> float:
 
 def child_fxh(job: dict) -> dict:
     """fxh's trainer itself (for its peak memory): per-epoch seconds and losses from its metrics."""
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.training.trainer import TrainOptions, train
 
     work = tempfile.mkdtemp(prefix="fxh-bench-run-")
     try:
@@ -70,15 +70,15 @@ def child_fxh(job: dict) -> dict:
 
 
 def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: str = "fp32"):
-    """fxh's training epoch (``fxh_model.train``'s step, sampler and loader) as a function:
+    """fxh's training epoch (``fxh_model.training.trainer``'s step, sampler and loader) as a function:
     returns (seconds, mean loss) of the next epoch."""
     from fxh_data.corpora import natural_key
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_data.dataset.torch_dataset import BucketBatches, TorchDataset, pad_collate
     from fxh_data.progress import bar
-    from fxh_data.reader import PreparedDataset
-    from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate
-    from fxh_model.distributed import Distributed
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
-    from fxh_model.train import Step, TrainOptions, _train_epoch, adam
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
+    from fxh_model.training.distributed import Distributed
+    from fxh_model.training.trainer import Step, TrainOptions, _train_epoch, adam
 
     ds = PreparedDataset(folder)
     subjects = sorted({ds[k].subject for k in ds.split("train")}, key=natural_key)
@@ -113,8 +113,8 @@ def upstream_epochs(folder: str, upstream: str, encoder: str):
     """The upstream loop, per item: np.load of the float64 .npy, reshape, FloatTensor; audio held
     in memory as upstream. Returns (seconds, mean loss) of the next epoch."""
     from fxh_data.corpora import natural_key
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, one_hot
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig, one_hot
 
     ds = PreparedDataset(folder)
     keys = ds.split("train")
@@ -151,8 +151,8 @@ def child_flops(job: dict) -> dict:
     from torch.utils.flop_counter import FlopCounterMode
 
     from fxh_data.corpora import natural_key
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, one_hot
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig, one_hot
 
     ds = PreparedDataset(job["dataset"])
     keys = ds.split("train")
@@ -258,10 +258,10 @@ def measure(args: argparse.Namespace, work: str) -> None:
 
     from fxh_data.assets import SPEECH_WAV
     from fxh_data.corpora import natural_key
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.encoder import base_config
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
-    from fxh_model.predict import predict_file
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_model.inference.predict import predict_file
+    from fxh_model.network.encoder import base_config
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
 
     exe = [sys.executable, "-m", "fxh_cli.data"]
     subprocess.run(exe + ["synth", f"{work}/c", "--subjects", args.subjects, "--sentences", args.sentences,

@@ -36,8 +36,8 @@ FULL_VOCASET_FRAMES = 123_000
 
 def write_corpus(folder: str, subjects: int, sentences: int, seconds: float, seed: int = 0) -> int:
     """VOCASET as distributed, synthetic; returns the frame count (60 fps)."""
-    from fxh_data.splits import VOCASET_SUBJECTS
-    from fxh_data.stage import SYNTHETIC_MARKER
+    from fxh_data.prepare.splits import VOCASET_SUBJECTS
+    from fxh_data.prepare.stage import SYNTHETIC_MARKER
 
     rng = np.random.default_rng(seed)
     names = [s for part in VOCASET_SUBJECTS.values() for s in part][:subjects]

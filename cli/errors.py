@@ -6,8 +6,8 @@ from __future__ import annotations
 import sys
 
 # the model's own errors, by module: those modules import torch, so they are looked up only once loaded
-_MODEL_ERRORS = {"fxh_model.checkpoint": ("CheckpointError",), "fxh_model.encoder": ("EncoderError",),
-                 "fxh_model.train": ("TrainingDiverged", "ProcessLost")}
+_MODEL_ERRORS = {"fxh_model.checkpoint": ("CheckpointError",), "fxh_model.network.encoder": ("EncoderError",),
+                 "fxh_model.training.trainer": ("TrainingDiverged", "ProcessLost")}
 
 
 def os_error_line(exc: OSError) -> str:

@@ -23,7 +23,7 @@ examples:
 
 
 def build_parser() -> Parser:
-    from fxh_data.predictions import NAMINGS
+    from fxh_data.dataset.predictions import NAMINGS
     from fxh_model.modes import POINTERS
 
     p = Parser(prog="fxh-eval", epilog=EPILOG,
@@ -121,9 +121,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _score(args: argparse.Namespace) -> dict:
     """The checkpoint's or the prediction folders' scores (and the --csv rows written)."""
+    from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.io.outdir import check_new_file
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.evaluate import evaluate_checkpoint, read_regions, score_predictions, write_csv
+    from fxh_model.evaluation.evaluate import evaluate_checkpoint, read_regions, score_predictions, write_csv
 
     *sources, dataset = args.paths
     if args.csv:

@@ -19,7 +19,7 @@ RESUME_HINT = "rerun the same command to finish"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fxh_data.export import (
+    from fxh_data.exports.trainers import (
         AUDIO_SPANS,
         DEFAULT_WAV_SUBTYPE,
         FACEFORMER,
@@ -70,7 +70,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.export import FACEFORMER, export_faceformer, export_sequence
+    from fxh_data.exports.trainers import FACEFORMER, export_faceformer, export_sequence
 
     if args.format == FACEFORMER:
         r = export_faceformer(args.dataset, args.out, args.naming, progress=not (args.quiet or args.json),

@@ -32,17 +32,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.animation import dataset_space, dataset_units
-    from fxh_data.manifest import load_manifest
-    from fxh_data.summary import summarise
+    from fxh_data.dataset.manifest import load_manifest
+    from fxh_data.dataset.summary import summarise
+    from fxh_data.exports.animation import dataset_space, dataset_units
 
     m = load_manifest(args.dataset)
     space = dataset_space(m)
     s = {**summarise(m), "units": dataset_units(m), "axes": None if space is None else {"up": space.up,
                                                                                           "front": space.front}}
     if args.plot:
+        from fxh_data.exports.plots import write_plot
         from fxh_data.io.outdir import check_new_file
-        from fxh_data.plots import write_plot
         from fxh_data.progress import bar
 
         check_new_file(args.plot, args.force, inputs=(args.dataset,), option="--plot")  # before the bar starts

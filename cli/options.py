@@ -103,8 +103,8 @@ def print_result(as_json: bool, document: dict, line: str) -> None:
 
 
 def add_timeout(parser: argparse.ArgumentParser) -> None:
-    """``--timeout SECONDS``, for a command that reads a dataset at a URL (``fxh_data.remote``)."""
-    from fxh_data.remote import DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S, MIN_RATE, TIMEOUT_ENV
+    """``--timeout SECONDS``, for a command that reads a dataset at a URL (``fxh_data.dataset.remote``)."""
+    from fxh_data.dataset.remote import DEFAULT_TIMEOUT_S, MAX_TIMEOUT_S, MIN_RATE, TIMEOUT_ENV
 
     parser.add_argument("--timeout", type=float_in(0, MAX_TIMEOUT_S, lo_open=True), default=None, metavar="SECONDS",
                         help=f"a URL's server is given up on when silent this long, or slower than {MIN_RATE} bytes a "

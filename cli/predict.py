@@ -21,8 +21,8 @@ examples:
 
 
 def build_parser() -> Parser:
+    from fxh_model.inference.stream import CHUNK_S, CONTEXT_S, LOOKAHEAD_S
     from fxh_model.modes import ALIGNMENTS, POINTERS
-    from fxh_model.stream import CHUNK_S, CONTEXT_S, LOOKAHEAD_S
 
     p = Parser(prog="fxh-predict", epilog=EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--chunk-s and --lookahead-s go with --stream")
     raise_on_signals()
     try:
-        from fxh_model.predict import Predictor, check_request
+        from fxh_model.inference.predict import Predictor, check_request
 
         # never written over what it reads, even with --force: the recording, the run, the dataset
         check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)

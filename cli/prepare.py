@@ -27,9 +27,9 @@ MB = 10**6  # --shard-mb's unit, bytes
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fxh_data.corpora import corpora
-    from fxh_data.normalize import RECIPES
-    from fxh_data.prepare import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
-    from fxh_data.subset import REGION_INDEXING
+    from fxh_data.prepare.normalize import RECIPES
+    from fxh_data.prepare.pipeline import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
+    from fxh_data.prepare.subset import REGION_INDEXING
 
     pr = subparsers.add_parser("prepare", help="corpus (archives and/or folders) → verified shards", epilog=EPILOG,
                                description="Read a corpus — BIWI as distributed (faces0N.tgz, rest.tgz, scans0N.tgz or "
@@ -97,8 +97,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.prepare import PrepareOptions, prepare
-    from fxh_data.summary import summarise
+    from fxh_data.dataset.summary import summarise
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
     opts = PrepareOptions(corpus=args.corpus, fps=args.fps, source_fps=args.source_fps, recipe=args.recipe,
                           vertex_dtype="float16" if args.float16 else "float32", tolerance_s=args.tolerance,

@@ -17,7 +17,7 @@ MAX_PANEL = 4096  # pixels
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fxh_data.preview import DEFAULT_PANEL, MIN_PANEL, SHEET_FRAMES
+    from fxh_data.exports.preview import DEFAULT_PANEL, MIN_PANEL, SHEET_FRAMES
 
     pv = subparsers.add_parser("preview", help="render a sample and/or a prediction to an MP4 with audio and a PNG "
                                                "contact sheet (headless, CPU)",
@@ -42,7 +42,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.preview import preview
+    from fxh_data.exports.preview import preview
 
     p = preview(args.dataset, args.out, key=args.key, npy=args.npy, subject=args.subject, audio=args.audio,
                 size=args.size, force=args.force, progress=not (args.quiet or args.json))

@@ -66,7 +66,7 @@ def _checked(parse):
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from fxh_data.synth import LAYOUTS, SynthOptions
+    from fxh_data.prepare.synth import LAYOUTS, SynthOptions
 
     sy = subparsers.add_parser("synth", help="write a synthetic corpus (clearly labelled synthetic) in BIWI's or "
                                              "another layout, or the bundled speech recording",
@@ -100,7 +100,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import os
 
-    from fxh_data.synth import BIWI, SPEECH_NAME, LayoutOptions, SynthOptions, synth, synth_layout
+    from fxh_data.prepare.synth import BIWI, SPEECH_NAME, LayoutOptions, SynthOptions, synth, synth_layout
 
     try:
         if args.layout != BIWI:

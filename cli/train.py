@@ -23,8 +23,8 @@ examples:
 
 
 def build_parser() -> Parser:
-    from fxh_model.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
     from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FP32, FXH, PRECISIONS
+    from fxh_model.network.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
 
     p = Parser(prog="fxh-train", epilog=EPILOG,
                description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
@@ -93,14 +93,14 @@ def build_parser() -> Parser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.timeout is not None:  # for the URL's download (fxh_data.remote), as its environment variable would
-        from fxh_data.remote import TIMEOUT_ENV
+    if args.timeout is not None:  # for the URL's download (fxh_data.dataset.remote), as its environment variable would
+        from fxh_data.dataset.remote import TIMEOUT_ENV
 
         os.environ[TIMEOUT_ENV] = str(args.timeout)
     raise_on_signals()
     try:
         from fxh_model.checkpoint import pointed
-        from fxh_model.train import TrainOptions, train
+        from fxh_model.training.trainer import TrainOptions, train
 
         r = train(args.dataset, args.out, TrainOptions(
             encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,

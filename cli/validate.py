@@ -33,9 +33,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fxh_data.dataset.remote import local_folder
+    from fxh_data.dataset.validate import validate
     from fxh_data.progress import bar
-    from fxh_data.remote import local_folder
-    from fxh_data.validate import validate
 
     # a URL: its cache hashed again first (a damaged cached file is fetched again), then validated
     args.dataset = local_folder(args.dataset, progress=not (args.quiet or args.json), verify=True, timeout=args.timeout)

@@ -14,7 +14,7 @@ SPEECH_WAV = os.path.join(ROOT, "speech_44k1_mono.wav")
 def biwi_topology() -> tuple[np.ndarray, np.ndarray]:
     """The real BIWI-topology face: vertices (23370, 3) float64 (unit-area normalised, CodeTalker
     orientation) and triangles (46068, 3) int64."""
-    from .io.mesh import read_ply
+    from fxh_data.io.mesh import read_ply
 
     with open(TOPOLOGY_PLY, "rb") as f:
         return read_ply(f.read(), TOPOLOGY_PLY)
@@ -29,8 +29,8 @@ def biwi_region(name: str) -> np.ndarray:
 def read_region(path: str) -> np.ndarray:
     """Vertex indices (0-based, int64) from a region list: integers separated by commas and/or
     white space, the format of the BIWI lists (and of ``export``'s ``regions/``)."""
-    from .errors import InputError
-    from .io.archive import open_regular
+    from fxh_data.errors import InputError
+    from fxh_data.io.archive import open_regular
 
     with open_regular(path) as f:  # a fifo or device is refused, not opened
         tokens = f.read().decode("utf-8", errors="replace").replace(",", " ").split()

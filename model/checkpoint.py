@@ -29,10 +29,9 @@ import torch
 from fxh_data.errors import InputError
 from fxh_data.io.archive import file_kind, open_regular
 from fxh_data.io.atomic import write_json
-
-from .encoder import DEFAULT_ENCODER, legacy_key
-from .facexhubert import FaceXHuBERT, ModelConfig
-from .modes import BEST, LAST, POINTERS, UPSTREAM
+from fxh_model.modes import BEST, LAST, POINTERS, UPSTREAM
+from fxh_model.network.encoder import DEFAULT_ENCODER, legacy_key
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
 
 CONFIG = "config.json"
 CHECKPOINTS = "checkpoints"

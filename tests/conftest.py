@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.synth import SynthOptions, synth
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
+from fxh_data.prepare.synth import SynthOptions, synth
 
 # A tiny corpus that still has every feature: three subjects in three faces archives, templates in
 # faces/ and rigid_scans/, BIWI's gaps (F3 e02, e03), audio longer than the scan, shuffled frames.

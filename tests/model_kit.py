@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
 
 
 def random_decoder_model(alignment: str, vertices: int) -> FaceXHuBERT:

@@ -13,9 +13,9 @@ pytest.importorskip("transformers")
 
 from readme_code import readme_python  # noqa: E402
 
-from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
-from fxh_data.synth import SynthOptions, synth  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
+from fxh_data.prepare.synth import SynthOptions, synth  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 # F1, the example's subject, with train (1, 2, 41, 42) and test (39, 79) sentences of the faceXhubert preset
 CORPUS = SynthOptions(subjects=("F1", "F2"), sentences=(1, 2, 39, 41, 42, 79), seconds=0.3)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from fxh_cli.data import main
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import DatasetError
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 CORPORA = "biwi, faceformer, meshseq, table, vocaset"
 
@@ -112,7 +112,7 @@ def test_a_reader_refuses_an_index_or_folder_of_the_wrong_kind(prepared, tiny_co
 
 def test_torch_dataset_and_batches_refuse_arguments_of_the_wrong_kind(prepared):
     pytest.importorskip("torch")
-    from fxh_data.torch_dataset import BucketBatches, TorchDataset
+    from fxh_data.dataset.torch_dataset import BucketBatches, TorchDataset
 
     td = TorchDataset(pathlib.Path(prepared), split="train")
     for i, kind in ((True, "bool"), (1.5, "float"), ("F1_01", "str")):

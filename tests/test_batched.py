@@ -11,13 +11,13 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from fxh_data.torch_dataset import BucketBatches, TorchDataset, pad_collate  # noqa: E402
-from fxh_model.distributed import Distributed  # noqa: E402
-from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
-from fxh_model.loss import output_losses  # noqa: E402
+from fxh_data.dataset.torch_dataset import BucketBatches, TorchDataset, pad_collate  # noqa: E402
 from fxh_model.modes import FULL, FXH, UPSTREAM  # noqa: E402
-from fxh_model.train import Step, TrainOptions, open_dataset  # noqa: E402
+from fxh_model.network.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.training.distributed import Distributed  # noqa: E402
+from fxh_model.training.loss import output_losses  # noqa: E402
+from fxh_model.training.trainer import Step, TrainOptions, open_dataset  # noqa: E402
 
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40
@@ -290,7 +290,7 @@ def test_ranks_share_each_global_batch_and_their_weights_give_its_mean():
 
 
 def test_the_dataset_gives_frames_intensity_and_either_audio_context_and_collates_them(prepared):
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     ds = PreparedDataset(prepared)
     aligned, full = TorchDataset(prepared, "train"), TorchDataset(prepared, "train", audio="full")

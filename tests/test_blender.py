@@ -119,7 +119,7 @@ def vl_frames(corpus: str, subject: str, seq: str) -> np.ndarray:
 def vocaset(tmp_path_factory):
     from kit import write_vocaset
 
-    from fxh_data.prepare import PrepareOptions, prepare
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
     folder = str(tmp_path_factory.mktemp("vocaset"))
     subject = "FaceTalk_170728_03272_TA"
@@ -137,7 +137,7 @@ def export_cache(dataset, key, fmt, path, capsys) -> dict:
 
 
 def test_point_caches_play_upright_from_scene_frame_1(prepared, tiny_corpus, vocaset, tmp_path, capsys):
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     voca_dataset, voca_key, voca_frames = vocaset
     sources = {"biwi": (prepared, "F1_41", vl_frames(tiny_corpus, "F1", "e01"), 25),
@@ -191,7 +191,7 @@ def blender_gltf():
 
 
 def test_vat_mesh_imports_in_metres_upright(prepared, tmp_path, blender_gltf):
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     ds = PreparedDataset(prepared)
     assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0

@@ -17,7 +17,7 @@ from conftest import corpus_archives
 from kit import frames_around, noise_audio, ply_ascii, small_face, wav_bytes, write_vocaset
 from test_prepare import file_hashes
 
-from fxh_data.prepare import PrepareOptions, prepare
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from fxh_cli.data import main
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.progress import LOG_INTERVAL_S
-from fxh_data.reader import PreparedDataset
 
 BIN = os.path.dirname(sys.executable)
 

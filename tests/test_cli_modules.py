@@ -77,7 +77,7 @@ def test_no_command_module_imports_private_library_names():
 
 
 def test_export_sequence_is_what_the_command_writes(prepared, tmp_path, capsys):
-    from fxh_data.export import export_sequence
+    from fxh_data.exports.trainers import export_sequence
 
     assert data.main(["export", prepared, "--format", "mdd", "--key", "F1_41", "-o", str(tmp_path / "cli"),
                       "--json"]) == 0
@@ -95,8 +95,8 @@ def test_export_sequence_is_what_the_command_writes(prepared, tmp_path, capsys):
 def test_preview_audio_is_the_recording_cut_or_padded_to_the_frames(prepared, tmp_path):
     from kit import noise_audio, wav_bytes
 
-    from fxh_data.preview import recording
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_data.exports.preview import recording
 
     s = PreparedDataset(prepared)["F1_41"]
     frames = len(s.vertices)
@@ -129,7 +129,7 @@ def two_epochs(prepared, tmp_path_factory):
     weights with SHIFT added to the output layer's bias, so that its every vertex coordinate is
     epoch 1's + SHIFT · the subject's scale in raw units. Returns the run and epoch 1's folder."""
     from fxh_model.checkpoint import CHECKPOINTS, LAST, load_checkpoint, read_pointer, save_checkpoint
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.training.trainer import TrainOptions, train
 
     run = str(tmp_path_factory.mktemp("two") / "run")
     train(prepared, run, TrainOptions(epochs=1, **TINY))
@@ -151,8 +151,8 @@ def speech(tmp_path_factory) -> str:
 @torch_needed
 def test_predictor_writes_what_fxh_predict_writes_and_says_so(two_epochs, prepared, speech, tmp_path, capsys):
     from fxh_cli.predict import main as predict_main
-    from fxh_data.reader import PreparedDataset
-    from fxh_model.predict import Predictor
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_model.inference.predict import Predictor
 
     run, _ = two_epochs
     for pointer, epoch in (("best", 1), ("last", 2)):
@@ -177,7 +177,7 @@ def test_predictor_writes_what_fxh_predict_writes_and_says_so(two_epochs, prepar
 @torch_needed
 def test_predictor_picks_best_by_default_or_a_checkpoint_folder_named(two_epochs, prepared, speech, tmp_path):
     from fxh_model.checkpoint import CheckpointError
-    from fxh_model.predict import Predictor
+    from fxh_model.inference.predict import Predictor
 
     run, first = two_epochs
     default = Predictor.from_checkpoint(run, device="cpu")

@@ -15,7 +15,7 @@ from kit import frames_around, noise_audio, ply_ascii, small_face, wav_bytes
 
 import fxh_data.corpora as registry
 from fxh_cli.data import main
-from fxh_data.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset
 
 # A corpus that no fxh module knows: one flat folder of <S>-<seq>.npy (T, V, 3), <S>-<seq>.wav
 # and <S>.ply. This text is the whole of it.

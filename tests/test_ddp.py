@@ -15,16 +15,16 @@ import time
 
 import pytest
 
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.synth import SynthOptions, synth
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
+from fxh_data.prepare.synth import SynthOptions, synth
 
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
 from fxh_model.checkpoint import load_checkpoint, read_pointer  # noqa: E402
-from fxh_model.encoder import tiny_config  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_model.network.encoder import tiny_config  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 TOL = 1e-5
 OPTS = dict(lr=1e-3, freeze="conv", gru_layers=1, gru_hidden=16, preset="codetalker", progress=False)
@@ -98,7 +98,7 @@ def test_two_gloo_processes_equal_one_at_the_same_global_batch_and_resume(with_v
 
 
 def test_each_rank_validates_every_world_th_sample_and_the_shares_partition_the_split():
-    from fxh_model.distributed import Distributed
+    from fxh_model.training.distributed import Distributed
 
     keys = [f"S_{i}" for i in range(7)]
     shares = [Distributed(rank, 3, torch.device("cpu")).share(keys) for rank in range(3)]

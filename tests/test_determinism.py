@@ -15,8 +15,8 @@ torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
 from fxh_model.checkpoint import load_checkpoint  # noqa: E402
-from fxh_model.encoder import tiny_config  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_model.network.encoder import tiny_config  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 OPTS = dict(lr=1e-3, freeze="conv", gru_hidden=16, preset="codetalker", progress=False)
 
@@ -87,7 +87,7 @@ def test_the_front_end_cache_changes_nothing_with_masking_on(prepared, masked_en
 
 
 def test_the_front_end_cache_holds_each_utterance_once_and_is_refused_when_it_trains():
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
 
     model = FaceXHuBERT(ModelConfig(10, ["A"], encoder="tiny", freeze="conv"), pretrained=False).train()
     model.cache_front_end()

@@ -14,9 +14,9 @@ import pytest
 from test_trust import one_line
 
 from fxh_data.assets import biwi_topology
-from fxh_data.reader import PreparedDataset
-from fxh_model import metrics
-from fxh_model.surface import SurfaceDistance
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_model.evaluation import metrics
+from fxh_model.evaluation.surface import SurfaceDistance
 
 FLIP = np.array([1.0, -1.0, -1.0])  # π about x: the synthetic corpus' raw orientation
 ROUNDOFF32 = 2.0 ** -24  # float32's unit roundoff: pymeshlab returns float32 distances
@@ -151,7 +151,7 @@ def test_one_fit_a_frame_scores_every_prediction():
 def run(prepared, tmp_path_factory):
     pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.training.trainer import TrainOptions, train
 
     out = str(tmp_path_factory.mktemp("eval") / "run")
     train(prepared, out, TrainOptions(epochs=1, **TINY))
@@ -160,7 +160,7 @@ def run(prepared, tmp_path_factory):
 
 def test_regions_on_biwi_data_are_biwis(run, prepared):
     from fxh_model.checkpoint import load_run
-    from fxh_model.evaluate import evaluate
+    from fxh_model.evaluation.evaluate import evaluate
 
     model, _, _ = load_run(run)
     r = evaluate(model, PreparedDataset(prepared), "test-B", "codetalker", surface=False, progress=False)
@@ -200,7 +200,7 @@ def test_csv_has_a_row_per_sequence_and_method_and_the_summary_pools_them(run, p
 def test_checkpoint_last_or_best_is_the_one_scored_and_said(run, prepared, tmp_path, capsys):
     from fxh_cli.evaluate import main as eval_main
     from fxh_model.checkpoint import CHECKPOINTS, read_pointer
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.training.trainer import TrainOptions, train
 
     # a run whose best checkpoint (epoch 1) is not its last (epoch 2)
     mine = str(tmp_path / "run")

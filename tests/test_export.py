@@ -12,8 +12,8 @@ import pytest
 import soundfile as sf
 
 from fxh_cli.data import main
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.io.safe_pickle import load_restricted
-from fxh_data.reader import PreparedDataset
 
 FACEXHUBERT = {"train": list(range(1, 37)) + list(range(41, 77)), "val": [37, 38, 77, 78],
                "test": [39, 40, 79, 80]}
@@ -231,7 +231,7 @@ def test_pcm_wavs_read_with_the_standard_wave_module_within_half_a_step(prepared
 
 
 def test_pcm_clips_at_full_scale_and_counts_it():
-    from fxh_data.export import wav_bytes
+    from fxh_data.exports.trainers import wav_bytes
 
     data, clipped = wav_bytes(np.array([1.5, -1.5, 1.0, -1.0, 0.5, -0.25]), 16000, "PCM_16")
     assert clipped == 3  # +1.0 is one step beyond 16-bit PCM's largest value, 32767/32768
@@ -327,7 +327,7 @@ def test_import_from_the_trainers_layout_round_trips(prepared, tmp_path, capsys)
 
 
 def validate_ok(folder):
-    from fxh_data.validate import validate
+    from fxh_data.dataset.validate import validate
 
     return validate(folder).ok
 
@@ -356,7 +356,7 @@ def glb_attribute(doc, binary, name, width):
 def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     import OpenEXR
 
-    from fxh_data.vat import read_vat
+    from fxh_data.exports.vat import read_vat
 
     ds = PreparedDataset(prepared)
     key = ds.keys()[1]

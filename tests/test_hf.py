@@ -13,8 +13,8 @@ from conftest import corpus_archives  # noqa: E402
 from readme_code import readme_python  # noqa: E402
 
 from fxh_data import hf as fxh_hf  # noqa: E402
-from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
-from fxh_data.reader import PreparedDataset  # noqa: E402
+from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
+from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
 
 BIWI_VERTICES = 23370
 ARRAYS = ["vertices.npy", "offsets.npy", "audio.npy", "framestats.npy"]

@@ -274,8 +274,8 @@ def sequence_tars(frames: np.ndarray, tmp_path) -> dict[str, bytes]:
 
 
 def test_pax_and_gnu_sequence_tars_prepare_like_ustar_ones(tmp_path):
-    from fxh_data.prepare import PrepareOptions, prepare
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
     frames = frames_around(TEMPLATE, T)
     tars = sequence_tars(frames, tmp_path)

@@ -7,9 +7,9 @@ import os
 import pytest
 
 from fxh_data.corpora import BIWI_EMOTIONS, Identity, SequenceId
-from fxh_data.manifest import MANIFEST, schema_errors, seal
-from fxh_data.reader import PreparedDataset
-from fxh_data.validate import validate
+from fxh_data.dataset.manifest import MANIFEST, schema_errors, seal
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.validate import validate
 
 
 def _as_schema_2(folder: str) -> None:
@@ -84,7 +84,7 @@ def test_sequence_ids_name_keys_and_identity(seq, key, sentence, emotion):
 def test_a_config_written_before_emotions_builds_biwis_conditioning():
     torch = pytest.importorskip("torch")
     pytest.importorskip("transformers")
-    from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, emotion_input
+    from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig, emotion_input
 
     old = {"n_vertices": 40, "subjects": ["A", "B"], "encoder": "tiny"}  # a schema-2 run's config
     model = FaceXHuBERT(ModelConfig(**old), pretrained=False)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fxh_data.assets import SPEECH_WAV
-from fxh_data.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset
 
 pytestmark = pytest.mark.slow
 

@@ -8,12 +8,12 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
-from fxh_data.reader import PreparedDataset  # noqa: E402
-from fxh_data.synth import SynthOptions, synth  # noqa: E402
+from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
+from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
+from fxh_data.prepare.synth import SynthOptions, synth  # noqa: E402
 from fxh_model.checkpoint import load_run  # noqa: E402
-from fxh_model.evaluate import evaluate  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_model.evaluation.evaluate import evaluate  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 
 @pytest.mark.slow

@@ -7,10 +7,10 @@ import pytest
 from kit import frames_around, noise_audio, obj_bytes, small_face
 
 from fxh_data.assets import TOPOLOGY_PLY
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
 from fxh_data.io.mesh import read_mesh
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 
 def vtk_ascii(v, faces):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fxh_model import metrics
-from fxh_model.surface import SurfaceDistance
+from fxh_model.evaluation import metrics
+from fxh_model.evaluation.surface import SurfaceDistance
 
 
 def test_mve_lve_fdd_by_hand():

@@ -11,8 +11,8 @@ pytest.importorskip("transformers")
 from kit import legacy_state  # noqa: E402
 
 from fxh_model.checkpoint import CheckpointError, load_released  # noqa: E402
-from fxh_model.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder, tiny_config  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
+from fxh_model.network.encoder import FREEZE_PRESETS, EncoderError, freeze, load_encoder, tiny_config  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig, encoder_frames, padding_for, trainable_parameters  # noqa: E402
 
 BIWI_SUBJECTS = [f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)]
 # docs/facts.md §5, checked against paper Tables 3 and 4

@@ -28,10 +28,10 @@ from fxh_cli.evaluate import main as eval_main  # noqa: E402
 from fxh_cli.predict import main as predict_main  # noqa: E402
 from fxh_cli.signals import Interrupted  # noqa: E402
 from fxh_cli.train import main as train_main  # noqa: E402
-from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
+from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
 from fxh_model.checkpoint import CHECKPOINTS, OPTIM, STATE, WEIGHTS, load_checkpoint, load_weights, read_pointer  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 # Fast settings: a frozen tiny encoder, a 16-unit GRU, the codetalker preset's 4 training sequences.
 TINY = dict(encoder="tiny", lr=1e-3, freeze="all", gru_hidden=16, preset="codetalker", progress=False)
@@ -119,7 +119,7 @@ def kill_before_file_operation(monkeypatch, folder, n):
 @pytest.mark.slow
 def test_a_kill_between_any_two_file_operations_of_a_save_resumes_to_the_same_weights(prepared, reference,
                                                                                       tmp_path, monkeypatch):
-    monkeypatch.setattr("fxh_model.train.plot_losses", lambda rows, path: None)  # not a checkpoint; slow
+    monkeypatch.setattr("fxh_model.training.trainer.plot_losses", lambda rows, path: None)  # not a checkpoint; slow
     n = 0
     while True:
         n += 1
@@ -225,8 +225,8 @@ def test_train_refuses_absurd_values_that_validate_refuses_though_every_checksum
     anything is written."""
     import hashlib
 
-    from fxh_data.manifest import seal
-    from fxh_data.validate import validate
+    from fxh_data.dataset.manifest import seal
+    from fxh_data.dataset.validate import validate
 
     m, rec = _sample_of_the_train_split(prepared_copy)
     member = rec["members"]["vertices.npy"]

@@ -4,7 +4,7 @@ import trimesh
 
 from fxh_data.assets import biwi_topology
 from fxh_data.errors import InputError
-from fxh_data.normalize import denormalise, frame_stats, normalise, subject_stats
+from fxh_data.prepare.normalize import denormalise, frame_stats, normalise, subject_stats
 
 
 @pytest.fixture(scope="module")

@@ -26,13 +26,13 @@ from kit import (
     write_vocaset,
 )
 
-from fxh_data.align import CAPTURE_RATES, rate_hint
+from fxh_data.corpora.numbering import frame_run
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.validate import validate
 from fxh_data.errors import InputError
 from fxh_data.io.archive import MAX_FOLDER_DEPTH
-from fxh_data.numbering import frame_run
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.validate import validate
+from fxh_data.prepare.align import CAPTURE_RATES, rate_hint
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False)
 FPS = 25

@@ -19,10 +19,10 @@ from kit import wav_bytes  # noqa: E402
 from fxh_cli.predict import main as predict_main  # noqa: E402
 from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # noqa: E402
-from fxh_model.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
 from fxh_model.modes import ALIGNED, FULL, FXH, LAST, UPSTREAM  # noqa: E402
-from fxh_model.train import Batches  # noqa: E402
+from fxh_model.network.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.training.trainer import Batches  # noqa: E402
 
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40
@@ -172,11 +172,11 @@ def test_full_audio_context_encodes_the_whole_recording_and_keeps_the_first_T_fr
 
 def test_the_prepared_dataset_gives_the_whole_recording(prepared):
     """The reader's side of --audio-context full: the whole recording, the scan's samples first."""
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     ds = PreparedDataset(prepared)
     if not hasattr(ds[ds.keys()[0]], "audio_full"):
-        pytest.skip("fxh_data.reader.Sample has no audio_full yet")
+        pytest.skip("fxh_data.dataset.reader.Sample has no audio_full yet")
     samples = [ds[k] for k in ds.keys()]
     for s in samples:
         assert np.array_equal(s.audio_full[: len(s.audio)], s.audio), s.key

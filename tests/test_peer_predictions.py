@@ -13,9 +13,9 @@ import pytest
 from test_trust import one_line
 
 from fxh_data.assets import biwi_region
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.synth import SynthOptions, synth
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
+from fxh_data.prepare.synth import SynthOptions, synth
 
 # Test-A's F2 (a training subject) and Test-B's F1 (unseen), sentences e37 and e39 only: no
 # training sequence of either preset

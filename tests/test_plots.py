@@ -16,8 +16,8 @@ from PIL import Image  # noqa: E402  (matplotlib depends on Pillow)
 from fxh_cli.data import main  # noqa: E402
 from fxh_data import assets  # noqa: E402
 from fxh_data.errors import DatasetError  # noqa: E402
-from fxh_data.plots import plot_summary, regions, write_plot  # noqa: E402
-from fxh_data.prepare import PrepareOptions, prepare  # noqa: E402
+from fxh_data.exports.plots import plot_summary, regions, write_plot  # noqa: E402
+from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
 
 PNG_SIZE = (1200, 800)
 BINS = 20

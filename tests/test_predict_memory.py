@@ -1,4 +1,4 @@
-"""Offline prediction (fxh_model.predict.predict_file) in flat memory: two passes over the file, a
+"""Offline prediction (fxh_model.inference.predict.predict_file) in flat memory: two passes over the file, a
 block at a time, give the frames of the old way (the recording decoded whole, standardised as one
 array, then the windows), and a 20 min recording raises the peak RSS by a few MiB where holding it
 the old way takes hundreds."""
@@ -22,10 +22,10 @@ from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.errors import InputError  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
-from fxh_data.normalize import SubjectStats  # noqa: E402
+from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
 from fxh_model import predict  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT, emotion_input, one_hot  # noqa: E402
-from fxh_model.predict import predict_file  # noqa: E402
+from fxh_model.inference.predict import predict_file  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT, emotion_input, one_hot  # noqa: E402
 
 V = 40
 FPS, SPF = 25, 640  # the model's frame rate; 16 kHz samples per frame
@@ -163,8 +163,8 @@ import ctypes, json, sys
 import torch
 import numpy as np
 from fxh_data.io.audio import decode_audio
-from fxh_data.normalize import SubjectStats
-from fxh_model.predict import predict_file
+from fxh_data.prepare.normalize import SubjectStats
+from fxh_model.inference.predict import predict_file
 from test_predict_memory import model_with
 
 def kib(field):

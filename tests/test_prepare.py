@@ -14,8 +14,8 @@ import pytest
 from conftest import TINY, corpus_archives
 from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
 
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
@@ -192,7 +192,7 @@ def test_the_whole_recording_is_kept_and_the_aligned_span_read_by_default(tiny_c
     import soundfile as sf
     import soxr
 
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     ds = PreparedDataset(prepared)
     wavs = {}
@@ -273,7 +273,7 @@ def test_a_row_validate_would_refuse_is_skipped_with_its_reason_the_rest_prepare
     out_of_range, naming the bound), audio beyond full scale too; the others are written, and
     validate passes on the result."""
     from fxh_cli.data import main as data_main
-    from fxh_data.validate import validate
+    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=3)
     good, huge, loud = _sequence(template, 1), _sequence(template, 2), _sequence(template, 3)
@@ -327,7 +327,7 @@ HOSTILE = {  # sequence → how its frames (or template) are made from a face, t
 def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, vertex_dtype):
     """For each hostile row beside a good one, under two recipes and both encodings: every
     sequence is written or skipped with a reason, and validate accepts whatever was written."""
-    from fxh_data.validate import validate
+    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=5)
     frames, used_template = HOSTILE[hostile](template, 7)

@@ -10,8 +10,8 @@ from PIL import Image
 
 from fxh_cli.data import main
 from fxh_data.assets import biwi_region, biwi_topology
-from fxh_data.preview import LABEL_H, make_panels, write_preview
-from fxh_data.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.exports.preview import LABEL_H, make_panels, write_preview
 
 
 def _decode(path: str) -> tuple[list[np.ndarray], dict]:

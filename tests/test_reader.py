@@ -7,8 +7,8 @@ import pytest
 from conftest import corpus_archives
 
 from fxh_cli.data import main
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import DatasetError
-from fxh_data.reader import PreparedDataset
 
 
 def test_random_access_is_zero_copy(prepared):
@@ -47,7 +47,7 @@ def test_templates_and_faces(prepared):
 
 def test_torch_dataset(prepared):
     torch = pytest.importorskip("torch")
-    from fxh_data.torch_dataset import TorchDataset
+    from fxh_data.dataset.torch_dataset import TorchDataset
 
     td = TorchDataset(prepared, split="train")
     item = td[0]
@@ -95,7 +95,7 @@ def test_a_folder_rebuilt_under_a_reader_is_never_decoded_with_the_old_manifest(
 
 def test_a_folder_rebuilt_with_fewer_samples_under_a_torch_dataset(tiny_corpus, prepared_copy):
     pytest.importorskip("torch")
-    from fxh_data.torch_dataset import TorchDataset
+    from fxh_data.dataset.torch_dataset import TorchDataset
 
     td = TorchDataset(prepared_copy)
     td[0]

@@ -1,4 +1,4 @@
-"""The typed records between the stages and in the manifest (fxh_data.records): every record
+"""The typed records between the stages and in the manifest (fxh_data.dataset.records): every record
 survives a JSON round trip, a damaged record is refused in one line naming the field, and a
 prepared dataset's manifest and metadata members parse into records that write the same bytes."""
 
@@ -17,12 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_prepare import file_hashes
 
-from fxh_data.align import SAMPLE_RATE, Alignment
 from fxh_data.corpora import Identity, SequenceId
-from fxh_data.errors import DatasetError
-from fxh_data.io.atomic import dumps_json
-from fxh_data.manifest import MANIFEST, manifest_samples, manifest_shards, seal
-from fxh_data.records import (
+from fxh_data.dataset.manifest import MANIFEST, manifest_samples, manifest_shards, seal
+from fxh_data.dataset.records import (
     CONTAINERS,
     Ignored,
     InputFile,
@@ -41,8 +38,11 @@ from fxh_data.records import (
     StagedTemplate,
     WrittenShard,
 )
-from fxh_data.shards import META
-from fxh_data.validate import validate
+from fxh_data.dataset.shards import META
+from fxh_data.dataset.validate import validate
+from fxh_data.errors import DatasetError
+from fxh_data.io.atomic import dumps_json
+from fxh_data.prepare.align import SAMPLE_RATE, Alignment
 
 ROUND_TRIP = settings(max_examples=60, deadline=None, derandomize=True, database=None)
 

@@ -18,9 +18,9 @@ import pytest
 from conftest import corpus_archives
 from test_prepare import file_hashes
 
+from fxh_data.dataset.validate import validate
 from fxh_data.errors import InputError
 from fxh_data.io.safe_pickle import load_restricted
-from fxh_data.validate import validate
 
 
 # --- validate catches any single flipped byte ---------------------------------------------------
@@ -58,7 +58,7 @@ def test_any_flipped_byte_fails_validate(prepared_copy):
 
 
 def test_index_pointing_outside_its_shard_fails(prepared_copy):
-    from fxh_data.manifest import seal
+    from fxh_data.dataset.manifest import seal
 
     path = os.path.join(prepared_copy, "manifest.json")
     m = json.load(open(path))
@@ -229,7 +229,7 @@ def test_disk_full_is_a_clear_error_and_leaves_no_corrupt_shard(tiny_corpus, pre
 
 @pytest.mark.slow
 def test_peak_memory_does_not_grow_with_the_corpus(tmp_path):
-    from fxh_data.synth import SynthOptions, synth
+    from fxh_data.prepare.synth import SynthOptions, synth
 
     peaks = []
     for n, sentences in ((1, (1, 41)), (3, (1, 2, 3, 41, 42, 43))):

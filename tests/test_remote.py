@@ -26,10 +26,9 @@ pytest.importorskip("aiohttp")
 from kit import PRINT_PEAK_KIB  # noqa: E402
 from readme_code import readme_python  # noqa: E402
 
-from fxh_data.errors import DatasetError  # noqa: E402
-from fxh_data.manifest import MANIFEST_LIMIT, MAX_NESTING, load_manifest  # noqa: E402
-from fxh_data.reader import PreparedDataset  # noqa: E402
-from fxh_data.remote import (  # noqa: E402
+from fxh_data.dataset.manifest import MANIFEST_LIMIT, MAX_NESTING, load_manifest  # noqa: E402
+from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
+from fxh_data.dataset.remote import (  # noqa: E402
     CACHE_ENV,
     MAX_REDIRECTS,
     MIN_RATE,
@@ -40,8 +39,9 @@ from fxh_data.remote import (  # noqa: E402
     receive,
     remote_files,
 )
-from fxh_data.shards import BLOCK, read_tar_index  # noqa: E402
-from fxh_data.validate import validate  # noqa: E402
+from fxh_data.dataset.shards import BLOCK, read_tar_index  # noqa: E402
+from fxh_data.dataset.validate import validate  # noqa: E402
+from fxh_data.errors import DatasetError  # noqa: E402
 
 DATASET = "ds"  # the prepared fixture's folder name under the served root
 
@@ -499,7 +499,7 @@ def test_a_server_dripping_a_byte_at_a_time_is_given_up_on_by_the_minimum_rate(h
 RSS_PROBE = """
 import sys
 from fxh_data.errors import DatasetError
-from fxh_data.remote import local_folder
+from fxh_data.dataset.remote import local_folder
 try:
     local_folder(sys.argv[1])
 except DatasetError as exc:

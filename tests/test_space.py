@@ -12,13 +12,13 @@ from kit import frames_around, noise_audio, obj_bytes, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
 from fxh_cli.evaluate import _table
-from fxh_data.animation import blender_import, dataset_space, dataset_units
 from fxh_data.corpora import PI_ABOUT_X, CorpusSpace
-from fxh_data.normalize import SubjectStats, surface_area
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.vat import to_gltf
-from fxh_model.evaluate import baseline_predictors, score
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.exports.animation import blender_import, dataset_space, dataset_units
+from fxh_data.exports.vat import to_gltf
+from fxh_data.prepare.normalize import SubjectStats, surface_area
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
+from fxh_model.evaluation.evaluate import baseline_predictors, score
 
 FPS = 25
 CM_SPACE = {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}

@@ -1,4 +1,4 @@
-"""Streaming inference (fxh_model.stream, fxh-predict --stream) with the tiny random encoder and a
+"""Streaming inference (fxh_model.inference.stream, fxh-predict --stream) with the tiny random encoder and a
 seeded random decoder: frame counts, order, exactness against offline prediction, the latency
 bound, flat memory."""
 
@@ -18,10 +18,10 @@ from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
 
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
-from fxh_data.normalize import SubjectStats  # noqa: E402
-from fxh_model.facexhubert import FaceXHuBERT  # noqa: E402
-from fxh_model.predict import predict_file  # noqa: E402
-from fxh_model.stream import Moments, StreamingPredictor, stream_file, stream_frames  # noqa: E402
+from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
+from fxh_model.inference.predict import predict_file  # noqa: E402
+from fxh_model.inference.stream import Moments, StreamingPredictor, stream_file, stream_frames  # noqa: E402
+from fxh_model.network.facexhubert import FaceXHuBERT  # noqa: E402
 
 V = 40
 SPF = 640  # samples per frame at 25 fps
@@ -247,7 +247,7 @@ def test_ten_minutes_stream_in_flat_memory(model, tmp_path):
 
 @pytest.fixture(scope="module")
 def run(prepared, tmp_path_factory):
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.training.trainer import TrainOptions, train
 
     out = str(tmp_path_factory.mktemp("run") / "run")
     train(prepared, out, TrainOptions(epochs=1, encoder="tiny", lr=1e-3, freeze="conv", progress=False))

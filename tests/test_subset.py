@@ -13,10 +13,10 @@ from kit import noise_audio, ply_ascii, wav_bytes
 
 from fxh_cli.data import main as data_main
 from fxh_cli.evaluate import main as eval_main
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.subset import read_index_file, read_selection
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
+from fxh_data.prepare.subset import read_index_file, read_selection
 
 V, T = 40, 8  # the whole head's vertices; frames per sequence
 # The face: vertices 0–19 and 30–35 (20–29 and 36–39 are eyes, teeth, neck); the file lists them
@@ -268,7 +268,7 @@ def test_another_subset_on_a_finished_dataset_is_refused_the_same_one_up_to_date
 
 @pytest.mark.parametrize("recipe", ["isotropic", "codetalker"])
 def test_other_recipes_compute_their_statistics_on_the_kept_vertices(head, tmp_path, recipe):
-    from fxh_data.normalize import subject_stats
+    from fxh_data.prepare.normalize import subject_stats
 
     root, _, frames = head
     out = str(tmp_path / "ds")

@@ -7,8 +7,8 @@ import numpy as np
 
 from fxh_cli.data import main
 from fxh_data.assets import SPEECH_WAV
-from fxh_data.reader import PreparedDataset
-from fxh_data.synth import TABLE_FIRST_FRAME, VOCASET_SUBJECTS
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.prepare.synth import TABLE_FIRST_FRAME, VOCASET_SUBJECTS
 
 
 def test_the_table_layout_numbers_frames_as_blender_and_prepares_whole(tmp_path, capsys):

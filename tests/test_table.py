@@ -12,10 +12,10 @@ import pytest
 from kit import frames_around, mdd_by_hand, noise_audio, obj_bytes, pc2_by_hand, ply_ascii, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
-from fxh_data.animation import read_point_cache
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.summary import summarise
 from fxh_data.errors import InputError
-from fxh_data.reader import PreparedDataset
-from fxh_data.summary import summarise
+from fxh_data.exports.animation import read_point_cache
 
 SUBJECTS = ("M003", "W009")
 EMOTIONS = ("angry", "happy", "neutral")

@@ -21,10 +21,10 @@ from hypothesis import strategies as st
 from kit import PRINT_PEAK_KIB, frames_around, mutated, noise_audio, obj_bytes, small_face, wav_bytes
 
 from fxh_cli.data import main as data_main
+from fxh_data.dataset.shards import npy_header, read_npy_header
 from fxh_data.errors import InputError
 from fxh_data.io.archive import MAX_MEMBER_BYTES
 from fxh_data.io.npz import npz_member
-from fxh_data.shards import npy_header, read_npy_header
 
 COLUMNS = ["subject", "sequence", "frames", "audio", "template", "fps", "emotion", "intensity"]
 T, V, FPS = 4, 6, 25

@@ -17,7 +17,7 @@ from fxh_cli.predict import main as predict_main  # noqa: E402
 from fxh_cli.train import main as train_main  # noqa: E402
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_model.checkpoint import load_checkpoint, read_pointer, resolve  # noqa: E402
-from fxh_model.train import TrainOptions, train  # noqa: E402
+from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 TINY = dict(encoder="tiny", lr=1e-3, freeze="conv", progress=False)
 
@@ -93,9 +93,9 @@ def test_predict_any_rate_in_raw_units(run, tmp_path, capsys):
 
 def test_long_recording_in_windows_matches_one_pass_within_the_window(run, tmp_path):
     """Windowed prediction equals a single pass where the window covers the whole recording."""
-    from fxh_data.normalize import SubjectStats
+    from fxh_data.prepare.normalize import SubjectStats
     from fxh_model.checkpoint import load_run
-    from fxh_model.predict import predict_file
+    from fxh_model.inference.predict import predict_file
 
     model, cfg, _ = load_run(run)
     tmpl = np.load(os.path.join(run, "templates.npz"))["F1.normalised"]
@@ -189,7 +189,7 @@ def test_the_new_training_options_refuse_bad_values_in_one_line(prepared, tmp_pa
 
 
 def test_adam_is_fused_where_torch_has_it_and_updates_as_the_unfused_one():
-    from fxh_model.train import adam
+    from fxh_model.training.trainer import adam
 
     torch.manual_seed(0)
     start = torch.randn(300, 40)
@@ -259,7 +259,7 @@ def test_a_resumed_fp16_run_keeps_its_loss_scale_and_ends_as_an_uninterrupted_on
 
 
 def test_a_batch_larger_than_the_train_split_is_refused_before_anything_is_written(prepared, tmp_path, capsys):
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     n = len(PreparedDataset(prepared).split("train", "faceXhubert"))  # the dataset's default preset
     args = ["--encoder", "tiny", "--freeze", "conv", "--gru-hidden", "16", "--epochs", "1", "--quiet"]
@@ -276,7 +276,7 @@ def test_a_batch_larger_than_the_train_split_is_refused_before_anything_is_writt
 @pytest.mark.parametrize("batch, world, fits", [(4, 2, "use --batch-size 3 or less"),
                                                 (1, 8, "use at most 7 processes")])
 def test_the_global_batch_is_what_is_checked_under_torchrun(batch, world, fits):
-    from fxh_model.train import _check_batch
+    from fxh_model.training.trainer import _check_batch
 
     _check_batch(3, 2, 7, "codetalker")  # 6 of 7: fits
     with pytest.raises(ValueError) as exc:

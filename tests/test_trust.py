@@ -21,10 +21,10 @@ from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl
 from test_prepare import file_hashes
 
 from fxh_cli.data import main
-from fxh_data.manifest import seal
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.validate import validate
+from fxh_data.dataset.manifest import seal
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.validate import validate
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
@@ -273,7 +273,7 @@ def test_the_same_member_twice_in_an_archive_keeps_the_first_on_every_run(tmp_pa
         dup = [r for r in m["rejected"] if r["reason"] == "duplicate"]
         assert len(dup) == 1 and dup[0]["source"] == "faces01.tgz:faces/F1/01.tar" and "first copy" in dup[0]["message"]
     assert file_hashes(str(tmp_path / "ds0")) == file_hashes(str(tmp_path / "ds1"))
-    from fxh_data.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset
 
     got = PreparedDataset(str(tmp_path / "ds0"))["F1_01"].vertices
     expected = PreparedDataset(str(tmp_path / "ds0")).to_raw("F1", got)
@@ -538,8 +538,8 @@ def test_validate_names_any_extra_shard_and_forged_sample_fields(prepared_copy):
 
 
 def test_a_damaged_templates_file_is_one_line(prepared_copy, tmp_path):
+    from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.errors import DatasetError
-    from fxh_data.reader import PreparedDataset
 
     np.save(os.path.join(prepared_copy, "templates.npz"), np.zeros(3))
     os.replace(os.path.join(prepared_copy, "templates.npz.npy"), os.path.join(prepared_copy, "templates.npz"))
@@ -559,7 +559,7 @@ def test_outputs_never_land_inside_the_dataset_they_read(prepared, tmp_path):
 
 
 def test_synth_again_into_its_own_corpus_leaves_no_archive_of_the_earlier_one(tmp_path):
-    from fxh_data.synth import SynthOptions, synth
+    from fxh_data.prepare.synth import SynthOptions, synth
 
     out = str(tmp_path / "c")
     synth(out, SynthOptions(subjects=("F1", "M3"), sentences=(1,), seconds=0.2), progress=False)

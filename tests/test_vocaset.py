@@ -11,9 +11,9 @@ import soxr
 from kit import FLAME_VERTICES, wav_bytes, write_vocaset
 
 from fxh_cli.data import main as data_main
-from fxh_data.prepare import PrepareOptions, prepare
-from fxh_data.reader import PreparedDataset
-from fxh_data.validate import validate
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.validate import validate
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 TRAIN, VAL, TEST = "FaceTalk_170728_03272_TA", "FaceTalk_170811_03275_TA", "FaceTalk_170809_00138_TA"
 # (subject, sentence) → (frames at 60 fps, audio seconds): odd counts, audio a little long or short
@@ -143,9 +143,9 @@ def test_an_index_pickle_with_code_is_refused(tmp_path, capsys):
 def test_model_trains_predicts_and_evaluates_at_30_fps(voca, tmp_path):
     pytest.importorskip("transformers")
     from fxh_model.checkpoint import load_run
-    from fxh_model.evaluate import evaluate
-    from fxh_model.predict import predict_file
-    from fxh_model.train import TrainOptions, train
+    from fxh_model.evaluation.evaluate import evaluate
+    from fxh_model.inference.predict import predict_file
+    from fxh_model.training.trainer import TrainOptions, train
 
     _, _, out, _ = voca
     run = str(tmp_path / "run")
@@ -169,7 +169,7 @@ def test_export_loads_like_faceformers_vocaset_loader(voca, tmp_path):
     """FaceFormer vocaset/data_loader.py: walk wav/, subject = name before '_sentence', sentence =
     the two digits before '.', train subjects × 1–40, val and test subjects × 21–40."""
     from fxh_data.io.safe_pickle import load_restricted
-    from fxh_data.splits import VOCASET_SUBJECTS
+    from fxh_data.prepare.splits import VOCASET_SUBJECTS
 
     _, _, out, _ = voca
     exp = tmp_path / "ff"

@@ -14,8 +14,8 @@ psutil = pytest.importorskip("psutil")
 
 import worker_probe  # noqa: E402
 
-from fxh_data.reader import PreparedDataset  # noqa: E402
-from fxh_data.torch_dataset import TorchDataset  # noqa: E402
+from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
+from fxh_data.dataset.torch_dataset import TorchDataset  # noqa: E402
 
 ARRAYS = ("vertices", "audio", "template")  # TorchDataset's tensors
 

@@ -6,7 +6,7 @@ import os
 import psutil
 import torch  # noqa: F401  (a worker has it; a fresh process measured for comparison must too)
 
-import fxh_data.torch_dataset  # noqa: F401
+import fxh_data.dataset.torch_dataset  # noqa: F401
 
 
 def with_rss(item: dict) -> dict:

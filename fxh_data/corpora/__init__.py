@@ -6,7 +6,7 @@ through the entry point group ``fxh.corpora``): a subclass of ``Corpus`` decorat
 one frame, what it looks like on disk (``layout``), its raw units and axes, its frame rates and
 its split presets. Corpora whose sequences are listed in index files (VOCASET's pickles, a
 table) name those files in ``listing_files`` and stage each part of the listing themselves
-through the ``Sink`` the engine hands them. The engine (``fxh_data.stage``, ``fxh_data.prepare``)
+through the ``Sink`` the engine hands them. The engine (``fxh_data.prepare.stage``, ``fxh_data.prepare.pipeline``)
 knows no corpus by name; the CLI's ``--from`` choices, hints and units come from ``corpora()``.
 """
 
@@ -23,8 +23,8 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from ..errors import InputError
-from ..io.names import safe_text
+from fxh_data.errors import InputError
+from fxh_data.io.names import safe_text
 
 _SEQ = re.compile(r"^(e?)(\d{2})$")
 ENTRY_POINT_GROUP = "fxh.corpora"
@@ -243,7 +243,7 @@ class ListingPart:
 
 
 class Sink(Protocol):
-    """What a corpus stages into (``fxh_data.stage``'s stager); every method raises InputError
+    """What a corpus stages into (``fxh_data.prepare.stage``'s stager); every method raises InputError
     for bad input, which the caller reports against the entry it was staging."""
 
     def problem(self, source: str, message: str, reason: str, entry: Entry | None = None) -> None: ...
@@ -259,7 +259,7 @@ class Sink(Protocol):
 
     def stage_frames(self, entry: Entry, label: str, frames: dict[int, tuple[str, bytes]], container: str) -> None:
         """Frame number → (source, encoded frame), decoded with ``Corpus.decode_frame`` in number
-        order; the numbers must be one consecutive run (``fxh_data.numbering.frame_run``)."""
+        order; the numbers must be one consecutive run (``fxh_data.corpora.numbering.frame_run``)."""
 
     def stage_audio_array(self, entry: Entry, label: str, samples: np.ndarray, rate: int) -> None: ...
 
@@ -277,7 +277,7 @@ class Corpus:
     space: ClassVar[CorpusSpace | None] = None  # raw units and axes, where known
     source_fps: ClassVar[int] = 25  # the rate its scans are stored at
     default_fps: ClassVar[int] = 25  # the rate recipes train at (every (source_fps // fps)-th frame is kept)
-    split_presets: ClassVar[tuple[str, ...]] = ()  # fxh_data.splits presets that apply to its samples
+    split_presets: ClassVar[tuple[str, ...]] = ()  # fxh_data.prepare.splits presets that apply to its samples
     listing_files: ClassVar[dict[str, str]] = {}  # role → file name: the files a listing needs together
     # Its emotion vocabulary, the conditioning one-hot's order; None: the labels its samples carry, sorted.
     emotions: ClassVar[tuple[str, ...] | None] = BIWI_EMOTIONS

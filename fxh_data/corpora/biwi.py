@@ -16,8 +16,19 @@ import re
 
 import numpy as np
 
-from ..io.vl import decode_vl
-from . import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, CorpusSpace, Entry, Unknown, register, valid_sequence_name
+from fxh_data.corpora import (
+    AUDIO,
+    FRAME,
+    SEQUENCE,
+    TEMPLATE,
+    Corpus,
+    CorpusSpace,
+    Entry,
+    Unknown,
+    register,
+    valid_sequence_name,
+)
+from fxh_data.io.vl import decode_vl
 
 BIWI_VERTICES = 23370  # the tracked face's vertex count (docs/facts.md §1)
 SUBJECTS = tuple([f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)])

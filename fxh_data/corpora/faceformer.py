@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import re
 
-from . import (
+from fxh_data.corpora import (
     ARRAY,
     AUDIO,
     SUBJECT_RULE,
@@ -31,7 +31,7 @@ from . import (
     valid_sequence_name,
     valid_subject_name,
 )
-from .vocaset import sequence_name as vocaset_sequence
+from fxh_data.corpora.vocaset import sequence_name as vocaset_sequence
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
 _ARRAY = re.compile(r"(?:^|/)vertices_npy/([^/]+)_([^/_]+)\.npy$")

@@ -3,7 +3,7 @@
 Layout (below the given folder or inside an archive):
 
 - frames: ``<S>/<seq>/<name><N>.{vtk,obj,ply}`` (N, the last number in the file name, orders
-  the frames: any consecutive run, 0-, 1- or N-based, ``fxh_data.numbering``) or one archive
+  the frames: any consecutive run, 0-, 1- or N-based, ``fxh_data.corpora.numbering``) or one archive
   per sequence, ``<S>/<seq>.tar``;
 - templates: ``templates/<S>.{obj,ply,vtk}``;
 - audio: ``audio/<S>_<seq>.{wav,flac}``.
@@ -18,8 +18,8 @@ import re
 
 import numpy as np
 
-from ..io.mesh import read_mesh
-from . import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, Entry, Unknown, register, valid_sequence_name
+from fxh_data.corpora import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, Entry, Unknown, register, valid_sequence_name
+from fxh_data.io.mesh import read_mesh
 
 _NAME = r"[A-Za-z][A-Za-z0-9]*"
 _TEMPLATE = re.compile(rf"(?:^|/)templates/({_NAME})\.(?:obj|ply|vtk)$", re.I)

@@ -5,7 +5,7 @@ A CSV file with a header row; one row per recording. Columns:
 - ``subject``, ``sequence``: the recording's names (letters, digits, '_' and '-'; the sample key
   is ``<subject>_S_<sequence>``, or ``<subject>_<sentence id>`` for a BIWI-style name 01–40, e01–e40);
 - ``frames``: a folder of per-frame meshes (``.obj``/``.ply``/``.vtk``, ordered by the last
-  number in the file name, any consecutive run: 0-, 1- or N-based, ``fxh_data.numbering``), one
+  number in the file name, any consecutive run: 0-, 1- or N-based, ``fxh_data.corpora.numbering``), one
   ``.npy`` or ``.npz`` (T, V, 3) array (an ``.npz`` holds exactly one), or a point cache
   (``.pc2``, ``.mdd``);
 - ``audio``: a wav or flac; ``template``: the subject's neutral mesh (rows of a subject name the same);
@@ -33,14 +33,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..animation import POINT_CACHE_SUFFIXES, read_point_cache
-from ..errors import InputError
-from ..io.archive import file_kind
-from ..io.mesh import read_mesh
-from ..io.names import safe_text
-from ..io.npz import npz_member
-from ..shards import npy_header
-from . import (
+from fxh_data.corpora import (
     ARRAY,
     AUDIO,
     AXIS_RULE,
@@ -60,6 +53,13 @@ from . import (
     valid_free_sequence_name,
     valid_subject_name,
 )
+from fxh_data.dataset.shards import npy_header
+from fxh_data.errors import InputError
+from fxh_data.exports.animation import POINT_CACHE_SUFFIXES, read_point_cache
+from fxh_data.io.archive import file_kind
+from fxh_data.io.mesh import read_mesh
+from fxh_data.io.names import safe_text
+from fxh_data.io.npz import npz_member
 
 REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
 OPTIONAL = ("emotion", "intensity", "sentence", "split", "units", "up", "front")

@@ -22,11 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..errors import InputError
-from ..io.names import safe_text
-from ..io.safe_pickle import load_restricted
-from ..numbering import frame_run
-from . import (
+from fxh_data.corpora import (
     ARRAY,
     AUDIO,
     LISTING,
@@ -43,6 +39,10 @@ from . import (
     register,
     valid_subject_name,
 )
+from fxh_data.corpora.numbering import frame_run
+from fxh_data.errors import InputError
+from fxh_data.io.names import safe_text
+from fxh_data.io.safe_pickle import load_restricted
 
 SOURCE_FPS = 60
 DEFAULT_FPS = 30

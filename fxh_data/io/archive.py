@@ -23,8 +23,8 @@ from typing import BinaryIO
 from isal import igzip
 from isal.isal_zlib import error as IsalError
 
-from ..errors import InputError
-from .names import safe_text
+from fxh_data.errors import InputError
+from fxh_data.io.names import safe_text
 
 _CHUNK = 1 << 20
 BLOCK = tarfile.BLOCKSIZE  # 512 bytes, the tar record unit

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..align import SAMPLE_RATE
-from ..errors import InputError
+from fxh_data.errors import InputError
+from fxh_data.prepare.align import SAMPLE_RATE
 
 MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample window (docs/facts.md §4)
 # Sample rates accepted, in Hz: telephone speech is 8 kHz, studio audio at most 384 kHz (768 kHz

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
-from .atomic import write_bytes
+from fxh_data.errors import InputError
+from fxh_data.io.atomic import write_bytes
 
 MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 

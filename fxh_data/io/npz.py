@@ -16,9 +16,9 @@ import math
 import zipfile
 import zlib
 
-from ..errors import InputError
-from ..shards import read_npy_header
-from .archive import MAX_MEMBER_BYTES
+from fxh_data.dataset.shards import read_npy_header
+from fxh_data.errors import InputError
+from fxh_data.io.archive import MAX_MEMBER_BYTES
 
 _CHUNK = 1 << 20  # bytes inflated at a time; the first chunk holds the .npy header of any real array
 _METHODS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}  # what numpy writes

@@ -16,9 +16,9 @@ import re
 import stat
 from collections.abc import Callable
 
-from ..errors import DatasetError
-from .archive import file_kind
-from .atomic import write_json
+from fxh_data.errors import DatasetError
+from fxh_data.io.archive import file_kind
+from fxh_data.io.atomic import write_json
 
 try:
     import fcntl
@@ -100,7 +100,7 @@ class OutputFolder:
                            "marker); fxh writes only into a new or empty folder or one of its own: use another -o")
 
     def write_marker(self, request: dict | None) -> None:
-        from .. import __version__
+        from fxh_data import __version__
 
         write_json(self.marker, {"format": MARKER_FORMAT, "kind": self.kind, "tool": f"fxh {__version__}",
                                  "request": request})

@@ -11,7 +11,7 @@ from __future__ import annotations
 import io
 import pickle
 
-from ..errors import InputError
+from fxh_data.errors import InputError
 
 _ALLOWED = {
     ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),

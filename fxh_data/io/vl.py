@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from fxh_data.errors import InputError
 
 _HEADER = np.dtype("<u4")
 _COORDS = np.dtype("<f4")

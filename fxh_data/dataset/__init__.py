@@ -1,0 +1,1 @@
+"""The prepared dataset: its file format (shards, manifest, records) and everything that reads it."""

@@ -1,0 +1,146 @@
+"""Vertex animation textures (VAT) for game engines and DCC tools, written with OpenEXR.
+
+Mesh and texture are in glTF's space where the dataset's units and axes are known (the
+manifest's ``space``, by default ``Corpus.space``): metres, +Y up, the face looking along +Z;
+BIWI's millimetres in camera coordinates are rotated by π about x and scaled by 1/1000,
+VOCASET's FLAME metres are already there, a declared centimetre mesh is scaled by 1/100 (a
+unitless one is rotated, not scaled). Elsewhere both keep the raw units and axes. The texture
+holds offsets from the companion mesh's rest positions, in the same units and axes, one pixel
+per vertex (R, G, B = x, y, z) and one frame per block of rows: with width W = min(V, max_width)
+a frame takes R = ceil(V / W) rows, vertex v of frame t sits at column v mod W, row t·R + v div W
+(rows counted from the top, as the image is stored). Half or float, ZIP (lossless) compression;
+the offset bounds, units, frame count, rows per frame and fps are header attributes and a JSON
+sidecar.
+
+The companion mesh is glTF 2.0 binary (.glb): the rest positions, the triangles, and in its
+second UV channel (TEXCOORD_1) each vertex's lookup coordinate in frame 0,
+``((v mod W + 0.5) / W, (v div W + 0.5) / H)``; frame t is that plus ``(0, t·R / H)``. Sample
+with point filtering, no mipmaps, linear (not sRGB) colour.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+
+import numpy as np
+
+from fxh_data.corpora import CorpusSpace
+from fxh_data.exports.animation import axis_vector
+from fxh_data.io.atomic import replacing, write_bytes, write_json
+
+MAX_WIDTH = 8192
+GLTF_AXES = "glTF's: +Y up, the face looking along +Z"
+
+
+def to_gltf(space: CorpusSpace | None) -> np.ndarray:
+    """(3, 3) matrix from a corpus' raw coordinates to glTF's space (metres, +Y up, front +Z);
+    the identity when the corpus' space is not known; no scale for a unitless one."""
+    if space is None:
+        return np.eye(3)
+    up, front = axis_vector(space.up), axis_vector(space.front)
+    scale = 1.0 if space.metres is None else space.metres
+    return np.stack([np.cross(up, front), up, front]) * scale  # rows: raw axes that become x, y, z
+
+
+def layout(n_vertices: int, max_width: int = MAX_WIDTH) -> tuple[int, int]:
+    """(width, rows per frame)."""
+    width = min(n_vertices, max_width)
+    return width, math.ceil(n_vertices / width)
+
+
+def vat_image(offsets: np.ndarray, max_width: int = MAX_WIDTH) -> np.ndarray:
+    """(T, V, 3) offsets → (T·R, W, 3) image in the layout above (unused pixels 0)."""
+    t, v, _ = offsets.shape
+    width, rows = layout(v, max_width)
+    img = np.zeros((t, rows * width, 3), np.float32)
+    img[:, :v] = offsets
+    return img.reshape(t * rows, width, 3)
+
+
+def lookup_uv(n_vertices: int, frames: int, max_width: int = MAX_WIDTH) -> np.ndarray:
+    """(V, 2) frame-0 lookup coordinates at pixel centres."""
+    width, rows = layout(n_vertices, max_width)
+    v = np.arange(n_vertices)
+    return np.column_stack([(v % width + 0.5) / width, (v // width + 0.5) / (frames * rows)]).astype(np.float32)
+
+
+def glb_bytes(positions: np.ndarray, faces: np.ndarray, uv1: np.ndarray) -> bytes:
+    """A minimal glTF 2.0 binary: one mesh, POSITION, TEXCOORD_0 (planar, for materials),
+    TEXCOORD_1 (the VAT lookup), uint32 indices."""
+    pos = np.ascontiguousarray(positions, "<f4")
+    span = np.ptp(pos[:, :2], 0)
+    uv0 = ((pos[:, :2] - pos[:, :2].min(0)) / np.where(span > 0, span, 1)).astype("<f4")
+    blobs = [pos.tobytes(), uv0.tobytes(), np.ascontiguousarray(uv1, "<f4").tobytes(),
+             np.ascontiguousarray(faces, "<u4").tobytes()]
+    views, offset = [], 0
+    for i, b in enumerate(blobs):
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b),
+                      "target": 34963 if i == 3 else 34962})
+        offset += len(b) + (-len(b) % 4)
+    n = len(pos)
+    doc = {
+        "asset": {"version": "2.0", "generator": "fxh"},
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": "vat_rest"}],
+        "meshes": [{"name": "vat_rest", "primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1, "TEXCOORD_1": 2},
+                                                        "indices": 3, "mode": 4}]}],
+        "buffers": [{"byteLength": offset}],
+        "bufferViews": views,
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": n, "type": "VEC3",
+             "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
+            {"bufferView": 1, "componentType": 5126, "count": n, "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5126, "count": n, "type": "VEC2"},
+            {"bufferView": 3, "componentType": 5125, "count": int(faces.size), "type": "SCALAR"},
+        ],
+    }
+    js = json.dumps(doc, separators=(",", ":")).encode()
+    js += b" " * (-len(js) % 4)
+    binary = b"".join(b + b"\0" * (-len(b) % 4) for b in blobs)
+    chunks = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunks)) + chunks
+
+
+def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray, fps: float, half: bool = True,
+              max_width: int = MAX_WIDTH, space: CorpusSpace | None = None) -> dict:
+    """Write ``path`` (.exr), ``<stem>.json`` and ``<stem>.glb`` from (T, V, 3) ``frames`` and the
+    (V, 3) ``rest`` mesh in raw coordinates, in glTF's space when ``space`` (the corpus') is given;
+    returns the sidecar."""
+    import OpenEXR
+
+    raw_to_out = to_gltf(space)
+    rest = np.asarray(rest, np.float64)
+    offsets = (np.asarray(frames, np.float64) - rest) @ raw_to_out.T
+    units = "raw units" if space is None else "unitless" if space.metres is None else "m"
+    img = vat_image(offsets.astype(np.float32), max_width)
+    width, rows = layout(offsets.shape[1], max_width)
+    meta = {"frames": int(offsets.shape[0]), "vertices": int(offsets.shape[1]), "fps": float(fps), "width": width,
+            "height": int(img.shape[0]), "rows_per_frame": rows, "pixel_type": "half" if half else "float",
+            "bounds_min": offsets.min((0, 1)).tolist(), "bounds_max": offsets.max((0, 1)).tolist(),
+            "units": units, "axes": "the corpus' raw axes (not known)" if space is None else GLTF_AXES,
+            "content": "offset from the rest mesh (glb), in its units and axes", "compression": "ZIP (lossless)"}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "fxhFrames": meta["frames"], "fxhVertices": meta["vertices"], "fxhRowsPerFrame": rows,
+              "fxhFps": float(fps), "fxhUnits": units, "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
+              "fxhBoundsMax": np.array(meta["bounds_max"], np.float32)}
+    with replacing(path, ".exr") as tmp, \
+            OpenEXR.File(header, {"RGB": img.astype(np.float16 if half else np.float32)}) as f:  # it wants the suffix
+        f.write(tmp)
+    stem = os.path.splitext(path)[0]
+    write_json(stem + ".json", meta)
+    write_bytes(stem + ".glb", glb_bytes(rest @ raw_to_out.T, faces,
+                                         lookup_uv(offsets.shape[1], offsets.shape[0], max_width)))
+    return meta
+
+
+def read_vat(path: str) -> tuple[np.ndarray, dict]:
+    """(T, V, 3) offsets and the header attributes, read back with OpenEXR."""
+    import OpenEXR
+
+    with OpenEXR.File(path) as f:
+        header = dict(f.header())
+        img = np.asarray(f.channels()["RGB"].pixels, np.float32)
+    t, v, rows = header["fxhFrames"], header["fxhVertices"], header["fxhRowsPerFrame"]
+    return img.reshape(t, rows * img.shape[1], 3)[:, :v], header

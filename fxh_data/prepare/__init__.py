@@ -1,0 +1,1 @@
+"""Prepare: a corpus as distributed → staged inputs → normalised, aligned, checksummed shards."""

@@ -1,0 +1,1 @@
+"""Evaluation: the metrics, the exact surface distance, and fxh-eval."""

@@ -1,0 +1,1 @@
+"""Inference: offline prediction of a recording, and streaming."""

@@ -1,0 +1,1 @@
+"""The FaceXHuBERT network: the HuBERT encoder and the GRU decoder."""

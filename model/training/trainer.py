@@ -1,0 +1,616 @@
+"""Training on a prepared dataset: Huber loss, Adam, batch 1 with gradient accumulation,
+every generator seeded and checkpointed (deterministic on CPU, SpecAugment masking included),
+resumable exactly from the last checkpoint. ``alignment`` and ``audio_context`` (fxh's, or the
+authors' code's: facexhubert's docstring and ``modes``) are kept in the run's config; with the
+upstream alignment the loss covers only the frames the audio reaches, as upstream's does.
+
+Training refuses what it cannot trust: a dataset that fails validate (all of it but the hashing), an
+output folder that is neither new, empty nor a run of fxh-train's, a checkpoint whose files
+disagree, a dataset unlike the one a resumed run started on. A loss or weight that stops being
+finite ends training with one line, the last checkpoint untouched."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import random
+import shutil
+import time
+import warnings
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from fxh_data.corpora import natural_key
+from fxh_data.dataset.manifest import CHECKSUM_FIELD
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.remote import local_folder
+from fxh_data.dataset.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
+from fxh_data.errors import DatasetError
+from fxh_data.faults import crash_point
+from fxh_data.io.atomic import write_bytes
+from fxh_data.io.outdir import OutputFolder
+from fxh_model.checkpoint import (
+    BEST,
+    CHECKPOINTS,
+    LAST,
+    OPTIM,
+    WEIGHTS,
+    CheckpointError,
+    check_fits,
+    dataset_terms,
+    load_checkpoint,
+    load_into,
+    load_optimizer,
+    optimizer_tensors,
+    read_pointer,
+    read_run_config,
+    remove_unreferenced,
+    save_checkpoint,
+    write_config,
+)
+from fxh_model.modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
+from fxh_model.network.encoder import DEFAULT_ENCODER, FREEZE_PRESETS
+from fxh_model.network.facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
+from fxh_model.training.distributed import Distributed, lost_peer, peer_words
+from fxh_model.training.loss import output_losses, release_buffers
+
+
+@dataclass
+class TrainOptions:
+    encoder: str = DEFAULT_ENCODER
+    epochs: int = 100
+    lr: float = 1e-4
+    grad_accum: int = 1
+    seed: int = 0
+    device: str = "auto"
+    preset: str | None = None  # split preset; default: the dataset's
+    freeze: str = "paper"
+    gru_layers: int = 2
+    gru_hidden: int = 256
+    save_every: int = 1
+    resume: bool = False
+    progress: bool = True
+    alignment: str = FXH  # fxh or upstream (facexhubert's docstring)
+    audio_context: str = ALIGNED  # what the encoder hears: the scan's own samples, or the whole recording ("full")
+    batch_size: int = 1  # samples per step and process (the paper's: 1); the global batch is this × world size
+    workers: int = 0  # DataLoader worker processes (0: read in the training process)
+    precision: str = FP32  # fp32, bf16 or fp16 (autocast; fp16 with a gradient scaler)
+    compile: bool = False  # torch.compile the decoder
+    front_end_cache: bool = True  # keep the frozen conv front end's output per utterance (exact)
+    front_end_cache_gb: float = FRONT_END_CACHE_BYTES / 2**30  # at most this much of it (GiB)
+
+
+AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
+SCALER = "scaler"  # the checkpoint state's entry for fp16's GradScaler
+
+
+def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam, in torch's fused implementation where this torch has one for the parameters' device
+    (CPU since torch 2.4, CUDA): one vectorised pass over each weight instead of several, ~4× faster
+    a step over the 70,110-wide output layer on two CPU cores, where the step is most of a tiny
+    encoder's epoch. The same update up to rounding (a few ulp; upstream's loop uses the unfused
+    one). A run resumed from a checkpoint keeps the implementation it was started with."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except RuntimeError:  # no fused kernel for this device in this torch
+        return torch.optim.Adam(params, lr=lr)
+
+
+def pick_device(name: str) -> torch.device:
+    if name != "auto":
+        return torch.device(name)
+    if torch.cuda.is_available():
+        return torch.device("cuda")
+    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+        return torch.device("mps")
+    return torch.device("cpu")
+
+
+class Batches:
+    """Samples of a split as model inputs (batch 1), with each subject's conditioning: validation's
+    (training reads through ``TorchDataset``), which scores a subject unseen in training against
+    every training subject's conditioning. The audio is
+    the scan's own floor(T·16000/fps) samples (``audio_context`` ALIGNED) or the whole recording
+    they begin (FULL: as upstream encodes the whole ``_cut.wav``, the model crops to T frames)."""
+
+    def __init__(self, ds: PreparedDataset, keys: list[str], subjects: list[str], device: torch.device,
+                 audio_context: str = ALIGNED) -> None:
+        self.ds, self.keys, self.subjects, self.device = ds, keys, subjects, device
+        self.audio_context = audio_context
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def item(self, key: str) -> dict:
+        s = self.ds[key]
+        t = s.vertices.shape[0]
+        audio = s.audio if self.audio_context == ALIGNED else getattr(s, "audio_full", s.audio)
+        return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(audio),
+                "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
+                "emotion": emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity).to(self.device)}
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        """(1, …) float32 tensor: one copy out of the read-only memory map, straight to the device."""
+        out = torch.empty((1, *array.shape), dtype=torch.float32)
+        out.numpy()[0] = array
+        return out.to(self.device)
+
+    def conditionings(self, subject: str) -> list[torch.Tensor]:
+        """The subject's own one-hot; for a subject unseen in training, each training subject's
+        (as upstream evaluates unseen subjects)."""
+        n = len(self.subjects)
+        idx = [self.subjects.index(subject)] if subject in self.subjects else range(n)
+        return [one_hot(i, n).to(self.device) for i in idx]
+
+
+class TrainingDiverged(Exception):
+    """The loss or the weights stopped being finite (one line)."""
+
+
+class ProcessLost(Exception):
+    """A process training relies on died (a DataLoader worker, another torchrun process): the
+    system's doing, so exit status 1 (one line)."""
+
+    exit_status = 1
+
+
+LOST_WORKER = "DataLoader worker (pid"  # how torch's RuntimeError on a DataLoader worker that died begins
+
+
+def seed_everything(seed: int) -> None:
+    """Seed every generator training draws from: torch's (CPU and CUDA), numpy's global one
+    (transformers draws hubert-base's SpecAugment masks from it) and Python's ``random``."""
+    torch.manual_seed(seed)  # every CUDA device too
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def rng_state() -> tuple[dict[str, torch.Tensor], dict]:
+    """Every generator's state, as tensors (safetensors) and the JSON-able rest."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    tensors = {"rng.torch": torch.get_rng_state(), "rng.numpy": torch.from_numpy(keys.astype(np.int64)),
+               "rng.python": torch.tensor(internal, dtype=torch.int64)}
+    if torch.cuda.is_available():
+        tensors.update({f"rng.cuda.{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())})
+    return tensors, {"numpy": [kind, int(pos), int(has_gauss), float(gauss)], "python": [version, gauss_next]}
+
+
+def restore_rng(tensors: dict[str, torch.Tensor], rest: dict) -> None:
+    """Inverse of ``rng_state``; takes its entries out of ``tensors``."""
+    torch.set_rng_state(tensors.pop("rng.torch"))
+    kind, pos, has_gauss, gauss = rest["numpy"]
+    np.random.set_state((kind, tensors.pop("rng.numpy").numpy().astype(np.uint32), pos, has_gauss, gauss))
+    version, gauss_next = rest["python"]
+    random.setstate((version, tuple(tensors.pop("rng.python").tolist()), gauss_next))
+    cuda = [tensors.pop(k) for k in sorted((k for k in list(tensors) if k.startswith("rng.cuda.")),
+                                           key=lambda k: int(k.rsplit(".", 1)[1]))]
+    if cuda and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(cuda)
+
+
+def _checkpoint(model, optimizer, scaler: torch.amp.GradScaler, run: str, state: dict,
+                pointers: tuple[str, ...]) -> None:
+    """The weights, and what resuming needs: the optimiser state, every generator's state and
+    fp16's loss scale (``GradScaler.state_dict()``: five scalars, kept in the JSON state; {} when
+    the scaler is off)."""
+    tensors, rest = optimizer_tensors(optimizer)
+    rng, rng_rest = rng_state()
+    save_checkpoint(run, model.state_dict(), {**tensors, **rng},
+                    {**state, "optimizer": rest, "rng": rng_rest, SCALER: scaler.state_dict()}, pointers)
+
+
+def _write_metrics(run: str, rows: list[dict]) -> None:
+    jsonl = "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows)
+    write_bytes(os.path.join(run, "metrics.jsonl"), jsonl.encode())
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=["epoch", "train_loss", "val_loss", "seconds", "lr"])
+    w.writeheader()
+    w.writerows(rows)
+    write_bytes(os.path.join(run, "metrics.csv"), text.getvalue().encode())
+    plot_losses(rows, os.path.join(run, "loss.png"))
+
+
+def plot_losses(rows: list[dict], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    epochs = [r["epoch"] for r in rows]
+    ax.plot(epochs, [r["train_loss"] for r in rows], label="train", marker="o", ms=3)
+    if any(r["val_loss"] is not None for r in rows):
+        ax.plot(epochs, [r["val_loss"] for r in rows], label="val", marker="o", ms=3)
+    ax.set_xlabel("epoch")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.set_ylabel("Huber loss (normalised units)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    plt.close(fig)
+    write_bytes(path, png.getvalue())
+
+
+def evaluate_loss(model, batches: Batches, dist: Distributed) -> float | None:
+    """The mean over ``batches``' samples of each one's loss (averaged over its conditionings);
+    None for an empty split. Each process scores its share of the samples (``Distributed.share``:
+    every world-th) and the sums are added across processes, so under torchrun the value is the
+    single process's up to the order of the additions."""
+    if not len(batches):
+        return None
+    model.eval()
+    total = 0.0
+    mine = dist.share(batches.keys)
+    with torch.no_grad():
+        for key in mine:
+            b = batches.item(key)
+            conds = batches.conditionings(b["subject"])
+            feats = model.encode(b["audio"], b["frames"])
+            n = model.covered_frames(b["audio"].shape[-1], b["frames"])
+            total += sum(float(output_losses(model.decode_hidden(feats, c, b["emotion"])[0], model.fc, b["template"],
+                                             b["vertices"], [n])) for c in conds) / len(conds)
+    total, count = dist.sum(total, len(mine))
+    return total / count
+
+
+def open_dataset(dataset: str) -> PreparedDataset:
+    """The prepared dataset, once every check of validate but the hashing passes: schema, the
+    manifest's checksum, templates and statistics, file sizes, the tar index, array headers, and
+    every sample's values (finite, within validate's bounds: a finite vertex 10²⁰ away trains to a
+    loss of 10¹⁷) and metadata. The shards are read, not hashed: hashing is ``fxh-data validate``'s."""
+    from fxh_data.dataset.validate import validate
+
+    errors = validate(dataset, checksums=False, values=True).errors
+    if errors:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise DatasetError(f"{dataset}: not a usable prepared dataset: {errors[0]}{more}; "
+                           f"fxh-data validate {dataset} lists every fault")
+    return PreparedDataset(dataset)
+
+
+def train(dataset: str, run: str, opts: TrainOptions) -> dict:
+    """Train (or resume) into ``run``: a new or empty folder, or a run of fxh-train's (continued
+    with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary.
+
+    Under torchrun (WORLD_SIZE > 1) every process trains its share of each global batch of
+    ``batch_size`` × world samples with DistributedDataParallel and scores its share of the val
+    split, and rank 0 alone writes the run. A global batch larger than the train split is refused."""
+    from fxh_data.progress import bar as progress_bar
+
+    _check_options(opts)
+    dataset = local_folder(dataset, progress=opts.progress)  # a URL: its verified local cache
+    ds = open_dataset(dataset)
+    preset = opts.preset or ds.manifest["default_split"]
+    train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
+    if not train_keys:
+        raise ValueError(f"{dataset}: the {preset} train split is empty")
+    subjects = sorted({ds[k].subject for k in train_keys}, key=natural_key)
+    dist = Distributed.start(pick_device(opts.device))
+    device = dist.device
+    seed_everything(opts.seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        _check_batch(opts.batch_size, dist.world, len(train_keys), preset)  # before the run folder is made
+        with OutputFolder(run, "run") if dist.rank == 0 else contextlib.nullcontext() as folder:
+            try:
+                model, config, resumed = dist.agree(lambda: _start(ds, dataset, run, opts, preset, subjects),
+                                                    lambda r: 0 if r[2] is None else r[2][2]["epoch"], run)
+            except BaseException:
+                if folder is not None:
+                    folder.remove_if_created()  # a folder made for nothing goes again
+                raise
+            if dist.rank == 0:
+                if resumed is None:
+                    _begin(folder, run, ds, config)
+                else:
+                    remove_unreferenced(run)  # what a killed save left
+            model.to(device)
+            params = [p for p in model.parameters() if p.requires_grad]
+            optimizer = adam(params, opts.lr)
+            # fp16's loss scale carries across epochs, and across a resume (from its checkpoint)
+            scaler = torch.amp.GradScaler(device.type, enabled=opts.precision == FP16)
+            start_epoch, rows, best, saved = 1, [], float("inf"), None
+            if resumed is not None:
+                weights, tensors, st = resumed
+                load_into(model, weights, WEIGHTS)
+                restore_rng(tensors, st["rng"])
+                expected = _hyperparameters(optimizer)
+                load_optimizer(optimizer, tensors, st["optimizer"])
+                _check_hyperparameters(_hyperparameters(optimizer), expected)
+                if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
+                    scaler.load_state_dict(st[SCALER])
+                start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
+                best = float("inf") if st["best_val"] is None else st["best_val"]
+            if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
+                model.cache_front_end(max_bytes=int(opts.front_end_cache_gb * 2**30))
+            step = Step(model, ds, subjects, opts, dist)
+            runner = dist.wrap(step)
+            data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
+            sampler = BucketBatches(data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
+            loader = torch.utils.data.DataLoader(
+                data, batch_sampler=sampler, collate_fn=pad_collate, num_workers=opts.workers,
+                pin_memory=device.type == "cuda", persistent_workers=opts.workers > 0,
+                generator=torch.Generator().manual_seed(opts.seed))  # its seed draw leaves the global generator alone
+            val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
+            bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train",
+                               unit="seq", disable=not opts.progress or dist.rank != 0)
+            epoch = start_epoch
+            try:
+                for epoch in range(start_epoch, opts.epochs + 1):
+                    t0 = time.perf_counter()
+                    dist.seed_epoch(opts.seed, epoch)
+                    sampler.set_epoch(epoch)
+                    train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
+                                              saved, bar)
+                    val = evaluate_loss(model, val_b, dist)
+                    if val is not None and not math.isfinite(val):
+                        raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
+                    if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+                        raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
+                    rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                                 "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+                    improved = val is not None and val < best
+                    if improved:
+                        best = val
+                    # best before last: a kill between the two leaves last one epoch behind, and resuming
+                    # from it redoes that epoch and both pointers
+                    pointers = []
+                    if improved or (val is None and epoch == opts.epochs):
+                        pointers.append(BEST)
+                    if epoch % opts.save_every == 0 or epoch == opts.epochs:
+                        pointers.append(LAST)
+                    if dist.rank == 0:
+                        _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
+                        if pointers:
+                            _checkpoint(model, optimizer, scaler, run, {
+                                "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
+                                tuple(pointers))
+                    saved = epoch if LAST in pointers else saved
+                    if dist.rank == 0 and pointers:
+                        crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
+            except RuntimeError as exc:  # torch's word (its SIGCHLD handler's, at any point) on a lost worker
+                if str(exc).startswith(LOST_WORKER):
+                    raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
+                                      f"{_kept(saved)}; rerun with --resume") from None
+                if lost_peer(exc, dist.world):  # a collective whose peer died: the transport's first line says how
+                    raise ProcessLost(f"epoch {epoch}: another process of this torchrun run was lost "
+                                      f"({peer_words(exc)}): {_kept(saved)}; rerun the "
+                                      "same torchrun command with --resume") from None
+                raise
+            bar.close()
+            utterances, cached = model.front_end_cached()
+    finally:
+        release_buffers()
+        dist.stop()
+    return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
+            "device": str(device), "world_size": dist.world, "rank": dist.rank,
+            "best_val": None if best == float("inf") else best, "metrics": rows,
+            "front_end_cache": {"utterances": utterances, "bytes": cached}}
+
+
+def _check_options(opts: TrainOptions) -> None:
+    """Options a caller of ``train`` can get wrong, each refused in one line."""
+    if opts.audio_context not in AUDIO_CONTEXTS:
+        raise ValueError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
+    if opts.precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {opts.precision!r}; choose one of {', '.join(PRECISIONS)}")
+    for name in ("batch_size", "grad_accum"):
+        if getattr(opts, name) < 1:
+            raise ValueError(f"{name} must be at least 1, not {getattr(opts, name)}")
+    if not 0 <= opts.front_end_cache_gb < math.inf:
+        raise ValueError(f"front_end_cache_gb must be a finite number of GiB, 0 or more, not {opts.front_end_cache_gb}")
+    if opts.workers < 0:
+        raise ValueError(f"workers must be 0 or more, not {opts.workers}")
+
+
+def _check_batch(batch_size: int, world: int, samples: int, preset: str) -> None:
+    """Refuse, in one line, a global batch (``batch_size`` × ``world`` processes) larger than the
+    train split's ``samples``: the one batch of each epoch would hold every sample, and the
+    batch size asked for would not be the one trained with."""
+    if batch_size * world <= samples:
+        return
+    processes = f"{world} process" + ("es" if world > 1 else "")
+    fits = f"use --batch-size {samples // world} or less" if samples >= world else \
+        f"use at most {samples} processes"
+    raise ValueError(f"--batch-size {batch_size} with {processes} is more than the {samples} sequences of the "
+                     f"{preset} train split: every step would see all {samples}; {fits}")
+
+
+class Step(nn.Module):
+    """One batch's forward pass and per-sample losses, as the module DistributedDataParallel wraps
+    (its forward is what DDP synchronises the backward of)."""
+
+    def __init__(self, model: FaceXHuBERT, ds: PreparedDataset, subjects: list[str], opts: TrainOptions,
+                 dist: Distributed) -> None:
+        super().__init__()
+        self.model = model
+        self.device = dist.device
+        self.autocast = AUTOCAST.get(opts.precision)
+        if self.autocast is not None and not _autocasts(self.device, self.autocast):
+            raise ValueError(f"--precision {opts.precision}: this torch has no {opts.precision} autocast on "
+                             f"{self.device.type}; use --precision fp32 or another device")
+        # a training subject's one-hot per dataset subject (TorchDataset's index); others have no row used
+        eye = torch.eye(len(subjects))
+        self.subject_rows = torch.stack([eye[subjects.index(s)] if s in subjects else torch.zeros(len(subjects))
+                                         for s in ds.subjects])
+        self.emotions, self.intensities = ds.emotions, ds.intensities
+        self.decode_hidden = torch.compile(model.decode_hidden) if opts.compile else model.decode_hidden
+
+    def conditioning(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n_subjects) one-hots and (B, n_emotions + n_intensities) emotion inputs."""
+        emotion = torch.cat([emotion_input(self.emotions, self.intensities, e, None if i == NO_INTENSITY else i)
+                             for e, i in zip(batch.emotion.tolist(), batch.intensity.tolist(), strict=True)])
+        return self.subject_rows[batch.subject].to(self.device), emotion.to(self.device)
+
+    def forward(self, batch: Batch) -> torch.Tensor:
+        """(B,) float32: each sample's loss, the mean over the frames its audio reaches (all of them
+        with the fxh alignment; upstream's min(T, pairs), the scan cropped as upstream does:
+        ``FaceXHuBERT.covered_frames``)."""
+        m = self.model
+        subject, emotion = self.conditioning(batch)
+        frames = batch.frames.tolist()
+        with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
+            feats = m.encode_batch(batch.audios(), frames, batch.keys)
+            lengths = batch.frames if len(set(frames)) > 1 else None
+            hidden = self.decode_hidden(feats, subject, emotion, lengths=lengths)[0]
+            covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
+            return output_losses(hidden, m.fc, batch.template, batch.vertices, covered_n)
+
+
+def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
+    """Whether autocast to ``dtype`` works on the device's type (where it does not, torch only warns
+    and computes in float32)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with torch.autocast(device.type, dtype=dtype):
+            return torch.is_autocast_enabled(device.type) and torch.get_autocast_dtype(device.type) == dtype
+
+
+def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, scaler, loader, sampler: BucketBatches,
+                 epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
+    """One pass over the train split in the epoch's seeded order (``BucketBatches``); returns the
+    mean loss over its samples. A batch's loss is the mean of its samples' (so its gradient is the
+    mean of theirs); ``grad_accum`` batches make one optimiser step. ``runner``: ``step``, or it
+    wrapped in DistributedDataParallel; ``scaler``: fp16's gradient scaler (a no-op otherwise).
+    ``saved``: the epoch of the last checkpoint, for the
+    message should the loss stop being finite."""
+    step.model.train()
+    weights = sampler.weights()
+    total, count = 0.0, 0
+    optimizer.zero_grad()
+    for i, (batch, weight) in enumerate(zip(loader, weights, strict=True)):
+        batch = batch.to(step.device)
+        stepping = (i + 1) % opts.grad_accum == 0 or i + 1 == len(weights)
+        with dist.no_sync(runner, not stepping):
+            losses = runner(batch)
+            values = losses.detach()
+            bad = [(k, v) for k, v in zip(batch.keys, values.tolist(), strict=True) if not math.isfinite(v)]
+            if not dist.all_true(not bad):  # stop before the step: nothing of this epoch reaches a checkpoint
+                what = f"the training loss on {bad[0][0]} is {bad[0][1]}" if bad else \
+                    "the training loss of another process's sample is not finite"
+                raise TrainingDiverged(_diverged(what, epoch, saved))
+            loss = losses.mean() if weight == 1 else losses.mean() * weight
+            scaler.scale(loss / opts.grad_accum).backward()
+        if stepping:
+            scaler.step(optimizer)
+            scaler.update()
+            optimizer.zero_grad()
+        if weight:
+            total += float(values.sum())
+            count += len(batch.keys)
+        bar.update(len(batch.keys) * dist.world)
+        # drawn at the bar's pace (10 s in logs)
+        bar.set_postfix(epoch=epoch, loss=f"{total / max(count, 1):.3g}", refresh=False)
+    total, count = dist.sum(total, count)
+    return total / count
+
+
+def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, preset: str,
+           subjects: list[str]) -> tuple[FaceXHuBERT, dict, tuple | None]:
+    """The model, the run's config and the checkpoint to resume from ((weights, optimiser tensors,
+    state), None to start afresh), every check done. Writes nothing."""
+    last = read_pointer(run, LAST)
+    if last is not None and not opts.resume:
+        raise ValueError(f"{run} already holds a run (checkpoint of epoch {last['epoch']}); "
+                         "use --resume to continue it or another -o")
+    if last is not None and last["epoch"] > opts.epochs:
+        raise ValueError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
+                         f"--epochs {last['epoch'] + 1} or more continues it")
+    if last is None:
+        model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
+                                        freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
+                                        output_fps=ds.manifest["fps"], alignment=opts.alignment,
+                                        emotions=ds.emotions, intensities=ds.intensities))
+        config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
+            "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
+            "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
+            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"],
+            CHECKSUM_FIELD: ds.manifest[CHECKSUM_FIELD]}}
+        return model, config, None
+    config = read_run_config(run)
+    check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
+    sealed = config["dataset"].get(CHECKSUM_FIELD)  # a run of an earlier version recorded none
+    if sealed is not None and sealed != ds.manifest[CHECKSUM_FIELD]:
+        raise CheckpointError(f"{run} was trained on {config['dataset']['path']} ({CHECKSUM_FIELD} {sealed}), "
+                              f"{dataset} is another dataset ({CHECKSUM_FIELD} {ds.manifest[CHECKSUM_FIELD]}): "
+                              "resume with the dataset it started on")
+    if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
+        raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
+                              f"{', '.join(config['model']['subjects'])}; {dataset}'s {preset} split has "
+                              f"{', '.join(subjects)}: resume with the same dataset and --preset")
+    trained_on = ModelConfig(**config["model"])
+    if (trained_on.emotions, trained_on.intensities) != (ds.emotions, ds.intensities):
+        raise CheckpointError(f"{run} was trained with emotions {', '.join(trained_on.emotions)} and intensities "
+                              f"{trained_on.intensities}; {dataset} has {', '.join(ds.emotions)} and {ds.intensities}: "
+                              "resume with the same dataset")
+    _check_same_training(run, config["train"], opts)
+    checkpoint = load_checkpoint(run, LAST)
+    return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
+
+
+# What a resumed run must keep for its weights to be those of an uninterrupted run (the model's
+# own architecture comes from its config); epochs may grow, and how it reads or where it runs may
+# change. Options a run config of an earlier version lacks are taken at their defaults.
+_KEPT_ON_RESUME = ("encoder", "lr", "grad_accum", "seed", "freeze", "gru_layers", "gru_hidden", "alignment",
+                   "audio_context", "batch_size", "precision", "front_end_cache")
+
+
+def _check_same_training(run: str, trained: dict, opts: TrainOptions) -> None:
+    """Refuse, in one line naming each, options that differ from those ``run`` was started with."""
+    defaults = TrainOptions()
+    differ = [f"--{name.replace('_', '-')} {trained.get(name, getattr(defaults, name))} (not "
+              f"{getattr(opts, name)})" for name in _KEPT_ON_RESUME
+              if trained.get(name, getattr(defaults, name)) != getattr(opts, name)]
+    if differ:
+        raise CheckpointError(f"{run} was started with {', '.join(differ)}: resume with the same options "
+                              "(only --epochs, --workers, --device, --save-every, --compile may change)")
+
+
+# What of an Adam parameter group steers its update (the implementation, fused or not, is kept from the checkpoint)
+_HYPERPARAMETERS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize")
+
+
+def _hyperparameters(optimizer: torch.optim.Optimizer) -> list[dict]:
+    """Each parameter group's ``_HYPERPARAMETERS`` (sequences as lists: a checkpoint's are JSON)."""
+    return [{k: list(g[k]) if isinstance(g.get(k), tuple) else g.get(k) for k in _HYPERPARAMETERS}
+            for g in optimizer.param_groups]
+
+
+def _check_hyperparameters(restored: list[dict], expected: list[dict]) -> None:
+    """Refuse a checkpoint whose optimiser hyper-parameters (``_hyperparameters``) are not those of
+    the run's options (``expected``): resuming would train with them instead."""
+    for got, want in zip(restored, expected, strict=True):
+        for k in _HYPERPARAMETERS:
+            if got[k] != want[k]:
+                raise CheckpointError(f"{OPTIM}: inconsistent checkpoint: its optimiser's {k} is {got[k]}, the run's "
+                                      f"options give {want[k]}; refusing to use it")
+
+
+def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) -> None:
+    """A run from scratch: the marker first (the folder is fxh-train's from then on), no checkpoint
+    of an earlier start, the config and the dataset's templates."""
+    folder.write_marker(None)
+    if os.path.isdir(os.path.join(run, CHECKPOINTS)):
+        shutil.rmtree(os.path.join(run, CHECKPOINTS))
+    write_config(run, config)
+    with open(os.path.join(ds.folder, ds.manifest["templates"]["file"]), "rb") as f:
+        write_bytes(os.path.join(run, "templates.npz"), f.read())
+
+
+def _kept(saved: int | None) -> str:
+    return "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
+
+
+def _diverged(what: str, epoch: int, saved: int | None) -> str:
+    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {_kept(saved)}"
