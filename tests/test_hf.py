@@ -12,7 +12,7 @@ datasets = pytest.importorskip("datasets")
 from conftest import corpus_archives  # noqa: E402
 from readme_code import readme_python  # noqa: E402
 
-from fxh_data import hf as fxh_hf  # noqa: E402
+from fxh_data.dataset import hf as fxh_hf  # noqa: E402
 from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
 from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
 

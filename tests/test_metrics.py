@@ -125,7 +125,7 @@ def test_kernels_ask_for_512_bit_vectors_on_avx512(numba_first):
     numba was imported first), unless the user chose the features; elsewhere nothing changes."""
     avx512 = "+avx512f" in llvm.get_host_cpu_features().flatten().split(",")
     probe = ("import numba\n" if numba_first else "") + (
-        "from fxh_model import surface_kernels\n"  # numba's one code generator, for all it compiles
+        "from fxh_model.evaluation import surface_kernels\n"  # numba's one code generator, for all it compiles
         "from numba.core.registry import cpu_target\n"
         "print('-prefer-256-bit' in cpu_target.target_context.codegen()._tm_features.split(','))\n")
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CPU_FEATURES"}

@@ -23,7 +23,7 @@ from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.errors import InputError  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
 from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
-from fxh_model import predict  # noqa: E402
+from fxh_model.inference import predict  # noqa: E402
 from fxh_model.inference.predict import predict_file  # noqa: E402
 from fxh_model.network.facexhubert import FaceXHuBERT, emotion_input, one_hot  # noqa: E402
 
