@@ -273,7 +273,7 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
                 intensity: int | None = None, chunk_s: float = CHUNK_S, lookahead_s: float = LOOKAHEAD_S,
                 context_s: float = CONTEXT_S, progress: bool = False) -> dict:
     """``predict_file`` as a stream: the recording (a file in any format libsndfile reads; or,
-    read once, ``predict.STDIN`` or a pipe carrying wav; any rate and channel count) read a block
+    read once, ``files.STDIN`` or a pipe carrying wav; any rate and channel count) read a block
     at a time, averaged to mono and resampled to 16 kHz by one soxr
     stream, fed to a ``StreamingPredictor`` with running moments; the frames appended to ``out``
     (a (T, V, 3) float32 .npy, raw units, T as offline) as they come. The .npy is written under a
@@ -284,7 +284,7 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
     from fxh_data.progress import bar
-    from fxh_model.inference.predict import check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
+    from fxh_model.inference.files import check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
 
     if frame_format:
         check_frames_folder(frames_folder(out))
