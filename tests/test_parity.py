@@ -175,8 +175,6 @@ def test_the_prepared_dataset_gives_the_whole_recording(prepared):
     from fxh_data.dataset.reader import PreparedDataset
 
     ds = PreparedDataset(prepared)
-    if not hasattr(ds[ds.keys()[0]], "audio_full"):
-        pytest.skip("fxh_data.dataset.reader.Sample has no audio_full yet")
     samples = [ds[k] for k in ds.keys()]
     for s in samples:
         assert np.array_equal(s.audio_full[: len(s.audio)], s.audio), s.key

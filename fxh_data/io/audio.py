@@ -25,7 +25,6 @@ MIN_SAMPLES = 400  # HuBERT's conv front end needs at least one 400-sample windo
 # claiming 10 Hz would resample to 1600 times as many samples.
 MIN_RATE, MAX_RATE = 1_000, 768_000
 _BLOCK_SAMPLES = 1 << 16  # samples (over all channels) decoded at a time: 512 KiB of float64
-AUDIO_SUFFIXES = (".wav", ".flac")
 
 
 @dataclass

@@ -38,10 +38,6 @@ class Alignment:
     fps: int
 
     @property
-    def audio_frames(self) -> int:
-        return frames_in(self.audio_samples, self.fps)
-
-    @property
     def cropped_samples(self) -> int:
         return samples_for(self.frames, self.fps)
 

@@ -57,10 +57,6 @@ _RULES = {"faceXhubert": (_faceXhubert, ("train", "val", "test")),
           "vocaset": (_vocaset, ("train", "val", "test"))}
 
 
-def split_of(preset: str, subject: str, sentence: int) -> str | None:
-    return _RULES[preset][0](subject, sentence)
-
-
 def make_splits(preset: str, samples: Iterable[tuple[str, str, int]]) -> dict[str, list[str]]:
     """(key, subject, sentence) triples → {split name: [keys in the given order]}; a sample
     without a sentence id is in none of a preset's splits."""

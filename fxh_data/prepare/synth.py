@@ -240,7 +240,7 @@ VOCASET_SUBJECTS = ("FaceTalk_170728_03272_TA", "FaceTalk_170904_00128_TA", "Fac
                     "FaceTalk_170915_00223_TA", "FaceTalk_170811_03274_TA", "FaceTalk_170913_03279_TA",
                     "FaceTalk_170904_03276_TA", "FaceTalk_170912_03278_TA", "FaceTalk_170811_03275_TA",
                     "FaceTalk_170908_03277_TA", "FaceTalk_170809_00138_TA", "FaceTalk_170731_00024_TA")  # VOCA's order
-VOCASET_FPS, VOCASET_RATE, VOCASET_VERTICES = 60, 22_000, 5023
+VOCASET_FPS, VOCASET_RATE = 60, 22_000
 TABLE_SUBJECTS = ("M003", "W009", "M005", "W011", "M007", "W014")
 # MEAD-style sequences per subject: (emotion, intensity, sentence, split)
 TABLE_SEQUENCES = (("neutral", 1, 1, "train"), ("angry", 1, 1, "train"), ("angry", 2, 1, "train"),

@@ -131,7 +131,7 @@ class Batches:
     def item(self, key: str) -> dict:
         s = self.ds[key]
         t = s.vertices.shape[0]
-        audio = s.audio if self.audio_context == ALIGNED else getattr(s, "audio_full", s.audio)
+        audio = s.audio if self.audio_context == ALIGNED else s.audio_full
         return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(audio),
                 "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
                 "emotion": emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity).to(self.device)}
