@@ -1,0 +1,126 @@
+"""docs/CONTRIBUTING.md's recipes, each followed literally: what a contributor writes, in the places
+the recipe names, and the commands that must then take it with no other change."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+from kit import frames_around, noise_audio, ply_ascii, small_face, tar_bytes, wav_bytes
+
+from fxh_data.dataset.reader import PreparedDataset
+
+# "Adding a corpus", as written: one module of the contributor's own package, a subclass of Corpus
+# decorated with @register declaring name, layout, space, source_fps and default_fps, implementing
+# classify (Entry | Unknown | None) and, having frame files, frame_number and decode_frame.
+MY_CORPUS = '''\
+"""My lab's scans: scans/<S>/<seq>.tar of fNNN.xyz frames (V little-endian float32 xyz triples,
+centimetres), voice/<S>_<seq>.wav, neutral/<S>.ply."""
+
+import re
+
+import numpy as np
+
+from fxh_data.corpora import AUDIO, SEQUENCE, TEMPLATE, Corpus, CorpusSpace, Entry, Unknown, register
+from fxh_data.corpora import valid_sequence_name
+from fxh_data.errors import InputError
+
+_SEQUENCE = re.compile(r"(?:^|/)scans/([A-Za-z0-9]+)/([^/]+)\\.tar$")
+_AUDIO = re.compile(r"(?:^|/)voice/([A-Za-z0-9]+)_([^/_]+)\\.wav$")
+_TEMPLATE = re.compile(r"(?:^|/)neutral/([A-Za-z0-9]+)\\.ply$")
+_FRAME = re.compile(r"(?:^|/)f(\\d{1,9})\\.xyz$")
+
+
+@register
+class MyCorpus(Corpus):
+    name = "mycorpus"
+    layout = "my lab's scans (scans/<S>/<seq>.tar of fNNN.xyz, voice/<S>_<seq>.wav, neutral/<S>.ply)"
+    space = CorpusSpace("cm", 0.01, up="Y", front="Z")
+    source_fps = 50
+    default_fps = 25
+
+    def classify(self, path):
+        for pattern, kind in ((_SEQUENCE, SEQUENCE), (_AUDIO, AUDIO)):
+            if m := pattern.search(path):
+                if not valid_sequence_name(m[2]):
+                    return Unknown(f"sequence {m[2]!r} is not 01-40 or e01-e40")
+                return Entry(kind, m[1], m[2])
+        if m := _TEMPLATE.search(path):
+            return Entry(TEMPLATE, m[1])
+        return None
+
+    def frame_number(self, member):
+        m = _FRAME.search(member)
+        return int(m[1]) if m else None
+
+    def decode_frame(self, data, source):
+        if not data or len(data) % 12:
+            raise InputError(source, f"{len(data)} bytes is no whole number of xyz float32 triples", "unreadable")
+        return np.frombuffer(data, "<f4").reshape(-1, 3).astype(np.float32)
+'''
+
+
+def test_the_corpus_recipe(tmp_path):
+    """"Adding a corpus": the module above in a package of one's own, registered through the entry
+    point group ``fxh.corpora`` as the recipe's TOML does (the dist-info pip leaves), then the real
+    ``fxh-data prepare --from mycorpus`` and ``fxh-data validate``: the corpus is offered, its frames
+    decoded and halved to 25 fps, its names and unused files accounted for, its units recorded."""
+    site = tmp_path / "site"
+    (site / "my_package").mkdir(parents=True)
+    (site / "my_package" / "__init__.py").write_text("")
+    (site / "my_package" / "my_corpus.py").write_text(MY_CORPUS)
+    info = site / "my_package-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-package\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(textwrap.dedent("""\
+        [fxh.corpora]
+        mycorpus = my_package.my_corpus:MyCorpus
+        """))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+
+    template, faces = small_face(seed=3, n=24)
+    src = tmp_path / "lab"
+    (src / "neutral").mkdir(parents=True)
+    (src / "neutral" / "S1.ply").write_bytes(ply_ascii(template, faces))
+    scans = {}
+    for i, seq in enumerate(["01", "e02"]):
+        scans[seq] = frames_around(template, 20 + 2 * i, seed=i)  # at 50 fps: 0.4 s and 0.44 s
+        (src / "scans" / "S1").mkdir(parents=True, exist_ok=True)
+        (src / "scans" / "S1" / f"{seq}.tar").write_bytes(tar_bytes(
+            {f"{seq}/f{n + 1:03d}.xyz": frame.astype("<f4").tobytes() for n, frame in enumerate(scans[seq])}))
+        (src / "voice").mkdir(exist_ok=True)
+        audio = noise_audio(len(scans[seq]) / 50, 16000, seed=i)
+        (src / "voice" / f"S1_{seq}.wav").write_bytes(wav_bytes(audio, 16000))
+    (src / "scans" / "S1" / "99.tar").write_bytes(b"")  # a name the corpus refuses
+    (src / "README.txt").write_text("not part of the corpus")
+
+    shown = subprocess.run(["fxh-data", "prepare", "--help"], env=env, capture_output=True, text=True, check=True)
+    assert "mycorpus: my lab's scans (scans/<S>/<seq>.tar of fNNN.xyz, voice/<S>_<seq>.wav, neutral/<S>.ply)" in \
+        " ".join(shown.stdout.split())
+    out = tmp_path / "ds"
+    done = subprocess.run(["fxh-data", "prepare", "--from", "mycorpus", str(src), "-o", str(out), "--json", "-j", "1"],
+                          env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["counts"]["written"] == 2
+    checked = subprocess.run(["fxh-data", "validate", str(out), "--quiet"], env=env, capture_output=True, text=True)
+    assert checked.returncode == 0, checked.stdout + checked.stderr
+
+    ds = PreparedDataset(str(out))
+    m = ds.manifest
+    assert (m["corpus"], m["fps"], m["source_fps"]) == ("mycorpus", 25, 50)
+    assert m["space"] == {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}  # what exports and point caches use
+    assert ds.keys() == ["S1_01", "S1_42"]  # BIWI-style names: e02 is sentence 42
+    assert [(r["source"], r["reason"]) for r in m["rejected"]] == [("lab/scans/S1/99.tar", "unknown_name")]
+    assert m["ignored"][0]["examples"] == ["lab/README.txt"]
+    t64 = template.astype(np.float32).astype(np.float64)  # the PLY's float properties
+    for key, seq in (("S1_01", "01"), ("S1_42", "e02")):
+        kept = scans[seq][::2].astype(np.float64)  # every 50/25-th frame
+        want = ((kept - t64.mean(0)) / (t64.max(0) - t64.min(0))).astype(np.float32)
+        np.testing.assert_allclose(np.asarray(ds[key].vertices), want, rtol=0, atol=1e-6)
+    raw = ds.to_raw("S1", np.asarray(ds["S1_01"].vertices), ds["S1_01"].framestats)
+    np.testing.assert_allclose(raw, scans["01"][::2], rtol=0, atol=1e-3)
+    assert sys.modules.get("my_package") is None  # the plugin ran in the commands, not in this process
