@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
+import os
 import struct
 import tarfile
+import time
 
 import numpy as np
 import soundfile as sf
@@ -65,10 +68,11 @@ def noise_audio(seconds: float, rate: int, seed: int = 2) -> np.ndarray:
     return 0.3 * np.sin(np.linspace(0, 200 * seconds, n)) + 0.01 * rng.standard_normal(n)
 
 
-def ply_ascii(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """An ASCII PLY written by hand (not by trimesh or fxh)."""
-    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property float x", "property float y",
-            "property float z", f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
+def ply_ascii(vertices: np.ndarray, faces: np.ndarray, scalar: str = "float") -> bytes:
+    """An ASCII PLY written by hand (not by trimesh or fxh), its coordinates declared ``scalar``
+    (PLY's ``float`` or ``double``) and written as float64 reprs."""
+    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", *(f"property {scalar} {c}" for c in "xyz"),
+            f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
     body = [f"{x!r} {y!r} {z!r}" for x, y, z in np.asarray(vertices, np.float64).tolist()]
     body += [f"3 {a} {b} {c}" for a, b, c in np.asarray(faces).tolist()]
     return ("\n".join(head + body) + "\n").encode()
@@ -173,3 +177,40 @@ def mutated(draw, base: bytes, max_ops: int = 4) -> bytes:
         elif op == "insert":
             data[pos:pos] = draw(st.binary(min_size=1, max_size=32))
     return bytes(data)
+
+
+def file_hashes(folder: str) -> dict[str, str]:
+    """sha256 of the dataset's data files (the manifest and the folder's marker name the inputs
+    and the command, so they differ between routes to the same data)."""
+    out = {}
+    for name in sorted(os.listdir(folder)):
+        if name not in ("manifest.json", ".fxh-dataset"):
+            with open(os.path.join(folder, name), "rb") as f:
+                out[name] = hashlib.sha256(f.read()).hexdigest()
+    return out
+
+
+def tree(folder):
+    """{relative path: (sha256, mtime_ns)} of every file below ``folder``."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            p = os.path.join(root, name)
+            with open(p, "rb") as f:
+                out[os.path.relpath(p, folder)] = (hashlib.sha256(f.read()).hexdigest(), os.stat(p).st_mtime_ns)
+    return out
+
+
+def one_line(stderr):
+    """The one line of a user error on ``stderr``, asserting there is exactly one and no traceback."""
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    return lines[0]
+
+
+def wait_for(cond, timeout=60.0):
+    """Poll ``cond()`` every 10 ms until it is true; fail after ``timeout`` seconds."""
+    end = time.time() + timeout
+    while not cond():
+        assert time.time() < end, "the event never came"
+        time.sleep(0.01)

@@ -17,6 +17,14 @@ def random_decoder_model(alignment: str, vertices: int) -> FaceXHuBERT:
     return m.eval()
 
 
+V = 40  # the vertex count of the prediction tests' models and templates
+
+
+def model_with(alignment: str) -> FaceXHuBERT:
+    """``random_decoder_model`` of ``V`` vertices."""
+    return random_decoder_model(alignment, V)
+
+
 def one_torch_thread():
     """For a module-scoped autouse fixture: the tiny encoder's operations are too small to share, and
     on a busy machine two threads make them ~20 times slower."""

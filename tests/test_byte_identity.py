@@ -14,8 +14,7 @@ import pickle
 import numpy as np
 import pytest
 from conftest import corpus_archives
-from kit import frames_around, noise_audio, ply_ascii, small_face, wav_bytes, write_vocaset
-from test_prepare import file_hashes
+from kit import file_hashes, frames_around, noise_audio, ply_ascii, small_face, wav_bytes, write_vocaset
 
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
 

@@ -11,7 +11,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from test_trust import one_line
+from kit import one_line
 
 from fxh_data.assets import biwi_topology
 from fxh_data.dataset.reader import PreparedDataset

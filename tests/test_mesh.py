@@ -1,7 +1,9 @@
 """Order-exact mesh reading (.obj, .ply, legacy .vtk ASCII and binary) and the meshseq corpus."""
 
+import functools
 import struct
 
+import kit
 import numpy as np
 import pytest
 from kit import frames_around, noise_audio, obj_bytes, small_face
@@ -11,6 +13,8 @@ from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
 from fxh_data.io.mesh import read_mesh
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
+
+ply_ascii = functools.partial(kit.ply_ascii, scalar="double")  # coordinates read back exactly
 
 
 def vtk_ascii(v, faces):
@@ -36,12 +40,6 @@ def vtk51_ascii(v, faces):
               " ".join(str(i) for i in faces.ravel().tolist())]
     return ("\n".join(lines) + "\n").encode()
 
-
-def ply_ascii(v, faces):
-    head = (f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty double x\nproperty double y\nproperty double z\n"
-            f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
-    return (head + "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in v.tolist())
-            + "".join(f"3 {a} {b} {c}\n" for a, b, c in faces.tolist())).encode()
 
 
 def test_obj_keeps_unreferenced_vertices_in_order():

@@ -21,8 +21,7 @@ pytest.importorskip("transformers")
 safetensors_torch = pytest.importorskip("safetensors.torch")
 
 from conftest import corpus_archives  # noqa: E402
-from kit import noise_audio, wav_bytes, write_vocaset  # noqa: E402
-from test_trust import _wait_for, one_line, tree  # noqa: E402
+from kit import noise_audio, one_line, tree, wait_for, wav_bytes, write_vocaset  # noqa: E402
 
 from fxh_cli.evaluate import main as eval_main  # noqa: E402
 from fxh_cli.predict import main as predict_main  # noqa: E402
@@ -364,7 +363,7 @@ def test_a_signal_stops_training_in_one_line_and_resuming_gives_the_same_weights
     cmd = [FXH_TRAIN, prepared, "-o", run, "--epochs", "2", *TINY_ARGS]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "FXH_CRASH_AT": "checkpoint:1:stall"}, start_new_session=True)
-    _wait_for(lambda: os.path.exists(os.path.join(run, CHECKPOINTS, "last.json")))  # epoch 1 is saved
+    wait_for(lambda: os.path.exists(os.path.join(run, CHECKPOINTS, "last.json")))  # epoch 1 is saved
     t = time.perf_counter()
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)

@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 import pytest
-from test_trust import one_line
+from kit import one_line
 
 from fxh_data.assets import biwi_region
 from fxh_data.dataset.reader import PreparedDataset

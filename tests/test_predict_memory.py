@@ -17,7 +17,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 import soundfile as sf  # noqa: E402
-from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
+from model_kit import V, model_with, one_torch_thread  # noqa: E402
 
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.errors import InputError  # noqa: E402
@@ -25,9 +25,8 @@ from fxh_data.io.audio import decode_audio  # noqa: E402
 from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
 from fxh_model.inference import predict  # noqa: E402
 from fxh_model.inference.predict import predict_file  # noqa: E402
-from fxh_model.network.facexhubert import FaceXHuBERT, emotion_input, one_hot  # noqa: E402
+from fxh_model.network.facexhubert import emotion_input, one_hot  # noqa: E402
 
-V = 40
 FPS, SPF = 25, 640  # the model's frame rate; 16 kHz samples per frame
 WINDOW_S, CONTEXT_S = 1.0, 0.4  # 25 frames a window, 10 of context: several windows in a few seconds
 STATS = SubjectStats("faceXhubert", np.array([1.0, -2.0, 700.0]), np.array([3.0, 3.0, 3.0]))
@@ -36,10 +35,6 @@ TEMPLATE = np.random.default_rng(0).normal(size=(V, 3)).astype(np.float32)
 # and over the whole array there, may round their last float64 bit apart
 ATOL_MM = float(np.spacing(np.float32(np.abs(STATS.mean).max() + 10 * STATS.scale.max())))
 
-
-
-def model_with(alignment: str) -> FaceXHuBERT:
-    return random_decoder_model(alignment, V)
 
 
 one_thread = pytest.fixture(scope="module", autouse=True)(one_torch_thread)
@@ -165,7 +160,7 @@ import numpy as np
 from fxh_data.io.audio import decode_audio
 from fxh_data.prepare.normalize import SubjectStats
 from fxh_model.inference.predict import predict_file
-from test_predict_memory import model_with
+from model_kit import model_with
 
 def kib(field):
     with open("/proc/self/status") as f:

@@ -1,7 +1,6 @@
 """prepare on real archives: order, exactness, accounting, archive vs folder, determinism."""
 
 import glob
-import hashlib
 import io
 import json
 import os
@@ -12,23 +11,23 @@ import tarfile
 import numpy as np
 import pytest
 from conftest import TINY, corpus_archives
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
+from kit import (
+    file_hashes,
+    frames_around,
+    noise_audio,
+    obj_bytes,
+    small_face,
+    tar_bytes,
+    vl_bytes,
+    wav_bytes,
+    write_tgz,
+)
 
 from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
-
-def file_hashes(folder: str) -> dict[str, str]:
-    """sha256 of the dataset's data files (the manifest and the folder's marker name the inputs
-    and the command, so they differ between routes to the same data)."""
-    out = {}
-    for name in sorted(os.listdir(folder)):
-        if name not in ("manifest.json", ".fxh-dataset"):
-            with open(os.path.join(folder, name), "rb") as f:
-                out[name] = hashlib.sha256(f.read()).hexdigest()
-    return out
 
 
 def manifest_core(folder: str) -> dict:

@@ -15,7 +15,7 @@ import pytest
 from conftest import corpus_archives
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_prepare import file_hashes
+from kit import file_hashes
 
 from fxh_data.corpora import Identity, SequenceId
 from fxh_data.dataset.manifest import MANIFEST, manifest_samples, manifest_shards, seal

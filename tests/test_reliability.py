@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 from conftest import corpus_archives
-from test_prepare import file_hashes
+from kit import file_hashes
 
 from fxh_data.dataset.validate import validate
 from fxh_data.errors import InputError

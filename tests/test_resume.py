@@ -10,7 +10,7 @@ import sys
 import time
 
 from conftest import corpus_archives
-from test_prepare import file_hashes
+from kit import file_hashes
 
 
 def run_until(cmd, ready, timeout=60.0):

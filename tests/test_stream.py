@@ -14,26 +14,20 @@ pytest.importorskip("transformers")
 
 import soundfile as sf  # noqa: E402
 from kit import wav_bytes  # noqa: E402
-from model_kit import one_torch_thread, random_decoder_model  # noqa: E402
+from model_kit import V, model_with, one_torch_thread  # noqa: E402
 
 from fxh_data.assets import SPEECH_WAV  # noqa: E402
 from fxh_data.io.audio import decode_audio  # noqa: E402
 from fxh_data.prepare.normalize import SubjectStats  # noqa: E402
 from fxh_model.inference.predict import predict_file  # noqa: E402
 from fxh_model.inference.stream import Moments, StreamingPredictor, stream_file, stream_frames  # noqa: E402
-from fxh_model.network.facexhubert import FaceXHuBERT  # noqa: E402
 
-V = 40
 SPF = 640  # samples per frame at 25 fps
 STATS = SubjectStats("faceXhubert", np.array([1.0, -2.0, 700.0]), np.array([3.0, 3.0, 3.0]))
 TEMPLATE = np.random.default_rng(0).normal(size=(V, 3)).astype(np.float32)
 
 
 one_thread = pytest.fixture(scope="module", autouse=True)(one_torch_thread)
-
-
-def model_with(alignment: str) -> FaceXHuBERT:
-    return random_decoder_model(alignment, V)
 
 
 @pytest.fixture(scope="module")

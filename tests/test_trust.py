@@ -3,7 +3,6 @@ write, never reports success for corrupt output, never blocks on a special file,
 from the outside world from reaching a terminal raw, and stops cleanly on a signal. Every
 situation is built here."""
 
-import hashlib
 import json
 import os
 import signal
@@ -17,8 +16,20 @@ import numpy as np
 import psutil
 import pytest
 from conftest import corpus_archives
-from kit import frames_around, noise_audio, obj_bytes, small_face, tar_bytes, vl_bytes, wav_bytes, write_tgz
-from test_prepare import file_hashes
+from kit import (
+    file_hashes,
+    frames_around,
+    noise_audio,
+    obj_bytes,
+    one_line,
+    small_face,
+    tar_bytes,
+    tree,
+    vl_bytes,
+    wait_for,
+    wav_bytes,
+    write_tgz,
+)
 
 from fxh_cli.data import main
 from fxh_data.dataset.manifest import seal
@@ -29,26 +40,11 @@ from fxh_data.prepare.pipeline import PrepareOptions, prepare
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
 
-def tree(folder):
-    """{relative path: (sha256, mtime_ns)} of every file below ``folder``."""
-    out = {}
-    for root, _, files in os.walk(folder):
-        for name in files:
-            p = os.path.join(root, name)
-            with open(p, "rb") as f:
-                out[os.path.relpath(p, folder)] = (hashlib.sha256(f.read()).hexdigest(), os.stat(p).st_mtime_ns)
-    return out
-
 
 def cli(*args, env=None, **kw):
     return subprocess.run([sys.executable, "-m", "fxh_cli.data", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, **kw)
 
-
-def one_line(stderr):
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in stderr, stderr
-    return lines[0]
 
 
 # --- 1. never delete or overwrite a file fxh did not write -----------------------------------------
@@ -207,7 +203,7 @@ def test_two_runs_on_one_folder_at_once_never_mix(tiny_corpus, prepared, tmp_pat
     first = subprocess.Popen([sys.executable, "-m", "fxh_cli.data", *args], stderr=subprocess.PIPE, text=True,
                              env={**os.environ, "FXH_CRASH_AT": "task:1:stall"}, start_new_session=True)
     try:
-        _wait_for(lambda: os.path.isdir(os.path.join(out, ".fxh-work", "tasks"))
+        wait_for(lambda: os.path.isdir(os.path.join(out, ".fxh-work", "tasks"))
                   and os.listdir(os.path.join(out, ".fxh-work", "tasks")))
         r = cli(*args, "--recipe", "isotropic")
         assert r.returncode == 2 and "another fxh command is writing" in one_line(r.stderr)
@@ -379,12 +375,6 @@ def test_numeric_options_are_checked_before_anything_is_written(args, tiny_corpu
 
 
 # --- 4. signals --------------------------------------------------------------------------------------
-def _wait_for(cond, timeout=60.0):
-    end = time.time() + timeout
-    while not cond():
-        assert time.time() < end, "the event never came"
-        time.sleep(0.01)
-
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_prepare_and_its_workers_then_the_rerun_resumes(sig, tiny_corpus, prepared, tmp_path):
@@ -393,7 +383,7 @@ def test_a_signal_stops_prepare_and_its_workers_then_the_rerun_resumes(sig, tiny
     proc = subprocess.Popen([sys.executable, "-m", "fxh_cli.data", *args], stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "FXH_CRASH_AT": "task:1:stall"}, start_new_session=True)
     tasks = os.path.join(out, ".fxh-work", "tasks")
-    _wait_for(lambda: os.path.isdir(tasks) and os.listdir(tasks))  # a worker stalls after its first task
+    wait_for(lambda: os.path.isdir(tasks) and os.listdir(tasks))  # a worker stalls after its first task
     workers = psutil.Process(proc.pid).children(recursive=True)
     assert workers
     t = time.perf_counter()
@@ -418,7 +408,7 @@ def test_sigterm_stops_validate_and_export(prepared, tmp_path):
                                 stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "FXH_CRASH_AT": f"{point}:1:stall"}, start_new_session=True)
         time.sleep(0.05)
-        _wait_for(lambda proc=proc: proc.poll() is None and _stalled(proc.pid))
+        wait_for(lambda proc=proc: proc.poll() is None and _stalled(proc.pid))
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 143 and one_line(err) == f"fxh-data {args[0]}: interrupted (SIGTERM){hint}"
@@ -498,7 +488,7 @@ def test_workers_die_with_their_parent_even_by_sigkill(tiny_corpus, tmp_path):
                              "--quiet", "--jobs", "2"], stderr=subprocess.DEVNULL,
                             env={**os.environ, "FXH_CRASH_AT": "task:1:stall"}, start_new_session=True)
     tasks = os.path.join(out, ".fxh-work", "tasks")
-    _wait_for(lambda: os.path.isdir(tasks) and os.listdir(tasks))
+    wait_for(lambda: os.path.isdir(tasks) and os.listdir(tasks))
     workers = psutil.Process(proc.pid).children(recursive=True)
     proc.kill()  # the parent alone: no handler runs, nobody terminates the workers
     proc.wait()
