@@ -23,6 +23,7 @@ CORPUS_MODULE = '''
 import re
 
 from fxh_data.corpora import ARRAY, AUDIO, TEMPLATE, Corpus, Entry, Unknown, register, valid_sequence_name
+from fxh_data.prepare.splits import FACEXHUBERT
 
 _SEQUENCE = re.compile(r"(?:^|/)([A-Za-z0-9]+)-([^/-]+)\\.(npy|wav)$")
 _TEMPLATE = re.compile(r"(?:^|/)([A-Za-z0-9]+)\\.ply$")
@@ -32,7 +33,7 @@ _TEMPLATE = re.compile(r"(?:^|/)([A-Za-z0-9]+)\\.ply$")
 class FlatFolder(Corpus):
     name = "{name}"
     layout = "one folder of <S>-<seq>.npy (T, V, 3), <S>-<seq>.wav and <S>.ply"
-    split_presets = ("faceXhubert",)
+    split_presets = (FACEXHUBERT,)
 
     def classify(self, path):
         if m := _SEQUENCE.search(path):

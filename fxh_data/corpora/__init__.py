@@ -25,6 +25,7 @@ import numpy as np
 
 from fxh_data.errors import InputError
 from fxh_data.io.names import safe_text
+from fxh_data.prepare.splits import SplitPreset
 
 _SEQ = re.compile(r"^(e?)(\d{2})$")
 ENTRY_POINT_GROUP = "fxh.corpora"
@@ -277,7 +278,8 @@ class Corpus:
     space: ClassVar[CorpusSpace | None] = None  # raw units and axes, where known
     source_fps: ClassVar[int] = 25  # the rate its scans are stored at
     default_fps: ClassVar[int] = 25  # the rate recipes train at (every (source_fps // fps)-th frame is kept)
-    split_presets: ClassVar[tuple[str, ...]] = ()  # fxh_data.prepare.splits presets that apply to its samples
+    # The split presets of its samples (fxh_data.prepare.splits: BIWI's, VOCA's, or its own rules).
+    split_presets: ClassVar[tuple[SplitPreset, ...]] = ()
     listing_files: ClassVar[dict[str, str]] = {}  # role → file name: the files a listing needs together
     # Its emotion vocabulary, the conditioning one-hot's order; None: the labels its samples carry, sorted.
     emotions: ClassVar[tuple[str, ...] | None] = BIWI_EMOTIONS
@@ -327,8 +329,9 @@ _loaded = False  # every corpus module and plugin has been tried: the registry i
 
 def register(cls: type[Corpus]) -> type[Corpus]:
     """Class decorator: make ``cls`` a corpus of ``prepare --from``, under ``cls.name``. ValueError
-    for a name that is no lower-case word or is taken by another corpus, a missing ``layout`` or a
-    frame rate that is no integer ≥ 1 (what the CLI's help and prepare need of every corpus)."""
+    for a name that is no lower-case word or is taken by another corpus, a missing ``layout``, a
+    frame rate that is no integer ≥ 1 or split presets that are not ``SplitPreset``s (what the
+    CLI's help and prepare need of every corpus)."""
     if not re.fullmatch(r"[a-z][a-z0-9_-]*", getattr(cls, "name", "") or ""):
         raise ValueError(f"corpus {cls.__qualname__}: name {getattr(cls, 'name', None)!r} is not a lower-case word")
     known = _REGISTRY.get(cls.name)
@@ -340,6 +343,9 @@ def register(cls: type[Corpus]) -> type[Corpus]:
         value = getattr(cls, rate)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"corpus {cls.name!r}: {rate} {value!r} is not an integer ≥ 1")
+    if not isinstance(cls.split_presets, tuple) or not all(isinstance(p, SplitPreset) for p in cls.split_presets):
+        raise ValueError(f"corpus {cls.name!r}: split_presets {cls.split_presets!r} is not a tuple of "
+                         "fxh_data.prepare.splits.SplitPreset")
     _REGISTRY[cls.name] = cls()
     return cls
 

@@ -29,6 +29,7 @@ from fxh_data.corpora import (
     valid_sequence_name,
 )
 from fxh_data.io.vl import decode_vl
+from fxh_data.prepare.splits import BIWI_PRESETS
 
 BIWI_VERTICES = 23370  # the tracked face's vertex count (docs/facts.md §1)
 SUBJECTS = tuple([f"F{i}" for i in range(1, 9)] + [f"M{i}" for i in range(1, 7)])
@@ -59,7 +60,7 @@ class BIWI(Corpus):
     # The frames are in the scanner's camera coordinates (y down, z away from the camera): CodeTalker
     # rotates them by π about x into the Y-up, +Z-facing template FaceFormer ships (fxh's BIWI topology).
     space = CorpusSpace("mm", 1e-3, up="-Y", front="-Z")
-    split_presets = ("faceXhubert", "codetalker")
+    split_presets = BIWI_PRESETS
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _SEQUENCE.search(path):

@@ -32,6 +32,7 @@ from fxh_data.corpora import (
     valid_subject_name,
 )
 from fxh_data.corpora.vocaset import sequence_name as vocaset_sequence
+from fxh_data.prepare.splits import BIWI_PRESETS, VOCASET, VOCASET_SUBJECTS
 
 _AUDIO = re.compile(r"(?:^|/)wav/([^/]+)_([^/_]+)\.wav$")
 _ARRAY = re.compile(r"(?:^|/)vertices_npy/([^/]+)_([^/_]+)\.npy$")
@@ -56,7 +57,9 @@ def sequence_name(token: str) -> str | None:
 class FaceFormerLayout(Corpus):
     name = "faceformer"
     layout = "the trainers' layout (wav/<S>_<seq>.wav, vertices_npy/<S>_<seq>.npy, templates.pkl)"
-    split_presets = ("faceXhubert", "codetalker", "vocaset")
+    # BIWI's data or VOCASET's: BIWI's presets leave VOCASET's subjects to VOCA's split
+    split_presets = (*(p.excluding(s for part in VOCASET_SUBJECTS.values() for s in part) for p in BIWI_PRESETS),
+                     VOCASET)
 
     def classify(self, path: str) -> Entry | Unknown | None:
         for pattern, kind in ((_AUDIO, AUDIO), (_ARRAY, ARRAY)):

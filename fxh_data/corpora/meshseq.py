@@ -20,6 +20,7 @@ import numpy as np
 
 from fxh_data.corpora import AUDIO, FRAME, SEQUENCE, TEMPLATE, Corpus, Entry, Unknown, register, valid_sequence_name
 from fxh_data.io.mesh import read_mesh
+from fxh_data.prepare.splits import BIWI_PRESETS
 
 _NAME = r"[A-Za-z][A-Za-z0-9]*"
 _TEMPLATE = re.compile(rf"(?:^|/)templates/({_NAME})\.(?:obj|ply|vtk)$", re.I)
@@ -34,7 +35,7 @@ _FRAME = re.compile(r"(?<!\d)(\d{1,9})\.(?:obj|ply|vtk)$", re.I)
 class MeshSequences(Corpus):
     name = "meshseq"
     layout = "mesh sequences (<S>/<seq>/*.vtk|obj|ply, audio/<S>_<seq>.wav|flac, templates/<S>.obj|ply|vtk)"
-    split_presets = ("faceXhubert", "codetalker")
+    split_presets = BIWI_PRESETS
 
     def classify(self, path: str) -> Entry | Unknown | None:
         if m := _TEMPLATE.search(path):

@@ -43,6 +43,7 @@ from fxh_data.corpora.numbering import frame_run
 from fxh_data.errors import InputError
 from fxh_data.io.names import safe_text
 from fxh_data.io.safe_pickle import load_restricted
+from fxh_data.prepare.splits import VOCASET
 
 SOURCE_FPS = 60
 DEFAULT_FPS = 30
@@ -101,7 +102,7 @@ class VOCASET(Corpus):
     space = CorpusSpace("m", 1.0, up="Y", front="Z")  # FLAME: y up, looking along +z
     source_fps = SOURCE_FPS
     default_fps = DEFAULT_FPS
-    split_presets = ("vocaset",)
+    split_presets = (VOCASET,)
     listing_files = {"verts": VERTICES, "index": INDEX}
 
     def classify(self, path: str) -> Entry | Unknown | None:

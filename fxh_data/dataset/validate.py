@@ -45,7 +45,7 @@ from fxh_data.errors import DatasetError, InputError
 from fxh_data.faults import crash_point
 from fxh_data.prepare.align import SAMPLE_RATE, samples_for
 from fxh_data.prepare.normalize import SubjectStats, denormalise, subject_stats
-from fxh_data.prepare.splits import GIVEN_SPLIT, make_splits, splits_for
+from fxh_data.prepare.splits import BUILT_IN, GIVEN_SPLIT, make_splits, splits_for
 
 # Normalised vertices are O(1) under every recipe (the template spans about ±0.5); anything
 # beyond this bound means wrong stats or garbage, not a face.
@@ -312,7 +312,8 @@ def _check_counts_and_splits(m: dict, samples: list[SampleRecord], shards: list[
         rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
     corpus = corpora().get(m["corpus"])  # a third-party corpus not installed here: its presets as listed
     ruled = {p: s for p, s in m["splits"].items() if p != GIVEN_SPLIT}
-    presets = corpus.split_presets if corpus is not None else tuple(ruled)
+    named = {**BUILT_IN, **{p.name: p for p in corpus.split_presets}} if corpus is not None else BUILT_IN
+    presets = corpus.split_presets if corpus is not None else tuple(named[p] for p in ruled if p in named)
     if set(ruled) != set(splits_for(triples, presets)):
         rep.errors.append(f"{MANIFEST}: split presets {sorted(ruled)}, expected "
                           f"{sorted(splits_for(triples, presets))} for these samples")
@@ -322,12 +323,10 @@ def _check_counts_and_splits(m: dict, samples: list[SampleRecord], shards: list[
     if m["default_split"] is not None and m["default_split"] not in m["splits"]:
         rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
     for preset, splits in ruled.items():
-        try:
-            expected = make_splits(preset, triples)
-        except KeyError:
+        if preset not in named:
             rep.errors.append(f"{MANIFEST}: unknown split preset {preset}")
             continue
-        if splits != expected:
+        if splits != make_splits(named[preset], triples):
             rep.errors.append(f"{MANIFEST}: split preset {preset} does not match its rule for these samples")
 
 
