@@ -4,6 +4,7 @@ cache, mesh frames or a vertex animation texture."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from fxh_cli.options import print_result
 
@@ -19,11 +20,11 @@ RESUME_HINT = "rerun the same command to finish"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    from fxh_data.exports.formats import EXPORTS, FILE, FOLDER
     from fxh_data.exports.trainers import (
         AUDIO_SPANS,
         DEFAULT_WAV_SUBTYPE,
         FACEFORMER,
-        FORMATS,
         FULL,
         NAMINGS,
         TRAINERS,
@@ -39,11 +40,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                epilog=EPILOG)
     ex.add_argument("dataset", metavar="DIR", help="a prepared dataset folder")
     ex.add_argument("-o", "--out", required=True, metavar="OUT",
-                    help="faceformer, obj, ply: a folder (new, empty or fxh's own); pc2, mdd, exr: the file to write "
-                         "(.pc2, .mdd or .exr appended if missing; the rest mesh and companions beside it)")
-    ex.add_argument("--format", default=FACEFORMER, choices=list(FORMATS),
-                    help="faceformer: the trainers' layout of the whole dataset; the others one sequence: pc2/mdd "
-                         "point cache, obj/ply one mesh per frame, exr vertex animation texture")
+                    help=_out_help(EXPORTS, FOLDER, FILE))
+    ex.add_argument("--format", default=FACEFORMER, choices=list(EXPORTS), help=_format_help(EXPORTS))
     ex.add_argument("--float32", action="store_true", help="exr: float pixels instead of half")
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
     ex.add_argument("--npy", metavar="PRED.npy",
@@ -64,47 +62,45 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--wav-subtype", default=DEFAULT_WAV_SUBTYPE, choices=list(WAV_SUBTYPES),
                     help="faceformer: sample format of wav/: FLOAT is the shard's samples exactly; PCM_24/PCM_16 "
                          "(for tools that read only PCM, like Python's wave) round to 24/16 bits")
-    ex.add_argument("--force", action="store_true", help="pc2/mdd/exr: replace existing output files")
+    ex.add_argument("--force", action="store_true",
+                    help=f"{'/'.join(_named(EXPORTS, FILE))}: replace existing output files")
     ex.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     ex.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.exports.trainers import FACEFORMER, export_faceformer, export_sequence
+    from fxh_data.exports.formats import EXPORTS, ExportRequest, export
 
-    if args.format == FACEFORMER:
-        r = export_faceformer(args.dataset, args.out, args.naming, progress=not (args.quiet or args.json),
-                              wav_subtype=args.wav_subtype, audio=args.audio, trainer=args.trainer)
-        print_result(args.json, {"format": args.format, **r}, _layout_line(r))
-        return 0
-    w = export_sequence(args.dataset, args.format, args.out, key=args.key, npy=args.npy, subject=args.subject,
-                        force=args.force, half=not args.float32)
-    print_result(args.json, w, _written_line(w))
+    request = ExportRequest(args.dataset, args.out, key=args.key, npy=args.npy, subject=args.subject, force=args.force,
+                            half=not args.float32, naming=args.naming, trainer=args.trainer, audio=args.audio,
+                            wav_subtype=args.wav_subtype, progress=not (args.quiet or args.json))
+    written = export(request, args.format)
+    print_result(args.json, dataclasses.asdict(written), EXPORTS[args.format].line(written))
     return 0
 
 
-def _layout_line(r: dict) -> str:
-    """``export_faceformer``'s record as the line fxh-data export prints."""
-    left = r["left_out"]
-    left = f"; {left['count']} {left['what']} left out ({r['naming']} names)" if left else ""
-    clipped = f"; {r['clipped_samples']} audio samples clipped to full scale" if r["clipped_samples"] else ""
-    audio = "whole recordings" if r["audio"] == "full" else "aligned audio"
-    layout = f"{r['trainer']}'s layout in {r['folder']}" if r["trainer"] else "faceformer layout"
-    return (f"exported {r['sequences']} sequences of {r['subjects']} subjects to {r['out']} ({layout}, {r['naming']} "
-            f"names, {r['fps']} fps, {r['wav_subtype']} wavs, {audio}): wav/, vertices_npy/, {r['templates']}, "
-            f"templates/, regions/{left}{clipped}")
+def _or(words: list[str]) -> str:
+    """["a", "b", "c"] → "a, b or c"."""
+    return " or ".join(filter(None, (", ".join(words[:-1]), words[-1])))
 
 
-def _written_line(w: dict) -> str:
-    """``export_sequence``'s record as the line fxh-data export prints."""
-    if "texture" in w:
-        return (f"wrote {w['texture']} ({w['width']}x{w['height']} {w['pixel_type']}, {w['frames']} frames, "
-                f"{w['rows_per_frame']} rows a frame, offsets in {w['units']}), {w['sidecar']} and the companion "
-                f"mesh {w['mesh']} ({w['units']}; axes {w['axes']})")
-    if "folder" in w:
-        return f"wrote {w['frames']} .{w['format']} frames (raw units) to {w['folder']}"
-    blender = w["blender"]
-    return (f"wrote {w['cache']} ({w['frames']} frames at {w['fps']} fps, {w['points']} points, raw units) "
-            f"and its rest mesh {w['rest_mesh']}; in Blender: import the OBJ with Forward Axis {blender['forward']}, "
-            f"Up Axis {blender['up']}, add a Mesh Cache modifier with Frame Start {blender['frame_start']}, "
-            f"set the scene to {w['fps']} fps")
+def _format_help(formats: dict) -> str:
+    """--format's help from ``EXPORTS``: the whole-dataset formats, then the others by summary."""
+    by_summary: dict[str, list[str]] = {}
+    for f in formats.values():
+        if not f.whole_dataset:
+            by_summary.setdefault(f.summary, []).append(f.name)
+    whole = "; ".join(f"{f.name}: {f.summary}" for f in formats.values() if f.whole_dataset)
+    return f"{whole}; the others one sequence: " + ", ".join(f"{'/'.join(n)} {s}" for s, n in by_summary.items())
+
+
+def _named(formats: dict, output: str) -> list[str]:
+    """The names of the formats whose -o is ``output`` (a folder or a file)."""
+    return [f.name for f in formats.values() if f.output == output]
+
+
+def _out_help(formats: dict, folder: str, file: str) -> str:
+    """-o's help from ``EXPORTS``: which formats write into a folder, which write a file."""
+    files = _named(formats, file)
+    return (f"{', '.join(_named(formats, folder))}: a folder (new, empty or fxh's own); {', '.join(files)}: the file "
+            f"to write ({_or([f'.{n}' for n in files])} appended if missing; the rest mesh and companions beside it)")

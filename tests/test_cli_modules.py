@@ -77,13 +77,15 @@ def test_no_command_module_imports_private_library_names():
 
 
 def test_export_sequence_is_what_the_command_writes(prepared, tmp_path, capsys):
-    from fxh_data.exports.trainers import export_sequence
+    from dataclasses import asdict
+
+    from fxh_data.exports.formats import export_sequence
 
     assert data.main(["export", prepared, "--format", "mdd", "--key", "F1_41", "-o", str(tmp_path / "cli"),
                       "--json"]) == 0
     said = json.loads(capsys.readouterr().out)
     written = export_sequence(prepared, "mdd", str(tmp_path / "lib"), key="F1_41")
-    assert written == {**said, "cache": str(tmp_path / "lib.mdd"), "rest_mesh": str(tmp_path / "lib.obj")}
+    assert asdict(written) == {**said, "cache": str(tmp_path / "lib.mdd"), "rest_mesh": str(tmp_path / "lib.obj")}
     for ext in ("mdd", "obj"):
         assert (tmp_path / f"cli.{ext}").read_bytes() == (tmp_path / f"lib.{ext}").read_bytes()
     with pytest.raises(ValueError, match="exactly one of --key"):

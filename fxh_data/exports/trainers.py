@@ -32,8 +32,9 @@ both that folder's name and a switch), its names and its template pickle (FaceXH
 Frames are written at the dataset's rate. FaceFormer's VOCASET loader halves the rate itself
 (``[::2]`` on each .npy), so for it prepare at 60 fps (``prepare --from vocaset --fps 60``).
 
-``export_sequence`` writes one sequence instead (a sample or a prediction, in raw units): a point
-cache (PC2/MDD) with its rest mesh, one mesh per frame (OBJ/PLY) or a vertex animation texture (EXR).
+``fxh_data.exports.formats`` holds every format of ``fxh-data export``: this layout, and one
+sequence (a sample or a prediction, in raw units) as a point cache (PC2/MDD) with its rest mesh,
+one mesh per frame (OBJ/PLY) or a vertex animation texture (EXR).
 """
 
 from __future__ import annotations
@@ -64,9 +65,36 @@ LEFT_OUT = {"codetalker": "neutral sequences"}  # what a naming scheme leaves ou
 WAV_SUBTYPES = {"FLOAT": None, "PCM_24": 24, "PCM_16": 16}  # soundfile's subtype → bits of a PCM sample
 DEFAULT_WAV_SUBTYPE = "FLOAT"
 FACEFORMER = "faceformer"  # the whole dataset in the trainers' layout (export_faceformer)
-CACHES, MESH_FRAMES, VAT = ("pc2", "mdd"), ("obj", "ply"), "exr"
-SEQUENCE_FORMATS = (*CACHES, *MESH_FRAMES, VAT)  # one sequence (export_sequence)
-FORMATS = (FACEFORMER, *SEQUENCE_FORMATS)
+
+
+@dataclass(frozen=True)
+class LeftOut:
+    """The samples a naming leaves out: how many, and what they are (``LEFT_OUT``)."""
+
+    count: int
+    what: str
+
+
+@dataclass(frozen=True)
+class LayoutWritten:
+    """What ``export_faceformer`` wrote (``fxh-data export --json``): ``sequences`` of ``subjects``
+    named by ``naming`` into ``folder`` (``out``, or the ``trainer``'s data folder inside it), the
+    template pickle's name, the ``audio`` span, the rate (frames a second), the wavs' subtype, how
+    many audio samples were clipped to PCM's full scale, and what the naming left out (None)."""
+
+    format: str
+    sequences: int
+    subjects: int
+    naming: str
+    out: str
+    folder: str
+    trainer: str | None
+    templates: str
+    audio: str
+    fps: int
+    wav_subtype: str
+    clipped_samples: int
+    left_out: LeftOut | None
 
 
 @dataclass(frozen=True)
@@ -125,9 +153,8 @@ def export_name(subject: str, sequence: str, sentence: int, naming: str) -> str:
 
 def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: list[str] | None = None,
                       progress: bool = True, wav_subtype: str = DEFAULT_WAV_SUBTYPE, audio: str = FULL,
-                      trainer: str | None = None) -> dict:
-    """Write the layout into ``out``; returns counts (``clipped_samples``: audio samples clipped
-    to PCM's full scale; ``left_out``: how many samples the naming leaves out, and which). Files
+                      trainer: str | None = None) -> LayoutWritten:
+    """Write the layout into ``out``; returns what was written (``LayoutWritten``). Files
     are written atomically. ``naming``: default ``vocaset`` for VOCASET data, ``faceXhubert``
     otherwise. ``wav_subtype``: a key of ``WAV_SUBTYPES``. ``audio``: FULL (the whole recording)
     or ALIGNED (the frames' span). ``trainer``: a key of ``TRAINERS``, which sets the data folder
@@ -176,10 +203,9 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
             if os.path.isfile(path):
                 os.remove(path)
         folder.write_marker({**request, "files": sorted(planned)})
-    left_out = {"count": offered - len(keys), "what": LEFT_OUT[naming]} if offered > len(keys) else None
-    return {"sequences": len(keys), "subjects": len(ds.subjects), "naming": naming, "out": out,
-            "folder": data, "trainer": trainer, "templates": layout["templates"], "audio": audio,
-            "fps": ds.manifest["fps"], "wav_subtype": wav_subtype, "clipped_samples": clipped, "left_out": left_out}
+    left_out = LeftOut(offered - len(keys), LEFT_OUT[naming]) if offered > len(keys) else None
+    return LayoutWritten(FACEFORMER, len(keys), len(ds.subjects), naming, out, data, trainer, layout["templates"],
+                         audio, ds.manifest["fps"], wav_subtype, clipped, left_out)
 
 
 def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: str | None) -> dict:
@@ -246,45 +272,3 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], layout: 
         with open(os.path.join(ASSETS, "biwi_regions", f"{region}.txt"), "rb") as f:
             put(f"regions/{region}.txt", f.read())
     return clipped
-
-
-def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, npy: str | None = None,
-                    subject: str | None = None, force: bool = False, half: bool = True) -> dict:
-    """One sequence in the corpus' raw units: the sample ``key`` or the (T, V, 3) prediction
-    ``npy`` (exactly one), as ``fmt``: a point cache (``CACHES``: the file ``out``, .pc2/.mdd
-    appended if missing) with its rest mesh (``subject``'s raw template, default the sample's,
-    else the first; OBJ beside it), one mesh per frame (``MESH_FRAMES``: into the folder
-    ``out``), or a vertex animation texture (``VAT``: ``out``.exr, half floats unless not
-    ``half``, with its .json sidecar and .glb mesh). Files are new unless ``force``, never the
-    inputs. Returns what was written (``fxh-data export --json``)."""
-    from fxh_data.exports.animation import blender_import, dataset_space, write_cache, write_mesh_frames
-    from fxh_data.exports.sequences import check_outputs, file_named, shown
-    from fxh_data.io.mesh import write_obj
-
-    if fmt not in SEQUENCE_FORMATS:
-        raise ValueError(f"unknown sequence format {fmt!r}; choose one of {', '.join(SEQUENCE_FORMATS)}")
-    ds = PreparedDataset(dataset)
-    if bool(key) == bool(npy):
-        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
-    seq = shown(ds, key, npy, subject)
-    frames = seq.truth if seq.prediction is None else seq.prediction
-    space = dataset_space(ds.manifest, seq.subject)  # the subject's declared units and axes
-    if fmt == VAT:
-        from fxh_data.exports.vat import write_vat
-
-        path = file_named(out, VAT)
-        stem = path[:-len(VAT) - 1]
-        check_outputs(ds, (path, f"{stem}.json", f"{stem}.glb"), force, (npy,))
-        meta = write_vat(path, frames, ds.template(seq.subject, raw=True), ds.faces, ds.manifest["fps"], half=half,
-                         space=space)
-        return {"format": VAT, "texture": path, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta}
-    if fmt in MESH_FRAMES:
-        paths = write_mesh_frames(frames, ds.faces, out, fmt)
-        return {"format": fmt, "folder": out, "frames": len(paths), "files": paths}
-    path = file_named(out, fmt)
-    obj = path[: -len(fmt) - 1] + ".obj"
-    check_outputs(ds, (path, obj), force, (npy,))
-    write_cache(path, frames, ds.manifest["fps"])
-    write_obj(obj, ds.template(seq.subject, raw=True), ds.faces)
-    return {"format": fmt, "cache": path, "rest_mesh": obj, "frames": len(frames), "fps": ds.manifest["fps"],
-            "points": frames.shape[1], "blender": blender_import(space)}

@@ -1,0 +1,251 @@
+"""The formats of ``fxh-data export``, one table (as trimesh's ``exchange/export.py`` keeps its
+exporters): each ``ExportFormat`` names the format, its writer, what ``-o`` names and the files
+written beside it, and how its result line reads. The command's ``--format`` choices, its help
+and its result lines come from ``EXPORTS``; a new format is one entry and its writer.
+
+A writer returns a frozen dataclass whose fields, in order, are the ``--json`` object
+(``dataclasses.asdict``). A whole-dataset writer takes the ``ExportRequest``; a one-sequence
+writer takes the ``OneSequence`` to write (the sample ``--key`` or the prediction ``--npy``, in
+the corpus' raw units) and the path to write: for a ``FILE`` format ``-o`` with ``.<name>``
+appended where missing, every file it writes (that one and its ``companions``) checked first as
+new (or ``--force``), outside the dataset and none of the inputs; for a ``FOLDER`` format ``-o``
+itself (the writer claims it, ``fxh_data.io.outdir.OutputFolder``).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fxh_data.corpora import CorpusSpace
+from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.exports.trainers import DEFAULT_WAV_SUBTYPE, FACEFORMER, FULL, LayoutWritten, export_faceformer
+
+FOLDER, FILE = "folder", "file"  # what -o names
+
+
+@dataclass(frozen=True)
+class ExportRequest:
+    """What ``fxh-data export`` was asked (its options): the dataset folder and ``-o``; for one
+    sequence the sample ``key`` or the prediction ``npy`` (a (T, V, 3) raw-unit .npy) and
+    ``subject``, whose raw template is the rest mesh; ``force`` (replace existing files) and
+    ``half`` (EXR half floats); for the trainers' layout ``naming``, ``trainer``, ``audio``,
+    ``wav_subtype`` (``export_faceformer``) and ``progress`` (a progress bar)."""
+
+    dataset: str
+    out: str
+    key: str | None = None
+    npy: str | None = None
+    subject: str | None = None
+    force: bool = False
+    half: bool = True
+    naming: str | None = None
+    trainer: str | None = None
+    audio: str = FULL
+    wav_subtype: str = DEFAULT_WAV_SUBTYPE
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class OneSequence:
+    """What a one-sequence writer writes: ``frames`` (T, V, 3) float in the corpus' raw units, on
+    ``ds``'s topology (``ds.faces``); ``subject``, whose raw template (``ds.template(subject,
+    raw=True)``) is the rest mesh; ``space``, the subject's units and axes (None: not declared);
+    and the ``request``."""
+
+    ds: PreparedDataset
+    frames: np.ndarray
+    subject: str
+    space: CorpusSpace | None
+    request: ExportRequest
+
+
+@dataclass(frozen=True)
+class ExportFormat:
+    """One format: ``name`` (``--format NAME``, and a ``FILE`` format's suffix); ``summary``, its
+    words in ``--format``'s help (formats with the same one are named together: ``pc2/mdd point
+    cache``); ``output``, what ``-o`` names (``FOLDER`` or ``FILE``); ``companions``, the suffixes
+    of the files a ``FILE`` format writes beside ``-o``'s stem (``(".obj",)``); ``write``, the
+    writer (whole dataset: ``(ExportRequest) → result``; one sequence: ``(OneSequence, path) →
+    result``); ``line``, the result as the line the command prints; ``whole_dataset``."""
+
+    name: str
+    summary: str
+    output: str
+    companions: tuple[str, ...]
+    write: Callable[..., Any]
+    line: Callable[[Any], str]
+    whole_dataset: bool = False
+
+    def files(self, path: str) -> tuple[str, ...]:
+        """A ``FILE`` format's files for the path ``-o`` becomes: it, then its companions."""
+        stem = path[:-len(self.name) - 1]
+        return (path, *(stem + suffix for suffix in self.companions))
+
+
+@dataclass(frozen=True)
+class CacheWritten:
+    """A point cache and its rest mesh (OBJ); ``blender``: ``animation.blender_import``'s axes."""
+
+    format: str
+    cache: str
+    rest_mesh: str
+    frames: int
+    fps: int
+    points: int
+    blender: dict[str, str | int]
+
+
+@dataclass(frozen=True)
+class FramesWritten:
+    """One mesh per frame in ``folder``: ``files``, in frame order."""
+
+    format: str
+    folder: str
+    frames: int
+    files: list[str]
+
+
+@dataclass(frozen=True)
+class TextureWritten:
+    """A vertex animation texture, its JSON sidecar and companion mesh (.glb), then the sidecar's
+    record (``vat.write_vat``): frames, vertices, fps, width × height pixels, rows a frame, half
+    or float pixels, the offsets' bounds (x, y, z) in ``units`` and ``axes``."""
+
+    format: str
+    texture: str
+    sidecar: str
+    mesh: str
+    frames: int
+    vertices: int
+    fps: float
+    width: int
+    height: int
+    rows_per_frame: int
+    pixel_type: str
+    bounds_min: list[float]
+    bounds_max: list[float]
+    units: str
+    axes: str
+    content: str
+    compression: str
+
+
+def _trainers_layout(request: ExportRequest) -> LayoutWritten:
+    return export_faceformer(request.dataset, request.out, request.naming, progress=request.progress,
+                             wav_subtype=request.wav_subtype, audio=request.audio, trainer=request.trainer)
+
+
+def _write_cache(fmt: str) -> Callable[[OneSequence, str], CacheWritten]:
+    def write(seq: OneSequence, path: str) -> CacheWritten:
+        from fxh_data.exports.animation import blender_import, write_cache
+        from fxh_data.io.mesh import write_obj
+
+        obj = path[:-len(fmt) - 1] + ".obj"
+        fps = seq.ds.manifest["fps"]
+        write_cache(path, seq.frames, fps)
+        write_obj(obj, seq.ds.template(seq.subject, raw=True), seq.ds.faces)
+        return CacheWritten(fmt, path, obj, len(seq.frames), fps, seq.frames.shape[1], blender_import(seq.space))
+
+    return write
+
+
+def _write_frames(fmt: str) -> Callable[[OneSequence, str], FramesWritten]:
+    def write(seq: OneSequence, folder: str) -> FramesWritten:
+        from fxh_data.exports.animation import write_mesh_frames
+
+        paths = write_mesh_frames(seq.frames, seq.ds.faces, folder, fmt)
+        return FramesWritten(fmt, folder, len(paths), paths)
+
+    return write
+
+
+def _write_texture(seq: OneSequence, path: str) -> TextureWritten:
+    from fxh_data.exports.vat import write_vat
+
+    stem = os.path.splitext(path)[0]
+    meta = write_vat(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces, seq.ds.manifest["fps"],
+                     half=seq.request.half, space=seq.space)
+    return TextureWritten("exr", path, f"{stem}.json", f"{stem}.glb", **meta)
+
+
+def _layout_line(r: LayoutWritten) -> str:
+    left = f"; {r.left_out.count} {r.left_out.what} left out ({r.naming} names)" if r.left_out else ""
+    clipped = f"; {r.clipped_samples} audio samples clipped to full scale" if r.clipped_samples else ""
+    audio = "whole recordings" if r.audio == FULL else "aligned audio"
+    layout = f"{r.trainer}'s layout in {r.folder}" if r.trainer else "faceformer layout"
+    return (f"exported {r.sequences} sequences of {r.subjects} subjects to {r.out} ({layout}, {r.naming} names, "
+            f"{r.fps} fps, {r.wav_subtype} wavs, {audio}): wav/, vertices_npy/, {r.templates}, templates/, "
+            f"regions/{left}{clipped}")
+
+
+def _cache_line(w: CacheWritten) -> str:
+    b = w.blender
+    return (f"wrote {w.cache} ({w.frames} frames at {w.fps} fps, {w.points} points, raw units) and its rest mesh "
+            f"{w.rest_mesh}; in Blender: import the OBJ with Forward Axis {b['forward']}, Up Axis {b['up']}, add a "
+            f"Mesh Cache modifier with Frame Start {b['frame_start']}, set the scene to {w.fps} fps")
+
+
+def _frames_line(w: FramesWritten) -> str:
+    return f"wrote {w.frames} .{w.format} frames (raw units) to {w.folder}"
+
+
+def _texture_line(w: TextureWritten) -> str:
+    return (f"wrote {w.texture} ({w.width}x{w.height} {w.pixel_type}, {w.frames} frames, {w.rows_per_frame} rows a "
+            f"frame, offsets in {w.units}), {w.sidecar} and the companion mesh {w.mesh} ({w.units}; axes {w.axes})")
+
+
+EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
+    ExportFormat(FACEFORMER, "the trainers' layout of the whole dataset", FOLDER, (), _trainers_layout, _layout_line,
+                 whole_dataset=True),
+    ExportFormat("pc2", "point cache", FILE, (".obj",), _write_cache("pc2"), _cache_line),
+    ExportFormat("mdd", "point cache", FILE, (".obj",), _write_cache("mdd"), _cache_line),
+    ExportFormat("obj", "one mesh per frame", FOLDER, (), _write_frames("obj"), _frames_line),
+    ExportFormat("ply", "one mesh per frame", FOLDER, (), _write_frames("ply"), _frames_line),
+    ExportFormat("exr", "vertex animation texture", FILE, (".json", ".glb"), _write_texture, _texture_line),
+)}
+
+
+def export(request: ExportRequest, fmt: str) -> Any:
+    """Write ``request`` as the format ``fmt`` (a key of ``EXPORTS``); returns the writer's result."""
+    if fmt not in EXPORTS:
+        raise ValueError(f"unknown export format {fmt!r}; choose one of {', '.join(EXPORTS)}")
+    if EXPORTS[fmt].whole_dataset:
+        return EXPORTS[fmt].write(request)
+    return _export_one(request, EXPORTS[fmt])
+
+
+def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, npy: str | None = None,
+                    subject: str | None = None, force: bool = False, half: bool = True) -> Any:
+    """One sequence in the corpus' raw units: the sample ``key`` or the (T, V, 3) prediction
+    ``npy`` (exactly one), as the one-sequence format ``fmt`` of ``EXPORTS``: a point cache
+    (pc2/mdd: the file ``out``, the suffix appended if missing) with its rest mesh (``subject``'s
+    raw template, default the sample's, else the first; OBJ beside it), one mesh per frame
+    (obj/ply: into the folder ``out``), or a vertex animation texture (exr: half floats unless not
+    ``half``, with its .json sidecar and .glb mesh). Files are new unless ``force``, never the
+    inputs. Returns the writer's result (``fxh-data export --json``: ``dataclasses.asdict``)."""
+    sequences = [name for name, f in EXPORTS.items() if not f.whole_dataset]
+    if fmt not in sequences:
+        raise ValueError(f"unknown sequence format {fmt!r}; choose one of {', '.join(sequences)}")
+    return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half), EXPORTS[fmt])
+
+
+def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:
+    from fxh_data.exports.animation import dataset_space
+    from fxh_data.exports.sequences import check_outputs, file_named, shown
+
+    ds = PreparedDataset(request.dataset)
+    if bool(request.key) == bool(request.npy):
+        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
+    seq = shown(ds, request.key, request.npy, request.subject)
+    frames = seq.truth if seq.prediction is None else seq.prediction
+    one = OneSequence(ds, frames, seq.subject, dataset_space(ds.manifest, seq.subject), request)
+    if fmt.output == FOLDER:
+        return fmt.write(one, request.out)
+    path = file_named(request.out, fmt.name)
+    check_outputs(ds, fmt.files(path), request.force, (request.npy,))
+    return fmt.write(one, path)
