@@ -4,13 +4,11 @@ a module of this package (``add_parser``, ``run``); this one assembles them."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 from fxh_cli import export, inspect, prepare, preview, synth, validate
-from fxh_cli.errors import data_errors, fail, missing
+from fxh_cli.errors import run_command
 from fxh_cli.options import Parser
-from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 DESCRIPTION = ("Turn a speech-driven 3D face animation corpus (BIWI, VOCASET, the trainers' layout, mesh "
                "sequences) into checksummed training shards, prove them intact, and export, preview or "
@@ -39,18 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     prog = f"fxh-data {args.command}"
     command = COMMANDS[args.command]
-    raise_on_signals()
-    try:
-        return command.run(args)
-    except ModuleNotFoundError as exc:  # an optional dependency: name the extra that brings it
-        return missing(prog, exc, prefer="preview")  # matplotlib: fxh-data's commands never need the model extra
-    except BrokenPipeError:  # the reader went away (`| head`): not an error worth a message
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
-    except data_errors() as exc:  # bad input, one line (exit 2); disk full, permissions: the system's word (exit 1)
-        return fail(prog, exc)
-    except Interrupted as exc:
-        return report(prog, exc, getattr(command, "RESUME_HINT", ""))
+    # prefer preview: matplotlib's extra, as fxh-data's commands never need the model extra
+    return run_command(prog, lambda: command.run(args), prefer="preview",
+                       resume_hint=lambda: getattr(command, "RESUME_HINT", ""))
 
 
 if __name__ == "__main__":

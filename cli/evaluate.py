@@ -7,9 +7,8 @@ import argparse
 import json
 import sys
 
-from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.errors import run_command
 from fxh_cli.options import Parser
-from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 EPILOG = """\
 examples:
@@ -89,15 +88,12 @@ def main(argv: list[str] | None = None) -> int:
             p.error("--predictions takes DIR [DIR ...] DATASET and --units raw|normalised, and no --checkpoint")
     elif len(args.paths) != 2 or args.units or args.crop or args.naming or args.condition:
         p.error("give CHECKPOINT DATASET (--units, --crop, --naming and --condition go with --predictions)")
-    raise_on_signals()
-    try:
-        r = _score(args)
-    except ModuleNotFoundError as exc:
-        return missing("fxh-eval", exc, prefer="model")
-    except (*user_errors(), ImportError) as exc:  # ImportError: numba unusable (the surface metric), in one line
-        return fail("fxh-eval", exc)
-    except Interrupted as exc:
-        return report("fxh-eval", exc, "")
+    return run_command("fxh-eval", lambda: _evaluate(args), prefer="model")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    """Score as asked; print the notes and the table (or JSON)."""
+    r = _score(args)
     for name, folder in r.get("predictions", {}).items():
         if folder["ignored"]:
             print(f"fxh-eval: note: {name}: ignored {len(folder['ignored'])} .npy files that are no key of "

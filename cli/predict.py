@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import json
 
-from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.errors import run_command
 from fxh_cli.options import Parser, float_in
-from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 MAX_STREAM_S = 60.0  # --chunk-s, --lookahead-s: each encoder pass holds that much audio (offline's holds 24 s)
 
@@ -76,22 +75,19 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
         p.error("--chunk-s and --lookahead-s go with --stream")
-    raise_on_signals()
-    try:
-        from fxh_model.inference.predict import Predictor, check_request
+    return run_command("fxh-predict", lambda: _predict(args), prefer="model")
 
-        # never written over what it reads, even with --force: the recording, the run, the dataset
-        check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
-        stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
-        predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
-        r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
-                              args.frames, progress=not (args.quiet or args.json), stream=stream)
-    except ModuleNotFoundError as exc:
-        return missing("fxh-predict", exc, prefer="model")
-    except user_errors() as exc:
-        return fail("fxh-predict", exc)
-    except Interrupted as exc:
-        return report("fxh-predict", exc, "")
+
+def _predict(args) -> int:
+    """Predict as asked; print what was written."""
+    from fxh_model.inference.predict import Predictor, check_request
+
+    # never written over what it reads, even with --force: the recording, the run, the dataset
+    check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
+    stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
+    predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
+    r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
+                          args.frames, progress=not (args.quiet or args.json), stream=stream)
     if args.json:
         print(json.dumps(r, indent=1))
         return 0

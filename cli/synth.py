@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from fxh_cli.options import float_in, print_result
+from fxh_data.errors import UsageError
 
 EPILOG = """\
 examples:
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         opts = SynthOptions(subjects=_subjects(args.subjects or "14"), sentences=_ranges(args.sentences or "1-80"),
                             seconds=args.seconds, seed=args.seed, gaps=not args.no_gaps)
     except argparse.ArgumentTypeError as exc:
-        raise ValueError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     summary = synth(args.out, opts, progress=not (args.quiet or args.json))
     missing = summary["missing_scans"]
     more = "…" if len(missing) > 6 else ""

@@ -5,9 +5,8 @@ from __future__ import annotations
 import json
 import os
 
-from fxh_cli.errors import fail, missing, user_errors
+from fxh_cli.errors import run_command
 from fxh_cli.options import Parser, add_timeout, float_in, int_in, positive_float
-from fxh_cli.signals import Interrupted, raise_on_signals, report
 
 MAX_BATCH = 4096  # samples per batch: more than any corpus' train split
 MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
@@ -97,8 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         from fxh_data.dataset.remote import TIMEOUT_ENV
 
         os.environ[TIMEOUT_ENV] = str(args.timeout)
-    raise_on_signals()
-    try:
+    def body() -> int:
         from fxh_model.checkpoint import pointed
         from fxh_model.training.trainer import TrainOptions, train
 
@@ -112,21 +110,17 @@ def main(argv: list[str] | None = None) -> int:
         if r["rank"]:  # under torchrun rank 0 reports
             return 0
         checkpoints = pointed(args.out)
-    except ModuleNotFoundError as exc:
-        return missing("fxh-train", exc, prefer="model")
-    except user_errors() as exc:
-        return fail("fxh-train", exc)
-    except Interrupted as exc:
-        return report("fxh-train", exc, _resume_hint(args.out))
-    if args.json:
-        print(json.dumps({**r, "checkpoints": checkpoints}, indent=1))
+        if args.json:
+            print(json.dumps({**r, "checkpoints": checkpoints}, indent=1))
+            return 0
+        last = r["metrics"][-1] if r["metrics"] else {}
+        print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
+              f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
+              f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}; "
+              "metrics.csv, loss.png, checkpoints/")
         return 0
-    last = r["metrics"][-1] if r["metrics"] else {}
-    print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
-          f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
-          f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}; "
-          "metrics.csv, loss.png, checkpoints/")
-    return 0
+
+    return run_command("fxh-train", body, prefer="model", resume_hint=lambda: _resume_hint(args.out))
 
 
 def _resume_hint(run: str) -> str:

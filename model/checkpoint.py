@@ -26,7 +26,7 @@ import shutil
 
 import torch
 
-from fxh_data.errors import InputError
+from fxh_data.errors import CheckpointError, InputError
 from fxh_data.io.archive import file_kind, open_regular
 from fxh_data.io.atomic import write_json
 from fxh_model.modes import BEST, LAST, POINTERS, UPSTREAM
@@ -39,10 +39,6 @@ WEIGHTS, OPTIM, STATE = "weights.safetensors", "optim.safetensors", "state.json"
 RELEASED_RECIPE = "faceXhubert"  # the authors' model was trained on FaceXHuBERT's own normalisation
 RELEASED_SUFFIXES = (".pth", ".pt")  # the authors' torch.save files (load_released), never a run's
 DIGESTS = "sha256"  # a pointer's record of its checkpoint's files and the run config: name → sha256 hex digest
-
-
-class CheckpointError(Exception):
-    """A checkpoint that cannot be used (one line)."""
 
 
 def save_weights(path: str, tensors: dict[str, torch.Tensor], metadata: dict | None = None) -> None:

@@ -23,7 +23,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from fxh_data.errors import InputError
+from fxh_data.errors import InputError, UsageError
 from fxh_data.io.names import safe_text
 
 _SEQ = re.compile(r"^(e?)(\d{2})$")
@@ -61,13 +61,13 @@ class CorpusSpace:
         """The space a user declares (``unit`` m/cm/mm/unitless, axes as ``parse_axis`` reads them);
         ValueError, one line, for an unknown unit or axis, or ``up`` and ``front`` on one line."""
         if unit not in UNIT_METRES:
-            raise ValueError(f"units {unit!r}: choose one of {', '.join(UNIT_METRES)}")
+            raise UsageError(f"units {unit!r}: choose one of {', '.join(UNIT_METRES)}")
         axes = parse_axis(up), parse_axis(front)
         for name, text, axis in (("up", up, axes[0]), ("front", front, axes[1])):
             if axis is None:
-                raise ValueError(f"{name} axis {text!r} is not {AXIS_RULE}")
+                raise UsageError(f"{name} axis {text!r} is not {AXIS_RULE}")
         if axes[0][-1] == axes[1][-1]:
-            raise ValueError(f"up {up!r} and front {front!r} lie on one axis: they must be perpendicular")
+            raise UsageError(f"up {up!r} and front {front!r} lie on one axis: they must be perpendicular")
         return cls(unit, UNIT_METRES[unit], *axes)
 
     def rotation(self) -> tuple[tuple[int, int], ...]:
@@ -396,7 +396,7 @@ def corpora() -> dict[str, Corpus]:
 def get_corpus(name: str) -> Corpus:
     known = corpora()
     if name not in known:
-        raise ValueError(f"unknown corpus {name!r}; choose one of {', '.join(known)}")
+        raise UsageError(f"unknown corpus {name!r}; choose one of {', '.join(known)}")
     return known[name]
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from fxh_data.dataset.reader import PreparedDataset
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, UsageError
 
 AUDIO_CONTEXTS = ("aligned", "full")  # the scan's own span of the recording, or all of it
 NO_INTENSITY = -1  # ``intensity`` of a sample whose corpus gives none
@@ -35,7 +35,7 @@ class TorchDataset(torch.utils.data.Dataset):
     def __init__(self, folder: str, split: str | None = None, preset: str | None = None,
                  audio: str = "aligned") -> None:
         if audio not in AUDIO_CONTEXTS:
-            raise ValueError(f"unknown audio context {audio!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
+            raise UsageError(f"unknown audio context {audio!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
         self.data = PreparedDataset(folder)
         self.keys = self.data.split(split, preset) if split else self.data.keys()
         self.subjects = self.data.subjects

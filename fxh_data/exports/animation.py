@@ -26,6 +26,7 @@ import os
 import numpy as np
 
 from fxh_data.corpora import CorpusSpace, corpora
+from fxh_data.errors import UsageError
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
 
@@ -142,14 +143,14 @@ def write_cache(path: str, frames: np.ndarray, fps: float) -> None:
     elif path.lower().endswith(".mdd"):
         write_bytes(path, mdd_bytes(frames, fps))
     else:
-        raise ValueError(f"{path}: a point cache is .pc2 or .mdd")
+        raise UsageError(f"{path}: a point cache is .pc2 or .mdd")
 
 
 def write_mesh_frames(frames: np.ndarray, faces: np.ndarray, folder: str, fmt: str) -> list[str]:
     """One ``frame_NNNNN.obj`` or ``.ply`` per frame of (T, V, 3) into ``folder``, vertex order kept.
     ``folder`` must be new, empty or an earlier frames folder of fxh's (``.fxh-frames``)."""
     if fmt not in ("obj", "ply"):
-        raise ValueError(f"mesh frames are obj or ply, not {fmt!r}")
+        raise UsageError(f"mesh frames are obj or ply, not {fmt!r}")
     with OutputFolder(folder, "frames") as claimed:
         paths = _write_frames(frames, faces, folder, fmt)
         claimed.write_marker({"frames": len(paths), "format": fmt})

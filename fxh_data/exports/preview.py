@@ -27,6 +27,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")  # before anything imports Ope
 import numpy as np
 
 from fxh_data.corpora.biwi import BIWI_VERTICES
+from fxh_data.errors import UsageError
 from fxh_data.io.atomic import write_bytes
 from fxh_data.prepare.align import SAMPLE_RATE, samples_for
 
@@ -156,7 +157,7 @@ def make_panels(gt: np.ndarray | None, pred: np.ndarray | None, unit: str = "raw
     """The panels for a ground truth, a prediction or both (truncated to the shorter, as the
     metrics do), with the error panel when both exist."""
     if gt is None and pred is None:
-        raise ValueError("nothing to preview: give a ground truth, a prediction or both")
+        raise UsageError("nothing to preview: give a ground truth, a prediction or both")
     if gt is None or pred is None:
         return [Panel("ground truth" if pred is None else "prediction", gt if pred is None else pred)]
     t = min(len(gt), len(pred))
@@ -179,7 +180,7 @@ def write_preview(out: str, panels: list[Panel], faces: np.ndarray, template: np
     from fxh_data.progress import bar
 
     if size % 16 or not MIN_PANEL <= size:
-        raise ValueError(f"panel size {size}: a multiple of 16 (H.264 macro blocks) of at least {MIN_PANEL} pixels "
+        raise UsageError(f"panel size {size}: a multiple of 16 (H.264 macro blocks) of at least {MIN_PANEL} pixels "
                          "(the label and the colour bar)")
     n = len(panels[0].frames)
     yfov = np.pi / 7
@@ -243,7 +244,7 @@ def recording(path: str | None, sample: Sample | None, frames: int, fps: int) ->
 
     if path:
         if not os.path.isfile(path):
-            raise ValueError(f"{path}: no such recording (a wav or flac file)")
+            raise UsageError(f"{path}: no such recording (a wav or flac file)")
         with open(path, "rb") as f:
             audio = decode_audio(f.read(), path)[0]
     elif sample is not None:
@@ -268,7 +269,7 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
 
     ds = PreparedDataset(dataset)
     if not (key or npy):
-        raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
+        raise UsageError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
     seq = shown(ds, key, npy, subject)
     fps = ds.manifest["fps"]
     space = dataset_space(ds.manifest, seq.subject)  # the colour bar's unit: the shown subject's

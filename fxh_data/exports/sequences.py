@@ -11,6 +11,7 @@ import numpy as np
 
 from fxh_data.dataset.predictions import check_values, read_prediction
 from fxh_data.dataset.reader import PreparedDataset, Sample
+from fxh_data.errors import UsageError
 
 
 @dataclass(frozen=True)
@@ -32,20 +33,20 @@ def shown(ds: PreparedDataset, key: str | None = None, npy: str | None = None, s
     sample = truth = prediction = None
     if key:
         if key not in ds:
-            raise ValueError(f"no sample {key!r} in {ds.folder}")
+            raise UsageError(f"no sample {key!r} in {ds.folder}")
         sample = ds[key]
         subject = subject or sample.subject
         truth = ds.to_raw(sample.subject, sample.vertices, sample.framestats)
     if npy:
         prediction = read_prediction(npy)
         if prediction.ndim != 3 or prediction.shape[1:] != (ds.manifest["vertices"], 3):
-            raise ValueError(f"{npy}: shape {prediction.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+            raise UsageError(f"{npy}: shape {prediction.shape}, expected (T, {ds.manifest['vertices']}, 3)")
         check_values(npy, prediction)
         if truth is not None and len(prediction) != len(truth):
-            raise ValueError(f"{npy}: {len(prediction)} frames, but {key} has {len(truth)}")
+            raise UsageError(f"{npy}: {len(prediction)} frames, but {key} has {len(truth)}")
     subject = subject or ds.subjects[0]
     if subject not in ds.subjects:
-        raise ValueError(f"no template for subject {subject!r}")
+        raise UsageError(f"no template for subject {subject!r}")
     return Shown(subject, sample, truth, prediction)
 
 
@@ -53,7 +54,7 @@ def file_named(out: str, extension: str) -> str:
     """``out`` with ``.extension`` appended where it is missing; a folder is refused (a file is
     written, not something beside the folder)."""
     if os.path.isdir(out):
-        raise ValueError(f"{out}: is a folder; -o names the file to write (.{extension} is appended if missing)")
+        raise UsageError(f"{out}: is a folder; -o names the file to write (.{extension} is appended if missing)")
     return out if out.lower().endswith(f".{extension}") else f"{out}.{extension}"
 
 

@@ -50,7 +50,7 @@ from fxh_data.assets import ROOT as ASSETS
 from fxh_data.corpora import BIWI_EMOTIONS
 from fxh_data.corpora.biwi import BIWI_VERTICES
 from fxh_data.dataset.reader import PreparedDataset
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder, inside
@@ -90,7 +90,7 @@ VOCASET_TOPOLOGY = "FLAME_sample.ply"  # the name FaceFormer's and CodeTalker's 
 
 def check_wav_subtype(subtype: str) -> None:
     if subtype not in WAV_SUBTYPES:
-        raise ValueError(f"unknown wav subtype {subtype!r}; choose one of {', '.join(WAV_SUBTYPES)}")
+        raise UsageError(f"unknown wav subtype {subtype!r}; choose one of {', '.join(WAV_SUBTYPES)}")
 
 
 def wav_bytes(audio: np.ndarray, rate: int, subtype: str = DEFAULT_WAV_SUBTYPE) -> tuple[bytes, int]:
@@ -137,7 +137,7 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     if inside(out, dataset) or inside(dataset, out):
         raise DatasetError(f"-o {out}: an export must not lie inside the dataset {dataset} (nor hold it)")
     if audio not in AUDIO_SPANS:
-        raise ValueError(f"unknown audio span {audio!r}; choose one of {', '.join(AUDIO_SPANS)}")
+        raise UsageError(f"unknown audio span {audio!r}; choose one of {', '.join(AUDIO_SPANS)}")
     ds = PreparedDataset(dataset)
     layout = _layout_for(ds, dataset, naming, trainer)
     naming = layout["naming"]
@@ -190,11 +190,11 @@ def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: 
     if trainer is None:
         naming = naming or ("vocaset" if vocaset else "faceXhubert")
         if naming not in NAMINGS:
-            raise ValueError(f"unknown naming {naming!r}; choose one of {', '.join(NAMINGS)}")
+            raise UsageError(f"unknown naming {naming!r}; choose one of {', '.join(NAMINGS)}")
         return {"folder": "", "naming": naming, "templates": TEMPLATES_PKL,
                 "topology": "BIWI" if corpus == "biwi" else "topology"}
     if trainer not in TRAINERS:
-        raise ValueError(f"unknown trainer {trainer!r}; choose one of {', '.join(TRAINERS)}")
+        raise UsageError(f"unknown trainer {trainer!r}; choose one of {', '.join(TRAINERS)}")
     rules = TRAINERS[trainer]
     if corpus not in rules.folders:
         known = " or ".join(f"{c} data (folder {f}/)" for c, f in rules.folders.items())
@@ -202,7 +202,7 @@ def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: 
                            f"({ds.manifest['vertices']} vertices, split preset {ds.manifest['default_split']}); "
                            "export without --for")
     if naming is not None and naming != rules.namings[corpus]:
-        raise ValueError(f"--for {trainer} names the files as {rules.namings[corpus]} does; "
+        raise UsageError(f"--for {trainer} names the files as {rules.namings[corpus]} does; "
                          f"leave out --naming {naming}")
     if corpus == "vocaset" and ds.manifest["fps"] != rules.vocaset_fps:
         raise DatasetError(f"{dataset}: {ds.manifest['fps']} fps, but {trainer}'s VOCASET loader keeps every 2nd "
@@ -262,10 +262,10 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
     from fxh_data.io.mesh import write_obj
 
     if fmt not in SEQUENCE_FORMATS:
-        raise ValueError(f"unknown sequence format {fmt!r}; choose one of {', '.join(SEQUENCE_FORMATS)}")
+        raise UsageError(f"unknown sequence format {fmt!r}; choose one of {', '.join(SEQUENCE_FORMATS)}")
     ds = PreparedDataset(dataset)
     if bool(key) == bool(npy):
-        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
+        raise UsageError("give exactly one of --key (a sample) or --npy (a prediction)")
     seq = shown(ds, key, npy, subject)
     frames = seq.truth if seq.prediction is None else seq.prediction
     space = dataset_space(ds.manifest, seq.subject)  # the subject's declared units and axes

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fxh_data.corpora import IDENTITY_ROTATION, PI_ABOUT_X
-from fxh_data.errors import InputError
+from fxh_data.errors import InputError, UsageError
 
 RECIPES = ("faceXhubert", "isotropic", "codetalker", "none")
 Rotation = tuple[tuple[int, int], ...]  # per target axis x, y, z: (the raw axis it is, its sign): CorpusSpace.rotation
@@ -74,7 +74,7 @@ class SubjectStats:
             rotation = PI_ABOUT_X if d.get("rotate_pi_about_x") else IDENTITY_ROTATION
         rotation = tuple((int(a), int(s)) for a, s in rotation)
         if sorted(a for a, _ in rotation) != [0, 1, 2] or any(s not in (-1, 1) for _, s in rotation):
-            raise ValueError(f"rotation {rotation} is no signed permutation of x, y, z")
+            raise UsageError(f"rotation {rotation} is no signed permutation of x, y, z")
         return cls(d["recipe"], np.asarray(d["mean"], np.float64), np.asarray(d["scale"], np.float64), rotation)
 
 
@@ -91,7 +91,7 @@ def subject_stats(template: np.ndarray, faces: np.ndarray | None, recipe: str, s
     (``CorpusSpace.rotation``; π about x where none are declared). A degenerate template (zero
     range or area) is an InputError."""
     if recipe not in RECIPES:
-        raise ValueError(f"unknown recipe {recipe!r}; choose one of {', '.join(RECIPES)}")
+        raise UsageError(f"unknown recipe {recipe!r}; choose one of {', '.join(RECIPES)}")
     t = np.asarray(template, np.float64)
     if recipe == "none":
         return SubjectStats(recipe, np.zeros(3), np.ones(3))

@@ -74,7 +74,7 @@ from fxh_data.dataset.shards import (
     vertex_member,
 )
 from fxh_data.dataset.validate import sample_faults, template_fault
-from fxh_data.errors import DatasetError, InputError
+from fxh_data.errors import DatasetError, InputError, UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import npz_bytes, write_bytes, write_json
 from fxh_data.io.outdir import OutputFolder, inside
@@ -139,22 +139,22 @@ class PrepareOptions:
         self.jobs = _integer("jobs", self.jobs, 1, MAX_JOBS)
         for name in ("allow_misaligned", "force", "progress"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"PrepareOptions.{name}: {getattr(self, name)!r} must be True or False")
+                raise UsageError(f"PrepareOptions.{name}: {getattr(self, name)!r} must be True or False")
         if self.units is not None:
             self.units = _choice("units", self.units, "unit", list(UNIT_METRES))
         for name in ("up", "front"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or parse_axis(value) is None):
-                raise ValueError(f"PrepareOptions.{name}: {value!r} is not {AXIS_RULE}")
+                raise UsageError(f"PrepareOptions.{name}: {value!r} is not {AXIS_RULE}")
             setattr(self, name, None if value is None else parse_axis(value))
         try:
             self.space_for({})
         except ValueError as exc:
-            raise ValueError(f"PrepareOptions: {exc}") from None
+            raise UsageError(f"PrepareOptions: {exc}") from None
         for name in ("vertices", "regions"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, (str, os.PathLike)):
-                raise ValueError(f"PrepareOptions.{name}: {value!r} must be a path (str or os.PathLike) or None")
+                raise UsageError(f"PrepareOptions.{name}: {value!r} must be a path (str or os.PathLike) or None")
             setattr(self, name, None if value is None else os.fspath(value))
         self.regions_indexing = _choice("regions_indexing", self.regions_indexing, "region indexing", REGION_INDEXING)
 
@@ -182,7 +182,7 @@ class PrepareOptions:
 def _integer(name: str, value: object, lo: int, hi: int) -> int:
     """``value`` as an int, where it is an integer (not a bool) from ``lo`` to ``hi``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-        raise ValueError(f"PrepareOptions.{name}: {value!r} must be an integer from {lo} to {hi}")
+        raise UsageError(f"PrepareOptions.{name}: {value!r} must be an integer from {lo} to {hi}")
     return int(value)
 
 
@@ -190,13 +190,13 @@ def _number(name: str, value: object, lo: float, hi: float) -> float:
     """``value`` as a float, where it is a finite number (not a bool) from ``lo`` to ``hi``."""
     if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
             or not math.isfinite(value) or not lo <= value <= hi):
-        raise ValueError(f"PrepareOptions.{name}: {value!r} must be a number from {lo:g} to {hi:g}")
+        raise UsageError(f"PrepareOptions.{name}: {value!r} must be a number from {lo:g} to {hi:g}")
     return float(value)
 
 
 def _choice(name: str, value: object, what: str, choices: list[str] | tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"PrepareOptions.{name}: unknown {what} {value!r}; choose one of {', '.join(choices)}")
+        raise UsageError(f"PrepareOptions.{name}: unknown {what} {value!r}; choose one of {', '.join(choices)}")
     return value
 
 
@@ -206,15 +206,15 @@ def source_paths(sources: object) -> list[str]:
     if isinstance(sources, (str, os.PathLike)):
         sources = [sources]
     if isinstance(sources, bytes) or not hasattr(sources, "__iter__"):
-        raise ValueError(f"sources: {type(sources).__name__} is not a path (str or os.PathLike) or a list of paths")
+        raise UsageError(f"sources: {type(sources).__name__} is not a path (str or os.PathLike) or a list of paths")
     paths = []
     for s in sources:
         path = os.fspath(s) if isinstance(s, os.PathLike) else s
         if not isinstance(path, str):
-            raise ValueError(f"sources: {s!r} is not a path (str or os.PathLike)")
+            raise UsageError(f"sources: {s!r} is not a path (str or os.PathLike)")
         paths.append(path)
     if not paths:
-        raise ValueError("sources: none given; name the corpus' archives and/or folders")
+        raise UsageError("sources: none given; name the corpus' archives and/or folders")
     return paths
 
 
@@ -280,10 +280,10 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     ``sources`` may be one path; a source, ``out`` or ``opts`` of the wrong kind is a ValueError."""
     sources = source_paths(sources)
     if not isinstance(out, (str, os.PathLike)):
-        raise ValueError(f"out: {type(out).__name__} is not a path (str or os.PathLike)")
+        raise UsageError(f"out: {type(out).__name__} is not a path (str or os.PathLike)")
     out = os.fspath(out)
     if not isinstance(opts, PrepareOptions):
-        raise ValueError(f"opts: {type(opts).__name__} is not a PrepareOptions")
+        raise UsageError(f"opts: {type(opts).__name__} is not a PrepareOptions")
     opts = resolve_rates(opts, sources)
     corpus = get_corpus(opts.corpus)
     _check_disjoint(sources, out)

@@ -25,6 +25,7 @@ import numpy as np
 from fxh_data.assets import SPEECH_WAV, biwi_region, biwi_topology
 from fxh_data.corpora import BIWI_EMOTIONS, SequenceId
 from fxh_data.corpora.biwi import KNOWN_GAPS, SUBJECTS
+from fxh_data.errors import UsageError
 from fxh_data.io.atomic import temporary_name, write_bytes
 from fxh_data.io.mesh import write_obj
 from fxh_data.io.outdir import OutputFolder
@@ -119,7 +120,7 @@ class _Face:
 def _sequences(opts: SynthOptions) -> list[str]:
     bad = [i for i in opts.sentences if not 1 <= i <= 80]
     if bad:
-        raise ValueError(f"sentence ids run 1–80, got {bad}")
+        raise UsageError(f"sentence ids run 1–80, got {bad}")
     return [f"{i:02d}" if i <= 40 else f"e{i - 40:02d}" for i in sorted(set(opts.sentences))]
 
 
@@ -323,10 +324,10 @@ def _vocaset_sequences(opts: LayoutOptions) -> dict:
     import soxr
 
     if not 1 <= opts.subjects <= len(VOCASET_SUBJECTS):
-        raise ValueError(f"VOCASET has {len(VOCASET_SUBJECTS)} subjects; asked for {opts.subjects}")
+        raise UsageError(f"VOCASET has {len(VOCASET_SUBJECTS)} subjects; asked for {opts.subjects}")
     bad = [i for i in opts.sentences if not 1 <= i <= 40]
     if bad:
-        raise ValueError(f"VOCASET's sentence ids run 1–40, got {bad}")
+        raise UsageError(f"VOCASET's sentence ids run 1–40, got {bad}")
     speech = soxr.resample(_Speech().x, RATE, VOCASET_RATE, quality="VHQ")
     base, faces = _vocaset_face()
     seqs, templates = {}, {}
@@ -391,7 +392,7 @@ def _table_files(opts: LayoutOptions) -> dict[str, bytes]:
     Blender writes them (``<sequence>_000000.obj`` …, from ``TABLE_FIRST_FRAME``), its recording
     under ``audio/``, each subject's ``template.obj``."""
     if not 1 <= opts.subjects <= len(TABLE_SUBJECTS):
-        raise ValueError(f"the table layout has up to {len(TABLE_SUBJECTS)} subjects; asked for {opts.subjects}")
+        raise UsageError(f"the table layout has up to {len(TABLE_SUBJECTS)} subjects; asked for {opts.subjects}")
     speech = _Speech()
     base, faces = _grid_face(*TABLE_GRID, 160.0)  # millimetre-like units
     files, lines = {}, [TABLE_HEADER]
@@ -439,7 +440,7 @@ def synth_layout(out: str, layout: str, opts: LayoutOptions) -> dict:
                                                   "layout": layout, "options": opts.__dict__}, sort_keys=True,
                                                  default=list).encode()
     else:
-        raise ValueError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
+        raise UsageError(f"unknown layout {layout!r}; choose one of {', '.join(LAYOUTS)}")
     with OutputFolder(out, "corpus") as folder:
         request = (folder.previous or {}).get("request") or {}
         before = request.get("files", []) + request.get("archives", [])  # a BIWI-layout corpus' archives too

@@ -41,7 +41,7 @@ from fxh_data.dataset.predictions import (
     resolve_names,
 )
 from fxh_data.dataset.reader import PreparedDataset, Sample
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, UsageError
 from fxh_data.exports.animation import dataset_units
 from fxh_data.prepare.normalize import normalise
 from fxh_model.evaluation import metrics
@@ -90,10 +90,10 @@ def model_emotion(cfg, label: str, intensity: int | None, what: str) -> int:
     """The index into ``cfg.emotions`` (a ``ModelConfig``'s) of the emotion ``label`` at
     ``intensity`` (None: none) of ``what``; ValueError (one line) for one the model was not trained with."""
     if label not in cfg.emotions:
-        raise ValueError(f"{what}: emotion {label!r} is not one the model was trained with ({', '.join(cfg.emotions)})")
+        raise UsageError(f"{what}: emotion {label!r} is not one the model was trained with ({', '.join(cfg.emotions)})")
     if intensity is not None and intensity not in cfg.intensities:
         known = ", ".join(map(str, cfg.intensities)) or "none"
-        raise ValueError(f"{what}: intensity {intensity} is not one the model was trained with ({known})")
+        raise UsageError(f"{what}: intensity {intensity} is not one the model was trained with ({known})")
     return cfg.emotions.index(label)
 
 
@@ -105,7 +105,7 @@ def read_regions(folder: str) -> tuple[np.ndarray, np.ndarray]:
 def mean_offset(ds: PreparedDataset, keys: list[str]) -> np.ndarray:
     """(V, 3) mean over all training frames of (frame − its subject's template), normalised units."""
     if not keys:
-        raise ValueError("the train split is empty: there is no mean-offset baseline")
+        raise UsageError("the train split is empty: there is no mean-offset baseline")
     total, n = None, 0
     for k in keys:
         s = ds[k]
@@ -180,7 +180,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
 
     keys = ds.split(split, preset)
     if not keys:
-        raise ValueError(f"the {split} split is empty")
+        raise UsageError(f"the {split} split is empty")
     faces, n_vertices = ds.faces, ds.manifest["vertices"]
     given = regions is not None
     recorded = None if given else ds.regions
@@ -347,9 +347,9 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
     and the ground truth's T frames (more frames cut with ``crop``, and always under a peer's
     naming, as its metric script does). Anything else is a DatasetError, one line."""
     if units not in UNITS:
-        raise ValueError(f"--units {units!r}: choose one of {', '.join(UNITS)}")
+        raise UsageError(f"--units {units!r}: choose one of {', '.join(UNITS)}")
     if naming not in NAMINGS:
-        raise ValueError(f"--naming {naming!r}: choose one of {', '.join(NAMINGS)}")
+        raise UsageError(f"--naming {naming!r}: choose one of {', '.join(NAMINGS)}")
     if not os.path.isdir(path):
         raise DatasetError(f"{path}: not a folder of .npy predictions")
     records = {r["key"]: r for r in ds.manifest["samples"]}
@@ -428,7 +428,7 @@ def score_predictions(ds: PreparedDataset, split: str, preset: str | None, paths
     and ``protocol``: recipe, units, regions, split, and per folder naming, condition rule and crop."""
     keys = ds.split(split, preset)
     if not keys:
-        raise ValueError(f"the {split} split is empty")
+        raise UsageError(f"the {split} split is empty")
     folders = [open_predictions(ds, keys, name, p, units, crop, naming, condition)
                for name, p in zip(_method_names(paths), paths, strict=True)]
     methods = {f.name: folder_predictor(ds, f) for f in folders}
@@ -449,7 +449,7 @@ def _method_names(paths: list[str]) -> list[str]:
     for names in ([os.path.basename(os.path.normpath(p)) for p in paths], list(paths)):
         if len(set(names) | set(BASELINES)) == len(names) + len(BASELINES):
             return names
-    raise ValueError(f"prediction folders {', '.join(paths)}: two share a name, or one is named like a baseline "
+    raise UsageError(f"prediction folders {', '.join(paths)}: two share a name, or one is named like a baseline "
                      f"({', '.join(BASELINES)})")
 
 

@@ -21,14 +21,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from fxh_data.errors import DependencyError
+
 
 def _kernels():
     """The compiled kernels, imported on first use: numba comes with the ``eval`` extra."""
     try:
         from fxh_model.evaluation import surface_kernels
     except ImportError as exc:
-        raise ImportError(f"the surface metric needs numba, which cannot be imported ({exc}): pip install "
-                          "'fxh[eval]', or skip the metric with --no-surface") from None
+        raise DependencyError(f"the surface metric needs numba, which cannot be imported ({exc}): pip install "
+                              "'fxh[eval]', or skip the metric with --no-surface") from None
     return surface_kernels
 
 

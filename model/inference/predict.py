@@ -29,7 +29,7 @@ import numpy as np
 
 from fxh_data.corpora import UNLABELLED_EMOTION
 from fxh_data.dataset.reader import PreparedDataset
-from fxh_data.errors import DatasetError, InputError
+from fxh_data.errors import DatasetError, InputError, UsageError
 from fxh_data.exports.animation import write_mesh_frames
 from fxh_data.io.atomic import replacing
 from fxh_data.io.audio import AudioInfo, open_audio_file
@@ -255,10 +255,10 @@ class Predictor:
 
         if released(source):
             if checkpoint:
-                raise ValueError(f"--checkpoint {checkpoint} picks a checkpoint of a run directory; "
+                raise UsageError(f"--checkpoint {checkpoint} picks a checkpoint of a run directory; "
                                  f"{source} is a released .pth")
             if not dataset:
-                raise ValueError("a released .pth carries no templates: give --dataset PREPARED_DIR")
+                raise UsageError("a released .pth carries no templates: give --dataset PREPARED_DIR")
             # upstream's predict.py conditions on --train_subjects, all of BIWI's subjects in this order
             model = load_released(source, list(SUBJECTS), pick_device(device), alignment=alignment or UPSTREAM)
             trained = {"vertices": model.cfg.n_vertices, "fps": model.cfg.output_fps, "recipe": RELEASED_RECIPE}
@@ -313,13 +313,13 @@ class Predictor:
         cfg = self.model.cfg
         subject = subject or self.subjects[0]
         if subject not in self.templates:
-            raise ValueError(f"no template for subject {subject!r} (have {', '.join(self.templates)})")
+            raise UsageError(f"no template for subject {subject!r} (have {', '.join(self.templates)})")
         condition = condition or (subject if subject in self.subjects else self.subjects[0])
         if condition not in self.subjects:
-            raise ValueError(f"--condition {condition!r} is not a training subject ({', '.join(self.subjects)})")
+            raise UsageError(f"--condition {condition!r} is not a training subject ({', '.join(self.subjects)})")
         emotion = emotion or (UNLABELLED_EMOTION if UNLABELLED_EMOTION in self.emotions else self.emotions[0])
         if intensity is not None and not self.intensities:
-            raise ValueError(f"--intensity {intensity}: the model was trained on data without intensities")
+            raise UsageError(f"--intensity {intensity}: the model was trained on data without intensities")
         intensity = intensity if intensity is not None else (self.intensities[0] if self.intensities else None)
         index = model_emotion(cfg, emotion, intensity, "--emotion/--intensity")
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)

@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fxh_data.errors import UsageError
 from fxh_data.prepare.normalize import SubjectStats, denormalise
 
 if TYPE_CHECKING:
@@ -103,7 +104,7 @@ def whole_frames(seconds: float, fps: float) -> int:
 def _check_seconds(name: str, value: float, positive: bool) -> float:
     if not math.isfinite(value) or value < 0 or (positive and value == 0):
         bound = "above" if positive else "from"
-        raise ValueError(f"{name} must be a finite number of seconds {bound} 0, not {value!r}")
+        raise UsageError(f"{name} must be a finite number of seconds {bound} 0, not {value!r}")
     return float(value)
 
 
@@ -131,9 +132,9 @@ class StreamingPredictor:
         _check_seconds("context_s", context_s, positive=False)
         n_subjects, n_emotions = len(model.cfg.subjects), len(model.cfg.emotions)
         if not 0 <= condition < n_subjects:
-            raise ValueError(f"condition {condition} is not a training subject's index (0 … {n_subjects - 1})")
+            raise UsageError(f"condition {condition} is not a training subject's index (0 … {n_subjects - 1})")
         if not 0 <= emotion < n_emotions:
-            raise ValueError(f"emotion {emotion} is not an emotion label's index (0 … {n_emotions - 1})")
+            raise UsageError(f"emotion {emotion} is not an emotion label's index (0 … {n_emotions - 1})")
         self.model, self.stats = model, stats
         fps = model.cfg.output_fps
         self.fps, self.spf = fps, model.samples_per_frame()
@@ -177,7 +178,7 @@ class StreamingPredictor:
         if x.ndim != 1:
             raise ValueError(f"feed takes (n,) mono samples, not an array of shape {x.shape}")
         if not np.isfinite(x).all():
-            raise ValueError("non-finite audio samples")
+            raise UsageError("non-finite audio samples")
         out, pos = [], 0
         while pos < len(x):
             # only what the next group needs: the buffer stays one view whatever the piece's size
@@ -195,7 +196,7 @@ class StreamingPredictor:
             raise ValueError("finish called twice: this stream has ended")
         self._finished = True
         if self.received == 0:
-            raise ValueError("no audio was fed: nothing to predict")
+            raise UsageError("no audio was fed: nothing to predict")
         frames = max(1, int(round(self.received / self.spf)))
         if self.pad_to_frames:  # the frames' own samples, padded or cut, as predict_file
             need = int(round(frames * self.spf))

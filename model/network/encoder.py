@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 
+from fxh_data.errors import EncoderError, UsageError
+
 DEFAULT_ENCODER = "facebook/hubert-base-ls960"
 TINY = "tiny"
 HUB_TIMEOUT_S = 5.0  # seconds the one request that tells whether the hub is reachable may take
@@ -20,10 +22,6 @@ FREEZE_PRESETS = {
     **{f"layers:{n}": ("conv", "projection", f"layers:{n}") for n in (4, 6, 8, 10, 11)},
     "all": ("conv", "projection", "all"),
 }
-
-
-class EncoderError(Exception):
-    """The encoder weights could not be loaded (one line, says how to provide them)."""
 
 
 def tiny_config():
@@ -124,7 +122,7 @@ def _check_reachable(endpoint: str, spec: str) -> None:
 def freeze(encoder, preset: str) -> None:
     """Set ``requires_grad`` per the preset (see FREEZE_PRESETS)."""
     if preset not in FREEZE_PRESETS:
-        raise ValueError(f"unknown freeze preset {preset!r}; choose one of {', '.join(FREEZE_PRESETS)}")
+        raise UsageError(f"unknown freeze preset {preset!r}; choose one of {', '.join(FREEZE_PRESETS)}")
     parts = FREEZE_PRESETS[preset]
     for p in encoder.parameters():
         p.requires_grad = True

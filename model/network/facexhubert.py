@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from fxh_data.corpora import BIWI_EMOTIONS
+from fxh_data.errors import UsageError
 from fxh_data.prepare.align import SAMPLE_RATE
 from fxh_model.modes import ALIGNMENTS, FXH, UPSTREAM
 from fxh_model.network.encoder import DEFAULT_ENCODER, freeze, load_encoder
@@ -100,9 +101,9 @@ class FaceXHuBERT(nn.Module):
         self.cfg = cfg
         self.ratio = ENCODER_FPS / cfg.output_fps  # 2 for BIWI's 25 fps
         if cfg.alignment not in ALIGNMENTS:
-            raise ValueError(f"unknown alignment {cfg.alignment!r}; choose one of {', '.join(ALIGNMENTS)}")
+            raise UsageError(f"unknown alignment {cfg.alignment!r}; choose one of {', '.join(ALIGNMENTS)}")
         if cfg.alignment == UPSTREAM and self.ratio != int(self.ratio):
-            raise ValueError(f"the upstream alignment pairs whole encoder frames: it needs {ENCODER_FPS:g} fps to be a "
+            raise UsageError(f"the upstream alignment pairs whole encoder frames: it needs {ENCODER_FPS:g} fps to be a "
                              f"whole multiple of the output rate, not {cfg.output_fps:g} fps; use the fxh alignment")
         if cfg.encoder_config is not None and not pretrained:  # rebuilt from a checkpoint: no download
             from transformers import HubertConfig, HubertModel
@@ -160,7 +161,7 @@ class FaceXHuBERT(nn.Module):
         if self.cfg.alignment == UPSTREAM:
             least = CONV_FIELD + CONV_STRIDE * (int(self.ratio) - 1)  # the samples that give k encoder frames
             if n < least:
-                raise ValueError(f"the upstream alignment needs at least {least} samples "
+                raise UsageError(f"the upstream alignment needs at least {least} samples "
                                  f"({least / SAMPLE_RATE * 1000:g} ms) of audio for one output frame; got {n}")
             return x
         own = min(n, self.frame_samples(frames))

@@ -17,10 +17,11 @@ import torch
 from torch import distributed as tdist
 from torch import nn
 
+from fxh_data.errors import FxhError
 from fxh_model.checkpoint import CheckpointError
 
 
-class RankFailed(ValueError):
+class RankFailed(FxhError):
     """Another process of the same torchrun run failed; its own message says why."""
 
 

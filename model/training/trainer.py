@@ -32,7 +32,7 @@ from fxh_data.dataset.manifest import CHECKSUM_FIELD
 from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.dataset.remote import local_folder
 from fxh_data.dataset.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, ProcessLost, TrainingDiverged, UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
@@ -148,17 +148,6 @@ class Batches:
         n = len(self.subjects)
         idx = [self.subjects.index(subject)] if subject in self.subjects else range(n)
         return [one_hot(i, n).to(self.device) for i in idx]
-
-
-class TrainingDiverged(Exception):
-    """The loss or the weights stopped being finite (one line)."""
-
-
-class ProcessLost(Exception):
-    """A process training relies on died (a DataLoader worker, another torchrun process): the
-    system's doing, so exit status 1 (one line)."""
-
-    exit_status = 1
 
 
 LOST_WORKER = "DataLoader worker (pid"  # how torch's RuntimeError on a DataLoader worker that died begins
@@ -294,7 +283,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     preset = opts.preset or ds.manifest["default_split"]
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
-        raise ValueError(f"{dataset}: the {preset} train split is empty")
+        raise UsageError(f"{dataset}: the {preset} train split is empty")
     subjects = sorted({ds[k].subject for k in train_keys}, key=natural_key)
     dist = Distributed.start(pick_device(opts.device))
     device = dist.device
@@ -402,16 +391,16 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
 def _check_options(opts: TrainOptions) -> None:
     """Options a caller of ``train`` can get wrong, each refused in one line."""
     if opts.audio_context not in AUDIO_CONTEXTS:
-        raise ValueError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
+        raise UsageError(f"unknown audio context {opts.audio_context!r}; choose one of {', '.join(AUDIO_CONTEXTS)}")
     if opts.precision not in PRECISIONS:
-        raise ValueError(f"unknown precision {opts.precision!r}; choose one of {', '.join(PRECISIONS)}")
+        raise UsageError(f"unknown precision {opts.precision!r}; choose one of {', '.join(PRECISIONS)}")
     for name in ("batch_size", "grad_accum"):
         if getattr(opts, name) < 1:
-            raise ValueError(f"{name} must be at least 1, not {getattr(opts, name)}")
+            raise UsageError(f"{name} must be at least 1, not {getattr(opts, name)}")
     if not 0 <= opts.front_end_cache_gb < math.inf:
-        raise ValueError(f"front_end_cache_gb must be a finite number of GiB, 0 or more, not {opts.front_end_cache_gb}")
+        raise UsageError(f"front_end_cache_gb must be a finite number of GiB, 0 or more, not {opts.front_end_cache_gb}")
     if opts.workers < 0:
-        raise ValueError(f"workers must be 0 or more, not {opts.workers}")
+        raise UsageError(f"workers must be 0 or more, not {opts.workers}")
 
 
 def _check_batch(batch_size: int, world: int, samples: int, preset: str) -> None:
@@ -423,7 +412,7 @@ def _check_batch(batch_size: int, world: int, samples: int, preset: str) -> None
     processes = f"{world} process" + ("es" if world > 1 else "")
     fits = f"use --batch-size {samples // world} or less" if samples >= world else \
         f"use at most {samples} processes"
-    raise ValueError(f"--batch-size {batch_size} with {processes} is more than the {samples} sequences of the "
+    raise UsageError(f"--batch-size {batch_size} with {processes} is more than the {samples} sequences of the "
                      f"{preset} train split: every step would see all {samples}; {fits}")
 
 
@@ -438,7 +427,7 @@ class Step(nn.Module):
         self.device = dist.device
         self.autocast = AUTOCAST.get(opts.precision)
         if self.autocast is not None and not _autocasts(self.device, self.autocast):
-            raise ValueError(f"--precision {opts.precision}: this torch has no {opts.precision} autocast on "
+            raise UsageError(f"--precision {opts.precision}: this torch has no {opts.precision} autocast on "
                              f"{self.device.type}; use --precision fp32 or another device")
         # a training subject's one-hot per dataset subject (TorchDataset's index); others have no row used
         eye = torch.eye(len(subjects))
@@ -522,10 +511,10 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
     state), None to start afresh), every check done. Writes nothing."""
     last = read_pointer(run, LAST)
     if last is not None and not opts.resume:
-        raise ValueError(f"{run} already holds a run (checkpoint of epoch {last['epoch']}); "
+        raise UsageError(f"{run} already holds a run (checkpoint of epoch {last['epoch']}); "
                          "use --resume to continue it or another -o")
     if last is not None and last["epoch"] > opts.epochs:
-        raise ValueError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
+        raise UsageError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
                          f"--epochs {last['epoch'] + 1} or more continues it")
     if last is None:
         model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
