@@ -327,8 +327,9 @@ def test_predict_leaves_no_partial_file_on_any_error(small_run, recording, tmp_p
         return decode
 
     monkeypatch.setattr(FaceXHuBERT, "decode", fail(RuntimeError("a model error")))
-    with pytest.raises(RuntimeError, match="a model error"):
-        predict_main([small_run, recording, "-o", str(out / "s.npy")])
+    assert predict_main([small_run, recording, "-o", str(out / "s.npy")]) == 70  # a bug: EX_SOFTWARE
+    assert "RuntimeError: a model error\n" in capsys.readouterr().err
+    assert os.listdir(out) == []
     monkeypatch.setattr(FaceXHuBERT, "decode", fail(Interrupted(signal.SIGTERM)))
     assert predict_main([small_run, recording, "-o", str(out / "s.npy")]) == 143
     assert one_line(capsys.readouterr().err) == "fxh-predict: interrupted (SIGTERM)"
