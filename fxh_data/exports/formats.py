@@ -23,6 +23,7 @@ import numpy as np
 
 from fxh_data.corpora import CorpusSpace
 from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.errors import UsageError
 from fxh_data.exports.trainers import DEFAULT_WAV_SUBTYPE, FACEFORMER, FULL, LayoutWritten, export_faceformer
 
 FOLDER, FILE = "folder", "file"  # what -o names
@@ -213,7 +214,7 @@ EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
 def export(request: ExportRequest, fmt: str) -> Any:
     """Write ``request`` as the format ``fmt`` (a key of ``EXPORTS``); returns the writer's result."""
     if fmt not in EXPORTS:
-        raise ValueError(f"unknown export format {fmt!r}; choose one of {', '.join(EXPORTS)}")
+        raise UsageError(f"unknown export format {fmt!r}; choose one of {', '.join(EXPORTS)}")
     if EXPORTS[fmt].whole_dataset:
         return EXPORTS[fmt].write(request)
     return _export_one(request, EXPORTS[fmt])
@@ -230,7 +231,7 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
     inputs. Returns the writer's result (``fxh-data export --json``: ``dataclasses.asdict``)."""
     sequences = [name for name, f in EXPORTS.items() if not f.whole_dataset]
     if fmt not in sequences:
-        raise ValueError(f"unknown sequence format {fmt!r}; choose one of {', '.join(sequences)}")
+        raise UsageError(f"unknown sequence format {fmt!r}; choose one of {', '.join(sequences)}")
     return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half), EXPORTS[fmt])
 
 
@@ -240,7 +241,7 @@ def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:
 
     ds = PreparedDataset(request.dataset)
     if bool(request.key) == bool(request.npy):
-        raise ValueError("give exactly one of --key (a sample) or --npy (a prediction)")
+        raise UsageError("give exactly one of --key (a sample) or --npy (a prediction)")
     seq = shown(ds, request.key, request.npy, request.subject)
     frames = seq.truth if seq.prediction is None else seq.prediction
     one = OneSequence(ds, frames, seq.subject, dataset_space(ds.manifest, seq.subject), request)
