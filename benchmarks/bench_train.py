@@ -72,16 +72,16 @@ def child_fxh(job: dict) -> dict:
 def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: str = "fp32"):
     """fxh's training epoch (``fxh_model.training.trainer``'s step, sampler and loader) as a function:
     returns (seconds, mean loss) of the next epoch."""
-    from fxh_data.corpora import natural_key
     from fxh_data.dataset.reader import PreparedDataset
-    from fxh_data.dataset.torch_dataset import BucketBatches, TorchDataset, pad_collate
+    from fxh_data.dataset.torch_dataset import BucketBatches
     from fxh_data.progress import bar
     from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
+    from fxh_model.training.data import ConditionedSamples, collate, split_subjects
     from fxh_model.training.distributed import Distributed
-    from fxh_model.training.trainer import Step, TrainOptions, _train_epoch, adam
+    from fxh_model.training.trainer import Progress, Step, TrainOptions, _train_epoch, adam
 
     ds = PreparedDataset(folder)
-    subjects = sorted({ds[k].subject for k in ds.split("train")}, key=natural_key)
+    subjects = split_subjects(ds, ds.split("train"))
     torch.manual_seed(0)
     model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=encoder, emotions=ds.emotions,
                                     intensities=ds.intensities))
@@ -89,10 +89,10 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: st
         model.cache_front_end()
     opts = TrainOptions(encoder=encoder, batch_size=batch, precision=precision, progress=False)
     dist = Distributed(0, 1, torch.device("cpu"))
-    step = Step(model, ds, subjects, opts, dist)
-    data = TorchDataset(folder, "train")
+    step = Step(model, opts, dist)
+    data = ConditionedSamples(ds, ds.split("train"), subjects)
     sampler = BucketBatches(data.frames(), batch, 0)
-    loader = torch.utils.data.DataLoader(data, batch_sampler=sampler, collate_fn=pad_collate,
+    loader = torch.utils.data.DataLoader(data, batch_sampler=sampler, collate_fn=collate,
                                          generator=torch.Generator().manual_seed(0))
     optimizer = adam([p for p in model.parameters() if p.requires_grad], opts.lr)  # fxh-train's (fused)
     epoch = 0
@@ -103,7 +103,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: st
         sampler.set_epoch(epoch)
         t = time.perf_counter()
         loss = _train_epoch(step, step, dist, optimizer, torch.amp.GradScaler("cpu", enabled=False), loader, sampler,
-                            epoch, opts, None, bar(total=0, disable=True))
+                            opts, Progress(epoch), bar(total=0, disable=True))
         return time.perf_counter() - t, loss
 
     return run

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+from dataclasses import fields
+from typing import TYPE_CHECKING
 
 from fxh_cli.errors import fail, missing, user_errors
 from fxh_cli.options import Parser, add_timeout, float_in, int_in, positive_float
 from fxh_cli.signals import Interrupted, raise_on_signals, report
+
+if TYPE_CHECKING:
+    from fxh_model.training.options import TrainOptions
 
 MAX_BATCH = 4096  # samples per batch: more than any corpus' train split
 MAX_STEPS = 100_000  # epochs, accumulation steps: bounded so an absurd value is a usage error, not an overflow
@@ -23,8 +29,9 @@ examples:
 
 
 def build_parser() -> Parser:
-    from fxh_model.modes import ALIGNED, ALIGNMENTS, AUDIO_CONTEXTS, FP32, FXH, PRECISIONS
-    from fxh_model.network.encoder import DEFAULT_ENCODER, FREEZE_PRESETS, TINY
+    from fxh_model.modes import ALIGNMENTS, AUDIO_CONTEXTS, PRECISIONS
+    from fxh_model.network.encoder import FREEZE_PRESETS, TINY
+    from fxh_model.training.options import TrainOptions
 
     p = Parser(prog="fxh-train", epilog=EPILOG,
                description="Train FaceXHuBERT (HuBERT encoder + GRU decoder) on a prepared dataset's train split, "
@@ -35,51 +42,54 @@ def build_parser() -> Parser:
                         "or its http(s):// or s3:// URL (streamed once into a verified local cache)")
     p.add_argument("-o", "--out", required=True, metavar="RUN_DIR",
                    help="a new or empty folder, or a run of fxh-train's (any other folder is refused)")
-    p.add_argument("--encoder", default=DEFAULT_ENCODER, metavar=f"ID|DIR|{TINY}",
+    p.add_argument("--encoder", default=TrainOptions.encoder, metavar=f"ID|DIR|{TINY}",
                    help=f"the HuBERT encoder: a hub id, a local folder in transformers format, or {TINY} (built in, "
                         "randomly initialised: a smoke test, not a model)")
-    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=100, metavar="N",
+    p.add_argument("--epochs", type=int_in(1, MAX_STEPS), default=TrainOptions.epochs, metavar="N",
                    help="passes over the train split (default 100, the paper's; the authors' code runs 101 passes and "
                         "tests the last epoch's model: --epochs 101, then fxh-predict/fxh-eval --checkpoint last)")
-    p.add_argument("--lr", type=positive_float, default=1e-4, metavar="RATE", help="Adam's learning rate")
-    p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=1, metavar="N",
+    p.add_argument("--lr", type=positive_float, default=TrainOptions.lr, metavar="RATE", help="Adam's learning rate")
+    p.add_argument("--grad-accum", type=int_in(1, MAX_STEPS), default=TrainOptions.grad_accum, metavar="N",
                    help="batches per optimiser step, each batch's loss divided by N")
-    p.add_argument("--preset", default=None,
+    p.add_argument("--preset", default=TrainOptions.preset,
                    help="split preset: faceXhubert, codetalker or vocaset (default: the dataset's)")
-    p.add_argument("--freeze", default="paper", choices=list(FREEZE_PRESETS), metavar="PRESET",
+    p.add_argument("--freeze", default=TrainOptions.freeze, choices=list(FREEZE_PRESETS), metavar="PRESET",
                    help="encoder parts without gradient (paper Table 3): none, conv, conv+projection, paper (those "
                         "and layers 0-1), layers:N (those and layers 0…N-1; N = 4, 6, 8, 10, 11), all")
-    p.add_argument("--gru-layers", type=int_in(1, 64), default=2, metavar="N", help="GRU decoder layers")
-    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=256, metavar="UNITS",
+    p.add_argument("--gru-layers", type=int_in(1, 64), default=TrainOptions.gru_layers, metavar="N",
+                   help="GRU decoder layers")
+    p.add_argument("--gru-hidden", type=int_in(1, 65536), default=TrainOptions.gru_hidden, metavar="UNITS",
                    help="GRU decoder hidden units per layer")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=int, default=TrainOptions.seed,
                    help="seed of every random generator training draws from (on CPU: same seed, same weights)")
-    p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
-    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=1, metavar="EPOCHS",
+    p.add_argument("--device", default=TrainOptions.device,
+                   help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
+    p.add_argument("--save-every", type=int_in(1, MAX_STEPS), default=TrainOptions.save_every, metavar="EPOCHS",
                    help="write a checkpoint every EPOCHS epochs (and after the last)")
     p.add_argument("--resume", action="store_true",
                    help="continue RUN_DIR from its last checkpoint (after a kill, Ctrl-C or SIGTERM), "
                         "to the same final weights as an uninterrupted run")
-    p.add_argument("--alignment", choices=ALIGNMENTS, default=FXH,
+    p.add_argument("--alignment", choices=ALIGNMENTS, default=TrainOptions.alignment,
                    help="how encoder frames become output frames: fxh (the audio padded 40 samples at each end: "
                         "T frames' samples give exactly T frames) or upstream (the authors' code and released "
                         "weights: no padding, the odd encoder frame dropped). Stored in the run; fxh-predict and "
                         "fxh-eval use it")
-    p.add_argument("--audio-context", choices=AUDIO_CONTEXTS, default=ALIGNED,
+    p.add_argument("--audio-context", choices=AUDIO_CONTEXTS, default=TrainOptions.audio_context,
                    help="what the encoder hears: aligned (the scan's own floor(T·16000/fps) samples) or full (the "
                         "whole recording, as the authors' code encodes the whole _cut.wav; features cropped to T "
                         "frames). Stored in the run")
-    p.add_argument("--batch-size", type=int_in(1, MAX_BATCH), default=1, metavar="N",
+    p.add_argument("--batch-size", type=int_in(1, MAX_BATCH), default=TrainOptions.batch_size, metavar="N",
                    help="samples per optimiser step and process (default 1, the paper's): length-bucketed, padded, "
                         "each sample's loss and gradient those of batch 1; under torchrun the global batch is N × "
                         "processes")
-    p.add_argument("--workers", type=int_in(0, 256), default=0, metavar="N",
+    p.add_argument("--workers", type=int_in(0, 256), default=TrainOptions.workers, metavar="N",
                    help="DataLoader processes reading the shards (default 0: read in the training process)")
-    p.add_argument("--precision", choices=PRECISIONS, default=FP32,
+    p.add_argument("--precision", choices=PRECISIONS, default=TrainOptions.precision,
                    help="fp32 (default), or autocast to bf16 or fp16 (fp16 with a gradient scaler); stored in the run")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the GRU decoder (needs a C++ compiler; off by default: no gain measured on CPU)")
-    p.add_argument("--front-end-cache-gb", type=float_in(0, 1 << 20), default=4.0, metavar="GB",
+    p.add_argument("--front-end-cache-gb", type=float_in(0, 1 << 20), default=TrainOptions.front_end_cache_gb,
+                   metavar="GB",
                    help="memory (GiB) for the frozen conv front end's output, kept per utterance from the first epoch "
                         "on (exact; hubert-base: ~0.1 MB a second of audio); utterances past it are recomputed each "
                         "epoch (default 4; 0: none)")
@@ -91,6 +101,15 @@ def build_parser() -> Parser:
     return p
 
 
+def train_options(args: argparse.Namespace) -> TrainOptions:
+    """The parsed command line as ``TrainOptions``: each option whose dest is a field's name."""
+    from fxh_model.training.options import TrainOptions
+
+    given = vars(args)
+    return TrainOptions(**{f.name: given[f.name] for f in fields(TrainOptions) if f.name in given},
+                        progress=not (args.quiet or args.json))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.timeout is not None:  # for the URL's download (fxh_data.dataset.remote), as its environment variable would
@@ -100,15 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     raise_on_signals()
     try:
         from fxh_model.checkpoint import pointed
-        from fxh_model.training.trainer import TrainOptions, train
+        from fxh_model.training.trainer import train
 
-        r = train(args.dataset, args.out, TrainOptions(
-            encoder=args.encoder, epochs=args.epochs, lr=args.lr, grad_accum=args.grad_accum, seed=args.seed,
-            device=args.device, preset=args.preset, freeze=args.freeze, gru_layers=args.gru_layers,
-            gru_hidden=args.gru_hidden, save_every=args.save_every, resume=args.resume,
-            progress=not (args.quiet or args.json), alignment=args.alignment, audio_context=args.audio_context,
-            batch_size=args.batch_size, workers=args.workers, precision=args.precision, compile=args.compile,
-            front_end_cache_gb=args.front_end_cache_gb))
+        r = train(args.dataset, args.out, train_options(args))
         if r["rank"]:  # under torchrun rank 0 reports
             return 0
         checkpoints = pointed(args.out)

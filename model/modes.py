@@ -8,6 +8,7 @@ hears in training): ``aligned`` the scan's own floor(T·16000/fps) samples; ``fu
 recording, as upstream encodes the whole ``_cut.wav``, the features cropped to the scan's T frames.
 Precision (fxh-train --precision): fp32, or autocast to bf16 or fp16 (fp16 with a gradient scaler).
 Checkpoint pointers: ``best`` (lowest validation loss) and ``last`` (the final epoch saved).
+Device ``auto``: cuda, then mps, then the CPU. The frozen front end's cache: at most 4 GiB by default.
 """
 
 FXH, UPSTREAM = "fxh", "upstream"
@@ -18,3 +19,5 @@ FP32, BF16, FP16 = "fp32", "bf16", "fp16"
 PRECISIONS = (FP32, BF16, FP16)
 LAST, BEST = "last", "best"
 POINTERS = (BEST, LAST)
+AUTO_DEVICE = "auto"  # fxh_model.device.pick_device
+FRONT_END_CACHE_BYTES = 4 * 2**30  # the front-end cache's default bound (``FaceXHuBERT.cache_front_end``)

@@ -15,6 +15,7 @@ from fxh_data.dataset.torch_dataset import BucketBatches, TorchDataset, pad_coll
 from fxh_model.modes import FULL, FXH, UPSTREAM  # noqa: E402
 from fxh_model.network.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
+from fxh_model.training.data import ConditionedSamples, collate  # noqa: E402
 from fxh_model.training.distributed import Distributed  # noqa: E402
 from fxh_model.training.loss import output_losses  # noqa: E402
 from fxh_model.training.trainer import Step, TrainOptions, open_dataset  # noqa: E402
@@ -212,22 +213,22 @@ def grads(step: Step, batch) -> dict[str, torch.Tensor]:
 
 @pytest.mark.parametrize("alignment", [FXH, UPSTREAM])
 def test_a_batch_gradient_is_the_mean_of_its_samples_gradients(prepared, alignment):
-    """Through the trainer's own step (TorchDataset, pad_collate, the per-sample losses), every
-    part trainable (the conv front end too), the whole recording as context."""
+    """Through the trainer's own data and step (ConditionedSamples, collate, the per-sample losses),
+    every part trainable (the conv front end too), the whole recording as context."""
     ds = open_dataset(prepared)
-    data = TorchDataset(prepared, "train", audio=FULL)
-    items = [data[i] for i in range(4)]
-    assert len({it["frames"] for it in items}) > 1 and len({len(it["audio"]) for it in items}) == 4
-    subjects = sorted({ds[it["key"]].subject for it in items})
+    keys = ds.split("train")[:4]
+    subjects = sorted({ds[k].subject for k in keys})
+    items = [ConditionedSamples(ds, keys, subjects, FULL)[i] for i in range(4)]
+    assert len({len(it.vertices) for it in items}) > 1 and len({len(it.audio) for it in items}) == 4
     opts = TrainOptions(encoder=TINY, freeze="none", alignment=alignment)
     torch.manual_seed(0)
     model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=TINY, freeze="none",
                                     alignment=alignment, emotions=ds.emotions, intensities=ds.intensities),
                         pretrained=False).eval()
     torch.nn.init.normal_(model.fc.weight, std=0.01)  # the zero init would leave the encoder without gradient
-    step = Step(model, ds, subjects, opts, Distributed(0, 1, torch.device("cpu")))
-    together = grads(step, pad_collate(items))
-    alone = [grads(step, pad_collate([it])) for it in items]
+    step = Step(model, opts, Distributed(0, 1, torch.device("cpu")))
+    together = grads(step, collate(items))
+    alone = [grads(step, collate([it])) for it in items]
     assert together.keys() == alone[0].keys() and any("feature_extractor" in k for k in together)
     means = {k: sum(a[k] for a in alone) / len(alone) for k in together}
     # relative per tensor; a gradient that is zero but for rounding (attention's key bias: softmax

@@ -22,7 +22,7 @@ from fxh_model.checkpoint import load_checkpoint, load_run, save_checkpoint  # n
 from fxh_model.modes import ALIGNED, FULL, FXH, LAST, UPSTREAM  # noqa: E402
 from fxh_model.network.encoder import DEFAULT_ENCODER, TINY  # noqa: E402
 from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig  # noqa: E402
-from fxh_model.training.trainer import Batches  # noqa: E402
+from fxh_model.training.data import ConditionedSamples  # noqa: E402
 
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40
@@ -134,7 +134,7 @@ class OneRecording:
         rng = np.random.default_rng(0)
         self.recording = (0.3 * rng.standard_normal(frames * 640 + extra)).astype(np.float32)
         self.sample = SimpleNamespace(
-            subject="A", emotion=0, intensity=None, vertices=np.zeros((frames, VERTICES, 3), np.float32),
+            key="k", subject="A", emotion=0, intensity=None, vertices=np.zeros((frames, VERTICES, 3), np.float32),
             template=np.zeros((VERTICES, 3), np.float32), audio=self.recording[: frames * 640],
             audio_full=self.recording)
 
@@ -148,13 +148,13 @@ def test_full_audio_context_encodes_the_whole_recording_and_keeps_the_first_T_fr
     ds = OneRecording(frames, extra)
     torch.manual_seed(0)
     model = FaceXHuBERT(ModelConfig(VERTICES, SUBJECTS, encoder=TINY, alignment=alignment), pretrained=False).eval()
-    full = Batches(ds, ["k"], SUBJECTS, torch.device("cpu"), FULL).item("k")
-    aligned = Batches(ds, ["k"], SUBJECTS, torch.device("cpu"), ALIGNED).item("k")
-    assert np.array_equal(full["audio"][0].numpy(), ds.recording)
-    assert np.array_equal(aligned["audio"][0].numpy(), ds.sample.audio)
+    full = ConditionedSamples(ds, ["k"], SUBJECTS, FULL)[0]
+    aligned = ConditionedSamples(ds, ["k"], SUBJECTS, ALIGNED)[0]
+    assert np.array_equal(full.audio.numpy(), ds.recording)
+    assert np.array_equal(aligned.audio.numpy(), ds.sample.audio)
     rec = torch.from_numpy(ds.recording)[None]
     with torch.no_grad():
-        got = model.encode(full["audio"], frames)
+        got = model.encode(full.audio[None], frames)
         if alignment == FXH:  # 40 samples of padding before the recording, as before the aligned samples
             x = (rec - rec.mean()) / torch.sqrt(rec.var(unbiased=False) + 1e-7)
             h = model.audio_encoder(torch.nn.functional.pad(x, (40, 0))).last_hidden_state[:, : 2 * frames]
@@ -164,9 +164,9 @@ def test_full_audio_context_encodes_the_whole_recording_and_keeps_the_first_T_fr
         assert want.shape == got.shape == (1, frames, 64)
         assert float((got - want).abs().max()) <= PARITY
         # what the encoder hears past the scan changes the features of the scan's own frames
-        assert not torch.allclose(got, model.encode(aligned["audio"], frames), atol=1e-4)
-    assert model.covered_frames(full["audio"].shape[-1], frames) == frames
-    short = model.covered_frames(aligned["audio"].shape[-1], frames)
+        assert not torch.allclose(got, model.encode(aligned.audio[None], frames), atol=1e-4)
+    assert model.covered_frames(full.audio.shape[-1], frames) == frames
+    short = model.covered_frames(aligned.audio.shape[-1], frames)
     assert short == (frames if alignment == FXH else frames - 1)  # upstream trains on T − 1
 
 
@@ -182,8 +182,8 @@ def test_the_prepared_dataset_gives_the_whole_recording(prepared):
         assert np.array_equal(s.audio_full[: len(s.audio)], s.audio), s.key
     assert any(len(s.audio_full) > len(s.audio) for s in samples)  # the synthetic corpus' audio runs past its scans
     s = max(samples, key=lambda s: len(s.audio_full) - len(s.audio))
-    item = Batches(ds, [s.key], [s.subject], torch.device("cpu"), FULL).item(s.key)
-    assert np.array_equal(item["audio"][0].numpy(), s.audio_full)
+    item = ConditionedSamples(ds, [s.key], [s.subject], FULL)[0]
+    assert np.array_equal(item.audio.numpy(), s.audio_full)
 
 
 @pytest.fixture(scope="module")

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fxh_data.dataset.manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest
-from fxh_data.dataset.records import RegionsRecord
+from fxh_data.dataset.manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest, manifest_samples
+from fxh_data.dataset.records import RegionsRecord, SampleRecord
 from fxh_data.dataset.remote import local_folder
 from fxh_data.dataset.shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 from fxh_data.errors import DatasetError
@@ -310,3 +310,9 @@ class PreparedDataset:
         start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
         return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
                       rec, audio, rec.get("intensity"))
+
+
+def sample_records(ds: PreparedDataset) -> dict[str, SampleRecord]:
+    """Each sample's record (subject, sentence, frames…) by key, from the manifest: no shard is
+    read, no vertex decoded."""
+    return {r.key: r for r in manifest_samples(ds.manifest)}

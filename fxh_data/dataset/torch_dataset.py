@@ -104,11 +104,11 @@ def pad_collate(items: list[dict]) -> Batch:
             for name in ("subject", "emotion", "intensity", "frames")}
     return Batch(keys=[it["key"] for it in items], **ints,
                  samples=torch.tensor([len(it["audio"]) for it in items], dtype=torch.int64),
-                 vertices=_padded([it["vertices"] for it in items]), audio=_padded([it["audio"] for it in items]),
+                 vertices=padded([it["vertices"] for it in items]), audio=padded([it["audio"] for it in items]),
                  template=torch.stack([it["template"] for it in items]))
 
 
-def _padded(tensors: list[torch.Tensor]) -> torch.Tensor:
+def padded(tensors: list[torch.Tensor]) -> torch.Tensor:
     """(B, max L_b, …): each (L_b, …) tensor, zeros past L_b. What ``pad_sequence(batch_first=True)``
     gives, writing each element once: it zero-fills the whole batch before copying the samples
     in, a second pass over the batch's vertices, the largest tensor of training. One tensor is

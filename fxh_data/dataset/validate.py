@@ -139,7 +139,8 @@ class Report:
         return {"dataset": self.folder, "ok": self.ok, "errors": self.errors, "checked": self.checked}
 
 
-def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, values: bool | None = None) -> Report:
+def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, values: bool | None = None,
+             manifest: dict | None = None) -> Report:
     """Check the prepared dataset in ``folder``: damage is reported, not raised. Returns a
     ``Report``: ``ok`` (True only when everything passes), ``errors`` (one line each, naming the
     file and the fault), ``checked`` (``shards``, ``samples``, ``bytes`` read). ``jobs``: shards
@@ -148,18 +149,21 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, 
     templates and statistics, file sizes, counts and splits, the tar index and the array headers)
     without hashing or reading the shards' data. ``values`` (default: as ``checksums``) adds, without
     hashing, each sample's contents: finite and within the bounds, the metadata member as the
-    index says (what ``fxh-train`` demands with ``checksums=False``)."""
+    index says (what ``fxh-train`` demands with ``checksums=False``). ``manifest``: the folder's
+    manifest as a ``PreparedDataset`` opened it (read and checked against the schema): neither read
+    nor checked against the schema again."""
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
+    checked = manifest is not None
     try:
-        manifest = read_manifest(path)  # bounded in size and depth before it is parsed
+        manifest = manifest if checked else read_manifest(path)  # bounded in size and depth before it is parsed
     except FileNotFoundError:
         rep.errors.append(f"{path}: missing")
         return rep
     except DatasetError as exc:  # too large, too deep, not JSON, not a regular file
         rep.errors.append(str(exc))
         return rep
-    errs = schema_errors(manifest)
+    errs = [] if checked else schema_errors(manifest)
     if errs:
         rep.errors.extend(f"{MANIFEST}: schema: {e}" for e in errs)
         return rep

@@ -150,3 +150,31 @@ def write_plot(folder: str, out: str, force: bool = False, progress=None) -> dic
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     write_bytes(out, png)
     return summary
+
+
+LOSS_INCHES = (6, 3.6)
+LOSS_DPI = 110
+
+
+def plot_losses(rows: list[dict], path: str) -> None:
+    """fxh-train's ``loss.png``: the train and (where there is one) val Huber loss per epoch, log
+    scale, written atomically. ``rows``: the run's metrics, each with ``epoch``, ``train_loss`` and
+    ``val_loss`` (None without a val split)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=LOSS_INCHES, dpi=LOSS_DPI)
+    ax = fig.subplots()
+    epochs = [r["epoch"] for r in rows]
+    ax.plot(epochs, [r["train_loss"] for r in rows], label="train", marker="o", ms=3)
+    if any(r["val_loss"] is not None for r in rows):
+        ax.plot(epochs, [r["val_loss"] for r in rows], label="val", marker="o", ms=3)
+    ax.set_xlabel("epoch")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.set_ylabel("Huber loss (normalised units)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    png = io.BytesIO()
+    fig.savefig(png, format="png")
+    write_bytes(path, png.getvalue())

@@ -266,7 +266,7 @@ def evaluate_checkpoint(checkpoint: str, ds: PreparedDataset, split: str, preset
     on a dataset unlike the training data. The output adds ``checkpoint``: {"path": the
     checkpoint's folder, "epoch", "pointers": the run's pointers that name it}."""
     from fxh_model.checkpoint import check_fits, dataset_terms, load_run, pointers_naming, resolve, weights_metadata
-    from fxh_model.training.trainer import pick_device
+    from fxh_model.device import pick_device
 
     weights, run = resolve(checkpoint, pointer)
     model, config, _ = load_run(weights, pick_device(device))

@@ -251,7 +251,7 @@ class Predictor:
             load_run,
             weights_metadata,
         )
-        from fxh_model.training.trainer import pick_device
+        from fxh_model.device import pick_device
 
         if released(source):
             if checkpoint:

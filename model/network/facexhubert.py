@@ -32,13 +32,12 @@ from torch import nn
 
 from fxh_data.corpora import BIWI_EMOTIONS
 from fxh_data.prepare.align import SAMPLE_RATE
-from fxh_model.modes import ALIGNMENTS, FXH, UPSTREAM
+from fxh_model.modes import ALIGNMENTS, FRONT_END_CACHE_BYTES, FXH, UPSTREAM
 from fxh_model.network.encoder import DEFAULT_ENCODER, freeze, load_encoder
 
 CONV_STRIDE = 320  # product of the conv front end's strides
 CONV_FIELD = 400  # its receptive field
 ENCODER_FPS = SAMPLE_RATE / CONV_STRIDE  # 50
-FRONT_END_CACHE_BYTES = 4 * 2**30  # the front-end cache's default bound (``cache_front_end``)
 
 
 @dataclass

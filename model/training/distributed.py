@@ -18,6 +18,7 @@ from torch import distributed as tdist
 from torch import nn
 
 from fxh_model.checkpoint import CheckpointError
+from fxh_model.training.rng import seed_everything
 
 
 class RankFailed(ValueError):
@@ -136,7 +137,5 @@ class Distributed:
         epoch's start) draws what the uninterrupted one drew. One process: untouched (it resumes
         from its checkpointed generators)."""
         if self.world > 1:
-            from fxh_model.training.trainer import seed_everything
-
             seed_everything(int(np.random.SeedSequence([seed, epoch, self.rank]).generate_state(1, np.uint64)[0]
                                 % 2**63))

@@ -17,22 +17,20 @@ import io
 import json
 import math
 import os
-import random
 import shutil
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields
 
-import numpy as np
 import torch
 from torch import nn
 
-from fxh_data.corpora import natural_key
 from fxh_data.dataset.manifest import CHECKSUM_FIELD
 from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.dataset.remote import local_folder
-from fxh_data.dataset.torch_dataset import NO_INTENSITY, Batch, BucketBatches, TorchDataset, pad_collate
+from fxh_data.dataset.torch_dataset import BucketBatches
 from fxh_data.errors import DatasetError
+from fxh_data.exports.plots import plot_losses
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
@@ -55,37 +53,15 @@ from fxh_model.checkpoint import (
     save_checkpoint,
     write_config,
 )
-from fxh_model.modes import ALIGNED, AUDIO_CONTEXTS, BF16, FP16, FP32, FXH, PRECISIONS
-from fxh_model.network.encoder import DEFAULT_ENCODER, FREEZE_PRESETS
-from fxh_model.network.facexhubert import FRONT_END_CACHE_BYTES, FaceXHuBERT, ModelConfig, emotion_input, one_hot
+from fxh_model.device import pick_device
+from fxh_model.modes import AUDIO_CONTEXTS, BF16, FP16, PRECISIONS
+from fxh_model.network.encoder import FREEZE_PRESETS
+from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
+from fxh_model.training.data import Batch, ConditionedSamples, collate, split_subjects
 from fxh_model.training.distributed import Distributed, lost_peer, peer_words
 from fxh_model.training.loss import output_losses, release_buffers
-
-
-@dataclass
-class TrainOptions:
-    encoder: str = DEFAULT_ENCODER
-    epochs: int = 100
-    lr: float = 1e-4
-    grad_accum: int = 1
-    seed: int = 0
-    device: str = "auto"
-    preset: str | None = None  # split preset; default: the dataset's
-    freeze: str = "paper"
-    gru_layers: int = 2
-    gru_hidden: int = 256
-    save_every: int = 1
-    resume: bool = False
-    progress: bool = True
-    alignment: str = FXH  # fxh or upstream (facexhubert's docstring)
-    audio_context: str = ALIGNED  # what the encoder hears: the scan's own samples, or the whole recording ("full")
-    batch_size: int = 1  # samples per step and process (the paper's: 1); the global batch is this × world size
-    workers: int = 0  # DataLoader worker processes (0: read in the training process)
-    precision: str = FP32  # fp32, bf16 or fp16 (autocast; fp16 with a gradient scaler)
-    compile: bool = False  # torch.compile the decoder
-    front_end_cache: bool = True  # keep the frozen conv front end's output per utterance (exact)
-    front_end_cache_gb: float = FRONT_END_CACHE_BYTES / 2**30  # at most this much of it (GiB)
-
+from fxh_model.training.options import TrainOptions, model_options
+from fxh_model.training.rng import restore_rng, rng_state, seed_everything
 
 AUTOCAST = {BF16: torch.bfloat16, FP16: torch.float16}  # fp32: no autocast
 SCALER = "scaler"  # the checkpoint state's entry for fp16's GradScaler
@@ -103,53 +79,6 @@ def adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr)
 
 
-def pick_device(name: str) -> torch.device:
-    if name != "auto":
-        return torch.device(name)
-    if torch.cuda.is_available():
-        return torch.device("cuda")
-    if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-        return torch.device("mps")
-    return torch.device("cpu")
-
-
-class Batches:
-    """Samples of a split as model inputs (batch 1), with each subject's conditioning: validation's
-    (training reads through ``TorchDataset``), which scores a subject unseen in training against
-    every training subject's conditioning. The audio is
-    the scan's own floor(T·16000/fps) samples (``audio_context`` ALIGNED) or the whole recording
-    they begin (FULL: as upstream encodes the whole ``_cut.wav``, the model crops to T frames)."""
-
-    def __init__(self, ds: PreparedDataset, keys: list[str], subjects: list[str], device: torch.device,
-                 audio_context: str = ALIGNED) -> None:
-        self.ds, self.keys, self.subjects, self.device = ds, keys, subjects, device
-        self.audio_context = audio_context
-
-    def __len__(self) -> int:
-        return len(self.keys)
-
-    def item(self, key: str) -> dict:
-        s = self.ds[key]
-        t = s.vertices.shape[0]
-        audio = s.audio if self.audio_context == ALIGNED else getattr(s, "audio_full", s.audio)
-        return {"key": key, "frames": t, "subject": s.subject, "audio": self._tensor(audio),
-                "vertices": self._tensor(s.vertices), "template": self._tensor(s.template),
-                "emotion": emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity).to(self.device)}
-
-    def _tensor(self, array: np.ndarray) -> torch.Tensor:
-        """(1, …) float32 tensor: one copy out of the read-only memory map, straight to the device."""
-        out = torch.empty((1, *array.shape), dtype=torch.float32)
-        out.numpy()[0] = array
-        return out.to(self.device)
-
-    def conditionings(self, subject: str) -> list[torch.Tensor]:
-        """The subject's own one-hot; for a subject unseen in training, each training subject's
-        (as upstream evaluates unseen subjects)."""
-        n = len(self.subjects)
-        idx = [self.subjects.index(subject)] if subject in self.subjects else range(n)
-        return [one_hot(i, n).to(self.device) for i in idx]
-
-
 class TrainingDiverged(Exception):
     """The loss or the weights stopped being finite (one line)."""
 
@@ -162,38 +91,6 @@ class ProcessLost(Exception):
 
 
 LOST_WORKER = "DataLoader worker (pid"  # how torch's RuntimeError on a DataLoader worker that died begins
-
-
-def seed_everything(seed: int) -> None:
-    """Seed every generator training draws from: torch's (CPU and CUDA), numpy's global one
-    (transformers draws hubert-base's SpecAugment masks from it) and Python's ``random``."""
-    torch.manual_seed(seed)  # every CUDA device too
-    np.random.seed(seed % 2**32)
-    random.seed(seed)
-
-
-def rng_state() -> tuple[dict[str, torch.Tensor], dict]:
-    """Every generator's state, as tensors (safetensors) and the JSON-able rest."""
-    kind, keys, pos, has_gauss, gauss = np.random.get_state()
-    version, internal, gauss_next = random.getstate()
-    tensors = {"rng.torch": torch.get_rng_state(), "rng.numpy": torch.from_numpy(keys.astype(np.int64)),
-               "rng.python": torch.tensor(internal, dtype=torch.int64)}
-    if torch.cuda.is_available():
-        tensors.update({f"rng.cuda.{i}": s for i, s in enumerate(torch.cuda.get_rng_state_all())})
-    return tensors, {"numpy": [kind, int(pos), int(has_gauss), float(gauss)], "python": [version, gauss_next]}
-
-
-def restore_rng(tensors: dict[str, torch.Tensor], rest: dict) -> None:
-    """Inverse of ``rng_state``; takes its entries out of ``tensors``."""
-    torch.set_rng_state(tensors.pop("rng.torch"))
-    kind, pos, has_gauss, gauss = rest["numpy"]
-    np.random.set_state((kind, tensors.pop("rng.numpy").numpy().astype(np.uint32), pos, has_gauss, gauss))
-    version, gauss_next = rest["python"]
-    random.setstate((version, tuple(tensors.pop("rng.python").tolist()), gauss_next))
-    cuda = [tensors.pop(k) for k in sorted((k for k in list(tensors) if k.startswith("rng.cuda.")),
-                                           key=lambda k: int(k.rsplit(".", 1)[1]))]
-    if cuda and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(cuda)
 
 
 def _checkpoint(model, optimizer, scaler: torch.amp.GradScaler, run: str, state: dict,
@@ -218,48 +115,26 @@ def _write_metrics(run: str, rows: list[dict]) -> None:
     plot_losses(rows, os.path.join(run, "loss.png"))
 
 
-def plot_losses(rows: list[dict], path: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
-    epochs = [r["epoch"] for r in rows]
-    ax.plot(epochs, [r["train_loss"] for r in rows], label="train", marker="o", ms=3)
-    if any(r["val_loss"] is not None for r in rows):
-        ax.plot(epochs, [r["val_loss"] for r in rows], label="val", marker="o", ms=3)
-    ax.set_xlabel("epoch")
-    ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.set_ylabel("Huber loss (normalised units)")
-    ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png")
-    plt.close(fig)
-    write_bytes(path, png.getvalue())
-
-
-def evaluate_loss(model, batches: Batches, dist: Distributed) -> float | None:
-    """The mean over ``batches``' samples of each one's loss (averaged over its conditionings);
-    None for an empty split. Each process scores its share of the samples (``Distributed.share``:
+def evaluate_loss(model, data: ConditionedSamples, dist: Distributed) -> float | None:
+    """The mean over ``data``'s samples of each one's loss (averaged over its subject rows); None
+    for an empty split. Each process scores its share of the samples (``Distributed.share``:
     every world-th) and the sums are added across processes, so under torchrun the value is the
     single process's up to the order of the additions."""
-    if not len(batches):
+    if not len(data):
         return None
     model.eval()
     total = 0.0
-    mine = dist.share(batches.keys)
+    mine = dist.share(range(len(data)))
     with torch.no_grad():
-        for key in mine:
-            b = batches.item(key)
-            conds = batches.conditionings(b["subject"])
-            feats = model.encode(b["audio"], b["frames"])
-            n = model.covered_frames(b["audio"].shape[-1], b["frames"])
-            total += sum(float(output_losses(model.decode_hidden(feats, c, b["emotion"])[0], model.fc, b["template"],
-                                             b["vertices"], [n])) for c in conds) / len(conds)
+        for i in mine:
+            it = data[i]
+            audio, frames = it.audio[None].to(dist.device), len(it.vertices)
+            emotion, template, vertices = (t[None].to(dist.device) for t in (it.emotion, it.template, it.vertices))
+            feats = model.encode(audio, frames)
+            n = model.covered_frames(audio.shape[-1], frames)
+            rows = it.subject.to(dist.device)
+            total += sum(float(output_losses(model.decode_hidden(feats, row[None], emotion)[0], model.fc, template,
+                                             vertices, [n])) for row in rows) / len(rows)
     total, count = dist.sum(total, len(mine))
     return total / count
 
@@ -268,15 +143,46 @@ def open_dataset(dataset: str) -> PreparedDataset:
     """The prepared dataset, once every check of validate but the hashing passes: schema, the
     manifest's checksum, templates and statistics, file sizes, the tar index, array headers, and
     every sample's values (finite, within validate's bounds: a finite vertex 10²⁰ away trains to a
-    loss of 10¹⁷) and metadata. The shards are read, not hashed: hashing is ``fxh-data validate``'s."""
+    loss of 10¹⁷) and metadata. The shards are read, not hashed: hashing is ``fxh-data validate``'s.
+    The manifest is read and checked against its schema once, by the reader."""
     from fxh_data.dataset.validate import validate
 
-    errors = validate(dataset, checksums=False, values=True).errors
+    try:
+        ds = PreparedDataset(dataset)
+    except DatasetError:
+        ds = None  # validate names the fault as it does for every other one
+    errors = validate(dataset, checksums=False, values=True, manifest=None if ds is None else ds.manifest).errors
     if errors:
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise DatasetError(f"{dataset}: not a usable prepared dataset: {errors[0]}{more}; "
                            f"fxh-data validate {dataset} lists every fault")
-    return PreparedDataset(dataset)
+    return ds or PreparedDataset(dataset)  # what the reader refused, validate passed: the reader's word
+
+
+@dataclass
+class Progress:
+    """Where a run stands: the epoch being trained, the metrics of those done, the best val loss
+    so far and the epoch of the last checkpoint (None before the first)."""
+
+    epoch: int = 1
+    rows: list[dict] = field(default_factory=list)
+    best: float = math.inf
+    saved: int | None = None
+
+    def pointers(self, val: float | None, opts: TrainOptions) -> tuple[str, ...]:
+        """The checkpoint pointers this epoch moves, best before last (a kill between the two
+        leaves last one epoch behind, and resuming from it redoes that epoch and both); notes a
+        better val loss."""
+        improved = val is not None and val < self.best
+        if improved:
+            self.best = val
+        best = improved or (val is None and self.epoch == opts.epochs)
+        last = self.epoch % opts.save_every == 0 or self.epoch == opts.epochs
+        return tuple(name for name, moved in ((BEST, best), (LAST, last)) if moved)
+
+    def state(self) -> dict:
+        """What a checkpoint records of it."""
+        return {"epoch": self.epoch, "best_val": None if self.best == math.inf else self.best, "metrics": self.rows}
 
 
 def train(dataset: str, run: str, opts: TrainOptions) -> dict:
@@ -288,6 +194,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     split, and rank 0 alone writes the run. A global batch larger than the train split is refused."""
     from fxh_data.progress import bar as progress_bar
 
+    # setup: the dataset, its split, this process's place in the run, the run folder (rank 0's)
     _check_options(opts)
     dataset = local_folder(dataset, progress=opts.progress)  # a URL: its verified local cache
     ds = open_dataset(dataset)
@@ -295,108 +202,125 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
         raise ValueError(f"{dataset}: the {preset} train split is empty")
-    subjects = sorted({ds[k].subject for k in train_keys}, key=natural_key)
+    subjects = split_subjects(ds, train_keys)
     dist = Distributed.start(pick_device(opts.device))
-    device = dist.device
     seed_everything(opts.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
-    try:
+    with contextlib.ExitStack() as held:
+        held.callback(dist.stop)
+        held.callback(release_buffers)
         _check_batch(opts.batch_size, dist.world, len(train_keys), preset)  # before the run folder is made
-        with OutputFolder(run, "run") if dist.rank == 0 else contextlib.nullcontext() as folder:
-            try:
-                model, config, resumed = dist.agree(lambda: _start(ds, dataset, run, opts, preset, subjects),
-                                                    lambda r: 0 if r[2] is None else r[2][2]["epoch"], run)
-            except BaseException:
-                if folder is not None:
-                    folder.remove_if_created()  # a folder made for nothing goes again
-                raise
-            if dist.rank == 0:
-                if resumed is None:
-                    _begin(folder, run, ds, config)
-                else:
-                    remove_unreferenced(run)  # what a killed save left
-            model.to(device)
-            params = [p for p in model.parameters() if p.requires_grad]
-            optimizer = adam(params, opts.lr)
-            # fp16's loss scale carries across epochs, and across a resume (from its checkpoint)
-            scaler = torch.amp.GradScaler(device.type, enabled=opts.precision == FP16)
-            start_epoch, rows, best, saved = 1, [], float("inf"), None
-            if resumed is not None:
-                weights, tensors, st = resumed
-                load_into(model, weights, WEIGHTS)
-                restore_rng(tensors, st["rng"])
-                expected = _hyperparameters(optimizer)
-                load_optimizer(optimizer, tensors, st["optimizer"])
-                _check_hyperparameters(_hyperparameters(optimizer), expected)
-                if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
-                    scaler.load_state_dict(st[SCALER])
-                start_epoch, rows, saved = st["epoch"] + 1, st["metrics"], st["epoch"]
-                best = float("inf") if st["best_val"] is None else st["best_val"]
-            if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
-                model.cache_front_end(max_bytes=int(opts.front_end_cache_gb * 2**30))
-            step = Step(model, ds, subjects, opts, dist)
-            runner = dist.wrap(step)
-            data = TorchDataset(dataset, "train", preset, audio=opts.audio_context)
-            sampler = BucketBatches(data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
-            loader = torch.utils.data.DataLoader(
-                data, batch_sampler=sampler, collate_fn=pad_collate, num_workers=opts.workers,
-                pin_memory=device.type == "cuda", persistent_workers=opts.workers > 0,
-                generator=torch.Generator().manual_seed(opts.seed))  # its seed draw leaves the global generator alone
-            val_b = Batches(ds, val_keys, subjects, device, opts.audio_context)
-            bar = progress_bar(total=max(0, opts.epochs - start_epoch + 1) * len(train_keys), desc="train",
-                               unit="seq", disable=not opts.progress or dist.rank != 0)
-            epoch = start_epoch
-            try:
-                for epoch in range(start_epoch, opts.epochs + 1):
-                    t0 = time.perf_counter()
-                    dist.seed_epoch(opts.seed, epoch)
-                    sampler.set_epoch(epoch)
-                    train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, epoch, opts,
-                                              saved, bar)
-                    val = evaluate_loss(model, val_b, dist)
-                    if val is not None and not math.isfinite(val):
-                        raise TrainingDiverged(_diverged(f"the validation loss is {val}", epoch, saved))
-                    if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
-                        raise TrainingDiverged(_diverged("a weight is no longer finite", epoch, saved))
-                    rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
-                                 "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
-                    improved = val is not None and val < best
-                    if improved:
-                        best = val
-                    # best before last: a kill between the two leaves last one epoch behind, and resuming
-                    # from it redoes that epoch and both pointers
-                    pointers = []
-                    if improved or (val is None and epoch == opts.epochs):
-                        pointers.append(BEST)
-                    if epoch % opts.save_every == 0 or epoch == opts.epochs:
-                        pointers.append(LAST)
-                    if dist.rank == 0:
-                        _write_metrics(run, rows)  # before the checkpoint: they never lack one of its epochs
-                        if pointers:
-                            _checkpoint(model, optimizer, scaler, run, {
-                                "epoch": epoch, "best_val": None if best == float("inf") else best, "metrics": rows},
-                                tuple(pointers))
-                    saved = epoch if LAST in pointers else saved
-                    if dist.rank == 0 and pointers:
-                        crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
-            except RuntimeError as exc:  # torch's word (its SIGCHLD handler's, at any point) on a lost worker
-                if str(exc).startswith(LOST_WORKER):
-                    raise ProcessLost(f"epoch {epoch}: {str(exc).strip()} (killed, or out of memory): "
-                                      f"{_kept(saved)}; rerun with --resume") from None
-                if lost_peer(exc, dist.world):  # a collective whose peer died: the transport's first line says how
-                    raise ProcessLost(f"epoch {epoch}: another process of this torchrun run was lost "
-                                      f"({peer_words(exc)}): {_kept(saved)}; rerun the "
-                                      "same torchrun command with --resume") from None
-                raise
-            bar.close()
-            utterances, cached = model.front_end_cached()
-    finally:
-        release_buffers()
-        dist.stop()
+        folder = held.enter_context(OutputFolder(run, "run")) if dist.rank == 0 else None
+        model, resumed = _open_run(folder, ds, dataset, run, opts, preset, subjects, dist)
+        model.to(dist.device)
+        params = [p for p in model.parameters() if p.requires_grad]
+        optimizer = adam(params, opts.lr)
+        # fp16's loss scale carries across epochs, and across a resume (from its checkpoint)
+        scaler = torch.amp.GradScaler(dist.device.type, enabled=opts.precision == FP16)
+
+        # resume: weights, optimiser, generators and loss scale where the checkpoint left them
+        progress = Progress() if resumed is None else _resume(model, optimizer, scaler, resumed)
+        if opts.front_end_cache and "conv" in FREEZE_PRESETS[opts.freeze]:
+            model.cache_front_end(max_bytes=int(opts.front_end_cache_gb * 2**30))
+        step = Step(model, opts, dist)
+        runner = dist.wrap(step)
+        train_data = ConditionedSamples(ds, train_keys, subjects, opts.audio_context)
+        val_data = ConditionedSamples(ds, val_keys, subjects, opts.audio_context)
+        sampler = BucketBatches(train_data.frames(), opts.batch_size, opts.seed, dist.rank, dist.world)
+        loader = torch.utils.data.DataLoader(
+            train_data, batch_sampler=sampler, collate_fn=collate, num_workers=opts.workers,
+            pin_memory=dist.device.type == "cuda", persistent_workers=opts.workers > 0,
+            generator=torch.Generator().manual_seed(opts.seed))  # its seed draw leaves the global generator alone
+        bar = progress_bar(total=max(0, opts.epochs - progress.epoch + 1) * len(train_keys), desc="train",
+                           unit="seq", disable=not opts.progress or dist.rank != 0)
+
+        with _lost_processes(progress, dist.world):
+            for epoch in range(progress.epoch, opts.epochs + 1):
+                # epoch: a pass over the train split in its seeded order, then the val loss
+                progress.epoch, t0 = epoch, time.perf_counter()
+                dist.seed_epoch(opts.seed, epoch)
+                sampler.set_epoch(epoch)
+                train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, opts, progress, bar)
+                val = evaluate_loss(model, val_data, dist)
+                _check_finite(val, params, progress)
+                progress.rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
+                                      "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+
+                # save: the metrics, then (every --save-every epochs, and on a better val loss) a checkpoint
+                pointers = progress.pointers(val, opts)
+                if dist.rank == 0:
+                    _write_metrics(run, progress.rows)  # before the checkpoint: they never lack one of its epochs
+                    if pointers:
+                        _checkpoint(model, optimizer, scaler, run, progress.state(), pointers)
+                progress.saved = epoch if LAST in pointers else progress.saved
+                if dist.rank == 0 and pointers:
+                    crash_point("checkpoint")  # for the tests: a kill or a signal right after a checkpoint
+        bar.close()
+        utterances, cached = model.front_end_cached()
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
-            "device": str(device), "world_size": dist.world, "rank": dist.rank,
-            "best_val": None if best == float("inf") else best, "metrics": rows,
+            "device": str(dist.device), "world_size": dist.world, "rank": dist.rank,
+            "best_val": progress.state()["best_val"], "metrics": progress.rows,
             "front_end_cache": {"utterances": utterances, "bytes": cached}}
+
+
+def _open_run(folder: OutputFolder | None, ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions,
+              preset: str, subjects: list[str], dist: Distributed) -> tuple[FaceXHuBERT, tuple | None]:
+    """The model and the checkpoint to resume from (``_start``), agreed on by every process; then
+    on rank 0 (which holds ``folder``) a new run begun, or what a killed save of a resumed one left
+    removed. A folder made for a run that could not start goes again."""
+    try:
+        model, config, resumed = dist.agree(lambda: _start(ds, dataset, run, opts, preset, subjects),
+                                            lambda r: 0 if r[2] is None else r[2][2]["epoch"], run)
+    except BaseException:
+        if folder is not None:
+            folder.remove_if_created()
+        raise
+    if folder is not None:
+        if resumed is None:
+            _begin(folder, run, ds, config)
+        else:
+            remove_unreferenced(run)
+    return model, resumed
+
+
+def _resume(model: FaceXHuBERT, optimizer, scaler: torch.amp.GradScaler, resumed: tuple) -> Progress:
+    """The checkpoint ``resumed`` (weights, tensors, state) loaded into the model, the generators,
+    the optimiser (its hyper-parameters checked against the run's options) and fp16's scaler."""
+    weights, tensors, st = resumed
+    load_into(model, weights, WEIGHTS)
+    restore_rng(tensors, st["rng"])
+    expected = _hyperparameters(optimizer)
+    load_optimizer(optimizer, tensors, st["optimizer"])
+    _check_hyperparameters(_hyperparameters(optimizer), expected)
+    if st.get(SCALER):  # a checkpoint of fp32, bf16, or of a version before it was kept: none
+        scaler.load_state_dict(st[SCALER])
+    best = math.inf if st["best_val"] is None else st["best_val"]
+    return Progress(st["epoch"] + 1, st["metrics"], best, st["epoch"])
+
+
+def _check_finite(val: float | None, params: list[nn.Parameter], progress: Progress) -> None:
+    """TrainingDiverged (one line) for a val loss or a weight that is no longer finite."""
+    if val is not None and not math.isfinite(val):
+        raise TrainingDiverged(_diverged(f"the validation loss is {val}", progress))
+    if not all(bool(torch.isfinite(p).all()) for p in params):  # the last step of the epoch overflowed
+        raise TrainingDiverged(_diverged("a weight is no longer finite", progress))
+
+
+@contextlib.contextmanager
+def _lost_processes(progress: Progress, world: int):
+    """Inside: torch's RuntimeError on a DataLoader worker that died (its SIGCHLD handler's, at any
+    point), or a collective whose torchrun peer died, becomes ProcessLost (one line)."""
+    try:
+        yield
+    except RuntimeError as exc:
+        if str(exc).startswith(LOST_WORKER):
+            raise ProcessLost(f"epoch {progress.epoch}: {str(exc).strip()} (killed, or out of memory): "
+                              f"{_kept(progress.saved)}; rerun with --resume") from None
+        if lost_peer(exc, world):  # the transport's first line says how
+            raise ProcessLost(f"epoch {progress.epoch}: another process of this torchrun run was lost "
+                              f"({peer_words(exc)}): {_kept(progress.saved)}; rerun the "
+                              "same torchrun command with --resume") from None
+        raise
 
 
 def _check_options(opts: TrainOptions) -> None:
@@ -431,8 +355,7 @@ class Step(nn.Module):
     """One batch's forward pass and per-sample losses, as the module DistributedDataParallel wraps
     (its forward is what DDP synchronises the backward of)."""
 
-    def __init__(self, model: FaceXHuBERT, ds: PreparedDataset, subjects: list[str], opts: TrainOptions,
-                 dist: Distributed) -> None:
+    def __init__(self, model: FaceXHuBERT, opts: TrainOptions, dist: Distributed) -> None:
         super().__init__()
         self.model = model
         self.device = dist.device
@@ -440,30 +363,18 @@ class Step(nn.Module):
         if self.autocast is not None and not _autocasts(self.device, self.autocast):
             raise ValueError(f"--precision {opts.precision}: this torch has no {opts.precision} autocast on "
                              f"{self.device.type}; use --precision fp32 or another device")
-        # a training subject's one-hot per dataset subject (TorchDataset's index); others have no row used
-        eye = torch.eye(len(subjects))
-        self.subject_rows = torch.stack([eye[subjects.index(s)] if s in subjects else torch.zeros(len(subjects))
-                                         for s in ds.subjects])
-        self.emotions, self.intensities = ds.emotions, ds.intensities
         self.decode_hidden = torch.compile(model.decode_hidden) if opts.compile else model.decode_hidden
-
-    def conditioning(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, n_subjects) one-hots and (B, n_emotions + n_intensities) emotion inputs."""
-        emotion = torch.cat([emotion_input(self.emotions, self.intensities, e, None if i == NO_INTENSITY else i)
-                             for e, i in zip(batch.emotion.tolist(), batch.intensity.tolist(), strict=True)])
-        return self.subject_rows[batch.subject].to(self.device), emotion.to(self.device)
 
     def forward(self, batch: Batch) -> torch.Tensor:
         """(B,) float32: each sample's loss, the mean over the frames its audio reaches (all of them
         with the fxh alignment; upstream's min(T, pairs), the scan cropped as upstream does:
         ``FaceXHuBERT.covered_frames``)."""
         m = self.model
-        subject, emotion = self.conditioning(batch)
         frames = batch.frames.tolist()
         with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
             feats = m.encode_batch(batch.audios(), frames, batch.keys)
             lengths = batch.frames if len(set(frames)) > 1 else None
-            hidden = self.decode_hidden(feats, subject, emotion, lengths=lengths)[0]
+            hidden = self.decode_hidden(feats, batch.subject, batch.emotion, lengths=lengths)[0]
             covered_n = [m.covered_frames(n, t) for n, t in zip(batch.samples.tolist(), frames, strict=True)]
             return output_losses(hidden, m.fc, batch.template, batch.vertices, covered_n)
 
@@ -478,13 +389,13 @@ def _autocasts(device: torch.device, dtype: torch.dtype) -> bool:
 
 
 def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, scaler, loader, sampler: BucketBatches,
-                 epoch: int, opts: TrainOptions, saved: int | None, bar) -> float:
+                 opts: TrainOptions, progress: Progress, bar) -> float:
     """One pass over the train split in the epoch's seeded order (``BucketBatches``); returns the
     mean loss over its samples. A batch's loss is the mean of its samples' (so its gradient is the
     mean of theirs); ``grad_accum`` batches make one optimiser step. ``runner``: ``step``, or it
     wrapped in DistributedDataParallel; ``scaler``: fp16's gradient scaler (a no-op otherwise).
-    ``saved``: the epoch of the last checkpoint, for the
-    message should the loss stop being finite."""
+    ``progress``: the epoch, and that of the last checkpoint, for the message should the loss stop
+    being finite."""
     step.model.train()
     weights = sampler.weights()
     total, count = 0.0, 0
@@ -499,7 +410,7 @@ def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, sc
             if not dist.all_true(not bad):  # stop before the step: nothing of this epoch reaches a checkpoint
                 what = f"the training loss on {bad[0][0]} is {bad[0][1]}" if bad else \
                     "the training loss of another process's sample is not finite"
-                raise TrainingDiverged(_diverged(what, epoch, saved))
+                raise TrainingDiverged(_diverged(what, progress))
             loss = losses.mean() if weight == 1 else losses.mean() * weight
             scaler.scale(loss / opts.grad_accum).backward()
         if stepping:
@@ -511,7 +422,7 @@ def _train_epoch(step: Step, runner: nn.Module, dist: Distributed, optimizer, sc
             count += len(batch.keys)
         bar.update(len(batch.keys) * dist.world)
         # drawn at the bar's pace (10 s in logs)
-        bar.set_postfix(epoch=epoch, loss=f"{total / max(count, 1):.3g}", refresh=False)
+        bar.set_postfix(epoch=progress.epoch, loss=f"{total / max(count, 1):.3g}", refresh=False)
     total, count = dist.sum(total, count)
     return total / count
 
@@ -528,10 +439,9 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise ValueError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
                          f"--epochs {last['epoch'] + 1} or more continues it")
     if last is None:
-        model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
-                                        freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
-                                        output_fps=ds.manifest["fps"], alignment=opts.alignment,
-                                        emotions=ds.emotions, intensities=ds.intensities))
+        model = FaceXHuBERT(ModelConfig(**model_options(opts), n_vertices=ds.manifest["vertices"], subjects=subjects,
+                                        output_fps=ds.manifest["fps"], emotions=ds.emotions,
+                                        intensities=ds.intensities))
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
             "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
@@ -559,11 +469,13 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
     return FaceXHuBERT(ModelConfig(**config["model"]), pretrained=False), config, checkpoint
 
 
-# What a resumed run must keep for its weights to be those of an uninterrupted run (the model's
-# own architecture comes from its config); epochs may grow, and how it reads or where it runs may
-# change. Options a run config of an earlier version lacks are taken at their defaults.
-_KEPT_ON_RESUME = ("encoder", "lr", "grad_accum", "seed", "freeze", "gru_layers", "gru_hidden", "alignment",
-                   "audio_context", "batch_size", "precision", "front_end_cache")
+# What a resumed run may change (how far it trains, how it reads, where it runs); every other
+# option must stay what the run was started with for its weights to be those of an uninterrupted
+# run (the model's own architecture comes from its config). The preset is checked with the dataset.
+# Options a run config of an earlier version lacks are taken at their defaults.
+_CHANGE_ON_RESUME = ("epochs", "device", "preset", "save_every", "resume", "progress", "workers", "compile",
+                     "front_end_cache_gb")
+_KEPT_ON_RESUME = tuple(f.name for f in fields(TrainOptions) if f.name not in _CHANGE_ON_RESUME)
 
 
 def _check_same_training(run: str, trained: dict, opts: TrainOptions) -> None:
@@ -612,5 +524,5 @@ def _kept(saved: int | None) -> str:
     return "no checkpoint was written" if saved is None else f"the checkpoint of epoch {saved} is kept"
 
 
-def _diverged(what: str, epoch: int, saved: int | None) -> str:
-    return f"epoch {epoch}: {what}: training diverged (a lower --lr may help); {_kept(saved)}"
+def _diverged(what: str, progress: Progress) -> str:
+    return f"epoch {progress.epoch}: {what}: training diverged (a lower --lr may help); {_kept(progress.saved)}"
