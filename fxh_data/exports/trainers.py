@@ -49,7 +49,7 @@ import numpy as np
 from fxh_data.assets import ROOT as ASSETS
 from fxh_data.corpora import BIWI_EMOTIONS
 from fxh_data.corpora.biwi import BIWI_VERTICES
-from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset, sample_records
 from fxh_data.errors import DatasetError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
@@ -144,14 +144,16 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     check_wav_subtype(wav_subtype)
     keys = keys or ds.keys()
     offered = len(keys)
+    records = sample_records(ds)  # the names come from the manifest: no sample decoded
     if naming == "codetalker":
-        keys = [k for k in keys if ds.emotions[ds[k].emotion] == BIWI_EMOTIONS[1]]
+        keys = [k for k in keys if ds.emotions[records[k].emotion] == BIWI_EMOTIONS[1]]
     else:
-        unnamed = [k for k in keys if ds[k].sentence is None]
+        unnamed = [k for k in keys if records[k].sentence is None]
         if unnamed:
             raise DatasetError(f"{dataset}: sample {unnamed[0]} has no sentence id, which the {naming} naming puts "
                                "in its file names")
-    names = {key: export_name(ds[key].subject, ds[key].meta["sequence"], ds[key].sentence, naming) for key in keys}
+    names = {key: export_name(records[key].subject, records[key].sequence, records[key].sentence, naming)
+             for key in keys}
     root, topology = layout["folder"], layout["topology"]
     regions = ["lve", "fdd"] if ds.manifest["vertices"] == BIWI_VERTICES else []
     files = [f"{d}/{n}.{ext}" for n in names.values() for d, ext in (("wav", "wav"), ("vertices_npy", "npy"))]
