@@ -19,6 +19,7 @@ from torch import nn
 
 from fxh_data.errors import FxhError
 from fxh_model.checkpoint import CheckpointError
+from fxh_model.training.rng import seed_everything
 
 
 class RankFailed(FxhError):
@@ -137,7 +138,5 @@ class Distributed:
         epoch's start) draws what the uninterrupted one drew. One process: untouched (it resumes
         from its checkpointed generators)."""
         if self.world > 1:
-            from fxh_model.training.trainer import seed_everything
-
             seed_everything(int(np.random.SeedSequence([seed, epoch, self.rank]).generate_state(1, np.uint64)[0]
                                 % 2**63))
