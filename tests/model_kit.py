@@ -9,6 +9,10 @@ import torch
 
 from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
 
+# fxh-train's fast settings: a frozen tiny encoder, a 16-unit GRU, the codetalker preset's 4 training sequences
+TINY_ARGS = ["--encoder", "tiny", "--lr", "1e-3", "--freeze", "all", "--gru-hidden", "16", "--preset", "codetalker",
+             "--quiet"]
+
 
 def random_decoder_model(alignment: str, vertices: int) -> FaceXHuBERT:
     """The tiny encoder and a decoder with seeded random weights (the trained one starts at zero,

@@ -215,7 +215,7 @@ def test_a_model_option_added_as_contributing_says_reaches_help_the_run_config_a
                                *args], env=env, capture_output=True, text=True, timeout=600)
 
     shown = fxh_train("--help")
-    assert shown.returncode == 0 and "--emotion-bias  a bias on the emotion projection\n" in shown.stdout
+    assert shown.returncode == 0 and re.search(r"\n  --emotion-bias +a bias on the emotion projection\n", shown.stdout)
     run = str(tmp_path / "run")
     trained = fxh_train(prepared, "-o", run, "--epochs", "1", "--emotion-bias", *TINY_ARGS)
     assert trained.returncode == 0, trained.stderr

@@ -22,6 +22,7 @@ safetensors_torch = pytest.importorskip("safetensors.torch")
 
 from conftest import corpus_archives  # noqa: E402
 from kit import noise_audio, one_line, tree, wait_for, wav_bytes, write_vocaset  # noqa: E402
+from model_kit import TINY_ARGS  # noqa: E402
 
 from fxh_cli.evaluate import main as eval_main  # noqa: E402
 from fxh_cli.predict import main as predict_main  # noqa: E402
@@ -34,8 +35,6 @@ from fxh_model.training.trainer import TrainOptions, train  # noqa: E402
 
 # Fast settings: a frozen tiny encoder, a 16-unit GRU, the codetalker preset's 4 training sequences.
 TINY = dict(encoder="tiny", lr=1e-3, freeze="all", gru_hidden=16, preset="codetalker", progress=False)
-TINY_ARGS = ["--encoder", "tiny", "--lr", "1e-3", "--freeze", "all", "--gru-hidden", "16", "--preset", "codetalker",
-             "--quiet"]
 FXH_TRAIN = os.path.join(os.path.dirname(sys.executable), "fxh-train")
 
 

@@ -15,6 +15,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 from kit import wav_bytes  # noqa: E402
+from model_kit import TINY_ARGS  # noqa: E402
 
 from fxh_cli.predict import main as predict_main  # noqa: E402
 from fxh_cli.train import main as train_main  # noqa: E402
@@ -27,9 +28,6 @@ from fxh_model.training.data import ConditionedSamples  # noqa: E402
 SUBJECTS = ["A", "B", "C"]
 VERTICES = 40
 PARITY = 1e-5  # float32, the same operations in another order
-# fast settings: a frozen tiny encoder, a 16-unit GRU, the codetalker preset's 4 training sequences
-TINY_ARGS = ["--encoder", "tiny", "--lr", "1e-3", "--freeze", "all", "--gru-hidden", "16", "--preset", "codetalker",
-             "--quiet"]
 
 
 def upstream_features(encoder, audio: torch.Tensor, frames: int) -> torch.Tensor:
