@@ -26,6 +26,7 @@ import shutil
 
 import torch
 
+from fxh_data.dataset.records import Manifest
 from fxh_data.errors import InputError
 from fxh_data.io.archive import file_kind, open_regular
 from fxh_data.io.atomic import write_json
@@ -298,13 +299,17 @@ def resolve(checkpoint: str, pointer: str | None = None) -> tuple[str, str]:
 def dataset_terms(dataset: dict) -> dict:
     """What a model's numbers mean, from a manifest or a run's ``config.json["dataset"]``: vertex
     count, frame rate and normalisation recipe."""
-    return {"vertices": dataset["vertices"], "fps": dataset["fps"], "recipe": dataset["normalisation"]["recipe"]}
+    return _terms(dataset["vertices"], dataset["fps"], dataset["normalisation"]["recipe"])
 
 
-def check_fits(trained: dict, manifest: dict, checkpoint: str, dataset: str) -> None:
+def _terms(vertices: int, fps: int, recipe: str) -> dict:
+    return {"vertices": vertices, "fps": fps, "recipe": recipe}
+
+
+def check_fits(trained: dict, manifest: Manifest, checkpoint: str, dataset: str) -> None:
     """Refuse a dataset unlike the one the model learnt from (``trained``: ``dataset_terms``): on
     another vertex count, frame rate or normalisation its outputs and metrics mean nothing."""
-    have = dataset_terms(manifest)
+    have = _terms(manifest.vertices, manifest.fps, manifest.normalisation.recipe)
     if have != trained:
         raise CheckpointError(f"{checkpoint} was trained on {_describe(trained)}, but {dataset} has {_describe(have)}: "
                               "use a dataset prepared the same way")

@@ -1,4 +1,5 @@
 
+import json
 import os
 import pickle
 
@@ -7,7 +8,9 @@ import pytest
 from conftest import corpus_archives
 
 from fxh_cli.data import main
+from fxh_data.dataset.manifest import MANIFEST, load_manifest
 from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.records import Manifest, SampleRecord
 from fxh_data.errors import DatasetError
 
 
@@ -16,7 +19,7 @@ def test_random_access_is_zero_copy(prepared):
     keys = ds.keys()
     s = ds[keys[-1]]
     assert isinstance(s.vertices, np.memmap) and not s.vertices.flags.writeable
-    base = ds._maps[s.meta["shard"]]
+    base = ds._maps[s.meta.shard]
     assert np.shares_memory(s.vertices, base) and np.shares_memory(s.audio, base)
     assert s.vertices.ctypes.data % 64 == 0 and s.audio.ctypes.data % 64 == 0
     assert ds[len(keys) - 1].key == keys[-1]
@@ -72,13 +75,13 @@ def test_a_folder_rebuilt_under_a_reader_is_never_decoded_with_the_old_manifest(
     first = ds[0]
     vertices, raw = np.array(first.vertices), ds.to_raw(first.subject, first.vertices)
     last = ds.keys()[-1]
-    assert ds.manifest["samples"][-1]["shard"] != first.meta["shard"]  # one shard mapped, one not yet
+    assert ds.manifest.samples[-1].shard != first.meta.shard  # one shard mapped, one not yet
     old_stats = ds.stats(first.subject)
-    sizes = [sh["size"] for sh in ds.manifest["shards"]]
+    sizes = [sh.size for sh in ds.manifest.shards]
     # another recipe: the same shards' sizes, other statistics (the old reader decoded it silently)
     _rebuild(corpus_archives(tiny_corpus), prepared_copy, "--recipe", "isotropic")
     fresh = PreparedDataset(prepared_copy)
-    assert [sh["size"] for sh in fresh.manifest["shards"]] == sizes
+    assert [sh.size for sh in fresh.manifest.shards] == sizes
     assert not np.array_equal(fresh.stats(first.subject).scale, old_stats.scale)
     # the shard mapped before the rebuild still reads the build that was opened, exactly
     assert np.array_equal(ds[0].vertices, vertices) and np.array_equal(ds.to_raw(first.subject, ds[0].vertices), raw)
@@ -111,13 +114,13 @@ def test_a_folder_rebuilt_with_fewer_samples_under_a_torch_dataset(tiny_corpus, 
 
 def test_a_shard_of_another_size_or_kind_is_one_line(prepared_copy):
     ds = PreparedDataset(prepared_copy)
-    shard = ds.manifest["shards"][-1]
-    path = os.path.join(prepared_copy, shard["name"])
-    os.truncate(path, shard["size"] - 512)  # damaged before it was opened
+    shard = ds.manifest.shards[-1]
+    path = os.path.join(prepared_copy, shard.name)
+    os.truncate(path, shard.size - 512)  # damaged before it was opened
     ds = PreparedDataset(prepared_copy)
     with pytest.raises(DatasetError) as err:
         ds[-1]
-    assert str(err.value) == (f"{path}: {shard['size'] - 512} bytes, the manifest says {shard['size']}; "
+    assert str(err.value) == (f"{path}: {shard.size - 512} bytes, the manifest says {shard.size}; "
                               f"fxh-data validate {prepared_copy} tells more")
     os.remove(path)
     os.mkfifo(path)  # never opened: a FIFO would block the reader for ever
@@ -128,3 +131,36 @@ def test_a_shard_of_another_size_or_kind_is_one_line(prepared_copy):
     with pytest.raises(DatasetError) as err:
         PreparedDataset(prepared_copy)[-1]
     assert str(err.value) == f"{path}: missing; fxh-data validate {prepared_copy} tells more"
+
+
+def test_records_are_read_without_a_shard(prepared_copy):
+    """``records`` and ``record(key)`` answer from the manifest alone: with every shard removed
+    after opening they still do, while ``sample(key)`` is the one line that the shard changed."""
+    ds = PreparedDataset(prepared_copy)
+    keys = ds.keys()
+    with open(os.path.join(prepared_copy, MANIFEST), "rb") as f:
+        listed = json.load(f)["samples"]
+    for name in {sh.name for sh in ds.manifest.shards}:
+        os.remove(os.path.join(prepared_copy, name))
+    assert [r.key for r in ds.records] == keys == [s["key"] for s in listed]
+    assert [r.to_json() for r in ds.records] == listed
+    last = ds.record(keys[-1])
+    assert isinstance(last, SampleRecord) and last == ds.records[-1]
+    assert (last.subject, last.frames, last.emotion) == (listed[-1]["subject"], listed[-1]["frames"],
+                                                         listed[-1]["emotion"])
+    with pytest.raises(KeyError):
+        ds.record("F9_01")
+    with pytest.raises(DatasetError) as err:
+        ds.sample(keys[-1])
+    assert str(err.value) == CHANGED.format(prepared_copy)
+
+
+def test_a_sample_carries_its_typed_record_and_a_manifest_opens_its_folder(prepared):
+    m = load_manifest(prepared)
+    ds = PreparedDataset(m)
+    assert ds.manifest is m and ds.folder == prepared
+    s = ds.sample(ds.keys()[0])
+    assert s.meta is ds.record(s.key) and s.meta.shard == m.samples[0].shard
+    assert pickle.loads(pickle.dumps(ds))[s.key].meta == s.meta
+    with pytest.raises(DatasetError, match="^PreparedDataset: a Manifest opens the folder load_manifest read it from"):
+        PreparedDataset(Manifest.from_json(m.to_json()))

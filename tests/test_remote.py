@@ -187,7 +187,7 @@ def test_a_flipped_byte_names_the_url_and_the_member(prepared, server, cache, wh
 @pytest.mark.parametrize("chunk", [509, BLOCK, 1 << 16])
 def test_any_chunking_of_the_stream_verifies_the_same(prepared, chunk):
     """Headers and members split anywhere across chunks (509: never on a block boundary)."""
-    shard = next(f for f in remote_files(_manifest(prepared)) if f.members)
+    shard = next(f for f in remote_files(load_manifest(prepared)) if f.members)
     data = _bytes(os.path.join(prepared, shard.name))
     got = bytearray()
     receive((data[i:i + chunk] for i in range(0, len(data), chunk)), shard, shard.name, got.extend)

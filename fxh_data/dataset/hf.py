@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from fxh_data.dataset.manifest import load_manifest
+from fxh_data.dataset.records import Member, SampleRecord
 from fxh_data.dataset.shards import META
 from fxh_data.errors import DatasetError
 
@@ -43,10 +44,10 @@ def _datasets():
     return datasets
 
 
-def _array_feature(datasets, folder: str, name: str, member: dict):
+def _array_feature(datasets, folder: str, name: str, member: Member):
     """A ``.npy`` member's feature: the first dimension (frames or samples) varies from sample to
     sample, the others are the manifest's."""
-    value, shape = np.dtype(member["dtype"]).name, member["shape"]  # '<f4' → 'float32'
+    value, shape = np.dtype(member.dtype).name, member.shape  # '<f4' → 'float32'
     if len(shape) == 1:
         return datasets.List(datasets.Value(value))
     arrays = {2: datasets.Array2D, 3: datasets.Array3D}
@@ -55,19 +56,19 @@ def _array_feature(datasets, folder: str, name: str, member: dict):
     return arrays[len(shape)]((None, *shape[1:]), value)
 
 
-def _metadata(folder: str, samples: list[dict]) -> list[dict]:
+def _metadata(folder: str, samples: tuple[SampleRecord, ...]) -> list[dict]:
     """Every sample's ``.json`` member, read at the manifest's offsets."""
     out = []
     for rec in samples:
-        member = rec["members"][META]
-        path = os.path.join(folder, rec["shard"])
+        member = rec.members[META]
+        path = os.path.join(folder, rec.shard)
         try:
             with open(path, "rb") as f:
-                f.seek(member["offset"])
-                data = f.read(member["size"])
+                f.seek(member.offset)
+                data = f.read(member.size)
             out.append(json.loads(data))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{path}: {rec['key']}.{META} unreadable ({exc}); "
+            raise DatasetError(f"{path}: {rec.key}.{META} unreadable ({exc}); "
                                f"fxh-data validate {folder} tells more") from None
     return out
 
@@ -81,18 +82,18 @@ def features(folder: str):
     ``__key__`` and ``__url__`` (strings). Array shapes and dtypes come from the manifest."""
     datasets = _datasets()
     manifest = load_manifest(folder)
-    samples = manifest["samples"]
+    samples = manifest.samples
     if not samples:
         raise DatasetError(f"{folder}: the dataset holds no samples")
-    members = samples[0]["members"]
+    members = samples[0].members
     for rec in samples:
-        if rec["members"].keys() != members.keys():
-            raise DatasetError(f"{folder}: sample {rec['key']} has members {sorted(rec['members'])}, "
-                               f"{samples[0]['key']} has {sorted(members)}; one set of features needs the same")
+        if rec.members.keys() != members.keys():
+            raise DatasetError(f"{folder}: sample {rec.key} has members {sorted(rec.members)}, "
+                               f"{samples[0].key} has {sorted(members)}; one set of features needs the same")
     import pyarrow as pa
 
     columns = {}
-    for name, member in sorted(members.items(), key=lambda item: item[1]["offset"]):  # the shard's order
+    for name, member in sorted(members.items(), key=lambda item: item[1].offset):  # the shard's order
         if name == META:
             schema = pa.Table.from_pylist(_metadata(folder, samples)).schema
             columns[name] = dict(datasets.Features.from_arrow_schema(schema))
@@ -117,8 +118,8 @@ def load(folder: str, split: str | None = None, preset: str | None = None, **loa
 
     datasets = _datasets()
     manifest = load_manifest(folder)
-    keys = PreparedDataset(folder).split(split, preset) if split else None
-    shards = [os.path.join(folder, sh["name"]) for sh in manifest["shards"]]
+    keys = PreparedDataset(manifest).split(split, preset) if split else None
+    shards = [os.path.join(folder, sh.name) for sh in manifest.shards]
     args = {"writer_batch_size": WRITER_BATCH_SAMPLES, **load_dataset_args}
     hf = datasets.load_dataset("webdataset", data_files={DATA_FILES_SPLIT: shards}, features=features(folder),
                                split=DATA_FILES_SPLIT, **args)

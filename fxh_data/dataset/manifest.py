@@ -1,15 +1,17 @@
-"""The manifest: load it, check it against ``schemas/manifest.schema.json``, read its records."""
+"""The manifest: load it, check it against ``schemas/manifest.schema.json`` and read it into a
+``Manifest`` record, once (``load_manifest``; ``parse_manifest`` for bytes already fetched)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
 import os
 import re
+import stat
 
-from fxh_data.corpora import BIWI_EMOTIONS
-from fxh_data.dataset.records import SampleRecord, ShardEntry
+from fxh_data.dataset.records import Manifest
 from fxh_data.errors import DatasetError, InputError
 from fxh_data.io.archive import open_regular
 
@@ -40,35 +42,6 @@ def seal(manifest: dict) -> dict:
     return {**manifest, CHECKSUM_FIELD: manifest_checksum(manifest)}
 
 
-def emotion_labels(manifest: dict) -> list[str]:
-    """The dataset's emotion vocabulary: a sample's ``emotion`` indexes it. Datasets of schema 1
-    and 2 (BIWI-shaped identity) have FaceXHuBERT's two labels."""
-    return list(manifest["emotions"]) if manifest["schema_version"] >= 3 else list(BIWI_EMOTIONS)
-
-
-def emotion_intensities(manifest: dict) -> list[int]:
-    """The emotion intensities the dataset's samples carry, sorted (none before schema 3)."""
-    return list(manifest["intensities"]) if manifest["schema_version"] >= 3 else []
-
-
-def manifest_samples(manifest: dict) -> list[SampleRecord]:
-    """The manifest's sample records, in order; DatasetError (one line naming the sample and the
-    field) for one that is missing a field or holds a mistyped one."""
-    return [SampleRecord.from_json(s, f"samples[{i}]") for i, s in enumerate(_array(manifest, "samples"))]
-
-
-def manifest_shards(manifest: dict) -> list[ShardEntry]:
-    """The manifest's shard entries, in order; DatasetError as for ``manifest_samples``."""
-    return [ShardEntry.from_json(s, f"shards[{i}]") for i, s in enumerate(_array(manifest, "shards"))]
-
-
-def _array(manifest: dict, name: str) -> list:
-    items = manifest.get(name)
-    if not isinstance(items, list):
-        raise DatasetError(f"{name}: missing or not an array")
-    return items
-
-
 def schema_errors(manifest: object) -> list[str]:
     """Every JSON Schema violation, as 'path: message' lines (empty when valid)."""
     import jsonschema
@@ -91,7 +64,7 @@ def nesting(raw: bytes) -> int:
     return max(itertools.accumulate(1 if b in b"[{" else -1 for b in brackets), default=0)
 
 
-def parse_manifest(raw: bytes, source: str) -> object:
+def parse_json(raw: bytes, source: str) -> object:
     """``raw`` parsed as JSON, once it is no larger than ``MANIFEST_LIMIT`` bytes and nests no
     deeper than ``MAX_NESTING``; DatasetError (one line naming ``source``) otherwise, or when it
     is not UTF-8 JSON. Not checked against the schema."""
@@ -107,28 +80,55 @@ def parse_manifest(raw: bytes, source: str) -> object:
         raise DatasetError(f"{source}: not valid JSON ({exc})") from None
 
 
-def read_manifest(path: str) -> object:
-    """The manifest file at ``path``, parsed (``parse_manifest``): a regular file only (a fifo or
-    device is refused unopened), never more than ``MANIFEST_LIMIT`` + 1 bytes read.
-    FileNotFoundError when it is missing; DatasetError (one line) for any other fault."""
+def read_json(path: str) -> tuple[object, FileId]:
+    """The manifest file at ``path`` parsed (``parse_json``), and the identity of the file read: a
+    regular file only (a fifo or device is refused unopened), never more than ``MANIFEST_LIMIT``
+    + 1 bytes read. FileNotFoundError when it is missing; DatasetError (one line) for any other
+    fault."""
     try:
         with open_regular(path) as f:
+            opened = file_id(os.fstat(f.fileno()))
             raw = f.read(MANIFEST_LIMIT + 1)
     except InputError as exc:
         raise DatasetError(str(exc)) from None
-    return parse_manifest(raw, path)
+    return parse_json(raw, path), opened
 
 
-def load_manifest(folder: str, check_schema: bool = True) -> dict:
-    """Read ``folder/manifest.json`` (``read_manifest``); DatasetError (one line) when missing,
-    too large, too deep, not JSON or off-schema."""
+def manifest_record(doc: object, source: str, check_schema: bool = True) -> Manifest:
+    """The parsed manifest ``doc`` as a ``Manifest``: checked against the schema (unless
+    ``check_schema=False``), then read into its records; DatasetError (one line naming ``source``
+    and the first fault) otherwise."""
+    if check_schema:
+        errors = schema_errors(doc)
+        if errors:
+            raise DatasetError(f"{source}: does not match the manifest schema: {errors[0]}")
+    try:
+        return Manifest.from_json(doc, "")
+    except DatasetError as exc:
+        raise DatasetError(f"{source}: {exc}") from None
+
+
+def parse_manifest(raw: bytes, source: str, check_schema: bool = True) -> Manifest:
+    """The manifest ``raw`` (``parse_json``, then ``manifest_record``)."""
+    return manifest_record(parse_json(raw, source), source, check_schema)
+
+
+def load_manifest(folder: str, check_schema: bool = True) -> Manifest:
+    """``folder/manifest.json`` read (``read_json``) into a ``Manifest`` (``manifest_record``) that
+    knows its ``folder`` and the ``file_id`` of the file read; DatasetError (one line) when
+    missing, too large, too deep, not JSON, off-schema or off its records."""
     path = os.path.join(folder, MANIFEST)
     try:
-        manifest = read_manifest(path)
+        doc, opened = read_json(path)
     except FileNotFoundError:
         raise DatasetError(f"{path}: no manifest; is {folder} a dataset made by fxh-data prepare?") from None
-    if check_schema:
-        errors = schema_errors(manifest)
-        if errors:
-            raise DatasetError(f"{path}: does not match the manifest schema: {errors[0]}")
-    return manifest
+    return dataclasses.replace(manifest_record(doc, path, check_schema), folder=folder, file_id=opened)
+
+
+# What a file of the dataset was when it was read: (st_dev, st_ino, st_size, st_mtime_ns); None where it was
+# missing or no regular file.
+FileId = tuple[int, int, int, int]
+
+
+def file_id(st: os.stat_result) -> FileId | None:
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fxh_data.dataset.manifest import MANIFEST, emotion_intensities, emotion_labels, load_manifest
-from fxh_data.dataset.records import RegionsRecord
+from fxh_data.dataset.manifest import MANIFEST, FileId, file_id, load_manifest
+from fxh_data.dataset.records import Manifest, Member, SampleRecord
 from fxh_data.dataset.remote import local_folder
 from fxh_data.dataset.shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 from fxh_data.errors import DatasetError
@@ -46,24 +46,15 @@ class Sample:
     audio: np.ndarray
     template: np.ndarray  # (V, 3) float32, the subject's normalised template
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
-    meta: dict  # the manifest's record
+    meta: SampleRecord  # the manifest's record
     # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
     audio_full: np.ndarray
     intensity: int | None = None  # the emotion's intensity, where the corpus gives one
 
 
-# What a file of the dataset was when the reader opened it: (st_dev, st_ino, st_size, st_mtime_ns);
-# None where it was missing or no regular file.
-FileId = tuple[int, int, int, int]
-
-
-def _file_id(st: os.stat_result) -> FileId | None:
-    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) if stat.S_ISREG(st.st_mode) else None
-
-
 def _path_id(path: str) -> FileId | None:
     try:
-        return _file_id(os.stat(path))
+        return file_id(os.stat(path))
     except (FileNotFoundError, NotADirectoryError):
         return None
 
@@ -79,9 +70,12 @@ def _folder_text(folder: object) -> str:
 
 
 class PreparedDataset:
-    """A prepared dataset folder: ``ds[key]`` or ``ds[i]`` (in key order) is a ``Sample``.
+    """A prepared dataset folder: ``ds[key]`` or ``ds[i]`` (in key order) is a ``Sample``
+    (``sample(key)``); ``records`` and ``record(key)`` are the samples' manifest records, read
+    without touching a shard.
 
-    Opening reads ``manifest.json`` (checked against its schema unless ``check_schema=False``) and
+    Opening reads ``manifest.json`` (checked against its schema unless ``check_schema=False``;
+    or takes the ``Manifest`` that ``load_manifest`` read, with the folder it names) and
     ``templates.npz``; shards are memory-mapped on first use. A missing or unreadable manifest or
     templates file raises ``DatasetError`` (one line). It does not verify checksums of a local
     folder: that is ``fxh_data.dataset.validate.validate``. A URL (``https://…``, ``s3://…``) is first
@@ -98,24 +92,28 @@ class PreparedDataset:
     opened (rebuilt by prepare?): reopen it"; samples of shards mapped before the change still
     read the build that was opened."""
 
-    def __init__(self, folder: str | os.PathLike, check_schema: bool = True) -> None:
-        self.folder = local_folder(_folder_text(folder))
-        if os.path.exists(self.folder) and not os.path.isdir(self.folder):
-            raise DatasetError(f"{self.folder}: not a folder; a dataset is the folder fxh-data prepare wrote")
-        # prepare removes the manifest before any other file of a rebuild and writes it last: the
-        # same manifest file before and after the shards are noted means they are of its build
-        manifest = os.path.join(self.folder, MANIFEST)
-        opened = _path_id(manifest)
-        self.manifest = load_manifest(self.folder, check_schema)
-        self._records = {r["key"]: r for r in self.manifest["samples"]}
-        self._keys = [r["key"] for r in self.manifest["samples"]]
+    def __init__(self, folder: str | os.PathLike | Manifest, check_schema: bool = True) -> None:
+        if isinstance(folder, Manifest):
+            if folder.folder is None:
+                raise DatasetError("PreparedDataset: a Manifest opens the folder load_manifest read it from; this "
+                                   "one was not read from a folder")
+            self.folder, self.manifest = folder.folder, folder
+        else:
+            self.folder = local_folder(_folder_text(folder))
+            if os.path.exists(self.folder) and not os.path.isdir(self.folder):
+                raise DatasetError(f"{self.folder}: not a folder; a dataset is the folder fxh-data prepare wrote")
+            self.manifest = load_manifest(self.folder, check_schema)
+        self._records = {r.key: r for r in self.manifest.samples}
+        self._keys = [r.key for r in self.manifest.samples]
         self._maps: dict[str, np.memmap] = {}
-        self._sizes = {sh["name"]: sh["size"] for sh in self.manifest["shards"]}
+        self._sizes = {sh.name: sh.size for sh in self.manifest.shards}
         self._pins = {name: _path_id(os.path.join(self.folder, name)) for name in self._sizes}
         self._templates_pin: FileId | None = None
         self._templates: dict[str, np.ndarray] | None = self._load_templates()
-        self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest["normalisation"]["subjects"].items()}
-        if _path_id(manifest) != opened:
+        self._stats = {s: SubjectStats.from_json(d) for s, d in self.manifest.normalisation.subjects.items()}
+        # prepare removes the manifest before any other file of a rebuild and writes it last: the
+        # manifest file read still there once the shards are noted means they are of its build
+        if _path_id(os.path.join(self.folder, MANIFEST)) != self.manifest.file_id:
             raise self._changed()
 
     def _changed(self) -> DatasetError:
@@ -128,7 +126,7 @@ class PreparedDataset:
         swapped in between)."""
         try:
             before = os.stat(path)
-            if pin is not None and _file_id(before) != pin:
+            if pin is not None and file_id(before) != pin:
                 raise self._changed()
             if not stat.S_ISREG(before.st_mode):
                 raise DatasetError(f"{path}: {file_kind(path) or 'special file'}, not read; fxh-data validate "
@@ -138,15 +136,15 @@ class PreparedDataset:
             if pin is None:
                 raise DatasetError(f"{path}: missing; fxh-data validate {self.folder} tells more") from None
             raise self._changed() from None
-        if _file_id(os.fstat(fd)) != _file_id(before):
+        if file_id(os.fstat(fd)) != file_id(before):
             os.close(fd)
             raise self._changed()
         return fd
 
     def _load_templates(self) -> dict[str, np.ndarray]:
-        path = os.path.join(self.folder, self.manifest["templates"]["file"])
+        path = os.path.join(self.folder, self.manifest.templates.file)
         with os.fdopen(self._open(path, self._templates_pin), "rb") as f:
-            self._templates_pin = _file_id(os.fstat(f.fileno()))
+            self._templates_pin = file_id(os.fstat(f.fileno()))
             try:
                 z = np.load(f, allow_pickle=False)
             except (OSError, ValueError, EOFError) as exc:
@@ -190,11 +188,21 @@ class PreparedDataset:
     def __contains__(self, key: str) -> bool:
         return key in self._records
 
+    @property
+    def records(self) -> tuple[SampleRecord, ...]:
+        """Every sample's manifest record, in key order (as ``keys``)."""
+        return self.manifest.samples
+
+    def record(self, key: str) -> SampleRecord:
+        """The manifest's record of the sample ``key`` (subject, frames, emotion…), read without
+        touching its shard; KeyError for an unknown key."""
+        return self._records[key]
+
     def split(self, name: str, preset: str | None = None) -> list[str]:
         """Keys of split ``name`` ('train', 'val', 'test', 'test-A', …) of a preset
         (default: the manifest's ``default_split``, normally 'faceXhubert')."""
-        preset = preset or self.manifest["default_split"]
-        splits = self.manifest["splits"]
+        preset = preset or self.manifest.default_split
+        splits = self.manifest.splits
         if preset not in splits or name not in splits[preset]:
             known = ", ".join(f"{p}:{n}" for p in splits for n in splits[p])
             raise DatasetError(f"no split {preset}:{name} in {self.folder} (known: {known})")
@@ -203,17 +211,17 @@ class PreparedDataset:
     @property
     def subjects(self) -> list[str]:
         """Subjects with a template, in natural order (F1 … F8, M1 … M6 for BIWI)."""
-        return list(self.manifest["subjects"])
+        return list(self.manifest.subjects)
 
     @property
     def emotions(self) -> list[str]:
         """The emotion vocabulary: ``Sample.emotion`` indexes it (BIWI: neutral, expressive)."""
-        return emotion_labels(self.manifest)
+        return list(self.manifest.emotion_labels)
 
     @property
     def intensities(self) -> list[int]:
         """The emotion intensities the samples carry, sorted; empty when none does."""
-        return emotion_intensities(self.manifest)
+        return list(self.manifest.emotion_intensities)
 
     @property
     def faces(self) -> np.ndarray:
@@ -225,16 +233,16 @@ class PreparedDataset:
         """(lip, upper-face) vertex indices (int64, into the dataset's vertices) recorded by
         ``prepare --regions``; None for a dataset made without them. DatasetError (one line) for
         a record whose arrays templates.npz lacks or that do not fit the topology."""
-        if "regions" not in self.manifest:
+        rec = self.manifest.regions
+        if rec is None:
             return None
-        rec = RegionsRecord.from_json(self.manifest["regions"])
         out = []
         for region in (rec.lve, rec.fdd):
             a = self._arrays.get(region.array)
             if (a is None or a.ndim != 1 or len(a) != region.vertices or a.dtype.kind not in "iu"
-                    or (len(a) and not 0 <= int(a.min()) <= int(a.max()) < self.manifest["vertices"])):
+                    or (len(a) and not 0 <= int(a.min()) <= int(a.max()) < self.manifest.vertices)):
                 raise DatasetError(f"{self.folder}: templates.npz's {region.array} is missing or not "
-                                   f"{region.vertices} vertex indices below {self.manifest['vertices']}; "
+                                   f"{region.vertices} vertex indices below {self.manifest.vertices}; "
                                    f"fxh-data validate {self.folder}")
             out.append(a.astype(np.int64))
         return out[0], out[1]
@@ -276,14 +284,14 @@ class PreparedDataset:
                                    f"validate {self.folder} tells more")
             return np.memmap(f, dtype=np.uint8, mode="r")
 
-    def _array(self, shard: str, member: dict) -> np.ndarray:
+    def _array(self, shard: str, member: Member) -> np.ndarray:
         mm = self._maps.get(shard)
         if mm is None:
             mm = self._maps[shard] = self._map(shard)
-        dtype = np.dtype(member["dtype"])
-        shape = tuple(member["shape"])
+        dtype = np.dtype(member.dtype)
+        shape = member.shape
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-        start = member["data_offset"]
+        start = member.data_offset
         return mm[start:start + nbytes].view(dtype).reshape(shape)
 
     def __getitem__(self, key: str | int) -> Sample:
@@ -296,17 +304,22 @@ class PreparedDataset:
         elif not isinstance(key, str):
             raise DatasetError(f"{self.folder}: a sample is looked up by its key (str) or its position (int), "
                                f"not {type(key).__name__}")
+        return self.sample(key)
+
+    def sample(self, key: str) -> Sample:
+        """The sample ``key``: its arrays, read from its shard (mapped on first use); KeyError for
+        an unknown key, DatasetError (one line) for a shard that is missing, changed or damaged."""
         rec = self._records.get(key)
         if rec is None:
             raise KeyError(key)
-        members = rec["members"]
-        template = self.template(rec["subject"])
+        members = rec.members
+        template = self.template(rec.subject)
         if OFFSETS in members:
-            verts = self._array(rec["shard"], members[OFFSETS]).astype(np.float32) + template
+            verts = self._array(rec.shard, members[OFFSETS]).astype(np.float32) + template
         else:
-            verts = self._array(rec["shard"], members[VERTICES])
-        stats = self._array(rec["shard"], members[FRAMESTATS]) if FRAMESTATS in members else None
-        audio = self._array(rec["shard"], members[AUDIO])
-        start, stop = rec.get("audio_aligned", (0, rec["audio_samples"]))
-        return Sample(key, rec["subject"], rec["sentence"], rec["emotion"], verts, audio[start:stop], template, stats,
-                      rec, audio, rec.get("intensity"))
+            verts = self._array(rec.shard, members[VERTICES])
+        stats = self._array(rec.shard, members[FRAMESTATS]) if FRAMESTATS in members else None
+        audio = self._array(rec.shard, members[AUDIO])
+        start, stop = rec.audio_aligned or (0, rec.audio_samples)
+        return Sample(key, rec.subject, rec.sentence, rec.emotion, verts, audio[start:stop], template, stats, rec,
+                      audio, rec.intensity)

@@ -6,18 +6,23 @@ and ``Skipped`` / ``Rejected`` report entries; writing a shard yields a ``Writte
 ``SampleRecord`` (the manifest's record of a sample) per sample, and a ``SampleMeta`` is the
 sample's ``<key>.json`` shard member. ``validate`` reads the manifest back into the same records.
 
-Each record's ``to_json`` is the one place its JSON field names are written, and its
-``from_json`` the one place they are read. ``from_json`` trusts nothing: a missing or mistyped
-field raises ``DatasetError`` naming the record and the field, in one line.
+A record's JSON is its dataclass fields: ``encode`` writes them and ``decode_record`` reads them
+(``Record.to_json`` / ``from_json``), both driven by the field types, so each field is named once.
+``from_json`` trusts nothing: a missing, mistyped or unknown field raises ``DatasetError`` naming
+the record and the field, in one line.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import types
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
-from fxh_data.corpora import Identity, SequenceId
+from fxh_data.corpora import BIWI_EMOTIONS, SequenceId
 from fxh_data.errors import DatasetError
 from fxh_data.prepare.align import Alignment
 
@@ -29,98 +34,214 @@ CONTAINERS = ("tar", "tgz", "frames", "array", "rows")
 ROWS = "rows"  # rows of a frame stack, read in place by stage 2: there is no staged copy to remove
 
 
-# --- reading JSON without trusting it ----------------------------------------------------------
+# --- the codec: JSON from and into the dataclass fields ---------------------------------------
+# Field metadata: OMITTED leaves a None value out of the JSON (and reads a missing field as None);
+# FLAT writes a nested record's fields into its parent's object; CHOICES lists a text's values;
+# LOCAL marks a field that is no JSON (what this process knows of the record: never written or read).
+OMITTED, FLAT, CHOICES, LOCAL = "omitted", "flat", "choices", "local"
+# Fields of records defined elsewhere that are left out when None, as if marked OMITTED
+_OMITTED_ELSEWHERE = {(SequenceId, "identity")}
+
+
+class Absent:
+    """The value of a field a manifest written before it existed lacks (``ABSENT``): it tells
+    "not recorded" from a recorded null, and is left out when written."""
+
+    def __repr__(self) -> str:
+        return "ABSENT"
+
+    def __reduce__(self) -> str:
+        return "ABSENT"  # pickled by name: ``is ABSENT`` holds in the process that unpickles it
+
+
+ABSENT = Absent()
+
 _JSON_TYPES = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
                dict: "an object", type(None): "null"}
+_SCALARS: dict[type, tuple[Callable[[object], bool], str]] = {
+    int: (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    # a number is kept as given (an int stays an int): re-serialising gives the same bytes
+    float: (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    str: (lambda v: isinstance(v, str), "a string"),
+    bool: (lambda v: isinstance(v, bool), "a boolean"),
+    dict: (lambda v: isinstance(v, dict), "an object"),  # an open object of the schema, kept as JSON
+}
+_PLURAL = {"an integer": "integers", "a number": "numbers", "a string": "strings", "a boolean": "booleans"}
+
+# A decoder: (JSON value, the record's name, the field's name) → the field's value, or DatasetError.
+Decoder = Callable[[object, str, str], Any]
 
 
 def _json_type(value: object) -> str:
     return _JSON_TYPES.get(type(value), type(value).__name__)
 
 
-class _Fields:
-    """Typed access to the fields of one JSON object; ``what`` names the record in messages."""
-
-    def __init__(self, obj: object, what: str) -> None:
-        if not isinstance(obj, dict):
-            raise DatasetError(f"{what}: {_json_type(obj)}, expected an object")
-        self.obj = obj
-        self.what = what
-
-    def _get(self, name: str, ok: Callable[[object], bool], expected: str, optional: bool) -> Any:
-        if name not in self.obj:
-            if optional:
-                return None
-            raise DatasetError(f"{self.what}: field {name!r} is missing")
-        value = self.obj[name]
-        if value is None and optional:
-            return None
-        if not ok(value):
-            raise DatasetError(f"{self.what}: field {name!r} is {_json_type(value)}, expected {expected}")
-        return value
-
-    def text(self, name: str, optional: bool = False) -> Any:
-        return self._get(name, lambda v: isinstance(v, str), "a string", optional)
-
-    def integer(self, name: str, optional: bool = False) -> Any:
-        return self._get(name, _is_int, "an integer", optional)
-
-    def number(self, name: str, optional: bool = False) -> Any:
-        # kept as given (an int stays an int): re-serialising gives the same bytes
-        return self._get(name, lambda v: _is_int(v) or isinstance(v, float), "a number", optional)
-
-    def flag(self, name: str) -> bool:
-        return self._get(name, lambda v: isinstance(v, bool), "a boolean", False)
-
-    def integers(self, name: str, length: int | None = None, optional: bool = False) -> Any:
-        expected = "an array of integers" if length is None else f"an array of {length} integers"
-        value = self._get(name, lambda v: isinstance(v, list) and all(map(_is_int, v))
-                          and (length is None or len(v) == length), expected, optional)
-        return None if value is None else tuple(value)
-
-    def texts(self, name: str) -> tuple[str, ...]:
-        return tuple(self._get(name, lambda v: isinstance(v, list) and all(isinstance(s, str) for s in v),
-                               "an array of strings", False))
-
-    def one_of(self, name: str, choices: tuple[str, ...]) -> str:
-        value = self.text(name)
-        if value not in choices:
-            raise DatasetError(f"{self.what}: field {name!r} is {value!r}, expected one of {', '.join(choices)}")
-        return value
-
-    def record(self, name: str, parse: Callable[[object, str], R]) -> R:
-        return parse(self._get(name, lambda v: True, "", False), f"{self.what}.{name}")
-
-    def records(self, name: str, parse: Callable[[object, str], R]) -> list[R]:
-        items = self._get(name, lambda v: isinstance(v, list), "an array", False)
-        return [parse(item, f"{self.what}.{name}[{i}]") for i, item in enumerate(items)]
+def _at(what: str, problem: str) -> DatasetError:
+    """DatasetError: ``problem`` of the record ``what`` ('' for a top-level record named by the caller)."""
+    return DatasetError(f"{what}: {problem}" if what else problem)
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+def _inner(what: str, name: str) -> str:
+    return f"{what}.{name}" if what else name
 
 
-def _identity(obj: object, what: str) -> Identity:
-    f = _Fields(obj, what)
-    return Identity(f.integer("sentence", optional=True), f.text("emotion", optional=True),
-                    f.integer("intensity", optional=True))
+def _wrong(value: object, what: str, name: str, expected: str) -> DatasetError:
+    return _at(what, f"field {name!r} is {_json_type(value)}, expected {expected}")
 
 
-def _sequence_json(seq: SequenceId) -> dict:
-    out: dict = {"subject": seq.subject, "seq": seq.seq}
-    if seq.identity is not None:
-        out["identity"] = seq.identity.to_json()
-    return out
+@functools.cache
+def _decoder(tp: Any) -> Decoder:
+    """The decoder of a field of type ``tp`` (int, float, str, bool, dict, X | None, a tuple or
+    list of X, dict[str, X], a dataclass)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        (inner,) = [a for a in args if a not in (type(None), Absent)]
+        decode = _decoder(inner)
+        return lambda v, what, name: None if v is None else decode(v, what, name)
+    if dataclasses.is_dataclass(tp):
+        return lambda v, what, name: decode_record(tp, v, _inner(what, name))
+    if tp in _SCALARS:
+        ok, expected = _SCALARS[tp]
+
+        def scalar(v: object, what: str, name: str) -> Any:
+            if not ok(v):
+                raise _wrong(v, what, name, expected)
+            return v
+        return scalar
+    if origin in (tuple, list):
+        item = args[0] if args else Any
+        length = len(args) if origin is tuple and args and args[-1] is not Ellipsis else None
+        if item in _SCALARS:  # checked whole: "an array of 2 integers"
+            ok, one = _SCALARS[item]
+            expected = f"an array of {_PLURAL[one]}" if length is None else f"an array of {length} {_PLURAL[one]}"
+
+            def scalars(v: object, what: str, name: str) -> Any:
+                if not (isinstance(v, list) and all(map(ok, v)) and (length is None or len(v) == length)):
+                    raise _wrong(v, what, name, expected)
+                return origin(v)
+            return scalars
+        decode_item = _decoder(item)
+
+        def items(v: object, what: str, name: str) -> Any:
+            if not isinstance(v, list):
+                raise _wrong(v, what, name, "an array")
+            return origin(decode_item(x, what, f"{name}[{i}]") for i, x in enumerate(v))
+        return items
+    if origin is dict:
+        decode_value = _decoder(args[1])
+
+        def mapping(v: object, what: str, name: str) -> dict:
+            if not isinstance(v, dict):
+                raise _wrong(v, what, name, "an object")
+            return {k: decode_value(x, _inner(what, name), k) for k, x in v.items()}
+        return mapping
+    raise TypeError(f"no JSON decoder for {tp!r}")
 
 
-def _sequence(f: _Fields) -> SequenceId:
-    identity = f.obj.get("identity")
-    return SequenceId(f.text("subject"), f.text("seq"), None if identity is None else f.record("identity", _identity))
+@dataclass(frozen=True)
+class _Field:
+    name: str
+    decode: Decoder
+    absent: Any  # the value a missing field reads as; _REQUIRED for none
+    flat: type | None  # the record whose fields are written into the parent's object
+    choices: tuple[str, ...] | None
+    omitted: bool
+
+
+_REQUIRED = object()
+
+
+@functools.cache
+def _fields(cls: type) -> tuple[tuple[_Field, ...], frozenset[str]]:
+    """``cls``'s fields as the codec reads them, and every JSON field name its object may hold."""
+    hints = typing.get_type_hints(cls)
+    out, names = [], set()
+    for f in dataclasses.fields(cls):
+        if f.metadata.get(LOCAL):
+            continue
+        flat = hints[f.name] if f.metadata.get(FLAT) else None
+        names.update(_fields(flat)[1] if flat else (f.name,))
+        absent = f.default if f.default is None or f.default is ABSENT else _REQUIRED
+        omitted = bool(f.metadata.get(OMITTED)) or (cls, f.name) in _OMITTED_ELSEWHERE
+        out.append(_Field(f.name, _decoder(hints[f.name]), absent, flat, f.metadata.get(CHOICES), omitted))
+    return tuple(out), frozenset(names)
+
+
+def decode_record(cls: type[R], obj: object, what: str, outer: bool = True) -> R:
+    """The dataclass ``cls`` read from the JSON object ``obj``: DatasetError (one line naming
+    ``what`` and the field) for a missing, mistyped or unknown field. ``outer=False``: the fields
+    of a FLAT record, which share their object with the parent's."""
+    if not isinstance(obj, dict):
+        raise _at(what, f"{_json_type(obj)}, expected an object")
+    fields, names = _fields(cls)
+    values = {}
+    for f in fields:
+        if f.flat is not None:
+            values[f.name] = decode_record(f.flat, obj, what, outer=False)
+        elif f.name not in obj:
+            if f.absent is _REQUIRED:
+                raise _at(what, f"field {f.name!r} is missing")
+            values[f.name] = f.absent
+        else:
+            value = values[f.name] = f.decode(obj[f.name], what, f.name)
+            if f.choices is not None and value not in f.choices:
+                raise _at(what, f"field {f.name!r} is {value!r}, expected one of {', '.join(f.choices)}")
+    if outer:
+        unknown = next((k for k in obj if k not in names), None)
+        if unknown is not None:
+            raise _at(what, f"unknown field {unknown!r}")
+    record = cls(**values)
+    if isinstance(record, Record):
+        record.check(what)
+    return record
+
+
+def encode(value: object) -> Any:
+    """``value`` as JSON: a dataclass as an object of its fields (OMITTED ones left out when None,
+    ABSENT ones always), tuples as arrays."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out: dict = {}
+        for f in _fields(type(value))[0]:
+            v = getattr(value, f.name)
+            if v is ABSENT or (v is None and f.omitted):
+                continue
+            if f.flat is not None:
+                out.update(encode(v))
+            else:
+                out[f.name] = encode(v)
+        return out
+    if isinstance(value, (list, tuple)):
+        return [encode(v) for v in value]
+    if isinstance(value, dict):
+        return {k: encode(v) for k, v in value.items()}
+    return value
+
+
+class Record:
+    """A record with a JSON codec derived from its dataclass fields (``encode``,
+    ``decode_record``); ``what`` (a class keyword) names it in messages by default."""
+
+    _what: ClassVar[str] = "record"
+
+    def __init_subclass__(cls, what: str | None = None, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if what is not None:
+            cls._what = what
+
+    def to_json(self) -> dict:
+        return encode(self)
+
+    @classmethod
+    def from_json(cls: type[R], obj: object, what: str | None = None) -> R:
+        return decode_record(cls, obj, what or cls._what)
+
+    def check(self, what: str) -> None:
+        """What the fields' types do not say (a subclass may refuse a combination here)."""
 
 
 # --- the report ------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class Rejected:
+class Rejected(Record, what="rejected entry"):
     """An input (file, archive member, listing row) that was not used: the manifest's
     ``rejected`` entries, and the problems planning weighs before it skips a sequence."""
 
@@ -128,17 +249,9 @@ class Rejected:
     reason: str  # a short code of the manifest schema's ``reasoned.reason``
     message: str
 
-    def to_json(self) -> dict:
-        return {"source": self.source, "reason": self.reason, "message": self.message}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "rejected entry") -> Rejected:
-        f = _Fields(obj, what)
-        return cls(f.text("source"), f.text("reason"), f.text("message"))
-
 
 @dataclass(frozen=True)
-class Skipped:
+class Skipped(Record, what="skipped entry"):
     """A sequence of the corpus that was not written, and why: the manifest's ``skipped`` entries."""
 
     key: str
@@ -148,54 +261,28 @@ class Skipped:
     message: str
     source: str  # the input that explains it
 
-    def to_json(self) -> dict:
-        return {"key": self.key, "subject": self.subject, "sequence": self.sequence, "reason": self.reason,
-                "message": self.message, "source": self.source}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "skipped entry") -> Skipped:
-        f = _Fields(obj, what)
-        return cls(f.text("key"), f.text("subject"), f.text("sequence"), f.text("reason"), f.text("message"),
-                   f.text("source"))
-
 
 @dataclass(frozen=True)
-class Ignored:
+class Ignored(Record, what="ignored entry"):
     """Files of one source that the corpus does not use: how many, and the first few names."""
 
     source: str
     count: int
     examples: tuple[str, ...]
 
-    def to_json(self) -> dict:
-        return {"source": self.source, "count": self.count, "examples": list(self.examples)}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "ignored entry") -> Ignored:
-        f = _Fields(obj, what)
-        return cls(f.text("source"), f.integer("count"), f.texts("examples"))
-
 
 @dataclass(frozen=True)
-class InputFile:
+class InputFile(Record, what="input"):
     """One input file (or archive) as read: the manifest's provenance."""
 
     path: str  # its label
     size: int  # bytes
     sha256: str
 
-    def to_json(self) -> dict:
-        return {"path": self.path, "size": self.size, "sha256": self.sha256}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "input") -> InputFile:
-        f = _Fields(obj, what)
-        return cls(f.text("path"), f.integer("size"), f.text("sha256"))
-
 
 # --- staging ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class StagedProblem:
+class StagedProblem(Record, what="staged problem"):
     """A problem staging met: ``entry`` (the entry kind, '' when it concerns no entry), ``subject``
     and ``seq`` say what it was staging, so that planning can charge it to that sequence."""
 
@@ -210,19 +297,9 @@ class StagedProblem:
     def rejected(self) -> Rejected:
         return Rejected(self.source, self.reason, self.message)
 
-    def to_json(self) -> dict:
-        return {"source": self.source, "message": self.message, "reason": self.reason, "entry": self.entry,
-                "subject": self.subject, "seq": self.seq}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "staged problem") -> StagedProblem:
-        f = _Fields(obj, what)
-        return cls(f.text("source"), f.text("message"), f.text("reason"), f.text("entry"), f.text("subject"),
-                   f.text("seq"))
-
 
 @dataclass(frozen=True)
-class StagedScan:
+class StagedScan(Record, what="staged scan"):
     """One sequence's scan frames as staged: ``frames`` × ``vertices`` raw (T, V, 3) float32 in
     the ``.npy`` ``file`` (relative to the work folder for a staged copy; the absolute path of a
     frame stack read in place, container ``ROWS``, whose ``rows`` are the sequence's frames in
@@ -230,9 +307,9 @@ class StagedScan:
     states none); ``first_frame``, the number of its first frame where its frames are numbered
     (fxh_data.corpora.numbering; None for a whole-sequence array)."""
 
-    sequence: SequenceId
+    sequence: SequenceId = field(metadata={FLAT: True})
     source: str
-    container: str  # one of CONTAINERS
+    container: str = field(metadata={CHOICES: CONTAINERS})
     frames: int
     vertices: int
     file: str
@@ -246,44 +323,22 @@ class StagedScan:
         """Whether ``file`` is fxh's own copy in the work folder (removed once written)."""
         return self.container != ROWS
 
-    def to_json(self) -> dict:
-        return {**_sequence_json(self.sequence), "source": self.source, "container": self.container,
-                "frames": self.frames, "vertices": self.vertices, "file": self.file, "rows": list(self.rows),
-                "split": self.split, "fps": self.fps, "first_frame": self.first_frame}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "staged scan") -> StagedScan:
-        f = _Fields(obj, what)
-        return cls(_sequence(f), f.text("source"), f.one_of("container", CONTAINERS), f.integer("frames"),
-                   f.integer("vertices"), f.text("file"), f.integers("rows"), f.text("split"), f.integer("fps"),
-                   f.integer("first_frame", optional=True))
-
 
 @dataclass(frozen=True)
-class StagedAudio:
+class StagedAudio(Record, what="staged audio"):
     """One sequence's audio as staged: ``samples`` 16 kHz mono float32 in the (N,) ``.npy``
     ``file`` (relative to the work folder); ``split`` and ``fps`` as for ``StagedScan``."""
 
-    sequence: SequenceId
+    sequence: SequenceId = field(metadata={FLAT: True})
     source: str
     samples: int
     file: str
     split: str = ""
     fps: int = 0
 
-    def to_json(self) -> dict:
-        return {**_sequence_json(self.sequence), "source": self.source, "samples": self.samples, "file": self.file,
-                "split": self.split, "fps": self.fps}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "staged audio") -> StagedAudio:
-        f = _Fields(obj, what)
-        return cls(_sequence(f), f.text("source"), f.integer("samples"), f.text("file"), f.text("split"),
-                   f.integer("fps"))
-
 
 @dataclass(frozen=True)
-class StagedTemplate:
+class StagedTemplate(Record, what="staged template"):
     """A template (or topology) mesh as staged: a ``.npz`` ``file`` (relative to the work folder)
     holding ``vertices`` (V, 3) float64 raw units and, where the mesh has any, ``faces`` (F, 3)
     int32. ``subject`` is '' for a topology mesh."""
@@ -294,18 +349,9 @@ class StagedTemplate:
     faces: int  # F, 0 for none
     file: str
 
-    def to_json(self) -> dict:
-        return {"subject": self.subject, "source": self.source, "vertices": self.vertices, "faces": self.faces,
-                "file": self.file}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "staged template") -> StagedTemplate:
-        f = _Fields(obj, what)
-        return cls(f.text("subject"), f.text("source"), f.integer("vertices"), f.integer("faces"), f.text("file"))
-
 
 @dataclass
-class StagedTask:
+class StagedTask(Record, what="task marker"):
     """What one staging task read and staged, and every problem it met: its marker (filled in as
     the task runs; a marker on disk means the task is finished)."""
 
@@ -320,37 +366,10 @@ class StagedTask:
     ignored_count: int = 0  # all of them
     synthetic: bool = False  # it met the marker of a corpus made by ``fxh-data synth``
 
-    def to_json(self) -> dict:
-        return {"task": self.task, "inputs": [r.to_json() for r in self.inputs],
-                "scans": [r.to_json() for r in self.scans], "audio": [r.to_json() for r in self.audio],
-                "templates": [r.to_json() for r in self.templates],
-                "topologies": [r.to_json() for r in self.topologies],
-                "problems": [r.to_json() for r in self.problems], "ignored": list(self.ignored),
-                "ignored_count": self.ignored_count, "synthetic": self.synthetic}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "task marker") -> StagedTask:
-        f = _Fields(obj, what)
-        return cls(f.text("task"), f.records("inputs", InputFile.from_json), f.records("scans", StagedScan.from_json),
-                   f.records("audio", StagedAudio.from_json), f.records("templates", StagedTemplate.from_json),
-                   f.records("topologies", StagedTemplate.from_json), f.records("problems", StagedProblem.from_json),
-                   list(f.texts("ignored")), f.integer("ignored_count"), f.flag("synthetic"))
-
 
 # --- planning --------------------------------------------------------------------------------
-def _alignment_json(al: Alignment) -> dict:
-    return {"frames": al.frames, "scan_frames": al.scan_frames, "audio_samples": al.audio_samples,
-            "mismatch_s": al.mismatch_s, "fps": al.fps}
-
-
-def _alignment(obj: object, what: str) -> Alignment:
-    f = _Fields(obj, what)
-    return Alignment(f.integer("frames"), f.integer("scan_frames"), f.integer("audio_samples"), f.number("mismatch_s"),
-                     f.integer("fps"))
-
-
 @dataclass(frozen=True)
-class PlannedSample:
+class PlannedSample(Record, what="planned sample"):
     """A sequence planning decided to write: its scan and audio, their ``alignment``, the
     ``shard`` it goes in (its index) and its ``emotion`` (an index into the dataset's emotions)."""
 
@@ -370,22 +389,10 @@ class PlannedSample:
         """The split the corpus put it in ('' for none)."""
         return self.scan.split
 
-    def to_json(self) -> dict:
-        return {"sequence": _sequence_json(self.sequence), "alignment": _alignment_json(self.alignment),
-                "scan": self.scan.to_json(), "audio": self.audio.to_json(), "shard": self.shard,
-                "emotion": self.emotion}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "planned sample") -> PlannedSample:
-        f = _Fields(obj, what)
-        return cls(f.record("sequence", lambda o, w: _sequence(_Fields(o, w))), f.record("alignment", _alignment),
-                   f.record("scan", StagedScan.from_json), f.record("audio", StagedAudio.from_json), f.integer("shard"),
-                   f.integer("emotion"))
-
 
 # --- the manifest and the shards ---------------------------------------------------------------
 @dataclass(frozen=True)
-class Member:
+class Member(Record, what="member"):
     """Where one member of a sample lies in its shard: its data's byte ``offset`` and ``size``, its
     ``sha256``; for a ``.npy`` member also the byte offset of the array data after its header
     (``data_offset``: 64-byte aligned, for memory mapping), its ``dtype`` ('<f4'…) and ``shape``."""
@@ -393,33 +400,19 @@ class Member:
     offset: int
     size: int
     sha256: str
-    data_offset: int | None = None
-    dtype: str | None = None
-    shape: tuple[int, ...] | None = None
+    data_offset: int | None = field(default=None, metadata={OMITTED: True})
+    dtype: str | None = field(default=None, metadata={OMITTED: True})
+    shape: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
 
-    def to_json(self) -> dict:
-        out: dict = {"offset": self.offset, "size": self.size, "sha256": self.sha256}
-        if self.data_offset is not None:
-            out.update(data_offset=self.data_offset, dtype=self.dtype, shape=list(self.shape))
-        return out
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "member") -> Member:
-        f = _Fields(obj, what)
-        data_offset = f.integer("data_offset", optional=True)
-        if data_offset is None:
-            return cls(f.integer("offset"), f.integer("size"), f.text("sha256"))
-        return cls(f.integer("offset"), f.integer("size"), f.text("sha256"), data_offset, f.text("dtype"),
-                   f.integers("shape"))
-
-
-def _members(obj: object, what: str) -> dict[str, Member]:
-    f = _Fields(obj, what)
-    return {name: Member.from_json(mem, f"{what}.{name}") for name, mem in f.obj.items()}
+    def check(self, what: str) -> None:
+        if self.data_offset is not None:  # an array member says what its data is
+            for name in ("dtype", "shape"):
+                if getattr(self, name) is None:
+                    raise DatasetError(f"{what}: field {name!r} is missing")
 
 
 @dataclass(frozen=True, kw_only=True)
-class SampleInfo:
+class SampleInfo(Record, what="sample"):
     """What a sample's manifest record and its metadata member share: its ``key``, ``subject``,
     ``sequence`` name, ``sentence`` id (None where the corpus gives none), ``emotion`` (an index
     into the manifest's emotions), ``intensity`` (None where not given), ``frames`` T, the
@@ -432,40 +425,13 @@ class SampleInfo:
     sequence: str
     sentence: int | None
     emotion: int
-    intensity: int | None = None
+    intensity: int | None = field(default=None, metadata={OMITTED: True})
     frames: int
     audio_samples: int
-    audio_aligned: tuple[int, int] | None = None
+    audio_aligned: tuple[int, int] | None = field(default=None, metadata={OMITTED: True})
     scan_frames: int
     audio_samples_original: int
     mismatch_s: float
-
-    def to_json(self) -> dict:
-        out: dict = {"key": self.key, "subject": self.subject, "sequence": self.sequence, "sentence": self.sentence,
-                     "emotion": self.emotion, "frames": self.frames, "audio_samples": self.audio_samples,
-                     "scan_frames": self.scan_frames, "audio_samples_original": self.audio_samples_original,
-                     "mismatch_s": self.mismatch_s}
-        if self.intensity is not None:
-            out["intensity"] = self.intensity
-        if self.audio_aligned is not None:
-            out["audio_aligned"] = list(self.audio_aligned)
-        return out
-
-    @staticmethod
-    def _fields(f: _Fields) -> dict:
-        if "sentence" not in f.obj:
-            raise DatasetError(f"{f.what}: field 'sentence' is missing")
-        return dict(key=f.text("key"), subject=f.text("subject"), sequence=f.text("sequence"),
-                    sentence=f.integer("sentence", optional=True), emotion=f.integer("emotion"),
-                    intensity=f.integer("intensity", optional=True), frames=f.integer("frames"),
-                    audio_samples=f.integer("audio_samples"),
-                    audio_aligned=f.integers("audio_aligned", 2, optional=True),
-                    scan_frames=f.integer("scan_frames"), audio_samples_original=f.integer("audio_samples_original"),
-                    mismatch_s=f.number("mismatch_s"))
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "sample") -> SampleInfo:
-        return cls(**cls._fields(_Fields(obj, what)))
 
     def shared(self) -> dict:
         """The ``SampleInfo`` fields of this record, as keyword arguments (to build a record of
@@ -474,7 +440,7 @@ class SampleInfo:
 
 
 @dataclass(frozen=True, kw_only=True)
-class SampleRecord(SampleInfo):
+class SampleRecord(SampleInfo, what="sample"):
     """A sample's record in the manifest: ``SampleInfo``, the ``shard`` (file name) holding it and
     its ``members`` (member name, fxh_data.dataset.shards: VERTICES…, → ``Member``); ``first_frame``, the
     number of its first scan frame where the corpus numbers its frames (0, 1, 102…: absent for a
@@ -482,24 +448,11 @@ class SampleRecord(SampleInfo):
 
     shard: str
     members: dict[str, Member]
-    first_frame: int | None = None
-
-    def to_json(self) -> dict:
-        out = {**super().to_json(), "shard": self.shard,
-               "members": {name: m.to_json() for name, m in self.members.items()}}
-        if self.first_frame is not None:
-            out["first_frame"] = self.first_frame
-        return out
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "sample") -> SampleRecord:
-        f = _Fields(obj, what)
-        return cls(**cls._fields(f), shard=f.text("shard"), members=f.record("members", _members),
-                   first_frame=f.integer("first_frame", optional=True))
+    first_frame: int | None = field(default=None, metadata={OMITTED: True})
 
 
 @dataclass(frozen=True, kw_only=True)
-class SampleMeta(SampleInfo):
+class SampleMeta(SampleInfo, what="sample metadata"):
     """A sample's metadata member (``<key>.json`` in its shard): ``SampleInfo`` and what a reader
     of the shard alone needs: ``fps``, ``sample_rate`` (16000), the normalisation ``recipe`` and
     the ``vertex_encoding`` ('float32' or 'float16')."""
@@ -509,19 +462,9 @@ class SampleMeta(SampleInfo):
     recipe: str
     vertex_encoding: str
 
-    def to_json(self) -> dict:
-        return {**super().to_json(), "fps": self.fps, "sample_rate": self.sample_rate, "recipe": self.recipe,
-                "vertex_encoding": self.vertex_encoding}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "sample metadata") -> SampleMeta:
-        f = _Fields(obj, what)
-        return cls(**cls._fields(f), fps=f.integer("fps"), sample_rate=f.integer("sample_rate"),
-                   recipe=f.text("recipe"), vertex_encoding=f.text("vertex_encoding"))
-
 
 @dataclass(frozen=True)
-class ShardEntry:
+class ShardEntry(Record, what="shard"):
     """A shard in the manifest: its file ``name``, ``sha256``, ``size`` (bytes) and the number of
     ``samples`` it holds."""
 
@@ -530,17 +473,9 @@ class ShardEntry:
     size: int
     samples: int
 
-    def to_json(self) -> dict:
-        return {"name": self.name, "sha256": self.sha256, "size": self.size, "samples": self.samples}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "shard") -> ShardEntry:
-        f = _Fields(obj, what)
-        return cls(f.text("name"), f.text("sha256"), f.integer("size"), f.integer("samples"))
-
 
 @dataclass(frozen=True)
-class WrittenShard:
+class WrittenShard(Record, what="shard record"):
     """A shard once written (its resume record): its file ``name``, ``sha256`` and ``size``
     (bytes), its ``samples`` in order, the ``plan`` (hash) it was written for, the largest
     float16 round-trip error of its vertices (normalised units; None for float32 vertices), and
@@ -560,46 +495,25 @@ class WrittenShard:
         """Its entry in the manifest."""
         return ShardEntry(self.name, self.sha256, self.size, len(self.samples))
 
-    def to_json(self) -> dict:
-        return {"name": self.name, "sha256": self.sha256, "size": self.size,
-                "samples": [s.to_json() for s in self.samples], "plan": self.plan,
-                "float16_max_error": self.float16_max_error, "skipped": [k.to_json() for k in self.skipped]}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "shard record") -> WrittenShard:
-        f = _Fields(obj, what)
-        return cls(f.text("name"), f.text("sha256"), f.integer("size"),
-                   tuple(f.records("samples", SampleRecord.from_json)), f.text("plan"),
-                   f.number("float16_max_error", optional=True), tuple(f.records("skipped", Skipped.from_json)))
-
 
 @dataclass(frozen=True)
-class VertexSubsetRecord:
+class VertexSubsetRecord(Record, what="vertex_subset"):
     """The manifest's ``vertex_subset`` (``prepare --vertices``): the index ``file`` as given,
     its ``sha256``, its ``form`` (indices or mask), the template mesh's vertex and face counts
     and how many of each were kept (faces: those with all three vertices kept), in mesh order."""
 
     file: str
     sha256: str
-    form: str
+    form: str = field(metadata={CHOICES: ("indices", "mask")})
     mesh_vertices: int
     kept: int
     mesh_faces: int
     kept_faces: int
-
-    def to_json(self) -> dict:
-        return {"file": self.file, "sha256": self.sha256, "form": self.form, "mesh_vertices": self.mesh_vertices,
-                "kept": self.kept, "mesh_faces": self.mesh_faces, "kept_faces": self.kept_faces, "order": "mesh"}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str = "vertex_subset") -> VertexSubsetRecord:
-        f = _Fields(obj, what)
-        return cls(f.text("file"), f.text("sha256"), f.one_of("form", ("indices", "mask")), f.integer("mesh_vertices"),
-                   f.integer("kept"), f.integer("mesh_faces"), f.integer("kept_faces"))
+    order: str = field(default="mesh", metadata={CHOICES: ("mesh",)})
 
 
 @dataclass(frozen=True)
-class RegionList:
+class RegionList(Record, what="region list"):
     """One region list of the manifest's ``regions``: its ``file`` as given, ``sha256``, how many
     ``vertices`` it holds and the ``array`` of templates.npz holding them (into the dataset's vertices)."""
 
@@ -608,30 +522,118 @@ class RegionList:
     vertices: int
     array: str
 
-    def to_json(self) -> dict:
-        return {"file": self.file, "sha256": self.sha256, "vertices": self.vertices, "array": self.array}
-
-    @classmethod
-    def from_json(cls, obj: object, what: str) -> RegionList:
-        f = _Fields(obj, what)
-        return cls(f.text("file"), f.text("sha256"), f.integer("vertices"), f.text("array"))
-
 
 @dataclass(frozen=True)
-class RegionsRecord:
+class RegionsRecord(Record, what="regions"):
     """The manifest's ``regions`` (``prepare --regions``): the ``folder`` the lists came from, what
     they indexed (``indexing``: full or subset) and the lip (``lve``) and upper-face (``fdd``) lists."""
 
     folder: str
-    indexing: str
+    indexing: str = field(metadata={CHOICES: ("full", "subset")})
     lve: RegionList
     fdd: RegionList
 
-    def to_json(self) -> dict:
-        return {"folder": self.folder, "indexing": self.indexing, "lve": self.lve.to_json(), "fdd": self.fdd.to_json()}
 
-    @classmethod
-    def from_json(cls, obj: object, what: str = "regions") -> RegionsRecord:
-        f = _Fields(obj, what)
-        return cls(f.text("folder"), f.one_of("indexing", ("full", "subset")), f.record("lve", RegionList.from_json),
-                   f.record("fdd", RegionList.from_json))
+@dataclass(frozen=True)
+class TemplatesEntry(Record, what="templates"):
+    """The manifest's ``templates``: the templates file's name, ``size`` (bytes) and ``sha256``."""
+
+    file: str
+    size: int
+    sha256: str
+
+
+@dataclass(frozen=True)
+class SubjectEntry(Record, what="subject"):
+    """A subject of the manifest's ``subjects``: where its template came from, its ``vertices``,
+    how many ``samples`` it has and its raw units and axes (``space``: the schema's space object,
+    None where not declared, ABSENT in datasets written before it was recorded)."""
+
+    template_source: str
+    vertices: int
+    samples: int
+    space: dict | None | Absent = ABSENT
+
+
+@dataclass(frozen=True)
+class Normalisation(Record, what="normalisation"):
+    """The manifest's ``normalisation``: the ``recipe`` and each subject's statistics as JSON
+    (``fxh_data.prepare.normalize.SubjectStats.from_json`` reads one)."""
+
+    recipe: str
+    subjects: dict[str, dict]
+
+
+@dataclass(frozen=True)
+class Counts(Record, what="counts"):
+    """The manifest's ``counts``: sequences of the input, written, skipped."""
+
+    input_sequences: int
+    written: int
+    skipped: int
+
+
+@dataclass(frozen=True)
+class Provenance(Record, what="provenance"):
+    """The manifest's ``provenance``: every input file as read, and each written sequence's
+    inputs (key → {scan, audio, template}: labels)."""
+
+    inputs: tuple[InputFile, ...]
+    sequences: dict[str, dict]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Manifest(Record, what="manifest"):
+    """A dataset's ``manifest.json`` (``schemas/manifest.schema.json`` says what each field
+    means): its samples' records in order, its shards, splits (preset → split → keys), the
+    normalisation, the identity vocabulary (``emotions``, ``intensities``: schema 3 only, else
+    None; ``emotion_labels`` / ``emotion_intensities`` answer for every schema). ``tool``,
+    ``alignment`` and ``space`` are kept as their JSON objects; ``folder`` and ``file_id`` are no
+    JSON: where ``load_manifest`` read it."""
+
+    format: str
+    schema_version: int
+    tool: dict
+    corpus: str
+    synthetic: bool
+    fps: int
+    source_fps: int
+    sample_rate: int
+    samples_per_frame: float
+    vertices: int
+    vertex_encoding: str
+    float16_max_error: float | None
+    space: dict | None | Absent = ABSENT
+    normalisation: Normalisation
+    alignment: dict
+    templates: TemplatesEntry
+    subjects: dict[str, SubjectEntry]
+    samples: tuple[SampleRecord, ...]
+    shards: tuple[ShardEntry, ...]
+    emotions: tuple[str, ...] | None = field(default=None, metadata={OMITTED: True})
+    intensities: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
+    splits: dict[str, dict[str, list[str]]]
+    default_split: str | None
+    counts: Counts
+    skipped: tuple[Skipped, ...]
+    rejected: tuple[Rejected, ...]
+    ignored: tuple[Ignored, ...]
+    provenance: Provenance
+    vertex_subset: VertexSubsetRecord | None = field(default=None, metadata={OMITTED: True})
+    regions: RegionsRecord | None = field(default=None, metadata={OMITTED: True})
+    manifest_sha256: str
+    # where it was read from (fxh_data.dataset.manifest.load_manifest): the folder, and the identity of the
+    # file read (manifest.FileId) that a reader checks its build against; None for a manifest made otherwise
+    folder: str | None = field(default=None, compare=False, metadata={LOCAL: True})
+    file_id: tuple[int, int, int, int] | None = field(default=None, compare=False, metadata={LOCAL: True})
+
+    @property
+    def emotion_labels(self) -> tuple[str, ...]:
+        """The emotion vocabulary: a sample's ``emotion`` indexes it. Datasets of schema 1 and 2
+        (BIWI-shaped identity) have FaceXHuBERT's two labels."""
+        return BIWI_EMOTIONS if self.emotions is None else self.emotions
+
+    @property
+    def emotion_intensities(self) -> tuple[int, ...]:
+        """The emotion intensities the samples carry, sorted (none before schema 3)."""
+        return () if self.intensities is None else self.intensities

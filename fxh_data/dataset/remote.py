@@ -51,9 +51,11 @@ from fxh_data.dataset.manifest import (
     MANIFEST,
     MANIFEST_LIMIT,
     manifest_checksum,
-    parse_manifest,
+    manifest_record,
+    parse_json,
     schema_errors,
 )
+from fxh_data.dataset.records import Manifest
 from fxh_data.dataset.shards import BLOCK
 from fxh_data.errors import DatasetError
 from fxh_data.io.atomic import replacing, write_bytes
@@ -148,7 +150,7 @@ def local_folder(dataset: str, cache: str | None = None, progress: bool = False,
         base = base[: -len(MANIFEST) - 1]
     source = _Source(base, remote_timeout(timeout), progress)
     raw, manifest = source.manifest()
-    folder = os.path.join(cache_root(cache), manifest[CHECKSUM_FIELD])
+    folder = os.path.join(cache_root(cache), manifest.manifest_sha256)
     try:
         os.makedirs(folder, exist_ok=True)
     except OSError as exc:
@@ -288,7 +290,7 @@ class _Source:
             if notice is not None:
                 notice.close()
 
-    def manifest(self) -> tuple[bytes, dict]:
+    def manifest(self) -> tuple[bytes, Manifest]:
         """The manifest's bytes and content, once its schema and its own checksum pass (never
         more than ``MANIFEST_LIMIT`` + 1 bytes read)."""
         url = self.url(MANIFEST)
@@ -296,13 +298,13 @@ class _Source:
         with contextlib.closing(self.chunks(MANIFEST, MANIFEST_LIMIT + 1)) as chunks:
             for chunk in chunks:
                 raw += chunk
-        manifest = parse_manifest(raw, url)
-        errors = schema_errors(manifest)
+        doc = parse_json(raw, url)
+        errors = schema_errors(doc)
         if errors:  # the schema also pins the file names (no path leads out of the cache folder)
             raise DatasetError(f"{url}: does not match the manifest schema: {errors[0]}")
-        if manifest_checksum(manifest) != manifest[CHECKSUM_FIELD]:
+        if manifest_checksum(doc) != doc[CHECKSUM_FIELD]:
             raise DatasetError(f"{url}: content differs from its {CHECKSUM_FIELD} (edited or corrupted)")
-        return bytes(raw), manifest
+        return bytes(raw), manifest_record(doc, url, check_schema=False)
 
     def fetch(self, f: RemoteFile, path: str, progress: Callable[[int], object]) -> None:
         """Stream ``f`` into ``path``: under a temporary name, renamed once verified."""
@@ -508,17 +510,16 @@ class TarCheck:
         self.current = None
 
 
-def remote_files(manifest: dict) -> list[RemoteFile]:
+def remote_files(manifest: Manifest) -> list[RemoteFile]:
     """The templates and the shards, with what the manifest says of them."""
     members: dict[str, dict[str, Member]] = {}
-    for s in manifest["samples"]:
-        for suffix, m in s["members"].items():
-            name = f"{s['key']}.{suffix}"
-            members.setdefault(s["shard"], {})[name] = Member(name, m["offset"], m["size"], m["sha256"])
-    t = manifest["templates"]
-    shards = [RemoteFile(sh["name"], sh["size"], sh["sha256"], members.get(sh["name"], {}))
-              for sh in manifest["shards"]]
-    return [RemoteFile(t["file"], t["size"], t["sha256"]), *shards]
+    for s in manifest.samples:
+        for suffix, m in s.members.items():
+            name = f"{s.key}.{suffix}"
+            members.setdefault(s.shard, {})[name] = Member(name, m.offset, m.size, m.sha256)
+    t = manifest.templates
+    shards = [RemoteFile(sh.name, sh.size, sh.sha256, members.get(sh.name, {})) for sh in manifest.shards]
+    return [RemoteFile(t.file, t.size, t.sha256), *shards]
 
 
 def _cached(path: str, f: RemoteFile, verify: bool) -> bool:

@@ -2,44 +2,45 @@
 
 from __future__ import annotations
 
-from fxh_data.dataset.manifest import emotion_intensities, emotion_labels
+from fxh_data.dataset.records import Manifest, SampleRecord
 
 
-def _tally(samples: list[dict], fps: int) -> dict:
-    frames = sum(s["frames"] for s in samples)
+def _tally(samples: list[SampleRecord], fps: int) -> dict:
+    frames = sum(s.frames for s in samples)
     return {"samples": len(samples), "frames": frames, "seconds": round(frames / fps, 2)}
 
 
-def summarise(manifest: dict) -> dict:
-    samples, fps = manifest["samples"], manifest["fps"]
-    by_key = {s["key"]: s for s in samples}
+def summarise(manifest: Manifest) -> dict:
+    """What ``fxh-data inspect`` prints (its ``--json`` object)."""
+    samples, fps = list(manifest.samples), manifest.fps
+    by_key = {s.key: s for s in samples}
     subjects = {}
-    for subject in manifest["subjects"]:
-        subjects[subject] = _tally([s for s in samples if s["subject"] == subject], fps)
+    for subject in manifest.subjects:
+        subjects[subject] = _tally([s for s in samples if s.subject == subject], fps)
     splits = {preset: {name: _tally([by_key[k] for k in keys], fps) for name, keys in parts.items()}
-              for preset, parts in manifest["splits"].items()}
-    labels, intensities = emotion_labels(manifest), emotion_intensities(manifest)
-    emotions = {label: sum(s["emotion"] == i for s in samples) for i, label in enumerate(labels)}
-    by_intensity = {str(n): sum(s.get("intensity") == n for s in samples) for n in intensities}
+              for preset, parts in manifest.splits.items()}
+    emotions = {label: sum(s.emotion == i for s in samples) for i, label in enumerate(manifest.emotion_labels)}
+    by_intensity = {str(n): sum(s.intensity == n for s in samples) for n in manifest.emotion_intensities}
     reasons: dict[str, int] = {}
-    for s in manifest["skipped"]:
-        reasons[s["reason"]] = reasons.get(s["reason"], 0) + 1
+    for sk in manifest.skipped:
+        reasons[sk.reason] = reasons.get(sk.reason, 0) + 1
     return {
-        "synthetic": manifest["synthetic"],
-        "corpus": manifest["corpus"],
-        "recipe": manifest["normalisation"]["recipe"],
-        "vertex_encoding": manifest["vertex_encoding"],
-        "vertices": manifest["vertices"],
+        "synthetic": manifest.synthetic,
+        "corpus": manifest.corpus,
+        "recipe": manifest.normalisation.recipe,
+        "vertex_encoding": manifest.vertex_encoding,
+        "vertices": manifest.vertices,
         "fps": fps,
-        "total": {**_tally(samples, fps), "shards": len(manifest["shards"]),
-                  "bytes": sum(sh["size"] for sh in manifest["shards"])},
-        "counts": manifest["counts"],
+        "total": {**_tally(samples, fps), "shards": len(manifest.shards),
+                  "bytes": sum(sh.size for sh in manifest.shards)},
+        "counts": manifest.counts.to_json(),
         "subjects": subjects,
         "emotions": emotions,  # label → samples, in the vocabulary's order
         "intensities": by_intensity,  # intensity → samples (none before schema 3)
         "splits": splits,
-        "default_split": manifest["default_split"],
+        "default_split": manifest.default_split,
         "skipped_by_reason": reasons,
-        "skipped": [{k: s[k] for k in ("key", "reason", "message", "source")} for s in manifest["skipped"]],
-        "rejected": len(manifest["rejected"]),
+        "skipped": [{"key": sk.key, "reason": sk.reason, "message": sk.message, "source": sk.source}
+                    for sk in manifest.skipped],
+        "rejected": len(manifest.rejected),
     }

@@ -61,8 +61,7 @@ class TorchDataset(torch.utils.data.Dataset):
 
     def frames(self) -> list[int]:
         """T of every sample, in order, from the manifest (nothing is read from the shards)."""
-        frames = {r["key"]: r["frames"] for r in self.data.manifest["samples"]}
-        return [frames[k] for k in self.keys]
+        return [self.data.record(k).frames for k in self.keys]
 
 
 @dataclass

@@ -15,7 +15,7 @@ import hashlib
 import json
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,14 +23,12 @@ from fxh_data.corpora import corpora
 from fxh_data.dataset.manifest import (
     CHECKSUM_FIELD,
     MANIFEST,
-    emotion_labels,
     manifest_checksum,
-    manifest_samples,
-    manifest_shards,
-    read_manifest,
+    manifest_record,
+    read_json,
     schema_errors,
 )
-from fxh_data.dataset.records import SampleMeta, SampleRecord, ShardEntry
+from fxh_data.dataset.records import Manifest, SampleMeta, SampleRecord, ShardEntry
 from fxh_data.dataset.shards import (
     AUDIO,
     FRAMESTATS,
@@ -130,6 +128,8 @@ class Report:
     folder: str
     errors: list[str] = field(default_factory=list)
     checked: dict = field(default_factory=lambda: {"shards": 0, "samples": 0, "bytes": 0})
+    # the manifest as read (load_manifest's, for PreparedDataset), once it parsed into its records
+    manifest: Manifest | None = None
 
     @property
     def ok(self) -> bool:
@@ -152,24 +152,26 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, 
     rep = Report(folder)
     path = os.path.join(folder, MANIFEST)
     try:
-        manifest = read_manifest(path)  # bounded in size and depth before it is parsed
+        doc, opened = read_json(path)  # bounded in size and depth before it is parsed
     except FileNotFoundError:
         rep.errors.append(f"{path}: missing")
         return rep
     except DatasetError as exc:  # too large, too deep, not JSON, not a regular file
         rep.errors.append(str(exc))
         return rep
-    errs = schema_errors(manifest)
+    errs = schema_errors(doc)
     if errs:
         rep.errors.extend(f"{MANIFEST}: schema: {e}" for e in errs)
         return rep
-    if manifest_checksum(manifest) != manifest[CHECKSUM_FIELD]:
+    if manifest_checksum(doc) != doc[CHECKSUM_FIELD]:
         rep.errors.append(f"{MANIFEST}: content differs from its manifest_sha256 (edited or corrupted)")
     try:  # the schema admits what the records do not (an integer written 3.0)
-        samples, listed = manifest_samples(manifest), manifest_shards(manifest)
+        manifest = replace(manifest_record(doc, MANIFEST, check_schema=False), folder=folder, file_id=opened)
     except DatasetError as exc:
-        rep.errors.append(f"{MANIFEST}: {exc}")
+        rep.errors.append(str(exc))
         return rep
+    rep.manifest = manifest
+    samples, listed = list(manifest.samples), list(manifest.shards)
     templates = _check_templates(folder, manifest, rep)
     _check_files(folder, listed, rep)
     _check_counts_and_splits(manifest, samples, listed, rep)
@@ -206,13 +208,13 @@ def _sha256_file(path: str) -> str:
     return h.hexdigest()
 
 
-def _check_templates(folder: str, m: dict, rep: Report) -> dict:
-    name = m["templates"]["file"]
+def _check_templates(folder: str, m: Manifest, rep: Report) -> dict:
+    name = m.templates.file
     path = os.path.join(folder, name)
     if not os.path.isfile(path):
         rep.errors.append(f"{name}: missing")
         return {}
-    if os.path.getsize(path) != m["templates"]["size"] or _sha256_file(path) != m["templates"]["sha256"]:
+    if os.path.getsize(path) != m.templates.size or _sha256_file(path) != m.templates.sha256:
         rep.errors.append(f"{name}: size or sha256 differs from the manifest (file changed or corrupted)")
         return {}
     try:
@@ -221,29 +223,29 @@ def _check_templates(folder: str, m: dict, rep: Report) -> dict:
     except Exception as exc:  # zipfile/numpy raise several types
         rep.errors.append(f"{name}: unreadable ({exc})")
         return {}
-    for subject in m["subjects"]:
+    for subject in m.subjects:
         t = arrays.get(f"{subject}.normalised")
-        if t is None or t.shape != (m["vertices"], 3):
-            rep.errors.append(f"{name}: template {subject} missing or not ({m['vertices']}, 3)")
+        if t is None or t.shape != (m.vertices, 3):
+            rep.errors.append(f"{name}: template {subject} missing or not ({m.vertices}, 3)")
             continue
         rep.errors.extend(_check_stats(m, name, subject, arrays))
     return arrays
 
 
-def _check_stats(m: dict, name: str, subject: str, arrays: dict) -> list[str]:
+def _check_stats(m: Manifest, name: str, subject: str, arrays: dict) -> list[str]:
     """The manifest's statistics must be those of the raw template (recomputed here), and must map
     the normalised template back onto the raw one: a manifest resealed with other statistics
     fails, and ``to_raw`` can be trusted."""
     raw = arrays.get(f"{subject}.raw")
-    if raw is None or raw.shape != (m["vertices"], 3):
-        return [f"{name}: raw template {subject} missing or not ({m['vertices']}, 3)"]
+    if raw is None or raw.shape != (m.vertices, 3):
+        return [f"{name}: raw template {subject} missing or not ({m.vertices}, 3)"]
     try:
-        stored = SubjectStats.from_json(m["normalisation"]["subjects"][subject])
+        stored = SubjectStats.from_json(m.normalisation.subjects[subject])
     except (KeyError, ValueError, TypeError):
         return [f"{MANIFEST}: no usable normalisation statistics for {subject}"]
     faces = arrays.get(f"{subject}.faces", arrays.get("faces"))
     try:
-        expected = subject_stats(raw, faces, m["normalisation"]["recipe"], subject, stored.rotation)
+        expected = subject_stats(raw, faces, m.normalisation.recipe, subject, stored.rotation)
     except (InputError, ValueError) as exc:
         return [f"{name}: template {subject}: {exc}"]
     if stored.mean.shape != (3,) or stored.scale.shape != (3,) or stored.recipe != expected.recipe \
@@ -271,56 +273,56 @@ def _check_files(folder: str, shards: list[ShardEntry], rep: Report) -> None:
             rep.errors.append(f"{name}: {size} bytes, manifest says {listed[name].size} (truncated or extended)")
 
 
-def _check_counts_and_splits(m: dict, samples: list[SampleRecord], shards: list[ShardEntry], rep: Report) -> None:
+def _check_counts_and_splits(m: Manifest, samples: list[SampleRecord], shards: list[ShardEntry], rep: Report) -> None:
     keys = [s.key for s in samples]
     if len(set(keys)) != len(keys):
         rep.errors.append(f"{MANIFEST}: duplicate sample keys")
-    c = m["counts"]
-    if c["written"] != len(samples) or c["skipped"] != len(m["skipped"]):
+    c = m.counts
+    if c.written != len(samples) or c.skipped != len(m.skipped):
         rep.errors.append(f"{MANIFEST}: counts do not match the sample and skipped lists")
-    if c["input_sequences"] != c["written"] + c["skipped"]:
-        rep.errors.append(f"{MANIFEST}: {c['input_sequences']} input sequences but {c['written']} written "
-                          f"+ {c['skipped']} skipped")
+    if c.input_sequences != c.written + c.skipped:
+        rep.errors.append(f"{MANIFEST}: {c.input_sequences} input sequences but {c.written} written "
+                          f"+ {c.skipped} skipped")
     shard_names = {sh.name for sh in shards}
     per_shard: dict[str, int] = {}
     for s in samples:
         per_shard[s.shard] = per_shard.get(s.shard, 0) + 1
         if s.shard not in shard_names:
             rep.errors.append(f"{MANIFEST}: sample {s.key} points to unlisted shard {s.shard}")
-        if s.audio_samples != samples_for(s.frames, m["fps"]):
+        if s.audio_samples != samples_for(s.frames, m.fps):
             rep.errors.append(f"{s.key}: {s.audio_samples} audio samples for {s.frames} frames "
-                              f"(expected {samples_for(s.frames, m['fps'])} at {m['fps']} fps)")
-        if m["schema_version"] >= 2 and (s.audio_aligned != (0, s.audio_samples)
+                              f"(expected {samples_for(s.frames, m.fps)} at {m.fps} fps)")
+        if m.schema_version >= 2 and (s.audio_aligned != (0, s.audio_samples)
                                          or s.audio_samples_original < s.audio_samples):
             span = None if s.audio_aligned is None else list(s.audio_aligned)
             rep.errors.append(f"{s.key}: aligned audio span {span} is not the first "
                               f"{s.audio_samples} of its {s.audio_samples_original} samples")
-        if s.subject not in m["subjects"]:
+        if s.subject not in m.subjects:
             rep.errors.append(f"{s.key}: subject {s.subject} has no template in the manifest")
-        if s.emotion >= len(emotion_labels(m)):
-            rep.errors.append(f"{s.key}: emotion {s.emotion} is not an index into the {len(emotion_labels(m))} "
+        if s.emotion >= len(m.emotion_labels):
+            rep.errors.append(f"{s.key}: emotion {s.emotion} is not an index into the {len(m.emotion_labels)} "
                               "emotions of the manifest")
-    if m["schema_version"] >= 3:
+    if m.schema_version >= 3:
         carried = sorted({s.intensity for s in samples if s.intensity is not None})
-        if m["intensities"] != carried:
-            rep.errors.append(f"{MANIFEST}: intensities {m['intensities']}, but the samples carry {carried}")
+        if list(m.emotion_intensities) != carried:
+            rep.errors.append(f"{MANIFEST}: intensities {list(m.emotion_intensities)}, but the samples carry {carried}")
     for sh in shards:
         if per_shard.get(sh.name, 0) != sh.samples:
             rep.errors.append(f"{sh.name}: manifest lists {sh.samples} samples, the index {per_shard.get(sh.name, 0)}")
     triples = [(s.key, s.subject, s.sentence) for s in samples]
-    if m["samples_per_frame"] != SAMPLE_RATE / m["fps"]:
-        rep.errors.append(f"{MANIFEST}: samples_per_frame {m['samples_per_frame']} is not 16000 / {m['fps']} fps")
-    corpus = corpora().get(m["corpus"])  # a third-party corpus not installed here: its presets as listed
-    ruled = {p: s for p, s in m["splits"].items() if p != GIVEN_SPLIT}
+    if m.samples_per_frame != SAMPLE_RATE / m.fps:
+        rep.errors.append(f"{MANIFEST}: samples_per_frame {m.samples_per_frame} is not 16000 / {m.fps} fps")
+    corpus = corpora().get(m.corpus)  # a third-party corpus not installed here: its presets as listed
+    ruled = {p: s for p, s in m.splits.items() if p != GIVEN_SPLIT}
     presets = corpus.split_presets if corpus is not None else tuple(ruled)
     if set(ruled) != set(splits_for(triples, presets)):
         rep.errors.append(f"{MANIFEST}: split presets {sorted(ruled)}, expected "
                           f"{sorted(splits_for(triples, presets))} for these samples")
-    given = [k for split in m["splits"].get(GIVEN_SPLIT, {}).values() for k in split]
+    given = [k for split in m.splits.get(GIVEN_SPLIT, {}).values() for k in split]
     if len(set(given)) != len(given) or not set(given) <= set(keys):
         rep.errors.append(f"{MANIFEST}: the {GIVEN_SPLIT} splits name a sample twice or one that is not in the dataset")
-    if m["default_split"] is not None and m["default_split"] not in m["splits"]:
-        rep.errors.append(f"{MANIFEST}: default split {m['default_split']} is not defined")
+    if m.default_split is not None and m.default_split not in m.splits:
+        rep.errors.append(f"{MANIFEST}: default split {m.default_split} is not defined")
     for preset, splits in ruled.items():
         try:
             expected = make_splits(preset, triples)
@@ -375,7 +377,7 @@ def _check_checksums(path: str, name: str, shard: ShardEntry, samples: list[Samp
     return errors
 
 
-def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m: dict, templates: dict, progress,
+def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m: Manifest, templates: dict, progress,
                  checksums: bool = True, values: bool = True) -> tuple[list[str], int]:
     name = shard.name
     path = os.path.join(folder, name)
@@ -414,11 +416,11 @@ def _check_shard(folder: str, shard: ShardEntry, samples: list[SampleRecord], m:
     return errors, size
 
 
-def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates: dict,
+def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: Manifest, templates: dict,
                   values: bool = True) -> list[str]:
     """Headers, dtypes and shapes of a sample's arrays against the index; with ``values``, their
     contents too (finite, in range) and the metadata member."""
-    key, t, v = s.key, s.frames, m["vertices"]
+    key, t, v = s.key, s.frames, m.vertices
     errors: list[str] = []
     arrays: dict[str, np.ndarray] = {}
     for suffix, mem in s.members.items():
@@ -437,7 +439,7 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates
             continue
         start = mem.data_offset
         arrays[suffix] = mm[start:start + mem.size - hlen].view(dtype).reshape(shape)
-    vname, want = vertex_member(m["vertex_encoding"])
+    vname, want = vertex_member(m.vertex_encoding)
     want_dtype = want.str
     verts = arrays.get(vname)
     if verts is None:
@@ -453,12 +455,12 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates
             errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in vertex_faults(vname, verts, template))
     audio = arrays.get(AUDIO)
     if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
-        n = s.audio_samples_original if m["schema_version"] >= 2 else samples_for(t, m["fps"])
+        n = s.audio_samples_original if m.schema_version >= 2 else samples_for(t, m.fps)
         if audio.shape != (n,) or audio.dtype.str != "<f4":
             errors.append(f"{shard}: {key}.{AUDIO}: {audio.dtype.str} {audio.shape}, expected <f4 ({n},)")
         elif values:
             errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in audio_faults(audio))
-    if m["normalisation"]["recipe"] == "codetalker":
+    if m.normalisation.recipe == "codetalker":
         fs = arrays.get(FRAMESTATS)
         if fs is None or fs.shape != (t, 4):
             errors.append(f"{shard}: {key}: {FRAMESTATS} missing or misshapen")
@@ -474,8 +476,8 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: dict, templates
         return errors + [f"{shard}: {key}.{META}: not valid JSON ({exc})"]
     except DatasetError as exc:
         return errors + [str(exc)]
-    expected = SampleMeta(**s.shared(), fps=m["fps"], sample_rate=SAMPLE_RATE, recipe=m["normalisation"]["recipe"],
-                          vertex_encoding=m["vertex_encoding"])
+    expected = SampleMeta(**s.shared(), fps=m.fps, sample_rate=SAMPLE_RATE, recipe=m.normalisation.recipe,
+                          vertex_encoding=m.vertex_encoding)
     for name in SampleMeta.__dataclass_fields__:
         got, want = getattr(meta, name), getattr(expected, name)
         if got != want:

@@ -26,6 +26,7 @@ import os
 import numpy as np
 
 from fxh_data.corpora import CorpusSpace, corpora
+from fxh_data.dataset.records import ABSENT, Manifest
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
 
@@ -39,25 +40,26 @@ def corpus_space(corpus: str) -> CorpusSpace | None:
     return None if known is None else known.space
 
 
-def dataset_space(manifest: dict, subject: str | None = None) -> CorpusSpace | None:
+def dataset_space(manifest: Manifest, subject: str | None = None) -> CorpusSpace | None:
     """The raw units and axes a prepared dataset records: ``subject``'s, or (None) the dataset's
     where its subjects share one; None where not declared. A dataset made before the manifest
     recorded them: its corpus' ``space``."""
-    if "space" not in manifest:
-        return corpus_space(manifest["corpus"])
-    record = manifest["space"] if subject is None else manifest["subjects"].get(subject, {}).get("space")
+    if manifest.space is ABSENT:
+        return corpus_space(manifest.corpus)
+    entry = manifest.subjects.get(subject) if subject is not None else None
+    record = manifest.space if subject is None else None if entry is None or entry.space is ABSENT else entry.space
     return None if record is None else CorpusSpace.from_json(record)
 
 
-def dataset_units(manifest: dict) -> str:
+def dataset_units(manifest: Manifest) -> str:
     """The unit of a dataset's raw coordinates as messages name it: ``"cm"``, ``"mm"``, ``"m"``,
     ``"unitless"``, ``"raw units"`` where not declared, or each subject's where they differ
     (``"raw units per subject: F1 cm, M1 mm"``)."""
-    if "space" not in manifest:
-        space = corpus_space(manifest["corpus"])
+    if manifest.space is ABSENT:
+        space = corpus_space(manifest.corpus)
         return "raw units" if space is None else space.unit
-    units = {s: (sp or {}).get("units", "raw units") for s, sp in
-             ((s, v.get("space")) for s, v in manifest["subjects"].items())}
+    units = {s: "raw units" if not isinstance(v.space, dict) else v.space.get("units", "raw units")
+             for s, v in manifest.subjects.items()}
     if len(set(units.values())) <= 1:
         return next(iter(units.values()), "raw units")
     return "raw units per subject: " + ", ".join(f"{s} {u}" for s, u in units.items())

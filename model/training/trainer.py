@@ -291,7 +291,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     _check_options(opts)
     dataset = local_folder(dataset, progress=opts.progress)  # a URL: its verified local cache
     ds = open_dataset(dataset)
-    preset = opts.preset or ds.manifest["default_split"]
+    preset = opts.preset or ds.manifest.default_split
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
         raise ValueError(f"{dataset}: the {preset} train split is empty")
@@ -528,22 +528,22 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise ValueError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
                          f"--epochs {last['epoch'] + 1} or more continues it")
     if last is None:
-        model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest["vertices"], subjects=subjects, encoder=opts.encoder,
+        model = FaceXHuBERT(ModelConfig(n_vertices=ds.manifest.vertices, subjects=subjects, encoder=opts.encoder,
                                         freeze=opts.freeze, gru_layers=opts.gru_layers, gru_hidden=opts.gru_hidden,
-                                        output_fps=ds.manifest["fps"], alignment=opts.alignment,
+                                        output_fps=ds.manifest.fps, alignment=opts.alignment,
                                         emotions=ds.emotions, intensities=ds.intensities))
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
-            "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest["fps"],
-            "sample_rate": ds.manifest["sample_rate"], "synthetic": ds.manifest["synthetic"],
-            "normalisation": ds.manifest["normalisation"], "vertices": ds.manifest["vertices"],
-            CHECKSUM_FIELD: ds.manifest[CHECKSUM_FIELD]}}
+            "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest.fps,
+            "sample_rate": ds.manifest.sample_rate, "synthetic": ds.manifest.synthetic,
+            "normalisation": ds.manifest.normalisation.to_json(), "vertices": ds.manifest.vertices,
+            CHECKSUM_FIELD: ds.manifest.manifest_sha256}}
         return model, config, None
     config = read_run_config(run)
     check_fits(dataset_terms(config["dataset"]), ds.manifest, run, dataset)
     sealed = config["dataset"].get(CHECKSUM_FIELD)  # a run of an earlier version recorded none
-    if sealed is not None and sealed != ds.manifest[CHECKSUM_FIELD]:
+    if sealed is not None and sealed != ds.manifest.manifest_sha256:
         raise CheckpointError(f"{run} was trained on {config['dataset']['path']} ({CHECKSUM_FIELD} {sealed}), "
-                              f"{dataset} is another dataset ({CHECKSUM_FIELD} {ds.manifest[CHECKSUM_FIELD]}): "
+                              f"{dataset} is another dataset ({CHECKSUM_FIELD} {ds.manifest.manifest_sha256}): "
                               "resume with the dataset it started on")
     if (config["dataset"]["preset"], config["model"]["subjects"]) != (preset, subjects):
         raise CheckpointError(f"{run} was trained on the {config['dataset']['preset']} split with subjects "
@@ -604,7 +604,7 @@ def _begin(folder: OutputFolder, run: str, ds: PreparedDataset, config: dict) ->
     if os.path.isdir(os.path.join(run, CHECKPOINTS)):
         shutil.rmtree(os.path.join(run, CHECKPOINTS))
     write_config(run, config)
-    with open(os.path.join(ds.folder, ds.manifest["templates"]["file"]), "rb") as f:
+    with open(os.path.join(ds.folder, ds.manifest.templates.file), "rb") as f:
         write_bytes(os.path.join(run, "templates.npz"), f.read())
 
 
