@@ -221,7 +221,7 @@ def test_a_batch_gradient_is_the_mean_of_its_samples_gradients(prepared, alignme
     subjects = sorted({ds[it["key"]].subject for it in items})
     opts = TrainOptions(encoder=TINY, freeze="none", alignment=alignment)
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=TINY, freeze="none",
+    model = FaceXHuBERT(ModelConfig(ds.manifest.vertices, subjects, encoder=TINY, freeze="none",
                                     alignment=alignment, emotions=ds.emotions, intensities=ds.intensities),
                         pretrained=False).eval()
     torch.nn.init.normal_(model.fc.weight, std=0.01)  # the zero init would leave the encoder without gradient

@@ -182,7 +182,7 @@ def test_csv_has_a_row_per_sequence_and_method_and_the_summary_pools_them(run, p
     assert [(x["key"], x["method"]) for x in rows] == [(k, m) for k in keys
                                                         for m in ("model", "template", "mean_offset")]
     assert list(rows[0]) == ["key", "subject", "frames", "method", "mve", "mve_raw", "lve", "lve_raw", "fdd", "fdd_raw"]
-    assert all(int(x["frames"]) == ds[x["key"]].meta["frames"] and x["subject"] == ds[x["key"]].subject for x in rows)
+    assert all(int(x["frames"]) == ds[x["key"]].meta.frames and x["subject"] == ds[x["key"]].subject for x in rows)
     for method, res in r["results"].items():
         mine = [x for x in rows if x["method"] == method]
         frames = np.array([int(x["frames"]) for x in mine])
@@ -354,7 +354,7 @@ def test_a_dataset_file_replaced_by_a_fifo_is_refused_in_one_line(prepared_copy,
     ds = PreparedDataset(prepared_copy)
     keys = ds.split("test-B", "codetalker")
     folder = write_predictions(tmp_path / "p", ds, keys, lambda s: np.asarray(s.vertices))
-    shard = next(r["shard"] for r in ds.manifest["samples"] if r["key"] == keys[0])
+    shard = ds.record(keys[0]).shard
     path = os.path.join(prepared_copy, shard if name.startswith("the") else name)
     os.remove(path)
     os.mkfifo(path)

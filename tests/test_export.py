@@ -314,7 +314,7 @@ def test_import_from_the_trainers_layout_round_trips(prepared, tmp_path, capsys)
     bad_key = bad[:-4].split("_")[0] + "_" + str(int(bad[:-4].split("_e")[1]) + 40)
     emotional = {k for k in src.keys() if src[k].emotion == 1}
     assert set(imp.keys()) == emotional - {bad_key}
-    skipped = {r["key"]: r["reason"] for r in imp.manifest["skipped"]}
+    skipped = {r.key: r.reason for r in imp.manifest.skipped}
     assert skipped[bad_key] == "unreadable" and skipped["F1_73"] == "missing_scan"
     assert f"skipped {bad_key}: unreadable" in printed
     for k in imp.keys():
@@ -442,7 +442,7 @@ def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layou
     assert main(["export", first, "-o", exported, "--quiet"]) == 0
     assert json.load(open(os.path.join(exported, "fxh-synthetic.json")))["synthetic"] is True
     assert main(["prepare", "--from", "faceformer", exported, "-o", again, "--quiet"]) == 0
-    assert PreparedDataset(first).manifest["synthetic"] and PreparedDataset(again).manifest["synthetic"]
+    assert PreparedDataset(first).manifest.synthetic and PreparedDataset(again).manifest.synthetic
 
 
 # --- one rule for a single file's folder: made where missing, refused up front where a file is ------

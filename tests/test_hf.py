@@ -12,7 +12,7 @@ datasets = pytest.importorskip("datasets")
 from conftest import corpus_archives  # noqa: E402
 from readme_code import readme_python  # noqa: E402
 
-from fxh_data import hf as fxh_hf  # noqa: E402
+from fxh_data.dataset import hf as fxh_hf  # noqa: E402
 from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
 from fxh_data.prepare.pipeline import PrepareOptions, prepare  # noqa: E402
 
@@ -28,7 +28,7 @@ def hf_cache(tmp_path, monkeypatch):
 
 
 def shards(folder: str) -> list[str]:
-    return [os.path.join(folder, sh["name"]) for sh in PreparedDataset(folder).manifest["shards"]]
+    return [os.path.join(folder, sh.name) for sh in PreparedDataset(folder).manifest.shards]
 
 
 def load_with_features(folder: str):
@@ -71,7 +71,7 @@ def test_every_sample_loads_equal_to_the_reader(prepared):
         meta = row["json"]
         assert (meta["key"], meta["subject"], meta["sentence"], meta["emotion"], meta["frames"]) == \
                (s.key, s.subject, s.sentence, s.emotion, len(s.vertices))
-        assert meta["audio_aligned"] == s.meta["audio_aligned"] and meta["mismatch_s"] == s.meta["mismatch_s"]
+        assert tuple(meta["audio_aligned"]) == s.meta.audio_aligned and meta["mismatch_s"] == s.meta.mismatch_s
 
 
 def test_float16_offsets_and_codetalker_framestats_load_exactly(tiny_corpus, tmp_path):

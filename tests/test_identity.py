@@ -25,9 +25,9 @@ def _as_schema_2(folder: str) -> None:
 
 def test_biwi_datasets_list_facexhuberts_two_emotions(prepared):
     ds = PreparedDataset(prepared)
-    assert ds.manifest["schema_version"] == 3
+    assert ds.manifest.schema_version == 3
     assert ds.emotions == ["neutral", "expressive"] and ds.intensities == []
-    by_key = {s["key"]: s for s in ds.manifest["samples"]}
+    by_key = {s.key: s.to_json() for s in ds.manifest.samples}
     assert by_key["F1_01"]["emotion"] == 0 and by_key["F1_41"]["emotion"] == 1
     assert by_key["F1_41"]["sequence"] == "e01" and by_key["F1_41"]["sentence"] == 41
     assert "intensity" not in by_key["F1_41"] and ds["F1_41"].intensity is None

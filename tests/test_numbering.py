@@ -97,13 +97,13 @@ def table(tmp_path_factory):
 def test_a_blender_and_a_capture_numbered_folder_are_prepared_in_number_order(table):
     expected, out = table
     ds = PreparedDataset(out)
-    assert [s["key"] for s in ds.manifest["samples"]] == ["S1_S_blender", "S1_S_capture"]
+    assert [s.key for s in ds.manifest.samples] == ["S1_S_blender", "S1_S_capture"]
     for seq, first in (("blender", 0), ("capture", 102)):
         s = ds[f"S1_S_{seq}"]
         frames, template = expected[seq]
         assert s.vertices.shape == frames.shape
         np.testing.assert_allclose(s.vertices, _normalised(frames, template), rtol=0, atol=2e-7)
-        assert s.meta["first_frame"] == first and s.meta["frames"] == len(frames)
+        assert s.meta.first_frame == first and s.meta.frames == len(frames)
     assert validate(out).errors == []  # the manifest with its first frames passes its schema
 
 
@@ -127,7 +127,7 @@ def test_a_zero_based_mesh_sequence_folder_is_read_from_frame_0(tmp_path):
     out = str(tmp_path / "ds")
     prepare([str(root)], out, PrepareOptions(corpus="meshseq", **OPTS))
     ds = PreparedDataset(out)
-    assert ds.manifest["skipped"] == [] and ds.manifest["samples"][0]["first_frame"] == 0
+    assert ds.manifest.skipped == () and ds.manifest.samples[0].first_frame == 0
     np.testing.assert_allclose(ds["S1_01"].vertices, _normalised(frames, template), rtol=0, atol=2e-7)
 
 

@@ -80,7 +80,7 @@ def test_faceformer_names_on_a_test_only_dataset_are_scored_as_cal_metric_scores
     assert keys == ["F2_77", "F2_79"] and ds.split("train", "codetalker") == []
     folder, scored = tmp_path / "ff", {}
     folder.mkdir()
-    n_vertices = ds.manifest["vertices"]
+    n_vertices = ds.manifest.vertices
     for i, key in enumerate(keys):
         gt = np.asarray(ds[key].vertices)
         own = np.concatenate([gt + offset(i, n_vertices), gt[:3]])  # 3 frames more than the ground truth
@@ -128,7 +128,7 @@ def test_faceXhubert_names_with_several_conditions_of_an_unseen_subject(test_onl
     assert keys == ["F1_77", "F1_79"]
     folder, preds = tmp_path / "fxh", {}
     folder.mkdir()
-    n_vertices = ds.manifest["vertices"]
+    n_vertices = ds.manifest.vertices
     for i, key in enumerate(keys):
         gt = np.asarray(ds[key].vertices)
         for j, c in enumerate(CONDITIONS):

@@ -18,11 +18,12 @@ from hypothesis import strategies as st
 from test_prepare import file_hashes
 
 from fxh_data.corpora import Identity, SequenceId
-from fxh_data.dataset.manifest import MANIFEST, manifest_samples, manifest_shards, seal
+from fxh_data.dataset.manifest import MANIFEST, load_manifest, seal
 from fxh_data.dataset.records import (
     CONTAINERS,
     Ignored,
     InputFile,
+    Manifest,
     Member,
     PlannedSample,
     Rejected,
@@ -180,26 +181,20 @@ def test_a_prepared_manifest_parses_into_records_that_write_the_same_bytes(prepa
     with open(os.path.join(prepared, MANIFEST), "rb") as f:
         raw = f.read()
     m = json.loads(raw)
-    samples = manifest_samples(m)
+    manifest = load_manifest(prepared)
+    samples = manifest.samples
     assert [s.key for s in samples] == [s["key"] for s in m["samples"]] and len(samples) == m["counts"]["written"]
     assert m["skipped"]  # BIWI's gaps: the report is not empty
-    rebuilt = {**m,
-               "samples": [s.to_json() for s in samples],
-               "shards": [s.to_json() for s in manifest_shards(m)],
-               "skipped": [Skipped.from_json(r).to_json() for r in m["skipped"]],
-               "rejected": [Rejected.from_json(r).to_json() for r in m["rejected"]],
-               "ignored": [Ignored.from_json(r).to_json() for r in m["ignored"]],
-               "provenance": {**m["provenance"],
-                              "inputs": [InputFile.from_json(r).to_json() for r in m["provenance"]["inputs"]]}}
-    assert dumps_json(rebuilt) == raw
+    assert dumps_json(manifest.to_json()) == raw
+    assert Manifest.from_json(json.loads(raw)) == manifest and manifest.folder == prepared
     # each sample's metadata member is the SampleMeta of its manifest record, byte for byte
     for s in samples:
         meta = s.members[META]
         with open(os.path.join(prepared, s.shard), "rb") as f:
             f.seek(meta.offset)
             stored = f.read(meta.size)
-        expected = SampleMeta(**s.shared(), fps=m["fps"], sample_rate=SAMPLE_RATE,
-                              recipe=m["normalisation"]["recipe"], vertex_encoding=m["vertex_encoding"])
+        expected = SampleMeta(**s.shared(), fps=manifest.fps, sample_rate=SAMPLE_RATE,
+                              recipe=manifest.normalisation.recipe, vertex_encoding=manifest.vertex_encoding)
         assert SampleMeta.from_json(json.loads(stored)) == expected
         assert json.dumps(expected.to_json(), sort_keys=True, separators=(",", ":")).encode() == stored
 
@@ -242,3 +237,29 @@ def test_a_damaged_work_record_is_redone_not_trusted(tiny_corpus, prepared, tmp_
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     assert file_hashes(out) == file_hashes(prepared)
+
+
+def test_a_damaged_manifest_is_one_line_naming_the_field(prepared):
+    with open(os.path.join(prepared, MANIFEST), "rb") as f:
+        doc = json.load(f)
+    cases = [({**doc, "fps": "25"}, "manifest: field 'fps' is a string, expected an integer"),
+             ({k: v for k, v in doc.items() if k != "counts"}, "manifest: field 'counts' is missing"),
+             ({**doc, "colour": "red"}, "manifest: unknown field 'colour'"),
+             ({**doc, "counts": {**doc["counts"], "kept": 1}}, "manifest.counts: unknown field 'kept'"),
+             ({**doc, "samples": [*doc["samples"][:2], {**doc["samples"][2], "frames": None}]},
+              "manifest.samples[2]: field 'frames' is null, expected an integer"),
+             ({**doc, "splits": {"faceXhubert": {"train": [1]}}},
+              "manifest.splits.faceXhubert: field 'train' is an array, expected an array of strings"),
+             ({**doc, "regions": {"folder": "r", "indexing": "all", "lve": {}, "fdd": {}}},
+              "manifest.regions: field 'indexing' is 'all', expected one of full, subset")]
+    for damaged, message in cases:
+        with pytest.raises(DatasetError) as exc:
+            Manifest.from_json(damaged)
+        assert str(exc.value) == message
+
+
+def test_an_unknown_field_of_any_record_is_named():
+    for example in EXAMPLES:
+        with pytest.raises(DatasetError) as exc:
+            type(example).from_json({**example.to_json(), "extra": 1}, "rec")
+        assert str(exc.value) == "rec: unknown field 'extra'"

@@ -181,8 +181,8 @@ def test_subset_indexing_and_a_txt_mask_give_the_same_dataset(head, tmp_path):
                                                        vertices=str(tmp_path / "face.txt"), regions=regions,
                                                        regions_indexing="subset"))
     a, b = PreparedDataset(out), PreparedDataset(other)
-    assert b.manifest["vertex_subset"]["form"] == "mask"
-    assert b.manifest["regions"]["indexing"] == "subset"
+    assert b.manifest.vertex_subset.form == "mask"
+    assert b.manifest.regions.indexing == "subset"
     for key in a.keys():
         np.testing.assert_array_equal(a[key].vertices, b[key].vertices)
     np.testing.assert_array_equal(a.regions[0], b.regions[0])

@@ -21,7 +21,7 @@ def test_the_table_layout_numbers_frames_as_blender_and_prepares_whole(tmp_path,
     assert frames == [f"angry_1_001_{i:06d}.obj" for i in range(TABLE_FIRST_FRAME, TABLE_FIRST_FRAME + len(frames))]
     assert main(["prepare", "--from", "table", str(corpus / "LIST.csv"), "-o", out, "--quiet"]) == 0
     ds = PreparedDataset(out)
-    assert len(ds.keys()) == 14 and ds.manifest["skipped"] == [] and ds.subjects == ["M003", "W009"]
+    assert len(ds.keys()) == 14 and ds.manifest.skipped == () and ds.subjects == ["M003", "W009"]
     assert ds.emotions == ["angry", "happy", "neutral"]
     assert sorted(ds.split("test", "given")) == ["M003_S_happy_2_002", "W009_S_happy_2_002"]
 
@@ -36,7 +36,7 @@ def test_vocaset_as_distributed_and_its_trainers_layout_hold_the_same_sequences(
     assert main(["prepare", "--from", "faceformer", ff, "--source-fps", "60", "--fps", "30", "-o", b, "--quiet"]) == 0
     da, db = PreparedDataset(a), PreparedDataset(b)
     keys = [f"{s}_{n}" for s in sorted(VOCASET_SUBJECTS[:2]) for n in ("01", "03")]
-    assert da.keys() == db.keys() == keys and da.manifest["synthetic"] and db.manifest["synthetic"]
+    assert da.keys() == db.keys() == keys and da.manifest.synthetic and db.manifest.synthetic
     for k in keys:
         np.testing.assert_array_equal(np.asarray(da[k].vertices), np.asarray(db[k].vertices))
         np.testing.assert_allclose(da[k].audio_full, db[k].audio_full, atol=1e-4)  # both 16-bit at 22 kHz

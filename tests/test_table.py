@@ -148,7 +148,7 @@ def test_samples_hold_the_frames_audio_and_identity_of_their_row(mead):
         s = ds[f"{subject}_S_{seq}"]
         emotion, intensity, _ = seq.split("_")
         assert ds.emotions[s.emotion] == emotion and s.intensity == int(intensity)
-        assert s.sentence == (1 if emotion == "neutral" else None) and s.meta["sequence"] == seq
+        assert s.sentence == (1 if emotion == "neutral" else None) and s.meta.sequence == seq
         np.testing.assert_allclose(s.vertices, _normalised(frames, template), rtol=0, atol=2e-7)
         assert np.array_equal(s.audio, pcm.astype(np.float32) / 32768)
     meta_keys = set(ds[0].meta)

@@ -110,7 +110,7 @@ def test_faceformer_layout_of_vocaset_at_60_fps_gives_the_same_samples(voca, tmp
     assert data_main(["prepare", "--from", "faceformer", str(ff), "--source-fps", "60", "--fps", "30",
                       "-o", out2, "--quiet", "--json"]) == 0
     a, b = PreparedDataset(out), PreparedDataset(out2)
-    assert a.keys() == b.keys() and b.manifest["fps"] == 30
+    assert a.keys() == b.keys() and b.manifest.fps == 30
     for k in a.keys():
         assert np.array_equal(np.asarray(a[k].vertices), np.asarray(b[k].vertices))
         np.testing.assert_allclose(np.asarray(a[k].audio), np.asarray(b[k].audio), atol=1e-4)  # via 16-bit wav

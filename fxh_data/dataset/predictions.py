@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fxh_data.dataset.records import SampleRecord
 from fxh_data.dataset.shards import read_npy_header
 from fxh_data.errors import DatasetError, InputError
 from fxh_data.io.archive import open_regular
@@ -72,14 +73,14 @@ class Named:
     file: str
 
 
-def _stems(record: dict, naming: str, predict: bool = False) -> list[str]:
+def _stems(record: SampleRecord, naming: str, predict: bool = False) -> list[str]:
     """The stems a naming gives the sample of a manifest ``record`` (its subject, sequence,
     sentence); ``predict``: FaceXHuBERT predict.py's, the stem of whichever wav it was given."""
-    subject, sequence, sentence = record["subject"], record["sequence"], record.get("sentence")
+    subject, sequence, sentence = record.subject, record.sequence, record.sentence
     own = f"{subject}_{sequence}"  # the trainers' wav stem: BIWI F2_e37, VOCASET <subject>_sentence01
     key = [f"{subject}_{sentence:02d}"] if sentence is not None else []  # FaceXHuBERT's: eNN → NN + 40
     if naming == FXH:
-        return [record["key"]]
+        return [record.key]
     if naming in (FACEFORMER, CODETALKER):
         return [own]
     return [*key, own, own + CUT] if predict else key
@@ -104,9 +105,9 @@ def _split_name(name: str, naming: str) -> tuple[str, str | None, str | None] | 
     return (stem, None, condition) if mark and stem and condition else None
 
 
-def expected_name(record: dict, naming: str) -> str:
+def expected_name(record: SampleRecord, naming: str) -> str:
     """The file name ``naming`` gives a sample conditioned on its own subject (what a folder lacks)."""
-    subject, stems = record["subject"], _stems(record, naming)
+    subject, stems = record.subject, _stems(record, naming)
     if naming == FXH:
         return stems[0] + NPY
     if not stems:  # FaceXHuBERT's main.py names sentences only: its predict.py names anything
@@ -114,12 +115,13 @@ def expected_name(record: dict, naming: str) -> str:
     return f"{stems[0]}{CONDITION}{subject}{NPY}"
 
 
-def resolve_names(folder: str, names: list[str], records: list[dict], naming: str) -> dict[str, Named]:
+def resolve_names(folder: str, names: list[str], records: list[SampleRecord], naming: str) -> dict[str, Named]:
     """The files among ``names`` (of ``folder``) that ``naming`` names after a sample of ``records``
     (manifest records of the split), file name → Named; the rest (a predict.py name of another
     subject's face among them) are not the split's. A name that would be two samples is a
     DatasetError, one line."""
-    owners: tuple[dict[str, list[dict]], dict[str, list[dict]]] = ({}, {})  # main.py's names, predict.py's
+    # main.py's names, predict.py's
+    owners: tuple[dict[str, list[SampleRecord]], dict[str, list[SampleRecord]]] = ({}, {})
     for r in records:
         for predict, table in enumerate(owners):
             for stem in dict.fromkeys(_stems(r, naming, bool(predict))):
@@ -135,13 +137,13 @@ def resolve_names(folder: str, names: list[str], records: list[dict], naming: st
         if len(owner) > 1:
             raise DatasetError(f"{os.path.join(folder, name)}: under the {naming} naming {stem} names "
                                f"{' and '.join(r['key'] for r in owner)}; rename it")
-        if subject is not None and subject != owner[0]["subject"]:
+        if subject is not None and subject != owner[0].subject:
             continue  # predict.py named another subject's face: not this sample's prediction
-        out[name] = Named(owner[0]["key"], condition, name)
+        out[name] = Named(owner[0].key, condition, name)
     return out
 
 
-def detect_naming(folder: str, names: list[str], records: list[dict]) -> tuple[str, dict[str, Named]]:
+def detect_naming(folder: str, names: list[str], records: list[SampleRecord]) -> tuple[str, dict[str, Named]]:
     """``auto``: the naming under which most of the folder's ``.npy`` files are samples of the
     split (ties: fxh, then faceformer, then faceXhubert, which then name the same files alike),
     and its resolution. A folder of none, or mixing namings (files that only another naming

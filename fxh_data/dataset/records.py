@@ -233,7 +233,7 @@ class Record:
 
     @classmethod
     def from_json(cls: type[R], obj: object, what: str | None = None) -> R:
-        return decode_record(cls, obj, what or cls._what)
+        return decode_record(cls, obj, cls._what if what is None else what)
 
     def check(self, what: str) -> None:
         """What the fields' types do not say (a subclass may refuse a combination here)."""

@@ -83,20 +83,20 @@ def plot_summary(folder: str, progress=None) -> dict:
     ``progress`` is called with frame counts as they are done."""
     ds = PreparedDataset(folder)
     m = ds.manifest
-    fps = m["fps"]
-    samples = m["samples"]
-    parts = regions(m["vertices"])
+    fps = m.fps
+    samples = m.samples
+    parts = regions(m.vertices)
     return {
         "dataset": folder,
-        "corpus": m["corpus"],
-        "synthetic": m["synthetic"],
+        "corpus": m.corpus,
+        "synthetic": m.synthetic,
         "fps": fps,
-        "keys": [s["key"] for s in samples],
-        "subject_seconds": {subject: sum(s["frames"] for s in samples if s["subject"] == subject) / fps
-                            for subject in m["subjects"]},
-        "frames": _histogram([s["frames"] for s in samples], whole=True),
-        "mismatch_s": {**_histogram([s["mismatch_s"] for s in samples]),
-                       "tolerance_s": m["alignment"]["tolerance_s"]},
+        "keys": [s.key for s in samples],
+        "subject_seconds": {subject: sum(s.frames for s in samples if s.subject == subject) / fps
+                            for subject in m.subjects},
+        "frames": _histogram([s.frames for s in samples], whole=True),
+        "mismatch_s": {**_histogram([s.mismatch_s for s in samples]),
+                       "tolerance_s": m.alignment["tolerance_s"]},
         "displacement": {"units": "raw", "regions": {name: len(idx) for name, idx in parts.items()},
                          "per_sample": {s["key"]: displacement(ds, s["key"], parts, progress) for s in samples}},
     }

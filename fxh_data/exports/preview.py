@@ -270,7 +270,7 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
     if not (key or npy):
         raise ValueError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
     seq = shown(ds, key, npy, subject)
-    fps = ds.manifest["fps"]
+    fps = ds.manifest.fps
     space = dataset_space(ds.manifest, seq.subject)  # the colour bar's unit: the shown subject's
     unit = "raw units" if space is None else space.unit
     panels = make_panels(seq.truth, seq.prediction, unit)

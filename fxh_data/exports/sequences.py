@@ -38,8 +38,8 @@ def shown(ds: PreparedDataset, key: str | None = None, npy: str | None = None, s
         truth = ds.to_raw(sample.subject, sample.vertices, sample.framestats)
     if npy:
         prediction = read_prediction(npy)
-        if prediction.ndim != 3 or prediction.shape[1:] != (ds.manifest["vertices"], 3):
-            raise ValueError(f"{npy}: shape {prediction.shape}, expected (T, {ds.manifest['vertices']}, 3)")
+        if prediction.ndim != 3 or prediction.shape[1:] != (ds.manifest.vertices, 3):
+            raise ValueError(f"{npy}: shape {prediction.shape}, expected (T, {ds.manifest.vertices}, 3)")
         check_values(npy, prediction)
         if truth is not None and len(prediction) != len(truth):
             raise ValueError(f"{npy}: {len(prediction)} frames, but {key} has {len(truth)}")

@@ -151,12 +151,13 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
         if unnamed:
             raise DatasetError(f"{dataset}: sample {unnamed[0]} has no sentence id, which the {naming} naming puts "
                                "in its file names")
-    names = {key: export_name(ds[key].subject, ds[key].meta["sequence"], ds[key].sentence, naming) for key in keys}
+    names = {key: export_name(ds.record(key).subject, ds.record(key).sequence, ds.record(key).sentence, naming)
+             for key in keys}
     root, topology = layout["folder"], layout["topology"]
-    regions = ["lve", "fdd"] if ds.manifest["vertices"] == BIWI_VERTICES else []
+    regions = ["lve", "fdd"] if ds.manifest.vertices == BIWI_VERTICES else []
     files = [f"{d}/{n}.{ext}" for n in names.values() for d, ext in (("wav", "wav"), ("vertices_npy", "npy"))]
     files += [layout["templates"], f"templates/{topology}.ply"] + [f"regions/{r}.txt" for r in regions]
-    if ds.manifest["synthetic"]:  # the label travels: prepare --from faceformer reads it back
+    if ds.manifest.synthetic:  # the label travels: prepare --from faceformer reads it back
         files.append(SYNTHETIC_MARKER)
     planned = [os.path.join(root, f) if root else f for f in files]
     with OutputFolder(out, "export") as folder:
@@ -167,7 +168,7 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
         folder.write_marker({**request, "files": sorted(previous | set(planned))})
         data = os.path.join(out, root) if root else out
         clipped = _write_layout(ds, data, names, layout, regions, wav_subtype, audio, progress)
-        if ds.manifest["synthetic"]:
+        if ds.manifest.synthetic:
             write_bytes(os.path.join(data, SYNTHETIC_MARKER), json.dumps(
                 {"synthetic": True, "exported_from": os.path.abspath(dataset),
                  "note": "exported by fxh from a dataset prepared from a SYNTHETIC corpus"}, indent=1).encode())
@@ -179,14 +180,14 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     left_out = {"count": offered - len(keys), "what": LEFT_OUT[naming]} if offered > len(keys) else None
     return {"sequences": len(keys), "subjects": len(ds.subjects), "naming": naming, "out": out,
             "folder": data, "trainer": trainer, "templates": layout["templates"], "audio": audio,
-            "fps": ds.manifest["fps"], "wav_subtype": wav_subtype, "clipped_samples": clipped, "left_out": left_out}
+            "fps": ds.manifest.fps, "wav_subtype": wav_subtype, "clipped_samples": clipped, "left_out": left_out}
 
 
 def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: str | None) -> dict:
     """The data folder inside the export ('' for none), naming, template pickle and topology file
     name: ``trainer``'s (``TRAINERS``) or the plain layout's."""
-    vocaset = ds.manifest["default_split"] == "vocaset"
-    corpus = "vocaset" if vocaset else "biwi" if ds.manifest["vertices"] == BIWI_VERTICES else None
+    vocaset = ds.manifest.default_split == "vocaset"
+    corpus = "vocaset" if vocaset else "biwi" if ds.manifest.vertices == BIWI_VERTICES else None
     if trainer is None:
         naming = naming or ("vocaset" if vocaset else "faceXhubert")
         if naming not in NAMINGS:
@@ -199,13 +200,13 @@ def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: 
     if corpus not in rules.folders:
         known = " or ".join(f"{c} data (folder {f}/)" for c, f in rules.folders.items())
         raise DatasetError(f"{dataset}: {trainer}'s data loader reads only {known}, and this dataset is neither "
-                           f"({ds.manifest['vertices']} vertices, split preset {ds.manifest['default_split']}); "
+                           f"({ds.manifest.vertices} vertices, split preset {ds.manifest.default_split}); "
                            "export without --for")
     if naming is not None and naming != rules.namings[corpus]:
         raise ValueError(f"--for {trainer} names the files as {rules.namings[corpus]} does; "
                          f"leave out --naming {naming}")
-    if corpus == "vocaset" and ds.manifest["fps"] != rules.vocaset_fps:
-        raise DatasetError(f"{dataset}: {ds.manifest['fps']} fps, but {trainer}'s VOCASET loader keeps every 2nd "
+    if corpus == "vocaset" and ds.manifest.fps != rules.vocaset_fps:
+        raise DatasetError(f"{dataset}: {ds.manifest.fps} fps, but {trainer}'s VOCASET loader keeps every 2nd "
                            f"frame of what it reads, expecting {rules.vocaset_fps} fps: prepare with --fps "
                            f"{rules.vocaset_fps}")
     return {"folder": rules.folders[corpus], "naming": rules.namings[corpus], "templates": rules.templates,
@@ -228,7 +229,7 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], layout: 
     clipped = 0
     for key, name in bar(iterable=names.items(), desc="export", unit="seq", disable=not progress):
         s = ds[key]
-        wav, n_clipped = wav_bytes(s.audio_full if audio == FULL else s.audio, ds.manifest["sample_rate"], wav_subtype)
+        wav, n_clipped = wav_bytes(s.audio_full if audio == FULL else s.audio, ds.manifest.sample_rate, wav_subtype)
         clipped += n_clipped
         put(f"wav/{name}.wav", wav)
         verts = np.ascontiguousarray(s.vertices, np.float32).reshape(len(s.vertices), -1)
@@ -275,7 +276,7 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
         path = file_named(out, VAT)
         stem = path[:-len(VAT) - 1]
         check_outputs(ds, (path, f"{stem}.json", f"{stem}.glb"), force, (npy,))
-        meta = write_vat(path, frames, ds.template(seq.subject, raw=True), ds.faces, ds.manifest["fps"], half=half,
+        meta = write_vat(path, frames, ds.template(seq.subject, raw=True), ds.faces, ds.manifest.fps, half=half,
                          space=space)
         return {"format": VAT, "texture": path, "sidecar": f"{stem}.json", "mesh": f"{stem}.glb", **meta}
     if fmt in MESH_FRAMES:
@@ -284,7 +285,7 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
     path = file_named(out, fmt)
     obj = path[: -len(fmt) - 1] + ".obj"
     check_outputs(ds, (path, obj), force, (npy,))
-    write_cache(path, frames, ds.manifest["fps"])
+    write_cache(path, frames, ds.manifest.fps)
     write_obj(obj, ds.template(seq.subject, raw=True), ds.faces)
-    return {"format": fmt, "cache": path, "rest_mesh": obj, "frames": len(frames), "fps": ds.manifest["fps"],
+    return {"format": fmt, "cache": path, "rest_mesh": obj, "frames": len(frames), "fps": ds.manifest.fps,
             "points": frames.shape[1], "blender": blender_import(space)}

@@ -41,10 +41,19 @@ from fxh_data.corpora import (
     natural_key,
     parse_axis,
 )
-from fxh_data.dataset.manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
+from fxh_data.dataset.manifest import (
+    CHECKSUM_FIELD,
+    MANIFEST,
+    load_manifest,
+    manifest_checksum,
+    manifest_record,
+    read_json,
+    seal,
+)
 from fxh_data.dataset.records import (
     CONTAINERS,
     Ignored,
+    Manifest,
     Member,
     PlannedSample,
     RegionList,
@@ -255,7 +264,7 @@ class PrepareResult:
     same command had finished before: nothing was read or rewritten). A manifest without samples
     is the report of a run that could write nothing: it is not kept on disk."""
 
-    manifest: dict
+    manifest: Manifest
     up_to_date: bool = False
 
 
@@ -308,7 +317,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
             _clear_dataset(out)
             os.remove(folder.marker)
             folder.remove_if_created()
-    return PrepareResult(manifest)
+    return PrepareResult(manifest_record(manifest, os.path.join(out, MANIFEST), check_schema=False))
 
 
 def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[str, dict[str, str]],
@@ -407,8 +416,8 @@ def _is_legacy_dataset(folder: str) -> bool:
     """A dataset written before folders carried a marker: a manifest of fxh's format whose own
     checksum holds."""
     try:
-        m = load_manifest(folder, check_schema=False)
-    except DatasetError:
+        m, _ = read_json(os.path.join(folder, MANIFEST))
+    except (FileNotFoundError, DatasetError):
         return False
     return isinstance(m, dict) and m.get("format") == FORMAT and m.get(CHECKSUM_FIELD) == manifest_checksum(m)
 

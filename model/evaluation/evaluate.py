@@ -181,7 +181,7 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
     keys = ds.split(split, preset)
     if not keys:
         raise ValueError(f"the {split} split is empty")
-    faces, n_vertices = ds.faces, ds.manifest["vertices"]
+    faces, n_vertices = ds.faces, ds.manifest.vertices
     given = regions is not None
     recorded = None if given else ds.regions
     regions = recorded if recorded is not None else regions
@@ -212,9 +212,9 @@ def score(ds: PreparedDataset, split: str, preset: str | None, methods: dict[str
             mine = [v for (n, _), v in zip(preds, values, strict=True) if n == name]
             rows.append({"key": key, "subject": s.subject, "frames": len(s.vertices), "method": name,
                          **{k: float(np.mean([v[k] for v in mine])) for k in COLUMNS if k in mine[0]}})
-    recipe = ds.manifest["normalisation"]["recipe"]
-    return {"split": split, "preset": preset or ds.manifest["default_split"], "sequences": len(keys),
-            "frames": frames, "fps": ds.manifest["fps"], "vertices": n_vertices,
+    recipe = ds.manifest.normalisation.recipe
+    return {"split": split, "preset": preset or ds.manifest.default_split, "sequences": len(keys),
+            "frames": frames, "fps": ds.manifest.fps, "vertices": n_vertices,
             "normalisation": recipe, "normalised_units": RECIPE_UNITS.get(recipe, recipe),
             "raw_units": dataset_units(ds.manifest),
             "regions": "biwi" if bundled else "given" if given else "dataset" if recorded is not None else None,
@@ -231,7 +231,7 @@ def _region_lists(ds: PreparedDataset, regions: tuple[np.ndarray, np.ndarray] | 
         return None
     out: dict = {"lve_vertices": len(regions[0]), "fdd_vertices": len(regions[1])}
     if recorded:
-        out["recorded"] = ds.manifest["regions"]
+        out["recorded"] = ds.manifest.regions.to_json()
     return out
 
 
@@ -352,7 +352,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
         raise ValueError(f"--naming {naming!r}: choose one of {', '.join(NAMINGS)}")
     if not os.path.isdir(path):
         raise DatasetError(f"{path}: not a folder of .npy predictions")
-    records = {r["key"]: r for r in ds.manifest["samples"]}
+    records = {r.key: r for r in ds.records}
     names = sorted(n for n in os.listdir(path) if n.endswith(NPY))
     split_records = [records[k] for k in keys]
     if naming == AUTO:
@@ -375,15 +375,15 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
     crop = crop or naming != FXH
     folder = PredictionFolder(name, path, units, {}, sorted(n[:-len(NPY)] for n in names if n not in named),
                               naming=naming, condition=condition_rule(condition, naming), crop=crop)
-    n_vertices = ds.manifest["vertices"]
+    n_vertices = ds.manifest.vertices
     for key in keys:
         have = by_key[key]
-        picked = _pick_conditions(path, key, records[key]["subject"], have, condition, naming)
+        picked = _pick_conditions(path, key, records[key].subject, have, condition, naming)
         folder.files[key] = [os.path.join(path, have[c]) for c in picked]
         if naming != FXH:
             folder.conditions[key] = picked
         folder.unscored += [have[c] for c in have if c not in picked]
-        frames = ds[key].meta["frames"]  # the sample opened (its shard checked) before anything is scored
+        frames = ds[key].meta.frames  # the sample opened (its shard checked) before anything is scored
         for file in folder.files[key]:
             pred = frame_view(file, read_prediction(file), n_vertices)
             if len(pred) < frames or (len(pred) > frames and not crop):
@@ -397,7 +397,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
 
 def folder_predictor(ds: PreparedDataset, folder: PredictionFolder) -> Method:
     convert = from_raw if folder.units == "raw" else from_normalised
-    n_vertices = ds.manifest["vertices"]
+    n_vertices = ds.manifest.vertices
 
     def predict(s: Sample) -> list[Candidate]:
         return [convert(ds, s, np.array(frame_view(f, read_prediction(f), n_vertices)[:len(s.vertices)]))
@@ -411,7 +411,7 @@ def left_out(ds: PreparedDataset, preset: str | None) -> dict[str, str]:
     released outputs needs)."""
     if ds.split("train", preset):
         return {}
-    return {"mean_offset": f"the {preset or ds.manifest['default_split']}:train split holds no sequence in this "
+    return {"mean_offset": f"the {preset or ds.manifest.default_split}:train split holds no sequence in this "
                            "dataset, so there is no training set to take a mean offset from"}
 
 
