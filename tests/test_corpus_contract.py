@@ -73,7 +73,7 @@ def _prepare_validate_read(tmp_path, name: str, expected: dict[str, np.ndarray])
     assert main(["prepare", "--from", name, str(tmp_path / "flat"), "-o", str(out), "--quiet", "-j", "1"]) == 0
     assert main(["validate", str(out), "--quiet"]) == 0
     ds = PreparedDataset(str(out))
-    m = ds.manifest
+    m = ds.manifest.to_json()
     assert m["corpus"] == name and ds.keys() == ["S1_01", "S1_42"]
     assert [(r["source"], r["reason"]) for r in m["rejected"]] == [("flat/S1-99.npy", "unknown_name")]
     assert m["ignored"][0]["examples"] == ["flat/notes.txt"]

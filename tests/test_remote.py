@@ -556,7 +556,7 @@ def test_the_manifest_may_nest_as_deep_as_the_limit_and_its_strings_hold_any_bra
         with open(path, "w") as f:
             json.dump({**manifest, "tool": {**manifest["tool"], "x": value}}, f)
         if ok:
-            assert load_manifest(prepared_copy, check_schema=False)["tool"]["x"] == value
+            assert load_manifest(prepared_copy, check_schema=False).tool["x"] == value
         else:
             with pytest.raises(DatasetError, match=rf"nested {MAX_NESTING + 1} levels deep"):
                 load_manifest(prepared_copy, check_schema=False)

@@ -14,6 +14,7 @@ from fxh_cli.data import main as data_main
 from fxh_cli.evaluate import _table
 from fxh_data.corpora import PI_ABOUT_X, CorpusSpace
 from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.records import Counts, Manifest, Normalisation, Provenance, SubjectEntry, TemplatesEntry
 from fxh_data.exports.animation import blender_import, dataset_space, dataset_units
 from fxh_data.exports.vat import to_gltf
 from fxh_data.prepare.normalize import SubjectStats, surface_area
@@ -131,8 +132,18 @@ def test_biwi_keeps_pi_about_x_and_old_manifests_read_as_their_corpus():
     assert biwi.rotation() == PI_ABOUT_X and CorpusSpace.declared("m", "y", "z").rotation() == ((0, 1), (1, 1), (2, 1))
     old = {"recipe": "codetalker", "mean": [0, 0, 0], "scale": [1, 1, 1], "rotate_pi_about_x": True}
     assert SubjectStats.from_json(old).rotation == PI_ABOUT_X
-    legacy = {"corpus": "biwi", "subjects": {"F1": {}}}  # a manifest made before the space was recorded
+    def manifest(corpus: str, subjects: dict, **space) -> Manifest:
+        template = TemplatesEntry("templates.npz", 0, "0" * 64)
+        return Manifest(format="fxh-dataset", schema_version=3, tool={}, corpus=corpus, synthetic=False, fps=25,
+                        source_fps=25, sample_rate=16000, samples_per_frame=640, vertices=0,
+                        vertex_encoding="float32", float16_max_error=None, normalisation=Normalisation("none", {}),
+                        alignment={}, templates=template, samples=(), shards=(), splits={}, default_split=None,
+                        counts=Counts(0, 0, 0), skipped=(), rejected=(), ignored=(), provenance=Provenance((), {}),
+                        manifest_sha256="0" * 64, **space,
+                        subjects={s: SubjectEntry("", 0, 0, **sp) for s, sp in subjects.items()})
+
+    legacy = manifest("biwi", {"F1": {}})  # a manifest made before the space was recorded
     assert dataset_space(legacy, "F1") == biwi and dataset_units(legacy) == "mm"
-    mixed = {"corpus": "table", "space": None, "subjects": {"A": {"space": CM_SPACE}, "B": {"space": None}}}
+    mixed = manifest("table", {"A": {"space": CM_SPACE}, "B": {"space": None}}, space=None)
     assert dataset_units(mixed) == "raw units per subject: A cm, B raw units"
-    assert json.dumps(dataset_units({"corpus": "table", "space": None, "subjects": {}})) == '"raw units"'
+    assert json.dumps(dataset_units(manifest("table", {}, space=None))) == '"raw units"'

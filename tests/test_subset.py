@@ -84,7 +84,7 @@ def head(tmp_path_factory):
 def test_the_subset_is_kept_in_mesh_order_with_faces_reindexed_and_recorded(head):
     root, out, frames = head
     ds = PreparedDataset(out)
-    m = ds.manifest
+    m = ds.manifest.to_json()
     assert m["vertices"] == 26
     np.testing.assert_array_equal(ds.template("S1", raw=True), frames["template"][KEEP])
     np.testing.assert_array_equal(ds.faces, KEPT_FACES)
@@ -188,7 +188,7 @@ def test_subset_indexing_and_a_txt_mask_give_the_same_dataset(head, tmp_path):
     np.testing.assert_array_equal(a.regions[0], b.regions[0])
     np.testing.assert_array_equal(a.regions[1], b.regions[1])
     for x, y in zip((a.manifest, b.manifest), ("shards", "shards"), strict=True):
-        assert x[y]
+        assert getattr(x, y)
 
 
 @pytest.mark.parametrize("name, text, message", [

@@ -41,19 +41,10 @@ from fxh_data.corpora import (
     natural_key,
     parse_axis,
 )
-from fxh_data.dataset.manifest import (
-    CHECKSUM_FIELD,
-    MANIFEST,
-    load_manifest,
-    manifest_checksum,
-    manifest_record,
-    read_json,
-    seal,
-)
+from fxh_data.dataset.manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, read_json, seal
 from fxh_data.dataset.records import (
     CONTAINERS,
     Ignored,
-    Manifest,
     Member,
     PlannedSample,
     RegionList,
@@ -264,7 +255,7 @@ class PrepareResult:
     same command had finished before: nothing was read or rewritten). A manifest without samples
     is the report of a run that could write nothing: it is not kept on disk."""
 
-    manifest: Manifest
+    manifest: dict
     up_to_date: bool = False
 
 
@@ -317,7 +308,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
             _clear_dataset(out)
             os.remove(folder.marker)
             folder.remove_if_created()
-    return PrepareResult(manifest_record(manifest, os.path.join(out, MANIFEST), check_schema=False))
+    return PrepareResult(manifest)
 
 
 def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[str, dict[str, str]],
@@ -387,7 +378,7 @@ def _reconcile(folder: OutputFolder, request: dict, force: bool) -> dict | None:
         else _differences(previous, request)
     if finished and not differences and not force:
         shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)  # a run killed after its manifest
-        return load_manifest(out, check_schema=False)
+        return read_json(os.path.join(out, MANIFEST))[0]
     if differences and not force:
         what = "a dataset made" if finished else "an unfinished run"
         raise DatasetError(f"{out}: holds {what} by another command ({'; '.join(differences)}); rerun that "
