@@ -151,7 +151,7 @@ def test_samples_hold_the_frames_audio_and_identity_of_their_row(mead):
         assert s.sentence == (1 if emotion == "neutral" else None) and s.meta.sequence == seq
         np.testing.assert_allclose(s.vertices, _normalised(frames, template), rtol=0, atol=2e-7)
         assert np.array_equal(s.audio, pcm.astype(np.float32) / 32768)
-    meta_keys = set(ds[0].meta)
+    meta_keys = set(ds[0].meta.to_json())
     assert {"intensity", "emotion", "sentence", "sequence"} <= meta_keys
     summary = summarise(ds.manifest)  # what inspect prints: samples per label and intensity
     rows = [seq.split("_")[:2] for _, seq in built["expected"]]
