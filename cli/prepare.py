@@ -97,6 +97,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fxh_data.dataset.records import Manifest
     from fxh_data.dataset.summary import summarise
     from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     m = result.manifest
     if result.up_to_date:
         if args.json:
-            print(json.dumps({**summarise(m), "up_to_date": True}, indent=1))
+            print(json.dumps({**summarise(Manifest.from_json(m)), "up_to_date": True}, indent=1))
         else:
             print(f"{args.out}: up to date (made by this same command from unchanged inputs; nothing "
                   "rewritten; --force rebuilds it)")
@@ -119,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     if not m["samples"]:
         return _nothing_written(args, m, time.perf_counter() - start)
     if args.json:
-        print(json.dumps(summarise(m), indent=1))
+        print(json.dumps(summarise(Manifest.from_json(m)), indent=1))
     else:
         _print_prepare(m, args.out, time.perf_counter() - start)
     return 0

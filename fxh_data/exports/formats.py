@@ -147,7 +147,7 @@ def _write_cache(fmt: str) -> Callable[[OneSequence, str], CacheWritten]:
         from fxh_data.io.mesh import write_obj
 
         obj = path[:-len(fmt) - 1] + ".obj"
-        fps = seq.ds.manifest["fps"]
+        fps = seq.ds.manifest.fps
         write_cache(path, seq.frames, fps)
         write_obj(obj, seq.ds.template(seq.subject, raw=True), seq.ds.faces)
         return CacheWritten(fmt, path, obj, len(seq.frames), fps, seq.frames.shape[1], blender_import(seq.space))
@@ -169,7 +169,7 @@ def _write_texture(seq: OneSequence, path: str) -> TextureWritten:
     from fxh_data.exports.vat import write_vat
 
     stem = os.path.splitext(path)[0]
-    meta = write_vat(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces, seq.ds.manifest["fps"],
+    meta = write_vat(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces, seq.ds.manifest.fps,
                      half=seq.request.half, space=seq.space)
     return TextureWritten("exr", path, f"{stem}.json", f"{stem}.glb", **meta)
 

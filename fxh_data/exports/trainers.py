@@ -50,7 +50,7 @@ import numpy as np
 from fxh_data.assets import ROOT as ASSETS
 from fxh_data.corpora import BIWI_EMOTIONS
 from fxh_data.corpora.biwi import BIWI_VERTICES
-from fxh_data.dataset.reader import PreparedDataset, sample_records
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import DatasetError, UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
@@ -171,21 +171,20 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     check_wav_subtype(wav_subtype)
     keys = keys or ds.keys()
     offered = len(keys)
-    records = sample_records(ds)  # the names come from the manifest: no sample decoded
     if naming == "codetalker":
-        keys = [k for k in keys if ds.emotions[records[k].emotion] == BIWI_EMOTIONS[1]]
+        keys = [k for k in keys if ds.emotions[ds.record(k).emotion] == BIWI_EMOTIONS[1]]
     else:
-        unnamed = [k for k in keys if records[k].sentence is None]
+        unnamed = [k for k in keys if ds.record(k).sentence is None]
         if unnamed:
             raise DatasetError(f"{dataset}: sample {unnamed[0]} has no sentence id, which the {naming} naming puts "
                                "in its file names")
-    names = {key: export_name(records[key].subject, records[key].sequence, records[key].sentence, naming)
+    names = {key: export_name(ds.record(key).subject, ds.record(key).sequence, ds.record(key).sentence, naming)
              for key in keys}
     root, topology = layout["folder"], layout["topology"]
-    regions = ["lve", "fdd"] if ds.manifest["vertices"] == BIWI_VERTICES else []
+    regions = ["lve", "fdd"] if ds.manifest.vertices == BIWI_VERTICES else []
     files = [f"{d}/{n}.{ext}" for n in names.values() for d, ext in (("wav", "wav"), ("vertices_npy", "npy"))]
     files += [layout["templates"], f"templates/{topology}.ply"] + [f"regions/{r}.txt" for r in regions]
-    if ds.manifest["synthetic"]:  # the label travels: prepare --from faceformer reads it back
+    if ds.manifest.synthetic:  # the label travels: prepare --from faceformer reads it back
         files.append(SYNTHETIC_MARKER)
     planned = [os.path.join(root, f) if root else f for f in files]
     with OutputFolder(out, "export") as folder:
@@ -196,7 +195,7 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
         folder.write_marker({**request, "files": sorted(previous | set(planned))})
         data = os.path.join(out, root) if root else out
         clipped = _write_layout(ds, data, names, layout, regions, wav_subtype, audio, progress)
-        if ds.manifest["synthetic"]:
+        if ds.manifest.synthetic:
             write_bytes(os.path.join(data, SYNTHETIC_MARKER), json.dumps(
                 {"synthetic": True, "exported_from": os.path.abspath(dataset),
                  "note": "exported by fxh from a dataset prepared from a SYNTHETIC corpus"}, indent=1).encode())
@@ -207,14 +206,14 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
         folder.write_marker({**request, "files": sorted(planned)})
     left_out = LeftOut(offered - len(keys), LEFT_OUT[naming]) if offered > len(keys) else None
     return LayoutWritten(FACEFORMER, len(keys), len(ds.subjects), naming, out, data, trainer, layout["templates"],
-                         audio, ds.manifest["fps"], wav_subtype, clipped, left_out)
+                         audio, ds.manifest.fps, wav_subtype, clipped, left_out)
 
 
 def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: str | None) -> dict:
     """The data folder inside the export ('' for none), naming, template pickle and topology file
     name: ``trainer``'s (``TRAINERS``) or the plain layout's."""
-    vocaset = ds.manifest["default_split"] == "vocaset"
-    corpus = "vocaset" if vocaset else "biwi" if ds.manifest["vertices"] == BIWI_VERTICES else None
+    vocaset = ds.manifest.default_split == "vocaset"
+    corpus = "vocaset" if vocaset else "biwi" if ds.manifest.vertices == BIWI_VERTICES else None
     if trainer is None:
         naming = naming or ("vocaset" if vocaset else "faceXhubert")
         if naming not in NAMINGS:
@@ -227,13 +226,13 @@ def _layout_for(ds: PreparedDataset, dataset: str, naming: str | None, trainer: 
     if corpus not in rules.folders:
         known = " or ".join(f"{c} data (folder {f}/)" for c, f in rules.folders.items())
         raise DatasetError(f"{dataset}: {trainer}'s data loader reads only {known}, and this dataset is neither "
-                           f"({ds.manifest['vertices']} vertices, split preset {ds.manifest['default_split']}); "
+                           f"({ds.manifest.vertices} vertices, split preset {ds.manifest.default_split}); "
                            "export without --for")
     if naming is not None and naming != rules.namings[corpus]:
         raise UsageError(f"--for {trainer} names the files as {rules.namings[corpus]} does; "
                          f"leave out --naming {naming}")
-    if corpus == "vocaset" and ds.manifest["fps"] != rules.vocaset_fps:
-        raise DatasetError(f"{dataset}: {ds.manifest['fps']} fps, but {trainer}'s VOCASET loader keeps every 2nd "
+    if corpus == "vocaset" and ds.manifest.fps != rules.vocaset_fps:
+        raise DatasetError(f"{dataset}: {ds.manifest.fps} fps, but {trainer}'s VOCASET loader keeps every 2nd "
                            f"frame of what it reads, expecting {rules.vocaset_fps} fps: prepare with --fps "
                            f"{rules.vocaset_fps}")
     return {"folder": rules.folders[corpus], "naming": rules.namings[corpus], "templates": rules.templates,
@@ -256,7 +255,7 @@ def _write_layout(ds: PreparedDataset, out: str, names: dict[str, str], layout: 
     clipped = 0
     for key, name in bar(iterable=names.items(), desc="export", unit="seq", disable=not progress):
         s = ds[key]
-        wav, n_clipped = wav_bytes(s.audio_full if audio == FULL else s.audio, ds.manifest["sample_rate"], wav_subtype)
+        wav, n_clipped = wav_bytes(s.audio_full if audio == FULL else s.audio, ds.manifest.sample_rate, wav_subtype)
         clipped += n_clipped
         put(f"wav/{name}.wav", wav)
         verts = np.ascontiguousarray(s.vertices, np.float32).reshape(len(s.vertices), -1)

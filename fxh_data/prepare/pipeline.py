@@ -41,7 +41,7 @@ from fxh_data.corpora import (
     natural_key,
     parse_axis,
 )
-from fxh_data.dataset.manifest import CHECKSUM_FIELD, MANIFEST, load_manifest, manifest_checksum, seal
+from fxh_data.dataset.manifest import CHECKSUM_FIELD, MANIFEST, manifest_checksum, read_json, seal
 from fxh_data.dataset.records import (
     CONTAINERS,
     Ignored,
@@ -378,7 +378,7 @@ def _reconcile(folder: OutputFolder, request: dict, force: bool) -> dict | None:
         else _differences(previous, request)
     if finished and not differences and not force:
         shutil.rmtree(os.path.join(out, WORK), ignore_errors=True)  # a run killed after its manifest
-        return load_manifest(out, check_schema=False)
+        return read_json(os.path.join(out, MANIFEST))[0]
     if differences and not force:
         what = "a dataset made" if finished else "an unfinished run"
         raise DatasetError(f"{out}: holds {what} by another command ({'; '.join(differences)}); rerun that "
@@ -407,8 +407,8 @@ def _is_legacy_dataset(folder: str) -> bool:
     """A dataset written before folders carried a marker: a manifest of fxh's format whose own
     checksum holds."""
     try:
-        m = load_manifest(folder, check_schema=False)
-    except DatasetError:
+        m, _ = read_json(os.path.join(folder, MANIFEST))
+    except (FileNotFoundError, DatasetError):
         return False
     return isinstance(m, dict) and m.get("format") == FORMAT and m.get(CHECKSUM_FIELD) == manifest_checksum(m)
 

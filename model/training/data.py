@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from fxh_data.corpora import natural_key
-from fxh_data.dataset.reader import PreparedDataset, sample_records
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.dataset.torch_dataset import padded
 from fxh_model.modes import ALIGNED
 from fxh_model.network.facexhubert import emotion_input
@@ -22,8 +22,7 @@ from fxh_model.network.facexhubert import emotion_input
 def split_subjects(ds: PreparedDataset, keys: list[str]) -> list[str]:
     """The subjects of the samples ``keys``, in natural order (F1 … F8, M1 … M6), from their
     manifest records (no vertex is decoded)."""
-    records = sample_records(ds)
-    return sorted({records[k].subject for k in keys}, key=natural_key)
+    return sorted({ds.record(k).subject for k in keys}, key=natural_key)
 
 
 @dataclass
@@ -63,8 +62,7 @@ class ConditionedSamples(torch.utils.data.Dataset):
 
     def frames(self) -> list[int]:
         """T of every sample, in order, from the manifest (nothing is read from the shards)."""
-        records = sample_records(self.ds)
-        return [records[k].frames for k in self.keys]
+        return [self.ds.record(k).frames for k in self.keys]
 
 
 def _copy(array: np.ndarray) -> torch.Tensor:
