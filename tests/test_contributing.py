@@ -119,11 +119,11 @@ def test_the_corpus_recipe(tmp_path):
 
     ds = PreparedDataset(str(out))
     m = ds.manifest
-    assert (m["corpus"], m["fps"], m["source_fps"]) == ("mycorpus", 25, 50)
-    assert m["space"] == {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}  # what exports and point caches use
+    assert (m.corpus, m.fps, m.source_fps) == ("mycorpus", 25, 50)
+    assert m.space == {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}  # what exports and point caches use
     assert ds.keys() == ["S1_01", "S1_42"]  # BIWI-style names: e02 is sentence 42
-    assert [(r["source"], r["reason"]) for r in m["rejected"]] == [("lab/scans/S1/99.tar", "unknown_name")]
-    assert m["ignored"][0]["examples"] == ["lab/README.txt"]
+    assert [(r.source, r.reason) for r in m.rejected] == [("lab/scans/S1/99.tar", "unknown_name")]
+    assert m.ignored[0].examples == ("lab/README.txt",)
     t64 = template.astype(np.float32).astype(np.float64)  # the PLY's float properties
     for key, seq in (("S1_01", "01"), ("S1_42", "e02")):
         kept = scans[seq][::2].astype(np.float64)  # every 50/25-th frame

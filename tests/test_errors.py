@@ -95,7 +95,13 @@ NAMES = ["InputError", "DatasetError", "UsageError", "DependencyError", "Checkpo
 @pytest.mark.parametrize("name", NAMES)
 def test_every_error_is_an_fxh_error(name):
     assert issubclass(getattr(errors, name), errors.FxhError)
-    assert errors.FxhError.__subclasses__() == [getattr(errors, n) for n in NAMES]
+
+
+def test_the_errors_module_defines_these_errors_and_no_other():
+    """(Other modules may subclass FxhError, e.g. torchrun's RankFailed: only this module's own count.)"""
+    own = [v.__name__ for v in vars(errors).values()
+           if isinstance(v, type) and issubclass(v, BaseException) and v.__module__ == errors.__name__]
+    assert sorted(own) == sorted(["FxhError", *NAMES])
 
 
 def test_the_old_bases_and_homes_stay():
