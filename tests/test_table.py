@@ -15,7 +15,7 @@ from fxh_cli.data import main as data_main
 from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.dataset.summary import summarise
 from fxh_data.errors import InputError
-from fxh_data.exports.animation import read_point_cache
+from fxh_data.io.pointcache import read_point_cache
 
 SUBJECTS = ("M003", "W009")
 EMOTIONS = ("angry", "happy", "neutral")

@@ -55,11 +55,11 @@ from fxh_data.corpora import (
 )
 from fxh_data.dataset.shards import npy_header
 from fxh_data.errors import InputError
-from fxh_data.exports.animation import POINT_CACHE_SUFFIXES, read_point_cache
 from fxh_data.io.archive import file_kind
 from fxh_data.io.mesh import read_mesh
 from fxh_data.io.names import safe_text
 from fxh_data.io.npz import npz_member
+from fxh_data.io.pointcache import POINT_CACHE_SUFFIXES, read_point_cache
 
 REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
 OPTIONAL = ("emotion", "intensity", "sentence", "split", "units", "up", "front")

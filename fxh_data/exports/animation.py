@@ -28,8 +28,8 @@ import numpy as np
 from fxh_data.corpora import CorpusSpace, corpora
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import OutputFolder
+from fxh_data.io.pointcache import PC2_SIGNATURE
 
-PC2_SIGNATURE = b"POINTCACHE2\0"
 BLENDER_FRAME_START = 1  # Blender's first scene frame: the Mesh Cache modifier's Frame Start
 
 
@@ -97,42 +97,6 @@ def mdd_bytes(frames: np.ndarray, fps: float) -> bytes:
     f = np.ascontiguousarray(frames, dtype=">f4")
     t, v, _ = f.shape
     return np.array([t, v], ">i4").tobytes() + (np.arange(t) / fps).astype(">f4").tobytes() + f.tobytes()
-
-
-_PC2_HEADER = 32  # signature, version, points, start frame, sample rate, samples
-POINT_CACHE_SUFFIXES = (".pc2", ".mdd")
-
-
-def read_point_cache(data: bytes, source: str) -> np.ndarray:
-    """PC2 or MDD bytes (by ``source``'s suffix) → (T, V, 3) float32; InputError (one line) for a
-    file whose header does not match its size."""
-    from fxh_data.errors import InputError
-
-    def bad(message: str) -> InputError:
-        return InputError(source, message, "unreadable")
-
-    if source.lower().endswith(".pc2"):
-        if len(data) < _PC2_HEADER or data[:12] != PC2_SIGNATURE:
-            raise bad("not a PC2 point cache (no POINTCACHE2 signature)")
-        version, points = np.frombuffer(data, "<i4", 2, 12)
-        samples = int(np.frombuffer(data, "<i4", 1, 28)[0])
-        if version != 1:
-            raise bad(f"PC2 version {version}, expected 1")
-        start, order = _PC2_HEADER, "<f4"
-        frames, points = samples, int(points)
-    elif source.lower().endswith(".mdd"):
-        if len(data) < 8:
-            raise bad("not an MDD point cache (shorter than its header)")
-        frames, points = (int(x) for x in np.frombuffer(data, ">i4", 2, 0))
-        start, order = 8 + 4 * max(frames, 0), ">f4"
-    else:
-        raise bad(f"a point cache is {' or '.join(POINT_CACHE_SUFFIXES)}")
-    if frames <= 0 or points <= 0:
-        raise bad(f"header claims {frames} frames of {points} points")
-    if len(data) != start + frames * points * 12:
-        raise bad(f"header claims {frames} frames of {points} points ({start + frames * points * 12} bytes), "
-                  f"the file has {len(data)} bytes")
-    return np.frombuffer(data, order, frames * points * 3, start).reshape(frames, points, 3).astype(np.float32)
 
 
 def write_cache(path: str, frames: np.ndarray, fps: float) -> None:
