@@ -28,7 +28,7 @@ MB = 10**6  # --shard-mb's unit, bytes
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     from fxh_data.corpora import corpora
     from fxh_data.prepare.normalize import RECIPES
-    from fxh_data.prepare.pipeline import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
+    from fxh_data.prepare.options import MAX_FPS, MAX_SHARD_BYTES, MAX_TOLERANCE_S, PrepareOptions
     from fxh_data.prepare.subset import REGION_INDEXING
 
     pr = subparsers.add_parser("prepare", help="corpus (archives and/or folders) → verified shards", epilog=EPILOG,

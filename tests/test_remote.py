@@ -33,13 +33,12 @@ from fxh_data.dataset.remote import (  # noqa: E402
     MAX_REDIRECTS,
     MIN_RATE,
     TIMEOUT_ENV,
-    Member,
     RemoteFile,
     local_folder,
     receive,
     remote_files,
 )
-from fxh_data.dataset.shards import BLOCK, read_tar_index  # noqa: E402
+from fxh_data.dataset.shards import BLOCK, TarMember, read_tar_index  # noqa: E402
 from fxh_data.dataset.validate import validate  # noqa: E402
 from fxh_data.errors import DatasetError  # noqa: E402
 
@@ -192,7 +191,7 @@ def test_any_chunking_of_the_stream_verifies_the_same(prepared, chunk):
     got = bytearray()
     receive((data[i:i + chunk] for i in range(0, len(data), chunk)), shard, shard.name, got.extend)
     assert got == data and len(shard.members) == len(read_tar_index(os.path.join(prepared, shard.name)))
-    extra = Member("F9_99.json", 0, 0, "0" * 64)  # a member the manifest lists and the stream lacks
+    extra = TarMember("F9_99.json", 0, 0, "0" * 64)  # a member the manifest lists and the stream lacks
     wrong = RemoteFile(shard.name, shard.size, shard.sha256, {**shard.members, extra.name: extra})
     with pytest.raises(DatasetError, match=r"^x: member F9_99.json is not in the shard \(1 missing\)$"):
         receive((data[i:i + chunk] for i in range(0, len(data), chunk)), wrong, "x")

@@ -1,7 +1,7 @@
 """The typed records that pass between the stages of ``prepare`` and into the manifest.
 
 Staging (``fxh_data.prepare.stage``) writes one ``StagedTask`` marker per task; planning
-(``fxh_data.prepare.pipeline``) turns its staged scans, audio and templates into ``PlannedSample`` values
+(``fxh_data.prepare.plan``) turns its staged scans, audio and templates into ``PlannedSample`` values
 and ``Skipped`` / ``Rejected`` report entries; writing a shard yields a ``WrittenShard`` with one
 ``SampleRecord`` (the manifest's record of a sample) per sample, and a ``SampleMeta`` is the
 sample's ``<key>.json`` shard member. ``validate`` reads the manifest back into the same records.

@@ -41,7 +41,6 @@ import hashlib
 import math
 import os
 import re
-import tarfile
 import time
 from collections.abc import Callable, Coroutine, Iterable, Iterator
 from dataclasses import dataclass
@@ -54,7 +53,7 @@ from fxh_data.dataset.manifest import (
     parse_manifest,
     schema_errors,
 )
-from fxh_data.dataset.shards import BLOCK
+from fxh_data.dataset.shards import TarCheck, TarMember
 from fxh_data.errors import DatasetError
 from fxh_data.io.atomic import replacing, write_bytes
 from fxh_data.progress import LIVE_INTERVAL_S, bar
@@ -82,17 +81,6 @@ _PARTIAL = ".partial"  # how fxh_data.io.atomic.temporary_name ends
 
 
 @dataclass(frozen=True)
-class Member:
-    """A tar member as the manifest records it: ``offset`` of its data in the shard, ``size``
-    (bytes), ``sha256`` (hex) of the data."""
-
-    name: str
-    offset: int
-    size: int
-    sha256: str
-
-
-@dataclass(frozen=True)
 class RemoteFile:
     """A file of the dataset to fetch: ``name`` in the folder, ``size`` (bytes), ``sha256`` (hex);
     ``members`` by name for a shard, None for the templates."""
@@ -100,7 +88,7 @@ class RemoteFile:
     name: str
     size: int
     sha256: str
-    members: dict[str, Member] | None = None
+    members: dict[str, TarMember] | None = None
 
 
 def is_url(dataset: str) -> bool:
@@ -423,98 +411,13 @@ def receive(chunks: Iterable[bytes], f: RemoteFile, url: str, sink: Callable[[by
         raise DatasetError(f"{url}: sha256 differs from the manifest (corrupted in storage or on the way)")
 
 
-class TarCheck:
-    """Follows a shard's tar stream chunk by chunk: parses each header as it passes (the standard
-    library's ``tarfile.TarInfo.frombuf``, which checks the header's checksum), requires the member
-    the manifest records at that data offset with that size, and hashes its data; raises
-    DatasetError naming the URL and the member at the first fault. Nothing is allocated from a
-    header's size field: data is hashed as it arrives, the manifest's size says when it ends."""
-
-    def __init__(self, url: str, members: dict[str, Member]) -> None:
-        self.url = url
-        self.members = members
-        self.pos = 0  # bytes of the stream consumed
-        self.header = bytearray()  # the header block arriving
-        self.current: Member | None = None  # the member whose data is arriving
-        self.remaining = 0  # its data bytes still to come
-        self.digest = hashlib.sha256()
-        self.padding = 0  # zero bytes up to the next 512-byte block
-        self.ended = False  # past the first all-zero block, the end of the archive
-        self.seen: set[str] = set()
-
-    def feed(self, chunk: bytes) -> None:
-        view = memoryview(chunk)
-        i = 0
-        while i < len(view):
-            if self.remaining:
-                take = min(self.remaining, len(view) - i)
-                self.digest.update(view[i:i + take])
-                self.remaining -= take
-                if not self.remaining:
-                    self._member_done()
-            elif self.padding:
-                take = min(self.padding, len(view) - i)
-                self.padding -= take
-            elif self.ended:  # the closing zero blocks: the shard's sha256 covers them
-                take = len(view) - i
-            else:
-                take = min(BLOCK - len(self.header), len(view) - i)
-                self.header += view[i:i + take]
-            i += take
-            self.pos += take
-            if len(self.header) == BLOCK:
-                self._start_member()
-
-    def where(self) -> str:
-        """Where the stream stopped, for a truncation message."""
-        return f", inside member {self.current.name}" if self.current is not None else ""
-
-    def finish(self) -> None:
-        """After the last byte: every member the manifest lists must have passed."""
-        missing = sorted(set(self.members) - self.seen)
-        if self.current is not None or self.header or not self.ended:
-            raise DatasetError(f"{self.url}: the tar stream ends before its end-of-archive blocks{self.where()}")
-        if missing:
-            raise DatasetError(f"{self.url}: member {missing[0]} is not in the shard ({len(missing)} missing)")
-
-    def _start_member(self) -> None:
-        block = bytes(self.header)
-        self.header.clear()
-        if block == bytes(BLOCK):
-            self.ended = True
-            return
-        try:
-            info = tarfile.TarInfo.frombuf(block, "utf-8", "strict")
-        except (tarfile.HeaderError, UnicodeDecodeError) as exc:
-            raise DatasetError(f"{self.url}: bad tar header at byte {self.pos - BLOCK} ({exc})") from None
-        member = self.members.get(info.name)
-        if member is None or info.name in self.seen or not info.isreg():
-            raise DatasetError(f"{self.url}: member {info.name} at byte {self.pos - BLOCK} is not one the manifest "
-                               "lists (or comes twice)")
-        if (self.pos, info.size) != (member.offset, member.size):
-            raise DatasetError(f"{self.url}: member {info.name}: {info.size} bytes at byte {self.pos}, the manifest "
-                               f"says {member.size} at {member.offset}")
-        self.current, self.remaining, self.padding = member, member.size, -member.size % BLOCK
-        self.digest = hashlib.sha256()
-        if not self.remaining:
-            self._member_done()
-
-    def _member_done(self) -> None:
-        member = self.current
-        if self.digest.hexdigest() != member.sha256:
-            raise DatasetError(f"{self.url}: member {member.name}: sha256 differs from the manifest "
-                               "(corrupted in storage or on the way)")
-        self.seen.add(member.name)
-        self.current = None
-
-
 def remote_files(manifest: dict) -> list[RemoteFile]:
     """The templates and the shards, with what the manifest says of them."""
-    members: dict[str, dict[str, Member]] = {}
+    members: dict[str, dict[str, TarMember]] = {}
     for s in manifest["samples"]:
         for suffix, m in s["members"].items():
             name = f"{s['key']}.{suffix}"
-            members.setdefault(s["shard"], {})[name] = Member(name, m["offset"], m["size"], m["sha256"])
+            members.setdefault(s["shard"], {})[name] = TarMember(name, m["offset"], m["size"], m["sha256"])
     t = manifest["templates"]
     shards = [RemoteFile(sh["name"], sh["size"], sh["sha256"], members.get(sh["name"], {}))
               for sh in manifest["shards"]]
