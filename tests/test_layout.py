@@ -43,9 +43,7 @@ def test_the_input_side_never_imports_the_export_side():
     at module level or in a function."""
     found = {(e.source, e.target) for e in _import_graph().edges()
              if any(_within(e.source, side) for side in INPUT_SIDE) and _within(e.target, EXPORT_SIDE)}
-    # known until the table corpus stops borrowing the export side's animation module (issue 20, item 5)
-    known = {("fxh_data.corpora.table", "fxh_data.exports.animation")}
-    assert found <= known, sorted(found - known)
+    assert not found, sorted(found)
 
 
 def test_the_graph_sees_every_kind_of_import(tmp_path):

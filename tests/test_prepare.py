@@ -29,7 +29,6 @@ from fxh_data.prepare.pipeline import PrepareOptions, prepare
 OPTS = dict(progress=False, shard_bytes=3_000_000)
 
 
-
 def manifest_core(folder: str) -> dict:
     """The manifest without what necessarily names the inputs as given."""
     with open(os.path.join(folder, "manifest.json")) as f:
@@ -341,15 +340,3 @@ def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, ver
     if m["counts"]["written"]:
         rep = validate(out)
         assert rep.ok, (m["skipped"], rep.errors)
-
-
-def test_the_input_side_imports_no_export_module():
-    """prepare and every built-in corpus (the table's point caches included) load without a module
-    of ``fxh_data.exports``: the input side never imports the export side."""
-    import subprocess
-    import sys
-
-    code = ("import sys; import fxh_data.prepare.pipeline; from fxh_data.corpora import corpora; corpora(); "
-            "print(sorted(m for m in sys.modules if m.startswith('fxh_data.exports')))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout == "[]\n"
