@@ -34,4 +34,15 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   "$PY" -c "import fxh_data, fxh_cli, fxh_schemas"  # fail here, not later, if the install did not work
   touch "$STAMP"
 fi
+# The Khronos glTF validator (npm), which tests/test_export.py runs on the glb fxh writes: into
+# .venv/node, pinned; without node/npm the test says it is skipped and why.
+GLTF_VALIDATOR="gltf-validator@2.0.0-dev.3.10"
+if [ "$EXTRAS" = "test" ] && [ ! -f ".venv/node/node_modules/gltf-validator/package.json" ]; then
+  if command -v npm >/dev/null && command -v node >/dev/null; then
+    npm install --prefix .venv/node --no-audit --no-fund --silent "$GLTF_VALIDATOR" >&2 \
+      || echo "note: npm could not install $GLTF_VALIDATOR; the glTF validator test will be skipped" >&2
+  else
+    echo "note: node/npm not found; the glTF validator test will be skipped (apt-get install nodejs npm)" >&2
+  fi
+fi
 export PATH="$ROOT/.venv/bin:$PATH"

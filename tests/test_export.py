@@ -405,16 +405,23 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
                                atol=2 ** -24 * 4)
 
 
+# where scripts/env.sh installs the validator (npm install --prefix .venv/node)
+LOCAL_NODE_MODULES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".venv", "node",
+                                  "node_modules")
+
+
 @pytest.fixture
 def gltf_validator():
-    """(node, the folder holding the npm package gltf-validator), the Khronos glTF validator."""
+    """(node, the folder holding the npm package gltf-validator), the Khronos glTF validator: the
+    one scripts/env.sh installs, else a global one."""
     node, npm = shutil.which("node"), shutil.which("npm")
     if not (node and npm):
         pytest.skip("node/npm are not installed")
-    root = subprocess.run([npm, "root", "-g"], capture_output=True, text=True, timeout=60).stdout.strip()
-    if not os.path.isfile(os.path.join(root, "gltf-validator", "package.json")):
-        pytest.skip("the glTF validator is not installed (npm install -g gltf-validator)")
-    return node, root
+    for root in (LOCAL_NODE_MODULES,
+                 subprocess.run([npm, "root", "-g"], capture_output=True, text=True, timeout=60).stdout.strip()):
+        if os.path.isfile(os.path.join(root, "gltf-validator", "package.json")):
+            return node, root
+    pytest.skip("the glTF validator is not installed (scripts/env.sh test installs it into .venv/node)")
 
 
 VALIDATE_JS = ("require('gltf-validator').validateBytes(new Uint8Array(require('fs').readFileSync(process.argv[1])))"
