@@ -308,5 +308,6 @@ def test_an_unreachable_hub_fails_in_one_quick_line(prepared, tmp_path):
     assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert lines[0].startswith(f"fxh-train: error: cannot fetch HuBERT encoder 'facebook/hubert-base-ls960': the hub "
                                f"http://127.0.0.1:{port} cannot be reached (") and "pass --encoder FOLDER" in lines[0]
-    assert seconds < 20, seconds  # the retries took ~40 s; the start-up alone ~5 s on two busy cores
+    # the hub client's retries alone took ~40 s; the start-up is ~5 s on two cores, ~20 s when they are busy
+    assert seconds < 30, seconds
     assert not run.exists()

@@ -15,6 +15,7 @@ psutil = pytest.importorskip("psutil")
 import worker_probe  # noqa: E402
 
 from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
+from fxh_data.dataset.records import Manifest  # noqa: E402
 from fxh_data.dataset.torch_dataset import TorchDataset  # noqa: E402
 
 ARRAYS = ("vertices", "audio", "template")  # TorchDataset's tensors
@@ -24,8 +25,8 @@ def _size(folder: str, name: str) -> int:
     return os.path.getsize(os.path.join(folder, name))
 
 
-def _shard_bytes(folder: str, manifest: dict) -> int:
-    return sum(_size(folder, sh["name"]) for sh in manifest["shards"])
+def _shard_bytes(folder: str, manifest: Manifest) -> int:
+    return sum(_size(folder, sh.name) for sh in manifest.shards)
 
 
 class Tagged(PreparedDataset):
