@@ -83,7 +83,7 @@ def fxh_epochs(folder: str, encoder: str, batch: int, cache: bool, precision: st
     ds = PreparedDataset(folder)
     subjects = split_subjects(ds, ds.split("train"))
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=encoder, emotions=ds.emotions,
+    model = FaceXHuBERT(ModelConfig(ds.manifest.vertices, subjects, encoder=encoder, emotions=ds.emotions,
                                     intensities=ds.intensities))
     if cache:
         model.cache_front_end()
@@ -122,7 +122,7 @@ def upstream_epochs(folder: str, upstream: str, encoder: str):
     meta = {k: {"audio": np.array(ds[k].audio), "template": np.array(ds[k].template), "subject": ds[k].subject,
                 "emotion": ds[k].emotion} for k in keys}
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=encoder)).train()
+    model = FaceXHuBERT(ModelConfig(ds.manifest.vertices, subjects, encoder=encoder)).train()
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     loss_fn = nn.HuberLoss()
 
@@ -157,7 +157,7 @@ def child_flops(job: dict) -> dict:
     ds = PreparedDataset(job["dataset"])
     keys = ds.split("train")
     subjects = sorted({ds[k].subject for k in keys}, key=natural_key)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects, encoder=job["encoder"])).train()
+    model = FaceXHuBERT(ModelConfig(ds.manifest.vertices, subjects, encoder=job["encoder"])).train()
     total = 0
     for k in keys:
         s = ds[k]
@@ -283,7 +283,7 @@ def measure(args: argparse.Namespace, work: str) -> None:
     print(f"machine: {machine()}; torch {torch.__version__}, {torch.get_num_threads()} threads; "
           f"load average before: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(f"corpus: SYNTHETIC, {len(keys)} training sequences, {frames} frames, {audio_s:.1f} s of audio "
-          f"(~{args.seconds} s each), {ds.manifest['vertices']} vertices; paper freeze; {args.epochs} epochs per "
+          f"(~{args.seconds} s each), {ds.manifest.vertices} vertices; paper freeze; {args.epochs} epochs per "
           "loop, epochs interleaved in one process, the fastest after the first kept")
     batches = [int(b) for b in args.batches.split(",")]
     precisions = args.precisions
@@ -318,7 +318,7 @@ def measure(args: argparse.Namespace, work: str) -> None:
                   f"{flops['flops'] / best / 1e9:8.1f} {mem}  " + " ".join(f"{x:.4g}" for x in losses[loop]))
         curves[name] = losses
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(ds.manifest["vertices"], subjects), pretrained=False).eval()  # hubert-base config
+    model = FaceXHuBERT(ModelConfig(ds.manifest.vertices, subjects), pretrained=False).eval()  # hubert-base config
     template = ds.template(subjects[0])
     t = time.perf_counter()
     r = predict_file(model, SPEECH_WAV, f"{work}/pred.npy", template, ds.stats(subjects[0]), 0, 0)
