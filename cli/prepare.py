@@ -6,10 +6,14 @@ import argparse
 import json
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from fxh_cli.options import ALL_CORES, float_in, int_in
 from fxh_data.io.names import safe_text
 from fxh_data.progress import MAX_JOBS
+
+if TYPE_CHECKING:
+    from fxh_data.dataset.records import Manifest
 
 EPILOG = """\
 examples:
@@ -97,7 +101,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fxh_data.dataset.records import Manifest
     from fxh_data.dataset.summary import summarise
     from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
@@ -112,61 +115,62 @@ def run(args: argparse.Namespace) -> int:
     m = result.manifest
     if result.up_to_date:
         if args.json:
-            print(json.dumps({**summarise(Manifest.from_json(m)), "up_to_date": True}, indent=1))
+            print(json.dumps({**summarise(m), "up_to_date": True}, indent=1))
         else:
             print(f"{args.out}: up to date (made by this same command from unchanged inputs; nothing "
                   "rewritten; --force rebuilds it)")
         return 0
-    if not m["samples"]:
+    if not m.samples:
         return _nothing_written(args, m, time.perf_counter() - start)
     if args.json:
-        print(json.dumps(summarise(Manifest.from_json(m)), indent=1))
+        print(json.dumps(summarise(m), indent=1))
     else:
         _print_prepare(m, args.out, time.perf_counter() - start)
     return 0
 
 
-def _nothing_written(args: argparse.Namespace, m: dict, seconds: float) -> int:
+def _nothing_written(args: argparse.Namespace, m: Manifest, seconds: float) -> int:
     """No sequence could be written: the error line, then the summary of what was found."""
     from fxh_data.corpora import get_corpus
 
     kinds = get_corpus(args.corpus).layout
-    first = (m["skipped"] or m["rejected"] or [None])[0]
-    cause = f" (first: {first['source']}: {first['message']})" if first else ""
-    error = (f"no sequence could be written from {' '.join(args.sources)}: {m['counts']['input_sequences']} "
-             f"found, {m['counts']['skipped']} skipped{cause}; expected {kinds}; nothing was kept in {args.out}")
+    first = (m.skipped or m.rejected or (None,))[0]
+    cause = f" (first: {first.source}: {first.message})" if first else ""
+    error = (f"no sequence could be written from {' '.join(args.sources)}: {m.counts.input_sequences} "
+             f"found, {m.counts.skipped} skipped{cause}; expected {kinds}; nothing was kept in {args.out}")
     print(safe_text(f"fxh-data prepare: error: {error}"), file=sys.stderr)
     if args.json:
-        print(json.dumps({"ok": False, "error": error, **{k: m[k] for k in ("counts", "skipped", "rejected",
-                                                                            "ignored")}}, indent=1))
+        print(json.dumps({"ok": False, "error": error, "counts": m.counts.to_json(),
+                          **{k: [r.to_json() for r in getattr(m, k)] for k in ("skipped", "rejected", "ignored")}},
+                         indent=1))
     else:
         _print_prepare(m, args.out, seconds, kept=False)
     return 1
 
 
-def _print_prepare(m: dict, out: str, seconds: float, kept: bool = True) -> None:
-    c = m["counts"]
-    size = sum(sh["size"] for sh in m["shards"])
-    label = " [SYNTHETIC corpus]" if m["synthetic"] else ""
-    print(f"{'prepared' if kept else 'not prepared'} {out}{label}: {c['written']} of {c['input_sequences']} "
-          f"sequences written, {c['skipped']} skipped; {len(m['shards'])} shard(s), {size / 1e6:.1f} MB, "
-          f"{sum(s['frames'] for s in m['samples'])} frames at {m['fps']} fps, recipe {m['normalisation']['recipe']}, "
+def _print_prepare(m: Manifest, out: str, seconds: float, kept: bool = True) -> None:
+    c = m.counts
+    size = sum(sh.size for sh in m.shards)
+    label = " [SYNTHETIC corpus]" if m.synthetic else ""
+    print(f"{'prepared' if kept else 'not prepared'} {out}{label}: {c.written} of {c.input_sequences} "
+          f"sequences written, {c.skipped} skipped; {len(m.shards)} shard(s), {size / 1e6:.1f} MB, "
+          f"{sum(s.frames for s in m.samples)} frames at {m.fps} fps, recipe {m.normalisation.recipe}, "
           f"{seconds:.1f} s")
-    if "vertex_subset" in m:
-        v = m["vertex_subset"]
-        print(safe_text(f"vertex subset {v['file']}: {v['kept']} of {v['mesh_vertices']} vertices kept, "
-                        f"{v['kept_faces']} of {v['mesh_faces']} faces"))
-    if "regions" in m:
-        g = m["regions"]
-        print(safe_text(f"regions {g['folder']} ({g['indexing']} indexing): lve {g['lve']['vertices']}, "
-                        f"fdd {g['fdd']['vertices']} vertices"))
-    if m["float16_max_error"] is not None:
-        print(f"float16 offsets: max error {m['float16_max_error']:.3g} normalised units")
-    for s in m["skipped"]:
-        print(safe_text(f"  skipped {s['key']}: {s['reason']}: {s['message']} [{s['source']}]"))
-    for r in m["rejected"][:20]:
-        print(safe_text(f"  not used {r['source']}: {r['reason']}: {r['message']}"))
-    if len(m["rejected"]) > 20:
-        print(f"  … and {len(m['rejected']) - 20} more entries not used (see manifest.json 'rejected')")
+    if m.vertex_subset is not None:
+        v = m.vertex_subset
+        print(safe_text(f"vertex subset {v.file}: {v.kept} of {v.mesh_vertices} vertices kept, "
+                        f"{v.kept_faces} of {v.mesh_faces} faces"))
+    if m.regions is not None:
+        g = m.regions
+        print(safe_text(f"regions {g.folder} ({g.indexing} indexing): lve {g.lve.vertices}, "
+                        f"fdd {g.fdd.vertices} vertices"))
+    if m.float16_max_error is not None:
+        print(f"float16 offsets: max error {m.float16_max_error:.3g} normalised units")
+    for s in m.skipped:
+        print(safe_text(f"  skipped {s.key}: {s.reason}: {s.message} [{s.source}]"))
+    for r in m.rejected[:20]:
+        print(safe_text(f"  not used {r.source}: {r.reason}: {r.message}"))
+    if len(m.rejected) > 20:
+        print(f"  … and {len(m.rejected) - 20} more entries not used (see manifest.json 'rejected')")
     if kept:
         print(f"next: fxh-data validate {out}")

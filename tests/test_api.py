@@ -36,8 +36,8 @@ def test_the_readme_python_api_example_runs_as_written(tmp_path, monkeypatch):
     ns: dict = {}
     exec(compile(code, "README.md (Python API)", "exec"), ns)
 
-    counts = ns["result"].manifest["counts"]
-    assert counts["written"] == made["sequences"] and counts["input_sequences"] == counts["written"] + counts["skipped"]
+    counts = ns["result"].manifest.counts
+    assert counts.written == made["sequences"] and counts.input_sequences == counts.written + counts.skipped
     assert ns["report"].ok, ns["report"].errors
     s = ns["s"]
     t = len(s.vertices)

@@ -62,11 +62,11 @@ def test_options_made_right_are_kept():
 def test_one_source_is_a_path_not_its_letters(tiny_corpus, tmp_path):
     out = tmp_path / "ds"
     made = prepare(tiny_corpus, str(out), PrepareOptions(progress=False))
-    assert made.manifest["counts"]["written"] == 19 and not made.up_to_date
+    assert made.manifest.counts.written == 19 and not made.up_to_date
     # the same command, spelt as a Path, a generator of one, a tuple: up to date (not 0 sequences)
     for sources in (pathlib.Path(tiny_corpus), (s for s in [tiny_corpus]), (tiny_corpus,)):
         again = prepare(sources, out, PrepareOptions(progress=False))
-        assert again.up_to_date and again.manifest["counts"]["written"] == 19
+        assert again.up_to_date and again.manifest.counts.written == 19
 
 
 @pytest.mark.parametrize("sources, out, opts, message", [

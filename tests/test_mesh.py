@@ -93,7 +93,7 @@ def test_meshseq_corpus_prepares_exactly(tmp_path):
     (root / "templates" / "S1.ply").write_bytes(ply_ascii(template, faces))
     out = str(tmp_path / "ds")
     m = prepare([str(root)], out, PrepareOptions(corpus="meshseq", progress=False)).manifest
-    assert m["counts"] == {"input_sequences": 3, "written": 3, "skipped": 0}
+    assert m.counts.to_json() == {"input_sequences": 3, "written": 3, "skipped": 0}
     ds = PreparedDataset(out)
     for seq, frames in sources.items():
         key = "S1_" + ("41" if seq == "e01" else seq)

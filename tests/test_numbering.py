@@ -137,8 +137,8 @@ def test_vocaset_follows_the_same_rule(tmp_path):
                            extra_index={"FaceTalk_170728_03272_TA": {"sentence02": {0: 0, 1: 1, 3: 2, 4: 3, 9: 4}}})
     out = str(tmp_path / "ds")
     m = prepare([voca], out, PrepareOptions(corpus="vocaset", **OPTS)).manifest
-    assert [s["first_frame"] for s in m["samples"]] == [1]
-    assert [(s["key"], s["reason"], s["message"]) for s in m["skipped"]] == [
+    assert [s.first_frame for s in m.samples] == [1]
+    assert [(s.key, s.reason, s.message) for s in m.skipped] == [
         ("FaceTalk_170728_03272_TA_02", "unreadable", "frames 0–9: 2, 5–8 missing")]
     assert len(arrays["index"]["FaceTalk_170728_03272_TA"]["sentence01"]) == 24
 
@@ -231,8 +231,8 @@ def test_an_archive_with_a_member_nested_5000_deep_is_read_whole(tmp_path):
                                               deep: b"x", "audio/F1_01_cut.wav": wav_bytes(noise_audio(8 / FPS, 16000),
                                                                                            16000)})
     m = prepare([str(tmp_path / "faces01.tgz")], str(tmp_path / "ds"), PrepareOptions(**OPTS)).manifest
-    assert [s["key"] for s in m["samples"]] == ["F1_01"] and m["samples"][0]["first_frame"] == 1
-    assert m["rejected"] == [] and [(r["count"], r["examples"]) for r in m["ignored"]] == [
+    assert [s.key for s in m.samples] == ["F1_01"] and m.samples[0].first_frame == 1
+    assert m.rejected == () and [(r.count, list(r.examples)) for r in m.ignored] == [
         (1, [f"faces01.tgz:{deep}"])]
 
 
@@ -250,12 +250,12 @@ def test_vocaset_named_trainers_layout_without_source_fps_hints_at_60_fps(tmp_pa
         pickle.dump({"FaceTalk_170728_03272_TA": template}, f, protocol=2)
     _write(f"{root}/templates/topology.ply", ply_ascii(template, faces))
     m = prepare([str(root)], str(tmp_path / "ds"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
-    assert [(s["key"], s["reason"], s["message"]) for s in m["skipped"]] == [
+    assert [(s.key, s.reason, s.message) for s in m.skipped] == [
         ("FaceTalk_170728_03272_TA_01", "misaligned", "audio 1.500 s vs scan 3.600 s (mismatch -2.100 s > 0.2 s) "
          "(the ratio 2.40 is 60 fps read as 25: --source-fps 60?)")]
     m = prepare([str(root)], str(tmp_path / "ds60"), PrepareOptions(corpus="faceformer", source_fps=60,
                                                                      **OPTS)).manifest
-    assert m["skipped"] == [] and [(s["key"], s["frames"]) for s in m["samples"]] == [
+    assert m.skipped == () and [(s.key, s.frames) for s in m.samples] == [
         ("FaceTalk_170728_03272_TA_01", 90)]
 
 

@@ -78,14 +78,14 @@ def test_misaligned_audio_is_skipped_unless_allowed(tmp_path, audio_s, allow, wr
     hand_corpus(str(tmp_path), frames_around(template, 12), template, faces, audio_s)
     m = prepare(sorted(glob.glob(str(tmp_path / "*.tgz"))), str(tmp_path / "ds"),
                 PrepareOptions(**OPTS, allow_misaligned=allow)).manifest
-    assert m["counts"]["written"] == written
+    assert m.counts.written == written
     if written:
-        s = m["samples"][0]
-        n16 = s["audio_samples_original"]
-        assert s["frames"] == min(12, n16 // 640) and s["audio_samples"] == s["frames"] * 640
-        assert s["mismatch_s"] == pytest.approx(n16 / 16000 - 12 / 25, abs=1e-6)
+        s = m.samples[0]
+        n16 = s.audio_samples_original
+        assert s.frames == min(12, n16 // 640) and s.audio_samples == s.frames * 640
+        assert s.mismatch_s == pytest.approx(n16 / 16000 - 12 / 25, abs=1e-6)
     else:
-        assert m["skipped"][0]["reason"] == "misaligned"
+        assert m.skipped[0].reason == "misaligned"
 
 
 def test_written_plus_skipped_is_every_input_sequence(prepared):
@@ -226,9 +226,9 @@ def test_float16_offsets_report_their_error(tiny_corpus, prepared, tmp_path):
     m = prepare(corpus_archives(tiny_corpus), out, PrepareOptions(**OPTS, vertex_dtype="float16")).manifest
     full, half = PreparedDataset(prepared), PreparedDataset(out)
     worst = max(np.abs(half[k].vertices.astype(np.float64) - full[k].vertices).max() for k in full.keys())
-    assert 0 < worst <= m["float16_max_error"] < 1e-3
-    assert worst == pytest.approx(m["float16_max_error"], rel=1e-6)
-    assert sum(sh["size"] for sh in m["shards"]) < 0.6 * sum(os.path.getsize(os.path.join(prepared, n))
+    assert 0 < worst <= m.float16_max_error < 1e-3
+    assert worst == pytest.approx(m.float16_max_error, rel=1e-6)
+    assert sum(sh.size for sh in m.shards) < 0.6 * sum(os.path.getsize(os.path.join(prepared, n))
                                                               for n in os.listdir(prepared) if n.startswith("shard-"))
 
 
@@ -304,9 +304,9 @@ def test_a_template_validate_would_refuse_is_rejected_before_any_sample(tmp_path
     flat[:, 1] = 1e-140 * np.arange(len(flat))  # ... squeezed onto a line: √area ≈ 1e-68 mm for ±100 mm
     table = _table_corpus(str(tmp_path / "corpus"), {"a": _sequence(template, 1)}, flat, faces)
     m = prepare([table], str(tmp_path / "ds"), PrepareOptions(corpus="table", recipe="codetalker", **OPTS)).manifest
-    assert m["counts"]["written"] == 0
-    assert [(s["key"], s["reason"]) for s in m["skipped"]] == [("S1_S_a", "degenerate_template")]
-    assert "does not map back to its raw template" in m["skipped"][0]["message"]
+    assert m.counts.written == 0
+    assert [(s.key, s.reason) for s in m.skipped] == [("S1_S_a", "degenerate_template")]
+    assert "does not map back to its raw template" in m.skipped[0].message
     assert not os.path.exists(tmp_path / "ds")  # nothing written: nothing kept
 
 
@@ -335,8 +335,8 @@ def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, ver
     out = str(tmp_path / "ds")
     m = prepare([table], out, PrepareOptions(corpus="table", recipe=recipe, vertex_dtype=vertex_dtype,
                                              **OPTS)).manifest
-    assert m["counts"]["input_sequences"] == 2 == m["counts"]["written"] + m["counts"]["skipped"]
-    assert all(s["reason"] in ("out_of_range", "non_finite", "degenerate_template") for s in m["skipped"])
-    if m["counts"]["written"]:
+    assert m.counts.input_sequences == 2 == m.counts.written + m.counts.skipped
+    assert all(s.reason in ("out_of_range", "non_finite", "degenerate_template") for s in m.skipped)
+    if m.counts.written:
         rep = validate(out)
-        assert rep.ok, (m["skipped"], rep.errors)
+        assert rep.ok, (m.skipped, rep.errors)

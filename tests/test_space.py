@@ -55,8 +55,8 @@ def test_a_centimetre_y_up_table_is_recorded_named_and_left_unrotated_by_codetal
                                                                              "front": "+z"})
     out = str(tmp_path / "ds")
     m = prepare([table], out, PrepareOptions(corpus="table", recipe="codetalker", progress=False)).manifest
-    assert m["space"] == CM_SPACE and m["subjects"]["S1"]["space"] == CM_SPACE
-    stats = m["normalisation"]["subjects"]["S1"]
+    assert m.space == CM_SPACE and m.subjects["S1"].space == CM_SPACE
+    stats = m.normalisation.subjects["S1"]
     assert stats["rotation"] == [[0, 1], [1, 1], [2, 1]] and stats["rotate_pi_about_x"] is False
     t = np.asarray(PreparedDataset(out).template("S1", raw=True), np.float64)
     np.testing.assert_allclose(stats["mean"], t.mean(0), rtol=0, atol=1e-12)  # not (x, −y, −z)
@@ -86,8 +86,8 @@ def test_flags_declare_a_whole_corpus_and_none_keeps_raw_units_exactly(tmp_path)
     out = str(tmp_path / "ds")
     m = prepare([table], out, PrepareOptions(corpus="table", recipe="none", units="cm", up="+y", front="z",
                                              progress=False)).manifest
-    assert m["space"] == CM_SPACE
-    assert m["normalisation"]["subjects"]["S1"] == {"recipe": "none", "mean": [0.0, 0.0, 0.0],
+    assert m.space == CM_SPACE
+    assert m.normalisation.subjects["S1"] == {"recipe": "none", "mean": [0.0, 0.0, 0.0],
                                                     "scale": [1.0, 1.0, 1.0], "rotate_pi_about_x": False}
     ds = PreparedDataset(out)
     for seq, raw in frames.items():
@@ -101,18 +101,18 @@ def test_a_row_declaring_another_space_than_its_subject_is_skipped_in_one_line(t
     table, *_ = _centimetre_table(str(tmp_path / "c"), {"units": "cm", "up": "+y", "front": ""},
                                   extra_row={"units": "mm"})
     m = prepare([table], str(tmp_path / "ds"), PrepareOptions(corpus="table", progress=False)).manifest
-    assert m["counts"]["written"] == 3
-    (skipped,) = m["skipped"]
-    assert skipped["key"] == "S1_S_s9" and skipped["reason"] == "unreadable"
-    assert skipped["message"].endswith("S1 s9: units mm, up Y, but line 2 gives S1 units cm, up Y; a subject has "
+    assert m.counts.written == 3
+    (skipped,) = m.skipped
+    assert skipped.key == "S1_S_s9" and skipped.reason == "unreadable"
+    assert skipped.message.endswith("S1 s9: units mm, up Y, but line 2 gives S1 units cm, up Y; a subject has "
                                        "one space; not read")
-    assert m["space"] == {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}  # front: +z where not given
+    assert m.space == {"units": "cm", "metres": 0.01, "up": "Y", "front": "Z"}  # front: +z where not given
 
 
 def test_bad_space_cells_and_flags_are_one_line(tmp_path):
     table, *_ = _centimetre_table(str(tmp_path / "c"), {"units": "inch", "up": "+y", "front": "+z"})
     m = prepare([table], str(tmp_path / "ds"), PrepareOptions(corpus="table", progress=False)).manifest
-    assert {s["message"].split(": ", 1)[-1] for s in m["skipped"]} == {"units 'inch' is not one of m, cm, mm, "
+    assert {s.message.split(": ", 1)[-1] for s in m.skipped} == {"units 'inch' is not one of m, cm, mm, "
                                                                        "unitless"}
     for kwargs, message in ((dict(up="+w"), "PrepareOptions.up: '+w' is not an axis such as +y, -z or x"),
                             (dict(up="+y", front="-y"), "PrepareOptions: up 'Y' and front '-Y' lie on one axis: "

@@ -232,25 +232,25 @@ def test_a_subset_or_region_that_does_not_fit_the_mesh_skips_its_subject_in_one_
                 PrepareOptions(corpus="meshseq", progress=False, vertices=str(tmp_path / "far.json")))
     template = os.path.join("corpus", "templates", "S1.ply")  # as sources are named: from the folder given
     m = r.manifest
-    assert m["counts"] == {"input_sequences": 2, "written": 0, "skipped": 2}
-    assert {s["message"] for s in m["skipped"]} == {
+    assert m.counts.to_json() == {"input_sequences": 2, "written": 0, "skipped": 2}
+    assert {s.message for s in m.skipped} == {
         f"{tmp_path / 'far.json'}: vertex index 40 is beyond the 40 vertices (0 to 39) of template S1 ({template})"}
     assert not os.path.exists(tmp_path / "ds" / "manifest.json")
     (tmp_path / "mask.txt").write_text("1 1 0")
     m = prepare(str(tmp_path / "corpus"), str(tmp_path / "ds2"),
                 PrepareOptions(corpus="meshseq", progress=False, vertices=str(tmp_path / "mask.txt"))).manifest
-    assert m["skipped"][0]["message"] == (f"{tmp_path / 'mask.txt'}: a mask of 3 vertices, but template S1 "
+    assert m.skipped[0].message == (f"{tmp_path / 'mask.txt'}: a mask of 3 vertices, but template S1 "
                                           f"({template}) has 40")
     (tmp_path / "face.json").write_text(json.dumps(FACE))
     regions = _regions(tmp_path / "regions", [2, 25], UPPER)  # vertex 25 is an eye's, not the face's
     m = prepare(str(tmp_path / "corpus"), str(tmp_path / "ds3"),
                 PrepareOptions(corpus="meshseq", progress=False, vertices=str(tmp_path / "face.json"),
                                regions=regions)).manifest
-    assert m["skipped"][0]["message"] == (
+    assert m.skipped[0].message == (
         f"{tmp_path / 'regions' / 'lve.txt'}: 1 of its 2 vertices are not in the --vertices subset "
         f"{tmp_path / 'face.json'} (first: 25); give a subset that holds them, or lists in subset indexing "
         "(--regions-indexing subset)")
-    assert m["skipped"][0]["reason"] == "regions"
+    assert m.skipped[0].reason == "regions"
 
 
 def test_another_subset_on_a_finished_dataset_is_refused_the_same_one_up_to_date(head, tmp_path):

@@ -242,9 +242,9 @@ def test_archives_with_the_same_name_in_two_folders_resolve_by_full_path(tmp_pat
         out = str(tmp_path / f"ds{i}")
         m = prepare(order, out, PrepareOptions(**OPTS)).manifest
         outs.append(out)
-        assert m["provenance"]["sequences"]["F1_01"]["scan"] == "a/faces01.tgz:faces/F1/01.tar"
-        assert {"source": "b/faces01.tgz:faces/F1/01.tar", "reason": "duplicate"}.items() <= m["rejected"][0].items()
-        assert sorted(i["path"] for i in m["provenance"]["inputs"]) == ["a/faces01.tgz", "b/faces01.tgz", "rest.tgz"]
+        assert m.provenance.sequences["F1_01"]["scan"] == "a/faces01.tgz:faces/F1/01.tar"
+        assert (m.rejected[0].source, m.rejected[0].reason) == ("b/faces01.tgz:faces/F1/01.tar", "duplicate")
+        assert sorted(i.path for i in m.provenance.inputs) == ["a/faces01.tgz", "b/faces01.tgz", "rest.tgz"]
     assert file_hashes(outs[0]) == file_hashes(outs[1])
 
 
@@ -265,9 +265,9 @@ def test_the_same_member_twice_in_an_archive_keeps_the_first_on_every_run(tmp_pa
     for run in range(2):
         out = str(tmp_path / f"ds{run}")
         m = prepare([str(path)], out, PrepareOptions(**OPTS)).manifest
-        assert m["counts"]["written"] == 1
-        dup = [r for r in m["rejected"] if r["reason"] == "duplicate"]
-        assert len(dup) == 1 and dup[0]["source"] == "faces01.tgz:faces/F1/01.tar" and "first copy" in dup[0]["message"]
+        assert m.counts.written == 1
+        dup = [r for r in m.rejected if r.reason == "duplicate"]
+        assert len(dup) == 1 and dup[0].source == "faces01.tgz:faces/F1/01.tar" and "first copy" in dup[0].message
     assert file_hashes(str(tmp_path / "ds0")) == file_hashes(str(tmp_path / "ds1"))
     from fxh_data.dataset.reader import PreparedDataset
 
@@ -433,15 +433,15 @@ def test_subject_names_from_pickles_and_file_names_cannot_escape_into_keys(tmp_p
                   extra_index={"../../evil": {"sentence02": {1: 0}}, "a.b": {"sentence02": {1: 0}}},
                   extra_audio={"../../evil": {"sentence02": {"audio": pcm, "sample_rate": 22000}}})
     m = prepare([str(folder)], str(tmp_path / "ds"), PrepareOptions(corpus="vocaset", **OPTS)).manifest
-    assert [s["key"] for s in m["samples"]] == ["FaceTalk_170728_03272_TA_01"]
-    bad = {r["source"] for r in m["rejected"] if r["reason"] == "unknown_name" and "is not usable" in r["message"]}
+    assert [s.key for s in m.samples] == ["FaceTalk_170728_03272_TA_01"]
+    bad = {r.source for r in m.rejected if r.reason == "unknown_name" and "is not usable" in r.message}
     assert bad == {"voca/subj_seq_to_idx.pkl[../../evil]", "voca/subj_seq_to_idx.pkl[a.b]",
                    "voca/raw_audio_fixed.pkl[../../evil]"}
     ff = tmp_path / "ff"
     (ff / "wav").mkdir(parents=True)
     (ff / "wav" / "F.1_01.wav").write_bytes(b"x")
     m = prepare([str(ff)], str(tmp_path / "ds2"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
-    assert [r["source"] for r in m["rejected"] if r["reason"] == "unknown_name"] == ["ff/wav/F.1_01.wav"]
+    assert [r.source for r in m.rejected if r.reason == "unknown_name"] == ["ff/wav/F.1_01.wav"]
 
 
 def test_claims_in_npy_headers_frame_names_and_file_sizes_allocate_nothing(tmp_path, monkeypatch):
@@ -457,8 +457,8 @@ def test_claims_in_npy_headers_frame_names_and_file_sizes_allocate_nothing(tmp_p
     (ff / "vertices_npy" / "F1_01.npy").write_bytes(buf.getvalue() + bytes(360))  # claims 360 GB
     (ff / "wav" / "F1_01.wav").write_bytes(wav_bytes(noise_audio(0.5, 16000), 16000))
     m = prepare([str(ff)], str(tmp_path / "ds"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
-    assert (m["skipped"][0]["reason"] == "unreadable"
-            and "header claims (1000000000, 30, 3)" in m["skipped"][0]["message"])
+    assert (m.skipped[0].reason == "unreadable"
+            and "header claims (1000000000, 30, 3)" in m.skipped[0].message)
 
     template, faces = small_face()
     frames = {f"frame_{i + 1:03d}.vl": vl_bytes(f) for i, f in enumerate(frames_around(template, 10))}
@@ -469,16 +469,16 @@ def test_claims_in_npy_headers_frame_names_and_file_sizes_allocate_nothing(tmp_p
         "faces/F1.obj": obj_bytes(template, faces), "faces/F1/01.tar": tar_bytes(frames),
         "audio/F1_01_cut.wav": wav_bytes(noise_audio(10 / 25 + 0.01, 16000), 16000)})
     m = prepare([str(corpus)], str(tmp_path / "ds2"), PrepareOptions(**OPTS)).manifest
-    assert m["counts"]["written"] == 1
-    assert any("not numbered" in r["message"] for r in m["rejected"])
+    assert m.counts.written == 1
+    assert any("not numbered" in r.message for r in m.rejected)
 
     loose = tmp_path / "loose"
     (loose / "audio").mkdir(parents=True)
     (loose / "audio" / "F1_01_cut.wav").write_bytes(wav_bytes(noise_audio(1.0, 16000), 16000))
     monkeypatch.setattr(archive, "MAX_MEMBER_BYTES", 1000)  # files read whole obey the member limit
     m = prepare([str(loose)], str(tmp_path / "ds3"), PrepareOptions(**OPTS, jobs=1)).manifest
-    assert m["skipped"][0]["reason"] == "missing_scan"
-    assert [(r["source"], r["reason"]) for r in m["rejected"]] == [("loose/audio/F1_01_cut.wav", "too_large")]
+    assert m.skipped[0].reason == "missing_scan"
+    assert [(r.source, r.reason) for r in m.rejected] == [("loose/audio/F1_01_cut.wav", "too_large")]
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")

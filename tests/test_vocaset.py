@@ -52,8 +52,8 @@ def _expected(data, subject, seq):
 
 def test_sequences_are_read_through_the_index_at_30_fps(voca):
     folder, data, out, m = voca
-    assert (m["fps"], m["source_fps"], m["alignment"]["frame_step"]) == (30, 60, 2)
-    assert math.isclose(m["samples_per_frame"], 16000 / 30) and m["vertices"] == FLAME_VERTICES
+    assert (m.fps, m.source_fps, m.alignment["frame_step"]) == (30, 60, 2)
+    assert math.isclose(m.samples_per_frame, 16000 / 30) and m.vertices == FLAME_VERTICES
     ds = PreparedDataset(out)
     assert sorted(ds.keys()) == sorted(f"{s}_{q[-2:]}" for s, q in SEQUENCES)
     for subject, seq in SEQUENCES:
@@ -67,14 +67,14 @@ def test_sequences_are_read_through_the_index_at_30_fps(voca):
 
 def test_every_input_is_accounted_for(voca):
     _, _, _, m = voca
-    assert m["counts"] == {"input_sequences": 8, "written": 5, "skipped": 3}
-    skipped = {s["key"]: s["reason"] for s in m["skipped"]}
+    assert m.counts.to_json() == {"input_sequences": 8, "written": 5, "skipped": 3}
+    skipped = {s.key: s.reason for s in m.skipped}
     assert skipped == {f"{TRAIN}_05": "unreadable", f"{TRAIN}_06": "unreadable", f"{TRAIN}_40": "missing_scan"}
-    assert "row 1000000 is outside" in next(s["message"] for s in m["skipped"] if s["key"] == f"{TRAIN}_05")
-    assert any(r["reason"] == "unknown_name" and "sentence99" in r["source"] for r in m["rejected"])
-    assert any(r["source"].endswith("[FaceTalk_170731_00024_TA]") and "expected a dict of sequences" in r["message"]
-               for r in m["rejected"])
-    inputs = {i["path"].rsplit("/", 1)[-1] for i in m["provenance"]["inputs"]}
+    assert "row 1000000 is outside" in next(s.message for s in m.skipped if s.key == f"{TRAIN}_05")
+    assert any(r.reason == "unknown_name" and "sentence99" in r.source for r in m.rejected)
+    assert any(r.source.endswith("[FaceTalk_170731_00024_TA]") and "expected a dict of sequences" in r.message
+               for r in m.rejected)
+    inputs = {i.path.rsplit("/", 1)[-1] for i in m.provenance.inputs}
     assert {"data_verts.npy", "subj_seq_to_idx.pkl", "raw_audio_fixed.pkl", "templates.pkl",
             "FLAME_sample.ply"} <= inputs
 
@@ -82,8 +82,8 @@ def test_every_input_is_accounted_for(voca):
 def test_vocaset_split_preset(voca):
     _, _, out, m = voca
     # VOCA's split: train subjects × 1–40, val and test subjects × 21–40; BIWI's presets do not apply
-    assert m["default_split"] == "vocaset" and set(m["splits"]) == {"vocaset"}
-    assert m["splits"]["vocaset"] == {"train": [f"{TRAIN}_01", f"{TRAIN}_21"], "val": [f"{VAL}_22"],
+    assert m.default_split == "vocaset" and set(m.splits) == {"vocaset"}
+    assert m.splits["vocaset"] == {"train": [f"{TRAIN}_01", f"{TRAIN}_21"], "val": [f"{VAL}_22"],
                                       "test": [f"{TEST}_23"]}
     rep = validate(out)
     assert rep.ok, rep.errors

@@ -24,8 +24,8 @@ import shutil
 from dataclasses import dataclass
 
 from fxh_data.corpora import get_corpus
-from fxh_data.dataset.manifest import MANIFEST, seal
-from fxh_data.dataset.records import StagedTask
+from fxh_data.dataset.manifest import MANIFEST, manifest_record, seal
+from fxh_data.dataset.records import Manifest, StagedTask
 from fxh_data.errors import UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import npz_bytes, write_bytes, write_json
@@ -55,11 +55,12 @@ __all__ = ["PrepareOptions", "PrepareResult", "prepare"]
 
 @dataclass
 class PrepareResult:
-    """What ``prepare`` did: the dataset's manifest, and whether it was already up to date (the
-    same command had finished before: nothing was read or rewritten). A manifest without samples
-    is the report of a run that could write nothing: it is not kept on disk."""
+    """What ``prepare`` did: the dataset's manifest (the record of the ``manifest.json`` written,
+    or found up to date), and whether it was already up to date (the same command had finished
+    before: nothing was read or rewritten). A manifest without samples is the report of a run that
+    could write nothing: it is not kept on disk."""
 
-    manifest: dict
+    manifest: Manifest
     up_to_date: bool = False
 
 
@@ -71,7 +72,7 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     audio/scan ``tolerance_s`` (seconds), ``shard_bytes``, ``jobs`` (worker processes),
     ``progress`` (bars on stderr).
 
-    Returns a ``PrepareResult``: ``manifest`` (the dict written to ``out/manifest.json``; its
+    Returns a ``PrepareResult``: ``manifest`` (the ``Manifest`` written to ``out/manifest.json``; its
     ``counts``, ``skipped``, ``rejected`` and ``ignored`` say what happened to every input) and
     ``up_to_date``. Bad input never raises: each problem is an entry of the manifest. Raises
     ``InputError`` for a source that does not exist or is no archive or folder, ``DatasetError``
@@ -104,11 +105,12 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
             folder.remove_if_created()
             raise
         if done is not None:
-            return PrepareResult(done, up_to_date=True)
+            return PrepareResult(manifest_record(done, os.path.join(out, MANIFEST), check_schema=False),
+                                 up_to_date=True)
         folder.write_marker(request)
         folder.clear_partials(is_own_name)
         manifest = _build(task_plan, opts, out, declared, selection)
-        if not manifest["samples"]:  # a failed run: its report is returned, no empty dataset stays behind
+        if not manifest.samples:  # a failed run: its report is returned, no empty dataset stays behind
             clear_dataset(out)
             os.remove(folder.marker)
             folder.remove_if_created()
@@ -116,9 +118,10 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
 
 
 def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[str, dict[str, str]],
-           selection: VertexSelection | None = None) -> dict:
+           selection: VertexSelection | None = None) -> Manifest:
     """Stage 1, planning, stage 2, the templates and the manifest, each resuming from what an
-    interrupted run left in the work folder; returns the manifest written (sealed)."""
+    interrupted run left in the work folder; returns the manifest written (sealed), its record read
+    from the JSON document written (not from the file; its objects in the order they were built)."""
     work = os.path.join(out, WORK)
     for sub in WORK_FOLDERS:
         os.makedirs(os.path.join(work, sub), exist_ok=True)
@@ -130,12 +133,13 @@ def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[s
     shard_records = write_shards(plan, opts, work, out, templates, plan_hash(plan, opts, templates_npz))
     write_bytes(os.path.join(out, TEMPLATES), templates_npz)
     crash_point("templates")
+    path = os.path.join(out, MANIFEST)
     manifest = seal(build_manifest(task_plan, markers, plan, shard_records, templates_npz, opts))
-    write_json(os.path.join(out, MANIFEST), manifest)
+    write_json(path, manifest)
     crash_point("manifest")
     remove_stale_shards(out, {r.name for r in shard_records})
     shutil.rmtree(work)
-    return manifest
+    return manifest_record(manifest, path, check_schema=False)
 
 
 def _run_stage1(task_plan: TaskPlan, opts: PrepareOptions, work: str) -> list[StagedTask]:
