@@ -5,13 +5,21 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import signal
 import struct
 import tarfile
 import time
+import tracemalloc
+from contextlib import contextmanager
 
 import numpy as np
 import soundfile as sf
+import trimesh  # noqa: F401  (imported here, so that no example counts its import)
+from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
+
+from fxh_data.errors import InputError
 
 
 def vl_bytes(frame: np.ndarray) -> bytes:
@@ -214,3 +222,95 @@ def wait_for(cond, timeout=60.0):
     while not cond():
         assert time.time() < end, "the event never came"
         time.sleep(0.01)
+
+
+# --- hostile archives and audio (tests/test_hostile_inputs.py, test_archive.py, test_audio.py) --------
+TEMPLATE, FACES = small_face()
+T = 10  # frames of a good sequence (0.4 s at 25 fps)
+
+
+def frames_tar(t=T, seed=1, names=None):
+    """A sequence tar of ``t`` good frames (member names ``frame_NNN.vl`` unless given)."""
+    frames = frames_around(TEMPLATE, t, seed=seed)
+    names = names or [f"frame_{i + 1:03d}.vl" for i in range(t)]
+    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames, strict=True)})
+
+
+def audio_for(t=T, rate=44100):
+    return wav_bytes(noise_audio(t / 25 + 0.02, rate), rate)
+
+
+def pax_header(records: bytes) -> bytes:
+    """A PAX extended header block carrying ``records`` as they are, malformed or not."""
+    info = tarfile.TarInfo("././@PaxHeader")
+    info.type = tarfile.XHDTYPE
+    info.size = len(records)
+    return info.tobuf(tarfile.USTAR_FORMAT) + records + bytes(-len(records) % 512)
+
+
+def wav_claiming_rate(rate: int) -> bytes:
+    """90 KB of 16 kHz 16-bit audio whose header says ``rate`` Hz."""
+    w = bytearray(wav_bytes(noise_audio(45000 / 16000, 16000), 16000))
+    w[24:32] = struct.pack("<II", rate, 2 * rate % 2**32)  # sample rate, byte rate
+    return bytes(w)
+
+
+MEMBER_03 = "case.tgz:faces/F1/03.tar"
+
+
+# --- bounded reads: the readers' property tests (tests/test_vl.py, test_archive.py, test_mesh.py, test_audio.py) ---
+# Each example runs under a time and memory guard; a reader gives its result or one InputError.
+GUARD_S = 2.0  # seconds one example may run: a reader that loops is interrupted, and fails
+
+
+MEMORY_BOUND = 32 << 20  # bytes one example may allocate at its peak (inputs are a few KB)
+
+
+FUZZ = settings(max_examples=400, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+class Hang(Exception):
+    """A reader ran past GUARD_S."""
+
+
+@contextmanager
+def bounded():
+    """Fail the body when it runs past GUARD_S (an alarm interrupts a Python loop) or allocates
+    more than MEMORY_BOUND at its peak (tracemalloc sees Python's and numpy's allocations)."""
+    def alarm(signum, frame):
+        raise Hang(f"still running after {GUARD_S} s")
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, GUARD_S)
+    tracemalloc.start()
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    assert peak < MEMORY_BOUND, f"{peak} bytes allocated"
+
+
+def outcome(read, *args):
+    """``read(*args)``, or the InputError it raised; any other exception fails the test."""
+    with bounded():
+        try:
+            got = read(*args)
+        except InputError as exc:
+            assert str(exc).startswith(f"{exc.source}: ") and exc.reason, exc
+            tally(f"InputError {exc.reason}")
+            return exc
+    tally("read")
+    return got
+
+
+def tally(what: str) -> None:
+    """Count an outcome under a property test (``--hypothesis-show-statistics`` shows their spread)."""
+    if currently_in_test_context():
+        event(what)
+
+
+FRAME = np.random.default_rng(0).normal(0, 100, (7, 3)).astype(np.float32)

@@ -1,6 +1,20 @@
+
+import io
+import struct
+
 import numpy as np
 import pytest
-from kit import wav_bytes
+import soxr
+from hypothesis import example, given
+from hypothesis import strategies as st
+from kit import (
+    FUZZ,
+    mutated,
+    noise_audio,
+    outcome,
+    wav_bytes,
+    wav_claiming_rate,
+)
 
 from fxh_data.errors import InputError
 from fxh_data.io.audio import decode_audio
@@ -43,3 +57,58 @@ def test_bad_audio_is_an_input_error(data, reason):
     with pytest.raises(InputError) as e:
         decode_audio(data, "rest.tgz:audio/F1_01_cut.wav")
     assert e.value.reason == reason and str(e.value).startswith("rest.tgz:audio/F1_01_cut.wav: ")
+
+
+@pytest.mark.parametrize("rate, accepted", [(10, False), (999, False), (1000, True), (768_000, True),
+                                            (768_001, False), (1_000_000, False)])
+def test_sample_rates_outside_the_documented_range_are_refused(rate, accepted):
+    from fxh_data.io.audio import MAX_RATE, MIN_RATE, decode_audio
+
+    assert (MIN_RATE, MAX_RATE) == (1000, 768_000)
+    try:
+        samples, info = decode_audio(wav_claiming_rate(rate), "rest.tgz:audio/F1_01_cut.wav")
+    except InputError as exc:
+        assert not accepted and exc.reason == "unreadable" and f"sample rate {rate} Hz" in exc.message
+    else:
+        assert accepted and info.sample_rate == rate and len(samples) == round(45000 * 16000 / rate)
+
+
+# --- audio ------------------------------------------------------------------------------------
+WAVS = {(rate, subtype, channels): wav_bytes(np.column_stack([noise_audio(0.05, rate)] * channels), rate, subtype)
+        for rate, subtype, channels in ((16000, "PCM_16", 1), (8000, "PCM_U8", 2), (44100, "FLOAT", 1))}
+
+
+@st.composite
+def mutated_wav(draw) -> bytes:
+    """A valid wav whose header fields (the first 64 bytes) are overwritten with any 8-, 16- or
+    32-bit numbers, then mutated bytes."""
+    data = bytearray(WAVS[draw(st.sampled_from(sorted(WAVS)))])
+    for _ in range(draw(st.integers(0, 3))):
+        width = draw(st.sampled_from([1, 2, 4]))
+        pos = draw(st.integers(0, 64 - width))
+        data[pos:pos + width] = draw(st.integers(0, 256**width - 1)).to_bytes(width, "little")
+    return draw(mutated(bytes(data), max_ops=2))
+
+
+@FUZZ
+@given(mutated_wav())
+@example(bytearray(WAVS[(16000, "PCM_16", 1)][:24]) + struct.pack("<II", 10, 20) + WAVS[(16000, "PCM_16", 1)][32:])
+def test_decode_audio(data):
+    got = outcome(decode_audio, bytes(data), "a.wav")
+    if isinstance(got, InputError):
+        return
+    samples, info = got
+    assert samples.dtype == np.float32 and samples.ndim == 1 and len(samples) >= 400 and np.isfinite(samples).all()
+    assert 1_000 <= info.sample_rate <= 768_000
+
+
+@pytest.mark.parametrize("key", sorted(WAVS))
+def test_valid_wavs_decode_exactly(key):
+    rate = key[0]
+    samples, info = outcome(decode_audio, WAVS[key], "a.wav")
+    import soundfile as sf
+
+    x = sf.read(io.BytesIO(WAVS[key]), dtype="float64", always_2d=True)[0].mean(axis=1)
+    expected = x if rate == 16000 else soxr.resample(x, rate, 16000, quality="VHQ")
+    np.testing.assert_array_equal(samples, expected.astype(np.float32))
+    assert (info.sample_rate, info.channels, info.samples) == (rate, key[2], len(x))

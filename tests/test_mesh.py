@@ -6,7 +6,9 @@ import struct
 import kit
 import numpy as np
 import pytest
-from kit import frames_around, noise_audio, obj_bytes, small_face
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+from kit import FUZZ, frames_around, mutated, noise_audio, obj_bytes, outcome, small_face
 
 from fxh_data.assets import TOPOLOGY_PLY
 from fxh_data.dataset.reader import PreparedDataset
@@ -268,3 +270,180 @@ def test_a_utf8_byte_order_mark_is_no_text():
     data, expected, _ = ict_sized_obj(n=50)
     v, f = read_mesh(b"\xef\xbb\xbf" + data, "head.obj")
     assert v.tobytes() == expected.tobytes() and f.tolist() == read_mesh(data, "head.obj")[1].tolist()
+
+
+# --- OBJ and VTK ------------------------------------------------------------------------------
+FACE_V, FACE_F = small_face(n=6)
+
+
+number = st.one_of(st.floats(-1e6, 1e6, width=32).map(repr), st.integers(-1000, 1000).map(str),
+                   st.floats(width=32).map(repr), st.integers(-10**25, 10**25).map(str),
+                   st.sampled_from(["x", "1e999", "-", "nan", "0x10", ""]))
+
+
+obj_index = st.builds(lambda i, tail: f"{i}{tail}", st.integers(-3, 6) | st.integers(-10**25, 10**25),
+                      st.sampled_from(["", "/1", "//1", "/1/1", "/", "/x"]))
+
+
+obj_line = st.one_of(st.lists(number, min_size=3, max_size=4).map(lambda xs: " ".join(["v", *xs])),
+                     st.lists(number, max_size=5).map(lambda xs: " ".join(["v", *xs])),
+                     st.lists(obj_index, max_size=5).map(lambda xs: " ".join(["f", *xs])),
+                     st.sampled_from(["vt 0.5 0.5", "vn 0 0 1", "# comment", "", "o face", "v", "f"]))
+
+
+def check_mesh(got) -> None:
+    if isinstance(got, InputError):
+        return
+    verts, faces = got
+    assert verts.dtype == np.float64 and verts.ndim == 2 and verts.shape[1] == 3 and np.isfinite(verts).all()
+    assert faces is None or (faces.dtype == np.int64 and faces.shape[1:] == (3,) and
+                             (faces.size == 0 or 0 <= faces.min() <= faces.max() < len(verts)))
+
+
+@FUZZ
+@given(st.one_of(st.lists(obj_line, max_size=12).map(lambda ls: "\n".join(ls).encode()),
+                 mutated(obj_bytes(FACE_V, FACE_F)), st.binary(max_size=200)))
+@example(b"v 1 2 3\nv 1 2 3\nv 1 2 3\nf 1 2 99999999999999999999999\n")
+def test_read_obj(data):
+    check_mesh(outcome(read_mesh, data, "t.obj"))
+
+
+def test_valid_obj_reads_exactly():
+    verts, faces = outcome(read_mesh, obj_bytes(FACE_V, FACE_F), "t.obj")
+    np.testing.assert_array_equal(verts, FACE_V)
+    np.testing.assert_array_equal(faces, FACE_F)
+
+
+def vtk_bytes(verts: np.ndarray, faces: np.ndarray, binary: bool) -> bytes:
+    """Legacy VTK 3.0 POLYDATA, ASCII or big-endian binary, written here."""
+    head = (f"# vtk DataFile Version 3.0\nt\n{'BINARY' if binary else 'ASCII'}\nDATASET POLYDATA\n"
+            f"POINTS {len(verts)} double\n")
+    cells = np.column_stack([np.full(len(faces), 3), faces])
+    polys = f"\nPOLYGONS {len(faces)} {cells.size}\n"
+    if binary:
+        return head.encode() + verts.astype(">f8").tobytes() + polys.encode() + cells.astype(">i4").tobytes() + b"\n"
+    return (head + "\n".join(" ".join(repr(x) for x in row) for row in verts.tolist()) + polys
+            + "\n".join(" ".join(map(str, row)) for row in cells.tolist()) + "\n").encode()
+
+
+vtk_count = st.one_of(st.integers(-3, 12), st.integers(-2**63, 2**63).map(str), st.sampled_from(["x", "1.5"])).map(str)
+
+
+@st.composite
+def vtk_text(draw) -> bytes:
+    """A legacy VTK header, then sections with any counts and types and any values."""
+    version = draw(st.sampled_from(["2.0", "3.0", "5.1"]))
+    mode = draw(st.sampled_from(["ASCII", "BINARY", "XML"]))
+    lines = [f"# vtk DataFile Version {version}", "t", mode, draw(st.sampled_from(["DATASET POLYDATA", "DATASET X"]))]
+    for _ in range(draw(st.integers(0, 4))):
+        key = draw(st.sampled_from(["POINTS", "POLYGONS", "VERTICES", "LINES", "OFFSETS", "CONNECTIVITY",
+                                    "POINT_DATA", "FIELD"]))
+        words = draw(st.lists(vtk_count, max_size=2)) + [draw(st.sampled_from(["float", "double", "int",
+                                                                                "vtktypeint64", "char", ""]))]
+        lines += [" ".join([key, *words]), " ".join(draw(st.lists(number, max_size=12)))]
+    tail = draw(st.binary(max_size=48)) if mode == "BINARY" else b""
+    return "\n".join(lines).encode() + b"\n" + tail
+
+
+@FUZZ
+@given(st.one_of(vtk_text(), mutated(vtk_bytes(FACE_V, FACE_F, False)), mutated(vtk_bytes(FACE_V, FACE_F, True))))
+@example(b"# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n1 2 3 4 5 6 7 8 9\n"
+         b"POLYGONS 1 4\n-1 0 1 2\n")
+def test_read_vtk(data):
+    check_mesh(outcome(read_mesh, data, "t.vtk"))
+
+
+@pytest.mark.parametrize("section", ["POINTS -1 float\n1 2 3\n", "POINTS 3 float\n1 2 3 4 5 6 7 8 9\nPOLYGONS 1 -4\n"])
+def test_a_negative_vtk_count_is_malformed_not_empty(section):
+    got = outcome(read_mesh, b"# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\n" + section.encode(), "t.vtk")
+    assert isinstance(got, InputError) and "negative" in got.message
+
+
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize("suffix", ["vtk", "ply"])
+def test_valid_vtk_and_ply_read_exactly(suffix, binary):
+    data = (vtk_bytes if suffix == "vtk" else ply_bytes)(FACE_V, FACE_F, binary)
+    verts, faces = outcome(read_mesh, data, f"t.{suffix}")
+    np.testing.assert_array_equal(verts, FACE_V)
+    np.testing.assert_array_equal(faces, FACE_F)
+
+
+# --- PLY (read by trimesh, its header checked first) -------------------------------------------
+def ply_bytes(verts: np.ndarray, faces: np.ndarray, binary: bool) -> bytes:
+    """A PLY written here: ASCII, or binary little-endian (float64 x y z, uchar-int face lists)."""
+    head = (f"ply\nformat {'binary_little_endian' if binary else 'ascii'} 1.0\nelement vertex {len(verts)}\n"
+            "property double x\nproperty double y\nproperty double z\n"
+            f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n").encode()
+    if binary:
+        rows = b"".join(b"\x03" + struct.pack("<3i", *f) for f in faces.tolist())
+        return head + verts.astype("<f8").tobytes() + rows
+    return head + "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in verts.tolist()).encode() + \
+        "".join(f"3 {a} {b} {c}\n" for a, b, c in faces.tolist()).encode()
+
+
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize("element, count", [("vertex", len(FACE_V)), ("face", len(FACE_F))])
+def test_a_ply_header_claiming_more_rows_than_bytes_is_refused_before_trimesh(binary, element, count):
+    data = ply_bytes(FACE_V, FACE_F, binary).replace(f"element {element} {count}\n".encode(),
+                                                     f"element {element} 4000000000\n".encode())
+    got = outcome(read_mesh, data, "t.ply")
+    assert isinstance(got, InputError) and "4000000" in got.message
+
+
+def test_a_truncated_ascii_ply_is_an_error_not_fewer_vertices():
+    data = ply_bytes(FACE_V, np.zeros((0, 3), int), False)
+    got = outcome(read_mesh, data[:data.rindex(b"\n", 0, -1) + 1], "t.ply")
+    assert isinstance(got, InputError) and "declares 6 vertices" in got.message
+
+
+@settings(FUZZ, max_examples=100)
+@given(st.one_of(mutated(ply_bytes(FACE_V, FACE_F, False)), mutated(ply_bytes(FACE_V, FACE_F, True))))
+def test_read_ply(data):
+    check_mesh(outcome(read_mesh, data, "t.ply"))
+
+
+QUAD_PLY = (b"ply\nformat binary_big_endian 1.0\nelement vertex 4\nproperty uchar red\nproperty float x\n"
+            b"property double y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"
+            + np.zeros(4, [("red", "u1"), ("x", ">f4"), ("y", ">f8"), ("z", ">f4")]).tobytes()
+            + b"\x04" + np.arange(4, dtype=">i4").tobytes() + b"\x03" + np.arange(3, dtype=">i4").tobytes())
+
+
+ply_type = st.sampled_from(["char", "uchar", "short", "int", "uint", "float", "double", "float64", "int128", ""])
+
+
+@st.composite
+def ply_text(draw) -> bytes:
+    """A PLY header of any elements (any counts, huge ones too), properties and lists of any
+    types, then ASCII numbers or binary bytes."""
+    fmt = draw(st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian", "xml"]))
+    lines = ["ply", f"format {fmt} 1.0"]
+    for _ in range(draw(st.integers(0, 3))):
+        count = draw(st.integers(0, 6) | st.integers(0, 10**12) | st.just(-1))
+        lines.append(f"element {draw(st.sampled_from(['vertex', 'face', 'edge']))} {count}")
+        for _ in range(draw(st.integers(0, 4))):
+            name = draw(st.sampled_from(["x", "y", "z", "vertex_indices", "nx", "x"]))
+            if draw(st.booleans()):
+                lines.append(f"property list {draw(ply_type)} {draw(ply_type)} {name}")
+            else:
+                lines.append(f"property {draw(ply_type)} {name}")
+    body = (" ".join(draw(st.lists(number, max_size=24))) + "\n").encode() if fmt == "ascii" else \
+        draw(st.binary(max_size=96))
+    return ("\n".join(lines) + "\nend_header\n").encode() + body
+
+
+@settings(FUZZ, max_examples=200)
+@given(st.one_of(ply_text(), mutated(QUAD_PLY), mutated(ply_bytes(FACE_V, FACE_F, False))), st.booleans())
+def test_read_ply_any_header_and_frames(data, faces):
+    check_mesh(outcome(read_mesh, data, "t.ply", faces))
+
+
+@settings(FUZZ, max_examples=200)
+@given(st.one_of(st.lists(obj_line, max_size=12).map(lambda ls: "\r\n".join(ls).encode()),
+                 mutated(obj_bytes(FACE_V, FACE_F))))
+def test_read_obj_frames(data):
+    check_mesh(outcome(read_mesh, data, "t.obj", False))
+
+
+def test_the_quad_ply_reads_exactly():
+    verts, faces = outcome(read_mesh, QUAD_PLY, "t.ply")
+    assert verts.tolist() == [[0, 0, 0]] * 4 and faces.tolist() == [[0, 1, 2], [0, 2, 3], [0, 1, 2]]

@@ -2,7 +2,15 @@ import struct
 
 import numpy as np
 import pytest
-from kit import vl_bytes
+from hypothesis import example, given
+from hypothesis import strategies as st
+from kit import (
+    FRAME,
+    FUZZ,
+    mutated,
+    outcome,
+    vl_bytes,
+)
 
 from fxh_data.errors import InputError
 from fxh_data.io.vl import decode_vl, encode_vl
@@ -38,3 +46,16 @@ def test_vertex_count_against_template():
     with pytest.raises(InputError) as e:
         decode_vl(vl_bytes(np.zeros((4, 3))), "f.vl", expected_vertices=5)
     assert e.value.reason == "vertex_count"
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=120), mutated(vl_bytes(FRAME))))
+@example(vl_bytes(FRAME))
+@example(struct.pack("<I", 2**32 - 1) + bytes(12))
+def test_decode_vl(data):
+    got = outcome(decode_vl, data, "f.vl")
+    if isinstance(got, InputError):
+        return
+    assert got.dtype == np.float32 and got.shape == ((len(data) - 4) // 12, 3)
+    if data == vl_bytes(FRAME):
+        np.testing.assert_array_equal(got, FRAME)
