@@ -1,4 +1,5 @@
 import fcntl
+import hashlib
 import json
 import os
 import re
@@ -10,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import corpus_archives
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
@@ -226,3 +228,40 @@ def test_train_and_predict_json(prepared, tmp_path, capsys):
     assert predict_main([run, SPEECH_WAV, "-o", out, "--json"]) == 2  # exists, no --force
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.startswith("fxh-predict: error: ") and captured.err.count("\n") == 1
+
+
+# --- inputs are never modified ------------------------------------------------------------------
+def _tree_hashes(folder):
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            p = os.path.join(root, name)
+            out[os.path.relpath(p, folder)] = (hashlib.sha256(open(p, "rb").read()).hexdigest(), os.stat(p).st_mtime_ns)
+    return out
+
+
+@pytest.mark.slow
+def test_no_command_modifies_its_inputs(tiny_corpus, prepared, tmp_path):
+    from fxh_cli.data import main
+
+    before_corpus, before_ds = _tree_hashes(tiny_corpus), _tree_hashes(prepared)
+    assert main(["prepare", *corpus_archives(tiny_corpus), "-o", str(tmp_path / "again"), "--quiet"]) == 0
+    assert main(["validate", prepared, "--quiet"]) == 0
+    assert main(["inspect", prepared, "--json"]) == 0
+    try:
+        import transformers  # noqa: F401
+    except ImportError:
+        transformers = None
+    if transformers is not None:
+        from fxh_cli.evaluate import main as eval_main
+        from fxh_cli.predict import main as predict_main
+        from fxh_cli.train import main as train_main
+        from fxh_data.assets import SPEECH_WAV
+
+        speech_before = _tree_hashes(os.path.dirname(SPEECH_WAV))
+        assert train_main([prepared, "-o", str(tmp_path / "run"), "--encoder", "tiny", "--epochs", "1", "--quiet"]) == 0
+        assert eval_main([str(tmp_path / "run"), prepared, "--split", "test", "--no-surface", "--json"]) == 0
+        assert predict_main([str(tmp_path / "run"), SPEECH_WAV, "-o", str(tmp_path / "p.npy")]) == 0
+        assert _tree_hashes(os.path.dirname(SPEECH_WAV)) == speech_before
+    assert _tree_hashes(tiny_corpus) == before_corpus
+    assert _tree_hashes(prepared) == before_ds

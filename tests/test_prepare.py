@@ -7,6 +7,8 @@ import json
 import os
 import random
 import re
+import subprocess
+import sys
 import tarfile
 
 import numpy as np
@@ -26,6 +28,7 @@ from kit import (
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.validate import validate
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
@@ -273,7 +276,6 @@ def test_a_row_validate_would_refuse_is_skipped_with_its_reason_the_rest_prepare
     out_of_range, naming the bound), audio beyond full scale too; the others are written, and
     validate passes on the result."""
     from fxh_cli.data import main as data_main
-    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=3)
     good, huge, loud = _sequence(template, 1), _sequence(template, 2), _sequence(template, 3)
@@ -327,7 +329,6 @@ HOSTILE = {  # sequence → how its frames (or template) are made from a face, t
 def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, vertex_dtype):
     """For each hostile row beside a good one, under two recipes and both encodings: every
     sequence is written or skipped with a reason, and validate accepts whatever was written."""
-    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=5)
     frames, used_template = HOSTILE[hostile](template, 7)
@@ -452,3 +453,19 @@ def test_nothing_usable_is_an_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 1 and "no sequence could be written" in err
     assert not (tmp_path / "out").exists()  # a run that wrote nothing leaves no folder
+
+
+@pytest.mark.slow
+def test_peak_memory_does_not_grow_with_the_corpus(tmp_path):
+    from fxh_data.prepare.synth import SynthOptions, synth
+
+    peaks = []
+    for n, sentences in ((1, (1, 41)), (3, (1, 2, 3, 41, 42, 43))):
+        corpus = str(tmp_path / f"c{n}")
+        synth(corpus, SynthOptions(subjects=("F2", "M3"), sentences=sentences, seconds=1.0), progress=False)
+        code = ("import resource, sys; from fxh_cli.data import main; main(sys.argv[1:]); "
+                "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+        r = subprocess.run([sys.executable, "-c", code, "prepare", *corpus_archives(corpus), "-o", corpus + "-out",
+                            "--jobs", "1", "--quiet"], capture_output=True, text=True, check=True)
+        peaks.append(int(r.stdout.strip().splitlines()[-1]))
+    assert peaks[1] < 1.15 * peaks[0], f"peak RSS {peaks[0]} KiB for 4 sequences, {peaks[1]} KiB for 12"

@@ -3,6 +3,11 @@
 import json
 import math
 import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -205,7 +210,6 @@ def test_adam_is_fused_where_torch_has_it_and_updates_as_the_unfused_one():
 
 
 def test_resume_refuses_other_training_options_and_takes_more_epochs(prepared, run, tmp_path, capsys):
-    import shutil
 
     copy = str(tmp_path / "run")
     shutil.copytree(run, copy)
@@ -234,7 +238,6 @@ def test_a_resumed_fp16_run_keeps_its_loss_scale_and_ends_as_an_uninterrupted_on
     train(prepared, out, TrainOptions(epochs=2, **opts))
     scale = load_checkpoint(out)[2]["scaler"]
     assert scale["scale"] < 2.0**16 and scale["growth_interval"] == 2000  # backed off: the test can tell
-    import shutil
 
     shutil.copytree(out, old)
     state = os.path.join(old, "checkpoints", read_pointer(old, "last")["folder"], "state.json")
@@ -310,3 +313,28 @@ def test_an_unreachable_hub_fails_in_one_quick_line(prepared, tmp_path):
                                f"http://127.0.0.1:{port} cannot be reached (") and "pass --encoder FOLDER" in lines[0]
     assert seconds < 20, seconds  # the retries took ~40 s; the start-up alone ~5 s on two busy cores
     assert not run.exists()
+
+
+@pytest.mark.slow
+def test_training_killed_then_resumed_has_the_same_weights(prepared, tmp_path):
+    pytest.importorskip("transformers")
+    from fxh_model.checkpoint import load_checkpoint
+
+    exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
+    args = ["--encoder", "tiny", "--freeze", "conv", "--lr", "1e-3", "--epochs", "3", "--quiet"]
+    ref = str(tmp_path / "ref")
+    subprocess.run([exe, prepared, "-o", ref, *args], check=True, capture_output=True)
+    out = str(tmp_path / "killed")
+    # it stops right after its first checkpoint (fxh_data.faults), so the kill lands before the end
+    proc = subprocess.Popen([exe, prepared, "-o", out, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "FXH_CRASH_AT": "checkpoint:1:stall"})
+    end = time.time() + 600  # generous: a loaded machine trains slowly, and a pass never waits this out
+    while not os.path.exists(os.path.join(out, "checkpoints", "last.json")):  # the first checkpoint's pointer
+        assert proc.poll() is None and time.time() < end, "training ended before its first checkpoint"
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "training finished before it could be killed"
+    subprocess.run([exe, prepared, "-o", out, *args, "--resume"], check=True, capture_output=True)
+    a, b = load_checkpoint(ref)[0], load_checkpoint(out)[0]
+    assert a.keys() == b.keys() and all((a[k] == b[k]).all() for k in a)

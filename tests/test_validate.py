@@ -2,10 +2,14 @@
 
 import json
 import os
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 
 from fxh_cli.data import main
+from fxh_data.dataset.validate import validate
 
 
 def run(capsys, *args):
@@ -101,10 +105,54 @@ def test_manifest_not_json_fails(prepared_copy, capsys):
 
 def test_validate_survives_python_O(prepared_copy):
     """Invariants are not asserts: under -O a damaged dataset still fails."""
-    import subprocess
-    import sys
 
     os.remove(shard_path(prepared_copy, 0))
     r = subprocess.run([sys.executable, "-O", "-m", "fxh_cli.data", "validate", prepared_copy, "--quiet"],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "missing" in r.stdout
+
+
+# --- validate catches any single flipped byte ---------------------------------------------------
+def _positions(path, n, rng):
+    size = os.path.getsize(path)
+    return sorted({0, 100, 148, 511, 512, size - 1, size - 600, *rng.integers(0, size, n).tolist()})
+
+
+def test_any_flipped_byte_fails_validate(prepared_copy):
+    rng = np.random.default_rng(0)
+    m = json.load(open(os.path.join(prepared_copy, "manifest.json")))
+    s = m["samples"][0]["members"]
+    targets = {"shard-000000.tar": _positions(os.path.join(prepared_copy, "shard-000000.tar"), 40, rng)
+               + [s["vertices.npy"]["offset"] + 10, s["vertices.npy"]["data_offset"], s["json"]["offset"] + 1,
+                  s["audio.npy"]["data_offset"] - 1],
+               "manifest.json": _positions(os.path.join(prepared_copy, "manifest.json"), 60, rng),
+               "templates.npz": _positions(os.path.join(prepared_copy, "templates.npz"), 10, rng)}
+    checked = 0
+    for name, positions in targets.items():
+        path = os.path.join(prepared_copy, name)
+        for pos in positions:
+            with open(path, "r+b") as f:
+                f.seek(pos)
+                b = f.read(1)
+                f.seek(pos)
+                f.write(bytes([b[0] ^ 0x01]))
+            rep = validate(prepared_copy)
+            assert not rep.ok, f"{name} byte {pos} flipped, validate passed"
+            assert any(name in e or "manifest" in e for e in rep.errors), rep.errors
+            with open(path, "r+b") as f:  # restore
+                f.seek(pos)
+                f.write(b)
+            checked += 1
+    assert validate(prepared_copy).ok and checked >= 100
+
+
+def test_index_pointing_outside_its_shard_fails(prepared_copy):
+    from fxh_data.dataset.manifest import seal
+
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    m["samples"][-1]["members"]["vertices.npy"]["offset"] = m["shards"][-1]["size"] + 4096
+    with open(path, "w") as f:
+        json.dump(seal(m), f)  # a consistent checksum: only the index is wrong
+    rep = validate(prepared_copy)
+    assert not rep.ok and any("outside the shard" in e for e in rep.errors)
