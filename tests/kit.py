@@ -7,6 +7,8 @@ import io
 import os
 import signal
 import struct
+import subprocess
+import sys
 import tarfile
 import time
 import tracemalloc
@@ -314,3 +316,11 @@ def tally(what: str) -> None:
 
 
 FRAME = np.random.default_rng(0).normal(0, 100, (7, 3)).astype(np.float32)
+
+
+OPTS = dict(progress=False, shard_bytes=3_000_000)
+
+
+def cli(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "fxh_cli.data", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, **kw)

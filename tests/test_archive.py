@@ -20,23 +20,30 @@ from kit import (
     FRAME,
     FUZZ,
     MEMBER_03,
+    OPTS,
     TEMPLATE,
     T,
     audio_for,
+    file_hashes,
     frames_around,
     frames_tar,
     mutated,
+    noise_audio,
     obj_bytes,
     outcome,
     pax_header,
+    small_face,
     tar_bytes,
     vl_bytes,
+    wav_bytes,
     write_tgz,
 )
 
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
 from fxh_data.io import archive
 from fxh_data.io.archive import iter_tar_bytes, iter_tar_stream
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 
 def test_a_compressed_sequence_tar_may_inflate_only_to_the_member_limit(monkeypatch):
@@ -118,7 +125,6 @@ def sequence_tars(frames: np.ndarray, tmp_path) -> dict[str, bytes]:
 
 
 def test_pax_and_gnu_sequence_tars_prepare_like_ustar_ones(tmp_path):
-    from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
     frames = frames_around(TEMPLATE, T)
@@ -233,3 +239,63 @@ def test_valid_tars_read_exactly(fmt, compressed, via):
     data = b"".join(member_blocks(FORMATS[fmt])) + bytes(1024)
     got = outcome(read_all, gzip.compress(data) if compressed else data, via)
     assert got == list(MEMBERS.items())
+
+
+def _tgz_of(tmp, name, members):
+    path = os.path.join(tmp, name)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    write_tgz(path, members)
+    return path
+
+
+def _hand_corpus(seed_a, seed_b):
+    """Members of a one-subject corpus whose sequence 01 differs by seed: (template, sequence, audio)."""
+    template, faces = small_face()
+    audio = wav_bytes(noise_audio(10 / 25 + 0.01, 16000), 16000)
+    seq = {s: tar_bytes({f"frame_{i + 1:03d}.vl": vl_bytes(f) for i, f in enumerate(frames_around(template, 10, s))})
+           for s in (seed_a, seed_b)}
+    return obj_bytes(template, faces), seq, audio
+
+
+def test_archives_with_the_same_name_in_two_folders_resolve_by_full_path(tmp_path):
+    obj, seq, audio = _hand_corpus(1, 2)
+    a = _tgz_of(tmp_path, "a/faces01.tgz", {"faces/F1.obj": obj, "faces/F1/01.tar": seq[1]})
+    b = _tgz_of(tmp_path, "b/faces01.tgz", {"faces/F1/01.tar": seq[2]})
+    rest = _tgz_of(tmp_path, "rest.tgz", {"audio/F1_01_cut.wav": audio})
+    outs = []
+    for i, order in enumerate(([a, b, rest], [rest, b, a])):
+        out = str(tmp_path / f"ds{i}")
+        m = prepare(order, out, PrepareOptions(**OPTS)).manifest
+        outs.append(out)
+        assert m["provenance"]["sequences"]["F1_01"]["scan"] == "a/faces01.tgz:faces/F1/01.tar"
+        assert {"source": "b/faces01.tgz:faces/F1/01.tar", "reason": "duplicate"}.items() <= m["rejected"][0].items()
+        assert sorted(i["path"] for i in m["provenance"]["inputs"]) == ["a/faces01.tgz", "b/faces01.tgz", "rest.tgz"]
+    assert file_hashes(outs[0]) == file_hashes(outs[1])
+
+
+def test_the_same_member_twice_in_an_archive_keeps_the_first_on_every_run(tmp_path):
+    import io
+    import tarfile
+
+    obj, seq, audio = _hand_corpus(1, 2)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tf:
+        for name, data in (("faces/F1.obj", obj), ("faces/F1/01.tar", seq[1]), ("faces/F1/01.tar", seq[2]),
+                           ("audio/F1_01_cut.wav", audio)):
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tf.addfile(info, io.BytesIO(data))
+    path = tmp_path / "faces01.tgz"
+    path.write_bytes(buf.getvalue())
+    for run in range(2):
+        out = str(tmp_path / f"ds{run}")
+        m = prepare([str(path)], out, PrepareOptions(**OPTS)).manifest
+        assert m["counts"]["written"] == 1
+        dup = [r for r in m["rejected"] if r["reason"] == "duplicate"]
+        assert len(dup) == 1 and dup[0]["source"] == "faces01.tgz:faces/F1/01.tar" and "first copy" in dup[0]["message"]
+    assert file_hashes(str(tmp_path / "ds0")) == file_hashes(str(tmp_path / "ds1"))
+
+    got = PreparedDataset(str(tmp_path / "ds0"))["F1_01"].vertices
+    expected = PreparedDataset(str(tmp_path / "ds0")).to_raw("F1", got)
+    template, _ = small_face()
+    np.testing.assert_allclose(expected, frames_around(template, 10, 1), atol=1e-3)  # the first copy's frames

@@ -12,6 +12,10 @@ import time
 import numpy as np
 import pytest
 from conftest import corpus_archives
+from kit import (
+    cli,
+    one_line,
+)
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
@@ -265,3 +269,21 @@ def test_no_command_modifies_its_inputs(tiny_corpus, prepared, tmp_path):
         assert _tree_hashes(os.path.dirname(SPEECH_WAV)) == speech_before
     assert _tree_hashes(tiny_corpus) == before_corpus
     assert _tree_hashes(prepared) == before_ds
+
+
+@pytest.mark.parametrize("args", [
+    ["prepare", "SRC", "-o", "OUT", "--shard-mb", "inf"], ["prepare", "SRC", "-o", "OUT", "--shard-mb", "0"],
+    ["prepare", "SRC", "-o", "OUT", "--tolerance", "nan"], ["prepare", "SRC", "-o", "OUT", "--tolerance", "-1"],
+    ["prepare", "SRC", "-o", "OUT", "--jobs", "0"], ["prepare", "SRC", "-o", "OUT", "--fps", "0"],
+    ["prepare", "SRC", "-o", "OUT", "--fps", "-25"], ["prepare", "SRC", "-o", "OUT", "--source-fps", "0"],
+    ["synth", "OUT", "--seconds", "-1"], ["synth", "OUT", "--subjects", "F9"], ["synth", "OUT", "--subjects", "0"],
+    ["synth", "OUT", "--sentences", "0-3"], ["synth", "OUT", "--sentences", "x"],
+    ["validate", "SRC", "--jobs", "-2"], ["preview", "SRC", "--key", "F1_01", "-o", "OUT", "--size", "0"],
+    ["prepare", "SRC", "-o", "OUT", "--jobs", "99999999999999999999"], ["synth", "OUT", "--seconds", "1e20"],
+    ["preview", "SRC", "--key", "F1_01", "-o", "OUT", "--size", "99999"]])
+def test_numeric_options_are_checked_before_anything_is_written(args, tiny_corpus, tmp_path):
+    out = str(tmp_path / "out")
+    args = [out if a == "OUT" else tiny_corpus if a == "SRC" else a for a in args]
+    r = cli(*args)
+    assert r.returncode == 2 and "error: argument" in one_line(r.stderr)
+    assert not os.path.exists(out)

@@ -164,3 +164,13 @@ def test_a_sample_carries_its_typed_record_and_a_manifest_opens_its_folder(prepa
     assert pickle.loads(pickle.dumps(ds))[s.key].meta == s.meta
     with pytest.raises(DatasetError, match="^PreparedDataset: a Manifest opens the folder load_manifest read it from"):
         PreparedDataset(Manifest.from_json(m.to_json()))
+
+
+def test_a_damaged_templates_file_is_one_line(prepared_copy, tmp_path):
+    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_data.errors import DatasetError
+
+    np.save(os.path.join(prepared_copy, "templates.npz"), np.zeros(3))
+    os.replace(os.path.join(prepared_copy, "templates.npz.npy"), os.path.join(prepared_copy, "templates.npz"))
+    with pytest.raises(DatasetError, match="not an .npz archive of templates"):
+        PreparedDataset(prepared_copy)

@@ -6,10 +6,22 @@ import tarfile
 
 import numpy as np
 import pytest
+from kit import (
+    OPTS,
+    frames_around,
+    noise_audio,
+    obj_bytes,
+    small_face,
+    tar_bytes,
+    vl_bytes,
+    wav_bytes,
+    write_tgz,
+)
 
 from fxh_data.dataset.records import Member
 from fxh_data.dataset.shards import BLOCK, ShardWriter, TarCheck, TarMember, read_tar_index
 from fxh_data.errors import DatasetError
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 
 def _shard(path) -> tuple[bytes, dict[str, Member], np.ndarray]:
@@ -48,3 +60,40 @@ def test_tar_check_follows_what_the_writer_wrote(tmp_path, chunk):
     check = TarCheck("s.tar", expected)
     with pytest.raises(DatasetError, match=r"^s\.tar: member F1_01\.json: sha256 differs from the manifest"):
         check.feed(bytes(damaged))
+
+
+def test_claims_in_npy_headers_frame_names_and_file_sizes_allocate_nothing(tmp_path, monkeypatch):
+    import fxh_data.io.archive as archive
+
+    ff = tmp_path / "ff"
+    (ff / "vertices_npy").mkdir(parents=True)
+    (ff / "wav").mkdir()
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f4", "fortran_order": False, "shape": (10**9, 30, 3)})
+    (ff / "vertices_npy" / "F1_01.npy").write_bytes(buf.getvalue() + bytes(360))  # claims 360 GB
+    (ff / "wav" / "F1_01.wav").write_bytes(wav_bytes(noise_audio(0.5, 16000), 16000))
+    m = prepare([str(ff)], str(tmp_path / "ds"), PrepareOptions(corpus="faceformer", **OPTS)).manifest
+    assert (m["skipped"][0]["reason"] == "unreadable"
+            and "header claims (1000000000, 30, 3)" in m["skipped"][0]["message"])
+
+    template, faces = small_face()
+    frames = {f"frame_{i + 1:03d}.vl": vl_bytes(f) for i, f in enumerate(frames_around(template, 10))}
+    frames["frame_" + "9" * 5000 + ".vl"] = b"x"  # int() of 5000 digits raises; it is no frame number
+    corpus = tmp_path / "c"
+    corpus.mkdir()
+    write_tgz(str(corpus / "faces01.tgz"), {
+        "faces/F1.obj": obj_bytes(template, faces), "faces/F1/01.tar": tar_bytes(frames),
+        "audio/F1_01_cut.wav": wav_bytes(noise_audio(10 / 25 + 0.01, 16000), 16000)})
+    m = prepare([str(corpus)], str(tmp_path / "ds2"), PrepareOptions(**OPTS)).manifest
+    assert m["counts"]["written"] == 1
+    assert any("not numbered" in r["message"] for r in m["rejected"])
+
+    loose = tmp_path / "loose"
+    (loose / "audio").mkdir(parents=True)
+    (loose / "audio" / "F1_01_cut.wav").write_bytes(wav_bytes(noise_audio(1.0, 16000), 16000))
+    monkeypatch.setattr(archive, "MAX_MEMBER_BYTES", 1000)  # files read whole obey the member limit
+    m = prepare([str(loose)], str(tmp_path / "ds3"), PrepareOptions(**OPTS, jobs=1)).manifest
+    assert m["skipped"][0]["reason"] == "missing_scan"
+    assert [(r["source"], r["reason"]) for r in m["rejected"]] == [("loose/audio/F1_01_cut.wav", "too_large")]

@@ -57,3 +57,13 @@ def test_a_layout_given_biwi_subject_names_is_one_line(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "v"), "--layout", "vocaset", "--sentences", "41"]) == 2
     assert capsys.readouterr().err == "fxh-data synth: error: '41': sentence ids are 1–40\n"
     assert not os.path.exists(tmp_path / "v")
+
+
+def test_synth_again_into_its_own_corpus_leaves_no_archive_of_the_earlier_one(tmp_path):
+    from fxh_data.prepare.synth import SynthOptions, synth
+
+    out = str(tmp_path / "c")
+    synth(out, SynthOptions(subjects=("F1", "M3"), sentences=(1,), seconds=0.2), progress=False)
+    assert "faces02.tgz" in os.listdir(out)
+    synth(out, SynthOptions(subjects=("F1",), sentences=(1,), seconds=0.2), progress=False)
+    assert sorted(n for n in os.listdir(out) if n.endswith(".tgz")) == ["faces01.tgz", "rest.tgz"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from fxh_cli.data import main
+from fxh_data.dataset.manifest import seal
 from fxh_data.dataset.validate import validate
 
 
@@ -156,3 +157,29 @@ def test_index_pointing_outside_its_shard_fails(prepared_copy):
         json.dump(seal(m), f)  # a consistent checksum: only the index is wrong
     rep = validate(prepared_copy)
     assert not rep.ok and any("outside the shard" in e for e in rep.errors)
+
+
+def test_validate_cross_checks_the_statistics(prepared_copy):
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    subject = next(iter(m["normalisation"]["subjects"]))
+    stats = m["normalisation"]["subjects"][subject]
+    stats["scale"] = [10 * x for x in stats["scale"]]
+    with open(path, "w") as f:
+        json.dump(seal(m), f)  # a consistent checksum: only the statistics are wrong
+    rep = validate(prepared_copy)
+    assert not rep.ok and any(f"statistics of {subject} are not those of its raw template" in e for e in rep.errors)
+
+
+def test_validate_names_any_extra_shard_and_forged_sample_fields(prepared_copy):
+    import shutil
+
+    shutil.copyfile(os.path.join(prepared_copy, "shard-000000.tar"), os.path.join(prepared_copy, "shard-0000001.tar"))
+    assert validate(prepared_copy).errors == ["shard-0000001.tar: shard file not in the manifest (unknown shard)"]
+    os.remove(os.path.join(prepared_copy, "shard-0000001.tar"))
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    m["samples"][0]["mismatch_s"] = 0.9
+    with open(path, "w") as f:
+        json.dump(seal(m), f)
+    assert any(".json: mismatch_s = " in e for e in validate(prepared_copy).errors)

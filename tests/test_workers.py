@@ -5,6 +5,10 @@ start small and read exactly what the parent reads."""
 import multiprocessing
 import os
 import pickle
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +17,8 @@ torch = pytest.importorskip("torch")
 psutil = pytest.importorskip("psutil")
 
 import worker_probe  # noqa: E402
+from conftest import corpus_archives  # noqa: E402
+from kit import wait_for  # noqa: E402
 
 from fxh_data.dataset.reader import PreparedDataset  # noqa: E402
 from fxh_data.dataset.torch_dataset import TorchDataset  # noqa: E402
@@ -86,10 +92,8 @@ def test_workers_started_by_spawn_or_forkserver_read_what_the_parent_reads(prepa
 def test_a_dataloader_worker_killed_mid_run_stops_training_in_one_line(prepared, tmp_path):
     """fxh-train --workers 1, its worker SIGKILLed (as the OOM killer would) while the run is in
     epoch 2's loop: one line naming the worker and the checkpoint kept, exit status 1."""
-    import signal
     import subprocess
     import sys
-    import time
 
     run = str(tmp_path / "run")
     exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
@@ -110,3 +114,18 @@ def test_a_dataloader_worker_killed_mid_run_stops_training_in_one_line(prepared,
     assert proc.returncode == 1 and len(lines) == 1 and "Traceback" not in err, err
     assert lines[0] == (f"fxh-train: error: epoch 1: DataLoader worker (pid {workers[0].pid}) is killed by signal: "
                         "Killed. (killed, or out of memory): the checkpoint of epoch 1 is kept; rerun with --resume")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_workers_die_with_their_parent_even_by_sigkill(tiny_corpus, tmp_path):
+    out = str(tmp_path / "ds")
+    proc = subprocess.Popen([sys.executable, "-m", "fxh_cli.data", "prepare", *corpus_archives(tiny_corpus), "-o", out,
+                             "--quiet", "--jobs", "2"], stderr=subprocess.DEVNULL,
+                            env={**os.environ, "FXH_CRASH_AT": "task:1:stall"}, start_new_session=True)
+    tasks = os.path.join(out, ".fxh-work", "tasks")
+    wait_for(lambda: os.path.isdir(tasks) and os.listdir(tasks))
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    proc.kill()  # the parent alone: no handler runs, nobody terminates the workers
+    proc.wait()
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert workers and not alive, "orphaned workers"
