@@ -324,3 +324,34 @@ OPTS = dict(progress=False, shard_bytes=3_000_000)
 def cli(*args, env=None, **kw):
     return subprocess.run([sys.executable, "-m", "fxh_cli.data", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, **kw)
+
+
+BRUTE_FORCE_CHUNK = 50
+
+
+def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each point against every triangle, float64, by a method of its own: the distance to the
+    plane where the point's projection is inside the triangle (barycentric weights from signed
+    areas), else to the nearest of the three edges."""
+    if len(points) > BRUTE_FORCE_CHUNK:  # (chunk, F, 3) temporaries: ~50 MB each on the BIWI face
+        return np.concatenate([brute_force_distances(points[i:i + BRUTE_FORCE_CHUNK], face, faces)
+                               for i in range(0, len(points), BRUTE_FORCE_CHUNK)])
+    p = np.asarray(points, np.float64)[:, None]  # (N, 1, 3) against (F, 3) corners
+    a, b, c = (face[faces[:, i]][None] for i in range(3))
+    ab, ac, ap = b - a, c - a, p - a
+    normal = np.cross(ab, ac)
+    area2 = (normal * normal).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w_b = (np.cross(ap, ac) * normal).sum(-1) / area2
+        w_c = (np.cross(ab, ap) * normal).sum(-1) / area2
+        inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
+        plane = np.abs((ap * normal).sum(-1)) / np.sqrt(area2)
+
+    def segment(s, e):
+        d = e - s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.nan_to_num(((p - s) * d).sum(-1) / (d * d).sum(-1)), 0, 1)
+        return np.linalg.norm(p - (s + t[..., None] * d), axis=-1)
+
+    edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
+    return np.where(inside, plane, edges).min(1)

@@ -11,7 +11,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from kit import one_line
+from kit import brute_force_distances, one_line
 
 from fxh_data.assets import biwi_topology
 from fxh_data.dataset.reader import PreparedDataset
@@ -26,7 +26,6 @@ PLACEMENTS = {"raw mm": (190.0, np.array([12.0, -15.0, 9.0])),
               "raw mm, 900 mm away": (190.0, np.array([40.0, 60.0, 900.0])),
               "unit area": (1.0, np.zeros(3))}
 SPLIT = ["--preset", "codetalker", "--split", "test-B"]  # one sequence, F1_79 (8 frames), F1 unseen in training
-BRUTE_FORCE_CHUNK = 50
 TINY = dict(encoder="tiny", lr=1e-3, freeze="all", gru_hidden=16, preset="codetalker", progress=False)
 
 
@@ -37,34 +36,6 @@ def placed_face(placement: str) -> tuple[np.ndarray, np.ndarray, float]:
     scale, offset = PLACEMENTS[placement]
     face = topo * FLIP * scale + offset
     return face, faces, float(np.linalg.norm(face - face.mean(0), axis=1).max())
-
-
-def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Each point against every triangle, float64, by a method of its own: the distance to the
-    plane where the point's projection is inside the triangle (barycentric weights from signed
-    areas), else to the nearest of the three edges."""
-    if len(points) > BRUTE_FORCE_CHUNK:  # (chunk, F, 3) temporaries: ~50 MB each on the BIWI face
-        return np.concatenate([brute_force_distances(points[i:i + BRUTE_FORCE_CHUNK], face, faces)
-                               for i in range(0, len(points), BRUTE_FORCE_CHUNK)])
-    p = np.asarray(points, np.float64)[:, None]  # (N, 1, 3) against (F, 3) corners
-    a, b, c = (face[faces[:, i]][None] for i in range(3))
-    ab, ac, ap = b - a, c - a, p - a
-    normal = np.cross(ab, ac)
-    area2 = (normal * normal).sum(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w_b = (np.cross(ap, ac) * normal).sum(-1) / area2
-        w_c = (np.cross(ab, ap) * normal).sum(-1) / area2
-        inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
-        plane = np.abs((ap * normal).sum(-1)) / np.sqrt(area2)
-
-    def segment(s, e):
-        d = e - s
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.clip(np.nan_to_num(((p - s) * d).sum(-1) / (d * d).sum(-1)), 0, 1)
-        return np.linalg.norm(p - (s + t[..., None] * d), axis=-1)
-
-    edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
-    return np.where(inside, plane, edges).min(1)
 
 
 def prediction_of(face: np.ndarray, radius: float, seed: int) -> np.ndarray:

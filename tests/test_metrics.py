@@ -81,7 +81,7 @@ def test_any_mesh_and_points_match_brute_force(data, n_vertices, n_faces, n_poin
     """Random meshes (repeated corners and zero-area triangles included, coordinates on a coarse
     grid so that ties happen) and random points, either as a mesh of the topology (the bounded
     path) or as any points: the distances are brute force's."""
-    from test_eval import brute_force_distances
+    from kit import brute_force_distances
 
     coordinate = st.integers(-8, 8).map(float)
     vertices = np.array(data.draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n_vertices,
