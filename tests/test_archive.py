@@ -39,7 +39,6 @@ from kit import (
     write_tgz,
 )
 
-from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
 from fxh_data.io import archive
 from fxh_data.io.archive import iter_tar_bytes, iter_tar_stream
@@ -125,6 +124,7 @@ def sequence_tars(frames: np.ndarray, tmp_path) -> dict[str, bytes]:
 
 
 def test_pax_and_gnu_sequence_tars_prepare_like_ustar_ones(tmp_path):
+    from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
     frames = frames_around(TEMPLATE, T)
@@ -294,6 +294,7 @@ def test_the_same_member_twice_in_an_archive_keeps_the_first_on_every_run(tmp_pa
         dup = [r for r in m["rejected"] if r["reason"] == "duplicate"]
         assert len(dup) == 1 and dup[0]["source"] == "faces01.tgz:faces/F1/01.tar" and "first copy" in dup[0]["message"]
     assert file_hashes(str(tmp_path / "ds0")) == file_hashes(str(tmp_path / "ds1"))
+    from fxh_data.dataset.reader import PreparedDataset
 
     got = PreparedDataset(str(tmp_path / "ds0"))["F1_01"].vertices
     expected = PreparedDataset(str(tmp_path / "ds0")).to_raw("F1", got)

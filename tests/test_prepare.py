@@ -28,7 +28,6 @@ from kit import (
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
-from fxh_data.dataset.validate import validate
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 OPTS = dict(progress=False, shard_bytes=3_000_000)
@@ -276,6 +275,7 @@ def test_a_row_validate_would_refuse_is_skipped_with_its_reason_the_rest_prepare
     out_of_range, naming the bound), audio beyond full scale too; the others are written, and
     validate passes on the result."""
     from fxh_cli.data import main as data_main
+    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=3)
     good, huge, loud = _sequence(template, 1), _sequence(template, 2), _sequence(template, 3)
@@ -329,6 +329,7 @@ HOSTILE = {  # sequence → how its frames (or template) are made from a face, t
 def test_whatever_prepare_writes_validate_accepts(tmp_path, hostile, recipe, vertex_dtype):
     """For each hostile row beside a good one, under two recipes and both encodings: every
     sequence is written or skipped with a reason, and validate accepts whatever was written."""
+    from fxh_data.dataset.validate import validate
 
     template, faces = small_face(seed=5)
     frames, used_template = HOSTILE[hostile](template, 7)

@@ -3,7 +3,6 @@
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -210,6 +209,7 @@ def test_adam_is_fused_where_torch_has_it_and_updates_as_the_unfused_one():
 
 
 def test_resume_refuses_other_training_options_and_takes_more_epochs(prepared, run, tmp_path, capsys):
+    import shutil
 
     copy = str(tmp_path / "run")
     shutil.copytree(run, copy)
@@ -238,6 +238,7 @@ def test_a_resumed_fp16_run_keeps_its_loss_scale_and_ends_as_an_uninterrupted_on
     train(prepared, out, TrainOptions(epochs=2, **opts))
     scale = load_checkpoint(out)[2]["scaler"]
     assert scale["scale"] < 2.0**16 and scale["growth_interval"] == 2000  # backed off: the test can tell
+    import shutil
 
     shutil.copytree(out, old)
     state = os.path.join(old, "checkpoints", read_pointer(old, "last")["folder"], "state.json")

@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -106,6 +104,8 @@ def test_manifest_not_json_fails(prepared_copy, capsys):
 
 def test_validate_survives_python_O(prepared_copy):
     """Invariants are not asserts: under -O a damaged dataset still fails."""
+    import subprocess
+    import sys
 
     os.remove(shard_path(prepared_copy, 0))
     r = subprocess.run([sys.executable, "-O", "-m", "fxh_cli.data", "validate", prepared_copy, "--quiet"],

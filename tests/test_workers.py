@@ -5,10 +5,8 @@ start small and read exactly what the parent reads."""
 import multiprocessing
 import os
 import pickle
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -92,8 +90,10 @@ def test_workers_started_by_spawn_or_forkserver_read_what_the_parent_reads(prepa
 def test_a_dataloader_worker_killed_mid_run_stops_training_in_one_line(prepared, tmp_path):
     """fxh-train --workers 1, its worker SIGKILLed (as the OOM killer would) while the run is in
     epoch 2's loop: one line naming the worker and the checkpoint kept, exit status 1."""
+    import signal
     import subprocess
     import sys
+    import time
 
     run = str(tmp_path / "run")
     exe = os.path.join(os.path.dirname(sys.executable), "fxh-train")
