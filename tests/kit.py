@@ -5,13 +5,23 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import signal
 import struct
+import subprocess
+import sys
 import tarfile
 import time
+import tracemalloc
+from contextlib import contextmanager
 
 import numpy as np
 import soundfile as sf
+import trimesh  # noqa: F401  (imported here, so that no example counts its import)
+from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
+
+from fxh_data.errors import InputError
 
 
 def vl_bytes(frame: np.ndarray) -> bytes:
@@ -214,3 +224,134 @@ def wait_for(cond, timeout=60.0):
     while not cond():
         assert time.time() < end, "the event never came"
         time.sleep(0.01)
+
+
+# --- hostile archives and audio (tests/test_hostile_inputs.py, test_archive.py, test_audio.py) --------
+TEMPLATE, FACES = small_face()
+T = 10  # frames of a good sequence (0.4 s at 25 fps)
+
+
+def frames_tar(t=T, seed=1, names=None):
+    """A sequence tar of ``t`` good frames (member names ``frame_NNN.vl`` unless given)."""
+    frames = frames_around(TEMPLATE, t, seed=seed)
+    names = names or [f"frame_{i + 1:03d}.vl" for i in range(t)]
+    return tar_bytes({n: vl_bytes(f) for n, f in zip(names, frames, strict=True)})
+
+
+def audio_for(t=T, rate=44100):
+    return wav_bytes(noise_audio(t / 25 + 0.02, rate), rate)
+
+
+def pax_header(records: bytes) -> bytes:
+    """A PAX extended header block carrying ``records`` as they are, malformed or not."""
+    info = tarfile.TarInfo("././@PaxHeader")
+    info.type = tarfile.XHDTYPE
+    info.size = len(records)
+    return info.tobuf(tarfile.USTAR_FORMAT) + records + bytes(-len(records) % 512)
+
+
+def wav_claiming_rate(rate: int) -> bytes:
+    """90 KB of 16 kHz 16-bit audio whose header says ``rate`` Hz."""
+    w = bytearray(wav_bytes(noise_audio(45000 / 16000, 16000), 16000))
+    w[24:32] = struct.pack("<II", rate, 2 * rate % 2**32)  # sample rate, byte rate
+    return bytes(w)
+
+
+MEMBER_03 = "case.tgz:faces/F1/03.tar"
+
+
+# --- bounded reads: the readers' property tests (tests/test_vl.py, test_archive.py, test_mesh.py, test_audio.py) ---
+# Each example runs under a time and memory guard; a reader gives its result or one InputError.
+GUARD_S = 2.0  # seconds one example may run: a reader that loops is interrupted, and fails
+
+
+MEMORY_BOUND = 32 << 20  # bytes one example may allocate at its peak (inputs are a few KB)
+
+
+FUZZ = settings(max_examples=400, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+class Hang(Exception):
+    """A reader ran past GUARD_S."""
+
+
+@contextmanager
+def bounded():
+    """Fail the body when it runs past GUARD_S (an alarm interrupts a Python loop) or allocates
+    more than MEMORY_BOUND at its peak (tracemalloc sees Python's and numpy's allocations)."""
+    def alarm(signum, frame):
+        raise Hang(f"still running after {GUARD_S} s")
+
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, GUARD_S)
+    tracemalloc.start()
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    assert peak < MEMORY_BOUND, f"{peak} bytes allocated"
+
+
+def outcome(read, *args):
+    """``read(*args)``, or the InputError it raised; any other exception fails the test."""
+    with bounded():
+        try:
+            got = read(*args)
+        except InputError as exc:
+            assert str(exc).startswith(f"{exc.source}: ") and exc.reason, exc
+            tally(f"InputError {exc.reason}")
+            return exc
+    tally("read")
+    return got
+
+
+def tally(what: str) -> None:
+    """Count an outcome under a property test (``--hypothesis-show-statistics`` shows their spread)."""
+    if currently_in_test_context():
+        event(what)
+
+
+FRAME = np.random.default_rng(0).normal(0, 100, (7, 3)).astype(np.float32)
+
+
+OPTS = dict(progress=False, shard_bytes=3_000_000)
+
+
+def cli(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "fxh_cli.data", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, **kw)
+
+
+BRUTE_FORCE_CHUNK = 50
+
+
+def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Each point against every triangle, float64, by a method of its own: the distance to the
+    plane where the point's projection is inside the triangle (barycentric weights from signed
+    areas), else to the nearest of the three edges."""
+    if len(points) > BRUTE_FORCE_CHUNK:  # (chunk, F, 3) temporaries: ~50 MB each on the BIWI face
+        return np.concatenate([brute_force_distances(points[i:i + BRUTE_FORCE_CHUNK], face, faces)
+                               for i in range(0, len(points), BRUTE_FORCE_CHUNK)])
+    p = np.asarray(points, np.float64)[:, None]  # (N, 1, 3) against (F, 3) corners
+    a, b, c = (face[faces[:, i]][None] for i in range(3))
+    ab, ac, ap = b - a, c - a, p - a
+    normal = np.cross(ab, ac)
+    area2 = (normal * normal).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w_b = (np.cross(ap, ac) * normal).sum(-1) / area2
+        w_c = (np.cross(ab, ap) * normal).sum(-1) / area2
+        inside = (w_b >= 0) & (w_c >= 0) & (w_b + w_c <= 1)
+        plane = np.abs((ap * normal).sum(-1)) / np.sqrt(area2)
+
+    def segment(s, e):
+        d = e - s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.clip(np.nan_to_num(((p - s) * d).sum(-1) / (d * d).sum(-1)), 0, 1)
+        return np.linalg.norm(p - (s + t[..., None] * d), axis=-1)
+
+    edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
+    return np.where(inside, plane, edges).min(1)

@@ -3,9 +3,12 @@
 import json
 import os
 
+import numpy as np
 import pytest
 
 from fxh_cli.data import main
+from fxh_data.dataset.manifest import seal
+from fxh_data.dataset.validate import validate
 
 
 def run(capsys, *args):
@@ -108,3 +111,75 @@ def test_validate_survives_python_O(prepared_copy):
     r = subprocess.run([sys.executable, "-O", "-m", "fxh_cli.data", "validate", prepared_copy, "--quiet"],
                        capture_output=True, text=True)
     assert r.returncode == 1 and "missing" in r.stdout
+
+
+# --- validate catches any single flipped byte ---------------------------------------------------
+def _positions(path, n, rng):
+    size = os.path.getsize(path)
+    return sorted({0, 100, 148, 511, 512, size - 1, size - 600, *rng.integers(0, size, n).tolist()})
+
+
+def test_any_flipped_byte_fails_validate(prepared_copy):
+    rng = np.random.default_rng(0)
+    m = json.load(open(os.path.join(prepared_copy, "manifest.json")))
+    s = m["samples"][0]["members"]
+    targets = {"shard-000000.tar": _positions(os.path.join(prepared_copy, "shard-000000.tar"), 40, rng)
+               + [s["vertices.npy"]["offset"] + 10, s["vertices.npy"]["data_offset"], s["json"]["offset"] + 1,
+                  s["audio.npy"]["data_offset"] - 1],
+               "manifest.json": _positions(os.path.join(prepared_copy, "manifest.json"), 60, rng),
+               "templates.npz": _positions(os.path.join(prepared_copy, "templates.npz"), 10, rng)}
+    checked = 0
+    for name, positions in targets.items():
+        path = os.path.join(prepared_copy, name)
+        for pos in positions:
+            with open(path, "r+b") as f:
+                f.seek(pos)
+                b = f.read(1)
+                f.seek(pos)
+                f.write(bytes([b[0] ^ 0x01]))
+            rep = validate(prepared_copy)
+            assert not rep.ok, f"{name} byte {pos} flipped, validate passed"
+            assert any(name in e or "manifest" in e for e in rep.errors), rep.errors
+            with open(path, "r+b") as f:  # restore
+                f.seek(pos)
+                f.write(b)
+            checked += 1
+    assert validate(prepared_copy).ok and checked >= 100
+
+
+def test_index_pointing_outside_its_shard_fails(prepared_copy):
+    from fxh_data.dataset.manifest import seal
+
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    m["samples"][-1]["members"]["vertices.npy"]["offset"] = m["shards"][-1]["size"] + 4096
+    with open(path, "w") as f:
+        json.dump(seal(m), f)  # a consistent checksum: only the index is wrong
+    rep = validate(prepared_copy)
+    assert not rep.ok and any("outside the shard" in e for e in rep.errors)
+
+
+def test_validate_cross_checks_the_statistics(prepared_copy):
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    subject = next(iter(m["normalisation"]["subjects"]))
+    stats = m["normalisation"]["subjects"][subject]
+    stats["scale"] = [10 * x for x in stats["scale"]]
+    with open(path, "w") as f:
+        json.dump(seal(m), f)  # a consistent checksum: only the statistics are wrong
+    rep = validate(prepared_copy)
+    assert not rep.ok and any(f"statistics of {subject} are not those of its raw template" in e for e in rep.errors)
+
+
+def test_validate_names_any_extra_shard_and_forged_sample_fields(prepared_copy):
+    import shutil
+
+    shutil.copyfile(os.path.join(prepared_copy, "shard-000000.tar"), os.path.join(prepared_copy, "shard-0000001.tar"))
+    assert validate(prepared_copy).errors == ["shard-0000001.tar: shard file not in the manifest (unknown shard)"]
+    os.remove(os.path.join(prepared_copy, "shard-0000001.tar"))
+    path = os.path.join(prepared_copy, "manifest.json")
+    m = json.load(open(path))
+    m["samples"][0]["mismatch_s"] = 0.9
+    with open(path, "w") as f:
+        json.dump(seal(m), f)
+    assert any(".json: mismatch_s = " in e for e in validate(prepared_copy).errors)
