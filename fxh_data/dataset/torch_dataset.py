@@ -64,8 +64,29 @@ class TorchDataset(torch.utils.data.Dataset):
         return [self.data.record(k).frames for k in self.keys]
 
 
+class PaddedBatch:
+    """What a dataclass of padded tensors (``samples`` (B,) int64 and ``audio`` (B, max N_b) among
+    its fields) does: each sample's own audio, pinned copies, a move to a device."""
+
+    def audios(self) -> list[torch.Tensor]:
+        """Each sample's own audio, (N_b,) float32 (views)."""
+        return [self.audio[b, :n] for b, n in enumerate(self.samples.tolist())]
+
+    def _map(self, f):
+        return type(self)(**{x.name: f(v) if isinstance(v := getattr(self, x.name), torch.Tensor) else v
+                             for x in fields(self)})
+
+    def pin_memory(self):
+        """Called by a ``DataLoader`` with ``pin_memory=True``: page-locked copies, for a fast,
+        asynchronous copy to a CUDA device."""
+        return self._map(torch.Tensor.pin_memory)
+
+    def to(self, device: torch.device):
+        return self._map(lambda t: t.to(device, non_blocking=True))
+
+
 @dataclass
-class Batch:
+class Batch(PaddedBatch):
     """B samples, padded with zeros to the longest (``pad_collate``)."""
 
     keys: list[str]
@@ -77,22 +98,6 @@ class Batch:
     vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b
     audio: torch.Tensor  # (B, max N_b) float32, 16 kHz, zero past N_b
     template: torch.Tensor  # (B, V, 3) float32, normalised units
-
-    def audios(self) -> list[torch.Tensor]:
-        """Each sample's own audio, (N_b,) float32 (views)."""
-        return [self.audio[b, :n] for b, n in enumerate(self.samples.tolist())]
-
-    def _map(self, f) -> Batch:
-        return Batch(**{x.name: f(v) if isinstance(v := getattr(self, x.name), torch.Tensor) else v
-                        for x in fields(self)})
-
-    def pin_memory(self) -> Batch:
-        """Called by a ``DataLoader`` with ``pin_memory=True``: page-locked copies, for a fast,
-        asynchronous copy to a CUDA device."""
-        return self._map(torch.Tensor.pin_memory)
-
-    def to(self, device: torch.device) -> Batch:
-        return self._map(lambda t: t.to(device, non_blocking=True))
 
 
 def pad_collate(items: list[dict]) -> Batch:

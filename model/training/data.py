@@ -7,14 +7,14 @@ subject's, as upstream evaluates unseen subjects)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from fxh_data.corpora import natural_key
 from fxh_data.dataset.reader import PreparedDataset
-from fxh_data.dataset.torch_dataset import padded
+from fxh_data.dataset.torch_dataset import PaddedBatch, padded
 from fxh_model.modes import ALIGNED
 from fxh_model.network.facexhubert import emotion_input
 
@@ -71,7 +71,7 @@ def _copy(array: np.ndarray) -> torch.Tensor:
 
 
 @dataclass
-class Batch:
+class Batch(PaddedBatch):
     """B items of training subjects, padded with zeros to the longest (``collate``)."""
 
     keys: list[str]
@@ -82,22 +82,6 @@ class Batch:
     vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b
     audio: torch.Tensor  # (B, max N_b) float32, 16 kHz, zero past N_b
     template: torch.Tensor  # (B, V, 3) float32, normalised units
-
-    def audios(self) -> list[torch.Tensor]:
-        """Each sample's own audio, (N_b,) float32 (views)."""
-        return [self.audio[b, :n] for b, n in enumerate(self.samples.tolist())]
-
-    def _map(self, f) -> Batch:
-        return Batch(**{x.name: f(v) if isinstance(v := getattr(self, x.name), torch.Tensor) else v
-                        for x in fields(self)})
-
-    def pin_memory(self) -> Batch:
-        """Called by a ``DataLoader`` with ``pin_memory=True``: page-locked copies, for a fast,
-        asynchronous copy to a CUDA device."""
-        return self._map(torch.Tensor.pin_memory)
-
-    def to(self, device: torch.device) -> Batch:
-        return self._map(lambda t: t.to(device, non_blocking=True))
 
 
 def collate(items: list[Item]) -> Batch:
