@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+import tomllib
 
 from fxh_cli.errors import EX_SOFTWARE
 from fxh_data import errors
@@ -22,6 +23,12 @@ COMMANDS = {
     "fxh-eval": ("fxh_data.dataset.reader", "PreparedDataset", ["fxh-eval", "RUN", "DATASET"]),
     "fxh-data validate": ("fxh_data.dataset.validate", "validate", ["fxh-data", "validate", "DATASET", "--quiet"]),
     "fxh-data synth": ("fxh_data.prepare.synth", "synth", ["fxh-data", "synth", "OUT"]),
+    "fxh-data prepare": ("fxh_data.prepare.pipeline", "prepare", ["fxh-data", "prepare", "SRC", "-o", "OUT",
+                                                                  "--quiet"]),
+    "fxh-data inspect": ("fxh_data.dataset.manifest", "load_manifest", ["fxh-data", "inspect", "DATASET"]),
+    "fxh-data export": ("fxh_data.exports.formats", "export", ["fxh-data", "export", "DATASET", "-o", "OUT"]),
+    "fxh-data preview": ("fxh_data.exports.preview", "preview", ["fxh-data", "preview", "DATASET", "--key", "K",
+                                                                 "-o", "OUT.mp4"]),
 }
 ENTRY = {"fxh-train": "fxh_cli.train", "fxh-predict": "fxh_cli.predict", "fxh-eval": "fxh_cli.evaluate",
          "fxh-data": "fxh_cli.data"}
@@ -49,6 +56,17 @@ def test_a_bug_inside_a_command_shows_its_traceback_and_exit_70(command, exc, la
     assert f"\n{last}\n" in r.stderr
     assert r.stderr.endswith(f"\n{command}: {REPORT}\n")
     assert "error: name" not in r.stderr and "error: 'name'" not in r.stderr
+
+
+def test_every_console_command_has_a_bug_injected():
+    """Each console script of pyproject.toml, and each of fxh-data's subcommands, is in COMMANDS."""
+    from fxh_cli.data import COMMANDS as DATA_COMMANDS
+
+    with open(os.path.join(os.path.dirname(__file__), os.pardir, "pyproject.toml"), "rb") as f:
+        scripts = tomllib.load(f)["project"]["scripts"]
+    assert {c.split()[0] for c in COMMANDS} == set(scripts) == set(ENTRY)
+    assert {script: f"{ENTRY[script]}:main" for script in scripts} == scripts
+    assert sorted(c.split()[1] for c in COMMANDS if " " in c) == sorted(DATA_COMMANDS)
 
 
 @pytest.mark.parametrize("command, exc, status", [
