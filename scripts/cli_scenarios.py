@@ -106,6 +106,20 @@ def _manifest_key(folder: str, where: str) -> Callable[[Path], None]:
     return run
 
 
+def _canonical_gzip_names(folder: str) -> Callable[[Path], None]:
+    """fxh-data synth's archives carry their temporary name, with the writer's pid, in the gzip header
+    (FNAME, "faces01.tgz.<pid>.partial"): the digits zeroed in place (same length, the header has no
+    CRC), so the inputs' hashes recorded by prepare do not differ from run to run."""
+    def run(w: Path) -> None:
+        for p in sorted((w / folder).glob("*.tgz")):
+            data = bytearray(p.read_bytes())
+            m = re.match(rb"\x1f\x8b\x08\x08.{6}[^\x00]*?\.(\d+)\.partial\x00", bytes(data[:512]), re.S)
+            if m:
+                data[m.start(1):m.end(1)] = b"0" * (m.end(1) - m.start(1))
+                p.write_bytes(bytes(data))
+    return run
+
+
 def _write(path: str, data: bytes) -> Callable[[Path], None]:
     def run(w: Path) -> None:
         (w / path).parent.mkdir(parents=True, exist_ok=True)
@@ -166,7 +180,8 @@ def scenarios() -> list[Scenario]:
         S("synth_bad_seconds", ["fxh-data", "synth", "v3", "--seconds", "100"]),
         S("synth_bad_layout", ["fxh-data", "synth", "v4", "--layout", "nope"]),
         # prepare
-        S("prepare_biwi", ["fxh-data", "prepare", *ARCHIVES, "-o", "ds", "--jobs", "1", "--shard-mb", "3"]),
+        S("prepare_biwi", ["fxh-data", "prepare", *ARCHIVES, "-o", "ds", "--jobs", "1", "--shard-mb", "3"],
+          _canonical_gzip_names("corpus")),
         S("prepare_up_to_date", ["fxh-data", "prepare", *ARCHIVES, "-o", "ds", "--jobs", "1", "--shard-mb", "3"]),
         S("prepare_up_to_date_json", ["fxh-data", "prepare", *ARCHIVES, "-o", "ds", "--jobs", "1", "--shard-mb", "3",
                                       "--json"]),
@@ -392,12 +407,16 @@ def _snapshot(work: Path) -> dict[str, tuple[int, int]]:
 def _file_record(path: Path, norm: Normaliser) -> dict:
     data = path.read_bytes()
     rec = {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
-    if path.suffix in (".json", ".csv", ".txt", ".obj", ".ply", ".log", ".jsonl") and len(data) <= TEXT_KEPT:
+    if path.suffix == ".tgz":  # the pid in the gzip header's name (see _canonical_gzip_names)
+        canonical = re.sub(rb"\.\d+\.partial\x00", b".<PID>.partial\x00", data[:512], count=1) + data[512:]
+        rec["normalised_sha256"] = hashlib.sha256(canonical).hexdigest()
+    json_like = path.suffix == ".json" or path.name.startswith(".fxh-")  # the output folders' markers
+    if (json_like or path.suffix in (".csv", ".txt", ".obj", ".ply", ".log", ".jsonl")) and len(data) <= TEXT_KEPT:
         try:
             text = data.decode()
         except UnicodeDecodeError:
             return rec
-        if path.suffix == ".json":
+        if json_like:
             try:
                 text = json.dumps(norm.json_value(json.loads(text)), indent=1, sort_keys=True)
             except ValueError:
