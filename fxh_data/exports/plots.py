@@ -98,7 +98,7 @@ def plot_summary(folder: str, progress=None) -> dict:
         "mismatch_s": {**_histogram([s.mismatch_s for s in samples]),
                        "tolerance_s": m.alignment["tolerance_s"]},
         "displacement": {"units": "raw", "regions": {name: len(idx) for name, idx in parts.items()},
-                         "per_sample": {s["key"]: displacement(ds, s["key"], parts, progress) for s in samples}},
+                         "per_sample": {s.key: displacement(ds, s.key, parts, progress) for s in samples}},
     }
 
 
