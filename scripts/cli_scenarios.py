@@ -410,6 +410,9 @@ def _file_record(path: Path, norm: Normaliser) -> dict:
     if path.suffix == ".tgz":  # the pid in the gzip header's name (see _canonical_gzip_names)
         canonical = re.sub(rb"\.\d+\.partial\x00", b".<PID>.partial\x00", data[:512], count=1) + data[512:]
         rec["normalised_sha256"] = hashlib.sha256(canonical).hexdigest()
+    peak = data.find(b"PEAK", 12, 512)
+    if path.suffix == ".wav" and peak > 0:  # libsndfile's PEAK chunk: version, then the time of writing
+        rec["normalised_sha256"] = hashlib.sha256(data[:peak + 12] + bytes(4) + data[peak + 16:]).hexdigest()
     json_like = path.suffix == ".json" or path.name.startswith(".fxh-")  # the output folders' markers
     if (json_like or path.suffix in (".csv", ".txt", ".obj", ".ply", ".log", ".jsonl")) and len(data) <= TEXT_KEPT:
         try:
