@@ -56,11 +56,34 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+ORDER_SHOWN = 5  # channels out of the canonical order that inspect names; the rest are counted
+NAMES_SHOWN = 8  # names of a custom channel set that inspect shows
+
+
+def _channels_line(r: dict, moved: list[dict] | None) -> str:
+    """'channels: in arkit52's canonical order', or which stand elsewhere, or a custom set's names."""
+    names = r["channels"]
+    if moved is None:
+        shown = ", ".join(names[:NAMES_SHOWN]) + (f" and {len(names) - NAMES_SHOWN} more" if len(names) > NAMES_SHOWN
+                                                  else "")
+        return f"channels: {shown}" if r.get("model") else f"channels ({r['channel_set']} set): {shown}"
+    if not moved:
+        return f"channels: in {r['channel_set']}'s canonical order"
+    shown = ", ".join(f"{m['name']} at {m['position']} (canonical {m['canonical']})" for m in moved[:ORDER_SHOWN])
+    more = f" and {len(moved) - ORDER_SHOWN} more" if len(moved) > ORDER_SHOWN else ""
+    return f"channels: {len(moved)} out of {r['channel_set']}'s canonical order (0-based): {shown}{more}"
+
+
 def _print_inspect(s: dict) -> None:
     t = s["total"]
+    r = s["representation"]
+    width = f"{s['vertices']} vertices" if r["kind"] == "vertices" else f"{len(r['channels'])} channels"
     print(f"{'SYNTHETIC ' if s['synthetic'] else ''}{s['corpus']} dataset: {t['samples']} samples, "
-          f"{t['frames']} frames ({t['seconds'] / 60:.1f} min at {s['fps']} fps), {s['vertices']} vertices, "
+          f"{t['frames']} frames ({t['seconds'] / 60:.1f} min at {s['fps']} fps), {width}, "
           f"recipe {s['recipe']}, {s['vertex_encoding']}, {t['shards']} shard(s), {t['bytes'] / 1e6:.1f} MB")
+    print(safe_text(f"motion: {s['motion']}"))
+    if r["kind"] != "vertices":
+        print(safe_text(_channels_line(r, s["channel_order"])))
     axes = "axes not declared" if s["axes"] is None else f"up {s['axes']['up']}, front {s['axes']['front']}"
     print(f"space: {s['units']}, {axes}")
     w = max([10] + [len(n) + 2 for n in s["subjects"]])  # VOCASET's names are 24 characters

@@ -57,7 +57,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                          + ", ".join(f"{name} {c.source_fps}" for name, c in layouts.items())
                          + "; FaceFormer's VOCASET layout stores 60)")
     pr.add_argument("--recipe", default=PrepareOptions.recipe, choices=list(RECIPES),
-                    help="normalisation recipe, per subject from its template")
+                    help="normalisation recipe, per subject from its template (vertices only: weights and "
+                         "parameters are stored as read, recipe none)")
     pr.add_argument("--float16", action="store_true",
                     help="store float16 offsets from the normalised template (half the size; max error reported)")
     pr.add_argument("--tolerance", type=float_in(0, MAX_TOLERANCE_S), default=PrepareOptions.tolerance_s,
@@ -166,6 +167,11 @@ def _print_prepare(m: Manifest, out: str, seconds: float, kept: bool = True) -> 
                         f"fdd {g.fdd.vertices} vertices"))
     if m.float16_max_error is not None:
         print(f"float16 offsets: max error {m.float16_max_error:.3g} normalised units")
+    for s in m.samples:
+        if s.source_order is not None:
+            moved = sum(c != i for i, c in enumerate(s.source_order))
+            print(safe_text(f"  reordered {s.key}: {moved} of its {len(s.source_order)} channels were in another "
+                            f"order; matched by name into the dataset's [{m.provenance.sequences[s.key]['motion']}]"))
     for s in m.skipped:
         print(safe_text(f"  skipped {s.key}: {s.reason}: {s.message} [{s.source}]"))
     for r in m.rejected[:20]:

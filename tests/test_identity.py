@@ -14,10 +14,10 @@ from fxh_data.dataset.validate import validate
 
 def _as_schema_2(folder: str) -> None:
     """What fxh wrote before schema 3: the same shards, the manifest without the emotion
-    vocabulary and intensities, schema_version 2."""
+    vocabulary and intensities (and the representation of schema 4), schema_version 2."""
     path = os.path.join(folder, MANIFEST)
     m = json.load(open(path))
-    del m["emotions"], m["intensities"]
+    del m["emotions"], m["intensities"], m["representation"]
     m["schema_version"] = 2
     with open(path, "w") as f:
         json.dump(seal(m), f)
@@ -25,7 +25,7 @@ def _as_schema_2(folder: str) -> None:
 
 def test_biwi_datasets_list_facexhuberts_two_emotions(prepared):
     ds = PreparedDataset(prepared)
-    assert ds.manifest.schema_version == 3
+    assert ds.manifest.schema_version == 4
     assert ds.emotions == ["neutral", "expressive"] and ds.intensities == []
     by_key = {s.key: s.to_json() for s in ds.manifest.samples}
     assert by_key["F1_01"]["emotion"] == 0 and by_key["F1_41"]["emotion"] == 1
@@ -54,7 +54,7 @@ def test_the_schema_ties_the_vocabulary_to_version_3(prepared, edit, needle):
 
 def test_schema_2_keeps_biwi_shaped_identity(prepared):
     m = json.load(open(os.path.join(prepared, MANIFEST)))
-    del m["emotions"], m["intensities"]
+    del m["emotions"], m["intensities"], m["representation"]
     m["schema_version"] = 2
     assert schema_errors(m) == []
     m["samples"][0]["sequence"] = "angry_001"

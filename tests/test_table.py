@@ -150,7 +150,7 @@ def _normalised(v: np.ndarray, template: np.ndarray) -> np.ndarray:
 def test_every_row_is_prepared_or_reported_with_its_line(mead):
     _, built, out = mead
     m = json.load(open(os.path.join(out, "manifest.json")))
-    assert m["schema_version"] == 3 and m["corpus"] == "table"
+    assert m["schema_version"] == 4 and m["corpus"] == "table"
     assert m["counts"] == {"input_sequences": 16, "written": 12, "skipped": 4}
     skipped = {s["key"]: (s["reason"], s["source"].split(":")[1].split(" ")[0]) for s in m["skipped"]}
     assert skipped == {"M003_S_no_audio": ("missing_audio", "14"), "M003_S_strong": ("unreadable", "16"),

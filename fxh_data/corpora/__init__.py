@@ -19,13 +19,16 @@ import sys
 import types
 from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint
-from typing import ClassVar, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 
 from fxh_data.errors import InputError, UsageError
 from fxh_data.io.names import safe_text
 from fxh_data.prepare.splits import SplitPreset
+
+if TYPE_CHECKING:
+    from fxh_data.motion.representation import Representation
 
 _SEQ = re.compile(r"^(e?)(\d{2})$")
 ENTRY_POINT_GROUP = "fxh.corpora"
@@ -269,6 +272,17 @@ class Sink(Protocol):
         """A sequence as rows of a memory-mapped (N, V, 3) stack, read in place by stage 2;
         ``first_frame``: the number of the first row's frame, where the listing numbers them."""
 
+    def stage_motion(self, entry: Entry, label: str, motion: np.ndarray, names: tuple[str, ...],
+                     representation: Representation) -> None:
+        """A sequence of weights or parameters: ``motion`` (T, C) floats at the entry's rate in the
+        source's column order, ``names`` the source's C column names in that order,
+        ``representation`` what the corpus declares (a weights or parameters
+        ``fxh_data.motion.representation.Representation``, its channels in the set's canonical
+        order). The engine matches the columns to the channels by name, case aside
+        (``fxh_data.motion.channels.order_into``), and checks every value (finite; within the
+        declared range): InputError naming ``label`` and the channel otherwise. Stage 2 keeps every
+        (source_fps / fps)-th frame and crops to the audio, as for vertices."""
+
 
 class Corpus:
     """Base of every corpus; subclasses set the class attributes and override what they use."""
@@ -276,6 +290,9 @@ class Corpus:
     name: ClassVar[str]
     layout: ClassVar[str]  # what the corpus looks like on disk, in one line (help, error hints)
     space: ClassVar[CorpusSpace | None] = None  # raw units and axes, where known
+    # The name of its meshes' topology ('biwi', 'flame'), recorded in a vertex dataset's representation;
+    # None: unnamed (fxh_data.motion.representation.UNNAMED_TOPOLOGY)
+    topology: ClassVar[str | None] = None
     source_fps: ClassVar[int] = 25  # the rate its scans are stored at
     default_fps: ClassVar[int] = 25  # the rate recipes train at (every (source_fps // fps)-th frame is kept)
     # The split presets of its samples (fxh_data.prepare.splits: BIWI's, VOCA's, or its own rules).

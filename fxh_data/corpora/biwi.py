@@ -60,6 +60,7 @@ class BIWI(Corpus):
     # The frames are in the scanner's camera coordinates (y down, z away from the camera): CodeTalker
     # rotates them by π about x into the Y-up, +Z-facing template FaceFormer ships (fxh's BIWI topology).
     space = CorpusSpace("mm", 1e-3, up="-Y", front="-Z")
+    topology = "biwi"  # 23,370 vertices (docs/facts.md §1)
     split_presets = BIWI_PRESETS
 
     def classify(self, path: str) -> Entry | Unknown | None:

@@ -18,6 +18,26 @@ A CSV file with a header row; one row per recording. Columns:
   ``--front`` say it for the whole table. A subject has one space: rows that leave the cells empty
   take its first declaring row's; a row that declares another is reported, not read.
 
+A row may give ``motion`` instead of ``frames`` (and no ``template``): a sequence of blendshape
+weights or FLAME parameters, at the row's ``fps``; a table with a ``motion`` column needs no
+``frames`` or ``template`` column. Its columns:
+
+- ``motion``: a ``.npy`` (T, C) array whose column names are in ``channels``, or an ``.npz`` of
+  named arrays: one (T,) array per channel name (weights), or DiffPoseTalk's ``exp`` (T, E) and
+  ``pose`` (T, 3·joints) (FLAME; other arrays are not read);
+- ``channels``: a ``.npy``'s channel names: a text file, one name per line, or a ``.json`` list;
+- ``kind``: ``weights`` (the default) or ``flame``;
+- ``channel_set``, weights: ``arkit52`` (the default: Apple's 52 names, any order and case, each
+  weight in [0, 1]) or ``custom`` (the names as given, unbounded; the dataset's order is its first
+  sample's);
+- ``flame_version`` (``2020`` or ``2023``, required for flame) and ``pose``, flame: the joints kept,
+  ``+``-separated in FLAME's order (default ``global+jaw``; ``none`` for no pose).
+
+Channels are matched by name, never by position: a file in another order is reordered (and the
+sample's ``source_order`` recorded); a name not in the set, a missing or repeated channel, an array
+of the wrong width, a non-finite value or a weight outside the set's range is reported with the file
+and the channel, and that row is not read.
+
 Paths are relative to the table's folder. A row with a bad field, a missing file or a repeated
 (subject, sequence) is reported with its line number; the other rows go on.
 """
@@ -26,6 +46,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import re
 from collections import Counter
@@ -58,11 +79,26 @@ from fxh_data.errors import InputError
 from fxh_data.io.archive import file_kind
 from fxh_data.io.mesh import read_mesh
 from fxh_data.io.names import safe_text
-from fxh_data.io.npz import npz_member
+from fxh_data.io.npz import MAX_ARRAYS, npy_view, npz_member, npz_members
 from fxh_data.io.pointcache import POINT_CACHE_SUFFIXES, read_point_cache
+from fxh_data.motion.channels import CUSTOM, KNOWN_SETS, WEIGHT_RANGE
+from fxh_data.motion.representation import (
+    FLAME_JOINTS,
+    FLAME_KEPT_DEFAULT,
+    FLAME_VERSIONS,
+    Representation,
+    flame_channels,
+)
 
 REQUIRED = ("subject", "sequence", "frames", "audio", "template", "fps")
-OPTIONAL = ("emotion", "intensity", "sentence", "split", "units", "up", "front")
+MOTION_REQUIRED = ("subject", "sequence", "audio", "fps")  # what a table with a ``motion`` column needs
+MOTION_COLUMNS = ("motion", "channels", "kind", "channel_set", "flame_version", "pose")
+OPTIONAL = ("emotion", "intensity", "sentence", "split", "units", "up", "front") + MOTION_COLUMNS
+KINDS = ("weights", "flame")  # a ``kind`` cell: weights of a channel set, FLAME parameters
+CHANNEL_SETS = ("arkit52", CUSTOM)  # a ``channel_set`` cell
+NO_POSE = "none"  # a ``pose`` cell keeping no joint
+MAX_NAMES_BYTES = 1 << 20  # a channel names file
+MAX_NAME = 256  # characters of one channel name
 SPACE_COLUMNS = ("units", "up", "front")
 MESH_SUFFIXES = (".obj", ".ply", ".vtk")
 ARRAY_SUFFIXES = (".npy", ".npz")
@@ -93,6 +129,11 @@ class Row:
     identity: Identity
     split: str
     space: tuple[tuple[str, str], ...] = ()  # the (column, cell) of each space column it fills, canonical
+    # a motion row (``frames`` and ``template`` ''): its file, its channel names file ('' for none) and
+    # the representation its cells declare (channels: the set's, or '' names to be read: see _representation)
+    motion: str = ""
+    channels: str = ""
+    declared: tuple[tuple[str, str], ...] = ()  # (column, cell) of kind, channel_set, flame_version, pose
 
     def shown(self, path: str) -> str:
         """A path as messages name it: relative to the table's folder."""
@@ -199,14 +240,15 @@ def _parse_table(path: str, label: str) -> _Parsed:
         raise InputError(label, "empty table: a header row names the columns", "unreadable")
     header = [h.strip() for h in records[0][2]]
     counts = Counter(header)
-    missing = [c for c in REQUIRED if c not in counts]
+    required = MOTION_REQUIRED if "motion" in counts else REQUIRED
+    missing = [c for c in required if c not in counts]
     unknown = [h for h in counts if h not in REQUIRED + OPTIONAL]
     repeated = sorted(h for h, n in counts.items() if n > 1)
     if missing or unknown or repeated:
         what = "; ".join(p for p in (f"missing column {', '.join(missing)}" if missing else "",
                                      f"unknown column {_listed(unknown)}" if unknown else "",
                                      f"repeated column {_listed(repeated)}" if repeated else "") if p)
-        raise InputError(label, f"{what} (columns: {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)})",
+        raise InputError(label, f"{what} (columns: {', '.join(required)}; optional {', '.join(OPTIONAL)})",
                          "unreadable")
     data = [(line, last, [c.strip() for c in cells]) for line, last, cells in records[1:]
             if any(c.strip() for c in cells)]  # not the blank lines
@@ -248,12 +290,24 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
         return bad(f"{column}: a cell of {len(values[long])} characters, more than the {_MAX_CELL} a cell may have")
     if len(values) != len(header):
         return bad(f"{len(values)} cells, the header names {len(header)} columns")
-    empty = [c for c in REQUIRED if not cells[c]]
+    motion = cells.get("motion", "")
+    if motion and (cells.get("frames") or cells.get("template")):
+        given = " and ".join(c for c in ("frames", "template") if cells.get(c))
+        return bad(f"motion and {given}: a row gives frames and a template, or a motion of weights or parameters")
+    if not motion:
+        described = [c for c in MOTION_COLUMNS if cells.get(c)]
+        if described:
+            return bad(f"{', '.join(described)} without motion: they describe a row's motion file")
+    empty = [c for c in (MOTION_REQUIRED + ("motion",) if motion or "frames" not in cells else REQUIRED)
+             if not cells.get(c)]
     if empty:
         return bad(f"empty {', '.join(empty)}")
-    nul = [c for c in ("frames", "audio", "template") if "\0" in cells[c]]
+    nul = [c for c in ("frames", "audio", "template", "motion", "channels") if "\0" in cells.get(c, "")]
     if nul:
         return bad(f"{nul[0]} {_quoted(cells[nul[0]])}: a path cannot hold a NUL character")
+    declared = _declared(cells) if motion else ()
+    if isinstance(declared, str):
+        return bad(declared)
     numbers: dict[str, int | None] = {}
     for name, least in (("fps", 1), ("intensity", 0), ("sentence", 1)):
         text = cells.get(name, "")
@@ -273,9 +327,39 @@ def _row(line: int, label: str, header: list[str], values: list[str], folder: st
             return bad(f"{name} {_quoted(cells[name])} is not {AXIS_RULE}")
     space = tuple((c, parse_axis(cells[c]) if c != "units" else cells[c]) for c in SPACE_COLUMNS if cells.get(c))
     identity = Identity(numbers["sentence"], cells.get("emotion") or None, numbers["intensity"])
-    paths = {c: os.path.join(folder, cells[c]) for c in ("frames", "audio", "template")}
+    paths = {c: os.path.join(folder, cells[c]) if cells.get(c) else ""
+             for c in ("frames", "audio", "template", "motion", "channels")}
     return Row(line, label, folder, subject, sequence, paths["frames"], paths["audio"], paths["template"],
-               numbers["fps"], identity, cells.get("split", ""), space)
+               numbers["fps"], identity, cells.get("split", ""), space, paths["motion"], paths["channels"],
+               declared)
+
+
+def _declared(cells: dict[str, str]) -> tuple[tuple[str, str], ...] | str:
+    """A motion row's kind, channel_set, flame_version and pose cells, checked (defaults filled
+    in: weights of arkit52; flame's pose global+jaw), as (column, value); a message for a bad one."""
+    kind = cells.get("kind") or KINDS[0]
+    if kind not in KINDS:
+        return f"kind {_quoted(kind)} is not one of {', '.join(KINDS)}"
+    if kind == "weights":
+        extra = [c for c in ("flame_version", "pose") if cells.get(c)]
+        if extra:
+            return f"{', '.join(extra)}: only a flame motion has them"
+        channel_set = cells.get("channel_set") or CHANNEL_SETS[0]
+        if channel_set not in CHANNEL_SETS:
+            return f"channel_set {_quoted(channel_set)} is not one of {', '.join(CHANNEL_SETS)}"
+        return (("kind", kind), ("channel_set", channel_set))
+    if cells.get("channel_set"):
+        return "channel_set: a flame motion's channels are FLAME's (exp_000…, then each kept joint's rx, ry, rz)"
+    version = cells.get("flame_version", "")
+    if version not in FLAME_VERSIONS:
+        return f"flame_version {_quoted(version)} is not one of {', '.join(FLAME_VERSIONS)}"
+    pose = cells.get("pose") or "+".join(FLAME_KEPT_DEFAULT)
+    joints = () if pose == NO_POSE else tuple(pose.split("+"))
+    if any(j not in FLAME_JOINTS for j in joints) or list(joints) != sorted(joints, key=FLAME_JOINTS.index) \
+            or len(set(joints)) != len(joints):
+        return (f"pose {_quoted(pose)} is not FLAME joints '+'-separated in the order {'+'.join(FLAME_JOINTS)} "
+                f"(or {NO_POSE})")
+    return (("kind", kind), ("flame_version", version), ("pose", "+".join(joints) or NO_POSE))
 
 
 def _space_text(space: tuple[tuple[str, str], ...]) -> str:
@@ -295,7 +379,9 @@ def _frame_files(folder: str) -> tuple[list[str], list[str]]:
 
 def _reads(row: Row) -> list[str]:
     """The files a row reads that exist now (their size and time stamp are its task's identity)."""
-    if os.path.isdir(row.frames):
+    if row.motion:
+        files = [row.motion] + ([row.channels] if row.channels else [])
+    elif os.path.isdir(row.frames):
         files = [os.path.join(row.frames, n) for n in _frame_files(row.frames)[0]]
     else:
         files = [row.frames]
@@ -314,11 +400,114 @@ def _array_npy(data: bytes, source: str) -> bytes | bytearray:
     return npy_header(arr.dtype, arr.shape) + arr.tobytes()
 
 
+MOTION_SUFFIXES = (".npy", ".npz")
+
+
+def _channel_names(row: Row, sink: Sink) -> tuple[str, ...]:
+    """The names in a row's channels file: one per line (blank lines aside), or a ``.json`` list
+    of strings; InputError naming the file for anything else (too large, not UTF-8, an empty or
+    overlong name, a control character, more names than an .npz may hold arrays)."""
+    label = f"{row.label}: channels {row.shown(row.channels)}"
+    kind = file_kind(row.channels)
+    if kind is not None:
+        raise InputError(label, kind, "missing_scan" if kind == "no such file or folder" else "unreadable")
+    if os.path.getsize(row.channels) > MAX_NAMES_BYTES:
+        raise InputError(label, f"more than the {MAX_NAMES_BYTES} bytes a channel names file may have", "too_large")
+    data = sink.read_input(row.channels, label)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(label, f"not UTF-8 text ({exc.reason} at byte {exc.start})", "unreadable") from None
+    if row.channels.lower().endswith(".json"):
+        try:
+            names = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(label, f"not valid JSON ({exc})", "unreadable") from None
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise InputError(label, "not a JSON list of channel names (strings)", "unreadable")
+        names = [n.strip() for n in names]
+    else:
+        names = [n.strip() for n in text.splitlines() if n.strip()]
+    if not names or len(names) > MAX_ARRAYS:
+        raise InputError(label, f"{len(names)} channel names; a motion has 1 to {MAX_ARRAYS}", "unreadable")
+    return _checked_names(names, label)
+
+
+def _checked_names(names: list[str], label: str) -> tuple[str, ...]:
+    """Channel names as a file gives them, each checked: InputError naming ``label`` for an empty
+    or overlong name or one holding a control character (names go into the manifest as they are)."""
+    for i, name in enumerate(names):
+        if not name or len(name) > MAX_NAME or not name.isprintable():
+            raise InputError(label, f"channel name {i + 1} {_quoted(name)} is empty, longer than {MAX_NAME} "
+                             "characters or holds a control character", "unreadable")
+    return tuple(names)
+
+
+def _arrays(data: bytes, label: str) -> dict[str, np.ndarray]:
+    """An ``.npz``'s arrays by name, each read with an ``.npy``'s bounds (``fxh_data.io.npz``)."""
+    return {name: npy_view(npy, f"{label}[{name}]") for name, npy in npz_members(data, label).items()}
+
+
+def _weights_npz(data: bytes, label: str) -> tuple[np.ndarray, tuple[str, ...]]:
+    """An ``.npz`` of one (T,) array of weights per channel name → (T, C) and the names, in the
+    file's order."""
+    arrays = _arrays(data, label)
+    if not arrays:
+        raise InputError(label, "an .npz of no arrays; a weights motion holds one (T,) array per channel", "unreadable")
+    lengths = {name: a.shape for name, a in arrays.items()}
+    first = next(iter(arrays))
+    for name, shape in lengths.items():
+        if len(shape) != 1 or shape != lengths[first]:
+            raise InputError(label, f"channel {name!r}: array {shape}, expected ({lengths[first][0]},) as "
+                             f"{first!r} and every channel: one weight per frame", "unreadable")
+    return np.stack(list(arrays.values()), axis=1), _checked_names(list(arrays), label)
+
+
+def _flame_npz(data: bytes, label: str, pose: str) -> tuple[np.ndarray, tuple[str, ...]]:
+    """DiffPoseTalk's ``.npz``: ``exp`` (T, E) and ``pose`` (T, 3·joints) → (T, E + 3·joints) and
+    FLAME's channel names (``flame_channels``). InputError naming the array for a missing one or
+    one of the wrong shape."""
+    joints = () if pose == NO_POSE else tuple(pose.split("+"))
+    arrays = _arrays(data, label)
+    for name in ("exp",) + (("pose",) if joints else ()):
+        if name not in arrays:
+            raise InputError(label, f"no array {name!r} (a FLAME motion holds exp (T, E) and pose (T, "
+                             f"{3 * len(joints)}))", "unreadable")
+    exp = arrays["exp"]
+    if exp.ndim != 2 or len(exp) == 0:
+        raise InputError(label, f"array 'exp' {exp.shape}, expected (T, E)", "unreadable")
+    parts = [exp]
+    if joints:
+        p = arrays["pose"]
+        if p.shape != (len(exp), 3 * len(joints)):
+            raise InputError(label, f"array 'pose' {p.shape}: pose {pose} keeps {3 * len(joints)} numbers per frame "
+                             f"of the {len(exp)} frames of exp, expected ({len(exp)}, {3 * len(joints)})",
+                             "unreadable")
+        parts.append(p)
+    return np.concatenate(parts, axis=1), flame_channels(exp.shape[1], joints)
+
+
+def _representation(declared: dict[str, str], names: tuple[str, ...]) -> Representation:
+    """What a motion row declares: ARKit-52 weights in [0, 1], a custom set of ``names`` (in their
+    order: the dataset's is its first sample's), or FLAME parameters of the version and joints
+    declared with as many expression coefficients as ``names`` holds ``exp_`` names."""
+    if declared["kind"] == "flame":
+        joints = () if declared["pose"] == NO_POSE else tuple(declared["pose"].split("+"))
+        exp = sum(1 for n in names if n.casefold().startswith("exp_"))
+        return Representation.flame(declared["flame_version"], exp, joints)
+    if declared["channel_set"] == CUSTOM:
+        return Representation.weights_of(names, CUSTOM, None)
+    known = KNOWN_SETS[declared["channel_set"]]
+    return Representation.weights_of(known.names, known.name, WEIGHT_RANGE)
+
+
 @register
 class Table(Corpus):
     name = "table"
     layout = ("a CSV table, one row per recording: subject, sequence, frames (mesh folder, .npy/.npz, .pc2/.mdd), "
-              "audio, template, fps[, emotion, intensity, sentence, split, units, up, front]")
+              "audio, template, fps[, emotion, intensity, sentence, split, units, up, front]; or motion (.npy with "
+              "channels, .npz) instead of frames and template[, kind weights|flame, channel_set arkit52|custom, "
+              "flame_version, pose]")
     listing_files = {"table": "LIST.csv"}
     emotions = None  # the labels the rows give
 
@@ -362,7 +551,7 @@ class Table(Corpus):
             reads = _reads(row)
             parts.append(ListingPart(f"row:{row.line}", sum(os.path.getsize(p) for p in reads),
                                      tuple((p, f"{row.label}: {row.shown(p)}") for p in reads)))
-            if (row.subject, row.template) not in templates:
+            if row.template and (row.subject, row.template) not in templates:
                 templates[row.subject, row.template] = row.line
                 exists = file_kind(row.template) is None
                 parts.append(ListingPart(f"template:{row.line}", os.path.getsize(row.template) if exists else 0,
@@ -384,7 +573,10 @@ class Table(Corpus):
                             "missing_template",
                             lambda label, data: sink.stage_file(row.entry(TEMPLATE), label, data))
         else:
-            self._stage_frames(row, sink)
+            if row.motion:
+                self._stage_motion(row, sink)
+            else:
+                self._stage_frames(row, sink)
             self._stage_one(sink, row.entry(AUDIO), f"{row.label}: audio {row.shown(row.audio)}", row.audio,
                             "missing_audio",
                             lambda label, data: sink.stage_file(row.entry(AUDIO), label, data))
@@ -397,6 +589,34 @@ class Table(Corpus):
             if kind is not None:
                 raise InputError(label, kind, missing if kind == "no such file or folder" else "unreadable")
             stage(label, sink.read_input(path, label))
+        except InputError as exc:
+            sink.problem(exc.source, exc.message, exc.reason, entry)
+
+    def _stage_motion(self, row: Row, sink: Sink) -> None:
+        """A motion row's file (and channel names file), read and staged through ``Sink.stage_motion``."""
+        label = f"{row.label}: motion {row.shown(row.motion)}"
+        entry = row.entry(ARRAY)
+        declared = dict(row.declared)
+        try:
+            kind = file_kind(row.motion)
+            if kind is not None:
+                raise InputError(label, kind, "missing_scan" if kind == "no such file or folder" else "unreadable")
+            suffix = os.path.splitext(row.motion)[1].lower()
+            if suffix not in MOTION_SUFFIXES:
+                raise InputError(label, f"a motion is a {' or '.join(MOTION_SUFFIXES)} file", "unreadable")
+            if (suffix == ".npy") != bool(row.channels):
+                raise InputError(label, "an .npy motion names its channels in the row's channels file" if
+                                 suffix == ".npy" else "an .npz motion's channels are its array names: give no "
+                                 "channels file", "unreadable")
+            data = sink.read_input(row.motion, label)
+            if suffix == ".npy":
+                motion = npy_view(data, label)
+                names = _channel_names(row, sink)
+            elif declared["kind"] == "flame":
+                motion, names = _flame_npz(data, label, declared["pose"])
+            else:
+                motion, names = _weights_npz(data, label)
+            sink.stage_motion(entry, label, motion, names, _representation(declared, names))
         except InputError as exc:
             sink.problem(exc.source, exc.message, exc.reason, entry)
 

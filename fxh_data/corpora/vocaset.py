@@ -100,6 +100,7 @@ class VOCASET(Corpus):
     name = "vocaset"
     layout = "VOCASET as distributed (data_verts.npy, subj_seq_to_idx.pkl, raw_audio_fixed.pkl, templates.pkl, a .ply)"
     space = CorpusSpace("m", 1.0, up="Y", front="Z")  # FLAME: y up, looking along +z
+    topology = "flame"  # FLAME's 5,023 vertices
     source_fps = SOURCE_FPS
     default_fps = DEFAULT_FPS
     split_presets = (VOCASET,)

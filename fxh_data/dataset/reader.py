@@ -6,6 +6,7 @@ Each shard is memory-mapped once; a sample's arrays are views into it at the man
 >>> ds = PreparedDataset("prepared/")
 >>> s = ds["F1_41"]
 >>> s.vertices.shape, s.audio.shape        # (T, V, 3) float32 normalised, (floor(T·16000/fps),) float32 16 kHz
+>>> s.motion                               # None; (T, C) float32 for a dataset of weights or parameters
 >>> s.audio_full.shape                     # (N,): the whole recording, of which s.audio is the aligned span
 >>> ds.split("train")                      # keys of the default preset's train split
 """
@@ -24,6 +25,7 @@ from fxh_data.dataset.remote import local_folder
 from fxh_data.dataset.shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 from fxh_data.errors import DatasetError
 from fxh_data.io.archive import file_kind
+from fxh_data.motion.representation import MOTION
 from fxh_data.prepare.normalize import SubjectStats, denormalise
 
 
@@ -40,16 +42,21 @@ class Sample:
     subject: str
     sentence: int | None  # the corpus' sentence id (BIWI 1–80); None where the corpus gives none
     emotion: int  # index into ``PreparedDataset.emotions`` (BIWI: 0 neutral, 1 expressive)
-    vertices: np.ndarray  # (T, V, 3) float32, normalised units (read-only view unless float16-encoded)
+    # (T, V, 3) float32, normalised units (read-only view unless float16-encoded); None for weights or parameters
+    vertices: np.ndarray | None
     # (floor(T·16000/fps),) float32 (T·640 at 25 fps), 16 kHz mono, as decoded (not standardised): the span
     # aligned with the frames
     audio: np.ndarray
-    template: np.ndarray  # (V, 3) float32, the subject's normalised template
+    # (V, 3) float32, the subject's normalised template; zeros (C,) for weights or parameters
+    template: np.ndarray
     framestats: np.ndarray | None  # (T, 4) float64, codetalker recipe only
     meta: SampleRecord  # the manifest's record
     # (N,) float32: the whole recording (the aligned span is its first samples); = audio for datasets of schema 1
     audio_full: np.ndarray
     intensity: int | None = None  # the emotion's intensity, where the corpus gives one
+    # (T, C) float32 weights or parameters in the order of ``PreparedDataset.manifest.motion.channels``
+    # (read-only view); None for vertices
+    motion: np.ndarray | None = None
 
 
 def _path_id(path: str) -> FileId | None:
@@ -313,13 +320,17 @@ class PreparedDataset:
         if rec is None:
             raise KeyError(key)
         members = rec.members
+        audio = self._array(rec.shard, members[AUDIO])
+        start, stop = rec.audio_aligned or (0, rec.audio_samples)
+        if MOTION in members:
+            motion = self._array(rec.shard, members[MOTION])
+            return Sample(key, rec.subject, rec.sentence, rec.emotion, None, audio[start:stop],
+                          np.zeros(motion.shape[1], np.float32), None, rec, audio, rec.intensity, motion)
         template = self.template(rec.subject)
         if OFFSETS in members:
             verts = self._array(rec.shard, members[OFFSETS]).astype(np.float32) + template
         else:
             verts = self._array(rec.shard, members[VERTICES])
         stats = self._array(rec.shard, members[FRAMESTATS]) if FRAMESTATS in members else None
-        audio = self._array(rec.shard, members[AUDIO])
-        start, stop = rec.audio_aligned or (0, rec.audio_samples)
         return Sample(key, rec.subject, rec.sentence, rec.emotion, verts, audio[start:stop], template, stats, rec,
                       audio, rec.intensity)

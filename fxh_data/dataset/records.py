@@ -22,8 +22,9 @@ from fxh_data.prepare.align import Alignment
 
 # How a staged scan's frames are stored, in the order planning prefers one of two copies of the
 # same sequence (a lossless archive of frames first, rows of a stack read in place last).
-CONTAINERS = ("tar", "tgz", "frames", "array", "rows")
+CONTAINERS = ("tar", "tgz", "frames", "array", "rows", "motion")
 ROWS = "rows"  # rows of a frame stack, read in place by stage 2: there is no staged copy to remove
+MOTION_CONTAINER = "motion"  # a (T, C) float32 motion of weights or parameters (Sink.stage_motion)
 
 
 # --- the report ------------------------------------------------------------------------------
@@ -92,7 +93,10 @@ class StagedScan(Record, what="staged scan"):
     frame stack read in place, container ``ROWS``, whose ``rows`` are the sequence's frames in
     order; ``rows`` is empty otherwise). ``split`` and ``fps`` are the corpus' ('' and 0 where it
     states none); ``first_frame``, the number of its first frame where its frames are numbered
-    (fxh_data.corpora.numbering; None for a whole-sequence array)."""
+    (fxh_data.corpora.numbering; None for a whole-sequence array). A motion of weights or
+    parameters (container ``MOTION_CONTAINER``) has no vertices (``vertices`` 0): ``file`` holds
+    (T, C) float32 in the order of its ``representation``'s channels, and ``source_order`` is the
+    source's column (0-based) of each of them where the source's order was another (None: the same)."""
 
     sequence: SequenceId = field(metadata={FLAT: True})
     source: str
@@ -104,6 +108,13 @@ class StagedScan(Record, what="staged scan"):
     split: str = ""
     fps: int = 0
     first_frame: int | None = None
+    representation: Representation | None = field(default=None, metadata={OMITTED: True})
+    source_order: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
+
+    @property
+    def motion(self) -> bool:
+        """Whether it is a motion of weights or parameters (not vertices)."""
+        return self.representation is not None
 
     @property
     def staged_copy(self) -> bool:
@@ -158,7 +169,9 @@ class StagedTask(Record, what="task marker"):
 @dataclass(frozen=True)
 class PlannedSample(Record, what="planned sample"):
     """A sequence planning decided to write: its scan and audio, their ``alignment``, the
-    ``shard`` it goes in (its index) and its ``emotion`` (an index into the dataset's emotions)."""
+    ``shard`` it goes in (its index) and its ``emotion`` (an index into the dataset's emotions);
+    for a motion whose declared channel order is not the dataset's (a custom set given in another
+    order), ``columns``: the staged motion's column of each of the dataset's channels."""
 
     sequence: SequenceId
     alignment: Alignment
@@ -166,6 +179,17 @@ class PlannedSample(Record, what="planned sample"):
     audio: StagedAudio
     shard: int = 0
     emotion: int = 0
+    columns: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
+
+    @property
+    def source_order(self) -> tuple[int, ...] | None:
+        """The source's column of each of the dataset's channels, where the source's order is not
+        the dataset's (None: the same, or no motion)."""
+        staged = self.scan.source_order
+        if self.columns is None:
+            return staged
+        order = tuple(self.columns) if staged is None else tuple(staged[c] for c in self.columns)
+        return None if order == tuple(range(len(order))) else order
 
     @property
     def key(self) -> str:
@@ -231,23 +255,33 @@ class SampleRecord(SampleInfo, what="sample"):
     """A sample's record in the manifest: ``SampleInfo``, the ``shard`` (file name) holding it and
     its ``members`` (member name, fxh_data.dataset.shards: VERTICES…, → ``Member``); ``first_frame``, the
     number of its first scan frame where the corpus numbers its frames (0, 1, 102…: absent for a
-    whole-sequence array and in datasets written before it was recorded)."""
+    whole-sequence array and in datasets written before it was recorded); ``source_order``, for a
+    motion of weights or parameters whose source file had its channels in another order: the
+    source's column (0-based) of each of the dataset's channels (absent where it was the same)."""
 
     shard: str
     members: dict[str, Member]
     first_frame: int | None = field(default=None, metadata={OMITTED: True})
+    source_order: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
+
+    def check(self, what: str) -> None:
+        if self.source_order is not None and sorted(self.source_order) != list(range(len(self.source_order))):
+            raise DatasetError(f"{what}: field 'source_order' is no order of columns 0–{len(self.source_order) - 1}")
 
 
 @dataclass(frozen=True, kw_only=True)
 class SampleMeta(SampleInfo, what="sample metadata"):
     """A sample's metadata member (``<key>.json`` in its shard): ``SampleInfo`` and what a reader
-    of the shard alone needs: ``fps``, ``sample_rate`` (16000), the normalisation ``recipe`` and
-    the ``vertex_encoding`` ('float32' or 'float16')."""
+    of the shard alone needs: ``fps``, ``sample_rate`` (16000), the normalisation ``recipe``, the
+    ``vertex_encoding`` ('float32' or 'float16') and, for a motion of weights or parameters, its
+    ``representation`` (the channel names in the order of the ``motion.npy`` columns; absent for
+    vertices)."""
 
     fps: int
     sample_rate: int
     recipe: str
     vertex_encoding: str
+    representation: Representation | None = field(default=None, metadata={OMITTED: True})
 
 
 @dataclass(frozen=True)
@@ -369,6 +403,26 @@ class Provenance(Record, what="provenance"):
     sequences: dict[str, dict]
 
 
+DERIVATIONS = ("decode", "fit")  # how a derived dataset's motion was made from its source's
+
+
+@dataclass(frozen=True, kw_only=True)
+class Derivation(Record, what="derivation"):
+    """The manifest's ``derivation``: how a dataset was made from another prepared dataset
+    (``fxh_data.prepare.derive``): the ``operation`` ('decode': weights or parameters to
+    vertices; 'fit': vertices to weights or parameters), the source dataset's
+    ``source_manifest_sha256``, the rig or model ``file`` used (as given) and its ``sha256``, the
+    ``options`` of the operation (JSON), and for a fit its ``residual``: per sample key, each
+    frame's residual (metres, RMS over the vertices); None for a decode."""
+
+    operation: str = field(metadata={CHOICES: DERIVATIONS})
+    source_manifest_sha256: str
+    file: str
+    sha256: str
+    options: dict
+    residual: dict[str, tuple[float, ...]] | None = field(default=None, metadata={OMITTED: True})
+
+
 @dataclass(frozen=True, kw_only=True)
 class Manifest(Record, what="manifest"):
     """A dataset's ``manifest.json`` (``schemas/manifest.schema.json`` says what each field
@@ -410,6 +464,8 @@ class Manifest(Record, what="manifest"):
     regions: RegionsRecord | None = field(default=None, metadata={OMITTED: True})
     # what the motion is (schema 4; None before: vertices of ``vertices``, see ``motion``)
     representation: Representation | None = field(default=None, metadata={OMITTED: True})
+    # how it was derived from another dataset (fxh-data decode / fit), None for a prepared corpus
+    derivation: Derivation | None = field(default=None, metadata={OMITTED: True})
     manifest_sha256: str
     # where it was read from (fxh_data.dataset.manifest.load_manifest): the folder, and the identity of the
     # file read (manifest.FileId) that a reader checks its build against; None for a manifest made otherwise

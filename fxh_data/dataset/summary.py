@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 from fxh_data.dataset.records import Manifest, SampleRecord
+from fxh_data.motion.channels import KNOWN_SETS, order_difference
 
 
 def _tally(samples: list[SampleRecord], fps: int) -> dict:
     frames = sum(s.frames for s in samples)
     return {"samples": len(samples), "frames": frames, "seconds": round(frames / fps, 2)}
+
+
+def channel_order(manifest: Manifest) -> list[dict] | None:
+    """Where a dataset's channels stand apart from their known set's canonical order (``name``,
+    ``position`` in the dataset, ``canonical`` position, 0-based); [] in that order; None for
+    vertices and for channels of no known order (a custom set)."""
+    r = manifest.motion
+    known = KNOWN_SETS.get(r.channel_set or "")
+    if r.is_vertices or known is None:
+        return None
+    return [{"name": n, "position": i, "canonical": c} for n, i, c in order_difference(r.channels, known)]
 
 
 def summarise(manifest: Manifest) -> dict:
@@ -30,6 +42,9 @@ def summarise(manifest: Manifest) -> dict:
         "recipe": manifest.normalisation.recipe,
         "vertex_encoding": manifest.vertex_encoding,
         "vertices": manifest.vertices,
+        "motion": manifest.motion.describe(),
+        "representation": manifest.motion.to_json(),
+        "channel_order": channel_order(manifest),  # out of the known set's canonical order (None: no such order)
         "fps": fps,
         "total": {**_tally(samples, fps), "shards": len(manifest.shards),
                   "bytes": sum(sh.size for sh in manifest.shards)},

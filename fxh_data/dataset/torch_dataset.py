@@ -21,7 +21,9 @@ GENERATOR_SEEDS = (-(2**63), 2**64 - 1)  # the seeds torch.Generator.manual_seed
 
 class TorchDataset(torch.utils.data.Dataset):
     """The samples of a prepared dataset (``split`` of ``preset``, default all of them), as dicts
-    of tensors (private copies, safe to modify): ``vertices`` (T, V, 3) float32, normalised units;
+    of tensors (private copies, safe to modify): ``vertices`` (T, V, 3) float32, normalised units
+    (for a dataset of weights or parameters its motion, (T, C) float32 in the manifest's channel
+    order, and ``template`` zeros (C,));
     ``audio`` float32, 16 kHz mono, not standardised: with ``audio="aligned"`` the span aligned
     with the frames, (⌊T·16000/fps⌋,), with ``audio="full"`` the whole recording that span begins
     (N,) (``Sample.audio_full``); ``template`` (V, 3) float32, normalised; ``subject`` (int, index
@@ -52,10 +54,11 @@ class TorchDataset(torch.utils.data.Dataset):
             raise IndexError(f"item {i} of a TorchDataset of {len(self.keys)} samples of {self.data.folder}")
         s = self.data[self.keys[i]]
         audio = s.audio if self.audio == "aligned" else s.audio_full
+        motion = s.vertices if s.motion is None else s.motion
         # Copies: tensors over read-only memory maps would be unsafe to write to.
         return {"key": s.key, "subject": self.subjects.index(s.subject), "emotion": s.emotion,
-                "intensity": NO_INTENSITY if s.intensity is None else s.intensity, "frames": s.vertices.shape[0],
-                "vertices": torch.from_numpy(np.array(s.vertices, dtype=np.float32)),
+                "intensity": NO_INTENSITY if s.intensity is None else s.intensity, "frames": motion.shape[0],
+                "vertices": torch.from_numpy(np.array(motion, dtype=np.float32)),
                 "audio": torch.from_numpy(np.array(audio, dtype=np.float32)),
                 "template": torch.from_numpy(np.array(s.template, dtype=np.float32))}
 
@@ -95,9 +98,9 @@ class Batch(PaddedBatch):
     intensity: torch.Tensor  # (B,) int64, -1 for none
     frames: torch.Tensor  # (B,) int64, T_b
     samples: torch.Tensor  # (B,) int64, N_b: the audio's own samples
-    vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b
+    vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b; (B, max T_b, C): channels
     audio: torch.Tensor  # (B, max N_b) float32, 16 kHz, zero past N_b
-    template: torch.Tensor  # (B, V, 3) float32, normalised units
+    template: torch.Tensor  # (B, V, 3) float32, normalised units; (B, C) zeros: channels
 
 
 def pad_collate(items: list[dict]) -> Batch:

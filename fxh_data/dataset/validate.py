@@ -41,6 +41,7 @@ from fxh_data.dataset.shards import (
 )
 from fxh_data.errors import DatasetError, InputError
 from fxh_data.faults import crash_point
+from fxh_data.motion.representation import MOTION, Representation
 from fxh_data.prepare.align import SAMPLE_RATE, samples_for
 from fxh_data.prepare.normalize import SubjectStats, denormalise, subject_stats
 from fxh_data.prepare.splits import BUILT_IN, GIVEN_SPLIT, make_splits, splits_for
@@ -93,6 +94,24 @@ def audio_faults(audio: np.ndarray) -> list[Fault]:
     if largest > AUDIO_BOUND:
         return [Fault(AUDIO, "out_of_range", f"|sample| up to {largest:.3g}, beyond the audio bound {AUDIO_BOUND} "
                       "(full scale is 1)")]
+    return []
+
+
+def motion_faults(motion: np.ndarray, representation: Representation) -> list[Fault]:
+    """The bounds of a sample's (T, C) float32 motion of weights or parameters: finite, and
+    within the ``representation``'s declared range where it declares one (compared in float32,
+    as stored: the first value outside names its channel and 0-based frame)."""
+    bad = np.argwhere(~np.isfinite(motion))
+    if len(bad):
+        t, c = (int(i) for i in bad[0])
+        return [Fault(MOTION, "non_finite", f"channel {representation.channels[c]!r}, frame {t}: non-finite value")]
+    if representation.range is not None:
+        low, high = (np.float32(b) for b in representation.range)
+        bad = np.argwhere((motion < low) | (motion > high))
+        if len(bad):
+            t, c = (int(i) for i in bad[0])
+            return [Fault(MOTION, "out_of_range", f"channel {representation.channels[c]!r}, frame {t}: weight "
+                          f"{motion[t, c].item()!r} is outside the declared range [{low:g}, {high:g}]")]
     return []
 
 
@@ -181,6 +200,7 @@ def validate(folder: str, jobs: int = 1, progress=None, checksums: bool = True, 
     templates = _check_templates(folder, manifest, rep)
     _check_files(folder, listed, rep)
     _check_counts_and_splits(manifest, samples, listed, rep)
+    _check_representation(manifest, rep)
     by_shard: dict[str, list[SampleRecord]] = {}
     for s in samples:
         by_shard.setdefault(s.shard, []).append(s)
@@ -229,6 +249,8 @@ def _check_templates(folder: str, m: Manifest, rep: Report) -> dict:
     except Exception as exc:  # zipfile/numpy raise several types
         rep.errors.append(f"{name}: unreadable ({exc})")
         return {}
+    if not m.motion.is_vertices:  # weights or parameters: no template mesh (templates.npz: faces (0, 3))
+        return arrays
     for subject in m.subjects:
         t = arrays.get(f"{subject}.normalised")
         if t is None or t.shape != (m.vertices, 3):
@@ -277,6 +299,24 @@ def _check_files(folder: str, shards: list[ShardEntry], rep: Report) -> None:
         size = os.path.getsize(os.path.join(folder, name))
         if size != listed[name].size:
             rep.errors.append(f"{name}: {size} bytes, manifest says {listed[name].size} (truncated or extended)")
+
+
+def _check_representation(m: Manifest, rep: Report) -> None:
+    """The representation against the manifest's other fields: vertices of its vertex count; for
+    weights and parameters no vertices, no normalisation, and every reordered sample's
+    ``source_order`` an order of the C channels."""
+    r = m.motion
+    if r.is_vertices:
+        if r.vertices != m.vertices:
+            rep.errors.append(f"{MANIFEST}: representation has {r.vertices} vertices, the manifest {m.vertices}")
+        return
+    if m.vertices != 0 or m.normalisation.recipe != "none" or m.vertex_encoding != "float32":
+        rep.errors.append(f"{MANIFEST}: a {r.kind} dataset has vertices 0, recipe none and float32 (it says "
+                          f"{m.vertices}, {m.normalisation.recipe}, {m.vertex_encoding})")
+    for s in m.samples:
+        if s.source_order is not None and len(s.source_order) != r.width:
+            rep.errors.append(f"{MANIFEST}: sample {s.key}: source_order of {len(s.source_order)} columns, the "
+                              f"representation has {r.width} channels")
 
 
 def _check_counts_and_splits(m: Manifest, samples: list[SampleRecord], shards: list[ShardEntry], rep: Report) -> None:
@@ -425,7 +465,7 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: Manifest, templ
                   values: bool = True) -> list[str]:
     """Headers, dtypes and shapes of a sample's arrays against the index; with ``values``, their
     contents too (finite, in range) and the metadata member."""
-    key, t, v = s.key, s.frames, m.vertices
+    key, t = s.key, s.frames
     errors: list[str] = []
     arrays: dict[str, np.ndarray] = {}
     for suffix, mem in s.members.items():
@@ -444,20 +484,10 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: Manifest, templ
             continue
         start = mem.data_offset
         arrays[suffix] = mm[start:start + mem.size - hlen].view(dtype).reshape(shape)
-    vname, want = vertex_member(m.vertex_encoding)
-    want_dtype = want.str
-    verts = arrays.get(vname)
-    if verts is None:
-        if not errors:
-            errors.append(f"{shard}: {key}: no {vname} member")
-    elif verts.shape != (t, v, 3) or verts.dtype.str != want_dtype:
-        errors.append(f"{shard}: {key}.{vname}: {verts.dtype.str} {verts.shape}, expected {want_dtype} ({t}, {v}, 3)")
+    if m.motion.is_vertices:
+        errors.extend(_check_vertices(shard, s, arrays, m, templates, values, errors))
     else:
-        template = templates.get(f"{s.subject}.normalised")
-        if template is not None and template.shape[0] != v:
-            errors.append(f"{shard}: {key}: {v} vertices, template {s.subject} has {template.shape[0]}")
-        elif values:
-            errors.extend(f"{shard}: {key}.{f.member}: {f.message}" for f in vertex_faults(vname, verts, template))
+        errors.extend(_check_motion(shard, key, arrays.get(MOTION), t, m.motion, values, errors))
     audio = arrays.get(AUDIO)
     if audio is not None:  # schema 2 keeps the whole recording, schema 1 the aligned span only
         n = s.audio_samples_original if m.schema_version >= 2 else samples_for(t, m.fps)
@@ -481,10 +511,55 @@ def _check_sample(mm: np.memmap, shard: str, s: SampleRecord, m: Manifest, templ
         return errors + [f"{shard}: {key}.{META}: not valid JSON ({exc})"]
     except DatasetError as exc:
         return errors + [str(exc)]
+    channels = None if m.motion.is_vertices else m.motion
     expected = SampleMeta(**s.shared(), fps=m.fps, sample_rate=SAMPLE_RATE, recipe=m.normalisation.recipe,
-                          vertex_encoding=m.vertex_encoding)
+                          vertex_encoding=m.vertex_encoding, representation=channels)
     for name in SampleMeta.__dataclass_fields__:
         got, want = getattr(meta, name), getattr(expected, name)
-        if got != want:
+        if name == "representation" and got != want:
+            errors.append(f"{shard}: {key}.{META}: {_representation_difference(got, want)}")
+        elif got != want:
             errors.append(f"{shard}: {key}.{META}: {name} = {got!r}, manifest says {want!r}")
     return errors
+
+
+def _representation_difference(got: Representation | None, want: Representation | None) -> str:
+    """How a metadata member's representation differs from the manifest's, in one line: the first
+    channel whose name or place differs, else both descriptions."""
+    if got is not None and want is not None and got.channels is not None and want.channels is not None:
+        for i, (a, b) in enumerate(zip(got.channels, want.channels, strict=False)):
+            if a != b:
+                return (f"channel {i} is {a!r}, the manifest's channel {i} is {b!r} (its channel names or their "
+                        "order differ from the manifest's)")
+        if len(got.channels) != len(want.channels):
+            return f"{len(got.channels)} channels, the manifest's representation has {len(want.channels)}"
+    shown = [r.describe() if r is not None else "none" for r in (got, want)]
+    return f"representation {shown[0]}, the manifest's is {shown[1]}"
+
+
+def _check_vertices(shard: str, s: SampleRecord, arrays: dict[str, np.ndarray], m: Manifest, templates: dict,
+                    values: bool, found: list[str]) -> list[str]:
+    """A sample's vertex member: (T, V, 3) of the vertex encoding's dtype, V the template's; with
+    ``values``, within the normalised bounds (``vertex_faults``)."""
+    key, t, v = s.key, s.frames, m.vertices
+    vname, want = vertex_member(m.vertex_encoding)
+    verts = arrays.get(vname)
+    if verts is None:
+        return [] if found else [f"{shard}: {key}: no {vname} member"]
+    if verts.shape != (t, v, 3) or verts.dtype.str != want.str:
+        return [f"{shard}: {key}.{vname}: {verts.dtype.str} {verts.shape}, expected {want.str} ({t}, {v}, 3)"]
+    template = templates.get(f"{s.subject}.normalised")
+    if template is not None and template.shape[0] != v:
+        return [f"{shard}: {key}: {v} vertices, template {s.subject} has {template.shape[0]}"]
+    return [f"{shard}: {key}.{f.member}: {f.message}" for f in vertex_faults(vname, verts, template)] if values else []
+
+
+def _check_motion(shard: str, key: str, motion: np.ndarray | None, t: int, r: Representation, values: bool,
+                  found: list[str]) -> list[str]:
+    """A sample's ``MOTION`` member: (T, C) <f4 with C the representation's channels; with
+    ``values``, within its bounds (``motion_faults``)."""
+    if motion is None:
+        return [] if found else [f"{shard}: {key}: no {MOTION} member"]
+    if motion.shape != (t, r.width) or motion.dtype.str != "<f4":
+        return [f"{shard}: {key}.{MOTION}: {motion.dtype.str} {motion.shape}, expected <f4 ({t}, {r.width})"]
+    return [f"{shard}: {key}.{f.member}: {f.message}" for f in motion_faults(motion, r)] if values else []

@@ -12,6 +12,7 @@ from fxh_data import __version__
 from fxh_data.corpora import get_corpus, natural_key
 from fxh_data.dataset.records import Ignored, RegionList, RegionsRecord, StagedTask, VertexSubsetRecord, WrittenShard
 from fxh_data.dataset.shards import vertex_member
+from fxh_data.motion.representation import Representation
 from fxh_data.prepare.align import SAMPLE_RATE
 from fxh_data.prepare.options import PrepareOptions
 from fxh_data.prepare.plan import Plan
@@ -21,9 +22,11 @@ from fxh_data.prepare.subset import REGION_ARRAY
 
 TEMPLATES = "templates.npz"
 FORMAT = "fxh-dataset"
+# 4: the motion's ``representation`` (vertices of a named topology, weights or parameters of named
+# channels in ``motion.npy``), a derived dataset's ``derivation``;
 # 3: free sequence names, optional sentence and intensity, the emotion an index into ``emotions``;
 # 2: audio.npy holds the whole recording, the aligned span recorded
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 
 def build_manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, shard_records: list[WrittenShard],
@@ -55,6 +58,15 @@ def build_manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, s
                              "vertices": plan.templates[subject].vertices,
                              "samples": sum(1 for e in samples if e.subject == subject),
                              "space": None if plan.spaces.get(subject) is None else plan.spaces[subject].to_json()}
+    stats = {k: plan.stats[k].to_json() for k in subjects}
+    if plan.channels:  # no template, no statistics: each subject of the samples, without a mesh
+        subjects = {subject: {"template_source": "", "vertices": 0,
+                              "samples": sum(1 for e in samples if e.subject == subject), "space": None}
+                    for subject in sorted({e.subject for e in samples}, key=natural_key)}
+        stats = {}
+    representation = plan.representation or Representation.vertices_of(0)
+    vertices = (samples[0].members[vertex_member(opts.vertex_dtype)[0]].shape[1]
+                if samples and not plan.channels else 0)
     spaces = {json.dumps(v["space"]) for v in subjects.values()}
     return {
         "format": FORMAT,
@@ -66,13 +78,12 @@ def build_manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, s
         "source_fps": opts.source_fps,
         "sample_rate": SAMPLE_RATE,
         "samples_per_frame": SAMPLE_RATE // opts.fps if SAMPLE_RATE % opts.fps == 0 else SAMPLE_RATE / opts.fps,
-        "vertices": samples[0].members[vertex_member(opts.vertex_dtype)[0]].shape[1] if samples else 0,
+        "vertices": vertices,
         "vertex_encoding": opts.vertex_dtype,
         "float16_max_error": max(f16) if f16 else None,
         # the dataset's units and axes where its subjects share them (else null: see each subject's)
         "space": json.loads(next(iter(spaces))) if len(spaces) == 1 else None,
-        "normalisation": {"recipe": opts.recipe,
-                          "subjects": {k: plan.stats[k].to_json() for k in subjects}},
+        "normalisation": {"recipe": opts.recipe, "subjects": stats},
         "alignment": {"tolerance_s": opts.tolerance_s, "allow_misaligned": opts.allow_misaligned,
                       "crop": "T = min(scan frames, floor(audio samples · fps / 16000)); audio cropped to "
                                "floor(T · 16000 / fps) samples",
@@ -92,10 +103,13 @@ def build_manifest(task_plan: TaskPlan, markers: list[StagedTask], plan: Plan, s
         "ignored": [r.to_json() for r in ignored],
         "provenance": {
             "inputs": [i.to_json() for i in inputs],
-            "sequences": {k: {"scan": s.scan.source, "audio": s.audio.source,
-                              "template": plan.templates[s.sequence.subject].source} for k, s in by_key.items()},
+            # a motion of weights or parameters: its file ("motion"), and no template
+            "sequences": {k: {"motion": s.scan.source, "audio": s.audio.source} if s.scan.motion else
+                          {"scan": s.scan.source, "audio": s.audio.source,
+                           "template": plan.templates[s.sequence.subject].source} for k, s in by_key.items()},
         },
         **_selection_json(plan, subjects),
+        "representation": representation.to_json(),
     }
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from fxh_data.corpora import get_corpus
 from fxh_data.dataset.manifest import MANIFEST, manifest_record, seal
@@ -127,6 +127,8 @@ def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[s
         os.makedirs(os.path.join(work, sub), exist_ok=True)
     markers = _run_stage1(task_plan, opts, work)
     plan = make_plan(task_plan, markers, opts, work, declared, selection or VertexSelection())
+    if plan.channels:  # weights and parameters are stored as read: no normalisation, float32
+        opts = replace(opts, recipe="none", vertex_dtype="float32")
     assign_shards(plan, opts)
     templates = template_arrays(plan)
     templates_npz = npz_bytes(templates)

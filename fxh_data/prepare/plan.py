@@ -49,6 +49,8 @@ from fxh_data.dataset.records import (
 from fxh_data.dataset.shards import member_size, tar_bytes, vertex_member
 from fxh_data.dataset.validate import template_fault
 from fxh_data.errors import InputError
+from fxh_data.motion.channels import ChannelSet, order_into
+from fxh_data.motion.representation import UNNAMED_TOPOLOGY, Representation
 from fxh_data.prepare.align import CAPTURE_RATES, SAMPLE_RATE, align, rate_hint
 from fxh_data.prepare.normalize import SubjectStats, normalise, subject_stats
 from fxh_data.prepare.options import PrepareOptions
@@ -90,6 +92,13 @@ class Plan:
     regions: dict[str, np.ndarray] | None = None  # region name → indices into the kept vertices
     mesh_faces: tuple[int, int] = (0, 0)  # faces of the first template's mesh: all of them, and those kept
     metas: dict[str, bytes] = field(default_factory=dict)  # by sample key: its metadata member (assign_shards)
+    # what the samples' motion is: that of the first sample planned (None: no sample)
+    representation: Representation | None = None
+
+    @property
+    def channels(self) -> bool:
+        """Whether the dataset's motion is weights or parameters (channels), not vertices."""
+        return self.representation is not None and not self.representation.is_vertices
 
 
 def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptions, work: str,
@@ -159,6 +168,7 @@ def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptio
 
     broken = sorted({r.source for r in plan.rejected if r.reason == "unreadable" and ":" not in r.source})
     damaged = f" (damaged input: {', '.join(broken)})" if broken else ""
+    topology = get_corpus(opts.corpus).topology or UNNAMED_TOPOLOGY
     sequences = set(scans) | set(audio) | {s for s, _ in problems}  # the first of equal ids stays: a scan's identity
     plan.n_sequences = len(sequences)
     keys: dict[str, SequenceId] = {}
@@ -191,12 +201,12 @@ def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptio
             skip("duplicate", f"{seq.subject} {seq.seq} has the sample key {seq.key} of {other.subject} {other.seq}, "
                  "which is used")
             continue
-        if seq.subject not in plan.templates:
+        if not scan.motion and seq.subject not in plan.templates:
             reason, message = template_error.get(seq.subject,
                                                  ("missing_template", f"no template {seq.subject} found"))
             skip(reason, message)
             continue
-        t_vertices = plan.templates[seq.subject].vertices
+        t_vertices = 0 if scan.motion else plan.templates[seq.subject].vertices
         if scan.vertices != t_vertices:
             skip("vertex_count", f"scan has {scan.vertices} vertices, template {seq.subject} has {t_vertices}",
                  scan.source)
@@ -217,12 +227,46 @@ def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptio
                  f"{al.scan_frames / opts.fps:.3f} s (mismatch {al.mismatch_s:+.3f} s > {opts.tolerance_s} s){hint}",
                  sound.source)
             continue
-        plan.samples.append(PlannedSample(seq, al, scan, sound))
+        rep = scan.representation or Representation.vertices_of(scan.vertices, topology)
+        plan.representation = plan.representation or rep
+        try:
+            columns = _columns(plan.representation, rep, scan.source)
+        except InputError as exc:
+            skip(exc.reason, exc.message, scan.source)
+            continue
+        plan.samples.append(PlannedSample(seq, al, scan, sound, columns=columns))
+    if plan.representation is not None and plan.representation.is_vertices:  # the vertices kept, named
+        kept = plan.representation.vertices if plan.keep is None else len(plan.keep)
+        plan.representation = Representation.vertices_of(kept, topology if plan.keep is None else UNNAMED_TOPOLOGY)
     vocabulary = get_corpus(opts.corpus).emotions
     plan.emotions = (list(vocabulary) if vocabulary is not None
                      else sorted({s.sequence.emotion for s in plan.samples}))
     plan.samples = [replace(s, emotion=plan.emotions.index(s.sequence.emotion)) for s in plan.samples]
     return plan
+
+
+def _columns(dataset: Representation, rep: Representation, source: str) -> tuple[int, ...] | None:
+    """Whether a sample's motion ``rep`` fits the ``dataset``'s representation (that of the first
+    sample planned): None where it is the same (or both are vertices: the template checks see to
+    their count); for the same channels declared in another order (a custom set), the sample's
+    column of each of the dataset's channels. InputError (reason 'representation', one line) for
+    any other representation."""
+    if dataset == rep or (dataset.is_vertices and rep.is_vertices):
+        return None
+    if dataset.kind == rep.kind and not dataset.is_vertices:
+        same = replace(rep, channels=dataset.channels) == dataset
+        try:
+            columns = order_into(rep.channels, ChannelSet(dataset.channel_set or dataset.model, dataset.channels),
+                                 source)
+        except InputError as exc:
+            if same:
+                raise InputError(source, f"{exc.message}, the dataset's channels (those of its first sample)",
+                                 "representation") from None
+        else:
+            if same:
+                return tuple(columns)
+    raise InputError(source, f"its motion is {rep.describe()}, the dataset's (its first sample's) is "
+                     f"{dataset.describe()}; a dataset has one representation", "representation")
 
 
 def _pick(cands: list[S], plan: Plan, order: Callable[[S], tuple | str]) -> S | None:
@@ -243,10 +287,11 @@ def sample_info(s: PlannedSample) -> SampleInfo:
                       audio_samples_original=al.audio_samples, mismatch_s=al.mismatch_s)
 
 
-def sample_json(s: PlannedSample, opts: PrepareOptions) -> bytes:
-    """A sample's metadata member (``<key>.json``): its ``SampleMeta``, compact, keys sorted."""
+def sample_json(s: PlannedSample, opts: PrepareOptions, representation: Representation | None = None) -> bytes:
+    """A sample's metadata member (``<key>.json``): its ``SampleMeta``, compact, keys sorted;
+    ``representation``: the dataset's, for a motion of weights or parameters (None for vertices)."""
     meta = SampleMeta(**sample_info(s).shared(), fps=opts.fps, sample_rate=SAMPLE_RATE, recipe=opts.recipe,
-                      vertex_encoding=opts.vertex_dtype)
+                      vertex_encoding=opts.vertex_dtype, representation=representation)
     return json.dumps(meta.to_json(), sort_keys=True, separators=(",", ":")).encode()
 
 
@@ -254,7 +299,9 @@ def _member_sizes(s: PlannedSample, opts: PrepareOptions, meta: bytes, keep: np.
     """The data sizes (bytes) of a sample's shard members, its metadata member ``meta`` last."""
     t, v = s.alignment.frames, s.scan.vertices if keep is None else len(keep)
     _, vdtype = vertex_member(opts.vertex_dtype)
-    sizes = [member_size(vdtype, (t, v, 3)), member_size(np.float32, (s.alignment.audio_samples,))]
+    motion = (member_size(np.float32, (t, s.scan.representation.width)) if s.scan.motion
+              else member_size(vdtype, (t, v, 3)))
+    sizes = [motion, member_size(np.float32, (s.alignment.audio_samples,))]
     if opts.recipe == "codetalker":
         sizes.append(member_size(np.float64, (t, 4)))
     return sizes + [len(meta)]
@@ -266,7 +313,7 @@ def assign_shards(plan: Plan, opts: PrepareOptions) -> None:
     shard, used = 0, 0
     samples = []
     for s in plan.samples:
-        plan.metas[s.key] = sample_json(s, opts)
+        plan.metas[s.key] = sample_json(s, opts, plan.representation if plan.channels else None)
         size = tar_bytes(_member_sizes(s, opts, plan.metas[s.key], plan.keep))
         if used and used + size > opts.shard_bytes:
             shard, used = shard + 1, 0

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,6 +36,7 @@ from fxh_data.corpora import (
 )
 from fxh_data.corpora.numbering import frame_run
 from fxh_data.dataset.records import (
+    MOTION_CONTAINER,
     ROWS,
     Ignored,
     InputFile,
@@ -46,8 +46,8 @@ from fxh_data.dataset.records import (
     StagedTask,
     StagedTemplate,
 )
-from fxh_data.dataset.shards import npy_header, read_npy_header
-from fxh_data.errors import InputError
+from fxh_data.dataset.shards import npy_header
+from fxh_data.errors import DatasetError, InputError
 from fxh_data.faults import crash_point
 from fxh_data.io.archive import (
     ArchiveReader,
@@ -63,7 +63,10 @@ from fxh_data.io.atomic import npz_bytes, replacing, write_bytes, write_json
 from fxh_data.io.audio import open_array, open_audio
 from fxh_data.io.mesh import read_mesh
 from fxh_data.io.names import safe_text
+from fxh_data.io.npz import npy_view
 from fxh_data.io.safe_pickle import load_restricted
+from fxh_data.motion.channels import ChannelSet, order_into
+from fxh_data.motion.representation import Representation
 
 SYNTHETIC_MARKER = "fxh-synthetic.json"
 _SMALL_BATCH = 64
@@ -317,7 +320,7 @@ class _Stager:
 
     def array_sequence(self, entry: Entry, label: str, data: bytes) -> None:
         """A whole sequence as one .npy, (T, 3V) or (T, V, 3), as the trainers' layout stores it."""
-        arr = _npy_view(data, label)
+        arr = npy_view(data, label)
         if arr.ndim == 2 and arr.shape[1] % 3 == 0:
             arr = arr.reshape(arr.shape[0], -1, 3)
         if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.dtype.kind != "f":
@@ -386,6 +389,51 @@ class _Stager:
         self.record.scans.append(StagedScan(entry.sequence, label, ROWS, len(rows), int(stack.shape[1]),
                                             os.path.abspath(path), tuple(rows), entry.split, entry.fps, first_frame))
 
+    def stage_motion(self, entry: Entry, label: str, motion: np.ndarray, names: tuple[str, ...],
+                     representation: Representation) -> None:
+        """A (T, C) motion of weights or parameters (``fxh_data.corpora.Sink.stage_motion``): its
+        columns matched to ``representation``'s channels by name, every value checked (finite in
+        float32; within the declared range), staged as (T, C) float32 in the channels' order.
+        InputError (one line naming ``label`` and, for a value, the channel and the 0-based frame)."""
+        try:
+            representation.check("its declared representation")
+        except DatasetError as exc:
+            raise InputError(label, str(exc), "unreadable") from None
+        if representation.is_vertices:
+            raise InputError(label, "a motion of vertices is staged as frames, not as channels", "unreadable")
+        arr = np.asarray(motion)
+        if arr.ndim != 2 or arr.dtype.kind not in "fiu" or len(arr) == 0:
+            raise InputError(label, f"motion {arr.dtype} {arr.shape}: expected (T, C) numbers, T ≥ 1", "unreadable")
+        if arr.shape[1] != len(names):
+            raise InputError(label, f"motion has {arr.shape[1]} columns but {len(names)} channel names are given",
+                             "unreadable")
+        target = ChannelSet(representation.channel_set or representation.model, representation.channels)
+        order = order_into(list(names), target, label)
+        source = arr[:, order]  # the channels' order; (T, C) of the bytes read
+        with np.errstate(over="ignore", invalid="ignore"):
+            staged = source.astype("<f4")
+        bad = np.argwhere(~np.isfinite(staged))
+        if len(bad):
+            t, c = (int(i) for i in bad[0])
+            what = "not finite" if not np.isfinite(source[t, c]) else "beyond float32"
+            raise InputError(label, f"channel {names[order[c]]!r}, frame {t}: value {source[t, c].item()!r} is {what}",
+                             "non_finite")
+        if representation.range is not None:
+            low, high = representation.range
+            bad = np.argwhere((source < low) | (source > high))
+            if len(bad):
+                t, c = (int(i) for i in bad[0])
+                raise InputError(label, f"channel {names[order[c]]!r}, frame {t}: weight {source[t, c].item()!r} "
+                                 f"is outside the declared range [{low:g}, {high:g}]", "out_of_range")
+        final = os.path.join(self.work, "raw", f"{entry.sequence.key}.{_item_id(label)}.npy")
+        write_bytes(final, npy_header(np.float32, staged.shape) + staged.tobytes(), durable=False)
+        self.staged.append(final)
+        moved = tuple(order) != tuple(range(len(order)))
+        self.record.scans.append(StagedScan(entry.sequence, label, MOTION_CONTAINER, len(staged), 0,
+                                            os.path.relpath(final, self.work), split=entry.split, fps=entry.fps,
+                                            representation=representation,
+                                            source_order=tuple(order) if moved else None))
+
     def _stage_audio(self, entry: Entry, label: str, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
         never whole in memory. Its header goes first with length 0 and is rewritten in place at
@@ -425,23 +473,6 @@ class _Stager:
         (self.record.topologies if topology else self.record.templates).append(
             StagedTemplate(subject, label, len(verts), 0 if faces is None else len(faces),
                            os.path.relpath(final, self.work)))
-
-
-_NPY_HEAD = 1 << 16  # the longest header an .npy of any real array needs, with room to spare
-
-
-def _npy_view(data, label: str) -> np.ndarray:
-    """A ``.npy`` held in memory as a read-only view of its bytes: the shape its header claims is
-    checked against the bytes that are really there before anything is allocated."""
-    try:
-        _, dtype, shape, fortran, offset = read_npy_header(bytes(data[:_NPY_HEAD]))
-    except (ValueError, EOFError, SyntaxError) as exc:
-        raise InputError(label, f"not a readable .npy ({exc})", "unreadable") from None
-    count = math.prod(shape)
-    if offset + count * dtype.itemsize != len(data):
-        raise InputError(label, f"the .npy header claims {shape} {dtype} ({count * dtype.itemsize} bytes) but "
-                         f"{len(data) - offset} bytes follow it", "unreadable")
-    return np.frombuffer(data, dtype, count, offset).reshape(shape, order="F" if fortran else "C")
 
 
 def marker_path(work: str, task: Task) -> str:

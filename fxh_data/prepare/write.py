@@ -14,9 +14,10 @@ import numpy as np
 
 from fxh_data.dataset.records import Member, PlannedSample, SampleRecord, Skipped, StagedScan, WrittenShard
 from fxh_data.dataset.shards import AUDIO, FRAMESTATS, META, SHARD_PATTERN, ShardWriter, vertex_member
-from fxh_data.dataset.validate import sample_faults
+from fxh_data.dataset.validate import audio_faults, motion_faults, sample_faults
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_json
+from fxh_data.motion.representation import MOTION, Representation
 from fxh_data.prepare.folder import read_record, shard_record_path
 from fxh_data.prepare.normalize import SubjectStats, frame_stats, normalise
 from fxh_data.prepare.options import PrepareOptions
@@ -45,7 +46,7 @@ def write_shards(plan: Plan, opts: PrepareOptions, work: str, out: str, template
         todo.append((i, samples))
     total = sum(s.alignment.frames for _, samples in todo for s in samples)
     calls = {i: (i, samples, [plan.metas[s.key] for s in samples], plan.stats, templates, opts, work, out, plan_hash,
-                 plan.keep) for i, samples in todo}
+                 plan.keep, plan.representation if plan.channels else None) for i, samples in todo}
     with Progress("write", total, "frames", opts.progress, opts.jobs) as bar:
         records.update(run_jobs(bar, opts.jobs, write_shard, calls))
     return [records[i] for i in range(n_shards)]
@@ -93,15 +94,47 @@ def _encoded_vertices(raw: np.ndarray, t: int, st: SubjectStats, per_frame: np.n
     return out
 
 
+def _motion(s: PlannedSample, work: str, step: int, t: int) -> np.ndarray:
+    """The first t kept frames (every ``step``-th) of a staged motion, (t, C) float32 in the
+    dataset's channel order (``PlannedSample.columns``)."""
+    frames = np.load(os.path.join(work, s.scan.file), mmap_mode="r", allow_pickle=False)[::step][:t]
+    return np.ascontiguousarray(frames if s.columns is None else frames[:, list(s.columns)], dtype="<f4")
+
+
+def _write_motion(writer: ShardWriter, s: PlannedSample, meta: bytes, representation: Representation,
+                  opts: PrepareOptions, work: str, shard: str, skipped: list[Skipped], progress) -> SampleRecord | None:
+    """A sample of weights or parameters into ``writer``: its ``MOTION``, audio and metadata
+    members; None (and the sample in ``skipped``) where validate's bounds refuse its content."""
+    t = s.alignment.frames
+    motion = _motion(s, work, opts.frame_step, t)
+    audio = np.load(os.path.join(work, s.audio.file), mmap_mode="r")
+    faults = motion_faults(motion, representation) + audio_faults(audio)
+    if progress:
+        progress(t)
+    if faults:
+        f = faults[0]
+        skipped.append(Skipped(s.key, s.sequence.subject, s.sequence.seq, f.reason,
+                               f"{f.member}: {f.message}; validate would refuse it, not written",
+                               s.audio.source if f.member == AUDIO else s.scan.source))
+        return None
+    members = {MOTION: writer.add_array(f"{s.key}.{MOTION}", np.float32, motion.shape, [motion]),
+               AUDIO: writer.add_array(f"{s.key}.{AUDIO}", np.float32, audio.shape, [audio]),
+               META: writer.add(f"{s.key}.{META}", len(meta), [meta])}
+    return SampleRecord(**sample_info(s).shared(), shard=shard, members=members, first_frame=s.scan.first_frame,
+                        source_order=s.source_order)
+
+
 def write_shard(index: int, samples: list[PlannedSample], metas: list[bytes], stats: dict[str, SubjectStats],
                 templates: dict[str, np.ndarray], opts: PrepareOptions, work: str, out: str, plan_hash: str,
-                keep: np.ndarray | None = None, progress=None) -> WrittenShard:
+                keep: np.ndarray | None = None, representation: Representation | None = None,
+                progress=None) -> WrittenShard:
     """Write one shard (atomically) and its resume record; returns the record. ``metas``: each
     sample's metadata member (``plan.sample_json``), ``templates``: the arrays of templates.npz. A sample whose
     content validate would refuse (``fxh_data.dataset.validate.sample_faults``: vertices beyond the
     normalised bound, non-finite or out-of-range audio, …) is not written: the record lists it as
     skipped, with the first fault as its reason. ``keep``: the vertices kept of every frame (sorted
-    indices; None: all)."""
+    indices; None: all). ``representation``: the dataset's, where its samples are motions of
+    weights or parameters (the ``MOTION`` member, (T, C) float32; None for vertices)."""
     name = SHARD_PATTERN.format(index)
     writer = ShardWriter(os.path.join(out, name))
     vname, vdtype = vertex_member(opts.vertex_dtype)
@@ -110,6 +143,11 @@ def write_shard(index: int, samples: list[PlannedSample], metas: list[bytes], st
     max_err = [0.0]
     try:
         for s, meta in zip(samples, metas, strict=True):
+            if representation is not None:
+                entry = _write_motion(writer, s, meta, representation, opts, work, name, skipped, progress)
+                if entry is not None:
+                    entries.append(entry)
+                continue
             st = stats[s.sequence.subject]
             t = s.alignment.frames
             raw = _raw_frames(s.scan, work, opts.frame_step, t, keep)
