@@ -355,3 +355,23 @@ def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarra
 
     edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
     return np.where(inside, plane, edges).min(1)
+
+
+def weights_table(folder: str, sequences: dict[tuple[str, str], np.ndarray], names: tuple[str, ...],
+                  fps: int = 25, splits: dict[tuple[str, str], str] | None = None) -> str:
+    """A table corpus of weights of a custom channel set by hand: per (subject, sequence) its
+    (T, C) weights as an .npy, a wav of T frames' length, the channel names in ``names.txt``, the
+    split where ``splits`` names one; returns LIST.csv's path."""
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, "names.txt"), "w") as f:
+        f.write("\n".join(names) + "\n")
+    rows = ["subject,sequence,motion,channels,channel_set,audio,fps,split"]
+    for i, ((subject, seq), weights) in enumerate(sorted(sequences.items())):
+        np.save(os.path.join(folder, f"{subject}_{seq}.npy"), weights)
+        sf.write(os.path.join(folder, f"{subject}_{seq}.wav"), noise_audio(len(weights) / fps, 16000, seed=i), 16000)
+        split = (splits or {}).get((subject, seq), "")
+        rows.append(f"{subject},{seq},{subject}_{seq}.npy,names.txt,custom,{subject}_{seq}.wav,{fps},{split}")
+    path = os.path.join(folder, "LIST.csv")
+    with open(path, "w") as f:
+        f.write("\n".join(rows) + "\n")
+    return path
