@@ -75,8 +75,9 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
     (T,) (metres, RMS over the vertices), recorded per sample in the manifest's
     ``derivation.residual`` (then ``derivation.residual`` is None as given). A vertex dataset
     needs each subject's rest mesh, ``template(subject)`` (V, 3) in the transform's units, and
-    may share ``faces`` (F, 3) (None: none); its recipe is ``none`` (stored as given). ``derivation`` is recorded as the manifest's ``derivation`` (its
-    ``source_manifest_sha256`` must be ``source``'s). ``shard_bytes``: the largest shard (default
+    may share ``faces`` (F, 3) (None: none); its recipe is ``none`` (stored as given).
+    ``derivation`` is recorded as the manifest's ``derivation`` (its ``source_manifest_sha256``
+    must be ``source``'s). ``shard_bytes``: the largest shard (default
     the source's largest, at least prepare's default); ``jobs``: shards written at once.
 
     A sample whose motion breaks validate's bounds (non-finite, a weight outside the declared
