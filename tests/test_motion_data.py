@@ -384,21 +384,37 @@ def test_a_schema_3_manifest_may_not_carry_a_representation(prepared_copy):
                                               f"'vertices', 'topology': 'biwi', 'vertices': {m['vertices']}}}"]
 
 
-def test_flame_parameters_from_diffposetalk_npz_files(tmp_path):
+def test_flame_parameters_from_diffposetalk_npz_files(tmp_path, capsys):
+    """exp (T, 50), pose (T, 6) and shape (T, 100) (the same every frame) per row: the motion is
+    exp then pose, FLAME's channel names; each subject's shape is kept once in templates.npz; a row
+    whose pose has the wrong width, or whose shape differs from its subject's, costs its row."""
     folder = str(tmp_path / "corpus")
     os.makedirs(folder)
     rng = np.random.default_rng(3)
     exp, pose = rng.normal(0, 1, (20, 50)).astype(np.float32), rng.normal(0, 0.1, (20, 6)).astype(np.float32)
-    np.savez(os.path.join(folder, "a.npz"), exp=exp, pose=pose, shape=np.zeros((20, 100), np.float32))
-    np.savez(os.path.join(folder, "b.npz"), exp=exp, pose=np.zeros((20, 9), np.float32))
-    rows = [{"subject": "S1", "sequence": seq, "motion": f"{seq}.npz", "kind": "flame", "flame_version": "2023",
-             "audio": _audio(folder, seq, 0.4), "fps": SOURCE_FPS} for seq in ("a", "b")]
+    shapes = {"S1": rng.normal(0, 1, 100).astype(np.float32), "S2": rng.normal(0, 1, 100).astype(np.float32)}
+    np.savez(os.path.join(folder, "a.npz"), exp=exp, pose=pose, shape=np.tile(shapes["S1"], (20, 1)))
+    np.savez(os.path.join(folder, "b.npz"), exp=exp, pose=np.zeros((20, 9), np.float32), shape=shapes["S1"])
+    np.savez(os.path.join(folder, "c.npz"), exp=exp, pose=pose, shape=shapes["S2"])  # not S1's shape
+    np.savez(os.path.join(folder, "d.npz"), exp=exp, pose=pose, shape=shapes["S2"])
+    rows = [{"subject": subject, "sequence": seq, "motion": f"{seq}.npz", "kind": "flame", "flame_version": "2023",
+             "audio": _audio(folder, seq, 0.4), "fps": SOURCE_FPS}
+            for subject, seq in (("S1", "a"), ("S1", "b"), ("S1", "c"), ("S2", "d"))]
     out = str(tmp_path / "ds")
     m = prepare([_table(folder, rows)], out, PrepareOptions(**OPTS)).manifest
-    assert m.motion == Representation.flame("2023", 50, ("global", "jaw"))
+    assert m.motion == Representation.flame("2023", 50, ("global", "jaw"), shape=100)
     assert m.motion.channels == flame_channels(50, ("global", "jaw"))
     assert [(s.key, s.reason, s.message) for s in m.skipped] == [
         ("S1_S_b", "unreadable", "array 'pose' (20, 9): pose global+jaw keeps 6 numbers per frame of the 20 frames "
-         "of exp, expected (20, 6)")]
-    np.testing.assert_array_equal(PreparedDataset(out)["S1_S_a"].motion, np.concatenate([exp, pose], 1)[::2])
+         "of exp, expected (20, 6)"),
+        ("S1_S_c", "representation", "its FLAME shape differs from that of S1's first sample S1_S_a; a subject has "
+         "one shape")]
+    ds = PreparedDataset(out)
+    np.testing.assert_array_equal(ds["S1_S_a"].motion, np.concatenate([exp, pose], 1)[::2])
+    for subject, shape in shapes.items():
+        np.testing.assert_array_equal(ds.shape(subject), shape)
     assert validate(out).ok
+    assert data_main(["inspect", out]) == 0
+    assert capsys.readouterr().out.splitlines()[1:3] == [
+        "motion: parameters: FLAME 2023, exp 50, pose global+jaw (56 numbers), shape 100",
+        "channels: exp_000, exp_001, exp_002, exp_003, exp_004, exp_005, exp_006, exp_007 and 48 more"]

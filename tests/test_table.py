@@ -21,6 +21,7 @@ import zlib
 
 import numpy as np
 import pytest
+import soundfile as sf
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from kit import (
@@ -37,13 +38,16 @@ from kit import (
 )
 
 from fxh_cli.data import main as data_main
+from fxh_data.corpora.table import MAX_NAMES_BYTES
 from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.dataset.shards import npy_header, read_npy_header
 from fxh_data.dataset.summary import summarise
 from fxh_data.errors import InputError
 from fxh_data.io.archive import MAX_MEMBER_BYTES
-from fxh_data.io.npz import npz_member
+from fxh_data.io.npz import MAX_ARRAYS, npz_member
 from fxh_data.io.pointcache import read_point_cache
+from fxh_data.motion.channels import ARKIT52
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 SUBJECTS = ("M003", "W009")
 EMOTIONS = ("angry", "happy", "neutral")
@@ -523,3 +527,79 @@ def test_the_npz_reader_gives_an_npy_or_one_input_error(data):
         assert peak < 8 << 20
     _, dtype, shape, _, offset = read_npy_header(bytes(got[:1 << 16]))
     assert offset + int(np.prod(shape)) * dtype.itemsize == len(got)
+
+
+def _motion_table(folder: str, motion: str, channels: str = "", channel_set: str = "") -> str:
+    """A table of one motion row (weights of ``channel_set``, default arkit52) and its audio."""
+    sf.write(os.path.join(folder, "a.wav"), noise_audio(0.4, 16000), 16000)
+    path = os.path.join(folder, "LIST.csv")
+    with open(path, "w") as f:
+        f.write(f"subject,sequence,motion,channels,channel_set,audio,fps\nS1,a,{motion},{channels},{channel_set},"
+                "a.wav,25\n")
+    return path
+
+
+def _motion_skip(tmp_path, motion: str, channels: str = "", channel_set: str = "") -> tuple[str, str, str]:
+    m = prepare([_motion_table(str(tmp_path), motion, channels, channel_set)], str(tmp_path / "ds"),
+                PrepareOptions(corpus="table", progress=False)).manifest
+    assert not m.samples and not os.path.exists(tmp_path / "ds")
+    (skip,) = m.skipped
+    return skip.reason, skip.message, skip.source
+
+
+def _arkit_names(folder: str) -> str:
+    with open(os.path.join(folder, "names.txt"), "w") as f:
+        f.write("\n".join(ARKIT52) + "\n")
+    return "names.txt"
+
+
+def test_a_motion_npy_claiming_a_billion_frames_costs_its_row_in_bounded_memory(tmp_path):
+    with open(tmp_path / "big.npy", "wb") as f:
+        f.write(npy_header(np.float32, (10**9, 52)) + bytes(52 * 4 * 10))
+    tracemalloc.start()
+    try:
+        got = _motion_skip(tmp_path, "big.npy", _arkit_names(str(tmp_path)))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert got == ("unreadable", "the .npy header claims (1000000000, 52) float32 (208000000000 bytes) but 2080 bytes "
+                   "follow it", "LIST.csv:2: motion big.npy")
+    assert peak < 128 * 2**20  # the table's read buffer (64 MiB) and the row, not the 208 GB claimed
+
+
+def test_a_motion_npz_member_whose_header_lies_costs_its_row(tmp_path):
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("JawOpen.npy", npy_header(np.float32, (10**8,)) + bytes(40))
+    (tmp_path / "lie.npz").write_bytes(buf.getvalue())
+    reason, message, source = _motion_skip(tmp_path, "lie.npz")
+    assert (reason, source) == ("unreadable", "LIST.csv:2: motion lie.npz")
+    assert message == ("its .npy header claims (100000000,) float32 (400000128 bytes with the header) but the zip "
+                       "says the array is 168 bytes")
+
+
+def test_a_motion_npz_of_more_arrays_than_any_channel_set_costs_its_row(tmp_path):
+    np.savez(tmp_path / "many.npz", **{f"c{i}": np.zeros(3, np.float32) for i in range(MAX_ARRAYS + 1)})
+    assert _motion_skip(tmp_path, "many.npz", channel_set="custom") == (
+        "too_large", f"an .npz of {MAX_ARRAYS + 1} arrays, more than the {MAX_ARRAYS} read",
+        "LIST.csv:2: motion many.npz")
+
+
+def test_a_channels_file_that_is_a_fifo_is_never_opened(tmp_path):
+    np.save(tmp_path / "w.npy", np.zeros((10, 52), np.float32))
+    os.mkfifo(tmp_path / "names.txt")
+    assert _motion_skip(tmp_path, "w.npy", "names.txt") == (
+        "unreadable", "fifo", "LIST.csv:2: channels names.txt")
+
+
+def test_a_channels_file_too_large_or_with_a_control_character_costs_its_row(tmp_path):
+    np.save(tmp_path / "w.npy", np.zeros((10, 2), np.float32))
+    (tmp_path / "names.txt").write_bytes(b"a\n" * (MAX_NAMES_BYTES // 2 + 1))
+    assert _motion_skip(tmp_path, "w.npy", "names.txt", "custom") == (
+        "too_large", f"more than the {MAX_NAMES_BYTES} bytes a channel names file may have",
+        "LIST.csv:2: channels names.txt")
+    os.remove(tmp_path / "names.txt")
+    (tmp_path / "names.txt").write_text("jaw\nli\x1bd\n")
+    assert _motion_skip(tmp_path, "w.npy", "names.txt", "custom") == (
+        "unreadable", "channel name 2 'li\\x1bd' is empty, longer than 256 characters or holds a control character",
+        "LIST.csv:2: channels names.txt")

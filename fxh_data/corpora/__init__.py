@@ -273,7 +273,7 @@ class Sink(Protocol):
         ``first_frame``: the number of the first row's frame, where the listing numbers them."""
 
     def stage_motion(self, entry: Entry, label: str, motion: np.ndarray, names: tuple[str, ...],
-                     representation: Representation) -> None:
+                     representation: Representation, shape: np.ndarray | None = None) -> None:
         """A sequence of weights or parameters: ``motion`` (T, C) floats at the entry's rate in the
         source's column order, ``names`` the source's C column names in that order,
         ``representation`` what the corpus declares (a weights or parameters
@@ -281,7 +281,9 @@ class Sink(Protocol):
         order). The engine matches the columns to the channels by name, case aside
         (``fxh_data.motion.channels.order_into``), and checks every value (finite; within the
         declared range): InputError naming ``label`` and the channel otherwise. Stage 2 keeps every
-        (source_fps / fps)-th frame and crops to the audio, as for vertices."""
+        (source_fps / fps)-th frame and crops to the audio, as for vertices. ``shape``: the
+        subject's (S,) FLAME shape coefficients, for a parameters representation whose ``shape``
+        is S > 0 (kept once per subject, in templates.npz as ``<S>.shape``)."""
 
 
 class Corpus:

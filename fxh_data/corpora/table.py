@@ -24,7 +24,8 @@ weights or FLAME parameters, at the row's ``fps``; a table with a ``motion`` col
 
 - ``motion``: a ``.npy`` (T, C) array whose column names are in ``channels``, or an ``.npz`` of
   named arrays: one (T,) array per channel name (weights), or DiffPoseTalk's ``exp`` (T, E) and
-  ``pose`` (T, 3·joints) (FLAME; other arrays are not read);
+  ``pose`` (T, 3·joints) (FLAME; ``shape`` (S,) or (T, S), the subject's shape coefficients where
+  given, kept once per subject in templates.npz; other arrays are not read);
 - ``channels``: a ``.npy``'s channel names: a text file, one name per line, or a ``.json`` list;
 - ``kind``: ``weights`` (the default) or ``flame``;
 - ``channel_set``, weights: ``arkit52`` (the default: Apple's 52 names, any order and case, each
@@ -414,6 +415,8 @@ def _channel_names(row: Row, sink: Sink) -> tuple[str, ...]:
     if os.path.getsize(row.channels) > MAX_NAMES_BYTES:
         raise InputError(label, f"more than the {MAX_NAMES_BYTES} bytes a channel names file may have", "too_large")
     data = sink.read_input(row.channels, label)
+    if len(data) > MAX_NAMES_BYTES:  # grown since its size was checked
+        raise InputError(label, f"more than the {MAX_NAMES_BYTES} bytes a channel names file may have", "too_large")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -463,10 +466,11 @@ def _weights_npz(data: bytes, label: str) -> tuple[np.ndarray, tuple[str, ...]]:
     return np.stack(list(arrays.values()), axis=1), _checked_names(list(arrays), label)
 
 
-def _flame_npz(data: bytes, label: str, pose: str) -> tuple[np.ndarray, tuple[str, ...]]:
-    """DiffPoseTalk's ``.npz``: ``exp`` (T, E) and ``pose`` (T, 3·joints) → (T, E + 3·joints) and
-    FLAME's channel names (``flame_channels``). InputError naming the array for a missing one or
-    one of the wrong shape."""
+def _flame_npz(data: bytes, label: str, pose: str) -> tuple[np.ndarray, tuple[str, ...], np.ndarray | None]:
+    """DiffPoseTalk's ``.npz``: ``exp`` (T, E) and ``pose`` (T, 3·joints) → (T, E + 3·joints),
+    FLAME's channel names (``flame_channels``) and the subject's shape coefficients where it holds
+    ``shape``, (S,) or (T, S) the same in every frame (None where it holds none). InputError naming
+    the array for a missing one or one of the wrong shape."""
     joints = () if pose == NO_POSE else tuple(pose.split("+"))
     arrays = _arrays(data, label)
     for name in ("exp",) + (("pose",) if joints else ()):
@@ -484,17 +488,25 @@ def _flame_npz(data: bytes, label: str, pose: str) -> tuple[np.ndarray, tuple[st
                              f"of the {len(exp)} frames of exp, expected ({len(exp)}, {3 * len(joints)})",
                              "unreadable")
         parts.append(p)
-    return np.concatenate(parts, axis=1), flame_channels(exp.shape[1], joints)
+    shape = arrays.get("shape")
+    if shape is not None:
+        if shape.ndim == 2 and len(shape) == len(exp) and (shape == shape[:1]).all():
+            shape = shape[0]
+        if shape.ndim != 1:
+            raise InputError(label, f"array 'shape' {shape.shape}: a subject's shape coefficients are (S,), or "
+                             f"(T, S) the same in every frame", "unreadable")
+    return np.concatenate(parts, axis=1), flame_channels(exp.shape[1], joints), shape
 
 
-def _representation(declared: dict[str, str], names: tuple[str, ...]) -> Representation:
+def _representation(declared: dict[str, str], names: tuple[str, ...], shape: np.ndarray | None) -> Representation:
     """What a motion row declares: ARKit-52 weights in [0, 1], a custom set of ``names`` (in their
     order: the dataset's is its first sample's), or FLAME parameters of the version and joints
-    declared with as many expression coefficients as ``names`` holds ``exp_`` names."""
+    declared with as many expression coefficients as ``names`` holds ``exp_`` names (and as many
+    shape coefficients as ``shape`` holds)."""
     if declared["kind"] == "flame":
         joints = () if declared["pose"] == NO_POSE else tuple(declared["pose"].split("+"))
         exp = sum(1 for n in names if n.casefold().startswith("exp_"))
-        return Representation.flame(declared["flame_version"], exp, joints)
+        return Representation.flame(declared["flame_version"], exp, joints, 0 if shape is None else len(shape))
     if declared["channel_set"] == CUSTOM:
         return Representation.weights_of(names, CUSTOM, None)
     known = KNOWN_SETS[declared["channel_set"]]
@@ -597,6 +609,7 @@ class Table(Corpus):
         label = f"{row.label}: motion {row.shown(row.motion)}"
         entry = row.entry(ARRAY)
         declared = dict(row.declared)
+        shape = None  # FLAME's shape coefficients, where an .npz holds them
         try:
             kind = file_kind(row.motion)
             if kind is not None:
@@ -613,10 +626,10 @@ class Table(Corpus):
                 motion = npy_view(data, label)
                 names = _channel_names(row, sink)
             elif declared["kind"] == "flame":
-                motion, names = _flame_npz(data, label, declared["pose"])
+                motion, names, shape = _flame_npz(data, label, declared["pose"])
             else:
                 motion, names = _weights_npz(data, label)
-            sink.stage_motion(entry, label, motion, names, _representation(declared, names))
+            sink.stage_motion(entry, label, motion, names, _representation(declared, names, shape), shape)
         except InputError as exc:
             sink.problem(exc.source, exc.message, exc.reason, entry)
 

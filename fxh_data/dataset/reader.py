@@ -258,6 +258,15 @@ class PreparedDataset:
         """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read."""
         return self._arrays[f"{self._subject(subject)}.{'raw' if raw else 'normalised'}"]
 
+    def shape(self, subject: str) -> np.ndarray | None:
+        """The subject's (S,) float32 FLAME shape coefficients, for a dataset of FLAME parameters
+        that keeps them (``manifest.motion.shape`` S > 0); None otherwise."""
+        if not self.manifest.motion.shape:
+            return None
+        if subject not in self.manifest.subjects:
+            raise DatasetError(f"no subject {subject!r} in {self.folder} (subjects: {', '.join(self.subjects)})")
+        return self._arrays[f"{subject}.shape"]
+
     def stats(self, subject: str) -> SubjectStats:
         """The subject's normalisation statistics: ``raw = normalised · scale + mean`` (mean, scale
         (3,) float64, raw units; codetalker also undoes its rotation by π about x)."""

@@ -110,6 +110,7 @@ class StagedScan(Record, what="staged scan"):
     first_frame: int | None = None
     representation: Representation | None = field(default=None, metadata={OMITTED: True})
     source_order: tuple[int, ...] | None = field(default=None, metadata={OMITTED: True})
+    shape: tuple[float, ...] | None = field(default=None, metadata={OMITTED: True})  # FLAME: the subject's (S,)
 
     @property
     def motion(self) -> bool:

@@ -250,6 +250,12 @@ def _check_templates(folder: str, m: Manifest, rep: Report) -> dict:
         rep.errors.append(f"{name}: unreadable ({exc})")
         return {}
     if not m.motion.is_vertices:  # weights or parameters: no template mesh (templates.npz: faces (0, 3))
+        for subject in m.subjects if m.motion.shape else ():
+            shape = arrays.get(f"{subject}.shape")
+            if shape is None or shape.shape != (m.motion.shape,) or shape.dtype.str != "<f4" \
+                    or not np.isfinite(shape).all():
+                rep.errors.append(f"{name}: shape coefficients {subject}.shape missing or not ({m.motion.shape},) "
+                                  "finite float32")
         return arrays
     for subject in m.subjects:
         t = arrays.get(f"{subject}.normalised")

@@ -94,6 +94,8 @@ class Plan:
     metas: dict[str, bytes] = field(default_factory=dict)  # by sample key: its metadata member (assign_shards)
     # what the samples' motion is: that of the first sample planned (None: no sample)
     representation: Representation | None = None
+    # FLAME parameters: each subject's shape coefficients (S,), those of its first sample planned
+    shapes: dict[str, tuple[float, ...]] = field(default_factory=dict)
 
     @property
     def channels(self) -> bool:
@@ -234,6 +236,11 @@ def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptio
         except InputError as exc:
             skip(exc.reason, exc.message, scan.source)
             continue
+        if scan.shape is not None and plan.shapes.setdefault(seq.subject, scan.shape) != scan.shape:
+            first = next(s.key for s in plan.samples if s.sequence.subject == seq.subject)
+            skip("representation", f"its FLAME shape differs from that of {seq.subject}'s first sample {first}; a "
+                 "subject has one shape", scan.source)
+            continue
         plan.samples.append(PlannedSample(seq, al, scan, sound, columns=columns))
     if plan.representation is not None and plan.representation.is_vertices:  # the vertices kept, named
         kept = plan.representation.vertices if plan.keep is None else len(plan.keep)
@@ -357,7 +364,8 @@ def _selected_template(plan: Plan, work: str, record: StagedTemplate,
 def template_arrays(plan: Plan) -> dict[str, np.ndarray]:
     """The arrays of ``templates.npz`` (README, "The dataset format"), from the templates the plan
     read: ``<S>.raw``, ``<S>.normalised`` per subject, ``faces`` (the first subject's; ``<S>.faces``
-    for a subject whose faces differ) and each region's indices."""
+    for a subject whose faces differ; (0, 3) for a dataset without meshes), each region's indices,
+    and for FLAME parameters each subject's shape coefficients ``<S>.shape`` (S,) float32."""
     arrays: dict[str, np.ndarray] = {}
     shared = None
     for subject in sorted(plan.templates, key=natural_key):
@@ -372,6 +380,8 @@ def template_arrays(plan: Plan) -> dict[str, np.ndarray]:
             arrays[f"{subject}.faces"] = faces
     if shared is None:
         arrays["faces"] = np.zeros((0, 3), np.int32)
+    for subject in sorted(plan.shapes, key=natural_key):
+        arrays[f"{subject}.shape"] = np.asarray(plan.shapes[subject], np.float32)
     for name, indices in (plan.regions or {}).items():
         arrays[REGION_ARRAY.format(name)] = indices
     return arrays

@@ -390,7 +390,7 @@ class _Stager:
                                             os.path.abspath(path), tuple(rows), entry.split, entry.fps, first_frame))
 
     def stage_motion(self, entry: Entry, label: str, motion: np.ndarray, names: tuple[str, ...],
-                     representation: Representation) -> None:
+                     representation: Representation, shape: np.ndarray | None = None) -> None:
         """A (T, C) motion of weights or parameters (``fxh_data.corpora.Sink.stage_motion``): its
         columns matched to ``representation``'s channels by name, every value checked (finite in
         float32; within the declared range), staged as (T, C) float32 in the channels' order.
@@ -407,6 +407,7 @@ class _Stager:
         if arr.shape[1] != len(names):
             raise InputError(label, f"motion has {arr.shape[1]} columns but {len(names)} channel names are given",
                              "unreadable")
+        kept = _shape(label, shape, representation)
         target = ChannelSet(representation.channel_set or representation.model, representation.channels)
         order = order_into(list(names), target, label)
         source = arr[:, order]  # the channels' order; (T, C) of the bytes read
@@ -432,7 +433,7 @@ class _Stager:
         self.record.scans.append(StagedScan(entry.sequence, label, MOTION_CONTAINER, len(staged), 0,
                                             os.path.relpath(final, self.work), split=entry.split, fps=entry.fps,
                                             representation=representation,
-                                            source_order=tuple(order) if moved else None))
+                                            source_order=tuple(order) if moved else None, shape=kept))
 
     def _stage_audio(self, entry: Entry, label: str, chunks) -> None:
         """Stage 16 kHz float32 ``chunks`` as one (N,) .npy, written as they come: the audio is
@@ -473,6 +474,26 @@ class _Stager:
         (self.record.topologies if topology else self.record.templates).append(
             StagedTemplate(subject, label, len(verts), 0 if faces is None else len(faces),
                            os.path.relpath(final, self.work)))
+
+
+def _shape(label: str, shape: np.ndarray | None, representation: Representation) -> tuple[float, ...] | None:
+    """A FLAME subject's shape coefficients as staged: (S,) finite in float32, S the
+    representation's ``shape`` (None where it keeps none); InputError naming ``label`` otherwise."""
+    want = representation.shape or 0
+    if shape is None:
+        if want:
+            raise InputError(label, f"no shape coefficients, but the representation keeps {want}", "unreadable")
+        return None
+    arr = np.asarray(shape)
+    if arr.shape != (want,) or arr.dtype.kind not in "fiu" or not want:
+        raise InputError(label, f"shape coefficients {arr.dtype} {arr.shape}, expected ({want},) numbers",
+                         "unreadable")
+    with np.errstate(over="ignore", invalid="ignore"):
+        kept = arr.astype(np.float32)
+    if not np.isfinite(kept).all():
+        raise InputError(label, f"shape coefficient {int(np.nonzero(~np.isfinite(kept))[0][0])} is not finite",
+                         "non_finite")
+    return tuple(float(v) for v in kept)
 
 
 def marker_path(work: str, task: Task) -> str:
