@@ -115,3 +115,23 @@ def test_the_readme_example_runs_as_written(prepared, tmp_path, monkeypatch):
     first = ds[ds.keys()[0]]
     assert np.array_equal(ns["hf"][0]["vertices.npy"], first.vertices)
     assert list(ns["test"]["__key__"]) == ds.split("test")
+
+
+def test_a_weights_dataset_loads_with_its_motion_and_channel_names(tmp_path):
+    from kit import weights_table
+
+    rng = np.random.default_rng(4)
+    names = ("brow", "jaw", "lid")
+    sequences = {("S1", "a"): rng.uniform(0, 1, (9, 3)).astype(np.float32),
+                 ("S1", "b"): rng.uniform(0, 1, (7, 3)).astype(np.float32)}
+    out = str(tmp_path / "ds")
+    prepare([weights_table(str(tmp_path / "corpus"), sequences, names)], out,
+            PrepareOptions(corpus="table", progress=False))
+    features = fxh_hf.features(out)
+    assert features["motion.npy"] == datasets.Array2D((None, 3), "float32")
+    hf = fxh_hf.load(out).with_format("numpy", columns=["motion.npy"], output_all_columns=True, dtype=None)
+    ds = PreparedDataset(out)
+    assert hf["__key__"] == ds.keys()
+    for row in hf:
+        np.testing.assert_array_equal(row["motion.npy"], ds[row["__key__"]].motion)
+        assert row["json"]["representation"]["channels"] == list(names)

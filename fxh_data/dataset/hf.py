@@ -78,6 +78,7 @@ def features(folder: str):
     columns: one per member (``vertices.npy``: ``Array3D((None, V, 3), 'float32')``, normalised
     units, or ``offsets.npy`` float16 with ``--float16``; ``audio.npy``: ``List(float32)``, the whole
     16 kHz recording; ``framestats.npy``: ``Array2D((None, 4), 'float64')``, codetalker only;
+    ``motion.npy`` instead of the vertices for weights or parameters: ``Array2D((None, C), 'float32')``;
     ``json``: the sample metadata as a struct, its types those of every sample's metadata), plus
     ``__key__`` and ``__url__`` (strings). Array shapes and dtypes come from the manifest."""
     datasets = _datasets()
