@@ -40,6 +40,11 @@ def run(args: argparse.Namespace) -> int:
     space = dataset_space(m)
     s = {**summarise(m), "units": dataset_units(m), "axes": None if space is None else {"up": space.up,
                                                                                           "front": space.front}}
+    if args.plot and not m.motion.is_vertices:
+        from fxh_data.errors import UsageError
+
+        raise UsageError(f"--plot draws vertex displacements; {args.dataset} holds {m.motion.describe()}: decode it "
+                         "to vertices first")
     if args.plot:
         from fxh_data.exports.plots import write_plot
         from fxh_data.io.outdir import check_new_file
