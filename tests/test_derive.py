@@ -135,3 +135,21 @@ def test_the_output_folder_follows_prepares_rules(weights_dataset, tmp_path):
         derive_dataset(source, str(tmp_path / "bad"), rep, lambda s: np.zeros((len(s.motion), V)),
                        _decode_derivation(source), template=lambda subject: neutral)
     assert not os.path.exists(tmp_path / "bad")
+
+
+def test_flame_parameters_derived_keep_each_subjects_shape(weights_dataset, tmp_path):
+    source = PreparedDataset(weights_dataset)
+    rep = Representation.flame("2020", 4, (), shape=3)
+    shapes = {"S1": np.array([0.5, -1.0, 2.0]), "S2": np.array([1.0, 0.0, -0.25])}
+    out = str(tmp_path / "flame")
+    derivation = Derivation(operation="fit", source_manifest_sha256=source.manifest.manifest_sha256,
+                            file="generic_model.pkl", sha256="1" * 64, options={})
+    result = derive_dataset(source, out, rep, lambda s: s.motion, derivation, shapes=shapes.__getitem__)
+    ds = PreparedDataset(out)
+    assert result.report.ok and ds.manifest.motion == rep
+    for subject, shape in shapes.items():
+        np.testing.assert_array_equal(ds.shape(subject), shape.astype(np.float32))
+    np.testing.assert_array_equal(ds["S1_S_a"].motion, source["S1_S_a"].motion)
+    with pytest.raises(DatasetError, match=r"^shapes\('S1'\): shape coefficients float64 \(2,\), expected \(3,\) "):
+        derive_dataset(source, str(tmp_path / "bad"), rep, lambda s: s.motion, derivation,
+                       shapes=lambda subject: np.zeros(2))

@@ -36,7 +36,7 @@ from fxh_data.dataset.records import (
 )
 from fxh_data.dataset.shards import npy_header
 from fxh_data.dataset.validate import Report, template_fault, validate
-from fxh_data.errors import DatasetError
+from fxh_data.errors import DatasetError, InputError
 from fxh_data.io.archive import digest_file
 from fxh_data.io.atomic import npz_bytes, write_bytes, write_json
 from fxh_data.io.outdir import OutputFolder, inside
@@ -48,7 +48,7 @@ from fxh_data.prepare.normalize import subject_stats
 from fxh_data.prepare.options import PrepareOptions
 from fxh_data.prepare.plan import Plan, TemplateMesh, assign_shards, plan_hash, template_arrays
 from fxh_data.prepare.splits import GIVEN_SPLIT
-from fxh_data.prepare.stage import TaskPlan
+from fxh_data.prepare.stage import TaskPlan, shape_coefficients
 from fxh_data.prepare.write import write_shards
 
 DERIVED_RECIPE = "none"  # a derived dataset's motion is stored as the transform gave it
@@ -66,8 +66,8 @@ class DeriveResult:
 def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representation: Representation,
                    transform: Callable[[Sample], np.ndarray], derivation: Derivation, *,
                    template: Callable[[str], np.ndarray] | None = None, faces: np.ndarray | None = None,
-                   force: bool = False, shard_bytes: int | None = None, jobs: int = 1,
-                   progress: bool = False) -> DeriveResult:
+                   shapes: Callable[[str], np.ndarray] | None = None, force: bool = False,
+                   shard_bytes: int | None = None, jobs: int = 1, progress: bool = False) -> DeriveResult:
     """Write into ``out`` a new prepared dataset of ``source``'s samples whose motion is
     ``transform(sample)``: (T, V, 3) float vertices where ``representation`` is of vertices (V its
     ``vertices``), else (T, C) float weights or parameters in the order of its ``channels``; T is
@@ -75,7 +75,8 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
     (T,) (metres, RMS over the vertices), recorded per sample in the manifest's
     ``derivation.residual`` (then ``derivation.residual`` is None as given). A vertex dataset
     needs each subject's rest mesh, ``template(subject)`` (V, 3) in the transform's units, and
-    may share ``faces`` (F, 3) (None: none); its recipe is ``none`` (stored as given).
+    may share ``faces`` (F, 3) (None: none); its recipe is ``none`` (stored as given). FLAME
+    parameters that keep S > 0 shape coefficients need each subject's, ``shapes(subject)`` (S,).
     ``derivation`` is recorded as the manifest's ``derivation`` (its ``source_manifest_sha256``
     must be ``source``'s). ``shard_bytes``: the largest shard (default
     the source's largest, at least prepare's default); ``jobs``: shards written at once.
@@ -96,6 +97,9 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
         raise DatasetError(f"{out}: {exc}") from None
     if representation.is_vertices and template is None:
         raise DatasetError(f"{out}: a dataset of vertices needs each subject's template (template=)")
+    if representation.shape and shapes is None:
+        raise DatasetError(f"{out}: FLAME parameters keeping {representation.shape} shape coefficients need each "
+                           "subject's (shapes=)")
     if inside(out, source.folder) or inside(source.folder, out):
         raise DatasetError(f"-o {out}: the derived dataset must lie outside its source {source.folder} (and not "
                            "hold it)")
@@ -116,7 +120,8 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
         folder.clear_partials(is_own_name)
         work = os.path.join(out, WORK)
         try:
-            manifest = _write(source, out, work, representation, transform, derivation, template, faces, opts)
+            manifest = _write(source, out, work, representation, transform, derivation, template, faces, shapes,
+                              opts)
         except BaseException:
             clear_dataset(out)
             os.remove(folder.marker)
@@ -132,7 +137,7 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
 def _write(source: PreparedDataset, out: str, work: str, representation: Representation,
            transform: Callable[[Sample], np.ndarray], derivation: Derivation,
            template: Callable[[str], np.ndarray] | None, faces: np.ndarray | None,
-           opts: PrepareOptions) -> Manifest:
+           shapes: Callable[[str], np.ndarray] | None, opts: PrepareOptions) -> Manifest:
     """Stage every sample's new motion and audio, plan them as the source recorded them, write
     the shards, templates.npz and the manifest (sealed, with the derivation); returns the manifest."""
     m = source.manifest
@@ -175,6 +180,11 @@ def _write(source: PreparedDataset, out: str, work: str, representation: Represe
     plan.emotions = list(m.emotion_labels)
     if representation.is_vertices:
         _templates(plan, representation, template, faces)
+    for subject in sorted({s.sequence.subject for s in plan.samples}, key=natural_key) if shapes else ():
+        try:
+            plan.shapes[subject] = shape_coefficients(f"shapes({subject!r})", shapes(subject), representation)
+        except InputError as exc:
+            raise DatasetError(str(exc)) from None
     assign_shards(plan, opts)
     arrays = template_arrays(plan)
     templates_npz = npz_bytes(arrays)

@@ -407,7 +407,7 @@ class _Stager:
         if arr.shape[1] != len(names):
             raise InputError(label, f"motion has {arr.shape[1]} columns but {len(names)} channel names are given",
                              "unreadable")
-        kept = _shape(label, shape, representation)
+        kept = shape_coefficients(label, shape, representation)
         target = ChannelSet(representation.channel_set or representation.model, representation.channels)
         order = order_into(list(names), target, label)
         source = arr[:, order]  # the channels' order; (T, C) of the bytes read
@@ -476,7 +476,8 @@ class _Stager:
                            os.path.relpath(final, self.work)))
 
 
-def _shape(label: str, shape: np.ndarray | None, representation: Representation) -> tuple[float, ...] | None:
+def shape_coefficients(label: str, shape: np.ndarray | None,
+                       representation: Representation) -> tuple[float, ...] | None:
     """A FLAME subject's shape coefficients as staged: (S,) finite in float32, S the
     representation's ``shape`` (None where it keeps none); InputError naming ``label`` otherwise."""
     want = representation.shape or 0
