@@ -275,9 +275,10 @@ def test_fit_reports_the_residual_of_noisy_vertices(model_files):
     params = random_params(representation, 4, seed=4)
     vertices = flame.decode(params, representation)
     noisy = vertices + np.random.default_rng(9).normal(0, 1e-3, vertices.shape)
+    noisy[2] += np.random.default_rng(10).normal(0, 5e-3, vertices.shape[1:])  # well above the median: a second start
     fit = fit_flame(flame, noisy, representation)
     again = flame.decode(fit.params, representation)
     rms = np.sqrt(((again - noisy) ** 2).sum(axis=2).mean(axis=1))
     np.testing.assert_allclose(fit.residual, rms, rtol=1e-12, atol=0)
     assert np.all(fit.residual < np.sqrt(((vertices - noisy) ** 2).sum(axis=2).mean(axis=1)))  # fits at least as well
-    assert np.abs(fit.params - params).max() < 0.05
+    assert np.abs(fit.params[[0, 1, 3]] - params[[0, 1, 3]]).max() < 0.05

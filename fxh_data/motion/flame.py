@@ -19,13 +19,14 @@ with Rodrigues' rotations. No translation (a parameters representation has none)
 kept pose joints from (T, 5023, 3) vertices: Levenberg–Marquardt on the exact Jacobian (the
 expression enters linearly for a fixed pose; the rotations through the kinematic chain), all
 frames of a chunk at once, a bounded number of iterations, then a second start from the previous
-frame's solution for any frame the first left above the best fit.
+frame's solution for any frame the first left well above the median frame's cost (a local minimum
+of a large rotation), keeping the better.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,6 +47,7 @@ FLAME_VERTICES = 5023  # the FLAME topology's vertex count
 POSE_FEATURES = 9 * (len(FLAME_JOINTS) - 1)  # the pose-corrective basis: (R − I) of each non-root joint
 CHUNK_FRAMES = 16  # frames decoded or fitted at once: bounds the (frames, 5023, 3, parameters) Jacobian
 MAX_ITERATIONS = 30  # Levenberg–Marquardt iterations per start
+RETRY_ABOVE, RETRY_FLOOR = 4.0, 1e-8  # a second start for a frame whose cost is over 4× the median, + (1e-8 m)²·3V
 STEP_TOLERANCE = 1e-10  # a frame has converged when its step is smaller (radians / expression units)
 _SMALL_ANGLE = 1e-6  # below it (radians) Rodrigues' series replaces its closed form
 
@@ -57,6 +59,48 @@ class FlameFit:
 
     params: np.ndarray
     residual: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Expression:
+    """The first E expression directions: ``dirs`` (V, 3, E), ``rows`` (E, 3V), and the joints
+    they move, ``joints`` (J, 3, E)."""
+
+    dirs: np.ndarray
+    rows: np.ndarray
+    joints: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Gram:
+    """Sums over the vertices that make the expression block of the Gauss–Newton matrix a small
+    product per frame. With c_i = w_ij w_il for each pair (j ≤ l) of joints sharing vertices and
+    E_i the (3, E) expression directions of vertex i: ``g`` (pairs, 9, E·E): Σ c_i E_i[a]ᵀ E_i[b]
+    for the rows a, b; ``s`` (pairs, 3, E): Σ c_i E_i; ``k`` (pairs,): Σ c_i."""
+
+    first: np.ndarray
+    second: np.ndarray
+    g: np.ndarray
+    s: np.ndarray
+    k: np.ndarray
+
+    @classmethod
+    def of(cls, weights: np.ndarray, dirs: np.ndarray) -> _Gram:
+        e = dirs.shape[2]
+        pairs, gs, ss, ks = [], [], [], []
+        for j in range(weights.shape[1]):
+            for m in range(j, weights.shape[1]):
+                c = weights[:, j] * weights[:, m]
+                idx = np.flatnonzero(c)
+                if not len(idx):
+                    continue
+                flat = dirs[idx].reshape(len(idx), 3 * e)
+                gs.append(((flat * c[idx, None]).T @ flat).reshape(3, e, 3, e).transpose(0, 2, 1, 3).reshape(9, e * e))
+                ss.append((c[idx] @ flat).reshape(3, e))
+                ks.append(c[idx].sum())
+                pairs.append((j, m))
+        pairs = np.array(pairs, dtype=np.int64)
+        return cls(first=pairs[:, 0], second=pairs[:, 1], g=np.array(gs), s=np.array(ss), k=np.array(ks))
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +119,7 @@ class FlameModel:
     source: str
     sha256: str
     chumpy: bool
+    _cache: dict = field(default_factory=dict, init=False, repr=False)  # per expression count: bases, sums
 
     def decode(self, params: np.ndarray, representation: Representation,
                shape: np.ndarray | None = None) -> np.ndarray:
@@ -105,17 +150,30 @@ class FlameModel:
         """Vertices (T, V, 3) of ``exp`` (T, E) and ``pose`` (T, 5, 3), and what the Jacobian
         needs: the posed-but-unskinned mesh, the rotations, the joints, the world rotations and
         translations, the blended per-vertex rotations."""
-        e = exp.shape[1]
-        v_shaped = base + np.einsum("vdk,tk->tvd", self.shapedirs[:, :, FLAME_MAX_SHAPE:FLAME_MAX_SHAPE + e], exp)
-        joints = np.einsum("jv,tvd->tjd", self.j_regressor, v_shaped)
+        frames, e = exp.shape
+        v_shaped = base + (exp @ self._expression(e).rows).reshape(frames, FLAME_VERTICES, 3)
+        joints = np.matmul(self.j_regressor, v_shaped)  # (T, J, 3)
         rot = rodrigues(pose)  # (T, 5, 3, 3)
-        feature = (rot[:, 1:] - np.eye(3)).reshape(len(exp), POSE_FEATURES)
+        feature = (rot[:, 1:] - np.eye(3)).reshape(frames, POSE_FEATURES)
         v_posed = v_shaped + (feature @ self._posedirs_rows).reshape(v_shaped.shape)
         world, trans = self._chain(rot, joints)
-        offset = trans - np.einsum("tjab,tjb->tja", world, joints)  # each joint's skinning translation
-        blended = np.einsum("vj,tjab->tvab", self.weights, world)
-        verts = np.einsum("tvab,tvb->tva", blended, v_posed) + np.einsum("vj,tja->tva", self.weights, offset)
+        offset = trans - np.matmul(world, joints[..., None])[..., 0]  # each joint's skinning translation
+        blended = np.matmul(self.weights, world.reshape(frames, -1, 9)).reshape(frames, FLAME_VERTICES, 3, 3)
+        verts = np.matmul(blended, v_posed[..., None])[..., 0] + np.matmul(self.weights, offset)
         return verts, v_posed, rot, joints, world, trans, blended
+
+    def _expression(self, e: int) -> _Expression:
+        if ("expression", e) not in self._cache:
+            dirs = np.ascontiguousarray(self.shapedirs[:, :, FLAME_MAX_SHAPE:FLAME_MAX_SHAPE + e])
+            self._cache["expression", e] = _Expression(
+                dirs=dirs, rows=np.ascontiguousarray(dirs.reshape(-1, e).T),
+                joints=np.einsum("jv,vdk->jdk", self.j_regressor, dirs))
+        return self._cache["expression", e]
+
+    def _gram(self, e: int) -> _Gram:
+        if ("gram", e) not in self._cache:
+            self._cache["gram", e] = _Gram.of(self.weights, self._expression(e).dirs)
+        return self._cache["gram", e]
 
     def _chain(self, rot: np.ndarray, joints: np.ndarray):
         """World rotations (T, J, 3, 3) and joint positions (T, J, 3) down the kinematic tree."""
@@ -124,7 +182,7 @@ class FlameModel:
         for j in range(1, len(self.parents)):
             p = self.parents[j]
             world[:, j] = world[:, p] @ rot[:, j]
-            trans[:, j] = np.einsum("tab,tb->ta", world[:, p], joints[:, j] - joints[:, p]) + trans[:, p]
+            trans[:, j] = np.matmul(world[:, p], (joints[:, j] - joints[:, p])[..., None])[..., 0] + trans[:, p]
         return world, trans
 
     @property
@@ -270,9 +328,9 @@ def fit_flame(model: FlameModel, vertices: np.ndarray, representation: Represent
         part = slice(start, start + CHUNK_FRAMES)
         params[part], cost[part] = _solve(model, base, vertices[part], np.zeros((len(vertices[part]), width)),
                                           representation.exp, kept)
-    # second start, from the previous frame's solution, for frames the first left above the best fit
-    floor = max(float(np.min(cost)) if frames else 0.0, 0.0)
-    retry = np.flatnonzero(cost[1:] > 4.0 * floor + 1e-18) + 1
+    # second start, from the previous frame's solution, for frames the first left well above the typical fit
+    typical = float(np.median(cost)) if frames else 0.0
+    retry = np.flatnonzero(cost[1:] > RETRY_ABOVE * typical + 3 * FLAME_VERTICES * RETRY_FLOOR ** 2) + 1
     for start in range(0, len(retry), CHUNK_FRAMES):
         idx = retry[start:start + CHUNK_FRAMES]
         again, again_cost = _solve(model, base, vertices[idx], params[idx - 1], representation.exp, kept)
@@ -296,69 +354,112 @@ def _solve(model: FlameModel, base: np.ndarray, target: np.ndarray, start: np.nd
     frames, width = x.shape
     damping = np.full(frames, 1e-3)
     active = np.ones(frames, dtype=bool)
-    residual, jac = _linearise(model, base, target, x, e, kept)
-    cost = np.einsum("tn,tn->t", residual, residual)
+    cost = np.full(frames, np.inf)
     for _ in range(MAX_ITERATIONS):
-        if not active.any():
-            break
         a = np.flatnonzero(active)
-        h = np.swapaxes(jac[a], 1, 2) @ jac[a]
-        g = np.einsum("tnp,tn->tp", jac[a], residual[a])
+        if not len(a):
+            break
+        h, g, here = _normal_equations(model, base, target[a], x[a], e, kept)
+        cost[a] = np.minimum(cost[a], here)
         scale = np.diagonal(h, axis1=1, axis2=2) + 1e-12 * np.trace(h, axis1=1, axis2=2)[:, None] / width
-        step = -np.linalg.solve(h + damping[a, None, None] * (scale[:, :, None] * np.eye(width)), g[..., None])[..., 0]
-        trial = x[a] + step
-        new_residual, new_jac = _linearise(model, base, target[a], trial, e, kept)
-        new_cost = np.einsum("tn,tn->t", new_residual, new_residual)
-        better = new_cost <= cost[a]
-        took = a[better]
-        x[took], residual[took], jac[took], cost[took] = trial[better], new_residual[better], new_jac[better], \
-            new_cost[better]
-        damping[took] = np.maximum(damping[took] / 3.0, 1e-9)
-        damping[a[~better]] *= 4.0
-        small = np.max(np.abs(step), axis=1) < STEP_TOLERANCE
-        active[a[small | (damping[a] > 1e12)]] = False
+        while len(a):  # damp until the step lowers the cost, or the frame is done
+            step = -np.linalg.solve(h + damping[a, None, None] * (scale[:, :, None] * np.eye(width)),
+                                    g[..., None])[..., 0]
+            trial = x[a] + step
+            new_cost = _cost(model, base, target[a], trial, e, kept)
+            better = new_cost <= cost[a]
+            x[a[better]], cost[a[better]] = trial[better], new_cost[better]
+            damping[a[better]] = np.maximum(damping[a[better]] / 3.0, 1e-9)
+            small = np.max(np.abs(step), axis=1) < STEP_TOLERANCE
+            active[a[small]] = False
+            damping[a[~better]] *= 4.0
+            active[a[damping[a] > 1e12]] = False
+            retry = ~better & ~small & (damping[a] <= 1e12)
+            a, h, g, scale = a[retry], h[retry], g[retry], scale[retry]
     return x, cost
 
 
-def _linearise(model: FlameModel, base: np.ndarray, target: np.ndarray, x: np.ndarray, e: int,
-               kept: list[int]) -> tuple[np.ndarray, np.ndarray]:
-    """The residual (T, 3V) of parameters ``x`` (T, C) against ``target`` and its exact Jacobian
-    (T, 3V, C): the expression columns through the blendshapes and the joints they move, the
-    rotation columns through the pose-corrective blendshapes and the kinematic chain."""
-    frames = len(x)
-    exp = x[:, :e]
-    pose = np.zeros((frames, len(FLAME_JOINTS), 3))
-    pose[:, kept] = x[:, e:].reshape(frames, len(kept), 3)
-    verts, v_posed, rot, joints, world, trans, blended = model._forward(base, exp, pose)
-    w = model.weights
-    # expression: v = M (T + E ψ + …) + Σ w (t − W J), with J = Jreg (T + E ψ)
-    exp_dirs = model.shapedirs[:, :, FLAME_MAX_SHAPE:FLAME_MAX_SHAPE + e]  # (V, 3, E)
-    joint_dirs = np.einsum("jv,vdk->jdk", model.j_regressor, exp_dirs)  # (J, 3, E)
-    d_trans = np.empty((frames,) + joint_dirs.shape)
-    d_trans[:, 0] = joint_dirs[0]
+def _pose_of(x: np.ndarray, e: int, kept: list[int]) -> np.ndarray:
+    pose = np.zeros((len(x), len(FLAME_JOINTS), 3))
+    pose[:, kept] = x[:, e:].reshape(len(x), len(kept), 3)
+    return pose
+
+
+def _cost(model: FlameModel, base: np.ndarray, target: np.ndarray, x: np.ndarray, e: int,
+          kept: list[int]) -> np.ndarray:
+    """The sum of squared vertex errors (T,) of parameters ``x`` (T, C)."""
+    d = model._forward(base, x[:, :e], _pose_of(x, e, kept))[0] - target
+    return np.einsum("tvd,tvd->t", d, d)
+
+
+def _normal_equations(model: FlameModel, base: np.ndarray, target: np.ndarray, x: np.ndarray, e: int,
+                      kept: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss–Newton's JᵀJ (T, C, C) and Jᵀr (T, C) of the residual r (T, 3V) of parameters ``x``
+    (T, C) against ``target``, and the cost rᵀr (T,), on the exact Jacobian J. The expression
+    columns are J_e,i = Σ_j w_ij (W_j E_i + D_j) (W_j: joint j's world rotation, E_i: vertex i's
+    (3, E) directions, D_j: how the expression moves joint j's skinning translation), never built:
+    their block of JᵀJ is a small product of the frame's rotations with ``_Gram``'s sums, their
+    products with the rest go through Σ_i E_iᵀ (M_iᵀ ·) (M_i: vertex i's blended rotation). The
+    rotation columns (3 per kept joint) are built by forward differentiation down the chain."""
+    frames, n = len(x), 3 * len(kept)
+    pose = _pose_of(x, e, kept)
+    verts, v_posed, rot, joints, world, trans, blended = model._forward(base, x[:, :e], pose)
+    w, basis, gram = model.weights, model._expression(e), model._gram(e)
+    residual = verts - target  # (T, V, 3)
+    # D_j (T, J, 3, E): the expression's derivative of each joint's skinning translation
+    d_trans = np.empty((frames,) + basis.joints.shape)
+    d_trans[:, 0] = basis.joints[0]
     for j in range(1, len(model.parents)):
         p = model.parents[j]
-        d_trans[:, j] = np.einsum("tab,bk->tak", world[:, p], joint_dirs[j] - joint_dirs[p]) + d_trans[:, p]
-    d_offset = d_trans - np.einsum("tjab,jbk->tjak", world, joint_dirs)
-    jac_exp = np.einsum("tvab,vbk->tvak", blended, exp_dirs) + np.einsum("vj,tjak->tvak", w, d_offset)
-    # rotations: forward-mode through the chain, one column per kept joint and axis
-    n = 3 * len(kept)
-    d_rot = np.zeros((frames, n, len(FLAME_JOINTS), 3, 3))
+        d_trans[:, j] = np.matmul(world[:, p], basis.joints[j] - basis.joints[p]) + d_trans[:, p]
+    d_offset = d_trans - np.matmul(world, basis.joints)
+    # rotation columns, forward-mode down the chain: (T, V, 3, n)
+    d_rot = np.zeros((frames, len(FLAME_JOINTS), n, 3, 3))
     local = _rodrigues_derivative(pose[:, kept], rot[:, kept])  # (T, K, 3, 3, 3)
     for i, j in enumerate(kept):
-        d_rot[:, 3 * i:3 * i + 3, j] = local[:, i]
-    d_world, d_tr = np.zeros_like(d_rot), np.zeros((frames, n, len(FLAME_JOINTS), 3))
-    d_world[:, :, 0] = d_rot[:, :, 0]
+        d_rot[:, j, 3 * i:3 * i + 3] = local[:, i]
+    d_world, d_tr = np.zeros_like(d_rot), np.zeros((frames, len(FLAME_JOINTS), n, 3))
+    d_world[:, 0] = d_rot[:, 0]
     for j in range(1, len(model.parents)):
         p = model.parents[j]
-        d_world[:, :, j] = d_world[:, :, p] @ rot[:, None, j] + world[:, None, p] @ d_rot[:, :, j]
-        d_tr[:, :, j] = np.einsum("tnab,tb->tna", d_world[:, :, p], joints[:, j] - joints[:, p]) + d_tr[:, :, p]
-    d_off = d_tr - np.einsum("tnjab,tjb->tnja", d_world, joints)
-    d_feature = d_rot[:, :, 1:].reshape(frames, n, POSE_FEATURES)
-    d_posed = (d_feature @ model._posedirs_rows).reshape(frames, n, FLAME_VERTICES, 3)
-    skinned = np.einsum("tnjab,tvb->tnjva", d_world, v_posed)
-    jac_pose = (np.einsum("vj,tnjva->tnva", w, skinned) + np.einsum("tvab,tnvb->tnva", blended, d_posed)
-                + np.einsum("vj,tnja->tnva", w, d_off))
-    jac = np.concatenate([jac_exp.reshape(frames, 3 * FLAME_VERTICES, e),
-                          np.moveaxis(jac_pose, 1, -1).reshape(frames, 3 * FLAME_VERTICES, n)], axis=2)
-    return (verts - target).reshape(frames, -1), jac
+        d_world[:, j] = d_world[:, p] @ rot[:, None, j] + world[:, None, p] @ d_rot[:, j]
+        d_tr[:, j] = np.matmul(d_world[:, p], (joints[:, j] - joints[:, p])[:, None, :, None])[..., 0] + d_tr[:, p]
+    d_off = d_tr - np.matmul(d_world, joints[:, :, None, :, None])[..., 0]  # (T, J, n, 3)
+    d_feature = d_rot[:, 1:].transpose(0, 2, 1, 3, 4).reshape(frames, n, POSE_FEATURES)
+    d_posed = np.swapaxes((d_feature.reshape(-1, POSE_FEATURES) @ model._posedirs_rows).reshape(frames, n, -1),
+                          1, 2).reshape(frames, FLAME_VERTICES, 3, n)
+    weighted = (w[None, :, :, None] * v_posed[:, :, None, :]).reshape(frames, FLAME_VERTICES, -1)  # (T, V, J·3)
+    by_joint = d_world.transpose(0, 1, 4, 3, 2).reshape(frames, -1, 3 * n)  # (T, J·3 (b), 3 (a)·n)
+    jac_pose = (np.matmul(weighted, by_joint).reshape(frames, FLAME_VERTICES, 3, n) + np.matmul(blended, d_posed)
+                + np.matmul(w, np.swapaxes(d_off, 2, 3).reshape(frames, len(FLAME_JOINTS), 3 * n)).reshape(
+                    frames, FLAME_VERTICES, 3, n))
+    # J_eᵀ [r, J_pose]: (T, E, 1 + n)
+    rest = np.concatenate([residual[..., None], jac_pose], axis=3)  # (T, V, 3, 1 + n)
+    unrotated = np.matmul(np.swapaxes(blended, 2, 3), rest).reshape(frames, 3 * FLAME_VERTICES, -1)
+    per_joint = np.matmul(w.T, rest.reshape(frames, FLAME_VERTICES, -1)).reshape(frames, len(FLAME_JOINTS), 3, -1)
+    m = unrotated.shape[2]  # (one product over all frames: E × 3V times 3V × T·m)
+    exp_rest = (basis.rows @ np.moveaxis(unrotated, 0, 1).reshape(3 * FLAME_VERTICES, frames * m)).reshape(e, frames, m)
+    exp_rest = np.moveaxis(exp_rest, 1, 0) + np.matmul(np.swapaxes(d_offset.reshape(frames, -1, e), 1, 2),
+                                                       per_joint.reshape(frames, -1, m))
+    # J_eᵀ J_e from the sums over vertices
+    wj, wl = world[:, gram.first], world[:, gram.second]  # (T, P, 3, 3)
+    pair = np.matmul(np.swapaxes(wj, 2, 3), wl)  # W_jᵀ W_l
+    twice = (gram.first != gram.second)[None, :, None, None]
+    coef = pair + np.where(twice, np.swapaxes(pair, 2, 3), 0.0)  # (l, j) too: W_lᵀ W_j = (W_jᵀ W_l)ᵀ
+    h_ee = (coef.reshape(frames, -1) @ gram.g.reshape(-1, e * e)).reshape(frames, e, e)
+    dj, dl = d_offset[:, gram.first], d_offset[:, gram.second]  # (T, P, 3, E)
+    rot_s_j = np.matmul(wj, gram.s)  # W_j S  (T, P, 3, E)
+    rot_s_l = np.matmul(wl, gram.s)
+    cross = np.einsum("tpak,tpam->tkm", rot_s_j, dl) + np.einsum("tpak,tpam->tkm", np.where(twice, rot_s_l, 0.0), dj)
+    joint_block = np.einsum("p,tpak,tpam->tkm", gram.k, dj, dl)
+    joint_block = joint_block + np.einsum("p,tpak,tpam->tkm", gram.k * (gram.first != gram.second), dl, dj)
+    h_ee = h_ee + cross + np.swapaxes(cross, 1, 2) + joint_block
+    flat_pose = jac_pose.reshape(frames, 3 * FLAME_VERTICES, n)
+    h = np.empty((frames, e + n, e + n))
+    h[:, :e, :e] = h_ee
+    h[:, :e, e:] = exp_rest[:, :, 1:]
+    h[:, e:, :e] = np.swapaxes(exp_rest[:, :, 1:], 1, 2)
+    h[:, e:, e:] = np.matmul(np.swapaxes(flat_pose, 1, 2), flat_pose)
+    flat_r = residual.reshape(frames, -1)
+    g = np.concatenate([exp_rest[:, :, 0], np.einsum("tnp,tn->tp", flat_pose, flat_r)], axis=1)
+    return h, g, np.einsum("tn,tn->t", flat_r, flat_r)
