@@ -31,6 +31,7 @@ import pytest
 import scipy.sparse
 
 from fxh_data.errors import InputError, UsageError
+from fxh_data.io.safe_pickle import load_restricted
 from fxh_data.motion.flame import FLAME_VERTICES, fit_flame, load_flame
 from fxh_data.motion.representation import FLAME_JOINTS, Representation
 
@@ -246,6 +247,9 @@ def test_hostile_model_files(model_files, tmp_path):
     no_x = b"\x80\x02}q\x00X\x01\x00\x00\x00aq\x01cchumpy.ch\nCh\nq\x02)\x81q\x03}q\x04bs."
     assert _refused(path, no_x) == ("generic_model.pkl: not a model pickle of arrays (a chumpy Ch whose state holds "
                                     "no array 'x')")
+    with pytest.raises(InputError) as e:  # the plain-data unpickler (templates.pkl) still refuses chumpy
+        load_restricted(no_x, "templates.pkl")
+    assert str(e.value) == "templates.pkl: not a plain-data pickle (refused global chumpy.ch.Ch)"
     os.mkfifo(tmp_path / "fifo.pkl")
     with pytest.raises(InputError) as e:
         load_flame(str(tmp_path / "fifo.pkl"))
@@ -282,3 +286,16 @@ def test_fit_reports_the_residual_of_noisy_vertices(model_files):
     np.testing.assert_allclose(fit.residual, rms, rtol=1e-12, atol=0)
     assert np.all(fit.residual < np.sqrt(((vertices - noisy) ** 2).sum(axis=2).mean(axis=1)))  # fits at least as well
     assert np.abs(fit.params[[0, 1, 3]] - params[[0, 1, 3]]).max() < 0.05
+
+
+def test_fit_without_pose_and_without_frames(model_files):
+    flame = load_flame(str(model_files[1] / "FLAME_NEUTRAL.pkl"))
+    representation = Representation.flame("2023", 3, ())
+    params = random_params(representation, 2, seed=6)
+    fit = fit_flame(flame, flame.decode(params, representation), representation)
+    assert np.abs(fit.params - params).max() < 1e-5
+    empty = fit_flame(flame, np.zeros((0, FLAME_VERTICES, 3)), representation)
+    assert empty.params.shape == (0, 3) and empty.residual.shape == (0,)
+    with pytest.raises(UsageError) as e:
+        fit_flame(flame, np.zeros((2, 100, 3)), representation)
+    assert str(e.value) == "FLAME fits (frames, 5023, 3) finite vertices, not [2, 100, 3]"

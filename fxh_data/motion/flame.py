@@ -166,7 +166,7 @@ class FlameModel:
         if ("expression", e) not in self._cache:
             dirs = np.ascontiguousarray(self.shapedirs[:, :, FLAME_MAX_SHAPE:FLAME_MAX_SHAPE + e])
             self._cache["expression", e] = _Expression(
-                dirs=dirs, rows=np.ascontiguousarray(dirs.reshape(-1, e).T),
+                dirs=dirs, rows=np.ascontiguousarray(dirs.reshape(3 * FLAME_VERTICES, e).T),
                 joints=np.einsum("jv,vdk->jdk", self.j_regressor, dirs))
         return self._cache["expression", e]
 
@@ -324,7 +324,7 @@ def fit_flame(model: FlameModel, vertices: np.ndarray, representation: Represent
     width, frames = representation.width, len(vertices)
     params = np.zeros((frames, width))
     cost = np.full(frames, np.inf)
-    for start in range(0, frames, CHUNK_FRAMES):
+    for start in range(0, frames if width else 0, CHUNK_FRAMES):  # (nothing to fit in a width of 0)
         part = slice(start, start + CHUNK_FRAMES)
         params[part], cost[part] = _solve(model, base, vertices[part], np.zeros((len(vertices[part]), width)),
                                           representation.exp, kept)
@@ -426,10 +426,10 @@ def _normal_equations(model: FlameModel, base: np.ndarray, target: np.ndarray, x
         d_tr[:, j] = np.matmul(d_world[:, p], (joints[:, j] - joints[:, p])[:, None, :, None])[..., 0] + d_tr[:, p]
     d_off = d_tr - np.matmul(d_world, joints[:, :, None, :, None])[..., 0]  # (T, J, n, 3)
     d_feature = d_rot[:, 1:].transpose(0, 2, 1, 3, 4).reshape(frames, n, POSE_FEATURES)
-    d_posed = np.swapaxes((d_feature.reshape(-1, POSE_FEATURES) @ model._posedirs_rows).reshape(frames, n, -1),
-                          1, 2).reshape(frames, FLAME_VERTICES, 3, n)
+    d_posed = (d_feature.reshape(-1, POSE_FEATURES) @ model._posedirs_rows).reshape(frames, n, 3 * FLAME_VERTICES)
+    d_posed = np.swapaxes(d_posed, 1, 2).reshape(frames, FLAME_VERTICES, 3, n)
     weighted = (w[None, :, :, None] * v_posed[:, :, None, :]).reshape(frames, FLAME_VERTICES, -1)  # (T, V, J·3)
-    by_joint = d_world.transpose(0, 1, 4, 3, 2).reshape(frames, -1, 3 * n)  # (T, J·3 (b), 3 (a)·n)
+    by_joint = d_world.transpose(0, 1, 4, 3, 2).reshape(frames, 3 * len(FLAME_JOINTS), 3 * n)  # (T, J·3 (b), 3 (a)·n)
     jac_pose = (np.matmul(weighted, by_joint).reshape(frames, FLAME_VERTICES, 3, n) + np.matmul(blended, d_posed)
                 + np.matmul(w, np.swapaxes(d_off, 2, 3).reshape(frames, len(FLAME_JOINTS), 3 * n)).reshape(
                     frames, FLAME_VERTICES, 3, n))
@@ -439,14 +439,14 @@ def _normal_equations(model: FlameModel, base: np.ndarray, target: np.ndarray, x
     per_joint = np.matmul(w.T, rest.reshape(frames, FLAME_VERTICES, -1)).reshape(frames, len(FLAME_JOINTS), 3, -1)
     m = unrotated.shape[2]  # (one product over all frames: E × 3V times 3V × T·m)
     exp_rest = (basis.rows @ np.moveaxis(unrotated, 0, 1).reshape(3 * FLAME_VERTICES, frames * m)).reshape(e, frames, m)
-    exp_rest = np.moveaxis(exp_rest, 1, 0) + np.matmul(np.swapaxes(d_offset.reshape(frames, -1, e), 1, 2),
-                                                       per_joint.reshape(frames, -1, m))
+    by_offset = np.swapaxes(d_offset.reshape(frames, 3 * len(FLAME_JOINTS), e), 1, 2)
+    exp_rest = np.moveaxis(exp_rest, 1, 0) + np.matmul(by_offset, per_joint.reshape(frames, -1, m))
     # J_eᵀ J_e from the sums over vertices
     wj, wl = world[:, gram.first], world[:, gram.second]  # (T, P, 3, 3)
     pair = np.matmul(np.swapaxes(wj, 2, 3), wl)  # W_jᵀ W_l
     twice = (gram.first != gram.second)[None, :, None, None]
     coef = pair + np.where(twice, np.swapaxes(pair, 2, 3), 0.0)  # (l, j) too: W_lᵀ W_j = (W_jᵀ W_l)ᵀ
-    h_ee = (coef.reshape(frames, -1) @ gram.g.reshape(-1, e * e)).reshape(frames, e, e)
+    h_ee = (coef.reshape(frames, -1) @ gram.g.reshape(9 * len(gram.k), e * e)).reshape(frames, e, e)
     dj, dl = d_offset[:, gram.first], d_offset[:, gram.second]  # (T, P, 3, E)
     rot_s_j = np.matmul(wj, gram.s)  # W_j S  (T, P, 3, E)
     rot_s_l = np.matmul(wl, gram.s)
