@@ -232,6 +232,8 @@ def test_hostile_model_files(model_files, tmp_path):
         "generic_model.pkl: array 'f' of shape [1, 3] (int64): expected (faces, 3) vertex indices below 5023")
     assert _refused(path, dict(model, v_template="5023 x 3")) == (
         "generic_model.pkl: 'v_template' is str, not an array of numbers")
+    assert _refused(path, dict(model, posedirs=np.array([1.0, None], dtype=object))) == (  # objects, not numbers
+        "generic_model.pkl: 'posedirs' is an array of object, not an array of numbers")
     # an array whose header claims 10^9 float64s (8 GB) over 8 bytes: refused from the bytes, nothing allocated
     claim = pickle.dumps({"v_template": np.zeros(1)}, protocol=2)
     claim = claim.replace(b"K\x01\x85", b"\x8a\x05" + (10 ** 9).to_bytes(5, "little") + b"\x85", 1)

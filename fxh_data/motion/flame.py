@@ -303,7 +303,8 @@ def _array(content: dict, name: str, shape: tuple[int, ...] | None, label: str) 
             raise InputError(label, f"array {name!r} of shape {list(value.shape)}: expected {list(shape)}")
         return value.dense(label, f"array {name!r}")
     if not isinstance(value, np.ndarray) or value.dtype.kind not in "fiu":
-        raise InputError(label, f"{name!r} is {type(value).__name__}, not an array of numbers")
+        what = f"an array of {value.dtype}" if isinstance(value, np.ndarray) else type(value).__name__
+        raise InputError(label, f"{name!r} is {what}, not an array of numbers")
     if shape is not None and value.shape != shape:
         raise InputError(label, f"array {name!r} of shape {list(value.shape)}: expected {list(shape)}")
     return value
