@@ -90,7 +90,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         synthetic_model(os.path.join(tmp, "flame2023.pkl"))
         model = load_flame(os.path.join(tmp, "flame2023.pkl"))
-    print(f"{'exp, pose joints':<34} {'fxh f/s cpu (wall)':>19} {'scipy f/s cpu (wall)':>21} {'ratio':>6} "
+    print(f"{'exp, pose joints':<44} {'fxh f/s cpu (wall)':>19} {'scipy f/s cpu (wall)':>21} {'ratio':>6} "
           f"{'fxh err':>8} {'scipy err':>9} {'fxh res m':>9} {'scipy res m':>11}")
     for exp, joints in CASES:
         representation = Representation.flame("2023", exp, joints)
@@ -104,7 +104,7 @@ def main() -> None:
         theirs_params = baseline(model, vertices[few], representation)
         theirs = args.baseline_frames / (time.process_time() - cpu), args.baseline_frames / (time.perf_counter() - wall)
         label = f"exp {exp}, {'+'.join(joints)}"
-        print(f"{label:<34} {ours[0]:>10.1f} ({ours[1]:>6.1f}) {theirs[0]:>12.2f} ({theirs[1]:>6.2f}) "
+        print(f"{label:<44} {ours[0]:>10.1f} ({ours[1]:>6.1f}) {theirs[0]:>12.2f} ({theirs[1]:>6.2f}) "
               f"{ours[0] / theirs[0]:>6.0f} {np.abs(fit.params - params).max():>8.1e} "
               f"{np.abs(theirs_params - params[few]).max():>9.1e} {fit.residual.max():>9.1e} "
               f"{rms(model, theirs_params, vertices[few], representation).max():>11.1e}")
