@@ -37,19 +37,45 @@ def npz_member(data: bytes, label: str, limit: int = MAX_MEMBER_BYTES) -> bytear
             if len(members) != 1:
                 raise InputError(label, f"an .npz of {len(members)} arrays, expected exactly one (T, V, 3)",
                                  "unreadable")
-            info = members[0]
-            if info.flag_bits & 0x1:
-                raise InputError(label, "its array is encrypted", "unreadable")
-            if info.compress_type not in _METHODS:
-                raise InputError(label, f"its array is compressed with zip method {info.compress_type}; an .npz's "
-                                 f"are {' or '.join(_METHODS.values())}", "unreadable")
-            if info.file_size > limit:
-                raise InputError(label, f"its array is {info.file_size} bytes, more than the {limit} a file read "
-                                 "whole may have", "too_large")
-            with z.open(info) as member:
-                return _read_npy(member, info.file_size, label)
+            return _member(z, members[0], label, limit)
     except _ZIP_ERRORS as exc:
         raise InputError(label, f"not a readable .npz ({type(exc).__name__}: {exc})", "unreadable") from None
+
+
+def npz_arrays(data: bytes, label: str, limit: int = MAX_MEMBER_BYTES) -> dict[str, bytearray]:
+    """The ``.npy`` bytes of every member of the ``.npz`` ``data``, by array name (the member's
+    name less ``.npy``), each read as ``npz_member`` reads its one, and ``limit`` bytes in all;
+    InputError (one line naming ``label`` and the array) as there, or for two members of one name."""
+    arrays: dict[str, bytearray] = {}
+    total = 0
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            for info in z.infolist():
+                name = info.filename.removesuffix(".npy")
+                if name in arrays:
+                    raise InputError(label, f"array {name!r} is stored twice", "unreadable")
+                total += info.file_size
+                if total > limit:
+                    raise InputError(label, f"its arrays are more than the {limit} bytes a file read whole may have",
+                                     "too_large")
+                arrays[name] = _member(z, info, f"{label}: array {name!r}", limit)
+    except _ZIP_ERRORS as exc:
+        raise InputError(label, f"not a readable .npz ({type(exc).__name__}: {exc})", "unreadable") from None
+    return arrays
+
+
+def _member(z: zipfile.ZipFile, info: zipfile.ZipInfo, label: str, limit: int) -> bytearray:
+    """One member's ``.npy`` bytes, once its zip entry is one numpy writes and within ``limit``."""
+    if info.flag_bits & 0x1:
+        raise InputError(label, "its array is encrypted", "unreadable")
+    if info.compress_type not in _METHODS:
+        raise InputError(label, f"its array is compressed with zip method {info.compress_type}; an .npz's "
+                         f"are {' or '.join(_METHODS.values())}", "unreadable")
+    if info.file_size > limit:
+        raise InputError(label, f"its array is {info.file_size} bytes, more than the {limit} a file read "
+                         "whole may have", "too_large")
+    with z.open(info) as member:
+        return _read_npy(member, info.file_size, label)
 
 
 def _read_npy(member, size: int, label: str) -> bytearray:
