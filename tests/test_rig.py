@@ -330,3 +330,56 @@ def test_not_a_rig(tmp_path):
     with pytest.raises(InputError) as e:
         load_rig(str(path))
     assert str(e.value) == f"{path}: not a rig: expected a folder of OBJs or a .gltf, .glb, .npz file"
+
+
+def _sparse_target(doc, neutral, deltas, target=1, moved=(2, 7, 11)):
+    """Make morph target ``target`` a sparse accessor without a bufferView (zeros but for ``moved``),
+    as exporters write targets that move few vertices; its data appended to buffer 0."""
+    blob = doc.binary_blob()
+    index = np.array(moved, np.uint32).tobytes()
+    values = deltas[target][list(moved)].astype(np.float32).tobytes()
+    doc.bufferViews += [pygltflib.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(index)),
+                        pygltflib.BufferView(buffer=0, byteOffset=len(blob) + len(index), byteLength=len(values))]
+    doc.set_binary_blob(blob + index + values)
+    doc.buffers[0].byteLength = len(blob) + len(index) + len(values)
+    doc.accessors[target + 2] = pygltflib.Accessor(
+        componentType=pygltflib.FLOAT, count=len(neutral), type=pygltflib.VEC3,
+        sparse=pygltflib.Sparse(count=len(moved),
+                                indices=pygltflib.AccessorSparseIndices(bufferView=len(doc.bufferViews) - 2,
+                                                                        componentType=pygltflib.UNSIGNED_INT),
+                                values=pygltflib.AccessorSparseValues(bufferView=len(doc.bufferViews) - 1)))
+
+
+def test_gltf_sparse_target(tmp_path):
+    neutral, deltas, faces = synthetic_rig()
+    doc = gltf_document(neutral, deltas, faces, NAMES)
+    _sparse_target(doc, neutral, deltas)
+    doc.save(str(tmp_path / "rig.glb"))
+    rig = load_rig(str(tmp_path / "rig.glb"))
+    expected = deltas.copy()
+    expected[1] = 0
+    expected[1][[2, 7, 11]] = deltas[1][[2, 7, 11]]
+    np.testing.assert_array_equal(rig.deltas, expected)
+    doc.accessors[3].count = 10 ** 12  # zeros of a claimed count would be allocated: refused
+    doc.save(str(tmp_path / "rig.glb"))
+    with pytest.raises(InputError) as e:
+        load_rig(str(tmp_path / "rig.glb"))
+    assert str(e.value) == (f"{tmp_path}/rig.glb: accessor 3: 1000000000000 elements without a bufferView, its "
+                            "primitive has 30")
+
+
+def test_not_finite_and_nested(tmp_path):
+    path = str(tmp_path / "bs_skin.npz")
+    neutral, deltas, _ = synthetic_rig()
+    deltas[2, 5, 1] = np.nan
+    write_a2f(path, neutral=neutral, deltas=deltas)
+    with pytest.raises(InputError) as e:
+        load_rig(path)
+    assert str(e.value) == f"{path}: the rig holds numbers that are not finite (NaN or infinity)"
+    folder = str(tmp_path / "r")
+    write_ict(folder)
+    with open(os.path.join(folder, "vertex_indices.json"), "w") as f:
+        f.write("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InputError) as e:
+        load_rig(folder)
+    assert str(e.value) == f"{folder}/vertex_indices.json: not a JSON object"

@@ -193,7 +193,7 @@ def _folder_channels(folder: str, label: str, files: set[str], neutral: str,
     data, digests[ICT_CONFIG] = read_file_hashed(path, safe_text(path))
     try:
         expressions = json.loads(data).get("expressions")
-    except (ValueError, AttributeError):  # AttributeError: JSON other than an object
+    except (ValueError, AttributeError, RecursionError):  # JSON other than an object; nested past the parser
         raise InputError(safe_text(path), "not a JSON object", "unreadable") from None
     if not isinstance(expressions, list) or not all(isinstance(e, str) for e in expressions):
         raise InputError(safe_text(path), "has no 'expressions' list of names", "unreadable")
@@ -285,7 +285,7 @@ def _gltf_rig(path: str, label: str) -> Rig:
             if not isinstance(target, dict):
                 raise InputError(label, f"morph target {t} is not an object", "unreadable")
             if "POSITION" in target:
-                delta = _accessor(doc, buffers, target["POSITION"], "VEC3", label)
+                delta = _accessor(doc, buffers, target["POSITION"], "VEC3", label, len(neutral))
                 if len(delta) != len(neutral):
                     raise InputError(label, f"morph target {names[t]!r} has {len(delta)} positions, its primitive "
                                      f"{len(neutral)}", "unreadable")
@@ -397,10 +397,12 @@ def _entry(doc: dict, kind: str, index, label: str) -> dict:
     return entries[index]
 
 
-def _accessor(doc: dict, buffers: list[bytes], index, shape: str, label: str) -> np.ndarray:
+def _accessor(doc: dict, buffers: list[bytes], index, shape: str, label: str, known: int | None = None) -> np.ndarray:
     """Accessor ``index``'s numbers: (N, 3) float32 for a VEC3 of floats, (N,) for a SCALAR of
     unsigned integers; a sparse accessor's substitutions applied. Every byte range is checked
-    against the buffer's actual bytes."""
+    against the buffer's actual bytes; a sparse accessor without a bufferView (zeros but for its
+    substitutions: a morph target's usual form) must have ``known`` elements (its primitive's
+    vertex count, read from bytes), so that nothing is allocated from a count the file claims."""
     acc = _entry(doc, "accessors", index, label)
     what = f"accessor {index}"
     if acc.get("type") != shape:
@@ -420,10 +422,15 @@ def _accessor(doc: dict, buffers: list[bytes], index, shape: str, label: str) ->
         raise InputError(label, f"{what} has no count", "unreadable")
     if "bufferView" in acc:
         values = _view(doc, buffers, acc["bufferView"], acc.get("byteOffset", 0), count, dtype, width, what, label)
+    elif "sparse" not in acc:
+        raise InputError(label, f"{what} has neither a bufferView nor sparse values", "unreadable")
+    elif known is None:
+        raise InputError(label, f"{what}: {shape} values without a bufferView", "unreadable")
+    elif count != known:
+        raise InputError(label, f"{what}: {count} elements without a bufferView, its primitive has {known}",
+                         "unreadable")
     else:
-        values = np.zeros((count, width), dtype)  # (a sparse accessor's base; bounded below by its substitutions)
-        if "sparse" not in acc:
-            raise InputError(label, f"{what} has neither a bufferView nor sparse values", "unreadable")
+        values = np.zeros((count, width), dtype)
     sparse = acc.get("sparse")
     if sparse is not None:
         values = np.array(values)
