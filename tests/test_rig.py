@@ -286,7 +286,7 @@ def test_a2f_npz_hostile(tmp_path):
              **dict(zip(NAMES, deltas, strict=True)))
     with pytest.raises(InputError) as e:
         load_rig(path)
-    assert str(e.value) == f"{path}: array 'poseNames': its array is not a readable .npy (an array of Python objects)"
+    assert str(e.value) == f"{path}: its array is not a readable .npy (an array of Python objects)"
     write_a2f(path, names=(*NAMES[:4], "JawOpen"), neutral=neutral, deltas=deltas)
     with pytest.raises(InputError) as e:
         load_rig(path)

@@ -42,12 +42,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fxh_data.dataset.shards import read_npy_header
 from fxh_data.errors import InputError
 from fxh_data.io.archive import read_file_hashed
 from fxh_data.io.mesh import read_obj
 from fxh_data.io.names import safe_text
-from fxh_data.io.npz import npz_arrays
+from fxh_data.io.npz import npy_view, npz_members
 from fxh_data.motion.channels import _key as channel_key
 
 ICT_NEUTRALS = ("generic_neutral_mesh.obj", "neutral.obj")  # a rig folder's neutral: ICT-FaceKit's name, the plain one
@@ -59,7 +58,6 @@ GLTF_INDEX_TYPES = {5121: "<u1", 5123: "<u2", 5125: "<u4"}  # unsigned byte, sho
 GLTF_TRIANGLES = 4  # a primitive's mode: triangle list (the default)
 DATA_URI = "data:"
 RIG_SUFFIXES = (".gltf", ".glb", ".npz")
-NPY_HEADER_BYTES = 1 << 20  # more than any .npy header numpy writes (fxh_data.io.npz reads it from as many)
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,29 +204,19 @@ def _folder_channels(folder: str, label: str, files: set[str], neutral: str,
 
 # --- Audio2Face-3D's .npz -------------------------------------------------------------------------
 
-def _npy_array(npy: bytearray, label: str) -> np.ndarray:
-    """The array of ``.npy`` bytes whose header ``fxh_data.io.npz`` checked against their size."""
-    try:
-        _, dtype, shape, fortran, offset = read_npy_header(bytes(memoryview(npy)[:NPY_HEADER_BYTES]))
-    except (ValueError, EOFError, SyntaxError) as exc:
-        raise InputError(label, f"not a readable .npy ({exc})", "unreadable") from None
-    count = int(np.prod(shape, dtype=np.int64))
-    return np.frombuffer(npy, dtype, count, offset).reshape(shape, order="F" if fortran else "C")
-
-
 def _npz_rig(data: bytes, label: str, digest: str) -> Rig:
-    members = npz_arrays(data, label)
+    members = npz_members(data, label)
     for field in (A2F_NAMES, A2F_NEUTRAL):
         if field not in members:
             raise InputError(label, f"no {field!r} array: not an Audio2Face-3D blendshape .npz", "unreadable")
-    names_array = _npy_array(members[A2F_NAMES], f"{label}: array {A2F_NAMES!r}")
+    names_array = npy_view(members[A2F_NAMES], f"{label}: array {A2F_NAMES!r}")
     if names_array.ndim != 1 or names_array.dtype.kind != "U":
         raise InputError(label, f"{A2F_NAMES!r} is {names_array.dtype} of shape {names_array.shape}, expected a "
                          "list of names", "unreadable")
     names = [str(n) for n in names_array]
     if names and channel_key(names[0]) == A2F_NEUTRAL:
         names = names[1:]
-    neutral = _npy_array(members[A2F_NEUTRAL], f"{label}: array {A2F_NEUTRAL!r}")
+    neutral = npy_view(members[A2F_NEUTRAL], f"{label}: array {A2F_NEUTRAL!r}")
     if neutral.ndim != 2 or neutral.shape[1] != 3 or neutral.dtype.kind != "f":
         raise InputError(label, f"{A2F_NEUTRAL!r} is {neutral.dtype} of shape {neutral.shape}, expected (V, 3) "
                          "floats", "unreadable")
@@ -237,7 +225,7 @@ def _npz_rig(data: bytes, label: str, digest: str) -> Rig:
     for c, name in enumerate(names):
         if name not in members:
             raise InputError(label, f"pose {name!r} of {A2F_NAMES!r} has no array", "unreadable")
-        delta = _npy_array(members[name], f"{label}: array {name!r}")
+        delta = npy_view(members[name], f"{label}: array {name!r}")
         if delta.shape != neutral.shape or delta.dtype.kind != "f":
             raise InputError(label, f"pose {name!r} is {delta.dtype} of shape {delta.shape}, the neutral's is "
                              f"{neutral.shape}", "unreadable")
