@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from fxh_cli import export, inspect, prepare, preview, synth, validate
+from fxh_cli import decode, export, fit, inspect, prepare, preview, synth, validate
 from fxh_cli.errors import run_command
 from fxh_cli.options import Parser
 
@@ -21,8 +21,11 @@ the usual order:
   fxh-data inspect prepared/
   fxh-data export prepared/ -o faceformer/ --naming codetalker
   fxh-data preview prepared/ --key F2_41 -o F2_41.mp4
+  fxh-data decode weights/ --rig bs_skin.npz -o vertices/
+  fxh-data fit vertices/ --rig bs_skin.npz -o weights/
 """
-COMMANDS = {m.__name__.rsplit(".", 1)[1]: m for m in (prepare, validate, inspect, export, preview, synth)}
+COMMANDS = {m.__name__.rsplit(".", 1)[1]: m for m in (prepare, validate, inspect, export, preview, synth, decode,
+                                                     fit)}
 
 
 def build_parser() -> argparse.ArgumentParser:

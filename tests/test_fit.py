@@ -2,13 +2,19 @@
 included), the residual as the RMS of (fitted decode − input) computed here, and the optimum
 against scipy's bounded least squares on the same objective written out in full."""
 
+import json
+import os
+
 import numpy as np
 import pytest
+from kit import cli, obj_bytes, one_line, small_face, weights_table
 from scipy.optimize import lsq_linear
 
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError, UsageError
 from fxh_data.motion.fit import fit_weights
 from fxh_data.motion.rig import load_rig
+from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
 
 def synthetic_rig(tmp_path, c=12, v=400, seed=0, correlated=True):
@@ -132,3 +138,109 @@ def test_frames_of_another_topology(tmp_path):
     assert str(e.value) == f"{rig.source}: frames of shape (29, 3) for a rig of 30 vertices"
     with pytest.raises(UsageError):
         fit_weights(rig, np.zeros((2, 30, 3), np.float32), l2=-1)
+
+
+# --- fxh-data decode / fit: weights → vertices → weights through the CLI --------------------------
+
+DS_NAMES = ("brow", "jaw", "lid", "smile", "pucker")
+SEQUENCES = {("S1", "a"): 12, ("S1", "b"): 9, ("S2", "c"): 10}
+
+
+def _weights_dataset(root):
+    """A prepared weights dataset of a custom set (kit.weights_table), about a fifth of the weights at 0 and at 1."""
+    rng = np.random.default_rng(11)
+    sequences = {k: rng.uniform(-0.3, 1.3, (t, len(DS_NAMES))).clip(0, 1).astype(np.float32)
+                 for k, t in SEQUENCES.items()}
+    out = str(root / "weights")
+    prepare([weights_table(str(root / "corpus"), sequences, DS_NAMES)], out, PrepareOptions(corpus="table",
+                                                                                        progress=False))
+    return out, {f"{s}_S_{q}": w for (s, q), w in sequences.items()}
+
+
+def _rig_npz(path, names, v=40, seed=4):
+    """A synthetic Audio2Face-3D .npz rig of ``names`` (metres)."""
+    rng = np.random.default_rng(seed)
+    neutral = rng.normal(0, 0.05, (v, 3)).astype(np.float32)
+    deltas = {n: rng.normal(0, 0.004, (v, 3)).astype(np.float32) for n in names}
+    np.savez(path, poseNames=["neutral", *names], neutral=neutral, rig_version="1.0", **deltas)
+    return neutral, deltas
+
+
+def test_cli_weights_decode_then_fit_recovers_the_weights(tmp_path):
+    ds, weights = _weights_dataset(tmp_path)
+    rig_names = ("SMILE", "brow", "pucker", "jaw", "lid")  # another order, another case: matched by name
+    rig = str(tmp_path / "bs_skin.npz")
+    neutral, deltas = _rig_npz(rig, rig_names)
+    r = cli("decode", ds, "--rig", rig, "-o", str(tmp_path / "dec"), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["samples"] == 3 and doc["representation"] == {"kind": "vertices", "topology": "rig:bs_skin",
+                                                             "vertices": 40}
+    assert doc["derivation"]["operation"] == "decode" and doc["derivation"]["sha256"] == load_rig(rig).sha256
+    decoded = PreparedDataset(str(tmp_path / "dec"))
+    by_name = {n.casefold(): d for n, d in deltas.items()}
+    for key, w in weights.items():
+        expected = neutral.astype(np.float64) + sum(w[:, i, None, None].astype(np.float64) * by_name[n]
+                                                    for i, n in enumerate(DS_NAMES))
+        np.testing.assert_allclose(decoded[key].vertices, expected, rtol=0, atol=1e-6)
+    r = cli("fit", str(tmp_path / "dec"), "--rig", rig, "-o", str(tmp_path / "fit"), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["representation"]["channels"] == list(rig_names) and doc["residual"]["max"] < 1e-7
+    fitted = PreparedDataset(str(tmp_path / "fit"))
+    derivation = fitted.manifest.derivation
+    assert derivation.operation == "fit" and derivation.options == {"l2": 0.0, "smooth": 0.0, "bounds": [0.0, 1.0]}
+    assert derivation.source_manifest_sha256 == decoded.manifest.manifest_sha256
+    column = [rig_names.index(next(r for r in rig_names if r.casefold() == n.casefold())) for n in DS_NAMES]
+    for key, w in weights.items():
+        np.testing.assert_allclose(fitted[key].motion[:, column], w, rtol=0, atol=1e-5)
+        assert len(derivation.residual[key]) == len(w) and max(derivation.residual[key]) < 1e-7
+
+
+def test_cli_bad_rigs_are_one_line(tmp_path):
+    ds, _ = _weights_dataset(tmp_path)
+    rig = str(tmp_path / "short.npz")
+    _rig_npz(rig, ("brow", "jaw", "lid", "smile"))
+    r = cli("decode", ds, "--rig", rig, "-o", str(tmp_path / "dec"))
+    assert r.returncode == 2
+    assert one_line(r.stderr) == (f"fxh-data decode: error: {rig}: the rig has no channel 'pucker' (4 channels: brow, "
+                                  "jaw, lid, smile)")
+    assert not os.path.exists(tmp_path / "dec")
+    full = str(tmp_path / "full.npz")
+    _rig_npz(full, DS_NAMES)
+    assert cli("decode", ds, "--rig", full, "-o", str(tmp_path / "dec"), "--quiet").returncode == 0
+    other = str(tmp_path / "other.npz")
+    _rig_npz(other, DS_NAMES, v=41)
+    r = cli("fit", str(tmp_path / "dec"), "--rig", other, "-o", str(tmp_path / "fit"))
+    assert r.returncode == 2
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {other}: a rig of 41 vertices; the frames of "
+                                  f"{tmp_path / 'dec'} have 40")
+    r = cli("fit", ds, "--rig", full, "-o", str(tmp_path / "fit"))
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {ds} holds weights: 5 channels of custom; fit turns "
+                                  "vertices into weights")
+    r = cli("decode", ds, "--flame", str(tmp_path / "none.pkl"), "-o", str(tmp_path / "f"))
+    assert one_line(r.stderr).startswith(f"fxh-data decode: error: {ds} holds weights (weights: 5 channels of custom)")
+
+
+def test_cli_fit_refuses_another_topology_of_the_same_vertex_count(tmp_path):
+    ds, _ = _weights_dataset(tmp_path)
+    neutral, faces = small_face(3, 30)
+    deltas = np.random.default_rng(8).normal(0, 2, (len(DS_NAMES), 30, 3))
+    for folder, tris in (("rig", faces), ("other", faces[:, [0, 2, 1]][::-1][1:])):
+        os.makedirs(tmp_path / folder)
+        (tmp_path / folder / "neutral.obj").write_bytes(obj_bytes(neutral, tris))
+        for name, d in zip(DS_NAMES, deltas, strict=True):
+            (tmp_path / folder / f"{name}.obj").write_bytes(obj_bytes(neutral + d, tris))
+    assert cli("decode", ds, "--rig", str(tmp_path / "rig"), "-o", str(tmp_path / "dec")).returncode == 0
+    # the same triangles, listed in another order with their corners turned: the same topology
+    (tmp_path / "same").mkdir()
+    for name in os.listdir(tmp_path / "rig"):
+        v, f = neutral, faces[::-1][:, [1, 2, 0]]
+        data = (tmp_path / "rig" / name).read_bytes()
+        (tmp_path / "same" / name).write_bytes(data if name != "neutral.obj" else obj_bytes(v, f))
+    assert cli("fit", str(tmp_path / "dec"), "--rig", str(tmp_path / "same"), "-o", str(tmp_path / "fit"),
+               "--l2", "1e-6", "--smooth", "0.01").returncode == 0
+    r = cli("fit", str(tmp_path / "dec"), "--rig", str(tmp_path / "other"), "-o", str(tmp_path / "fit2"))
+    assert r.returncode == 2
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {tmp_path / 'other'}: another topology of 30 vertices: its "
+                                  f"triangles are not those of {tmp_path / 'dec'}")

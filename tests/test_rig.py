@@ -8,10 +8,10 @@ import os
 import numpy as np
 import pygltflib
 import pytest
+from kit import obj_bytes, small_face
 
 from fxh_data.errors import InputError
 from fxh_data.motion.rig import load_rig
-from tests.kit import obj_bytes, small_face
 
 NAMES = ("jawOpen", "mouthSmile_L", "mouthSmile_R", "eyeBlink_L", "browInnerUp_L")  # ICT-FaceKit's style
 
