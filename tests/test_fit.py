@@ -7,7 +7,8 @@ import os
 
 import numpy as np
 import pytest
-from kit import cli, obj_bytes, one_line, small_face, weights_table
+import soundfile as sf
+from kit import cli, flame_like, noise_audio, obj_bytes, one_line, small_face, weights_table
 from scipy.optimize import lsq_linear
 
 from fxh_data.dataset.reader import PreparedDataset
@@ -244,3 +245,47 @@ def test_cli_fit_refuses_another_topology_of_the_same_vertex_count(tmp_path):
     assert r.returncode == 2
     assert one_line(r.stderr) == (f"fxh-data fit: error: {tmp_path / 'other'}: another topology of 30 vertices: its "
                                   f"triangles are not those of {tmp_path / 'dec'}")
+
+
+def test_cli_flame_parameters_decode(tmp_path):
+    """A FLAME 2023 parameters table (DiffPoseTalk's .npz of exp and pose) decoded through a
+    SYNTHETIC FLAME-format model (kit.flame_like's head, random bases; no FLAME file is shipped)."""
+    import pickle
+
+    from fxh_data.motion.flame import load_flame
+
+    rng = np.random.default_rng(12)
+    template, faces = flame_like(1)
+    weights = np.zeros((len(template), 5))
+    weights[:, 0] = 1.0
+    weights[:1500, 2], weights[:1500, 0] = 0.7, 0.3  # a jaw region
+    regressor = np.zeros((5, len(template)))
+    regressor[np.arange(5), np.arange(5) * 100] = 1.0
+    model = {"v_template": template, "shapedirs": rng.normal(0, 1e-3, (len(template), 3, 400)),
+             "posedirs": rng.normal(0, 1e-4, (len(template), 3, 36)), "J_regressor": regressor, "weights": weights,
+             "kintree_table": np.array([[4294967295, 0, 1, 1, 1], [0, 1, 2, 3, 4]], dtype=np.int64),
+             "f": faces.astype(np.uint32)}
+    model_path = str(tmp_path / "flame2023.pkl")
+    with open(model_path, "wb") as f:
+        pickle.dump(model, f, protocol=2)
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    exp, pose = rng.normal(0, 1, (10, 50)).astype(np.float32), rng.normal(0, 0.1, (10, 6)).astype(np.float32)
+    np.savez(corpus / "a.npz", exp=exp, pose=pose)
+    sf.write(str(corpus / "a.wav"), noise_audio(0.4, 16000), 16000)
+    (corpus / "LIST.csv").write_text("subject,sequence,motion,kind,flame_version,audio,fps\n"
+                                     "S1,a,a.npz,flame,2023,a.wav,25\n")
+    ds = str(tmp_path / "params")
+    prepare([str(corpus / "LIST.csv")], ds, PrepareOptions(corpus="table", progress=False))
+    r = cli("decode", ds, "--flame", model_path, "-o", str(tmp_path / "dec"), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["representation"] == {"kind": "vertices", "topology": "flame", "vertices": 5023}
+    source = PreparedDataset(ds)
+    expected = load_flame(model_path).decode(source["S1_S_a"].motion, source.manifest.motion)
+    decoded = PreparedDataset(str(tmp_path / "dec"))
+    np.testing.assert_allclose(decoded["S1_S_a"].vertices, expected, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(decoded.faces, faces)
+    r = cli("decode", ds, "--rig", str(tmp_path / "none.npz"), "-o", str(tmp_path / "dec2"))
+    assert one_line(r.stderr) == (f"fxh-data decode: error: {ds} holds FLAME parameters (parameters: FLAME 2023, exp "
+                                  "50, pose global+jaw (56 numbers), shape 0): decode them with --flame")

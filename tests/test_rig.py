@@ -2,6 +2,8 @@
 tests (synthetic rigs: random neutral and deltas, no real rig is shipped), equal to the arrays
 written; hostile variants refused in one line naming the file."""
 
+import base64
+import hashlib
 import json
 import os
 
@@ -78,7 +80,7 @@ def gltf_document(neutral, deltas, faces, names, glb=True):
     if glb:
         doc.set_binary_blob(data)
     else:
-        doc.buffers[0].uri = "data:application/octet-stream;base64," + __import__("base64").b64encode(data).decode()
+        doc.buffers[0].uri = "data:application/octet-stream;base64," + base64.b64encode(data).decode()
     return doc
 
 
@@ -188,7 +190,7 @@ def test_gltf_external_buffer_beside_it_only(tmp_path):
     neutral, deltas, faces = synthetic_rig()
     doc = gltf_document(neutral, deltas, faces, NAMES, glb=False)
     doc.buffers[0].uri = "rig.bin"
-    raw = __import__("base64").b64decode(gltf_document(neutral, deltas, faces, NAMES, glb=False)
+    raw = base64.b64decode(gltf_document(neutral, deltas, faces, NAMES, glb=False)
                                          .buffers[0].uri.partition(",")[2])
     (tmp_path / "rig.bin").write_bytes(raw)
     doc.save(str(tmp_path / "rig.gltf"))
@@ -275,7 +277,6 @@ def test_a2f_npz_reads_as_written(tmp_path, with_neutral_name):
     assert rig.names == NAMES and rig.faces is None
     np.testing.assert_array_equal(rig.neutral, neutral)
     np.testing.assert_array_equal(rig.deltas, deltas)
-    import hashlib
     assert rig.sha256 == hashlib.sha256(open(path, "rb").read()).hexdigest()
 
 
