@@ -20,7 +20,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     fi = subparsers.add_parser("fit", help="turn a dataset of vertices into a rig's weights (bounded least squares)",
                                epilog=EPILOG,
                                description="Write a new dataset of the same samples, splits and audio whose motion "
-                                           "is, per frame, the rig's weights in [0, 1] that best reproduce the "
+                                           "is, per frame, the rig's weights in [0, 1] (a known channel set's, "
+                                           "ARKit-52's, in its canonical order) that best reproduce the "
                                            "frame's vertices (in the corpus' raw units, which must be the rig's): "
                                            "exact bounded least squares, optionally with an L2 penalty on the "
                                            "weights and a penalty on their change between consecutive frames. Each "
@@ -44,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.dataset.records import Derivation
     from fxh_data.errors import InputError, UsageError
-    from fxh_data.motion.channels import WEIGHT_RANGE, channel_set_of
+    from fxh_data.motion.channels import CUSTOM, WEIGHT_RANGE, channel_set_of
     from fxh_data.motion.fit import fit_weights
     from fxh_data.motion.representation import Representation
     from fxh_data.motion.rig import load_rig
@@ -61,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
     if rig.faces is not None and len(ds.faces) and _triangles(rig.faces) != _triangles(ds.faces):
         raise InputError(rig.source, f"another topology of {rig.vertices} vertices: its triangles are not those of "
                          f"{args.dataset}", "unreadable")
-    out_rep = Representation.weights_of(rig.names, channel_set_of(rig.names).name, WEIGHT_RANGE)
+    known = channel_set_of(rig.names)
+    if known.name != CUSTOM:  # the weights of a known set in its canonical order, whatever the rig's
+        rig = rig.ordered(known.names)
+    out_rep = Representation.weights_of(rig.names, known.name, WEIGHT_RANGE)
 
     def transform(sample):
         fit = fit_weights(rig, ds.to_raw(sample.subject, sample.vertices, sample.framestats).astype(np.float32),

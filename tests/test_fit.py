@@ -289,3 +289,22 @@ def test_cli_flame_parameters_decode(tmp_path):
     r = cli("decode", ds, "--rig", str(tmp_path / "none.npz"), "-o", str(tmp_path / "dec2"))
     assert one_line(r.stderr) == (f"fxh-data decode: error: {ds} holds FLAME parameters (parameters: FLAME 2023, exp "
                                   "50, pose global+jaw (56 numbers), shape 0): decode them with --flame")
+
+
+def test_cli_fit_writes_a_known_sets_weights_in_its_canonical_order(tmp_path):
+    from fxh_data.motion.channels import ARKIT52
+
+    rng = np.random.default_rng(13)
+    sequences = {("S1", "a"): rng.uniform(0, 1, (6, 52)).astype(np.float32)}
+    ds = str(tmp_path / "weights")
+    prepare([weights_table(str(tmp_path / "corpus"), sequences, ARKIT52)], ds,
+            PrepareOptions(corpus="table", progress=False))
+    rig = str(tmp_path / "bs_skin.npz")
+    apple = tuple(n[0].lower() + n[1:] for n in ARKIT52)[::-1]  # Apple's spelling, reversed
+    _rig_npz(rig, apple, v=60)
+    assert cli("decode", ds, "--rig", rig, "-o", str(tmp_path / "dec"), "--quiet").returncode == 0
+    r = cli("fit", str(tmp_path / "dec"), "--rig", rig, "-o", str(tmp_path / "fit"), "--json", "--quiet")
+    rep = json.loads(r.stdout)["representation"]
+    assert rep["channel_set"] == "arkit52" and rep["channels"] == [n[0].lower() + n[1:] for n in ARKIT52]
+    np.testing.assert_allclose(PreparedDataset(str(tmp_path / "fit"))["S1_S_a"].motion, sequences[("S1", "a")],
+                               rtol=0, atol=1e-5)
