@@ -43,6 +43,7 @@ ACTIVE_EPSILON = 1e-8  # a weight this near a bound (scaled) whose gradient poin
 SMOOTH_TOLERANCE = 1e-7  # the largest change of a weight in a sweep at which the smoothed fit stops
 MAX_SWEEPS = 2000  # block coordinate descent sweeps at most
 CONDITION_LIMIT = 1e-10  # smallest / largest eigenvalue of the scaled Gram matrix under which the fit is not unique
+QP_BYTES = 64 << 20  # the (frames, C, C) Newton systems solved at once: 64 MiB (2,900 frames of C = 52)
 FRAMES_AT_ONCE = 256  # frames projected at once: a (frames, 3V) float64 temporary of 31 MB for V = 5023 (cache-sized)
 
 
@@ -91,7 +92,7 @@ def fit_weights(rig: Rig, vertices: np.ndarray, *, l2: float = 0.0, smooth: floa
         rhs[start:start + FRAMES_AT_ONCE] = offsets @ deltas.T / scale
         energy[start:start + FRAMES_AT_ONCE] = np.einsum("tk,tk->t", offsets, offsets)
     if smooth == 0 or len(frames) < 2:
-        weights = box_qp(hessian, np.zeros(len(frames)), rhs, lo, hi, np.clip(np.zeros_like(rhs), lo, hi))
+        weights = _solve(hessian, np.zeros(len(frames)), rhs, lo, hi, np.clip(np.zeros_like(rhs), lo, hi))
         sweeps, converged = 0, True
     else:
         weights, sweeps, converged = _smoothed(hessian, rhs, smooth, lo, hi)
@@ -111,7 +112,7 @@ def _smoothed(hessian: np.ndarray, rhs: np.ndarray, smooth: float, lo: float, hi
     t = len(rhs)
     neighbours = np.full(t, 2.0)
     neighbours[[0, -1]] = 1.0
-    w = box_qp(hessian, np.zeros(t), rhs, lo, hi, np.clip(np.zeros_like(rhs), lo, hi))
+    w = _solve(hessian, np.zeros(t), rhs, lo, hi, np.clip(np.zeros_like(rhs), lo, hi))
     for sweep in range(1, MAX_SWEEPS + 1):
         moved = 0.0
         for parity in (0, 1):
@@ -120,12 +121,23 @@ def _smoothed(hessian: np.ndarray, rhs: np.ndarray, smooth: float, lo: float, hi
             left, right = at - 1, at + 1
             pull[left >= 0] += w[left[left >= 0]]
             pull[right < t] += w[right[right < t]]
-            new = box_qp(hessian, smooth * neighbours[at], rhs[at] + smooth * pull, lo, hi, w[at])
+            new = _solve(hessian, smooth * neighbours[at], rhs[at] + smooth * pull, lo, hi, w[at])
             moved = max(moved, float(np.abs(new - w[at]).max(initial=0.0)))
             w[at] = new
         if moved <= SMOOTH_TOLERANCE:
             return w, sweep, True
     return w, MAX_SWEEPS, False
+
+
+def _solve(hessian: np.ndarray, shift: np.ndarray, rhs: np.ndarray, lo: float, hi: float,
+           start: np.ndarray) -> np.ndarray:
+    """``box_qp`` of the frames, as many at once as QP_BYTES of Newton systems hold."""
+    at_once = max(1, QP_BYTES // (8 * rhs.shape[1] ** 2))
+    out = np.empty_like(rhs)
+    for i in range(0, len(rhs), at_once):
+        part = slice(i, i + at_once)
+        out[part] = box_qp(hessian, shift[part], rhs[part], lo, hi, start[part])
+    return out
 
 
 def box_qp(hessian: np.ndarray, shift: np.ndarray, rhs: np.ndarray, lo: float, hi: float,
