@@ -139,6 +139,11 @@ def test_frames_of_another_topology(tmp_path):
     assert str(e.value) == f"{rig.source}: frames of shape (29, 3) for a rig of 30 vertices"
     with pytest.raises(UsageError):
         fit_weights(rig, np.zeros((2, 30, 3), np.float32), l2=-1)
+    frames = np.zeros((3, 30, 3), np.float32)
+    frames[1, 4, 2] = np.nan
+    with pytest.raises(UsageError) as e:
+        fit_weights(rig, frames)
+    assert str(e.value) == "frame 1 of the 3 to fit holds numbers that are not finite"
 
 
 # --- fxh-data decode / fit: weights → vertices → weights through the CLI --------------------------

@@ -91,6 +91,9 @@ def fit_weights(rig: Rig, vertices: np.ndarray, *, l2: float = 0.0, smooth: floa
         offsets = frames[start:start + FRAMES_AT_ONCE] - neutral
         rhs[start:start + FRAMES_AT_ONCE] = offsets @ deltas.T / scale
         energy[start:start + FRAMES_AT_ONCE] = np.einsum("tk,tk->t", offsets, offsets)
+    bad = np.flatnonzero(~np.isfinite(energy))
+    if len(bad):
+        raise UsageError(f"frame {bad[0]} of the {len(frames)} to fit holds numbers that are not finite")
     if smooth == 0 or len(frames) < 2:
         weights = _solve(hessian, np.zeros(len(frames)), rhs, lo, hi, np.clip(np.zeros_like(rhs), lo, hi))
         sweeps, converged = 0, True
