@@ -94,7 +94,7 @@ def main() -> None:
         print(f"{label}: residual mean {fit.residual.mean() * 1e3:.4f} mm")
         for name, rate, error in rows:
             vs = "" if name.startswith("fxh") else f"  (fxh / this: {rows[0][1] / rate:.1f}x)"
-            print(f"  {name:28s} {rate:10.0f} frames/s  max |w error| {error:.1e}{vs}")
+            print(f"  {name:28s} {rate:10.4g} frames/s  max |w error| {error:.1e}{vs}")
     if args.smooth:
         t_smooth, fit = best(args.repeat, lambda: fit_weights(rig, noisy, smooth=args.smooth))
         print(f"noisy, smooth {args.smooth:g}: {args.frames / t_smooth:.0f} frames/s, {fit.sweeps} sweeps "
