@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
     from fxh_data.dataset.reader import PreparedDataset
     from fxh_data.dataset.records import Derivation
-    from fxh_data.errors import DatasetError, UsageError
+    from fxh_data.errors import UsageError
     from fxh_data.motion.representation import FLAME, PARAMETERS, WEIGHTS, Representation
     from fxh_data.prepare.derive import derive_dataset
 
@@ -78,21 +78,18 @@ def run(args: argparse.Namespace) -> int:
     elif rep.kind == PARAMETERS:
         if args.flame is None:
             raise UsageError(f"{args.dataset} holds FLAME parameters ({rep.describe()}): decode them with --flame")
-        if rep.shape:
-            raise DatasetError(f"{args.dataset}: declares {rep.shape} FLAME shape coefficients per subject, which "
-                               "decode does not read yet; it decodes datasets of shape 0 (the model's mean head)")
         from fxh_data.motion.flame import load_flame
 
         model = load_flame(args.flame)
         out_rep = Representation.vertices_of(len(model.v_template), topology=FLAME)
         file, sha256, faces = args.flame, model.sha256, model.faces
-        rest = model.decode(np.zeros((1, rep.width), np.float32), rep)[0]
+        rest = np.zeros((1, rep.width), np.float32)  # a frame at rest: no expression, every joint at 0
 
-        def transform(sample):
-            return model.decode(sample.motion, rep)
+        def transform(sample):  # each subject's own head (its shape coefficients), the mean head for shape 0
+            return model.decode(sample.motion, rep, ds.shape(sample.subject))
 
         def template(subject):
-            return rest
+            return model.decode(rest, rep, ds.shape(subject))[0]
     else:
         raise UsageError(f"{args.dataset} holds vertices already ({rep.describe()}); decode turns weights or "
                          "parameters into vertices")

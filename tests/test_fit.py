@@ -276,7 +276,8 @@ def test_cli_flame_parameters_decode(tmp_path):
     corpus = tmp_path / "corpus"
     corpus.mkdir()
     exp, pose = rng.normal(0, 1, (10, 50)).astype(np.float32), rng.normal(0, 0.1, (10, 6)).astype(np.float32)
-    np.savez(corpus / "a.npz", exp=exp, pose=pose)
+    shape = rng.normal(0, 1, 100).astype(np.float32)  # the subject's head: kept once, decoded with its frames
+    np.savez(corpus / "a.npz", exp=exp, pose=pose, shape=shape)
     sf.write(str(corpus / "a.wav"), noise_audio(0.4, 16000), 16000)
     (corpus / "LIST.csv").write_text("subject,sequence,motion,kind,flame_version,audio,fps\n"
                                      "S1,a,a.npz,flame,2023,a.wav,25\n")
@@ -287,13 +288,18 @@ def test_cli_flame_parameters_decode(tmp_path):
     doc = json.loads(r.stdout)
     assert doc["representation"] == {"kind": "vertices", "topology": "flame", "vertices": 5023}
     source = PreparedDataset(ds)
-    expected = load_flame(model_path).decode(source["S1_S_a"].motion, source.manifest.motion)
+    np.testing.assert_array_equal(source.shape("S1"), shape)
+    flame = load_flame(model_path)
+    expected = flame.decode(source["S1_S_a"].motion, source.manifest.motion, shape)
+    assert np.abs(expected - flame.decode(source["S1_S_a"].motion, source.manifest.motion)).max() > 1e-4
     decoded = PreparedDataset(str(tmp_path / "dec"))
     np.testing.assert_allclose(decoded["S1_S_a"].vertices, expected, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(decoded.faces, faces)
+    np.testing.assert_allclose(decoded.template("S1"), flame.decode(np.zeros((1, 56)), source.manifest.motion,
+                                                                    shape)[0], rtol=0, atol=1e-6)
     r = cli("decode", ds, "--rig", str(tmp_path / "none.npz"), "-o", str(tmp_path / "dec2"))
     assert one_line(r.stderr) == (f"fxh-data decode: error: {ds} holds FLAME parameters (parameters: FLAME 2023, exp "
-                                  "50, pose global+jaw (56 numbers), shape 0): decode them with --flame")
+                                  "50, pose global+jaw (56 numbers), shape 100): decode them with --flame")
 
 
 def test_cli_fit_writes_a_known_sets_weights_in_its_canonical_order(tmp_path):
