@@ -44,11 +44,13 @@ def synthetic_rig(seed: int = 0) -> Rig:
 
 
 def best(repeat: int, fn):
+    """(wall-clock seconds, CPU seconds of all threads) of the fastest of ``repeat`` runs, and the
+    last result: on a shared machine the CPU seconds are the work apart from the wait."""
     times, out = [], None
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - start)
+        times.append((time.perf_counter() - start, time.process_time() - cpu))
     return min(times), out
 
 
@@ -83,20 +85,21 @@ def main() -> None:
           f"{(weights == 0).mean():.0%} weights at 0, {(weights == 1).mean():.0%} at 1")
     n = min(args.scipy_frames, args.frames)
     for label, frames in (("noise-free", clean), ("noisy", noisy)):
-        t_fxh, fit = best(args.repeat, lambda f=frames: fit_weights(rig, f))
-        t_scipy, reference = best(1, lambda f=frames: scipy_fit(rig, f[:n]))
-        t_naive, naive = best(args.repeat, lambda f=frames: naive_fit(rig, f))
+        (t_fxh, cpu_fxh), fit = best(args.repeat, lambda f=frames: fit_weights(rig, f))
+        (t_scipy, _), reference = best(1, lambda f=frames: scipy_fit(rig, f[:n]))
+        (t_naive, _), naive = best(args.repeat, lambda f=frames: naive_fit(rig, f))
         truth = weights if label == "noise-free" else reference
         rows = [("fxh fit_weights", args.frames / t_fxh, np.abs(fit.weights[:len(truth)] - truth).max()),
                 ("scipy lsq_linear per frame", n / t_scipy, np.abs(reference - weights[:n]).max()
                  if label == "noise-free" else 0.0),
                 ("numpy lstsq then clip", args.frames / t_naive, np.abs(naive[:len(truth)] - truth).max())]
-        print(f"{label}: residual mean {fit.residual.mean() * 1e3:.4f} mm")
+        print(f"{label}: residual mean {fit.residual.mean() * 1e3:.4f} mm; fxh's fastest run: {t_fxh:.2f} s wall, "
+              f"{cpu_fxh:.2f} CPU s ({args.frames / cpu_fxh:.4g} frames per CPU second)")
         for name, rate, error in rows:
             vs = "" if name.startswith("fxh") else f"  (fxh / this: {rows[0][1] / rate:.1f}x)"
             print(f"  {name:28s} {rate:10.4g} frames/s  max |w error| {error:.1e}{vs}")
     if args.smooth:
-        t_smooth, fit = best(args.repeat, lambda: fit_weights(rig, noisy, smooth=args.smooth))
+        (t_smooth, _), fit = best(args.repeat, lambda: fit_weights(rig, noisy, smooth=args.smooth))
         print(f"noisy, smooth {args.smooth:g}: {args.frames / t_smooth:.0f} frames/s, {fit.sweeps} sweeps "
               f"({'converged' if fit.converged else 'NOT converged'}), "
               f"residual mean {fit.residual.mean() * 1e3:.4f} mm")
