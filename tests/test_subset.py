@@ -86,6 +86,7 @@ def test_the_subset_is_kept_in_mesh_order_with_faces_reindexed_and_recorded(head
     ds = PreparedDataset(out)
     m = ds.manifest.to_json()
     assert m["vertices"] == 26
+    assert m["representation"] == {"kind": "vertices", "topology": "unnamed", "vertices": 26}  # the kept ones
     np.testing.assert_array_equal(ds.template("S1", raw=True), frames["template"][KEEP])
     np.testing.assert_array_equal(ds.faces, KEPT_FACES)
     sha = hashlib.sha256((root / "face.json").read_bytes()).hexdigest()
