@@ -217,6 +217,12 @@ def _non_finite(folder):
     return w, _names_file(folder, ARKIT52)
 
 
+def _beyond_float32(folder):
+    w = _weights("bad", 20).astype(np.float64)
+    w[5, ARKIT52.index("JawOpen")] = 1e39
+    return w, _names_file(folder, ARKIT52)
+
+
 def _out_of_range(folder):
     w = _weights("bad", 20)
     w[2, ARKIT52.index("MouthClose")] = 1.5
@@ -230,6 +236,8 @@ BAD = {
     "a channel twice": (_repeated, "unreadable", "channel 'jawopen' is given twice (columns 18 and 52)"),
     "the wrong width": (_narrow, "unreadable", "motion has 51 columns but 52 channel names are given"),
     "a non-finite weight": (_non_finite, "non_finite", "channel 'JawOpen', frame 3: value nan is not finite"),
+    "a weight beyond float32": (_beyond_float32, "non_finite",
+                                "channel 'JawOpen', frame 5: value 1e+39 is beyond float32"),
     "a weight out of range": (_out_of_range, "out_of_range",
                               "channel 'MouthClose', frame 2: weight 1.5 is outside the declared range [0, 1]"),
 }
