@@ -15,7 +15,9 @@ examples:
   fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2
   fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd
   fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/
-  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr"""
+  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr
+  fxh-data export prepared/ --format usd --npy pred.npy --subject F2 -o pred.usd
+  fxh-data export prepared/ --format glb --key F2_41 -o F2_41.glb    # morph targets, the error reported"""
 RESUME_HINT = "rerun the same command to finish"
 
 
@@ -43,6 +45,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                     help=_out_help(EXPORTS, FOLDER, FILE))
     ex.add_argument("--format", default=FACEFORMER, choices=list(EXPORTS), help=_format_help(EXPORTS))
     ex.add_argument("--float32", action="store_true", help="exr: float pixels instead of half")
+    ex.add_argument("--targets", type=int, metavar="K",
+                    help="glb: K morph targets for a vertex sequence's basis (default: the fewest within 0.04%% of "
+                         "the mesh's size, 0.1 mm on a face; the error is reported)")
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
     ex.add_argument("--npy", metavar="PRED.npy",
                     help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
@@ -72,8 +77,8 @@ def run(args: argparse.Namespace) -> int:
     from fxh_data.exports.formats import EXPORTS, ExportRequest, export
 
     request = ExportRequest(args.dataset, args.out, key=args.key, npy=args.npy, subject=args.subject, force=args.force,
-                            half=not args.float32, naming=args.naming, trainer=args.trainer, audio=args.audio,
-                            wav_subtype=args.wav_subtype, progress=not (args.quiet or args.json))
+                            half=not args.float32, targets=args.targets, naming=args.naming, trainer=args.trainer,
+                            audio=args.audio, wav_subtype=args.wav_subtype, progress=not (args.quiet or args.json))
     written = export(request, args.format)
     print_result(args.json, dataclasses.asdict(written), EXPORTS[args.format].line(written))
     return 0

@@ -11,6 +11,7 @@ EXTRAS_OF_MODULE: dict[str, tuple[str, ...]] = {
     "safetensors": ("model",),
     "matplotlib": ("model", "preview"),
     "OpenEXR": ("exr",),
+    "pxr": ("usd",),
     "pyrender": ("preview",),
     "imageio_ffmpeg": ("preview",),
     "PIL": ("preview",),

@@ -27,4 +27,5 @@ fxh-predict "$OUT/run" "$SPEECH" -o "$OUT/predicted/speech.npy" --subject F2 --e
 fxh-data export "$OUT/prepared" -o "$OUT/faceformer" --audio aligned --quiet  # the frames' span: a prediction frame for frame with the scan
 fxh-predict "$OUT/run" "$OUT/faceformer/wav/F2_79.wav" -o "$OUT/predicted/F2_79.npy" --subject F2 --emotion expressive
 fxh-data preview "$OUT/prepared" --key F2_79 --npy "$OUT/predicted/F2_79.npy" -o "$OUT/preview/F2_79.mp4" --quiet
-echo "loss curve: $OUT/run/loss.png; predictions: $OUT/predicted/ (raw units); preview: $OUT/preview/F2_79.mp4 and .png"
+fxh-data export "$OUT/prepared" --format usd --npy "$OUT/predicted/F2_79.npy" --subject F2 -o "$OUT/predicted/F2_79.usd"
+echo "loss curve: $OUT/run/loss.png; predictions: $OUT/predicted/ (raw units; F2_79.usd: USD, metres); preview: $OUT/preview/F2_79.mp4 and .png"

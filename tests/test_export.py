@@ -10,6 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 import soundfile as sf
+import trimesh
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
@@ -389,6 +390,12 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     positions, acc = glb_attribute(doc, binary, "POSITION", 3)
     np.testing.assert_allclose(positions, rest @ BIWI_TO_GLTF.T, rtol=2 ** -23, atol=2 ** -40)
     np.testing.assert_allclose(acc["min"], (rest @ BIWI_TO_GLTF.T).min(0), rtol=1e-6)
+    # its normals: unit, area-weighted (trimesh's face normals weighted by area), so engines shade it smooth
+    normals, _ = glb_attribute(doc, binary, "NORMAL", 3)
+    mesh = trimesh.Trimesh(positions.astype(np.float64), ds.faces, process=False)
+    np.testing.assert_allclose(normals, trimesh.geometry.mean_vertex_normals(
+        len(positions), ds.faces, mesh.face_normals * mesh.area_faces[:, None]), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
     # frame 0 in the engine: rest + offset = the first frame, in metres
     np.testing.assert_allclose(positions + offsets[0], raw[0] @ BIWI_TO_GLTF.T, rtol=0,
                                atol=2 ** -11 * np.abs(expected).max() + 1e-7)  # 1e-7 m: float32 at 0.7 m
@@ -428,16 +435,29 @@ VALIDATE_JS = ("require('gltf-validator').validateBytes(new Uint8Array(require('
                ".then(r => console.log(JSON.stringify(r)))")
 
 
-def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+def validated(gltf_validator, path):
+    """The validator's report on the glb at ``path``, asserting it found no error and no warning."""
     node, root = gltf_validator
-    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0
-    r = subprocess.run([node, "-e", VALIDATE_JS, str(tmp_path / "vat.glb")], capture_output=True, text=True,
+    r = subprocess.run([node, "-e", VALIDATE_JS, str(path)], capture_output=True, text=True,
                        env={**os.environ, "NODE_PATH": root}, timeout=120)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     issues = report["issues"]
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    return report
+
+
+def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0
+    report = validated(gltf_validator, tmp_path / "vat.glb")
     assert report["info"]["totalVertexCount"] == 23370 and report["info"]["totalTriangleCount"] == 46068
+
+
+def test_the_morph_target_animation_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+    assert main(["export", prepared, "--format", "glb", "--key", "F1_41", "-o", str(tmp_path / "m.glb")]) == 0
+    report = validated(gltf_validator, tmp_path / "m.glb")
+    assert report["info"]["totalVertexCount"] == 23370 and report["info"]["animationCount"] == 1
+    assert report["info"]["maxAttributes"] == 2  # POSITION and NORMAL
 
 
 def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layout(tmp_path):

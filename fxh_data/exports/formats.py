@@ -34,7 +34,8 @@ class ExportRequest:
     """What ``fxh-data export`` was asked (its options): the dataset folder and ``-o``; for one
     sequence the sample ``key`` or the prediction ``npy`` (a (T, V, 3) raw-unit .npy) and
     ``subject``, whose raw template is the rest mesh; ``force`` (replace existing files) and
-    ``half`` (EXR half floats); for the trainers' layout ``naming``, ``trainer``, ``audio``,
+    ``half`` (EXR half floats), ``targets`` (glb: the morph targets of a vertex sequence's basis,
+    None: as few as ``gltf.BASIS_TOLERANCE`` allows); for the trainers' layout ``naming``, ``trainer``, ``audio``,
     ``wav_subtype`` (``export_faceformer``) and ``progress`` (a progress bar)."""
 
     dataset: str
@@ -44,6 +45,7 @@ class ExportRequest:
     subject: str | None = None
     force: bool = False
     half: bool = True
+    targets: int | None = None
     naming: str | None = None
     trainer: str | None = None
     audio: str = FULL
@@ -136,6 +138,42 @@ class TextureWritten:
     compression: str
 
 
+@dataclass(frozen=True)
+class UsdWritten:
+    """A USD stage (``usd.write_usd_points``): ``prim`` the default prim, frames at time codes
+    0…T−1 at ``fps`` time codes a second, ``units`` (``m``: metersPerUnit 1, upAxis Y) and
+    ``axes``; ``blend_shapes``: the UsdSkel blend shapes' names (empty: time-sampled points)."""
+
+    format: str
+    stage: str
+    prim: str
+    frames: int
+    vertices: int
+    fps: float
+    units: str
+    axes: str
+    blend_shapes: list[str]
+
+
+@dataclass(frozen=True)
+class MorphWritten:
+    """A glTF 2.0 morph-target animation (``gltf.morph_glb_bytes``): ``targets`` morph targets
+    (``basis``: a vertex sequence's singular vectors, ``channels``: a rig's blend shapes), the
+    reconstruction's ``max_error`` and ``rms_error`` over vertices and frames in ``units``."""
+
+    format: str
+    glb: str
+    frames: int
+    vertices: int
+    fps: float
+    targets: int
+    basis: str
+    max_error: float
+    rms_error: float
+    units: str
+    axes: str
+
+
 def _trainers_layout(request: ExportRequest) -> LayoutWritten:
     return export_faceformer(request.dataset, request.out, request.naming, progress=request.progress,
                              wav_subtype=request.wav_subtype, audio=request.audio, trainer=request.trainer)
@@ -174,6 +212,32 @@ def _write_texture(seq: OneSequence, path: str) -> TextureWritten:
     return TextureWritten("exr", path, f"{stem}.json", f"{stem}.glb", **meta)
 
 
+def _write_usd(seq: OneSequence, path: str) -> UsdWritten:
+    from fxh_data.exports.usd import write_usd_points
+    from fxh_data.exports.vat import GLTF_AXES
+
+    meta = write_usd_points(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces,
+                            seq.ds.manifest.fps, seq.space)
+    axes = "the corpus' raw axes (not known)" if seq.space is None else GLTF_AXES
+    return UsdWritten("usd", path, meta["prim"], meta["frames"], meta["vertices"], meta["fps"], meta["units"], axes,
+                      meta["blend_shapes"])
+
+
+def _write_glb(seq: OneSequence, path: str) -> MorphWritten:
+    from fxh_data.exports.gltf import basis, morph_glb_bytes
+    from fxh_data.exports.vat import GLTF_AXES, to_gltf
+    from fxh_data.io.atomic import write_bytes
+
+    raw_to_out = to_gltf(seq.space)
+    rest = seq.ds.template(seq.subject, raw=True) @ raw_to_out.T
+    anim = basis(np.asarray(seq.frames, np.float64) @ raw_to_out.T, rest, seq.request.targets)
+    write_bytes(path, morph_glb_bytes(anim, seq.ds.faces, seq.ds.manifest.fps))
+    units = "raw units" if seq.space is None else "unitless" if seq.space.metres is None else "m"
+    axes = "the corpus' raw axes (not known)" if seq.space is None else GLTF_AXES
+    return MorphWritten("glb", path, len(anim.weights), anim.base.shape[0], float(seq.ds.manifest.fps),
+                        len(anim.targets), "basis", anim.max_error, anim.rms_error, units, axes)
+
+
 def _layout_line(r: LayoutWritten) -> str:
     left = f"; {r.left_out.count} {r.left_out.what} left out ({r.naming} names)" if r.left_out else ""
     clipped = f"; {r.clipped_samples} audio samples clipped to full scale" if r.clipped_samples else ""
@@ -200,6 +264,19 @@ def _texture_line(w: TextureWritten) -> str:
             f"frame, offsets in {w.units}), {w.sidecar} and the companion mesh {w.mesh} ({w.units}; axes {w.axes})")
 
 
+def _usd_line(w: UsdWritten) -> str:
+    shapes = f"{len(w.blend_shapes)} UsdSkel blend shapes" if w.blend_shapes else "time-sampled points"
+    return (f"wrote {w.stage} ({w.prim}: {w.frames} frames of {w.vertices} vertices, {shapes}, {w.fps:g} time codes "
+            f"a second, units {w.units}; axes {w.axes})")
+
+
+def _glb_line(w: MorphWritten) -> str:
+    how = (f"a basis of the sequence, reconstruction error max {w.max_error:.3g}, RMS {w.rms_error:.3g} {w.units}"
+           if w.basis == "basis" else "one per channel")
+    return (f"wrote {w.glb} ({w.frames} frames at {w.fps:g} fps, {w.vertices} vertices, {w.targets} morph targets: "
+            f"{how}; axes {w.axes})")
+
+
 EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
     ExportFormat(FACEFORMER, "the trainers' layout of the whole dataset", FOLDER, (), _trainers_layout, _layout_line,
                  whole_dataset=True),
@@ -208,6 +285,8 @@ EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
     ExportFormat("obj", "one mesh per frame", FOLDER, (), _write_frames("obj"), _frames_line),
     ExportFormat("ply", "one mesh per frame", FOLDER, (), _write_frames("ply"), _frames_line),
     ExportFormat("exr", "vertex animation texture", FILE, (".json", ".glb"), _write_texture, _texture_line),
+    ExportFormat("usd", "USD stage", FILE, (), _write_usd, _usd_line),
+    ExportFormat("glb", "glTF morph-target animation", FILE, (), _write_glb, _glb_line),
 )}
 
 
@@ -221,18 +300,21 @@ def export(request: ExportRequest, fmt: str) -> Any:
 
 
 def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, npy: str | None = None,
-                    subject: str | None = None, force: bool = False, half: bool = True) -> Any:
+                    subject: str | None = None, force: bool = False, half: bool = True,
+                    targets: int | None = None) -> Any:
     """One sequence in the corpus' raw units: the sample ``key`` or the (T, V, 3) prediction
     ``npy`` (exactly one), as the one-sequence format ``fmt`` of ``EXPORTS``: a point cache
     (pc2/mdd: the file ``out``, the suffix appended if missing) with its rest mesh (``subject``'s
     raw template, default the sample's, else the first; OBJ beside it), one mesh per frame
     (obj/ply: into the folder ``out``), or a vertex animation texture (exr: half floats unless not
-    ``half``, with its .json sidecar and .glb mesh). Files are new unless ``force``, never the
+    ``half``, with its .json sidecar and .glb mesh), a USD stage (usd: time-sampled points) or a
+    glTF morph-target animation (glb: ``targets`` basis vectors, None: as few as its error bound
+    allows). Files are new unless ``force``, never the
     inputs. Returns the writer's result (``fxh-data export --json``: ``dataclasses.asdict``)."""
     sequences = [name for name, f in EXPORTS.items() if not f.whole_dataset]
     if fmt not in sequences:
         raise UsageError(f"unknown sequence format {fmt!r}; choose one of {', '.join(sequences)}")
-    return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half), EXPORTS[fmt])
+    return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half, targets), EXPORTS[fmt])
 
 
 def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:

@@ -20,15 +20,14 @@ with point filtering, no mipmaps, linear (not sRGB) colour.
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import struct
 
 import numpy as np
 
 from fxh_data.corpora import CorpusSpace
 from fxh_data.exports.animation import axis_vector
+from fxh_data.exports.gltf import ELEMENT_ARRAY_BUFFER, TRIANGLES, GlbBuilder, vertex_normals
 from fxh_data.io.atomic import replacing, write_bytes, write_json
 
 MAX_WIDTH = 8192
@@ -68,39 +67,18 @@ def lookup_uv(n_vertices: int, frames: int, max_width: int = MAX_WIDTH) -> np.nd
 
 
 def glb_bytes(positions: np.ndarray, faces: np.ndarray, uv1: np.ndarray) -> bytes:
-    """A minimal glTF 2.0 binary: one mesh, POSITION, TEXCOORD_0 (planar, for materials),
-    TEXCOORD_1 (the VAT lookup), uint32 indices."""
-    pos = np.ascontiguousarray(positions, "<f4")
+    """A minimal glTF 2.0 binary: one mesh, POSITION, NORMAL (area-weighted, ``gltf.vertex_normals``),
+    TEXCOORD_0 (planar, for materials), TEXCOORD_1 (the VAT lookup), uint32 indices."""
+    pos = np.asarray(positions, np.float32)
     span = np.ptp(pos[:, :2], 0)
-    uv0 = ((pos[:, :2] - pos[:, :2].min(0)) / np.where(span > 0, span, 1)).astype("<f4")
-    blobs = [pos.tobytes(), uv0.tobytes(), np.ascontiguousarray(uv1, "<f4").tobytes(),
-             np.ascontiguousarray(faces, "<u4").tobytes()]
-    views, offset = [], 0
-    for i, b in enumerate(blobs):
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b),
-                      "target": 34963 if i == 3 else 34962})
-        offset += len(b) + (-len(b) % 4)
-    n = len(pos)
-    doc = {
-        "asset": {"version": "2.0", "generator": "fxh"},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": "vat_rest"}],
-        "meshes": [{"name": "vat_rest", "primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1, "TEXCOORD_1": 2},
-                                                        "indices": 3, "mode": 4}]}],
-        "buffers": [{"byteLength": offset}],
-        "bufferViews": views,
-        "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": n, "type": "VEC3",
-             "min": pos.min(0).tolist(), "max": pos.max(0).tolist()},
-            {"bufferView": 1, "componentType": 5126, "count": n, "type": "VEC2"},
-            {"bufferView": 2, "componentType": 5126, "count": n, "type": "VEC2"},
-            {"bufferView": 3, "componentType": 5125, "count": int(faces.size), "type": "SCALAR"},
-        ],
-    }
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
-    binary = b"".join(b + b"\0" * (-len(b) % 4) for b in blobs)
-    chunks = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
-    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunks)) + chunks
+    uv0 = (pos[:, :2] - pos[:, :2].min(0)) / np.where(span > 0, span, 1)
+    g = GlbBuilder()
+    attributes = {"POSITION": g.add(pos, "VEC3", bounds=True), "NORMAL": g.add(vertex_normals(pos, faces), "VEC3"),
+                  "TEXCOORD_0": g.add(uv0, "VEC2"), "TEXCOORD_1": g.add(uv1, "VEC2")}
+    indices = g.add(np.asarray(faces).reshape(-1).astype(np.uint32), "SCALAR", ELEMENT_ARRAY_BUFFER)
+    return g.bytes({"scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": "vat_rest"}],
+                    "meshes": [{"name": "vat_rest", "primitives": [{"attributes": attributes, "indices": indices,
+                                                                    "mode": TRIANGLES}]}]})
 
 
 def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray, fps: float, half: bool = True,
