@@ -203,3 +203,62 @@ def test_vat_mesh_imports_in_metres_upright(prepared, tmp_path, blender_gltf):
     assert 0.1 < np.ptp(world[:, 2]) < 0.3  # a face about 18 cm tall, not 180 m
     up = world[biwi_region("fdd")].mean(0) - world[biwi_region("lve")].mean(0)
     assert up[2] / np.linalg.norm(up) > 0.95 and normal[1] < -0.95
+
+
+VAT_IN_BLENDER = r'''
+import json, sys
+from array import array
+
+import bpy
+
+job = json.load(open(sys.argv[sys.argv.index("--") + 1]))
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.gltf(filepath=job["glb"], import_shading="SMOOTH")  # the default (NORMALS) needs np.bool
+me = bpy.context.selected_objects[0].data
+uv = array("f", [0.0]) * (2 * len(me.loops))
+me.uv_layers[1].data.foreach_get("uv", uv)  # TEXCOORD_1, as Blender's glTF importer stores it
+corner = array("i", [0]) * len(me.loops)
+me.loops.foreach_get("vertex_index", corner)
+lookup = [None] * len(me.vertices)
+for loop, vertex in enumerate(corner):
+    lookup[vertex] = (uv[2 * loop], uv[2 * loop + 1])
+image = bpy.data.images.load(job["exr"])  # Blender's own EXR reader; pixels bottom row first, RGBA
+w, h = image.size
+pixels = array("f", [0.0]) * (w * h * image.channels)
+image.pixels.foreach_get(pixels)
+for t in job["frames"]:
+    out = array("f")
+    for u, v in lookup:
+        col, row = int(u * w), int((v + job["sign"] * t * job["step"]) * h)  # Blender's texel at (u, v)
+        k = (row * w + col) * image.channels
+        out.extend(pixels[k:k + 3])
+    with open(f"{job['out']}_{t}.f32", "wb") as f:
+        out.tofile(f)
+'''
+
+
+def test_the_vat_lookup_with_blenders_sign_finds_each_vertex_in_blender(prepared, tmp_path, blender_gltf):
+    """Blender's glTF importer and EXR reader: frame t at Blender's UV − t·R/H (the sidecar's
+    ``frame_v_sign["blender"]``), every vertex's offset exactly (float pixels)."""
+    from fxh_data.dataset.reader import PreparedDataset
+
+    ds = PreparedDataset(prepared)
+    s = ds["F1_41"]
+    biwi_to_gltf = np.diag([1.0, -1.0, -1.0]) / 1000
+    expected = ((ds.to_raw("F1", s.vertices) - ds.template("F1", raw=True)) @ biwi_to_gltf.T).astype(np.float32)
+    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr"),
+                 "--float32"]) == 0
+    meta = json.load(open(tmp_path / "vat.json"))
+    frames = [0, 1, len(expected) - 1]
+    job = {"glb": str(tmp_path / "vat.glb"), "exr": str(tmp_path / "vat.exr"), "out": str(tmp_path / "texel"),
+           "sign": meta["frame_v_sign"]["blender"], "step": meta["frame_v_step"], "frames": frames}
+    (tmp_path / "vat_in_blender.py").write_text(VAT_IN_BLENDER)
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    r = subprocess.run([BLENDER, "-b", "-noaudio", "--factory-startup", "--python-exit-code", "1", "--python",
+                        str(tmp_path / "vat_in_blender.py"), "--", str(tmp_path / "job.json")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert meta["frame_v_sign"]["blender"] == -1
+    for t in frames:
+        np.testing.assert_array_equal(np.fromfile(tmp_path / f"texel_{t}.f32", np.float32).reshape(-1, 3),
+                                      expected[t])

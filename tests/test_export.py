@@ -412,6 +412,43 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
                                atol=2 ** -24 * 4)
 
 
+# Each importer's UV convention, as its documentation states it: where its v = 0 is in the image
+# (glTF 2.0 §3.7.2.1: the image's top-left; Unreal: top-left, its glTF import keeps V; Blender and
+# Unity: bottom-left, their glTF importers store 1 − v), written here rather than taken from fxh.
+UV_ORIGIN = {"gltf": "top", "unreal": "top", "blender": "bottom", "unity": "bottom"}
+
+
+@pytest.mark.parametrize("importer", list(UV_ORIGIN))
+def test_each_importers_vat_lookup_finds_each_vertex_in_each_frame(prepared, tmp_path, importer):
+    import OpenEXR
+
+    ds = PreparedDataset(prepared)
+    key = ds.keys()[1]
+    s = ds[key]
+    expected = ((ds.to_raw(s.subject, s.vertices) - ds.template(s.subject, raw=True)) @ BIWI_TO_GLTF.T)
+    assert main(["export", prepared, "--format", "exr", "--key", key, "-o", str(tmp_path / "vat.exr"),
+                 "--float32"]) == 0
+    meta = json.load(open(tmp_path / "vat.json"))
+    with OpenEXR.File(str(tmp_path / "vat.exr")) as f:  # OpenEXR's own reader: rows top to bottom, as stored
+        pix = np.asarray(f.channels()["RGB"].pixels, np.float32)
+    h, w, _ = pix.shape
+    doc, binary = glb_parts(tmp_path / "vat.glb")
+    uv, _ = glb_attribute(doc, binary, "TEXCOORD_1", 2)
+    u, v = uv[:, 0].astype(np.float64), uv[:, 1].astype(np.float64)
+    if UV_ORIGIN[importer] == "bottom":
+        v = 1 - v  # what that importer stores
+    sign = meta["frame_v_sign"][importer]
+    assert sign == (1 if UV_ORIGIN[importer] == "top" else -1) and meta["frame_v_step"] == 3 / h
+    cols = np.floor(u * w).astype(int)
+    for t in (0, 1, len(expected) - 1):
+        at = np.floor((v + sign * t * meta["frame_v_step"]) * h).astype(int)
+        rows = at if UV_ORIGIN[importer] == "top" else h - 1 - at  # the image row that v falls in
+        np.testing.assert_array_equal(pix[rows, cols], expected[t].astype(np.float32))
+        if t:  # the other sign falls off the texture (a clamped sampler reads the edge row: another frame)
+            wrong = np.floor((v - sign * t * meta["frame_v_step"]) * h).astype(int)
+            assert ((wrong < 0) | (wrong >= h)).all()
+
+
 # where scripts/env.sh installs the validator (npm install --prefix .venv/node)
 LOCAL_NODE_MODULES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".venv", "node",
                                   "node_modules")

@@ -117,7 +117,9 @@ class FramesWritten:
 class TextureWritten:
     """A vertex animation texture, its JSON sidecar and companion mesh (.glb), then the sidecar's
     record (``vat.write_vat``): frames, vertices, fps, width × height pixels, rows a frame, half
-    or float pixels, the offsets' bounds (x, y, z) in ``units`` and ``axes``."""
+    or float pixels, the offsets' bounds (x, y, z) in ``units`` and ``axes``; frame t's row is
+    ``frame_v_step`` · t along V from TEXCOORD_1, in the direction ``frame_v_sign[importer]``
+    (+1 glTF and Unreal, −1 Blender and Unity)."""
 
     format: str
     texture: str
@@ -136,6 +138,8 @@ class TextureWritten:
     axes: str
     content: str
     compression: str
+    frame_v_step: float
+    frame_v_sign: dict[str, int]
 
 
 @dataclass(frozen=True)
@@ -261,7 +265,9 @@ def _frames_line(w: FramesWritten) -> str:
 
 def _texture_line(w: TextureWritten) -> str:
     return (f"wrote {w.texture} ({w.width}x{w.height} {w.pixel_type}, {w.frames} frames, {w.rows_per_frame} rows a "
-            f"frame, offsets in {w.units}), {w.sidecar} and the companion mesh {w.mesh} ({w.units}; axes {w.axes})")
+            f"frame, offsets in {w.units}), {w.sidecar} and the companion mesh {w.mesh} ({w.units}; axes {w.axes}); "
+            f"frame t at TEXCOORD_1 + (0, ±t·{w.rows_per_frame}/{w.height}): "
+            + ", ".join(f"{'+' if s > 0 else '−'} in {name}" for name, s in w.frame_v_sign.items()))
 
 
 def _usd_line(w: UsdWritten) -> str:

@@ -14,8 +14,13 @@ sidecar.
 
 The companion mesh is glTF 2.0 binary (.glb): the rest positions, the triangles, and in its
 second UV channel (TEXCOORD_1) each vertex's lookup coordinate in frame 0,
-``((v mod W + 0.5) / W, (v div W + 0.5) / H)``; frame t is that plus ``(0, t·R / H)``. Sample
-with point filtering, no mipmaps, linear (not sRGB) colour.
+``((v mod W + 0.5) / W, (v div W + 0.5) / H)``, in glTF's convention: the origin at the image's
+top-left, V running down its rows. Frame t's row is then ``t·R / H`` further along V, and the sign
+of that step is the importer's (``FRAME_V_SIGN``, in the sidecar as ``frame_v_sign``, with
+``frame_v_step`` = R / H): glTF viewers and Unreal (whose UVs also start top-left; its glTF import
+keeps V) add it; Blender and Unity, whose UVs start bottom-left, store 1 − v on import (Blender's
+glTF importer, Unity's glTFast and UnityGLTF) and read the image's bottom row at v = 0, so there
+frame t is ``v − t·R / H``. Sample with point filtering, no mipmaps, linear (not sRGB) colour.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ from fxh_data.io.atomic import replacing, write_bytes, write_json
 
 MAX_WIDTH = 8192
 GLTF_AXES = "glTF's: +Y up, the face looking along +Z"
+# importer → the sign of frame t's step t·R/H along V from its own TEXCOORD_1 (the module docstring);
+# Blender's verified with Blender 3.4's glTF importer and EXR reader (tests/test_blender.py)
+FRAME_V_SIGN = {"gltf": 1, "unreal": 1, "blender": -1, "unity": -1}
 
 
 def to_gltf(space: CorpusSpace | None) -> np.ndarray:
@@ -98,7 +106,8 @@ def write_vat(path: str, frames: np.ndarray, rest: np.ndarray, faces: np.ndarray
             "height": int(img.shape[0]), "rows_per_frame": rows, "pixel_type": "half" if half else "float",
             "bounds_min": offsets.min((0, 1)).tolist(), "bounds_max": offsets.max((0, 1)).tolist(),
             "units": units, "axes": "the corpus' raw axes (not known)" if space is None else GLTF_AXES,
-            "content": "offset from the rest mesh (glb), in its units and axes", "compression": "ZIP (lossless)"}
+            "content": "offset from the rest mesh (glb), in its units and axes", "compression": "ZIP (lossless)",
+            "frame_v_step": rows / int(img.shape[0]), "frame_v_sign": FRAME_V_SIGN}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "fxhFrames": meta["frames"], "fxhVertices": meta["vertices"], "fxhRowsPerFrame": rows,
               "fxhFps": float(fps), "fxhUnits": units, "fxhBoundsMin": np.array(meta["bounds_min"], np.float32),
