@@ -262,3 +262,66 @@ def test_the_vat_lookup_with_blenders_sign_finds_each_vertex_in_blender(prepared
     for t in frames:
         np.testing.assert_array_equal(np.fromfile(tmp_path / f"texel_{t}.f32", np.float32).reshape(-1, 3),
                                       expected[t])
+
+
+MORPH_IN_BLENDER = r'''
+import json, sys
+from array import array
+
+import bpy
+
+job = json.load(open(sys.argv[sys.argv.index("--") + 1]))
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.context.scene.render.fps = job["fps"]  # the importer keys glTF time s at frame s·fps
+bpy.ops.import_scene.gltf(filepath=job["glb"], import_shading="SMOOTH")  # the default (NORMALS) needs np.bool
+ob = bpy.context.selected_objects[0]
+keys = ob.data.shape_keys.key_blocks
+with open(job["out"] + "_keys.json", "w") as f:
+    json.dump([[k.name, k.slider_min, k.slider_max] for k in keys], f)
+for frame in job["frames"]:
+    bpy.context.scene.frame_set(frame)
+    ev = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = ev.to_mesh()
+    co = array("f", [0.0]) * (3 * len(mesh.vertices))
+    mesh.vertices.foreach_get("co", co)
+    with open(f"{job['out']}_{frame}.f32", "wb") as f:
+        co.tofile(f)
+    ev.to_mesh_clear()
+'''
+
+
+def test_the_morph_target_animation_plays_in_blender(prepared, tmp_path, blender_gltf):
+    """Blender's glTF importer: one shape key per target, named as the file names them, and the
+    evaluated mesh at scene frame t (scene at the dataset's fps) is the export's frame t, rebuilt
+    here from its targets and weights read by the glTF spec."""
+    import pygltflib
+
+    assert main(["export", prepared, "--format", "glb", "--key", "F1_41", "-o", str(tmp_path / "m.glb"),
+                 "--targets", "4"]) == 0
+    gltf = pygltflib.GLTF2().load_binary(str(tmp_path / "m.glb"))
+    blob = gltf.binary_blob()
+
+    def values(index, width):
+        acc = gltf.accessors[index]
+        return np.frombuffer(blob, "<f4", acc.count * width, gltf.bufferViews[acc.bufferView].byteOffset).reshape(
+            acc.count, width).astype(np.float64)
+
+    prim = gltf.meshes[0].primitives[0]
+    base = values(prim.attributes.POSITION, 3)
+    targets = np.stack([values(t["POSITION"], 3) for t in prim.targets])
+    weights = values(gltf.animations[0].samplers[0].output, 1).reshape(-1, 4)
+    frames = [0, 1, len(weights) - 1]
+    job = {"glb": str(tmp_path / "m.glb"), "fps": 25, "frames": frames, "out": str(tmp_path / "b")}
+    (tmp_path / "morph_in_blender.py").write_text(MORPH_IN_BLENDER)
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    r = subprocess.run([BLENDER, "-b", "-noaudio", "--factory-startup", "--python-exit-code", "1", "--python",
+                        str(tmp_path / "morph_in_blender.py"), "--", str(tmp_path / "job.json")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    keys = json.load(open(tmp_path / "b_keys.json"))
+    assert [k[0] for k in keys] == ["Basis"] + gltf.meshes[0].extras["targetNames"]
+    assert all(k[1:] == [0.0, 1.0] for k in keys)  # the weights' range: nothing clamped
+    for t in frames:
+        co = np.fromfile(tmp_path / f"b_{t}.f32", np.float32).reshape(-1, 3).astype(np.float64)
+        in_gltf = co[:, [0, 2, 1]] * [1, 1, -1]  # Blender's Z-up (x, −z, y) back to glTF's axes
+        np.testing.assert_allclose(in_gltf, base + np.tensordot(weights[t], targets, 1), rtol=0, atol=1e-7)

@@ -65,8 +65,10 @@ def check_basis(path, written, expected, rest):
     base, normals, targets, normal_deltas, times, weights, names, faces, sampler = read_morph(path)
     assert sampler.interpolation == "LINEAR"
     np.testing.assert_array_equal(times, (np.arange(len(expected)) / 25.0).astype(np.float32))
-    np.testing.assert_array_equal(base, rest.astype(np.float32))
     k = written["targets"]
+    # each target's weights span [0, 1] (shape-key sliders' range); at weights 0 the mesh is the base
+    np.testing.assert_array_equal(weights.min(0), np.zeros(k))
+    np.testing.assert_array_equal(weights.max(0), np.ones(k))
     assert targets.shape == (k, 23370, 3) and weights.shape == (len(expected), k) and len(names) == k
     error = np.linalg.norm(rebuilt(base, targets, weights) - expected, axis=-1)
     assert error.max() <= 4e-4 * np.linalg.norm(np.ptp(rest, 0))  # the stated bound: 0.04 % of the diagonal

@@ -12,10 +12,11 @@ name list three.js, Blender and Unity's importers read), and one animation whose
 takes the frame times ``t / fps`` seconds to the K weights of each frame, driving the node's
 ``weights``. The frame is ``base + Σ_k w_k · target_k``. Channel data (a rig's blend shapes and a
 weights sequence) is one target per channel, exactly the rig's deltas and the sequence's weights.
-Vertex data is a compact basis of the sequence: the singular vectors of the displacements from
-the rest mesh (``basis``), K of them, chosen as the fewest whose reconstruction stays within
-``BASIS_TOLERANCE`` of the rest mesh's bounding-box diagonal (0.1 mm on a 25 cm face), or K given;
-the reconstruction error of the written (float32) values is reported.
+Vertex data is a compact basis of the sequence: K singular vectors of the displacements from the
+rest mesh (``basis``; weights in [0, 1], the base the rest mesh moved to each vector's lowest
+weight), the fewest whose reconstruction stays within ``BASIS_TOLERANCE`` of the rest mesh's
+bounding-box diagonal (0.1 mm on a 25 cm face), or K given; the reconstruction error of the
+written (float32) values is reported.
 """
 
 from __future__ import annotations
@@ -112,9 +113,11 @@ class MorphAnimation:
 
 
 def basis(frames: np.ndarray, rest: np.ndarray, targets: int | None = None) -> MorphAnimation:
-    """(T, V, 3) ``frames`` as the rest mesh plus K singular vectors of their displacements
-    (uncentred: the sequence's mean pose is in the basis), each scaled so that its weights span
-    [−1, 1]; K = ``targets``, else the fewest whose largest vertex error is within
+    """(T, V, 3) ``frames`` as K singular vectors of their displacements from the (V, 3) ``rest``
+    mesh (uncentred: the sequence's mean pose is in the basis), each scaled and shifted so that
+    its weights span [0, 1], the range importers' shape-key sliders take (Blender 3.4's clamps
+    the animation to it): the base is the rest mesh plus each vector at its lowest weight.
+    K = ``targets``, else the fewest whose largest vertex error is within
     ``BASIS_TOLERANCE`` of the rest mesh's bounding-box diagonal. Errors are measured on the
     float32 values written."""
     frames = np.asarray(frames, np.float64)
@@ -134,11 +137,12 @@ def basis(frames: np.ndarray, rest: np.ndarray, targets: int | None = None) -> M
             if np.sqrt((residual.reshape(t, v, 3) ** 2).sum(-1)).max() <= bound:
                 targets = k + 1
                 break
-    peak = np.abs(u[:, :targets]).max(0)
-    peak = np.where(peak > 0, peak, 1.0)
-    weights = (u[:, :targets] / peak).astype(np.float32)
-    deltas = ((s[:targets] * peak)[:, None] * vt[:targets]).reshape(targets, v, 3).astype(np.float32)
-    made = MorphAnimation(rest.astype(np.float32), deltas, weights, tuple(f"basis_{k:03d}" for k in range(targets)),
+    low, high = u[:, :targets].min(0), u[:, :targets].max(0)
+    span = np.where(high > low, high - low, 1.0)
+    weights = ((u[:, :targets] - low) / span).astype(np.float32)
+    deltas = ((s[:targets] * span)[:, None] * vt[:targets]).reshape(targets, v, 3).astype(np.float32)
+    base = rest + ((s[:targets] * low) @ vt[:targets]).reshape(v, 3)  # the pose at weights 0
+    made = MorphAnimation(base.astype(np.float32), deltas, weights, tuple(f"basis_{k:03d}" for k in range(targets)),
                           0.0, 0.0)
     error = np.sqrt(((made.frames() - frames) ** 2).sum(-1))
     rms = float(np.sqrt((error ** 2).mean()))
