@@ -48,6 +48,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     ex.add_argument("--targets", type=int, metavar="K",
                     help="glb: K morph targets for a vertex sequence's basis (default: the fewest within 0.04%% of "
                          "the mesh's size, 0.1 mm on a face; the error is reported)")
+    ex.add_argument("--rig", metavar="RIG",
+                    help="usd/glb of a weights dataset: the blendshape rig its channels drive (an ICT-FaceKit OBJ "
+                         "folder, a .gltf/.glb with morph targets or an Audio2Face-3D .npz), written as blend shapes")
     ex.add_argument("--key", help="pc2/mdd/obj/ply: the sample to export")
     ex.add_argument("--npy", metavar="PRED.npy",
                     help="pc2/mdd/obj/ply: a (T, V, 3) raw-unit prediction (fxh-predict's output) instead")
@@ -77,8 +80,9 @@ def run(args: argparse.Namespace) -> int:
     from fxh_data.exports.formats import EXPORTS, ExportRequest, export
 
     request = ExportRequest(args.dataset, args.out, key=args.key, npy=args.npy, subject=args.subject, force=args.force,
-                            half=not args.float32, targets=args.targets, naming=args.naming, trainer=args.trainer,
-                            audio=args.audio, wav_subtype=args.wav_subtype, progress=not (args.quiet or args.json))
+                            half=not args.float32, targets=args.targets, rig=args.rig, naming=args.naming,
+                            trainer=args.trainer, audio=args.audio, wav_subtype=args.wav_subtype,
+                            progress=not (args.quiet or args.json))
     written = export(request, args.format)
     print_result(args.json, dataclasses.asdict(written), EXPORTS[args.format].line(written))
     return 0

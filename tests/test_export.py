@@ -495,6 +495,17 @@ def test_the_morph_target_animation_passes_the_khronos_gltf_validator(prepared, 
     report = validated(gltf_validator, tmp_path / "m.glb")
     assert report["info"]["totalVertexCount"] == 23370 and report["info"]["animationCount"] == 1
     assert report["info"]["maxAttributes"] == 2  # POSITION and NORMAL
+    from fxh_data.exports.gltf import channels, morph_glb_bytes
+
+    grid = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0)), -1).reshape(-1, 2) * 0.01
+    neutral = np.column_stack([grid, np.zeros(12)])  # a synthetic rig of three channels on a 4 × 3 sheet
+    faces = np.array([[r * 4 + c, r * 4 + c + 1, (r + 1) * 4 + c + 1] for r in range(2) for c in range(3)]
+                     + [[r * 4 + c, (r + 1) * 4 + c + 1, (r + 1) * 4 + c] for r in range(2) for c in range(3)])
+    rng = np.random.default_rng(0)
+    (tmp_path / "rig.glb").write_bytes(morph_glb_bytes(channels(
+        neutral, rng.normal(0, 0.002, (3, 12, 3)), rng.random((5, 3)), ("jawOpen", "eyeBlinkLeft", "mouthClose")),
+        faces, 60.0))
+    assert validated(gltf_validator, tmp_path / "rig.glb")["info"]["animationCount"] == 1
 
 
 def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layout(tmp_path):

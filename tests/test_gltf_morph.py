@@ -128,28 +128,39 @@ def test_the_normals_are_area_weighted_unit_normals_of_base_and_targets(prepared
 
 
 def test_channel_data_is_one_target_per_channel_exactly(tmp_path):
-    from fxh_data.exports.gltf import channels, morph_glb_bytes
+    from kit import obj_bytes
 
-    rng = np.random.default_rng(3)
+    from fxh_data.exports.gltf import channels, morph_glb_bytes
+    from fxh_data.motion.rig import load_rig
+
     grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), -1).reshape(-1, 2) * 0.01
-    neutral = np.column_stack([grid, np.zeros(len(grid))]).astype(np.float32)  # synthetic rig, a sheet of 30
+    neutral = np.column_stack([grid, np.zeros(len(grid))])  # a synthetic rig: a sheet of 30 vertices facing +Z
     faces = np.array([[r * 6 + c, r * 6 + c + 1, (r + 1) * 6 + c + 1] for r in range(4) for c in range(5)]
                      + [[r * 6 + c, (r + 1) * 6 + c + 1, (r + 1) * 6 + c] for r in range(4) for c in range(5)])
-    deltas = (rng.normal(0, 0.002, (4, 30, 3))).astype(np.float32)
-    names = ("jawOpen", "eyeBlinkLeft", "mouthSmile_L", "brow Down")
-    weights = rng.random((9, 4)).astype(np.float32)
+    names = ("jawOpen", "eyeBlink_L", "mouthSmile_L", "browDown_R")
+    folder = tmp_path / "rig"  # ICT-FaceKit's layout, read by fxh's load_rig
+    folder.mkdir()
+    (folder / "generic_neutral_mesh.obj").write_bytes(obj_bytes(neutral, faces))
+    for name, delta in zip(names, np.random.default_rng(3).normal(0, 0.002, (4, 30, 3)), strict=True):
+        (folder / f"{name}.obj").write_bytes(obj_bytes(neutral + delta, faces))
+    (folder / "vertex_indices.json").write_text(json.dumps({"expressions": list(names)}))
+    rig = load_rig(str(folder))
+    weights = np.random.default_rng(4).random((9, 4)).astype(np.float32)
     out = tmp_path / "rig.glb"
-    out.write_bytes(morph_glb_bytes(channels(neutral, deltas, weights, names), faces, 30.0))
+    out.write_bytes(morph_glb_bytes(channels(rig.neutral, rig.deltas, weights, rig.names), rig.faces, 30.0))
     base, normals, targets, normal_deltas, times, got, target_names, got_faces, sampler = read_morph(out)
     assert target_names == list(names) and sampler.interpolation == "LINEAR"
-    np.testing.assert_array_equal(base, neutral)
-    np.testing.assert_array_equal(targets, deltas)
+    np.testing.assert_array_equal(base, rig.neutral)
+    np.testing.assert_array_equal(targets, rig.deltas)
     np.testing.assert_array_equal(got, weights)
+    np.testing.assert_array_equal(got_faces, rig.faces)
     np.testing.assert_array_equal(times, (np.arange(9) / 30.0).astype(np.float32))
-    decoded = neutral + np.einsum("tc,cvx->tvx", weights, deltas)  # the rig's decode, in float32
-    np.testing.assert_allclose(rebuilt(base, targets, got), decoded, rtol=0, atol=2 ** -23 * 0.1)
-    np.testing.assert_allclose(normals, area_weighted_normals(neutral, faces), atol=1e-6)
+    np.testing.assert_allclose(rebuilt(base, targets, got), rig.decode(weights), rtol=0, atol=2 ** -23 * 0.1)
+    np.testing.assert_allclose(normals, area_weighted_normals(rig.neutral, rig.faces), atol=1e-6)
     np.testing.assert_allclose(normals[0], [0, 0, 1], atol=1e-7)  # the sheet faces +Z, counter-clockwise
+    again = load_rig(str(out))  # and a rig again: the glTF form load_rig reads
+    assert again.names == names
+    np.testing.assert_array_equal(again.deltas, rig.deltas)
 
 
 @pytest.mark.parametrize("targets", ["0", "100000"])

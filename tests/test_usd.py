@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from fxh_cli.data import main
-from fxh_data.corpora import CorpusSpace
 from fxh_data.dataset.reader import PreparedDataset
 
 Usd = pytest.importorskip("pxr.Usd", reason="usd-core is not installed (pip install 'fxh[usd]')")
@@ -18,10 +17,13 @@ from pxr import UsdGeom, UsdSkel, UsdValidation, Vt  # noqa: E402
 BIWI_TO_GLTF = np.diag([1.0, -1.0, -1.0]) / 1000  # mm in camera axes (y down) → glTF's metres, +Y up, front +Z
 
 
+UNDECLARED = ["MissingMetersPerUnitMetadata", "MissingUpAxisMetadata"]  # what USD says of a stage of unknown units
+
+
 def validation_errors(stage):
-    """Every registered USD validator's findings on ``stage`` (name, message)."""
+    """The names of every registered USD validator's findings on ``stage``, sorted."""
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    return [(e.GetName(), e.GetMessage()) for e in UsdValidation.ValidationContext(validators).Validate(stage)]
+    return sorted(e.GetName() for e in UsdValidation.ValidationContext(validators).Validate(stage))
 
 
 def test_a_sequence_is_a_mesh_with_its_points_at_every_time_code(prepared, tmp_path, capsys):
@@ -72,27 +74,41 @@ def test_a_prediction_is_written_as_it_is(prepared, tmp_path, capsys):
 
 
 def sheet():
-    """A synthetic rig's neutral: a 6 × 5 sheet of vertices 1 cm apart, and its triangles."""
-    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), -1).reshape(-1, 2) * 10  # mm
+    """A 6 × 5 sheet of vertices 10 mm apart, and its triangles (counter-clockwise seen from +Z)."""
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(5.0)), -1).reshape(-1, 2) * 10
     faces = np.array([[r * 6 + c, r * 6 + c + 1, (r + 1) * 6 + c + 1] for r in range(4) for c in range(5)]
                      + [[r * 6 + c, (r + 1) * 6 + c + 1, (r + 1) * 6 + c] for r in range(4) for c in range(5)])
     return np.column_stack([grid, np.zeros(len(grid))]), faces
 
 
+def ict_rig(folder, names):
+    """A synthetic rig in ICT-FaceKit's folder layout (generic_neutral_mesh.obj, one OBJ per channel,
+    vertex_indices.json listing them), read back by fxh's load_rig."""
+    from kit import obj_bytes
+
+    from fxh_data.motion.rig import load_rig
+
+    neutral, faces = sheet()
+    deltas = np.random.default_rng(5).normal(0, 2.0, (len(names), len(neutral), 3))
+    folder.mkdir()
+    (folder / "generic_neutral_mesh.obj").write_bytes(obj_bytes(neutral, faces))
+    for name, delta in zip(names, deltas, strict=True):
+        (folder / f"{name}.obj").write_bytes(obj_bytes(neutral + delta, faces))
+    (folder / "vertex_indices.json").write_text(json.dumps({"expressions": list(names)}))
+    return load_rig(str(folder))
+
+
 def test_channel_data_is_usdskel_blend_shapes_posed_by_usdskel(tmp_path):
     from fxh_data.exports.usd import write_usd_blend_shapes
 
-    rng = np.random.default_rng(5)
-    neutral, faces = sheet()
-    deltas = rng.normal(0, 2.0, (4, len(neutral), 3))
-    names = ("jawOpen", "eyeBlinkLeft", "mouth.Smile", "mouth Smile")  # the last two: one valid prim name twice
-    weights = rng.random((7, 4)).astype(np.float32)
-    biwi = CorpusSpace("mm", 0.001, "-Y", "-Z")
+    names = ("jawOpen", "eyeBlink_L", "mouth.Smile", "mouth Smile")  # the last two: one valid prim name twice
+    rig = ict_rig(tmp_path / "rig", names)
+    weights = np.random.default_rng(6).random((7, 4)).astype(np.float32)
     out = tmp_path / "rig.usd"
-    meta = write_usd_blend_shapes(str(out), neutral, deltas, names, weights, faces, 30.0, biwi)
-    assert meta["blend_shapes"] == list(names) and meta["units"] == "m"
+    meta = write_usd_blend_shapes(str(out), rig.neutral, rig.deltas, rig.names, weights, rig.faces, 30.0, None)
+    assert meta["blend_shapes"] == list(names) and meta["units"] == "raw units"
     stage = Usd.Stage.Open(str(out))
-    assert stage.GetTimeCodesPerSecond() == 30.0 and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == 30.0 and not stage.HasAuthoredMetadata("metersPerUnit")
     root = UsdSkel.Root(stage.GetDefaultPrim())
     assert root
     cache = UsdSkel.Cache()
@@ -101,28 +117,37 @@ def test_channel_data_is_usdskel_blend_shapes_posed_by_usdskel(tmp_path):
     anim_query = cache.GetSkelQuery(skeleton).GetAnimQuery()
     assert list(anim_query.GetBlendShapeOrder()) == list(names)
     mesh_prim = stage.GetPrimAtPath("/Face/Mesh")
+    np.testing.assert_array_equal(np.asarray(UsdGeom.Mesh(mesh_prim).GetFaceVertexIndicesAttr().Get()).reshape(-1, 3),
+                                  rig.faces)
     skinning = cache.GetSkinningQuery(mesh_prim)
     assert list(skinning.GetBlendShapeOrder()) == list(names)
     binding = UsdSkel.BindingAPI(mesh_prim)
     shapes = UsdSkel.BlendShapeQuery(binding)
     assert [str(p.name) for p in binding.GetBlendShapeTargetsRel().GetTargets()] == [
-        "jawOpen", "eyeBlinkLeft", "mouth_Smile", "mouth_Smile_2"]
-    offsets = (deltas @ BIWI_TO_GLTF.T).astype(np.float32)
+        "jawOpen", "eyeBlink_L", "mouth_Smile", "mouth_Smile_2"]
     for i in range(4):
-        np.testing.assert_array_equal(np.asarray(shapes.GetBlendShape(i).GetOffsetsAttr().Get()), offsets[i])
-    base = (neutral @ BIWI_TO_GLTF.T).astype(np.float32)
+        np.testing.assert_array_equal(np.asarray(shapes.GetBlendShape(i).GetOffsetsAttr().Get()), rig.deltas[i])
     points = UsdGeom.Mesh(mesh_prim).GetPointsAttr().Get()
-    np.testing.assert_array_equal(np.asarray(points), base)
+    np.testing.assert_array_equal(np.asarray(points), rig.neutral)
     point_indices, sub_offsets = shapes.ComputeBlendShapePointIndices(), shapes.ComputeSubShapePointOffsets()
+    decoded = rig.decode(weights)  # fxh's frames of these weights
     for t in range(7):
         w = anim_query.ComputeBlendShapeWeights(t)
         np.testing.assert_array_equal(np.asarray(w), weights[t])
         sub_weights, shape_index, sub_index = shapes.ComputeSubShapeWeights(skinning.GetBlendShapeMapper().Remap(w))
         posed = Vt.Vec3fArray(points)
         assert shapes.ComputeDeformedPoints(sub_weights, shape_index, sub_index, point_indices, sub_offsets, posed)
-        decoded = base + np.einsum("c,cvx->vx", weights[t], offsets)  # the rig's decode, in float32
-        np.testing.assert_allclose(np.asarray(posed), decoded, rtol=0, atol=2 ** -23 * 0.1)  # float32 at 0.1 m
-    assert validation_errors(stage) == []
+        np.testing.assert_allclose(np.asarray(posed), decoded[t], rtol=0, atol=2 ** -23 * 64)  # float32 at 64 mm
+    assert validation_errors(stage) == UNDECLARED  # a rig's units and axes are its own, not known to fxh
+
+
+def test_a_rig_for_vertex_data_is_one_line(prepared, tmp_path, capsys):
+    rig = ict_rig(tmp_path / "rig", ("jawOpen",))
+    assert main(["export", prepared, "--format", "usd", "--key", "F1_41", "--rig", rig.source,
+                 "-o", str(tmp_path / "x.usd")]) == 2
+    assert capsys.readouterr().err == (f"fxh-data export: error: --rig: {prepared} holds vertices, not weights: its "
+                                       "frames are written as they are\n")
+    assert not (tmp_path / "x.usd").exists()
 
 
 def test_unknown_axes_keep_the_raw_coordinates_and_author_no_units(tmp_path):
@@ -134,7 +159,7 @@ def test_unknown_axes_keep_the_raw_coordinates_and_author_no_units(tmp_path):
     stage = Usd.Stage.Open(str(tmp_path / "raw.usd"))
     layer = stage.GetRootLayer()
     assert not stage.HasAuthoredMetadata("upAxis") and not stage.HasAuthoredMetadata("metersPerUnit")
-    assert layer.customLayerData["fxh:units"] == "raw units"
+    assert layer.customLayerData["fxh:units"] == "raw units" and validation_errors(stage) == UNDECLARED
     points = UsdGeom.Mesh(stage.GetDefaultPrim()).GetPointsAttr()
     for t in range(3):
         np.testing.assert_array_equal(np.asarray(points.Get(t)), frames[t].astype(np.float32))

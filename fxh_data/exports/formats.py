@@ -35,8 +35,9 @@ class ExportRequest:
     sequence the sample ``key`` or the prediction ``npy`` (a (T, V, 3) raw-unit .npy) and
     ``subject``, whose raw template is the rest mesh; ``force`` (replace existing files) and
     ``half`` (EXR half floats), ``targets`` (glb: the morph targets of a vertex sequence's basis,
-    None: as few as ``gltf.BASIS_TOLERANCE`` allows); for the trainers' layout ``naming``, ``trainer``, ``audio``,
-    ``wav_subtype`` (``export_faceformer``) and ``progress`` (a progress bar)."""
+    None: as few as ``gltf.BASIS_TOLERANCE`` allows), ``rig`` (usd/glb of a weights dataset: the
+    rig, ``motion.rig.load_rig``, whose blend shapes its channels drive); for the trainers' layout
+    ``naming``, ``trainer``, ``audio``, ``wav_subtype`` (``export_faceformer``) and ``progress`` (a progress bar)."""
 
     dataset: str
     out: str
@@ -46,6 +47,7 @@ class ExportRequest:
     force: bool = False
     half: bool = True
     targets: int | None = None
+    rig: str | None = None
     naming: str | None = None
     trainer: str | None = None
     audio: str = FULL
@@ -216,30 +218,67 @@ def _write_texture(seq: OneSequence, path: str) -> TextureWritten:
     return TextureWritten("exr", path, f"{stem}.json", f"{stem}.glb", **meta)
 
 
+def _channel_rig(seq: OneSequence):
+    """The rig (``--rig``, in the dataset's channel order, matched by name) whose blend shapes a
+    weights dataset's ``seq.frames`` (T, C) drive; None for vertex data. One line where the rig
+    is missing, has no triangles, or given for vertex data."""
+    from fxh_data.motion.representation import WEIGHTS
+    from fxh_data.motion.rig import load_rig
+
+    motion, rig = seq.ds.manifest.motion, seq.request.rig
+    if motion.kind != WEIGHTS:
+        if rig is not None:
+            raise UsageError(f"--rig: {seq.ds.folder} holds {motion.kind}, not weights: its frames are written as "
+                             "they are")
+        return None
+    if rig is None:
+        raise UsageError(f"{seq.ds.folder}: {motion.describe()}; give --rig RIG, the blend shapes they drive")
+    loaded = load_rig(rig).ordered(motion.channels)
+    if loaded.faces is None:
+        raise UsageError(f"{loaded.source}: the rig has no triangles to make a mesh of")
+    return loaded
+
+
+RIG_UNITS, RIG_AXES = "the rig's units", "the rig's axes"
+
+
 def _write_usd(seq: OneSequence, path: str) -> UsdWritten:
-    from fxh_data.exports.usd import write_usd_points
+    from fxh_data.exports.usd import write_usd_blend_shapes, write_usd_points
     from fxh_data.exports.vat import GLTF_AXES
 
-    meta = write_usd_points(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces,
-                            seq.ds.manifest.fps, seq.space)
+    fps = seq.ds.manifest.fps
+    rig = _channel_rig(seq)
+    if rig is not None:
+        meta = write_usd_blend_shapes(path, rig.neutral, rig.deltas, seq.ds.manifest.motion.channels, seq.frames,
+                                      rig.faces, fps, None)
+        return UsdWritten("usd", path, meta["prim"], meta["frames"], meta["vertices"], meta["fps"], RIG_UNITS,
+                          RIG_AXES, meta["blend_shapes"])
+    meta = write_usd_points(path, seq.frames, seq.ds.template(seq.subject, raw=True), seq.ds.faces, fps, seq.space)
     axes = "the corpus' raw axes (not known)" if seq.space is None else GLTF_AXES
     return UsdWritten("usd", path, meta["prim"], meta["frames"], meta["vertices"], meta["fps"], meta["units"], axes,
                       meta["blend_shapes"])
 
 
 def _write_glb(seq: OneSequence, path: str) -> MorphWritten:
-    from fxh_data.exports.gltf import basis, morph_glb_bytes
+    from fxh_data.exports.gltf import basis, channels, morph_glb_bytes
     from fxh_data.exports.vat import GLTF_AXES, to_gltf
     from fxh_data.io.atomic import write_bytes
 
+    fps = float(seq.ds.manifest.fps)
+    rig = _channel_rig(seq)
+    if rig is not None:
+        anim = channels(rig.neutral, rig.deltas, seq.frames, seq.ds.manifest.motion.channels)
+        write_bytes(path, morph_glb_bytes(anim, rig.faces, fps))
+        return MorphWritten("glb", path, len(anim.weights), rig.vertices, fps, len(anim.targets), "channels", 0.0, 0.0,
+                            RIG_UNITS, RIG_AXES)
     raw_to_out = to_gltf(seq.space)
     rest = seq.ds.template(seq.subject, raw=True) @ raw_to_out.T
     anim = basis(np.asarray(seq.frames, np.float64) @ raw_to_out.T, rest, seq.request.targets)
-    write_bytes(path, morph_glb_bytes(anim, seq.ds.faces, seq.ds.manifest.fps))
+    write_bytes(path, morph_glb_bytes(anim, seq.ds.faces, fps))
     units = "raw units" if seq.space is None else "unitless" if seq.space.metres is None else "m"
     axes = "the corpus' raw axes (not known)" if seq.space is None else GLTF_AXES
-    return MorphWritten("glb", path, len(anim.weights), anim.base.shape[0], float(seq.ds.manifest.fps),
-                        len(anim.targets), "basis", anim.max_error, anim.rms_error, units, axes)
+    return MorphWritten("glb", path, len(anim.weights), anim.base.shape[0], fps, len(anim.targets), "basis",
+                        anim.max_error, anim.rms_error, units, axes)
 
 
 def _layout_line(r: LayoutWritten) -> str:
@@ -307,7 +346,7 @@ def export(request: ExportRequest, fmt: str) -> Any:
 
 def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, npy: str | None = None,
                     subject: str | None = None, force: bool = False, half: bool = True,
-                    targets: int | None = None) -> Any:
+                    targets: int | None = None, rig: str | None = None) -> Any:
     """One sequence in the corpus' raw units: the sample ``key`` or the (T, V, 3) prediction
     ``npy`` (exactly one), as the one-sequence format ``fmt`` of ``EXPORTS``: a point cache
     (pc2/mdd: the file ``out``, the suffix appended if missing) with its rest mesh (``subject``'s
@@ -315,12 +354,13 @@ def export_sequence(dataset: str, fmt: str, out: str, key: str | None = None, np
     (obj/ply: into the folder ``out``), or a vertex animation texture (exr: half floats unless not
     ``half``, with its .json sidecar and .glb mesh), a USD stage (usd: time-sampled points) or a
     glTF morph-target animation (glb: ``targets`` basis vectors, None: as few as its error bound
-    allows). Files are new unless ``force``, never the
-    inputs. Returns the writer's result (``fxh-data export --json``: ``dataclasses.asdict``)."""
+    allows; a weights dataset's with ``rig``: its blend shapes, one per channel). Files are new
+    unless ``force``, never the inputs. Returns the writer's result (``fxh-data export --json``:
+    ``dataclasses.asdict``)."""
     sequences = [name for name, f in EXPORTS.items() if not f.whole_dataset]
     if fmt not in sequences:
         raise UsageError(f"unknown sequence format {fmt!r}; choose one of {', '.join(sequences)}")
-    return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half, targets), EXPORTS[fmt])
+    return _export_one(ExportRequest(dataset, out, key, npy, subject, force, half, targets, rig), EXPORTS[fmt])
 
 
 def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:
