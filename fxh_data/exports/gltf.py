@@ -117,7 +117,7 @@ def basis(frames: np.ndarray, rest: np.ndarray, targets: int | None = None) -> M
     mesh (uncentred: the sequence's mean pose is in the basis), each scaled and shifted so that
     its weights span [0, 1], the range importers' shape-key sliders take (Blender 3.4's clamps
     the animation to it): the base is the rest mesh plus each vector at its lowest weight.
-    K = ``targets``, else the fewest whose largest vertex error is within
+    K = ``targets``, else the fewest (``_fewest``) whose largest vertex error is within
     ``BASIS_TOLERANCE`` of the rest mesh's bounding-box diagonal. Errors are measured on the
     float32 values written."""
     frames = np.asarray(frames, np.float64)
@@ -127,16 +127,9 @@ def basis(frames: np.ndarray, rest: np.ndarray, targets: int | None = None) -> M
     if targets is not None and not 1 <= targets <= rank:
         raise UsageError(f"--targets {targets}: a sequence of {t} frames of {v} vertices has 1 to {rank} targets")
     d = (frames - rest).reshape(t, -1)
-    u, s, vt = np.linalg.svd(d, full_matrices=False)
+    u, s, vt = _singular(d)
     if targets is None:
-        bound = BASIS_TOLERANCE * float(np.linalg.norm(np.ptp(rest, 0)))
-        residual = d.copy()
-        targets = rank
-        for k in range(rank):
-            residual -= np.outer(u[:, k] * s[k], vt[k])
-            if np.sqrt((residual.reshape(t, v, 3) ** 2).sum(-1)).max() <= bound:
-                targets = k + 1
-                break
+        targets = _fewest(d, u, s, vt, BASIS_TOLERANCE * float(np.linalg.norm(np.ptp(rest, 0))), v)
     low, high = u[:, :targets].min(0), u[:, :targets].max(0)
     span = np.where(high > low, high - low, 1.0)
     weights = ((u[:, :targets] - low) / span).astype(np.float32)
@@ -147,6 +140,45 @@ def basis(frames: np.ndarray, rest: np.ndarray, targets: int | None = None) -> M
     error = np.sqrt(((made.frames() - frames) ** 2).sum(-1))
     rms = float(np.sqrt((error ** 2).mean()))
     return MorphAnimation(made.base, deltas, weights, made.names, float(error.max()), rms)
+
+
+def _singular(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thin SVD (u (T, T), s (T,) descending, vt (T, 3V)) of the (T, 3V) ``d``, T ≪ 3V, through
+    the eigenvectors of its (T, T) Gram matrix (LAPACK's SVD of the wide matrix runs 20 times
+    longer); a direction of no variance (s at float64's rounding of the largest) is a zero row."""
+    w, q = np.linalg.eigh(d @ d.T)
+    order = np.argsort(w)[::-1]
+    w, q = np.maximum(w[order], 0.0), q[:, order]
+    s = np.sqrt(w)
+    kept = s > s[0] * 1e-12 if len(s) and s[0] > 0 else np.zeros(len(s), bool)
+    vt = np.zeros((len(s), d.shape[1]))
+    vt[kept] = (q[:, kept].T @ d) / s[kept, None]
+    return q, np.where(kept, s, 0.0), vt
+
+
+def _fewest(d: np.ndarray, u: np.ndarray, s: np.ndarray, vt: np.ndarray, bound: float, v: int) -> int:
+    """A K whose reconstruction of the (T, 3V) ``d`` from its first K singular vectors (``u, s,
+    vt``) keeps every vertex within ``bound``. The largest error is at least the RMS one, which the
+    singular values give, so the search starts where that is within the bound, then doubles the
+    step and bisects: the fewest where the largest error falls with K (it need not, quite)."""
+    t, rank = len(d), len(s)
+    tail = np.sqrt(np.cumsum((s ** 2)[::-1])[::-1] / (t * v))  # the RMS error of K = 0 … rank − 1
+
+    def within(k: int) -> bool:
+        residual = d - (u[:, :k] * s[:k]) @ vt[:k]
+        return bool(np.sqrt((residual.reshape(t, v, 3) ** 2).sum(-1)).max() <= bound)
+
+    low = int(np.argmax(tail <= bound)) if (tail <= bound).any() else rank  # fewer fail by the RMS alone
+    if low >= rank or within(max(low, 1)):
+        return max(min(low, rank), 1)
+    step, high = 1, low + 1
+    while high < rank and not within(high):
+        low, step = high, step * 2
+        high = min(low + step, rank)
+    while high - low > 1:
+        mid = (low + high) // 2
+        low, high = (low, mid) if within(mid) else (mid, high)
+    return high
 
 
 def channels(neutral: np.ndarray, deltas: np.ndarray, weights: np.ndarray, names: tuple[str, ...]) -> MorphAnimation:
