@@ -20,6 +20,18 @@ if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
     echo "note: Mesa's libEGL was not found; fxh-data preview needs it (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri)" >&2
   fi
 fi
+# Blender, which tests/test_blender.py runs headless on the exports (its glTF importer needs numpy in
+# Blender's Python: python3-numpy); installed where apt-get can (about 400 MB), else the tests say why
+# they are skipped. FXH_NO_BLENDER=1 leaves it out.
+if [ "$EXTRAS" = "test" ] && [ -z "${FXH_NO_BLENDER:-}" ] && ! command -v blender >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "installing Blender (blender python3-numpy) for tests/test_blender.py; FXH_NO_BLENDER=1 skips it" >&2
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends blender \
+      python3-numpy >/dev/null || echo "note: apt-get could not install blender; tests/test_blender.py will be skipped" >&2
+  else
+    echo "note: blender not found; tests/test_blender.py will be skipped (apt-get install blender python3-numpy)" >&2
+  fi
+fi
 STAMP=".venv/.fxh-installed-$EXTRAS"
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_quiet --upgrade pip
