@@ -10,6 +10,7 @@ import subprocess
 import numpy as np
 import pytest
 import soundfile as sf
+import trimesh
 
 from fxh_cli.data import main
 from fxh_data.dataset.reader import PreparedDataset
@@ -389,6 +390,12 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     positions, acc = glb_attribute(doc, binary, "POSITION", 3)
     np.testing.assert_allclose(positions, rest @ BIWI_TO_GLTF.T, rtol=2 ** -23, atol=2 ** -40)
     np.testing.assert_allclose(acc["min"], (rest @ BIWI_TO_GLTF.T).min(0), rtol=1e-6)
+    # its normals: unit, area-weighted (trimesh's face normals weighted by area), so engines shade it smooth
+    normals, _ = glb_attribute(doc, binary, "NORMAL", 3)
+    mesh = trimesh.Trimesh(positions.astype(np.float64), ds.faces, process=False)
+    np.testing.assert_allclose(normals, trimesh.geometry.mean_vertex_normals(
+        len(positions), ds.faces, mesh.face_normals * mesh.area_faces[:, None]), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
     # frame 0 in the engine: rest + offset = the first frame, in metres
     np.testing.assert_allclose(positions + offsets[0], raw[0] @ BIWI_TO_GLTF.T, rtol=0,
                                atol=2 ** -11 * np.abs(expected).max() + 1e-7)  # 1e-7 m: float32 at 0.7 m
@@ -403,6 +410,43 @@ def test_vertex_animation_texture_round_trips(prepared, tmp_path, half):
     rows_t = np.floor((uv1[v, 1] + frame * 3 / pix.shape[0]) * pix.shape[0]).astype(int)
     np.testing.assert_allclose(pix[rows_t, cols].astype(np.float32), expected[frame, v], rtol=2 ** -10,
                                atol=2 ** -24 * 4)
+
+
+# Each importer's UV convention, as its documentation states it: where its v = 0 is in the image
+# (glTF 2.0 §3.7.2.1: the image's top-left; Unreal: top-left, its glTF import keeps V; Blender and
+# Unity: bottom-left, their glTF importers store 1 − v), written here rather than taken from fxh.
+UV_ORIGIN = {"gltf": "top", "unreal": "top", "blender": "bottom", "unity": "bottom"}
+
+
+@pytest.mark.parametrize("importer", list(UV_ORIGIN))
+def test_each_importers_vat_lookup_finds_each_vertex_in_each_frame(prepared, tmp_path, importer):
+    import OpenEXR
+
+    ds = PreparedDataset(prepared)
+    key = ds.keys()[1]
+    s = ds[key]
+    expected = ((ds.to_raw(s.subject, s.vertices) - ds.template(s.subject, raw=True)) @ BIWI_TO_GLTF.T)
+    assert main(["export", prepared, "--format", "exr", "--key", key, "-o", str(tmp_path / "vat.exr"),
+                 "--float32"]) == 0
+    meta = json.load(open(tmp_path / "vat.json"))
+    with OpenEXR.File(str(tmp_path / "vat.exr")) as f:  # OpenEXR's own reader: rows top to bottom, as stored
+        pix = np.asarray(f.channels()["RGB"].pixels, np.float32)
+    h, w, _ = pix.shape
+    doc, binary = glb_parts(tmp_path / "vat.glb")
+    uv, _ = glb_attribute(doc, binary, "TEXCOORD_1", 2)
+    u, v = uv[:, 0].astype(np.float64), uv[:, 1].astype(np.float64)
+    if UV_ORIGIN[importer] == "bottom":
+        v = 1 - v  # what that importer stores
+    sign = meta["frame_v_sign"][importer]
+    assert sign == (1 if UV_ORIGIN[importer] == "top" else -1) and meta["frame_v_step"] == 3 / h
+    cols = np.floor(u * w).astype(int)
+    for t in (0, 1, len(expected) - 1):
+        at = np.floor((v + sign * t * meta["frame_v_step"]) * h).astype(int)
+        rows = at if UV_ORIGIN[importer] == "top" else h - 1 - at  # the image row that v falls in
+        np.testing.assert_array_equal(pix[rows, cols], expected[t].astype(np.float32))
+        if t:  # the other sign falls off the texture (a clamped sampler reads the edge row: another frame)
+            wrong = np.floor((v - sign * t * meta["frame_v_step"]) * h).astype(int)
+            assert ((wrong < 0) | (wrong >= h)).all()
 
 
 # where scripts/env.sh installs the validator (npm install --prefix .venv/node)
@@ -428,16 +472,40 @@ VALIDATE_JS = ("require('gltf-validator').validateBytes(new Uint8Array(require('
                ".then(r => console.log(JSON.stringify(r)))")
 
 
-def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+def validated(gltf_validator, path):
+    """The validator's report on the glb at ``path``, asserting it found no error and no warning."""
     node, root = gltf_validator
-    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0
-    r = subprocess.run([node, "-e", VALIDATE_JS, str(tmp_path / "vat.glb")], capture_output=True, text=True,
+    r = subprocess.run([node, "-e", VALIDATE_JS, str(path)], capture_output=True, text=True,
                        env={**os.environ, "NODE_PATH": root}, timeout=120)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     issues = report["issues"]
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    return report
+
+
+def test_vat_mesh_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+    assert main(["export", prepared, "--format", "exr", "--key", "F1_41", "-o", str(tmp_path / "vat.exr")]) == 0
+    report = validated(gltf_validator, tmp_path / "vat.glb")
     assert report["info"]["totalVertexCount"] == 23370 and report["info"]["totalTriangleCount"] == 46068
+
+
+def test_the_morph_target_animation_passes_the_khronos_gltf_validator(prepared, tmp_path, gltf_validator):
+    assert main(["export", prepared, "--format", "glb", "--key", "F1_41", "-o", str(tmp_path / "m.glb")]) == 0
+    report = validated(gltf_validator, tmp_path / "m.glb")
+    assert report["info"]["totalVertexCount"] == 23370 and report["info"]["animationCount"] == 1
+    assert report["info"]["maxAttributes"] == 2  # POSITION and NORMAL
+    from fxh_data.exports.gltf import channels, morph_glb_bytes
+
+    grid = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0)), -1).reshape(-1, 2) * 0.01
+    neutral = np.column_stack([grid, np.zeros(12)])  # a synthetic rig of three channels on a 4 × 3 sheet
+    faces = np.array([[r * 4 + c, r * 4 + c + 1, (r + 1) * 4 + c + 1] for r in range(2) for c in range(3)]
+                     + [[r * 4 + c, (r + 1) * 4 + c + 1, (r + 1) * 4 + c] for r in range(2) for c in range(3)])
+    rng = np.random.default_rng(0)
+    (tmp_path / "rig.glb").write_bytes(morph_glb_bytes(channels(
+        neutral, rng.normal(0, 0.002, (3, 12, 3)), rng.random((5, 3)), ("jawOpen", "eyeBlinkLeft", "mouthClose")),
+        faces, 60.0))
+    assert validated(gltf_validator, tmp_path / "rig.glb")["info"]["animationCount"] == 1
 
 
 def test_a_synthetic_dataset_stays_labelled_synthetic_through_the_trainers_layout(tmp_path):
