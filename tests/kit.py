@@ -355,3 +355,36 @@ def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarra
 
     edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
     return np.where(inside, plane, edges).min(1)
+
+
+LIVE_LINK_HEADER = (  # Live Link Face's CSV columns, as the app writes them (written out here, not fxh's constants)
+    "Timecode,BlendShapeCount,EyeBlinkLeft,EyeLookDownLeft,EyeLookInLeft,EyeLookOutLeft,EyeLookUpLeft,EyeSquintLeft,"
+    "EyeWideLeft,EyeBlinkRight,EyeLookDownRight,EyeLookInRight,EyeLookOutRight,EyeLookUpRight,EyeSquintRight,"
+    "EyeWideRight,JawForward,JawRight,JawLeft,JawOpen,MouthClose,MouthFunnel,MouthPucker,MouthRight,MouthLeft,"
+    "MouthSmileLeft,MouthSmileRight,MouthFrownLeft,MouthFrownRight,MouthDimpleLeft,MouthDimpleRight,MouthStretchLeft,"
+    "MouthStretchRight,MouthRollLower,MouthRollUpper,MouthShrugLower,MouthShrugUpper,MouthPressLeft,MouthPressRight,"
+    "MouthLowerDownLeft,MouthLowerDownRight,MouthUpperUpLeft,MouthUpperUpRight,BrowDownLeft,BrowDownRight,BrowInnerUp,"
+    "BrowOuterUpLeft,BrowOuterUpRight,CheekPuff,CheekSquintLeft,CheekSquintRight,NoseSneerLeft,NoseSneerRight,"
+    "TongueOut,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw,LeftEyePitch,LeftEyeRoll,RightEyeYaw,RightEyePitch,RightEyeRoll"
+).split(",")
+
+
+def live_link_csv(numbers: np.ndarray, columns: list[str] | None = None,
+                  start: tuple[int, int, int, int] = (13, 13, 4, 31), rate: int = 60, step: int = 2) -> bytes:
+    """A Live Link Face take's CSV (synthetic): ``numbers`` (T, 61), the 52 weights and 9
+    rotations in ``LIVE_LINK_HEADER``'s order; ``columns``: the header's order to write them in
+    (a permutation of its names after the first two; default the app's); timecodes from
+    ``start`` (HH, MM, SS, FF) ``step`` frames apart at ``rate``, each with a sub-frame, as
+    'HH:MM:SS:FF.fff'."""
+    names = LIVE_LINK_HEADER[2:]
+    columns = columns or names
+    order = [names.index(c) for c in columns]
+    h, m, s, f = start
+    frame = ((h * 60 + m) * 60 + s) * rate + f
+    lines = [",".join(["Timecode", "BlendShapeCount", *columns])]
+    for t, row in enumerate(np.asarray(numbers, np.float64)):
+        n = frame + t * step
+        hms = f"{n // (rate * 3600):02d}:{n // (rate * 60) % 60:02d}:{n // rate % 60:02d}"
+        tc = f"{hms}:{n % rate:02d}.{652 - t % 3:03d}"
+        lines.append(",".join([tc, str(len(columns)), *(f"{row[i]:.10f}" for i in order)]))
+    return ("\n".join(lines) + "\n").encode()
