@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import signal
 import struct
@@ -388,3 +389,27 @@ def live_link_csv(numbers: np.ndarray, columns: list[str] | None = None,
         tc = f"{hms}:{n % rate:02d}.{652 - t % 3:03d}"
         lines.append(",".join([tc, str(len(columns)), *(f"{row[i]:.10f}" for i in order)]))
     return ("\n".join(lines) + "\n").encode()
+
+
+def write_artalk(root: str, clips: dict[str, tuple[np.ndarray, np.ndarray]], splits: dict[str, str] | None = None,
+                 lengths: dict[str, int] | None = None) -> None:
+    """An ARTalk training folder (synthetic): name → ((T, 106) motion, 16 kHz audio) as
+    ``motions/<name>.npy`` and ``audios/<name>.wav``; ``metadata.json`` in the maintainer's form
+    ({split: [[name, seq_length]]}, ``splits``: name → split; ``lengths`` overrides a seq_length)
+    or, without ``splits``, pull request #23's list of {audio_path, motion_path, duration}."""
+    for sub in ("audios", "motions"):
+        os.makedirs(os.path.join(root, sub), exist_ok=True)
+    for name, (motion, audio) in clips.items():
+        np.save(os.path.join(root, "motions", f"{name}.npy"), motion)
+        with open(os.path.join(root, "audios", f"{name}.wav"), "wb") as f:
+            f.write(wav_bytes(audio, 16000))
+    lengths = lengths or {}
+    if splits is None:
+        meta = [{"audio_path": f"audios/{n}.wav", "motion_path": f"motions/{n}.npy", "duration": len(m) / 25}
+                for n, (m, _) in clips.items()]
+    else:
+        meta = {}
+        for name, (motion, _) in clips.items():
+            meta.setdefault(splits[name], []).append([name, lengths.get(name, len(motion))])
+    with open(os.path.join(root, "metadata.json"), "w") as f:
+        json.dump(meta, f)
