@@ -47,8 +47,8 @@ def test_bad_records_each_one_line_the_rest_read():
     assert parse_metadata(json.dumps(doc).encode(), SRC) == [
         Clip("ok", "audios/ok.wav", "motions/ok.npy", "train", 10),
         BadClip(f"{SRC}[train][1]", "clip name 'bad name' is not usable (letters, digits, '_' and '-', starting "
-                                    "with a letter or digit, at most 64)"),
-        BadClip(f"{SRC}[train][2]", f"clip 'ok' again (first at {SRC}[train][0]); not read"),
+                                    "with a letter or digit, at most 64)", "unknown_name"),
+        BadClip(f"{SRC}[train][2]", f"clip 'ok' again (first at {SRC}[train][0]); not read", "duplicate"),
         BadClip(f"{SRC}[train][3]", '["x", 0] is not [clip_key, seq_length ≥ 1]'),
         BadClip(f"{SRC}[train][4]", "'junk' is not [clip_key, seq_length ≥ 1]"),
         Clip("v1", "audios/v1.wav", "motions/v1.npy", "val", 3)]

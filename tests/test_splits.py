@@ -46,7 +46,8 @@ def test_the_biwi_protocols_place_what_the_papers_say():
 
 def test_each_corpus_returns_its_presets_and_biwis_rules_know_no_vocaset_subject():
     presets = {name: [p.name for p in c.split_presets] for name, c in corpora().items()}
-    assert presets == {"biwi": ["faceXhubert", "codetalker"], "faceformer": ["faceXhubert", "codetalker", "vocaset"],
+    assert presets == {"artalk": [], "biwi": ["faceXhubert", "codetalker"],
+                       "faceformer": ["faceXhubert", "codetalker", "vocaset"], "livelink": [],
                        "meshseq": ["faceXhubert", "codetalker"], "table": [], "vocaset": ["vocaset"]}
     voca = _grid(VOCA_NAMES)
     assert _counts(make_splits(FACEXHUBERT, voca)) == {"train": 12 * 72, "val": 12 * 4, "test": 12 * 4}

@@ -34,14 +34,29 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import posixpath
 from dataclasses import dataclass
 
 import numpy as np
 
-from fxh_data.corpora import SUBJECT_RULE, valid_free_sequence_name
+from fxh_data.corpora import (
+    ARRAY,
+    AUDIO,
+    LISTING,
+    SUBJECT_RULE,
+    Corpus,
+    Entry,
+    Identity,
+    ListingPart,
+    Sink,
+    Unknown,
+    register,
+    valid_free_sequence_name,
+)
 from fxh_data.dataset.shards import read_npy_header
 from fxh_data.errors import InputError
+from fxh_data.io.archive import read_file_hashed
 from fxh_data.io.names import safe_text
 from fxh_data.motion.representation import FLAME_KEPT_DEFAULT, Representation
 
@@ -56,6 +71,7 @@ SUBJECT = "ARTalk"
 MAX_METADATA_BYTES = 64 * 2**20
 _NPY_HEAD = 1 << 16  # the longest .npy header a real array needs, with room to spare
 _SHOWN = 60  # characters of a bad value that a message shows
+_PARSED: dict[tuple, list] = {}  # (path, size, mtime) → its records: every part of one metadata.json reads them once
 
 
 @dataclass(frozen=True)
@@ -73,10 +89,12 @@ class Clip:
 
 @dataclass(frozen=True)
 class BadClip:
-    """A record that cannot be read: ``source`` ('metadata.json[train][3]') and its ``message``."""
+    """A record that cannot be read: ``source`` ('metadata.json[train][3]'), its ``message``
+    and the ``reason`` code."""
 
     source: str
     message: str
+    reason: str = "unreadable"
 
 
 def _shown(value) -> str:
@@ -142,10 +160,11 @@ def parse_metadata(data: bytes, source: str) -> list[Clip | BadClip]:
         try:
             clip = _record(value, where, split)
         except InputError as exc:
-            out.append(BadClip(exc.source, exc.message))
+            out.append(BadClip(exc.source, exc.message, exc.reason))
             continue
         if clip.name in first:
-            out.append(BadClip(where, f"clip {clip.name!r} again (first at {first[clip.name]}); not read"))
+            out.append(BadClip(where, f"clip {clip.name!r} again (first at {first[clip.name]}); not read",
+                               "duplicate"))
             continue
         first[clip.name] = where
         out.append(clip)
@@ -174,3 +193,60 @@ def read_motion(data: bytes, source: str, frames: int | None = None) -> np.ndarr
     if len(bad):
         raise InputError(f"{source}[{int(bad[0])}]", "non-finite parameters (NaN or Inf)", "non_finite")
     return motion.astype(np.float32)
+
+
+def _records(path: str, label: str) -> list[Clip | BadClip]:
+    """``parse_metadata`` of the file at ``path``, parsed once per process while it stays the same."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    if key not in _PARSED:
+        _PARSED.clear()
+        _PARSED[key] = parse_metadata(read_file_hashed(path, label)[0], label)
+    return _PARSED[key]
+
+
+@register
+class ARTalk(Corpus):
+    name = "artalk"
+    layout = "ARTalk's training layout (metadata.json, audios/<name>.wav, motions/<name>.npy (T, 106) at 25 fps)"
+    source_fps = FPS
+    default_fps = FPS
+    listing_files = {"metadata": METADATA}
+    emotions = None  # clips carry no emotion labels: every sample is neutral
+
+    def classify(self, path: str) -> Entry | Unknown | None:
+        return Entry(LISTING, "", role="metadata") if path.rsplit("/", 1)[-1] == METADATA else None
+
+    def listing_parts(self, files: dict[str, tuple[str, str]]) -> list[ListingPart]:
+        """One part per record of metadata.json (a bad one too: it is reported when staged)."""
+        path, label = files["metadata"]
+        folder, shown = os.path.dirname(path), posixpath.dirname(label)
+        parts = []
+        for i, clip in enumerate(_records(path, label)):
+            rels = () if isinstance(clip, BadClip) else (clip.audio, clip.motion)
+            reads = [(os.path.join(folder, *rel.split("/")), posixpath.join(shown, rel)) for rel in rels]
+            reads = [(p, lb) for p, lb in reads if os.path.isfile(p)]
+            parts.append(ListingPart(str(i), sum(os.path.getsize(p) for p, _ in reads), tuple(reads)))
+        return parts
+
+    def stage_listing(self, part: str, files: dict[str, tuple[str, str]], sink: Sink) -> None:
+        """One clip: its audio and its motion, each reported on its own where it is bad."""
+        path, label = files["metadata"]
+        clip = _records(path, label)[int(part)]
+        if isinstance(clip, BadClip):
+            sink.problem(clip.source, clip.message, clip.reason)
+            return
+        folder, shown = os.path.dirname(path), posixpath.dirname(label)
+        identity = Identity()
+        for kind, rel in ((AUDIO, clip.audio), (ARRAY, clip.motion)):
+            entry = Entry(kind, SUBJECT, clip.name, identity=identity, split=clip.split, fps=FPS)
+            source = posixpath.join(shown, rel)
+            try:
+                data = sink.read_input(os.path.join(folder, *rel.split("/")), source)
+                if kind == AUDIO:
+                    sink.stage_file(entry, source, data)
+                else:
+                    names = REPRESENTATION.channels
+                    sink.stage_motion(entry, source, read_motion(data, source, clip.frames), names, REPRESENTATION)
+            except InputError as exc:
+                sink.problem(exc.source, exc.message, exc.reason, entry)

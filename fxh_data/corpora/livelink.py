@@ -42,20 +42,40 @@ the file and the row or channel; the other takes are prepared. The sample is sub
 
 from __future__ import annotations
 
+import io
+import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fxh_data.corpora import (
+    AUDIO,
+    OWN,
+    SUBJECT_RULE,
+    Corpus,
+    Entry,
+    Identity,
+    Sink,
+    Unknown,
+    register,
+    valid_free_sequence_name,
+    valid_subject_name,
+)
 from fxh_data.errors import InputError
+from fxh_data.io.archive import file_kind, walk_folder
 from fxh_data.motion.channels import ARKIT52, KNOWN_SETS, LIVE_LINK_ROTATIONS, WEIGHT_RANGE, order_into
 from fxh_data.motion.representation import Representation
 
 TIMECODE, COUNT = "Timecode", "BlendShapeCount"
 REPRESENTATION = Representation.weights_of(ARKIT52, "arkit52", WEIGHT_RANGE)
 TIMECODE_RATES = (30, 60)  # the app's timecode rates (frames a second; never drop frame)
+FRAME_LOG = "frame_log.csv"  # the app's log of video, depth and audio frames: not used
 MAX_LINE = 1 << 16  # bytes: a real row is about 700, the header about 1,100
 MAX_CSV_BYTES = 1 << 30  # a take's CSV: about 40 bytes a number, 61 numbers a frame, 60 frames a second
+MAX_AUDIO_SECONDS = 6 * 3600  # of a .mov's audio track: no take is longer
+RATE_PEEK = 1 << 18  # bytes of a CSV that ``source_rate`` reads: more than 2 s of rows, so FF has wrapped
+DEFAULT_FPS = 30
 _SHOWN = 40  # characters of a bad cell that a message shows
 _TIMECODE = re.compile(r"^(\d{2}):(\d{2}):(\d{2}):(\d{2})(?:\.(\d{1,6}))?$")
 _ROTATION_KEYS = {n.casefold(): n for n in LIVE_LINK_ROTATIONS}
@@ -233,3 +253,97 @@ def take_file(name: str) -> TakeFile | None:
     if m is None:
         return None
     return TakeFile(m["slate"], int(m["take"]), m["subject"], (m["suffix"] or "").lower(), m["ext"].lower())
+
+
+def mov_audio(data: bytes, source: str) -> tuple[np.ndarray, int]:
+    """The audio track of a take's ``.mov`` (its bytes) → (N,) float32 mono samples, their rate.
+    InputError for no PyAV, no audio track or an unreadable file; at most ``MAX_AUDIO_SECONDS``."""
+    try:
+        import av
+    except ModuleNotFoundError:
+        raise InputError(source, "the take's audio is in this .mov: reading it needs PyAV (pip install av), or "
+                         "put the audio beside it as a .wav of the same name", "unreadable") from None
+    try:
+        with av.open(io.BytesIO(data), mode="r") as container:
+            if not container.streams.audio:
+                raise InputError(source, "no audio track in the .mov")
+            stream = container.streams.audio[0]
+            rate = int(stream.rate or 0)
+            if rate < 1:
+                raise InputError(source, f"audio track at {rate} Hz")
+            mono = av.AudioResampler(format="flt", layout="mono", rate=rate)
+            chunks, total = [], 0
+            for frame in container.decode(stream):
+                for out in mono.resample(frame):
+                    chunk = out.to_ndarray().reshape(-1)
+                    total += len(chunk)
+                    if total > MAX_AUDIO_SECONDS * rate:
+                        raise InputError(source, f"more than {MAX_AUDIO_SECONDS} s of audio")
+                    chunks.append(chunk.astype(np.float32))
+    except av.FFmpegError as exc:
+        raise InputError(source, f"not a readable .mov ({exc})") from None
+    if not chunks:
+        raise InputError(source, "the .mov's audio track holds no samples")
+    return np.concatenate(chunks), rate
+
+
+def _first_lines(data: bytes) -> bytes:
+    """``data`` up to its last complete line."""
+    cut = data.rfind(b"\n")
+    return data[:cut + 1] if cut >= 0 else b""
+
+
+@register
+class LiveLinkFace(Corpus):
+    name = "livelink"
+    layout = ("Live Link Face takes as the app writes them (<slate>_<take>_<subject>.csv, "
+              "its .mov or a .wav of the same name)")
+    source_fps = DEFAULT_FPS
+    default_fps = DEFAULT_FPS
+    emotions = None  # takes carry no emotion labels: every sample is neutral
+
+    def classify(self, path: str) -> Entry | Unknown | None:
+        base = path.rsplit("/", 1)[-1]
+        tf = take_file(base)
+        if tf is None:
+            if base.lower().endswith(".csv") and base != FRAME_LOG:
+                return Unknown("a CSV not named <slate>_<take>_<subject>.csv as Live Link Face names a take's")
+            return None
+        if tf.suffix in ("_neutral", "_raw") or (tf.suffix and tf.ext != "csv"):
+            return None  # a calibrated take's other CSVs: the _cal.csv is its motion
+        if not valid_subject_name(tf.subject):
+            return Unknown(f"subject {tf.subject!r} is not usable ({SUBJECT_RULE})")
+        if not valid_free_sequence_name(tf.sequence):
+            return Unknown(f"slate and take {tf.sequence!r} is not usable ({SUBJECT_RULE})")
+        return Entry(AUDIO if tf.ext == "wav" else OWN, tf.subject, tf.sequence, identity=Identity())
+
+    def source_rate(self, sources: list[str]) -> int | None:
+        """The rate most takes' CSVs below the given folders are at (from their first
+        ``RATE_PEEK`` bytes); None where none can be read so (archives: ``source_fps``)."""
+        rates: dict[int, int] = {}
+        for src in sources:
+            if not os.path.isdir(src):
+                continue
+            for rel, full, problem in walk_folder(src):
+                entry = None if problem else self.classify(rel)
+                if not isinstance(entry, Entry) or entry.kind != OWN or not rel.lower().endswith(".csv"):
+                    continue
+                if file_kind(full) is not None:
+                    continue
+                with open(full, "rb") as f:
+                    head = _first_lines(f.read(RATE_PEEK))
+                try:
+                    fps = parse_take(head, rel).fps
+                except InputError:
+                    continue  # reported when the take is staged
+                rates[fps] = rates.get(fps, 0) + 1
+        return max(sorted(rates), key=lambda r: rates[r]) if rates else None
+
+    def stage_own(self, entry: Entry, label: str, data: bytes, sink: Sink) -> None:
+        """A take's CSV (its weights, at the take's rate) or its ``.mov`` (the take's audio)."""
+        if label.lower().endswith(".mov"):
+            samples, rate = mov_audio(data, label)
+            sink.stage_audio_array(entry, label, samples, rate)
+            return
+        take = parse_take(data, label)
+        sink.stage_motion(replace(entry, fps=take.fps), label, take.weights, take.names, REPRESENTATION)
