@@ -413,3 +413,18 @@ def write_artalk(root: str, clips: dict[str, tuple[np.ndarray, np.ndarray]], spl
             meta.setdefault(splits[name], []).append([name, lengths.get(name, len(motion))])
     with open(os.path.join(root, "metadata.json"), "w") as f:
         json.dump(meta, f)
+
+
+def mov_bytes(samples: np.ndarray, rate: int) -> bytes:
+    """A .mov holding one 16-bit PCM audio track (synthetic: no video), written with PyAV."""
+    import av
+
+    buf = io.BytesIO()
+    pcm = np.clip(np.round(np.asarray(samples, np.float64) * 32767), -32768, 32767).astype(np.int16)[None]
+    with av.open(buf, "w", format="mov") as container:
+        stream = container.add_stream("pcm_s16le", rate=rate, layout="mono")
+        frame = av.AudioFrame.from_ndarray(pcm, format="s16", layout="mono")
+        frame.sample_rate = rate
+        for packet in [*stream.encode(frame), *stream.encode(None)]:
+            container.mux(packet)
+    return buf.getvalue()

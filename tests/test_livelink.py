@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 import pytest
 
-from fxh_data.corpora.livelink import TakeFile, parse_take, take_file
+from fxh_cli.data import main as data_main
+from fxh_data.corpora.livelink import REPRESENTATION, TakeFile, parse_take, take_file
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
 from fxh_data.motion.channels import ARKIT52, LIVE_LINK_ROTATIONS
-from tests.kit import LIVE_LINK_HEADER, live_link_csv
+from tests.kit import LIVE_LINK_HEADER, live_link_csv, mov_bytes, noise_audio, wav_bytes
 
 SRC = "MySlate_3_Timothys_iPhone.csv"
 
@@ -112,3 +117,96 @@ def test_take_file_names():
                                                                                "iPhone12Pro", "_cal", "csv")
     assert take_file("MySlate_8_Evans_Iphone.mov").sequence == "MySlate_8"
     assert take_file("frame_log.csv") is None and take_file("take.json") is None
+
+
+# --- end to end: a synthetic corpus of takes in the app's folders → prepare → validate → read back ---------
+
+RATE = 44100  # the app's audio (audio_metadata.json)
+FRAMES = 45  # 1.5 s at 30 rows a second
+
+
+def _take(root, folder: str, stem: str, csv: bytes | None, audio: str = "wav", seed: int = 0) -> None:
+    os.makedirs(os.path.join(root, folder), exist_ok=True)
+    pcm = noise_audio(FRAMES / 30, RATE, seed)
+    if csv is not None:
+        with open(os.path.join(root, folder, f"{stem}.csv"), "wb") as f:
+            f.write(csv)
+    with open(os.path.join(root, folder, f"{stem}.{audio}"), "wb") as f:
+        f.write(wav_bytes(pcm, RATE) if audio == "wav" else mov_bytes(pcm, RATE))
+
+
+def _edited(numbers: np.ndarray, edit) -> bytes:
+    lines = live_link_csv(numbers).decode().splitlines()
+    edit(lines)
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _cell(line: str, column: int, value: str) -> str:
+    cells = line.split(",")
+    cells[column] = value
+    return ",".join(cells)
+
+
+BAD = {  # stem → (edit of its CSV's lines, the one line its take is rejected with, after "<folder>/<stem>.csv")
+    "Short_1_iPad": (lambda ls: ls.__setitem__(5, ls[5].rsplit(",", 1)[0]),
+                     ":6: 62 cells, the header names 63 columns"),
+    "Word_1_iPad": (lambda ls: ls.__setitem__(3, _cell(ls[3], 19, "x")), ":4: JawOpen: 'x' is not a finite number"),
+    "Back_1_iPad": (lambda ls: ls.__setitem__(9, ls[7]), ":10: the timecode goes backwards after line 9 (rows 2 "
+                    "frame(s) apart at 60 fps before)"),
+    "Count_1_iPad": (lambda ls: ls.__setitem__(2, ls[2].replace(",61,", ",60,", 1)),
+                     ":3: BlendShapeCount 60, but the header names 61 numbers after it"),
+    "Missing_1_iPad": (lambda ls: ls.__setitem__(0, ls[0].replace("TongueOut", "Tongue")),
+                       ": channel 'Tongue' is not in the arkit52 set"),
+    "Header_1_iPad": (lambda ls: ls.insert(20, ls[0]), ":21: the header again inside the file (two takes joined?)"),
+    "Huge_1_iPad": (lambda ls: ls.insert(4, "1" * 100000), ":5: a line longer than 65536 bytes; not a Live Link "
+                    "Face CSV"),
+}
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("llf"))
+    with open(os.path.join(root, "fxh-synthetic.json"), "w") as f:
+        f.write('{"synthetic": true}')
+    numbers = {s: _numbers(FRAMES, seed) for seed, s in enumerate(("MySlate_8_Evans_Iphone", "Shuffled_2_Evans_Iphone",
+                                                                    "Mov_3_Timothys_iPhone"))}
+    _take(root, "20221022_MySlate_8", "MySlate_8_Evans_Iphone", live_link_csv(numbers["MySlate_8_Evans_Iphone"]))
+    shuffled = list(np.random.default_rng(3).permutation(LIVE_LINK_HEADER[2:]))
+    _take(root, "20221022_Shuffled_2", "Shuffled_2_Evans_Iphone",
+          live_link_csv(numbers["Shuffled_2_Evans_Iphone"], shuffled), seed=1)
+    _take(root, "20221023_Mov_3", "Mov_3_Timothys_iPhone", live_link_csv(numbers["Mov_3_Timothys_iPhone"]), "mov", 2)
+    for name, text in (("take.json", '{"slate": "Mov", "take": 3, "subject": "Timothys_iPhone", "frames": 90}'),
+                       ("video_metadata.json", '{"FrameRate": 60}'), ("frame_log.csv", "V,0,0,60,13:13:04:31\n")):
+        with open(os.path.join(root, "20221023_Mov_3", name), "w") as f:
+            f.write(text)
+    for seed, (stem, (edit, _)) in enumerate(BAD.items(), 10):
+        _take(root, f"bad_{stem}", stem, _edited(_numbers(FRAMES, seed), edit), seed=seed)
+    out = str(tmp_path_factory.mktemp("prepared") / "ds")
+    code = data_main(["prepare", "--from", "livelink", root, "-o", out, "--quiet", "--json"])
+    assert code == 0
+    return root, numbers, out
+
+
+def test_takes_prepare_validate_and_read_back_the_weights_exactly(takes):
+    root, numbers, out = takes
+    assert data_main(["validate", out, "--quiet"]) == 0
+    ds = PreparedDataset(out)
+    assert ds.manifest.motion == REPRESENTATION and ds.manifest.motion.channels == ARKIT52
+    assert sorted(s.key for s in ds) == ["Evans_Iphone_S_MySlate_8", "Evans_Iphone_S_Shuffled_2",
+                                        "Timothys_iPhone_S_Mov_3"]
+    for stem, source in numbers.items():
+        tf = take_file(f"{stem}.csv")
+        s = ds[f"{tf.subject}_S_{tf.sequence}"]
+        expected = np.float32(np.round(source[:, :52], 10))  # the CSV's 10 decimals, in Live Link (canonical) order
+        assert s.motion.dtype == np.float32 and s.motion.shape == (FRAMES, 52)
+        np.testing.assert_array_equal(s.motion, expected)
+
+
+def test_each_bad_take_is_one_line_naming_its_file_and_row(takes):
+    root, _, out = takes
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    rejected = {r["source"]: r["message"] for r in m["rejected"]}
+    for stem, (_, line) in BAD.items():
+        where, message = line.split(": ", 1)
+        assert rejected[f"{os.path.basename(root)}/bad_{stem}/{stem}.csv{where}"] == message
+    assert m["counts"]["written"] == 3
