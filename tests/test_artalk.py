@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import io
 import json
+import os
 
 import numpy as np
 import pytest
 
+from fxh_cli.data import main as data_main
 from fxh_data.corpora.artalk import REPRESENTATION, BadClip, Clip, parse_metadata, read_motion
+from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import InputError
+from tests.kit import noise_audio, write_artalk
 
 SRC = "metadata.json"
 
@@ -91,3 +95,57 @@ def test_motion_read_exactly_and_its_hostile_variants():
     with pytest.raises(InputError) as exc:
         read_motion(_npy(m), "motions/a.npy")
     assert str(exc.value) == "motions/a.npy[4]: non-finite parameters (NaN or Inf)"
+
+
+# --- end to end: a synthetic ARTalk folder → prepare → validate → read back ----------------------------------
+
+
+def _clip(frames: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.normal(0, 0.3, (frames, 106)).astype(np.float32), noise_audio(frames / 25, 16000, seed)
+
+
+@pytest.fixture(scope="module")
+def artalk(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("artalk"))
+    good = {"clip_a": _clip(50, 0), "clip_b": _clip(40, 1), "clip_c": _clip(30, 2)}
+    bad = {"wide": (np.zeros((30, 112), np.float32), noise_audio(30 / 25, 16000, 3)), "short": _clip(30, 4)}
+    write_artalk(root, {**good, **bad}, {"clip_a": "train", "clip_b": "train", "clip_c": "test", "wide": "train",
+                                         "short": "val"}, lengths={"short": 31})
+    with open(os.path.join(root, "metadata.json")) as f:
+        meta = json.load(f)
+    meta["val"] += [["no_files", 20], ["bad name", 20]]
+    with open(os.path.join(root, "metadata.json"), "w") as f:
+        json.dump(meta, f)
+    with open(os.path.join(root, "fxh-synthetic.json"), "w") as f:
+        f.write('{"synthetic": true}')
+    out = str(tmp_path_factory.mktemp("prepared") / "ds")
+    assert data_main(["prepare", "--from", "artalk", os.path.join(root, "metadata.json"), "-o", out, "--quiet",
+                      "--json"]) == 0
+    return root, good, out
+
+
+def test_clips_prepare_validate_and_read_back_exactly_in_their_splits(artalk):
+    _, good, out = artalk
+    assert data_main(["validate", out, "--quiet"]) == 0
+    ds = PreparedDataset(out)
+    assert ds.manifest.motion == REPRESENTATION
+    for name, (motion, _) in good.items():
+        s = ds[f"ARTalk_S_{name}"]
+        assert s.motion.dtype == np.float32
+        np.testing.assert_array_equal(s.motion, motion)
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert m["splits"]["given"] == {"train": ["ARTalk_S_clip_a", "ARTalk_S_clip_b"], "val": [],
+                                    "test": ["ARTalk_S_clip_c"]}
+
+
+def test_bad_clips_each_one_line_the_rest_prepared(artalk):
+    root, _, out = artalk
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    rejected = {r["source"]: r["message"] for r in m["rejected"]}
+    assert rejected["metadata.json[val][2]"] == ("clip name 'bad name' is not usable (letters, digits, '_' and '-', "
+                                                 "starting with a letter or digit, at most 64)")
+    assert rejected["motions/wide.npy"] == ("array float32 (30, 112), expected (T, 106) floats: 100 expression and 6 "
+                                            "pose numbers (global, jaw) a frame")
+    assert rejected["motions/short.npy"] == "30 frames, but metadata.json gives seq_length 31"
+    assert m["counts"]["written"] == 3
