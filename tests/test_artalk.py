@@ -117,9 +117,7 @@ def artalk(tmp_path_factory):
     meta["val"] += [["no_files", 20], ["bad name", 20]]
     with open(os.path.join(root, "metadata.json"), "w") as f:
         json.dump(meta, f)
-    with open(os.path.join(root, "fxh-synthetic.json"), "w") as f:
-        f.write('{"synthetic": true}')
-    out = str(tmp_path_factory.mktemp("prepared") / "ds")
+    out = str(tmp_path_factory.mktemp("prepared") / "ds")  # metadata.json given: no other file is walked
     assert data_main(["prepare", "--from", "artalk", os.path.join(root, "metadata.json"), "-o", out, "--quiet",
                       "--json"]) == 0
     return root, good, out
