@@ -133,17 +133,21 @@ def test_clips_prepare_validate_and_read_back_exactly_in_their_splits(artalk):
         assert s.motion.dtype == np.float32
         np.testing.assert_array_equal(s.motion, motion)
     m = json.load(open(os.path.join(out, "manifest.json")))
-    assert m["splits"]["given"] == {"train": ["ARTalk_S_clip_a", "ARTalk_S_clip_b"], "val": [],
-                                    "test": ["ARTalk_S_clip_c"]}
+    assert m["splits"]["given"] == {"train": ["ARTalk_S_clip_a", "ARTalk_S_clip_b"], "test": ["ARTalk_S_clip_c"]}
 
 
 def test_bad_clips_each_one_line_the_rest_prepared(artalk):
     root, _, out = artalk
     m = json.load(open(os.path.join(out, "manifest.json")))
-    rejected = {r["source"]: r["message"] for r in m["rejected"]}
-    assert rejected["metadata.json[val][2]"] == ("clip name 'bad name' is not usable (letters, digits, '_' and '-', "
-                                                 "starting with a letter or digit, at most 64)")
-    assert rejected["motions/wide.npy"] == ("array float32 (30, 112), expected (T, 106) floats: 100 expression and 6 "
-                                            "pose numbers (global, jaw) a frame")
-    assert rejected["motions/short.npy"] == "30 frames, but metadata.json gives seq_length 31"
-    assert m["counts"]["written"] == 3
+    skipped = {(s["key"], s["source"], s["reason"], s["message"]) for s in m["skipped"]}
+    assert skipped == {
+        ("ARTalk_S_no_files", "motions/no_files.npy", "unreadable", "no such file (listed at metadata.json[val][1])"),
+        ("ARTalk_S_short", "motions/short.npy", "unreadable", "30 frames, but metadata.json gives seq_length 31"),
+        ("ARTalk_S_wide", "motions/wide.npy", "unreadable", "array float32 (30, 112), expected (T, 106) floats: 100 "
+                                                            "expression and 6 pose numbers (global, jaw) a frame")}
+    rejected = {(r["source"], r["reason"], r["message"]) for r in m["rejected"]}
+    assert rejected == {
+        ("audios/no_files.wav", "unreadable", "no such file (listed at metadata.json[val][1])"),
+        ("metadata.json[val][2]", "unknown_name", "clip name 'bad name' is not usable (letters, digits, '_' and '-', "
+                                                  "starting with a letter or digit, at most 64)")}
+    assert m["counts"] == {"input_sequences": 6, "written": 3, "skipped": 3}

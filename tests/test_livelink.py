@@ -205,8 +205,13 @@ def test_takes_prepare_validate_and_read_back_the_weights_exactly(takes):
 def test_each_bad_take_is_one_line_naming_its_file_and_row(takes):
     root, _, out = takes
     m = json.load(open(os.path.join(out, "manifest.json")))
-    rejected = {r["source"]: r["message"] for r in m["rejected"]}
+    skipped = {s["key"]: (s["source"], s["reason"], s["message"]) for s in m["skipped"]}
+    expected = {}
     for stem, (_, line) in BAD.items():
-        where, message = line.split(": ", 1)
-        assert rejected[f"{os.path.basename(root)}/bad_{stem}/{stem}.csv{where}"] == message
-    assert m["counts"]["written"] == 3
+        tf, (where, message) = take_file(f"{stem}.csv"), line.split(": ", 1)
+        expected[f"{tf.subject}_S_{tf.sequence}"] = (f"{os.path.basename(root)}/bad_{stem}/{stem}.csv{where}",
+                                                     "unreadable", message)
+    assert skipped == expected
+    assert m["rejected"] == [] and m["counts"] == {"input_sequences": 10, "written": 3, "skipped": 7}
+    # the take's other files (take.json, video_metadata.json, frame_log.csv) and the marker are no inputs
+    assert sum(r["count"] for r in m["ignored"]) == 3

@@ -36,7 +36,7 @@ import json
 import math
 import os
 import posixpath
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -78,13 +78,15 @@ _PARSED: dict[tuple, list] = {}  # (path, size, mtime) → its records: every pa
 class Clip:
     """One record of ``metadata.json``: its ``name`` (the sequence), the ``audio`` and
     ``motion`` files ('/'-separated, relative to the metadata's folder), the ``split`` it is in
-    ('' for none) and the ``frames`` the metadata claims (None where it says none)."""
+    ('' for none), the ``frames`` the metadata claims (None where it says none) and ``where``
+    the record is ('metadata.json[train][0]')."""
 
     name: str
     audio: str
     motion: str
     split: str = ""
     frames: int | None = None
+    where: str = field(default="", compare=False)
 
 
 @dataclass(frozen=True)
@@ -167,7 +169,7 @@ def parse_metadata(data: bytes, source: str) -> list[Clip | BadClip]:
                                "duplicate"))
             continue
         first[clip.name] = where
-        out.append(clip)
+        out.append(replace(clip, where=where))
     return out
 
 
@@ -240,9 +242,11 @@ class ARTalk(Corpus):
         identity = Identity()
         for kind, rel in ((AUDIO, clip.audio), (ARRAY, clip.motion)):
             entry = Entry(kind, SUBJECT, clip.name, identity=identity, split=clip.split, fps=FPS)
-            source = posixpath.join(shown, rel)
+            source, full = posixpath.join(shown, rel), os.path.join(folder, *rel.split("/"))
             try:
-                data = sink.read_input(os.path.join(folder, *rel.split("/")), source)
+                if not os.path.lexists(full):
+                    raise InputError(source, f"no such file (listed at {clip.where})", "unreadable")
+                data = sink.read_input(full, source)
                 if kind == AUDIO:
                     sink.stage_file(entry, source, data)
                 else:

@@ -50,6 +50,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fxh_data.corpora import (
+    ARRAY,
     AUDIO,
     OWN,
     SUBJECT_RULE,
@@ -340,10 +341,15 @@ class LiveLinkFace(Corpus):
         return max(sorted(rates), key=lambda r: rates[r]) if rates else None
 
     def stage_own(self, entry: Entry, label: str, data: bytes, sink: Sink) -> None:
-        """A take's CSV (its weights, at the take's rate) or its ``.mov`` (the take's audio)."""
-        if label.lower().endswith(".mov"):
-            samples, rate = mov_audio(data, label)
-            sink.stage_audio_array(entry, label, samples, rate)
-            return
-        take = parse_take(data, label)
-        sink.stage_motion(replace(entry, fps=take.fps), label, take.weights, take.names, REPRESENTATION)
+        """A take's CSV (its weights, at the take's rate) or its ``.mov`` (the take's audio); a bad
+        one is reported as the take's motion or audio (the take is then skipped with its line)."""
+        mov = label.lower().endswith(".mov")
+        try:
+            if mov:
+                samples, rate = mov_audio(data, label)
+                sink.stage_audio_array(entry, label, samples, rate)
+            else:
+                take = parse_take(data, label)
+                sink.stage_motion(replace(entry, fps=take.fps), label, take.weights, take.names, REPRESENTATION)
+        except InputError as exc:
+            sink.problem(exc.source, exc.message, exc.reason, replace(entry, kind=AUDIO if mov else ARRAY))
