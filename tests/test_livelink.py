@@ -212,6 +212,7 @@ def test_each_bad_take_is_one_line_naming_its_file_and_row(takes):
         expected[f"{tf.subject}_S_{tf.sequence}"] = (f"{os.path.basename(root)}/bad_{stem}/{stem}.csv{where}",
                                                      "unreadable", message)
     assert skipped == expected
-    assert m["rejected"] == [] and m["counts"] == {"input_sequences": 10, "written": 3, "skipped": 7}
+    assert m["synthetic"] is True and m["rejected"] == []
+    assert m["counts"] == {"input_sequences": 10, "written": 3, "skipped": 7}
     # the take's other files (take.json, video_metadata.json, frame_log.csv) and the marker are no inputs
     assert sum(r["count"] for r in m["ignored"]) == 3
