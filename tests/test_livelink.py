@@ -216,3 +216,25 @@ def test_each_bad_take_is_one_line_naming_its_file_and_row(takes):
     assert m["counts"] == {"input_sequences": 10, "written": 3, "skipped": 7}
     # the take's other files (take.json, video_metadata.json, frame_log.csv) and the marker are no inputs
     assert sum(r["count"] for r in m["ignored"]) == 3
+
+
+def test_the_rate_most_takes_have_is_the_datasets_others_and_out_of_range_weights_one_line(tmp_path):
+    root = str(tmp_path / "takes")
+    for i, stem in enumerate(("A_1_Pat", "B_2_Pat", "E_5_Pat")):  # 60 rows a second: one timecode frame apart at 60 fps
+        os.makedirs(os.path.join(root, stem))
+        with open(os.path.join(root, stem, f"{stem}.csv"), "wb") as f:
+            f.write(live_link_csv(_numbers(90, i), start=(1, 0, 0, 0), step=1))
+        with open(os.path.join(root, stem, f"{stem}.wav"), "wb") as f:
+            f.write(wav_bytes(noise_audio(1.5, RATE, i), RATE))
+    numbers = _numbers(FRAMES, 7)
+    numbers[12, 17] = 1.5  # JawOpen
+    _take(root, "C_3_Pat", "C_3_Pat", live_link_csv(numbers))  # 30 rows a second, and a weight beyond 1
+    _take(root, "D_4_Pat", "D_4_Pat", live_link_csv(_numbers(FRAMES, 8)))  # 30 rows a second
+    out = str(tmp_path / "ds")
+    assert data_main(["prepare", "--from", "livelink", root, "-o", out, "--quiet"]) == 0
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert m["fps"] == 60 and m["counts"] == {"input_sequences": 5, "written": 3, "skipped": 2}
+    skipped = {s["key"]: (s["reason"], s["message"]) for s in m["skipped"]}
+    assert skipped["Pat_S_C_3"] == ("out_of_range", "channel 'JawOpen', frame 12: weight 1.5 is outside the declared "
+                                                    "range [0, 1]")
+    assert skipped["Pat_S_D_4"][0] == "frame_rate"
