@@ -12,7 +12,9 @@ What ARTalk's repository (github:xg-chu/ARTalk) says, file by file:
   ``exp_000…exp_099, global_rx/ry/rz, jaw_rx/ry/rz``: ``Representation.flame(version, 100,
   ("global", "jaw"))``, axis-angle radians. The FLAME model is ``assets/FLAME_with_eye.pt``
   (licence-gated, provided by the user); the repository names no FLAME version. fxh records
-  ``FLAME_VERSION`` (2020: the EMICA tracker's; not stated by ARTalk itself).
+  ``FLAME_VERSION`` 2020, the tracker's: EMICA combines DECA, EMOCA, SPECTRE and MICA
+  (radekd91/inferno ``inferno_apps/FaceReconstruction/README.md``) and MICA needs "the FLAME2020
+  model" (Zielon/MICA ``README.md``); ARTalk itself does not say it.
 - The files: ``metadata.json``, ``audios/<name>.wav`` (16 kHz mono) and ``motions/<name>.npy``
   ((T, 106) float, 25 fps), as ``TRAINING.md`` and ``dataset.py`` of pull request #23
   (refs/pull/23/head, not merged) lay them out; its ``metadata.json`` is a list of
