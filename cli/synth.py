@@ -1,5 +1,7 @@
 """``fxh-data synth``: a synthetic corpus in BIWI's format (or VOCASET's, the trainers' layout, a
-MEAD-style table), clearly labelled synthetic; or the bundled real speech recording."""
+MEAD-style table, ARKit-52 weights as Live Link Face takes or a table, ARTalk's FLAME layout), a
+synthetic ARKit-52 rig or FLAME-format model, clearly labelled synthetic; or the bundled real
+speech recording."""
 
 from __future__ import annotations
 
@@ -16,6 +18,11 @@ examples:
   fxh-data synth FaceFormer/vocaset --layout faceformer --subjects 2       # the trainers' layout, 60 fps
   fxh-data synth MEAD --layout table --subjects 2 --seconds 0.4            # LIST.csv and OBJ frame folders
   fxh-data synth demo --layout speech                                      # demo/speech.wav, a real recording
+  fxh-data synth takes --layout livelink --subjects 2 --sentences 1-3      # Live Link Face take folders
+  fxh-data synth arkit --layout arkit-table                                # LIST.csv of (T, 52) .npy weights
+  fxh-data synth ARTalk --layout artalk                                    # metadata.json, audios/, motions/
+  fxh-data synth rig --layout arkit-rig                                    # an ARKit-52 rig, a folder of OBJs
+  fxh-data synth flame --layout flame-model                                # a FLAME-format model (synthetic)
 """
 SENTENCES = range(1, 81)  # BIWI's sentence ids; 41–80 are the emotional e01–e40
 MAX_SECONDS = 60
@@ -78,16 +85,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                            "a 5023-vertex stand-in for FLAME). faceformer: the trainers' wav/ + "
                                            "vertices_npy/ + templates.pkl layout of that VOCASET (60 fps). table: a "
                                            "MEAD-style LIST.csv with per-frame OBJ folders numbered as Blender writes "
-                                           "them. speech: the bundled real recording as DIR/speech.wav. For demos, "
+                                           "them. livelink: Live Link Face take folders (CSV and .wav), ARKit-52 "
+                                           "weights following the speech. arkit-table: a LIST.csv of (T, 52) .npy "
+                                           "weights with channels files, one take in another column order. artalk: "
+                                           "ARTalk's metadata.json, audios/ (16 kHz), motions/ (T, 106) FLAME "
+                                           "parameters. arkit-rig: an ARKit-52 blendshape rig as ICT-FaceKit's "
+                                           "folder of OBJs, for fxh-data decode --rig. flame-model: a FLAME-format "
+                                           "model pickle of random bases, for --flame (never the licensed FLAME "
+                                           "model). speech: the bundled real recording as DIR/speech.wav. For demos, "
                                            "tests and benchmarks.")
     sy.add_argument("out", metavar="DIR", help="output folder: new, empty or a corpus fxh-data synth wrote")
     sy.add_argument("--layout", choices=list(LAYOUTS), default=LAYOUTS[0], help="which corpus layout to write")
     sy.add_argument("--subjects", type=_checked(_subjects), default=None, metavar="N|LIST",
                     help="biwi: a count (the first N of F1–F8, M1–M6) or a list such as F1,M2 (default: 14); "
-                         "vocaset, faceformer (up to 12), table (up to 6): a count (2 by default)")
+                         "vocaset, faceformer (up to 12), table, livelink, arkit-table (up to 6), artalk: a count "
+                         "(2 by default; artalk: clips = subjects × sentences)")
     sy.add_argument("--sentences", type=_checked(_ranges), default=None, metavar="IDS",
                     help="biwi: sentence ids 1–80 (41–80 are the emotional e01–e40), e.g. 1-3,41-43 (default: 1-80); "
-                         "vocaset, faceformer: 1–40 (1-2 by default)")
+                         "vocaset, faceformer, livelink, arkit-table, artalk: 1–40 (1-2 by default)")
     sy.add_argument("--seconds", type=float_in(0, MAX_SECONDS, lo_open=True), default=SynthOptions.seconds,
                     metavar="SECONDS", help=f"mean sequence duration in seconds, at most {MAX_SECONDS} (BIWI's: about "
                                             "6.5)")
@@ -110,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
                 raise argparse.ArgumentTypeError(f"--layout {args.layout} takes a count of subjects, not {n!r}")
             opts = LayoutOptions(int(n), _ranges(args.sentences or "1-2", range(1, 41)), args.seconds, args.seed)
             r = synth_layout(args.out, args.layout, opts)
-            line = (f"SYNTHETIC {args.layout} layout in {args.out}: {r['files']} files, {r['sequences']} sequences, "
+            sequences = f"{r['sequences']} sequences, " if r["sequences"] else ""  # a rig, a model: none
+            line = (f"SYNTHETIC {args.layout} layout in {args.out}: {r['files']} files, {sequences}"
                     f"{r['bytes'] / 1e6:.1f} MB" if r["synthetic"] else
                     f"wrote {os.path.join(args.out, SPEECH_NAME)}: the bundled real speech recording (FaceFormer's "
                     "demo/wav/test.wav, MIT; 11.5 s at 44.1 kHz)")

@@ -233,7 +233,9 @@ def _synth(out: str, opts: SynthOptions, progress: bool) -> dict:
 
 # --- the other layouts the README shows: VOCASET as distributed, the trainers' layout, a table ------
 BIWI, VOCASET, TRAINERS, TABLE, SPEECH = "biwi", "vocaset", "faceformer", "table", "speech"
-LAYOUTS = (BIWI, VOCASET, TRAINERS, TABLE, SPEECH)
+# motion that is no vertices (fxh_data.prepare.synth_motion): ARKit-52 weights, FLAME parameters, a rig, a model
+LIVELINK, ARKIT_TABLE, ARTALK, ARKIT_RIG, FLAME_MODEL = "livelink", "arkit-table", "artalk", "arkit-rig", "flame-model"
+LAYOUTS = (BIWI, VOCASET, TRAINERS, TABLE, SPEECH, LIVELINK, ARKIT_TABLE, ARTALK, ARKIT_RIG, FLAME_MODEL)
 # The first frame number of the table layout's mesh folders: name_000000.obj … as Blender's OBJ
 # export (from the scene's first frame, set to 0), Maya's and most Python exports write them.
 TABLE_FIRST_FRAME = 0
@@ -253,8 +255,8 @@ TABLE_HEADER = "subject,sequence,frames,audio,template,fps,emotion,intensity,sen
 TOPOLOGY_PLY = "templates/FLAME_stand-in.ply"  # not FLAME (not redistributable): a surface of FLAME's vertex count
 SPEECH_NAME = "speech.wav"
 _LAYOUT_README = ("SYNTHETIC DATA made by `fxh-data synth --layout {layout}` (fxh {version}). Not {what}: "
-                  "the same file layout, generated meshes and motion, cuts of one real speech recording. For tests, "
-                  "demos and benchmarks only.\n")
+                  "{made}. For tests, demos and benchmarks only.\n")
+_MADE = "the same file layout, generated meshes and motion, cuts of one real speech recording"
 
 
 @dataclass
@@ -419,7 +421,22 @@ def _table_files(opts: LayoutOptions) -> dict[str, bytes]:
     return files
 
 
-_WHAT = {VOCASET: "VOCASET", TRAINERS: "FaceFormer's processed VOCASET", TABLE: "the MEAD corpus"}
+_WHAT = {VOCASET: "VOCASET", TRAINERS: "FaceFormer's processed VOCASET", TABLE: "the MEAD corpus",
+         LIVELINK: "anyone's Live Link Face recordings", ARKIT_TABLE: "a recorded ARKit-52 corpus",
+         ARTALK: "ARTalk's training data", ARKIT_RIG: "ICT-FaceKit's or any real face rig",
+         FLAME_MODEL: "the FLAME model (licence-gated, never shipped by fxh)"}
+_MADE_OF = {ARKIT_RIG: "the same folder of OBJs, a generated grid face and one generated local deformation per "
+                       "ARKit-52 channel",
+            FLAME_MODEL: "the same pickle of FLAME's array names and shapes, filled with random bases (its heads are "
+                         "no faces)"}
+
+
+def _layout_files(layout: str, opts: LayoutOptions) -> dict[str, bytes]:
+    from fxh_data.prepare import synth_motion as m
+
+    return {VOCASET: _vocaset_files, TRAINERS: _trainers_files, TABLE: _table_files, LIVELINK: m.livelink_files,
+            ARKIT_TABLE: m.arkit_table_files, ARTALK: m.artalk_files, ARKIT_RIG: m.arkit_rig_files,
+            FLAME_MODEL: m.flame_model_files}[layout](opts)
 
 
 def synth_layout(out: str, layout: str, opts: LayoutOptions) -> dict:
@@ -433,9 +450,10 @@ def synth_layout(out: str, layout: str, opts: LayoutOptions) -> dict:
         with open(SPEECH_WAV, "rb") as f:
             files = {SPEECH_NAME: f.read()}
     elif layout in _WHAT:
-        files = {VOCASET: _vocaset_files, TRAINERS: _trainers_files, TABLE: _table_files}[layout](opts)
+        files = _layout_files(layout, opts)
         files["README-SYNTHETIC.txt"] = _LAYOUT_README.format(layout=layout, version=__version__,
-                                                              what=_WHAT[layout]).encode()
+                                                              what=_WHAT[layout],
+                                                              made=_MADE_OF.get(layout, _MADE)).encode()
         files["fxh-synthetic.json"] = json.dumps({"synthetic": True, "tool": "fxh", "version": __version__,
                                                   "layout": layout, "options": opts.__dict__}, sort_keys=True,
                                                  default=list).encode()
@@ -452,7 +470,8 @@ def synth_layout(out: str, layout: str, opts: LayoutOptions) -> dict:
             if os.path.isfile(os.path.join(out, rel)):
                 os.remove(os.path.join(out, rel))
         folder.write_marker({"synthetic": layout != SPEECH, "files": sorted(files)})
-    sequences = {VOCASET: opts.subjects * len(set(opts.sentences)), TRAINERS: opts.subjects * len(set(opts.sentences)),
-                 TABLE: opts.subjects * len(TABLE_SEQUENCES), SPEECH: 0}[layout]
+    per_sentence = opts.subjects * len(set(opts.sentences))
+    sequences = {TABLE: opts.subjects * len(TABLE_SEQUENCES), SPEECH: 0, ARKIT_RIG: 0,
+                 FLAME_MODEL: 0}.get(layout, per_sentence)
     return {"out": out, "layout": layout, "synthetic": layout != SPEECH, "files": len(files), "sequences": sequences,
             "bytes": sum(len(d) for d in files.values())}
