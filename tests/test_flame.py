@@ -2,10 +2,11 @@
 ``smplx`` package's own FLAME layer, fitting parameters back from vertices, hostile model files.
 
 The FLAME model is licence-gated: every model here is SYNTHETIC — random bases of FLAME's real
-shapes and a valid kinematic tree, written in the real files' structures:
+shapes and a valid kinematic tree (``synthetic_flame``, what ``fxh-data synth --layout flame-model``
+writes), written in the real files' structures:
 
 - 2023 style (``flame2023.pkl``): a pickle of numpy arrays, ``J_regressor`` a scipy ``csc_matrix``
-  as today's scipy pickles it (module ``scipy.sparse._csc``).
+  as today's scipy pickles it (module ``scipy.sparse._csc``): ``flame_pickle``.
 - 2020 style (``generic_model.pkl``, written under Python 2 by chumpy-era code): arrays held in
   chumpy ``Ch`` objects and a ``J_regressor`` pickled by a scipy of that era (module
   ``scipy.sparse.csc``), without chumpy installed. ``_Ch`` below pickles as chumpy's ``Ch`` does:
@@ -33,40 +34,7 @@ import scipy.sparse
 from fxh_data.errors import InputError, UsageError
 from fxh_data.motion.flame import FLAME_VERTICES, fit_flame, load_flame
 from fxh_data.motion.representation import FLAME_JOINTS, Representation
-
-PARENTS = (-1, 0, 1, 1, 1)  # FLAME's tree: global → neck → jaw, left eye, right eye
-ROOT = 4294967295  # the root's parent in a FLAME kintree_table (uint32 -1)
-FACES = 9976
-
-
-def synthetic_flame(seed: int = 0) -> dict:
-    """A SYNTHETIC FLAME-format model (not FLAME): the real arrays' shapes, random bases, lbs
-    weights and a sparse joint regressor per region (eyes, jaw, the rest of the head)."""
-    rng = np.random.default_rng(seed)
-    v = FLAME_VERTICES
-    template = rng.normal(0, 0.05, (v, 3)) + [0.0, -0.02, 0.1]
-    region = np.zeros(v, dtype=int)  # which joint a vertex mostly follows
-    region[:2000], region[2000:2100], region[2100:2200] = 1, 3, 4
-    region[2200:3500] = 2
-    weights = np.zeros((v, len(PARENTS)))
-    weights[np.arange(v), region] = rng.uniform(0.5, 1.0, v)
-    parent = np.maximum(np.array(PARENTS), 0)[region]  # and partly its parent (the root: itself)
-    weights[np.arange(v), parent] += rng.uniform(0.0, 0.5, v)
-    weights /= weights.sum(axis=1, keepdims=True)
-    regressor = np.zeros((len(PARENTS), v))
-    for j in range(len(PARENTS)):
-        members = rng.choice(np.flatnonzero(region == j), 24, replace=False)
-        regressor[j, members] = rng.dirichlet(np.ones(24))
-    return {
-        "v_template": template,
-        "shapedirs": rng.normal(0, 1e-3, (v, 3, 400)),
-        "posedirs": rng.normal(0, 1e-3, (v, 3, 36)),
-        "J_regressor": scipy.sparse.csc_matrix(regressor),
-        "weights": weights,
-        "kintree_table": np.array([[ROOT, 0, 1, 1, 1], [0, 1, 2, 3, 4]], dtype=np.int64),
-        "f": rng.integers(0, v, (FACES, 3)).astype(np.uint32),
-        "bs_style": "lbs", "bs_type": "lrotmin",
-    }
+from fxh_data.prepare.synth_motion import FLAME_FACES, FLAME_PARENTS, FLAME_ROOT, flame_pickle, synthetic_flame
 
 
 class _Ch:
@@ -87,11 +55,6 @@ class _OldCsc:
         self.__dict__.update(_shape=m.shape, maxprint=50, indptr=m.indptr, indices=m.indices, data=m.data)
 
 
-def write_2023(model: dict, path) -> None:
-    with open(path, "wb") as f:
-        pickle.dump(model, f, protocol=2)
-
-
 def write_2020(model: dict, path, monkeypatch, protocol: int = 2) -> None:
     """The model with its arrays in chumpy ``Ch`` objects and an old scipy's csc_matrix."""
     chumpy, ch, csc = types.ModuleType("chumpy"), types.ModuleType("chumpy.ch"), types.ModuleType("scipy.sparse.csc")
@@ -101,7 +64,7 @@ def write_2020(model: dict, path, monkeypatch, protocol: int = 2) -> None:
         for name, module in (("chumpy", chumpy), ("chumpy.ch", ch), ("scipy.sparse.csc", csc)):
             m.setitem(sys.modules, name, module)
         held = {k: _Ch(v) if k in ("v_template", "shapedirs", "posedirs", "weights") else v for k, v in model.items()}
-        held["J_regressor"] = _OldCsc(model["J_regressor"])
+        held["J_regressor"] = _OldCsc(scipy.sparse.csc_matrix(model["J_regressor"]))
         with open(path, "wb") as f:
             pickle.dump(held, f, protocol=protocol)
 
@@ -111,10 +74,11 @@ def model_files(tmp_path_factory):
     """(the synthetic model's arrays, its 2023-style file in a folder as smplx's FLAME layer wants it)."""
     folder = tmp_path_factory.mktemp("flame")
     model = synthetic_flame()
-    write_2023(model, folder / "FLAME_NEUTRAL.pkl")
+    (folder / "FLAME_NEUTRAL.pkl").write_bytes(flame_pickle(model))
     rng = np.random.default_rng(5)  # smplx's FLAME also reads landmark embeddings (synthetic too)
     with open(folder / "flame_static_embedding.pkl", "wb") as f:
-        pickle.dump({"lmk_face_idx": rng.integers(0, FACES, 51), "lmk_b_coords": rng.dirichlet(np.ones(3), 51)}, f)
+        pickle.dump({"lmk_face_idx": rng.integers(0, FLAME_FACES, 51), "lmk_b_coords": rng.dirichlet(np.ones(3), 51)},
+                    f)
     return model, folder
 
 
@@ -171,9 +135,9 @@ def test_the_2020_chumpy_file_loads_to_the_same_arrays(model_files, tmp_path, mo
         assert old.chumpy and not new.chumpy and old.source == "generic_model.pkl"
         for name in ("v_template", "shapedirs", "posedirs", "j_regressor", "weights", "faces"):
             np.testing.assert_array_equal(getattr(old, name), getattr(new, name))
-        np.testing.assert_array_equal(old.j_regressor, model["J_regressor"].toarray())
+        np.testing.assert_array_equal(old.j_regressor, model["J_regressor"])
         np.testing.assert_array_equal(old.shapedirs, model["shapedirs"])
-        assert old.parents == new.parents == PARENTS
+        assert old.parents == new.parents == FLAME_PARENTS
     assert "chumpy" not in sys.modules
 
 
@@ -221,7 +185,7 @@ def test_hostile_model_files(model_files, tmp_path):
     forged.indices = forged.indices + FLAME_VERTICES  # rows past the shape
     assert _refused(path, dict(model, J_regressor=forged)) == (
         "generic_model.pkl: array 'J_regressor': a sparse matrix whose indices do not fit its shape [5, 5023]")
-    assert _refused(path, dict(model, kintree_table=np.array([[ROOT, 2, 1, 1, 1], [0, 1, 2, 3, 4]]))) == (
+    assert _refused(path, dict(model, kintree_table=np.array([[FLAME_ROOT, 2, 1, 1, 1], [0, 1, 2, 3, 4]]))) == (
         "generic_model.pkl: array 'kintree_table': parents [2, 1, 1, 1] of joints 1… are no kinematic tree "
         "(each joint's parent comes before it)")
     bad = model["weights"].copy()
