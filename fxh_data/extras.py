@@ -15,6 +15,7 @@ EXTRAS_OF_MODULE: dict[str, tuple[str, ...]] = {
     "imageio_ffmpeg": ("preview",),
     "PIL": ("preview",),
     "numba": ("eval",),
+    "av": ("livelink",),
 }
 CPU_TORCH = "pip install torch --index-url https://download.pytorch.org/whl/cpu"
 

@@ -238,3 +238,38 @@ def test_the_rate_most_takes_have_is_the_datasets_others_and_out_of_range_weight
     assert skipped["Pat_S_C_3"] == ("out_of_range", "channel 'JawOpen', frame 12: weight 1.5 is outside the declared "
                                                     "range [0, 1]")
     assert skipped["Pat_S_D_4"][0] == "frame_rate"
+
+
+def test_a_takes_wav_is_its_audio_where_its_mov_is_there_too(tmp_path):
+    import soxr
+
+    root = str(tmp_path / "takes")
+    _take(root, "20221022_Both_1", "Both_1_Pat", live_link_csv(_numbers(FRAMES, 1)), "wav", seed=1)
+    _take(root, "20221022_Both_1", "Both_1_Pat", None, "mov", seed=2)  # the take's video: another recording
+    out = str(tmp_path / "ds")
+    assert data_main(["prepare", "--from", "livelink", root, "-o", out, "--quiet"]) == 0
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert m["rejected"] == [{"source": "takes/20221022_Both_1/Both_1_Pat.mov", "reason": "duplicate",
+                              "message": "same sequence as takes/20221022_Both_1/Both_1_Pat.wav, which is used"}]
+    heard = PreparedDataset(out)["Pat_S_Both_1"].audio_full
+    wav, mov = (soxr.resample(noise_audio(FRAMES / 30, RATE, seed), RATE, 16000, quality="VHQ") for seed in (1, 2))
+    assert np.abs(heard - wav[:len(heard)]).max() < 1e-3 < np.abs(heard - mov[:len(heard)]).max()
+
+
+def test_a_mov_without_pyav_is_one_line_naming_the_extra(tmp_path):
+    import subprocess
+    import sys
+
+    root, out = str(tmp_path / "takes"), str(tmp_path / "ds")
+    _take(root, "20221023_Mov_3", "Mov_3_Pat", live_link_csv(_numbers(FRAMES, 3)), "mov", seed=3)
+    _take(root, "20221023_Wav_4", "Wav_4_Pat", live_link_csv(_numbers(FRAMES, 4)), "wav", seed=4)
+    script = ("import sys; sys.modules['av'] = None  # PyAV not installed\n"
+              "from fxh_cli.data import main; sys.exit(main(sys.argv[1:]))")
+    r = subprocess.run([sys.executable, "-c", script, "prepare", "--from", "livelink", root, "-o", out, "--quiet"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert [(s["key"], s["source"], s["message"]) for s in m["skipped"]] == [(
+        "Pat_S_Mov_3", "takes/20221023_Mov_3/Mov_3_Pat.mov", "the take's audio is in this .mov: reading it needs PyAV "
+        "(pip install 'fxh[livelink]'), or put the audio beside it as a .wav of the same name")]
+    assert m["counts"]["written"] == 1

@@ -29,9 +29,9 @@ fxh reads:
 - the rotations: parsed and checked (numbers, finite) with the rest of the row, kept in the
   parsed ``Take``, and not part of the dataset's motion (weights only): they are no weights;
 - the audio: ``<slate>_<take>_<subject>.wav`` beside the CSV where the user put one, else the
-  ``.mov``'s audio track, decoded with PyAV (``pip install av``; without it the ``.mov`` is
-  reported in one line and the take has no audio). Where both are there the engine keeps one
-  per take and reports the other as a duplicate.
+  ``.mov``'s audio track, decoded with PyAV (``pip install 'fxh[livelink]'``; without it the
+  ``.mov`` is reported in one line and the take has no audio). Where both are there the ``.wav``
+  is the take's audio and the ``.mov`` is reported as a duplicate (``plan.VIDEO_SUFFIXES``).
 
 A bad CSV (a row of the wrong width, a cell that is no number, a timecode that goes backwards
 or skips, a BlendShapeCount that disagrees with the columns, a missing or repeated channel, a
@@ -262,8 +262,9 @@ def mov_audio(data: bytes, source: str) -> tuple[np.ndarray, int]:
     try:
         import av
     except ModuleNotFoundError:
-        raise InputError(source, "the take's audio is in this .mov: reading it needs PyAV (pip install av), or "
-                         "put the audio beside it as a .wav of the same name", "unreadable") from None
+        raise InputError(source, "the take's audio is in this .mov: reading it needs PyAV (pip install "
+                         "'fxh[livelink]'), or put the audio beside it as a .wav of the same name",
+                         "unreadable") from None
     try:
         with av.open(io.BytesIO(data), mode="r") as container:
             if not container.streams.audio:

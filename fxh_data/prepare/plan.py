@@ -57,6 +57,7 @@ from fxh_data.prepare.options import PrepareOptions
 from fxh_data.prepare.stage import TaskPlan
 from fxh_data.prepare.subset import REGION_ARRAY, VertexSelection, subset_faces
 
+VIDEO_SUFFIXES = (".mov",)  # a video's audio track (a Live Link Face take's) gives way to an audio file's
 S = TypeVar("S", StagedScan, StagedAudio)
 
 
@@ -174,7 +175,7 @@ def make_plan(task_plan: TaskPlan, markers: list[StagedTask], opts: PrepareOptio
     keys: dict[str, SequenceId] = {}
     for seq in sorted(sequences, key=lambda s: s.order):
         scan = _pick(scans.get(seq, []), plan, lambda r: (CONTAINERS.index(r.container), r.source))
-        sound = _pick(audio.get(seq, []), plan, lambda r: r.source)
+        sound = _pick(audio.get(seq, []), plan, lambda r: (r.source.lower().endswith(VIDEO_SUFFIXES), r.source))
         scan_problems = problems.get((seq, "scan"), [])
         audio_problems = problems.get((seq, "audio"), [])
         for p in (scan_problems if scan else []) + (audio_problems if sound else []):
