@@ -37,10 +37,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
     pr = subparsers.add_parser("prepare", help="corpus (archives and/or folders) → verified shards", epilog=EPILOG,
                                description="Read a corpus — BIWI as distributed (faces0N.tgz, rest.tgz, scans0N.tgz or "
-                                           "their extracted folders, in any mix), or with --from VOCASET, the "
-                                           "trainers' layout or folders of mesh sequences — and write normalised, "
-                                           "audio-aligned shards with a manifest. Interrupted runs resume; the output "
-                                           "is the same for any input order and --jobs.")
+                                           "their extracted folders, in any mix) by default, or any layout --from "
+                                           "names (each listed below) — and write audio-aligned shards with a "
+                                           "manifest: vertices normalised per subject, blendshape weights and FLAME "
+                                           "parameters as read, matched by channel name. Interrupted runs resume; the "
+                                           "output is the same for any input order and --jobs.")
     pr.add_argument("sources", nargs="+", metavar="SOURCE", help="archive (.tgz, .tar.gz, .tar) or folder")
     pr.add_argument("-o", "--out", required=True, metavar="DIR",
                     help="output folder: new, empty or an fxh dataset (any other folder is refused)")
