@@ -165,19 +165,20 @@ def test_the_artalk_layout_prepares_with_the_maintainers_splits(tmp_path):
     np.testing.assert_array_equal(ds["ARTalk_S_clip_000"].motion, motion)
 
 
-def test_the_rig_loads_each_target_a_local_motion_of_its_part_and_decodes_a_livelink_dataset(tmp_path):
+def test_the_rig_loads_each_target_a_local_motion_of_its_part_and_decodes_a_livelink_dataset_and_fits_back(tmp_path):
     from fxh_data.motion.channels import ARKIT52
     from fxh_data.motion.rig import load_rig
 
     _synth(tmp_path / "rig", "arkit-rig")
     rig = load_rig(str(tmp_path / "rig"))
-    assert rig.names == ARKIT52 and rig.deltas.shape == (52, 480, 3) and rig.faces.shape == (874, 3)
+    assert rig.names == ARKIT52 and rig.deltas.shape == (52, 896, 3) and rig.faces.shape == (1674, 3)
     size = np.abs(rig.deltas).max(axis=(1, 2))
     assert size.min() > 1e-3 and size.max() <= 0.012  # metres: every target moves, none by more than 12 mm
     y, x = rig.neutral[:, 1], rig.neutral[:, 0]
     mouth_line = y.min() + 0.35 * np.ptp(y)
     jaw = rig.deltas[ARKIT52.index("JawOpen")]
-    assert jaw[:, 1].max() <= 0 and np.abs(jaw[y > mouth_line]).max() == 0 and jaw[:, 1].min() == -0.012
+    assert jaw[:, 1].max() <= 0 and np.abs(jaw[y > mouth_line]).max() == 0
+    assert jaw[:, 1].min() == pytest.approx(-0.012, abs=1e-6)  # twice RIG_AMPLITUDE at the chin
     blink = rig.deltas[ARKIT52.index("EyeBlinkLeft")]
     moved = np.linalg.norm(blink, axis=1) > 0.1 * np.abs(blink).max()
     assert blink[:, 1].min() < 0 and (x[moved] > 0).all() and (y[moved] > np.median(y)).all()  # the left eye, down
@@ -192,6 +193,11 @@ def test_the_rig_loads_each_target_a_local_motion_of_its_part_and_decodes_a_live
     assert vertices.keys() == weights.keys()
     for key in weights.keys():
         np.testing.assert_allclose(np.asarray(vertices[key].vertices), rig.decode(weights[key].motion), atol=1e-6)
+    refit = str(tmp_path / "refit")  # the targets are independent: the weights come back
+    assert main(["fit", out, "--rig", str(tmp_path / "rig"), "-o", refit, "--quiet"]) == 0
+    fitted = PreparedDataset(refit)
+    for key in weights.keys():
+        np.testing.assert_allclose(fitted[key].motion, weights[key].motion, atol=1e-5)
 
 
 def test_the_flame_model_is_flame_2023s_pickle_and_decodes_the_artalk_dataset(tmp_path):

@@ -39,7 +39,7 @@ ARKIT_TABLE_SHUFFLED = "shuffled_channels.txt"  # the one take whose columns are
 ARKIT_TABLE_HEADER = "subject,sequence,motion,channels,audio,fps"
 ARTALK_RATE = 16_000
 ARTALK_EXP, ARTALK_POSE = 100, 6  # a motion: exp_000…exp_099, global_rx/ry/rz, jaw_rx/ry/rz
-RIG_GRID = (24, 20)  # rows × columns of the rig's face mesh (480 vertices)
+RIG_GRID = (32, 28)  # rows × columns of the rig's face mesh (896 vertices)
 RIG_WIDTH = 0.16  # metres across the face
 RIG_AMPLITUDE = 0.006  # metres: a target's largest displacement (JawOpen's: twice it)
 RIG_NEUTRAL = "generic_neutral_mesh.obj"  # ICT-FaceKit's name (fxh_data.motion.rig.ICT_NEUTRALS)
@@ -209,23 +209,23 @@ def artalk_files(opts: LayoutOptions) -> dict[str, bytes]:
 # around (in those units) and which way (x outwards for a sided channel, y up, z forwards); a
 # ``None`` centre: the jaw, everything below the mouth line moving with the chin.
 _PARTS = {"Eye": (0.35, 0.25), "Brow": (0.35, 0.55), "Cheek": (0.45, -0.05), "Nose": (0.12, 0.05),
-          "Mouth": (0.25, -0.4), "Jaw": (0.0, -0.75), "Tongue": (0.0, -0.42)}
-_MOVES = {  # the word of a channel name → (its own centre or None for the part's, radius, direction)
-    "Blink": ((0.35, 0.3), 0.15, (0.0, -1.0, 0.0)), "LookDown": (None, 0.12, (0.0, -0.4, 0.0)),
-    "LookIn": (None, 0.12, (-0.4, 0.0, 0.0)), "LookOut": (None, 0.12, (0.4, 0.0, 0.0)),
-    "LookUp": (None, 0.12, (0.0, 0.4, 0.0)), "Squint": ((0.35, 0.18), 0.15, (0.0, 0.6, 0.0)),
-    "Wide": ((0.35, 0.32), 0.15, (0.0, 0.8, 0.0)), "Forward": (None, 0.5, (0.0, 0.0, 1.0)),
-    "Close": ((0.0, -0.45), 0.2, (0.0, 0.7, 0.0)), "Funnel": ((0.0, -0.4), 0.25, (0.0, 0.0, 0.8)),
-    "Pucker": ((0.0, -0.4), 0.2, (0.0, 0.0, 1.0)), "Smile": (None, 0.2, (0.5, 0.8, 0.0)),
-    "Frown": (None, 0.2, (0.2, -0.8, 0.0)), "Dimple": (None, 0.15, (0.3, 0.0, -0.6)),
-    "Stretch": (None, 0.2, (1.0, -0.2, 0.0)), "RollLower": ((0.0, -0.46), 0.2, (0.0, 0.0, -0.8)),
-    "RollUpper": ((0.0, -0.34), 0.2, (0.0, 0.0, -0.8)), "ShrugLower": ((0.0, -0.5), 0.2, (0.0, 0.6, 0.0)),
-    "ShrugUpper": ((0.0, -0.33), 0.2, (0.0, 0.5, 0.0)), "Press": (None, 0.15, (0.0, 0.0, -0.5)),
-    "LowerDown": ((0.12, -0.47), 0.15, (0.0, -0.8, 0.0)), "UpperUp": ((0.12, -0.33), 0.15, (0.0, 0.8, 0.0)),
-    "Down": (None, 0.25, (0.0, -0.7, 0.0)), "InnerUp": ((0.0, 0.5), 0.25, (0.0, 0.8, 0.0)),
-    "OuterUp": ((0.5, 0.55), 0.2, (0.0, 0.8, 0.0)), "Puff": (None, 0.3, (0.3, 0.0, 1.0)),
-    "Sneer": (None, 0.12, (0.0, 0.6, 0.2)), "Out": ((0.0, -0.42), 0.1, (0.0, 0.0, 1.0)),
-    "Open": (None, 0.0, (0.0, -2.0, -0.3)),
+          "Mouth": (0.25, -0.4), "Jaw": (0.0, -0.75), "Tongue": (0.0, -0.45)}
+_MOVES = {  # a channel name's word (or part and word) → (its own centre or None for the part's, radius, direction)
+    "Blink": ((0.35, 0.3), 0.15, (0.0, -1.0, 0.0)), "Squint": ((0.35, 0.16), 0.12, (0.0, 0.6, 0.0)),
+    "Wide": ((0.35, 0.38), 0.1, (0.0, 0.8, 0.2)), "LookUp": (None, 0.07, (0.0, 0.4, 0.0)),
+    "LookDown": (None, 0.07, (0.0, -0.4, 0.2)), "LookIn": (None, 0.12, (-0.4, 0.0, 0.0)),
+    "LookOut": (None, 0.12, (0.4, 0.0, 0.2)), "CheekSquint": (None, 0.25, (0.0, 0.6, 0.2)),
+    "Forward": (None, 0.5, (0.0, 0.0, 1.0)), "Close": ((0.0, -0.43), 0.12, (0.0, 0.7, 0.0)),
+    "Funnel": ((0.0, -0.4), 0.3, (0.0, -0.3, 0.6)), "Pucker": ((0.0, -0.4), 0.12, (0.0, 0.0, 1.0)),
+    "Smile": (None, 0.2, (0.5, 0.8, 0.0)), "Frown": (None, 0.2, (0.2, -0.8, 0.0)),
+    "Dimple": ((0.32, -0.4), 0.12, (0.3, 0.0, -0.6)), "Stretch": (None, 0.3, (1.0, -0.2, 0.0)),
+    "RollLower": ((0.0, -0.48), 0.15, (0.0, 0.3, -0.8)), "RollUpper": ((0.0, -0.32), 0.15, (0.0, -0.3, -0.8)),
+    "ShrugLower": ((0.0, -0.65), 0.25, (0.0, 0.6, 0.2)), "ShrugUpper": ((0.0, -0.33), 0.2, (0.0, 0.5, 0.0)),
+    "Press": ((0.15, -0.4), 0.12, (0.0, 0.0, -0.5)), "LowerDown": ((0.12, -0.47), 0.15, (0.0, -0.8, 0.0)),
+    "UpperUp": ((0.12, -0.33), 0.15, (0.0, 0.8, 0.0)), "Down": (None, 0.25, (0.0, -0.7, 0.0)),
+    "InnerUp": ((0.0, 0.5), 0.25, (0.0, 0.8, 0.0)), "OuterUp": ((0.5, 0.55), 0.2, (0.0, 0.8, 0.0)),
+    "Puff": (None, 0.3, (0.3, 0.0, 1.0)), "Sneer": (None, 0.12, (0.0, 0.6, 0.2)),
+    "Out": ((0.0, -0.45), 0.08, (0.0, -0.3, 1.0)), "Open": (None, 0.0, (0.0, -2.0, -0.3)),
 }
 _CHANNEL = re.compile(r"^(Eye|Brow|Cheek|Nose|Mouth|Jaw|Tongue)(.*?)(Left|Right)?$")
 
@@ -237,11 +237,11 @@ def rig_target(name: str, neutral: np.ndarray) -> np.ndarray:
     part, word, side = _CHANNEL.match(name).groups()
     sign = {"Left": 1.0, "Right": -1.0, None: 0.0}[side]
     if word:
-        centre, radius, move = _MOVES[word]
+        centre, radius, move = _MOVES.get(part + word, _MOVES.get(word))
         cx, cy = centre if centre is not None else _PARTS[part]
         cx *= sign  # a sided channel's own side; the middle of the face for the others
-    else:  # JawLeft, MouthRight…: the part moves sideways, towards the side it names
-        (cx, cy), radius, move = (0.0, _PARTS[part][1]), 0.35, (1.0, 0.0, 0.0)
+    else:  # JawLeft, MouthRight…: the part, most on the side it names, moves towards that side
+        (cx, cy), radius, move = (0.2 * sign, _PARTS[part][1]), 0.35, (1.0, 0.0, 0.0)
     lo, hi = neutral.min(0), neutral.max(0)
     xy = 2 * (neutral[:, :2] - lo[:2]) / (hi[:2] - lo[:2]) - 1  # [-1, 1] across the face
     if word == "Open":
