@@ -425,7 +425,9 @@ _WHAT = {VOCASET: "VOCASET", TRAINERS: "FaceFormer's processed VOCASET", TABLE: 
          LIVELINK: "anyone's Live Link Face recordings", ARKIT_TABLE: "a recorded ARKit-52 corpus",
          ARTALK: "ARTalk's training data", ARKIT_RIG: "ICT-FaceKit's or any real face rig",
          FLAME_MODEL: "the FLAME model (licence-gated, never shipped by fxh)"}
-_MADE_OF = {ARKIT_RIG: "the same folder of OBJs, a generated grid face and one generated local deformation per "
+_MOTION_MADE = "the same file layout, generated motion following cuts of one real speech recording"
+_MADE_OF = {LIVELINK: _MOTION_MADE, ARKIT_TABLE: _MOTION_MADE, ARTALK: _MOTION_MADE,
+            ARKIT_RIG: "the same folder of OBJs, a generated grid face and one generated local deformation per "
                        "ARKit-52 channel",
             FLAME_MODEL: "the same pickle of FLAME's array names and shapes, filled with random bases (its heads are "
                          "no faces)"}
