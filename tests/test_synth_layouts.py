@@ -24,6 +24,7 @@ def test_the_table_layout_numbers_frames_as_blender_and_prepares_whole(tmp_path,
     assert main(["prepare", "--from", "table", str(corpus / "LIST.csv"), "-o", out, "--quiet"]) == 0
     ds = PreparedDataset(out)
     assert len(ds.keys()) == 14 and ds.manifest.skipped == () and ds.subjects == ["M003", "W009"]
+    assert ds.manifest.synthetic
     assert ds.emotions == ["angry", "happy", "neutral"]
     assert sorted(ds.split("test", "given")) == ["M003_S_happy_2_002", "W009_S_happy_2_002"]
 
@@ -138,6 +139,7 @@ def test_the_arkit_table_prepares_with_its_one_take_in_another_column_order(tmp_
     assert "reordered P02_S_sentence02: 50 of its 52 channels were in another order" in capsys.readouterr().out
     assert main(["validate", out, "--quiet"]) == 0
     ds = PreparedDataset(out)
+    assert ds.manifest.synthetic  # LIST.csv given by itself: the marker beside it
     assert ds.keys() == ["P01_S_sentence01", "P01_S_sentence02", "P02_S_sentence01", "P02_S_sentence02"]
     raw = np.load(corpus / "motion" / "P02_sentence02.npy")
     assert raw.dtype == np.float32 and raw.min() >= 0 and raw.max() <= 1

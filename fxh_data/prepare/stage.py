@@ -144,6 +144,8 @@ def plan_tasks(sources: list[str], corpus: Corpus) -> TaskPlan:
         entry = corpus.classify(os.path.basename(src)) if kind is None else None
         if isinstance(entry, Entry) and entry.kind == LISTING:
             _plan_listing(corpus, {entry.role: (src, label_root)}, plan)
+            # a listing given by itself: fxh-data synth's marker beside it labels its corpus as in a folder
+            plan.synthetic |= os.path.isfile(os.path.join(os.path.dirname(src), SYNTHETIC_MARKER))
             continue
         if kind is not None:
             raise InputError(safe_text(src), kind if kind == "no such file or folder" else f"{kind}, not read",
