@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import signal
 import struct
@@ -355,6 +356,78 @@ def brute_force_distances(points: np.ndarray, face: np.ndarray, faces: np.ndarra
 
     edges = np.minimum(np.minimum(segment(a, b), segment(b, c)), segment(c, a))
     return np.where(inside, plane, edges).min(1)
+
+
+LIVE_LINK_HEADER = (  # Live Link Face's CSV columns, as the app writes them (written out here, not fxh's constants)
+    "Timecode,BlendShapeCount,EyeBlinkLeft,EyeLookDownLeft,EyeLookInLeft,EyeLookOutLeft,EyeLookUpLeft,EyeSquintLeft,"
+    "EyeWideLeft,EyeBlinkRight,EyeLookDownRight,EyeLookInRight,EyeLookOutRight,EyeLookUpRight,EyeSquintRight,"
+    "EyeWideRight,JawForward,JawRight,JawLeft,JawOpen,MouthClose,MouthFunnel,MouthPucker,MouthRight,MouthLeft,"
+    "MouthSmileLeft,MouthSmileRight,MouthFrownLeft,MouthFrownRight,MouthDimpleLeft,MouthDimpleRight,MouthStretchLeft,"
+    "MouthStretchRight,MouthRollLower,MouthRollUpper,MouthShrugLower,MouthShrugUpper,MouthPressLeft,MouthPressRight,"
+    "MouthLowerDownLeft,MouthLowerDownRight,MouthUpperUpLeft,MouthUpperUpRight,BrowDownLeft,BrowDownRight,BrowInnerUp,"
+    "BrowOuterUpLeft,BrowOuterUpRight,CheekPuff,CheekSquintLeft,CheekSquintRight,NoseSneerLeft,NoseSneerRight,"
+    "TongueOut,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw,LeftEyePitch,LeftEyeRoll,RightEyeYaw,RightEyePitch,RightEyeRoll"
+).split(",")
+
+
+def live_link_csv(numbers: np.ndarray, columns: list[str] | None = None,
+                  start: tuple[int, int, int, int] = (13, 13, 4, 31), rate: int = 60, step: int = 2) -> bytes:
+    """A Live Link Face take's CSV (synthetic): ``numbers`` (T, 61), the 52 weights and 9
+    rotations in ``LIVE_LINK_HEADER``'s order; ``columns``: the header's order to write them in
+    (a permutation of its names after the first two; default the app's); timecodes from
+    ``start`` (HH, MM, SS, FF) ``step`` frames apart at ``rate``, each with a sub-frame, as
+    'HH:MM:SS:FF.fff'."""
+    names = LIVE_LINK_HEADER[2:]
+    columns = columns or names
+    order = [names.index(c) for c in columns]
+    h, m, s, f = start
+    frame = ((h * 60 + m) * 60 + s) * rate + f
+    lines = [",".join(["Timecode", "BlendShapeCount", *columns])]
+    for t, row in enumerate(np.asarray(numbers, np.float64)):
+        n = frame + t * step
+        hms = f"{n // (rate * 3600):02d}:{n // (rate * 60) % 60:02d}:{n // rate % 60:02d}"
+        tc = f"{hms}:{n % rate:02d}.{652 - t % 3:03d}"
+        lines.append(",".join([tc, str(len(columns)), *(f"{row[i]:.10f}" for i in order)]))
+    return ("\n".join(lines) + "\n").encode()
+
+
+def write_artalk(root: str, clips: dict[str, tuple[np.ndarray, np.ndarray]], splits: dict[str, str] | None = None,
+                 lengths: dict[str, int] | None = None) -> None:
+    """An ARTalk training folder (synthetic): name → ((T, 106) motion, 16 kHz audio) as
+    ``motions/<name>.npy`` and ``audios/<name>.wav``; ``metadata.json`` in the maintainer's form
+    ({split: [[name, seq_length]]}, ``splits``: name → split; ``lengths`` overrides a seq_length)
+    or, without ``splits``, pull request #23's list of {audio_path, motion_path, duration}."""
+    for sub in ("audios", "motions"):
+        os.makedirs(os.path.join(root, sub), exist_ok=True)
+    for name, (motion, audio) in clips.items():
+        np.save(os.path.join(root, "motions", f"{name}.npy"), motion)
+        with open(os.path.join(root, "audios", f"{name}.wav"), "wb") as f:
+            f.write(wav_bytes(audio, 16000))
+    lengths = lengths or {}
+    if splits is None:
+        meta = [{"audio_path": f"audios/{n}.wav", "motion_path": f"motions/{n}.npy", "duration": len(m) / 25}
+                for n, (m, _) in clips.items()]
+    else:
+        meta = {}
+        for name, (motion, _) in clips.items():
+            meta.setdefault(splits[name], []).append([name, lengths.get(name, len(motion))])
+    with open(os.path.join(root, "metadata.json"), "w") as f:
+        json.dump(meta, f)
+
+
+def mov_bytes(samples: np.ndarray, rate: int) -> bytes:
+    """A .mov holding one 16-bit PCM audio track (synthetic: no video), written with PyAV."""
+    import av
+
+    buf = io.BytesIO()
+    pcm = np.clip(np.round(np.asarray(samples, np.float64) * 32767), -32768, 32767).astype(np.int16)[None]
+    with av.open(buf, "w", format="mov") as container:
+        stream = container.add_stream("pcm_s16le", rate=rate, layout="mono")
+        frame = av.AudioFrame.from_ndarray(pcm, format="s16", layout="mono")
+        frame.sample_rate = rate
+        for packet in [*stream.encode(frame), *stream.encode(None)]:
+            container.mux(packet)
+    return buf.getvalue()
 
 
 def weights_table(folder: str, sequences: dict[tuple[str, str], np.ndarray], names: tuple[str, ...],
