@@ -29,6 +29,10 @@ COMMANDS = {
     "fxh-data export": ("fxh_data.exports.formats", "export", ["fxh-data", "export", "DATASET", "-o", "OUT"]),
     "fxh-data preview": ("fxh_data.exports.preview", "preview", ["fxh-data", "preview", "DATASET", "--key", "K",
                                                                  "-o", "OUT.mp4"]),
+    "fxh-data decode": ("fxh_data.dataset.reader", "PreparedDataset", ["fxh-data", "decode", "DATASET", "--rig", "R",
+                                                                      "-o", "OUT"]),
+    "fxh-data fit": ("fxh_data.dataset.reader", "PreparedDataset", ["fxh-data", "fit", "DATASET", "--rig", "R",
+                                                                   "-o", "OUT"]),
 }
 ENTRY = {"fxh-train": "fxh_cli.train", "fxh-predict": "fxh_cli.predict", "fxh-eval": "fxh_cli.evaluate",
          "fxh-data": "fxh_cli.data"}
