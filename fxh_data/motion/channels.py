@@ -80,6 +80,13 @@ def order_into(names: list[str] | tuple[str, ...], target: ChannelSet, source: s
     return [seen[_key(n)] for n in target.names]
 
 
+def names_in(names: list[str] | tuple[str, ...], candidates: tuple[str, ...]) -> tuple[str, ...]:
+    """The names of ``candidates`` that ``names`` holds (case aside, as ``order_into`` compares
+    them), in ``candidates``' order and spelling."""
+    keys = {_key(n) for n in names}
+    return tuple(c for c in candidates if _key(c) in keys)
+
+
 def order_difference(names: tuple[str, ...], target: ChannelSet) -> list[tuple[str, int, int]]:
     """Where ``names`` (the same channels) stand apart from ``target``'s order: (name, its position
     in ``names``, its canonical position), 0-based, for each channel out of place."""

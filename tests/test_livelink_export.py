@@ -1,0 +1,193 @@
+"""Live Link Face's CSV take and UDP stream (fxh_data.exports.livelink): each read back by a reader
+of its own (the csv module; the pylivelinkface package and the documented packet layout, parsed
+here with struct) and compared with the weights written, frame by frame."""
+
+from __future__ import annotations
+
+import csv
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+from pylivelinkface import FaceBlendShape, PyLiveLinkFace
+
+from fxh_data.errors import InputError, UsageError
+from fxh_data.exports.livelink import (
+    LIVE_LINK_COLUMNS,
+    LiveLinkSender,
+    device_id_of,
+    live_link_columns,
+    parse_address,
+    timecode,
+    write_live_link_csv,
+)
+from fxh_data.motion.channels import ARKIT52
+
+# the header of a take Live Link Face recorded (DaVinkie/thesis-master, MySlate_1_Vislabs_iPhone.csv), verbatim
+APP_HEADER = (
+    "Timecode,BlendShapeCount,EyeBlinkLeft,EyeLookDownLeft,EyeLookInLeft,EyeLookOutLeft,EyeLookUpLeft,EyeSquintLeft,"
+    "EyeWideLeft,EyeBlinkRight,EyeLookDownRight,EyeLookInRight,EyeLookOutRight,EyeLookUpRight,EyeSquintRight,"
+    "EyeWideRight,JawForward,JawRight,JawLeft,JawOpen,MouthClose,MouthFunnel,MouthPucker,MouthRight,MouthLeft,"
+    "MouthSmileLeft,MouthSmileRight,MouthFrownLeft,MouthFrownRight,MouthDimpleLeft,MouthDimpleRight,"
+    "MouthStretchLeft,MouthStretchRight,MouthRollLower,MouthRollUpper,MouthShrugLower,MouthShrugUpper,"
+    "MouthPressLeft,MouthPressRight,MouthLowerDownLeft,MouthLowerDownRight,MouthUpperUpLeft,MouthUpperUpRight,"
+    "BrowDownLeft,BrowDownRight,BrowInnerUp,BrowOuterUpLeft,BrowOuterUpRight,CheekPuff,CheekSquintLeft,"
+    "CheekSquintRight,NoseSneerLeft,NoseSneerRight,TongueOut,HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw,LeftEyePitch,"
+    "LeftEyeRoll,RightEyeYaw,RightEyePitch,RightEyeRoll"
+)
+T = 30
+
+
+def apple_named(seed: int = 0, t: int = T) -> tuple[np.ndarray, list[str]]:
+    """(t, 52) float32 weights in [0, 1] under Apple's spelling (``jawOpen``), columns shuffled."""
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(ARKIT52))
+    names = [ARKIT52[i][0].lower() + ARKIT52[i][1:] for i in order]
+    return rng.random((t, len(ARKIT52)), dtype=np.float32), names
+
+
+def test_the_csv_is_the_apps_form_and_reads_back_to_the_numbers(tmp_path):
+    weights, names = apple_named()
+    path = str(tmp_path / "take.csv")
+    assert write_live_link_csv(path, live_link_columns(weights, names, "w.npy"), 25) == T
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    assert ",".join(rows[0]) == APP_HEADER
+    assert len(rows) == T + 1 and all(len(r) == 63 and r[1] == "61" for r in rows[1:])
+    assert [rows[1 + t][0] for t in (0, 1, 24, 25, 29)] == [
+        "00:00:00:00.000", "00:00:00:01.000", "00:00:00:24.000", "00:00:01:00.000", "00:00:01:04.000"]
+    header = rows[0]
+    for column, name in enumerate(names):
+        cells = [r[header.index(name[0].upper() + name[1:])] for r in rows[1:]]
+        # 10 decimals, as the app: each number is the weight rounded to 1e-10
+        assert cells == [f"{float(w):.10f}" for w in weights[:, column]]
+        assert np.abs(np.array(cells, float) - weights[:, column]).max() <= 5e-11
+    for name in LIVE_LINK_COLUMNS[52:]:  # no head or eye rotation is known: zero
+        assert {r[header.index(name)] for r in rows[1:]} == {"0.0000000000"}
+
+
+def test_the_timecode_counts_frames_within_the_second_at_the_sequences_rate(tmp_path):
+    path = str(tmp_path / "take.csv")
+    write_live_link_csv(path, np.zeros((61, 61), np.float32), 60)
+    with open(path, newline="") as f:
+        stamps = [r[0] for r in list(csv.reader(f))[1:]]
+    assert stamps[58:] == ["00:00:00:58.000", "00:00:00:59.000", "00:00:01:00.000"]
+    assert timecode((3 * 3600 + 61) * 30 + 2, 30) == "03:01:01:02.000"
+    # at 12.5 fps the second starts half-way through frame 12: frame 13 is half a frame into it
+    assert [timecode(t, 12.5) for t in (12, 13, 25)] == ["00:00:00:12.000", "00:00:01:00.500", "00:00:02:00.000"]
+
+
+def test_rotations_the_source_names_are_carried_and_any_other_channel_is_refused():
+    weights, names = apple_named(t=4)
+    head = np.arange(4, dtype=np.float32)[:, None] / 10
+    cols = live_link_columns(np.hstack([weights, head]), [*names, "headYaw"], "w.npy")
+    assert np.array_equal(cols[:, LIVE_LINK_COLUMNS.index("HeadYaw")], head[:, 0])
+    assert not cols[:, 53:].any()
+    with pytest.raises(InputError) as e:
+        live_link_columns(weights[:, 1:], names[1:], "w.npy")
+    missing = names[0][0].upper() + names[0][1:]
+    assert str(e.value) == f"w.npy: channel {missing!r} of the arkit52 set is missing"
+    with pytest.raises(InputError) as e:
+        live_link_columns(np.hstack([weights, head]), [*names, "Smile"], "w.npy")
+    assert str(e.value) == "w.npy: channel 'Smile' is not in the arkit52 set"
+    with pytest.raises(InputError) as e:
+        live_link_columns(np.hstack([weights, head, head]), [*names, "HeadYaw", "headyaw"], "w.npy")
+    assert str(e.value) == "w.npy: channel 'headyaw' is given twice (columns 53 and 54)"
+    weights[2, 5] = np.nan
+    with pytest.raises(InputError) as e:
+        live_link_columns(weights, names, "w.npy")
+    assert str(e.value) == f"w.npy: frame 2: {names[5][0].upper() + names[5][1:]} is not a finite number"
+
+
+def receiver() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # every packet of a fast send waits here
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(10)
+    return s
+
+
+def documented(packet: bytes) -> dict:
+    """The packet by the documented layout (fxh_data.exports.livelink's docstring), checked whole."""
+    version, n = struct.unpack_from(">Bi", packet, 0)
+    device = packet[5:5 + n].decode()
+    (m,) = struct.unpack_from(">i", packet, 5 + n)
+    at = 9 + n + m
+    frame, sub, num, den, count = struct.unpack_from(">ifiiB", packet, at)
+    assert len(packet) == at + 17 + 4 * count
+    values = struct.unpack_from(f">{count}f", packet, at + 17)
+    return {"version": version, "device": device, "subject": packet[9 + n:at].decode(), "frame": frame,
+            "sub": sub, "rate": (num, den), "count": count, "values": values}
+
+
+def test_every_frame_arrives_over_udp_as_pylivelinkface_and_the_layout_read_it():
+    weights, names = apple_named(seed=3, t=40)
+    cols = live_link_columns(weights, names, "w.npy")
+    with receiver() as rx, LiveLinkSender("127.0.0.1", rx.getsockname()[1], "fxh_F2", 25, realtime=False) as tx:
+        tx.send(cols[:7])
+        tx.send(cols[7:])  # frame numbers go on from one call to the next
+        packets = [rx.recv(2048) for _ in range(len(cols))]
+        assert tx.result().frames == 40 and tx.result().address == "127.0.0.1"
+    for t, packet in enumerate(packets):
+        ok, face = PyLiveLinkFace.decode(packet)
+        assert ok and face.name == "fxh_F2" and face._frames == t and (face.fps, face._denominator) == (25, 1)
+        assert face.uuid == "$" + device_id_of("fxh_F2")  # pylivelinkface reads the id's length byte as a '$'
+        for shape in FaceBlendShape:  # by name: float32-exact after the big-endian round trip
+            assert np.float32(face.get_blendshape(shape)) == cols[t, LIVE_LINK_COLUMNS.index(shape.name)], shape
+        by_layout = documented(packet)
+        assert {k: by_layout[k] for k in ("version", "device", "subject", "frame", "sub", "rate", "count")} == {
+            "version": 6, "device": device_id_of("fxh_F2"), "subject": "fxh_F2", "frame": t, "sub": 0.0,
+            "rate": (25, 1), "count": 61}
+        jaw = [by_layout["values"][i] for i in (15, 16, 21, 22)]  # Unreal's order: JawLeft, JawRight, MouthLeft, …
+        assert jaw == [cols[t, LIVE_LINK_COLUMNS.index(n)] for n in ("JawLeft", "JawRight", "MouthLeft", "MouthRight")]
+    assert [np.float32(PyLiveLinkFace.decode(p)[1].get_blendshape(FaceBlendShape.JawOpen)) for p in packets] == \
+        list(weights[:, names.index("jawOpen")])
+
+
+def test_real_time_sending_keeps_the_frame_rate():
+    cols = np.zeros((6, 61), np.float32)
+    with receiver() as rx, LiveLinkSender("localhost", rx.getsockname()[1], "s", 50) as tx:
+        start = time.monotonic()
+        tx.send(cols)
+        took = time.monotonic() - start
+        assert [documented(rx.recv(2048))["frame"] for _ in range(6)] == [0, 1, 2, 3, 4, 5]
+    assert took >= 5 / 50  # frame k leaves k/fps after the first
+
+
+def test_a_receiver_not_listening_loses_the_packets_without_an_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with LiveLinkSender("127.0.0.1", port, "s", 30, realtime=False) as tx:
+        tx.send(np.zeros((5, 61), np.float32))
+        assert tx.sent == 5
+
+
+def test_bad_addresses_and_names_are_one_line_each():
+    assert parse_address("10.0.0.5:11111") == ("10.0.0.5", 11111)
+    assert parse_address("[::1]:9000") == ("::1", 9000)
+    for text, message in (
+            ("localhost", "'localhost' is not HOST:PORT (Live Link Face's port is 11111)"),
+            ("localhost:", "'localhost:' is not HOST:PORT (Live Link Face's port is 11111)"),
+            (":11111", "':11111' is not HOST:PORT (Live Link Face's port is 11111)"),
+            ("localhost:-1", "'localhost:-1' is not HOST:PORT (Live Link Face's port is 11111)"),
+            ("localhost:0", "'localhost:0': port 0 is outside 1 … 65535"),
+            ("localhost:65536", "'localhost:65536': port 65536 is outside 1 … 65535")):
+        with pytest.raises(UsageError) as e:
+            parse_address(text)
+        assert str(e.value) == message
+    with pytest.raises(UsageError) as e:
+        LiveLinkSender("no-such-host.invalid", 11111, "s", 25)
+    assert str(e.value).startswith("Live Link host 'no-such-host.invalid' does not resolve (")
+    with pytest.raises(UsageError) as e:
+        LiveLinkSender("127.0.0.1", 70000, "s", 25)
+    assert str(e.value) == "Live Link port 70000 is outside 1 … 65535"
+    for subject, size in (("", 0), ("é" * 129, 258)):
+        with pytest.raises(UsageError) as e:
+            LiveLinkSender("127.0.0.1", 11111, subject, 25)
+        assert str(e.value) == f"the Live Link subject name {subject!r} must be 1 to 256 bytes of UTF-8, not {size}"
+    with pytest.raises(UsageError) as e:
+        LiveLinkSender("127.0.0.1", 11111, "s", float("nan"))
+    assert str(e.value) == "the frame rate must be a finite number above 0, not nan"
