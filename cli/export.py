@@ -15,7 +15,8 @@ examples:
   fxh-data export prepared/ --format pc2 --key F2_41 -o F2_41.pc2
   fxh-data export prepared/ --format mdd --npy pred.npy --subject F2 -o pred.mdd
   fxh-data export prepared/ --format ply --key F2_41 -o F2_41_frames/
-  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr"""
+  fxh-data export prepared/ --format exr --key F2_41 -o F2_41_vat.exr
+  fxh-data export arkit/ --format livelink --key F2_41 -o F2_41.csv    # weights: a Live Link Face take"""
 RESUME_HINT = "rerun the same command to finish"
 
 
@@ -102,5 +103,6 @@ def _named(formats: dict, output: str) -> list[str]:
 def _out_help(formats: dict, folder: str, file: str) -> str:
     """-o's help from ``EXPORTS``: which formats write into a folder, which write a file."""
     files = _named(formats, file)
+    suffixes = list(dict.fromkeys(f".{formats[n].extension}" for n in files))  # each once (livelink writes .csv)
     return (f"{', '.join(_named(formats, folder))}: a folder (new, empty or fxh's own); {', '.join(files)}: the file "
-            f"to write ({_or([f'.{n}' for n in files])} appended if missing; the rest mesh and companions beside it)")
+            f"to write ({_or(suffixes)} appended if missing; the rest mesh and companions beside it)")

@@ -146,7 +146,8 @@ def test_the_export_format_recipe(prepared, tmp_path, monkeypatch, capsys):
     def choices(text: str) -> list[str]:
         return re.search(r"--format \{([^}]*)\}", text)[1].split(",")
 
-    assert choices(help_text()) == list(formats.EXPORTS) == ["faceformer", "pc2", "mdd", "obj", "ply", "exr"]
+    shipped = ["faceformer", "pc2", "mdd", "obj", "ply", "exr", "livelink"]
+    assert choices(help_text()) == list(formats.EXPORTS) == shipped
 
     # The recipe's code, as it stands there.
     @dataclass(frozen=True)
@@ -165,10 +166,10 @@ def test_the_export_format_recipe(prepared, tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(formats.EXPORTS, "csv", entry)  # the recipe's EXPORTS["csv"] = …, undone afterwards
 
     text = " ".join(help_text().split())  # unwrapped
-    assert choices(text) == list(formats.EXPORTS) == ["faceformer", "pc2", "mdd", "obj", "ply", "exr", "csv"]
-    assert "exr vertex animation texture, csv frame centroids" in text
-    assert "pc2, mdd, exr, csv: the file to write (.pc2, .mdd, .exr or .csv appended if missing;" in text
-    assert "pc2/mdd/exr/csv: replace existing output files" in text
+    assert choices(text) == list(formats.EXPORTS) == [*shipped, "csv"]
+    assert "exr vertex animation texture, livelink Live Link Face CSV of ARKit-52 weights, csv frame centroids" in text
+    assert "pc2, mdd, exr, livelink, csv: the file to write (.pc2, .mdd, .exr or .csv appended if missing;" in text
+    assert "pc2/mdd/exr/livelink/csv: replace existing output files" in text
 
     ds = PreparedDataset(prepared)
     s = ds["F1_41"]

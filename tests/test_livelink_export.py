@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from kit import cli, one_line
 from pylivelinkface import FaceBlendShape, PyLiveLinkFace
 
 from fxh_data.errors import InputError, UsageError
@@ -191,3 +192,11 @@ def test_bad_addresses_and_names_are_one_line_each():
     with pytest.raises(UsageError) as e:
         LiveLinkSender("127.0.0.1", 11111, "s", float("nan"))
     assert str(e.value) == "the frame rate must be a finite number above 0, not nan"
+
+
+def test_fxh_data_export_refuses_a_vertex_dataset_in_one_line(prepared, tmp_path):
+    r = cli("export", prepared, "--format", "livelink", "--key", "F1_41", "-o", str(tmp_path / "take"))
+    assert r.returncode == 2 and one_line(r.stderr) == (
+        f"fxh-data export: error: {prepared}: livelink writes ARKit-52 weights, and this dataset's motion is "
+        "vertices: 23370 of topology unnamed (fxh-data fit makes a weights dataset of it with a rig)")
+    assert list(tmp_path.iterdir()) == []

@@ -72,7 +72,8 @@ class ExportFormat:
     cache``); ``output``, what ``-o`` names (``FOLDER`` or ``FILE``); ``companions``, the suffixes
     of the files a ``FILE`` format writes beside ``-o``'s stem (``(".obj",)``); ``write``, the
     writer (whole dataset: ``(ExportRequest) → result``; one sequence: ``(OneSequence, path) →
-    result``); ``line``, the result as the line the command prints; ``whole_dataset``."""
+    result``); ``line``, the result as the line the command prints; ``whole_dataset``;
+    ``suffix``, a ``FILE`` format's file suffix where it is not its name (``livelink``: ``csv``)."""
 
     name: str
     summary: str
@@ -81,10 +82,16 @@ class ExportFormat:
     write: Callable[..., Any]
     line: Callable[[Any], str]
     whole_dataset: bool = False
+    suffix: str | None = None
+
+    @property
+    def extension(self) -> str:
+        """A ``FILE`` format's file suffix, without the dot: ``suffix``, else the name."""
+        return self.suffix or self.name
 
     def files(self, path: str) -> tuple[str, ...]:
         """A ``FILE`` format's files for the path ``-o`` becomes: it, then its companions."""
-        stem = path[:-len(self.name) - 1]
+        stem = path[:-len(self.extension) - 1]
         return (path, *(stem + suffix for suffix in self.companions))
 
 
@@ -136,6 +143,19 @@ class TextureWritten:
     compression: str
 
 
+@dataclass(frozen=True)
+class LiveLinkCsvWritten:
+    """A Live Link Face CSV take (``livelink.write_live_link_csv``): ``frames`` at ``fps``, the 52
+    ARKit weights matched by name, and the head and eye ``rotations`` the data had (the others
+    written as zero)."""
+
+    format: str
+    table: str
+    frames: int
+    fps: float
+    rotations: list[str]
+
+
 def _trainers_layout(request: ExportRequest) -> LayoutWritten:
     return export_faceformer(request.dataset, request.out, request.naming, progress=request.progress,
                              wav_subtype=request.wav_subtype, audio=request.audio, trainer=request.trainer)
@@ -174,6 +194,21 @@ def _write_texture(seq: OneSequence, path: str) -> TextureWritten:
     return TextureWritten("exr", path, f"{stem}.json", f"{stem}.glb", **meta)
 
 
+def _write_live_link(seq: OneSequence, path: str) -> LiveLinkCsvWritten:
+    from fxh_data.exports.livelink import live_link_columns, write_live_link_csv
+    from fxh_data.motion.channels import LIVE_LINK_ROTATIONS, names_in
+    from fxh_data.motion.representation import WEIGHTS
+
+    motion = seq.ds.manifest.motion
+    if motion.kind != WEIGHTS:
+        raise UsageError(f"{seq.ds.folder}: livelink writes ARKit-52 weights, and this dataset's motion is "
+                         f"{motion.describe()} (fxh-data fit makes a weights dataset of it with a rig)")
+    source = seq.request.npy or f"{seq.ds.folder} sample {seq.request.key}"
+    frames = write_live_link_csv(path, live_link_columns(seq.frames, motion.channels, source), seq.ds.manifest.fps)
+    return LiveLinkCsvWritten("livelink", path, frames, seq.ds.manifest.fps,
+                              list(names_in(motion.channels, LIVE_LINK_ROTATIONS)))
+
+
 def _layout_line(r: LayoutWritten) -> str:
     left = f"; {r.left_out.count} {r.left_out.what} left out ({r.naming} names)" if r.left_out else ""
     clipped = f"; {r.clipped_samples} audio samples clipped to full scale" if r.clipped_samples else ""
@@ -200,6 +235,12 @@ def _texture_line(w: TextureWritten) -> str:
             f"frame, offsets in {w.units}), {w.sidecar} and the companion mesh {w.mesh} ({w.units}; axes {w.axes})")
 
 
+def _live_link_line(w: LiveLinkCsvWritten) -> str:
+    rotations = ", ".join(w.rotations) if w.rotations else "none"
+    return (f"wrote {w.table} ({w.frames} frames at {w.fps:g} fps, Live Link Face's CSV of the 52 ARKit weights; "
+            f"head and eye rotations: {rotations})")
+
+
 EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
     ExportFormat(FACEFORMER, "the trainers' layout of the whole dataset", FOLDER, (), _trainers_layout, _layout_line,
                  whole_dataset=True),
@@ -208,6 +249,8 @@ EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
     ExportFormat("obj", "one mesh per frame", FOLDER, (), _write_frames("obj"), _frames_line),
     ExportFormat("ply", "one mesh per frame", FOLDER, (), _write_frames("ply"), _frames_line),
     ExportFormat("exr", "vertex animation texture", FILE, (".json", ".glb"), _write_texture, _texture_line),
+    ExportFormat("livelink", "Live Link Face CSV of ARKit-52 weights", FILE, (), _write_live_link, _live_link_line,
+                 suffix="csv"),
 )}
 
 
@@ -247,6 +290,6 @@ def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:
     one = OneSequence(ds, frames, seq.subject, dataset_space(ds.manifest, seq.subject), request)
     if fmt.output == FOLDER:
         return fmt.write(one, request.out)
-    path = file_named(request.out, fmt.name)
+    path = file_named(request.out, fmt.extension)
     check_outputs(ds, fmt.files(path), request.force, (request.npy,))
     return fmt.write(one, path)
