@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 
 from fxh_cli.errors import run_command
 from fxh_cli.options import Parser, float_in
 
+LIVE_LINK_SUBJECT = "fxh"  # --live-link-subject's default
 MAX_STREAM_S = 60.0  # --chunk-s, --lookahead-s: each encoder pass holds that much audio (offline's holds 24 s)
 
 EPILOG = """\
@@ -16,6 +19,7 @@ examples:
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
   fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
   fxh-predict runs/fxh long.wav -o out/long.npy --stream --chunk-s 0.5 --lookahead-s 0.5   # as a live stream
+  fxh-predict runs/arkit speech.wav -o out/s.npy --stream --live-link 192.168.1.20:11111   # to Unreal's Live Link
 """
 
 
@@ -64,6 +68,14 @@ def build_parser() -> Parser:
     p.add_argument("--lookahead-s", type=float_in(0, MAX_STREAM_S), metavar="SECONDS",
                    help=f"with --stream: seconds of future audio the encoder hears past each chunk (default: "
                         f"{LOOKAHEAD_S:g}); a frame comes out at most chunk + look-ahead after its audio")
+    p.add_argument("--live-link", metavar="HOST:PORT", type=_live_link_address,
+                   help="with --stream: also send each frame's ARKit-52 weights, as it is predicted, to a Live Link "
+                        "Face receiver over UDP (Unreal: a Live Link source 'Apple ARKit', port 11111), one packet "
+                        "a frame at the frame rate; for a model that predicts ARKit weights")
+    p.add_argument("--live-link-subject", metavar="NAME",
+                   help=f"with --live-link: the Live Link subject name (default: {LIVE_LINK_SUBJECT})")
+    p.add_argument("--live-link-unpaced", action="store_true",
+                   help="with --live-link: send each frame as soon as it is predicted, not at the frame rate")
     p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
     p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
         p.error("--chunk-s and --lookahead-s go with --stream")
+    if args.live_link and not args.stream:
+        p.error("--live-link goes with --stream")
+    if not args.live_link and (args.live_link_subject is not None or args.live_link_unpaced):
+        p.error("--live-link-subject and --live-link-unpaced go with --live-link")
     return run_command("fxh-predict", lambda: _predict(args), prefer="model")
 
 
@@ -85,9 +101,19 @@ def _predict(args) -> int:
     # never written over what it reads, even with --force: the recording, the run, the dataset
     check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
     stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
+    if args.live_link:
+        from fxh_data.exports.livelink import resolve
+
+        resolve(*args.live_link)  # a host that does not resolve is told before the model loads
     predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
-    r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
-                          args.frames, progress=not (args.quiet or args.json), stream=stream)
+    with _live_link_sender(args, predictor) as sender:
+        if sender is not None:
+            to_columns = _live_link_columns(args, predictor)
+            stream["on_frames"] = lambda frames: sender.send(to_columns(frames))
+        r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
+                              args.frames, progress=not (args.quiet or args.json), stream=stream)
+    if sender is not None:
+        r["live_link"] = dataclasses.asdict(sender.result())
     if args.json:
         print(json.dumps(r, indent=1))
         return 0
@@ -99,5 +125,44 @@ def _predict(args) -> int:
           f"template {r['subject']}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
           f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else "")
           + (f"; streamed: {r['stream']['chunk_s']:g} s chunks, {r['stream']['lookahead_s']:g} s look-ahead, "
-             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else ""))
+             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else "")
+          + (_live_link_line(r["live_link"]) if "live_link" in r else ""))
     return 0
+
+
+def _live_link_address(text: str) -> tuple[str, int]:
+    from fxh_data.errors import UsageError
+    from fxh_data.exports.livelink import parse_address
+
+    try:
+        return parse_address(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _live_link_sender(args, predictor):
+    """``--live-link``'s sender at the model's frame rate (a context manager), else a null one (None)."""
+    import contextlib
+
+    from fxh_data.exports.livelink import LiveLinkSender
+
+    if not args.live_link:
+        return contextlib.nullcontext()
+    host, port = args.live_link
+    return LiveLinkSender(host, port, args.live_link_subject or LIVE_LINK_SUBJECT, predictor.model.cfg.output_fps,
+                          realtime=not args.live_link_unpaced)
+
+
+def _live_link_columns(args, predictor):
+    """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``)."""
+    from fxh_data.errors import UsageError
+
+    raise UsageError(f"{args.checkpoint}: the model predicts vertices, not ARKit-52 weights: nothing to send to "
+                     "Live Link")
+
+
+def _live_link_line(sent: dict) -> str:
+    pace = "at the frame rate" if sent["realtime"] else "unpaced"
+    late = f", {sent['late']} late" if sent["late"] else ""
+    return (f"; sent {sent['frames']} frames to Live Link {sent['host']}:{sent['port']} as subject "
+            f"{sent['subject']} ({pace}{late})")

@@ -5,6 +5,7 @@ here with struct) and compared with the weights written, frame by frame."""
 from __future__ import annotations
 
 import csv
+import os
 import socket
 import struct
 import time
@@ -200,3 +201,38 @@ def test_fxh_data_export_refuses_a_vertex_dataset_in_one_line(prepared, tmp_path
         f"fxh-data export: error: {prepared}: livelink writes ARKit-52 weights, and this dataset's motion is "
         "vertices: 23370 of topology unnamed (fxh-data fit makes a weights dataset of it with a rig)")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def run(prepared, tmp_path_factory):
+    from fxh_model.training.trainer import TrainOptions, train
+
+    out = str(tmp_path_factory.mktemp("run") / "run")
+    train(prepared, out, TrainOptions(epochs=1, encoder="tiny", lr=1e-3, freeze="conv", progress=False))
+    return out
+
+
+def test_fxh_predict_live_link_refusals_are_one_line_each(run, tmp_path, capsys):
+    from fxh_cli.predict import main as predict_main
+    from fxh_data.assets import SPEECH_WAV
+
+    out = str(tmp_path / "s.npy")
+    for options, line in (
+            (["--live-link", "127.0.0.1:11111"], "--live-link goes with --stream"),
+            (["--stream", "--live-link-subject", "me"], "--live-link-subject and --live-link-unpaced go with "
+                                                        "--live-link"),
+            (["--stream", "--live-link", "127.0.0.1:0"], "argument --live-link: '127.0.0.1:0': port 0 is outside "
+                                                         "1 … 65535"),
+            (["--stream", "--live-link", "127.0.0.1"], "argument --live-link: '127.0.0.1' is not HOST:PORT (Live "
+                                                       "Link Face's port is 11111)")):
+        with pytest.raises(SystemExit) as exit_:
+            predict_main([run, SPEECH_WAV, "-o", out, *options])
+        assert exit_.value.code == 2
+        assert capsys.readouterr().err == f"fxh-predict: error: {line} (see fxh-predict --help)\n"
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "no-such-host.invalid:11111"]) == 2
+    assert one_line(capsys.readouterr().err).startswith(
+        "fxh-predict: error: Live Link host 'no-such-host.invalid' does not resolve (")
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "127.0.0.1:11111"]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-predict: error: {run}: the model predicts vertices, not ARKit-52 weights: nothing to send to Live Link")
+    assert os.listdir(tmp_path) == []

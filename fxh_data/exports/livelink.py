@@ -168,6 +168,18 @@ def parse_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def resolve(host: str, port: int) -> tuple:
+    """``socket.getaddrinfo``'s first datagram address for ``host``:``port`` (family, type,
+    protocol, canonical name, address); UsageError for a port outside 1 … 65535 or a host that
+    does not resolve."""
+    if not 1 <= port <= 65535:
+        raise UsageError(f"Live Link port {port} is outside 1 … 65535")
+    try:
+        return socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UsageError(f"Live Link host {host!r} does not resolve ({exc})") from None
+
+
 @dataclass(frozen=True)
 class LiveLinkSent:
     """What a ``LiveLinkSender`` sent: ``frames`` packets to ``host``:``port`` (``address``, as
@@ -195,15 +207,10 @@ class LiveLinkSender:
 
     def __init__(self, host: str, port: int, subject: str, fps: float, realtime: bool = True,
                  device_id: str | None = None) -> None:
-        if not 1 <= port <= 65535:
-            raise UsageError(f"Live Link port {port} is outside 1 … 65535")
         self.fps, self.period = fps, 1 / float(_rate(fps))
         self.subject, self.device_id = subject, device_id or device_id_of(subject)
         _name_bytes("subject name", subject), _name_bytes("device id", self.device_id)
-        try:
-            family, kind, proto, _, self.address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-        except (socket.gaierror, UnicodeError) as exc:
-            raise UsageError(f"Live Link host {host!r} does not resolve ({exc})") from None
+        family, kind, proto, _, self.address = resolve(host, port)
         self.host, self.port, self.realtime = host, port, realtime
         self.sent = self.late = 0
         self._start: float | None = None

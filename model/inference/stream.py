@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -272,7 +272,8 @@ def stream_frames(model: FaceXHuBERT, chunks: Iterable[np.ndarray], template: np
 def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats,
                 condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
                 intensity: int | None = None, chunk_s: float = CHUNK_S, lookahead_s: float = LOOKAHEAD_S,
-                context_s: float = CONTEXT_S, progress: bool = False) -> dict:
+                context_s: float = CONTEXT_S, progress: bool = False,
+                on_frames: Callable[[np.ndarray], None] | None = None) -> dict:
     """``predict_file`` as a stream: the recording (a file in any format libsndfile reads; or,
     read once, ``files.STDIN`` or a pipe carrying wav; any rate and channel count) read a block
     at a time, averaged to mono and resampled to 16 kHz by one soxr
@@ -280,7 +281,8 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     (a (T, V, 3) float32 .npy, raw units, T as offline) as they come. The .npy is written under a
     temporary name (its header's frame count filled in at the end) and renamed when complete.
     Returns ``predict_file``'s record plus "stream": {"chunk_s", "lookahead_s", "context_s",
-    "latency_s"}."""
+    "latency_s"}. ``on_frames``: called with each (n, V, 3) group of frames once it is in the
+    .npy (``fxh-predict --live-link`` sends them on)."""
     from fxh_data.errors import InputError
     from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
@@ -304,6 +306,8 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
             for frames in predictor.frames(_hinting(chunks, piped)):
                 f.write(frames.tobytes())
                 shown.update(len(frames))
+                if on_frames is not None:
+                    on_frames(frames)
             written = predictor.emitted
             f.seek(0)
             write_npy_header(f, written, predictor.n_vertices)
