@@ -209,7 +209,8 @@ class LiveLinkSender:
                  device_id: str | None = None) -> None:
         self.fps, self.period = fps, 1 / float(_rate(fps))
         self.subject, self.device_id = subject, device_id or device_id_of(subject)
-        _name_bytes("subject name", subject), _name_bytes("device id", self.device_id)
+        _name_bytes("subject name", subject)  # told now, not at the first frame
+        _name_bytes("device id", self.device_id)
         family, kind, proto, _, self.address = resolve(host, port)
         self.host, self.port, self.realtime = host, port, realtime
         self.sent = self.late = 0
