@@ -71,9 +71,14 @@ def build_parser() -> Parser:
     p.add_argument("--live-link", metavar="HOST:PORT", type=_live_link_address,
                    help="with --stream: also send each frame's ARKit-52 weights, as it is predicted, to a Live Link "
                         "Face receiver over UDP (Unreal: a Live Link source 'Apple ARKit', port 11111), one packet "
-                        "a frame at the frame rate; for a model that predicts ARKit weights")
+                        "a frame at the frame rate; the weights are fitted to each frame with --rig")
     p.add_argument("--live-link-subject", metavar="NAME",
                    help=f"with --live-link: the Live Link subject name (default: {LIVE_LINK_SUBJECT})")
+    p.add_argument("--rig", metavar="RIG",
+                   help="with --live-link: a blendshape rig on the model's topology, in its raw units (a folder of "
+                        "OBJs as ICT-FaceKit ships, a .gltf/.glb with morph targets, an Audio2Face-3D .npz) with "
+                        "the 52 ARKit channels: each predicted frame's ARKit weights are fitted to it (bounded "
+                        "least squares, weights in [0, 1], frame by frame)")
     p.add_argument("--live-link-unpaced", action="store_true",
                    help="with --live-link: send each frame as soon as it is predicted, not at the frame rate")
     p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
@@ -89,8 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--chunk-s and --lookahead-s go with --stream")
     if args.live_link and not args.stream:
         p.error("--live-link goes with --stream")
-    if not args.live_link and (args.live_link_subject is not None or args.live_link_unpaced):
-        p.error("--live-link-subject and --live-link-unpaced go with --live-link")
+    if not args.live_link and (args.live_link_subject is not None or args.live_link_unpaced or args.rig):
+        p.error("--live-link-subject, --live-link-unpaced and --rig go with --live-link")
     return run_command("fxh-predict", lambda: _predict(args), prefer="model")
 
 
@@ -101,19 +106,21 @@ def _predict(args) -> int:
     # never written over what it reads, even with --force: the recording, the run, the dataset
     check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
     stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
-    if args.live_link:
+    fitting = None
+    if args.live_link:  # told before the model loads: a host that does not resolve, a rig that does not read
         from fxh_data.exports.livelink import resolve
 
-        resolve(*args.live_link)  # a host that does not resolve is told before the model loads
+        resolve(*args.live_link)
+        fitting = _RigFit(args.rig) if args.rig else None
     predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
     with _live_link_sender(args, predictor) as sender:
         if sender is not None:
-            to_columns = _live_link_columns(args, predictor)
+            to_columns = _live_link_columns(args, predictor, fitting)
             stream["on_frames"] = lambda frames: sender.send(to_columns(frames))
         r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
                               args.frames, progress=not (args.quiet or args.json), stream=stream)
     if sender is not None:
-        r["live_link"] = dataclasses.asdict(sender.result())
+        r["live_link"] = {**dataclasses.asdict(sender.result()), "rig": fitting.record() if fitting else None}
     if args.json:
         print(json.dumps(r, indent=1))
         return 0
@@ -153,16 +160,57 @@ def _live_link_sender(args, predictor):
                           realtime=not args.live_link_unpaced)
 
 
-def _live_link_columns(args, predictor):
-    """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``)."""
+class _RigFit:
+    """``--rig``: the rig's 52 ARKit channels (``Rig.ordered``: InputError naming the rig and a
+    channel it lacks), fitted to each group of predicted frames; the worst and the mean residual
+    so far (``fit.WeightsFit.residual``: RMS over vertices, raw units)."""
+
+    def __init__(self, path: str) -> None:
+        from fxh_data.motion.channels import ARKIT52
+        from fxh_data.motion.rig import load_rig
+
+        self.rig = load_rig(path).ordered(ARKIT52)
+        self.frames, self.worst, self.total = 0, 0.0, 0.0
+
+    def check(self, vertices: int, model: str) -> None:
+        from fxh_data.errors import InputError
+
+        if self.rig.vertices != vertices:
+            raise InputError(self.rig.source, f"a rig of {self.rig.vertices} vertices, and the model {model} predicts "
+                             f"{vertices}")
+
+    def __call__(self, frames):
+        """(n, V, 3) predicted frames → Live Link Face's (n, 61) columns of their fitted weights."""
+        from fxh_data.exports.livelink import live_link_columns
+        from fxh_data.motion.fit import fit_weights
+
+        fit = fit_weights(self.rig, frames)
+        self.frames += len(frames)
+        self.worst, self.total = max(self.worst, float(fit.residual.max())), self.total + float(fit.residual.sum())
+        return live_link_columns(fit.weights, self.rig.names, self.rig.source)
+
+    def record(self) -> dict:
+        return {"path": self.rig.source, "sha256": self.rig.sha256, "residual_max": self.worst,
+                "residual_mean": self.total / self.frames if self.frames else 0.0}
+
+
+def _live_link_columns(args, predictor, fitting: _RigFit | None):
+    """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``):
+    the weights fitted to them with ``--rig``."""
     from fxh_data.errors import UsageError
 
-    raise UsageError(f"{args.checkpoint}: the model predicts vertices, not ARKit-52 weights: nothing to send to "
-                     "Live Link")
+    if fitting is None:
+        raise UsageError(f"{args.checkpoint}: the model predicts vertices, not ARKit-52 weights: give --rig RIG to "
+                         "fit the weights to its frames")
+    fitting.check(predictor.model.cfg.n_vertices, args.checkpoint)
+    return fitting
 
 
 def _live_link_line(sent: dict) -> str:
     pace = "at the frame rate" if sent["realtime"] else "unpaced"
     late = f", {sent['late']} late" if sent["late"] else ""
+    rig = sent["rig"]
+    fitted = (f"; weights fitted to {rig['path']}, residual RMS mean {rig['residual_mean']:.3g}, worst "
+              f"{rig['residual_max']:.3g} (raw units)" if rig else "")
     return (f"; sent {sent['frames']} frames to Live Link {sent['host']}:{sent['port']} as subject "
-            f"{sent['subject']} ({pace}{late})")
+            f"{sent['subject']} ({pace}{late}){fitted}")

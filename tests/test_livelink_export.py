@@ -219,8 +219,8 @@ def test_fxh_predict_live_link_refusals_are_one_line_each(run, tmp_path, capsys)
     out = str(tmp_path / "s.npy")
     for options, line in (
             (["--live-link", "127.0.0.1:11111"], "--live-link goes with --stream"),
-            (["--stream", "--live-link-subject", "me"], "--live-link-subject and --live-link-unpaced go with "
-                                                        "--live-link"),
+            (["--stream", "--live-link-subject", "me"], "--live-link-subject, --live-link-unpaced and --rig go "
+                                                        "with --live-link"),
             (["--stream", "--live-link", "127.0.0.1:0"], "argument --live-link: '127.0.0.1:0': port 0 is outside "
                                                          "1 … 65535"),
             (["--stream", "--live-link", "127.0.0.1"], "argument --live-link: '127.0.0.1' is not HOST:PORT (Live "
@@ -234,5 +234,61 @@ def test_fxh_predict_live_link_refusals_are_one_line_each(run, tmp_path, capsys)
         "fxh-predict: error: Live Link host 'no-such-host.invalid' does not resolve (")
     assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "127.0.0.1:11111"]) == 2
     assert one_line(capsys.readouterr().err) == (
-        f"fxh-predict: error: {run}: the model predicts vertices, not ARKit-52 weights: nothing to send to Live Link")
+        f"fxh-predict: error: {run}: the model predicts vertices, not ARKit-52 weights: give --rig RIG to fit the "
+        "weights to its frames")
     assert os.listdir(tmp_path) == []
+
+
+def write_arkit_rig(path: str, vertices: int, seed: int = 5, missing: str | None = None) -> None:
+    """A synthetic Audio2Face-3D blendshape .npz (fxh_data.motion.rig's third form): a zero neutral and a
+    random delta for each ARKit channel (but ``missing``), in raw units."""
+    rng = np.random.default_rng(seed)
+    names = [n for n in ARKIT52 if n != missing]
+    deltas = {n: rng.normal(0, 1, (vertices, 3)).astype(np.float32) for n in names}
+    np.savez(path, poseNames=np.array(["neutral", *names]), neutral=np.zeros((vertices, 3), np.float32), **deltas)
+
+
+def test_fxh_predict_streams_rig_fitted_weights_to_a_live_link_receiver(run, tmp_path, capsys):
+    import json
+    import threading
+
+    from kit import noise_audio, wav_bytes
+
+    from fxh_cli.predict import main as predict_main
+    from fxh_data.motion.fit import fit_weights
+    from fxh_data.motion.rig import load_rig
+
+    wav, out, rig = tmp_path / "speech.wav", str(tmp_path / "s.npy"), str(tmp_path / "bs_skin.npz")
+    wav.write_bytes(wav_bytes(noise_audio(2.0, 16000), 16000))
+    write_arkit_rig(rig, 23370)
+    packets: list[bytes] = []
+    with receiver() as rx:
+        rx.settimeout(120)  # the model loads, the rig reads, then the first frame comes
+        port = rx.getsockname()[1]
+
+        def read() -> None:
+            while len(packets) < 50:
+                packets.append(rx.recv(2048))
+
+        reading = threading.Thread(target=read)
+        reading.start()
+        assert predict_main([run, str(wav), "-o", out, "--subject", "F3", "--stream", "--chunk-s", "0.4",
+                             "--live-link", f"127.0.0.1:{port}", "--live-link-subject", "Face F3",
+                             "--rig", rig, "--live-link-unpaced", "--json"]) == 0
+        reading.join()
+    r = json.loads(capsys.readouterr().out)
+    frames = np.load(out)
+    assert r["frames"] == len(frames) == len(packets) == 50
+    fitted = fit_weights(load_rig(rig).ordered(ARKIT52), frames)  # the .npy's frames, fitted at once
+    assert r["live_link"] == {
+        "host": "127.0.0.1", "port": port, "address": "127.0.0.1", "subject": "Face F3",
+        "device_id": device_id_of("Face F3"), "fps": 25, "realtime": False, "frames": 50, "late": 0,
+        "rig": {"path": rig, "sha256": load_rig(rig).sha256, "residual_max": pytest.approx(fitted.residual.max()),
+                "residual_mean": pytest.approx(fitted.residual.mean())}}
+    for t, packet in enumerate(packets):
+        ok, face = PyLiveLinkFace.decode(packet)
+        assert ok and face.name == "Face F3" and face._frames == t and (face.fps, face._denominator) == (25, 1)
+        got = np.array([face.get_blendshape(FaceBlendShape[n]) for n in ARKIT52], np.float32)
+        # fitted group by group as they streamed: the same QP, its float rounding that of other batch sizes
+        np.testing.assert_allclose(got, fitted.weights[t], rtol=0, atol=1e-5)
+        assert [face.get_blendshape(FaceBlendShape[n]) for n in LIVE_LINK_COLUMNS[52:]] == [0.0] * 9
