@@ -5,13 +5,16 @@ here with struct) and compared with the weights written, frame by frame."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import socket
 import struct
+import threading
 import time
 
 import numpy as np
 import pytest
+import soundfile as sf
 from kit import cli, one_line
 from pylivelinkface import FaceBlendShape, PyLiveLinkFace
 
@@ -249,9 +252,6 @@ def write_arkit_rig(path: str, vertices: int, seed: int = 5, missing: str | None
 
 
 def test_fxh_predict_streams_rig_fitted_weights_to_a_live_link_receiver(run, tmp_path, capsys):
-    import json
-    import threading
-
     from kit import noise_audio, wav_bytes
 
     from fxh_cli.predict import main as predict_main
@@ -292,3 +292,48 @@ def test_fxh_predict_streams_rig_fitted_weights_to_a_live_link_receiver(run, tmp
         # fitted group by group as they streamed: the same QP, its float rounding that of other batch sizes
         np.testing.assert_allclose(got, fitted.weights[t], rtol=0, atol=1e-5)
         assert [face.get_blendshape(FaceBlendShape[n]) for n in LIVE_LINK_COLUMNS[52:]] == [0.0] * 9
+
+
+@pytest.fixture(scope="module")
+def arkit_dataset(tmp_path_factory) -> tuple[str, np.ndarray]:
+    """A prepared dataset of ARKit-52 weights (a table corpus, one sequence at 25 fps, its .npy's columns
+    in Apple's spelling and shuffled): the folder, and the sample's weights in Live Link order."""
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
+
+    folder = tmp_path_factory.mktemp("arkit")
+    weights, names = apple_named(seed=11, t=20)
+    np.save(folder / "take.npy", weights)
+    (folder / "names.txt").write_text("\n".join(names) + "\n")
+    sf.write(folder / "take.wav", np.random.default_rng(1).normal(0, 0.1, 12800), 16000)  # 0.8 s: 20 frames
+    (folder / "LIST.csv").write_text("subject,sequence,motion,channels,audio,fps\nS1,take,take.npy,names.txt,"
+                                     "take.wav,25\n")
+    out = str(folder / "ds")
+    prepare([str(folder / "LIST.csv")], out, PrepareOptions(corpus="table", fps=25, progress=False))
+    order = [names.index(n[0].lower() + n[1:]) for n in ARKIT52]
+    return out, weights[:, order]
+
+
+def test_fxh_data_export_writes_a_weights_samples_take_and_a_predictions(arkit_dataset, tmp_path):
+    ds, weights = arkit_dataset
+    r = cli("export", ds, "--format", "livelink", "--key", "S1_S_take", "-o", str(tmp_path / "take"))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == (f"wrote {tmp_path / 'take.csv'} (20 frames at 25 fps, Live Link Face's CSV of the 52 ARKit "
+                        "weights; head and eye rotations: none)\n")
+    with open(tmp_path / "take.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    assert ",".join(rows[0]) == APP_HEADER and len(rows) == 21
+    assert [r[2:54] for r in rows[1:]] == [[f"{float(w):.10f}" for w in frame] for frame in weights]
+    assert [r[0] for r in rows[1:3]] == ["00:00:00:00.000", "00:00:00:01.000"]
+    # a prediction of the dataset's channels, (T, C) in its order
+    np.save(tmp_path / "pred.npy", weights[::-1].copy())
+    r = cli("export", ds, "--format", "livelink", "--npy", str(tmp_path / "pred.npy"), "-o",
+            str(tmp_path / "pred.csv"), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == {"format": "livelink", "table": str(tmp_path / "pred.csv"), "frames": 20,
+                                    "fps": 25, "rotations": []}
+    with open(tmp_path / "pred.csv", newline="") as f:
+        assert [r[2:54] for r in list(csv.reader(f))[1:]] == [[f"{float(w):.10f}" for w in fr] for fr in weights[::-1]]
+    np.save(tmp_path / "wide.npy", np.zeros((20, 53), np.float32))
+    r = cli("export", ds, "--format", "livelink", "--npy", str(tmp_path / "wide.npy"), "-o", str(tmp_path / "w"))
+    assert r.returncode == 2 and one_line(r.stderr) == (
+        f"fxh-data export: error: {tmp_path / 'wide.npy'}: shape (20, 53), expected (T, 52)")

@@ -18,7 +18,8 @@ from fxh_data.errors import UsageError
 class Shown:
     """``subject``: whose template is the rest mesh / frames the camera; ``sample`` (None without
     a key); ``truth``: its (T, V, 3) float64 frames, raw units (None without a key);
-    ``prediction``: (T, V, 3) float raw-unit frames, memory-mapped (None without a .npy)."""
+    ``prediction``: (T, V, 3) float raw-unit frames, memory-mapped (None without a .npy). For a
+    dataset of weights or parameters both are (T, C), in the order of its channels."""
 
     subject: str
     sample: Sample | None
@@ -36,11 +37,14 @@ def shown(ds: PreparedDataset, key: str | None = None, npy: str | None = None, s
             raise UsageError(f"no sample {key!r} in {ds.folder}")
         sample = ds[key]
         subject = subject or sample.subject
-        truth = ds.to_raw(sample.subject, sample.vertices, sample.framestats)
+        truth = (ds.to_raw(sample.subject, sample.vertices, sample.framestats) if sample.motion is None
+                 else np.asarray(sample.motion, np.float64))
     if npy:
         prediction = read_prediction(npy)
-        if prediction.ndim != 3 or prediction.shape[1:] != (ds.manifest.vertices, 3):
-            raise UsageError(f"{npy}: shape {prediction.shape}, expected (T, {ds.manifest.vertices}, 3)")
+        motion = ds.manifest.motion
+        frame = (motion.vertices, 3) if motion.is_vertices else (motion.width,)
+        if prediction.shape[1:] != frame:
+            raise UsageError(f"{npy}: shape {prediction.shape}, expected (T, {', '.join(map(str, frame))})")
         check_values(npy, prediction)
         if truth is not None and len(prediction) != len(truth):
             raise UsageError(f"{npy}: {len(prediction)} frames, but {key} has {len(truth)}")
