@@ -9,6 +9,7 @@ import sys
 
 from fxh_cli.errors import run_command
 from fxh_cli.options import Parser
+from fxh_data.errors import UsageError
 
 EPILOG = """\
 examples:
@@ -70,6 +71,11 @@ def build_parser() -> Parser:
                    help="lve.txt and fdd.txt (lip and upper-face vertex indices) for a topology other than BIWI's, "
                         "e.g. FLAME's; default: those the dataset recorded (fxh-data prepare --regions), else BIWI's "
                         "on its topology; without any, LVE/FDD are not computed""")
+    p.add_argument("--rig", metavar="RIG",
+                   help="a weights dataset's blendshape rig (a folder of OBJs named by channel, a .gltf/.glb with "
+                        "morph targets, an Audio2Face-3D .npz): the predictions and the ground truth decoded through "
+                        "it are scored by MVE, and with --regions (lve.txt, fdd.txt indexing the rig's topology) LVE "
+                        "and FDD, beside the per-channel errors")
     p.add_argument("--csv", metavar="PATH", help="also write one row per sequence and method: key, subject, frames, "
                                                  "method and every metric")
     p.add_argument("--force", action="store_true", help="replace an existing --csv file")
@@ -84,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     if args.predictions:
-        if len(args.paths) < 2 or args.units is None or args.pointer:
+        if len(args.paths) < 2 or args.pointer:
             p.error("--predictions takes DIR [DIR ...] DATASET and --units raw|normalised, and no --checkpoint")
     elif len(args.paths) != 2 or args.units or args.crop or args.naming or args.condition:
         p.error("give CHECKPOINT DATASET (--units, --crop, --naming and --condition go with --predictions)")
@@ -107,7 +113,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                   f"(condition: {folder['condition']}): {', '.join(folder['unscored'])}", file=sys.stderr)
     for baseline, why in r.get("left_out", {}).items():
         print(f"fxh-eval: note: no {baseline} baseline: {why}", file=sys.stderr)
-    if r["regions"] is None:
+    if "channels" not in r and r["regions"] is None:
         print("fxh-eval: note: LVE and FDD need lip and upper-face vertex lists, which this topology "
               f"({r['vertices']} vertices) has none of: give them with --regions DIR (lve.txt, fdd.txt) here, or to "
               "fxh-data prepare to record them in the dataset", file=sys.stderr)
@@ -125,8 +131,15 @@ def _score(args: argparse.Namespace) -> dict:
     if args.csv:
         check_new_file(args.csv, args.force, inputs=tuple(args.paths), option="--csv")
     regions = None if args.regions is None else read_regions(args.regions)
+    rig = None
+    if args.rig is not None:
+        from fxh_data.motion.rig import load_rig
+
+        rig = load_rig(args.rig)
     ds = PreparedDataset(dataset)
-    options = dict(surface=not args.no_surface, progress=not (args.quiet or args.json), regions=regions)
+    options = dict(surface=not args.no_surface, progress=not (args.quiet or args.json), regions=regions, rig=rig)
+    if args.predictions and args.units is None and ds.manifest.motion.is_vertices:
+        raise UsageError("--predictions of vertices takes --units raw|normalised (the predictions' units)")
     if args.predictions:
         r = score_predictions(ds, args.split, args.preset, sources, args.units, args.crop, naming=args.naming or "auto",
                               condition=args.condition or "own", **options)
@@ -153,16 +166,45 @@ def _regions_text(r: dict) -> str:
     return f"; regions: {'BIWI bundled' if r['regions'] == 'biwi' else '--regions'} ({counts})"
 
 
-def _table(r: dict) -> str:
-    """fxh-eval's table: what was scored and in which units, then a row per method."""
-    cols = list(next(iter(r["results"].values())))
+def _source(r: dict) -> str:
+    """The table's first line: the checkpoint or the prediction folders scored."""
     if "checkpoint" in r:
         c = r["checkpoint"]
         named = "; " + " and ".join(c["pointers"]) if c["pointers"] else ""
-        source = f"checkpoint {c['path']} (epoch {c['epoch']}{named})"
-    else:
-        source = "predictions: " + ", ".join(f"{n} ({f['path']}, {f['units']} units)"
-                                             for n, f in r["predictions"].items())
+        return f"checkpoint {c['path']} (epoch {c['epoch']}{named})"
+    return "predictions: " + ", ".join(f"{n} ({f['path']}, {f['units']} units)" for n, f in r["predictions"].items())
+
+
+def _channel_table(r: dict) -> str:
+    """fxh-eval's table of a weights or parameters dataset: a row per method (MAE, RMSE over every
+    channel, and the vertex metrics after decoding through the rig), then a row per channel, its
+    MAE and RMS for each method."""
+    cols = list(next(iter(r["results"].values())))
+    methods = list(r["results"])
+    width = max(12, *(len(n) + 2 for n in methods))
+    decoded = r["decoded"]
+    lines = [_source(r),
+             f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; {r['motion']}; "
+             "errors in the channels' own units, predictions matched to the dataset's channels by name"
+             + ("" if decoded is None else f"; MVE/LVE/FDD after decoding through {decoded['rig']} "
+                f"({decoded['vertices']} vertices, the rig's units; LVE/FDD squared units"
+                + (")" if decoded["regions"] else "; LVE/FDD not computed: no --regions)")),
+             f"{'':<{width}}" + "".join(f"{k.upper():>12}" for k in cols)]
+    lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]
+    names = max(12, *(len(c) + 2 for c in r["channels"]))
+    lines.append(f"{'per channel':<{names}}" + "".join(f"{m[:10] + ' ' + k.upper():>16}" for m in methods
+                                                       for k in ("mae", "rms")))
+    lines += [f"{c:<{names}}" + "".join(f"{r['per_channel'][m][c][k]:>16.4g}" for m in methods for k in ("mae", "rms"))
+              for c in r["channels"]]
+    return "\n".join(lines)
+
+
+def _table(r: dict) -> str:
+    """fxh-eval's table: what was scored and in which units, then a row per method."""
+    if "channels" in r:
+        return _channel_table(r)
+    cols = list(next(iter(r["results"].values())))
+    source = _source(r)
     width = max(12, *(len(n) + 2 for n in r["results"]))
     lines = [source,
              f"{r['preset']}:{r['split']}: {r['sequences']} sequences, {r['frames']} frames; normalised units: "

@@ -1,4 +1,5 @@
-"""``fxh-predict``: drive a trained model with a recording; a (T, V, 3) .npy in raw units."""
+"""``fxh-predict``: drive a trained model with a recording; a (T, V, 3) .npy in raw units (a weights or
+parameters model: (T, C) and its channel names in ``<stem>.channels.json``)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ def build_parser() -> Parser:
 
     p = Parser(prog="fxh-predict", epilog=EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
-                           "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
+                           "writes a (T, V, 3) float32 .npy in the corpus' raw units; a model trained on weights or "
+                           "parameters writes (T, C) float32 and the channel names beside it, OUT.channels.json.")
     p.add_argument("checkpoint", metavar="MODEL",
                    help="run directory, a checkpoint folder or the .safetensors in one, or the authors' released .pth")
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
@@ -95,8 +97,10 @@ def _predict(args) -> int:
     source = (f"the authors' released weights {weights['path']}" if weights["released"] else
               f"checkpoint {weights['path']} (epoch {weights['epoch']})")
     strength = "" if r["intensity"] is None else f" (intensity {r['intensity']})"
+    what = f"template {r['subject']}" if "motion" not in r else \
+        f"{len(r['motion']['channels'])} {r['motion']['kind']} a frame (names in {r['channels_file']})"
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {r['fps']:g} fps), "
-          f"template {r['subject']}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
+          f"{what}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
           f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else "")
           + (f"; streamed: {r['stream']['chunk_s']:g} s chunks, {r['stream']['lookahead_s']:g} s look-ahead, "
              f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else ""))

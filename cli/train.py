@@ -92,6 +92,12 @@ def build_parser() -> Parser:
                    help="memory (GiB) for the frozen conv front end's output, kept per utterance from the first epoch "
                         "on (exact; hubert-base: ~0.1 MB a second of audio); utterances past it are recomputed each "
                         "epoch (default 4; 0: none)")
+    p.add_argument("--rig", metavar="RIG",
+                   help="a weights dataset's blendshape rig (a folder of OBJs named by channel, a .gltf/.glb with "
+                        "morph targets, an Audio2Face-3D .npz): each epoch's validation also scores the motion decoded "
+                        "through it (val_mve, and val_lve with --regions) in metrics.jsonl; changes no weight")
+    p.add_argument("--regions", metavar="DIR",
+                   help="with --rig: lve.txt (and fdd.txt) indexing the rig's topology, for the validation LVE")
     p.add_argument("--json", action="store_true",
                    help="print the summary (per-epoch losses, checkpoints written) as one JSON object (no progress "
                         "bar)")
@@ -109,6 +115,20 @@ def train_options(args: argparse.Namespace) -> TrainOptions:
                         progress=not (args.quiet or args.json))
 
 
+def _rig(args: argparse.Namespace) -> tuple:
+    """(rig, regions) of --rig and --regions, each None where not given."""
+    rig = regions = None
+    if args.rig is not None:
+        from fxh_data.motion.rig import load_rig
+
+        rig = load_rig(args.rig)
+    if args.regions is not None:
+        from fxh_model.evaluation.evaluate import read_regions
+
+        regions = read_regions(args.regions)
+    return rig, regions
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.timeout is not None:  # for the URL's download (fxh_data.dataset.remote), as its environment variable would
@@ -119,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         from fxh_model.checkpoint import pointed
         from fxh_model.training.trainer import train
 
-        r = train(args.dataset, args.out, train_options(args))
+        r = train(args.dataset, args.out, train_options(args), *_rig(args))
         if r["rank"]:  # under torchrun rank 0 reports
             return 0
         checkpoints = pointed(args.out)
@@ -127,9 +147,13 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({**r, "checkpoints": checkpoints}, indent=1))
             return 0
         last = r["metrics"][-1] if r["metrics"] else {}
-        print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects), "
-              f"device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
-              f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}; "
+        motion = f", {r['motion']}" if "motion" in r else ""
+        mae = f", last val mean absolute error {last['val_mae']:.4g}" if "val_mae" in last else ""
+        mae += "".join(f", val {k.upper()} through the rig {last['val_' + k]:.4g}" for k in ("mve", "lve")
+                       if "val_" + k in last)
+        print(f"trained {args.out}: {r['epochs']} epochs on {r['train']} sequences ({len(r['subjects'])} subjects"
+              f"{motion}), device {r['device']}; last train loss {last.get('train_loss', float('nan')):.4g}, "
+              f"best val loss {'n/a' if r['best_val'] is None else format(r['best_val'], '.4g')}{mae}; "
               "metrics.csv, loss.png, checkpoints/")
         return 0
 

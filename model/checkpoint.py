@@ -293,25 +293,34 @@ def resolve(checkpoint: str, pointer: str | None = None) -> tuple[str, str]:
 
 
 def dataset_terms(dataset: dict) -> dict:
-    """What a model's numbers mean, from a manifest or a run's ``config.json["dataset"]``: vertex
-    count, frame rate and normalisation recipe."""
-    return _terms(dataset["vertices"], dataset["fps"], dataset["normalisation"]["recipe"])
+    """What a model's numbers mean, from a run's ``config.json["dataset"]``: vertex count, frame
+    rate and normalisation recipe, and a weights or parameters run's representation (JSON)."""
+    return _terms(dataset["vertices"], dataset["fps"], dataset["normalisation"]["recipe"],
+                  dataset.get("representation"))
 
 
-def _terms(vertices: int, fps: int, recipe: str) -> dict:
-    return {"vertices": vertices, "fps": fps, "recipe": recipe}
+def _terms(vertices: int, fps: int, recipe: str, motion: dict | None = None) -> dict:
+    return {"vertices": vertices, "fps": fps, "recipe": recipe, **({} if motion is None else {"motion": motion})}
 
 
 def check_fits(trained: dict, manifest: Manifest, checkpoint: str, dataset: str) -> None:
     """Refuse a dataset unlike the one the model learnt from (``trained``: ``dataset_terms``): on
-    another vertex count, frame rate or normalisation its outputs and metrics mean nothing."""
-    have = _terms(manifest.vertices, manifest.fps, manifest.normalisation.recipe)
+    another vertex count, frame rate, normalisation or representation (a channel model's channels:
+    the same names in the same order) its outputs and metrics mean nothing."""
+    motion = None if manifest.motion.is_vertices else manifest.motion.to_json()
+    have = _terms(manifest.vertices, manifest.fps, manifest.normalisation.recipe, motion)
     if have != trained:
         raise CheckpointError(f"{checkpoint} was trained on {_describe(trained)}, but {dataset} has {_describe(have)}: "
                               "use a dataset prepared the same way")
 
 
 def _describe(terms: dict) -> str:
+    if "motion" in terms:
+        from fxh_data.motion.representation import Representation
+
+        motion = Representation.from_json(terms["motion"], "representation")
+        order = "" if motion.kind != "weights" else f" ({', '.join(motion.channels[:3])}…)"
+        return f"{motion.describe()}{order} at {terms['fps']:g} fps"
     return f"{terms['vertices']} vertices at {terms['fps']:g} fps with {terms['recipe']} normalisation"
 
 

@@ -20,6 +20,7 @@ and each sequence value is the mean over those, as upstream does.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,6 +46,7 @@ from fxh_data.errors import DatasetError, UsageError
 from fxh_data.exports.animation import dataset_units
 from fxh_data.prepare.normalize import normalise
 from fxh_model.evaluation import metrics
+from fxh_model.evaluation.channels import rig_decoding
 from fxh_model.evaluation.surface import SurfaceDistance
 from fxh_model.modes import ALIGNED, FULL
 
@@ -54,6 +56,7 @@ POOLED_OVER_FRAMES = ("mve", "lve")  # the others: the mean over sequences
 ROW_KEYS = ("key", "subject", "frames", "method")  # then a per-sequence row's COLUMNS
 MODEL, BASELINES = "model", ("template", "mean_offset")
 UNITS = ("raw", "normalised")
+NATIVE = "channels"  # a weights or parameters dataset's units: the channels' own (no normalisation)
 # What the normalised columns are, per normalisation recipe (fxh_data.prepare.normalize)
 RECIPE_UNITS = {
     "faceXhubert": "FaceXHuBERT's: per axis, the subject template's range",
@@ -257,21 +260,39 @@ def evaluate(model, ds: PreparedDataset, split: str, preset: str | None = None, 
     return {**score(ds, split, preset, methods, surface, progress, regions), "left_out": missing}
 
 
+def evaluate_channels(model, ds: PreparedDataset, split: str, preset: str | None = None, progress: bool = True,
+                      decoding=None, audio_context: str = ALIGNED) -> dict:
+    """``channels.score_channels`` of a weights or parameters model (method ``model``) and both
+    baselines (``left_out`` as ``evaluate``'s); ``decoding``: a ``channels.RigDecoding`` or None."""
+    from fxh_model.evaluation.channels import channel_baselines, model_channels, score_channels
+
+    missing = left_out(ds, preset)
+    methods = {MODEL: model_channels(model, ds, audio_context), **channel_baselines(ds, preset, not missing)}
+    return {**score_channels(ds, split, preset, methods, progress, decoding), "left_out": missing}
+
+
 # --- a trained run's checkpoint ---------------------------------------------------------------
 def evaluate_checkpoint(checkpoint: str, ds: PreparedDataset, split: str, preset: str | None = None,
                         pointer: str | None = None, device: str = "auto", surface: bool = True, progress: bool = True,
-                        regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
+                        regions: tuple[np.ndarray, np.ndarray] | None = None, rig=None) -> dict:
     """``evaluate`` of a trained run's checkpoint: a run directory (``pointer``: best or last;
     default best, else last), one of its checkpoint folders or the weights file in one; refused
-    on a dataset unlike the training data. The output adds ``checkpoint``: {"path": the
-    checkpoint's folder, "epoch", "pointers": the run's pointers that name it}."""
+    on a dataset unlike the training data; a weights or parameters model's ``evaluate_channels``
+    (``rig``: a ``fxh_data.motion.rig.Rig`` to decode through, ``regions`` then on its topology).
+    The output adds ``checkpoint``: {"path": the checkpoint's folder, "epoch", "pointers": the
+    run's pointers that name it}."""
     from fxh_model.checkpoint import check_fits, dataset_terms, load_run, pointers_naming, resolve, weights_metadata
     from fxh_model.device import pick_device
 
     weights, run = resolve(checkpoint, pointer)
     model, config, _ = load_run(weights, pick_device(device))
     check_fits(dataset_terms(config["dataset"]), ds.manifest, checkpoint, ds.folder)
-    r = evaluate(model, ds, split, preset, surface, progress, regions, config["train"].get("audio_context", ALIGNED))
+    audio_context = config["train"].get("audio_context", ALIGNED)
+    decoding = rig_decoding(ds.manifest.motion, rig, regions)
+    if model.cfg.motion is not None:
+        r = evaluate_channels(model, ds, split, preset, progress, decoding, audio_context)
+    else:
+        r = evaluate(model, ds, split, preset, surface, progress, regions, audio_context)
     return {**r, "checkpoint": {"path": os.path.dirname(weights), "epoch": weights_metadata(weights).get("epoch"),
                                 "pointers": pointers_naming(run, weights)}}
 
@@ -339,14 +360,17 @@ def _pick_conditions(path: str, key: str, subject: str, have: dict[str | None, s
 
 
 def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str, units: str,
-                     crop: bool, naming: str = AUTO, condition: str = OWN) -> PredictionFolder:
+                     crop: bool, naming: str = AUTO, condition: str = OWN,
+                     view: Callable[[str], np.ndarray] | None = None) -> PredictionFolder:
     """Check a folder of predictions against the split's ``keys`` before anything is scored: the
     folder's names read under ``naming`` (``auto``: the one they follow, docs/facts.md §10), a
     file for every key in the condition(s) ``condition`` picks (own, all or a subject), each a
     finite float array of shape (T, V·3), (T, V, 3) or (1, T, V·3) on the dataset's V vertices
     and the ground truth's T frames (more frames cut with ``crop``, and always under a peer's
-    naming, as its metric script does). Anything else is a DatasetError, one line."""
-    if units not in UNITS:
+    naming, as its metric script does). ``view``: a file → its (T, …) array as scored, instead of
+    the vertex shapes (a channel dataset's: ``channels.prediction_view``). Anything else is a
+    DatasetError, one line."""
+    if units not in UNITS and not (units == NATIVE and view is not None):
         raise UsageError(f"--units {units!r}: choose one of {', '.join(UNITS)}")
     if naming not in NAMINGS:
         raise UsageError(f"--naming {naming!r}: choose one of {', '.join(NAMINGS)}")
@@ -376,6 +400,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
     folder = PredictionFolder(name, path, units, {}, sorted(n[:-len(NPY)] for n in names if n not in named),
                               naming=naming, condition=condition_rule(condition, naming), crop=crop)
     n_vertices = ds.manifest.vertices
+    view = view or (lambda file: frame_view(file, read_prediction(file), n_vertices))
     for key in keys:
         have = by_key[key]
         picked = _pick_conditions(path, key, records[key].subject, have, condition, naming)
@@ -385,7 +410,7 @@ def open_predictions(ds: PreparedDataset, keys: list[str], name: str, path: str,
         folder.unscored += [have[c] for c in have if c not in picked]
         frames = ds[key].meta.frames  # the sample opened (its shard checked) before anything is scored
         for file in folder.files[key]:
-            pred = frame_view(file, read_prediction(file), n_vertices)
+            pred = view(file)
             if len(pred) < frames or (len(pred) > frames and not crop):
                 raise DatasetError(f"{file}: {len(pred)} frames, but the ground truth has {frames}"
                                    + (" (--crop cuts longer predictions to it)" if len(pred) > frames else ""))
@@ -418,26 +443,47 @@ def left_out(ds: PreparedDataset, preset: str | None) -> dict[str, str]:
 def score_predictions(ds: PreparedDataset, split: str, preset: str | None, paths: list[str], units: str,
                       crop: bool = False, surface: bool = True, progress: bool = True,
                       regions: tuple[np.ndarray, np.ndarray] | None = None, naming: str = AUTO,
-                      condition: str = OWN) -> dict:
+                      condition: str = OWN, rig=None) -> dict:
     """``score`` of folders of predictions (methods named after the folders; files named as
     ``naming`` names them, conditions picked by ``condition``: ``open_predictions``) and the
     baselines (the mean offset left out of a dataset without training sequences: ``left_out``),
     with exactly the code that scores fxh's model. ``units``: raw or normalised, the
     predictions' (all folders'). The output adds ``predictions``: name → {path, units, naming,
     condition, crop, conditions, ignored, unscored, cropped}, ``left_out``: baseline → why,
-    and ``protocol``: recipe, units, regions, split, and per folder naming, condition rule and crop."""
+    and ``protocol``: recipe, units, regions, split, and per folder naming, condition rule and crop.
+    On a weights or parameters dataset: ``channels.score_channels`` of (T, C) files matched to the
+    dataset's channels by their sidecars' names (``channels.prediction_view``; ``units`` need not be
+    given: the channels have their own), ``rig`` and ``regions`` as ``evaluate_checkpoint``'s."""
     keys = ds.split(split, preset)
     if not keys:
         raise UsageError(f"the {split} split is empty")
-    folders = [open_predictions(ds, keys, name, p, units, crop, naming, condition)
+    motion = ds.manifest.motion
+    decoding = rig_decoding(motion, rig, regions)
+    if motion.is_vertices:
+        view = None
+    else:
+        from fxh_model.evaluation.channels import prediction_view
+
+        units = units or NATIVE
+        view = functools.partial(prediction_view, motion=motion)
+    folders = [open_predictions(ds, keys, name, p, units, crop, naming, condition, view)
                for name, p in zip(_method_names(paths), paths, strict=True)]
-    methods = {f.name: folder_predictor(ds, f) for f in folders}
     missing = left_out(ds, preset)
-    baselines = {"template": baseline_template(ds)} if missing else baseline_predictors(ds, preset)
-    r = score(ds, split, preset, {**methods, **baselines}, surface, progress, regions)
+    if motion.is_vertices:
+        methods = {f.name: folder_predictor(ds, f) for f in folders}
+        baselines = {"template": baseline_template(ds)} if missing else baseline_predictors(ds, preset)
+        r = score(ds, split, preset, {**methods, **baselines}, surface, progress, regions)
+    else:
+        from fxh_model.evaluation.channels import channel_baselines, score_channels
+
+        methods = {f.name: (lambda s, f=f: [np.array(view(p)[:len(s.motion)]) for p in f.files[s.key]])
+                   for f in folders}  # cropped, if open_predictions let it
+        r = score_channels(ds, split, preset, {**methods, **channel_baselines(ds, preset, not missing)}, progress,
+                           decoding)
+        r["regions"] = None if decoding is None or decoding.regions is None else "given"
     r["predictions"] = {f.name: f.describe() for f in folders}
     r["left_out"] = missing
-    r["protocol"] = {"recipe": r["normalisation"], "units": units, "regions": r["regions"],
+    r["protocol"] = {"recipe": r.get("normalisation", NATIVE), "units": units, "regions": r["regions"],
                      "split": f"{r['preset']}:{split}", "naming": {f.name: f.naming for f in folders},
                      "condition": {f.name: f.condition for f in folders},
                      "crop": {f.name: CROP_RULES[f.crop] for f in folders}}
@@ -455,14 +501,15 @@ def _method_names(paths: list[str]) -> list[str]:
 
 def write_csv(path: str, result: dict) -> None:
     """The per-sequence rows of ``score``'s result as CSV, atomically: key, subject, frames,
-    method, then every metric computed (normalised units, then ``_raw``)."""
+    method, then every metric computed (normalised units, then ``_raw``; a channel dataset's
+    ``channels.score_channels`` rows: mae, rmse and the vertex metrics after decoding)."""
     import csv
     import io
 
     from fxh_data.io.atomic import write_bytes
 
     rows = result["per_sequence"]
-    columns = [*ROW_KEYS, *(k for k in COLUMNS if k in rows[0])]
+    columns = [*ROW_KEYS, *(k for k in rows[0] if k not in ROW_KEYS)]
     text = io.StringIO()
     writer = csv.DictWriter(text, columns, lineterminator="\n")
     writer.writeheader()

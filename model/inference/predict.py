@@ -1,4 +1,5 @@
-"""``fxh-predict``: a recording of any rate and length → a mesh sequence in raw units.
+"""``fxh-predict``: a recording of any rate and length → a mesh sequence in raw units (a weights or
+parameters model: its (T, C) motion and the channel names beside it, ``fxh_model.inference.files``).
 
 Memory stays flat whatever the recording's length: the recording is read twice, a block at a time
 (``fxh_data.io.audio.open_audio_file``), once for the whole utterance's mean and variance
@@ -35,7 +36,16 @@ from fxh_data.io.audio import AudioInfo, open_audio_file
 from fxh_data.io.outdir import check_new_file
 from fxh_data.prepare.normalize import SubjectStats
 from fxh_model.checkpoint import RELEASED_SUFFIXES, CheckpointError, pointers_naming, resolve
-from fxh_model.inference.files import STDIN, check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
+from fxh_model.inference.files import (
+    STDIN,
+    channels_file,
+    check_frames_folder,
+    frames_folder,
+    is_pipe,
+    write_channels,
+    write_frames,
+    write_npy_header,
+)
 from fxh_model.inference.stream import Moments, StreamingPredictor
 from fxh_model.modes import FXH, POINTERS, UPSTREAM
 from fxh_model.network.facexhubert import FaceXHuBERT
@@ -44,7 +54,7 @@ WINDOW_S = 20.0
 CONTEXT_S = 2.0
 
 
-def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats,
+def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndarray, stats: SubjectStats | None,
                  condition: int, emotion: int, faces: np.ndarray | None = None, frame_format: str | None = None,
                  intensity: int | None = None,
                  window_s: float = WINDOW_S, context_s: float = CONTEXT_S, progress: bool = False) -> dict:
@@ -57,7 +67,10 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
     training subject whose style conditions the output; ``emotion``: index into ``model.cfg.emotions``
     (BIWI: 0 neutral, 1 expressive), ``intensity``: one of ``model.cfg.intensities`` or None.
     ``frame_format`` 'obj' or 'ply' (with ``faces``, (F, 3) int) also writes one mesh per frame into
-    ``<out stem>_frames/``. ``window_s``, ``context_s``: seconds per encoder window and of context on
+    ``<out stem>_frames/``. A weights or parameters model (``model.cfg.motion``): ``template`` zeros (C,),
+    ``stats`` None, ``out`` (T, C) float32 in the model's channel order and its channel sidecar
+    (``files.channels_file``, written before ``out`` is renamed into place; "channels_file" in the
+    record). ``window_s``, ``context_s``: seconds per encoder window and of context on
     each side; ``progress``: a bar on stderr, advanced a window at a time (none for one window).
     Returns {"npy": out,
     "frames": T, "seconds": T / fps, "audio": {"sample_rate", "channels", "samples"} of the
@@ -77,7 +90,7 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
                                    lookahead_s=context / fps, context_s=context / fps, moments=moments)
     with replacing(out) as tmp:
         with open(tmp, "wb") as f:
-            write_npy_header(f, frames, predictor.n_vertices)
+            write_npy_header(f, frames, predictor.frame_shape)
             with bar(total=frames, desc="predict", unit="frame", disable=not progress or frames <= window) as shown:
                 for chunk in predictor.frames(open_audio_file(audio_path)[1]):
                     f.write(chunk.tobytes())
@@ -86,8 +99,10 @@ def predict_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.nda
                 raise InputError(audio_path, "the recording changed while it was read", "unreadable")
             f.flush()
             os.fsync(f.fileno())
+        sidecar = None if model.cfg.motion is None else write_channels(out, model.cfg.motion)
     written = {"npy": out, "frames": frames, "seconds": frames / fps, "audio": {
-        "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples}}
+        "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples},
+        **({} if sidecar is None else {"channels_file": sidecar})}
     if frame_format:
         written["frames_dir"] = write_frames(out, faces, frame_format)
     return written
@@ -171,13 +186,18 @@ def check_request(source: str, audio_path: str, out: str, force: bool = False, c
     """What ``Predictor.predict`` would refuse late, refused before a model is loaded: a recording
     that is not there (with ``stream``, one named ``STDIN`` or a pipe, read once, is); an ``out``
     that exists (unless ``force``) or is, or lies in, something read (the recording, the run, the
-    dataset), even with ``force``."""
+    dataset), even with ``force``; the same of a weights or parameters model's channel sidecar."""
+    from fxh_model.checkpoint import read_run_config
+
     if not (stream and is_pipe(audio_path)) and not os.path.isfile(audio_path):
         hint = "" if stream else "; a pipe or - (the standard input) with --stream"
         raise DatasetError(f"{audio_path}: no such recording (a wav or flac file{hint})")
     run = "" if released(source) else pick_weights(source, checkpoint)[1]
     recording = "/dev/stdin" if audio_path == STDIN else audio_path
-    check_new_file(out, force, inputs=(recording, source, run, dataset or ""))
+    inputs = (recording, source, run, dataset or "")
+    check_new_file(out, force, inputs=inputs)
+    if run and read_run_config(run)["model"].get("motion") is not None:
+        check_new_file(channels_file(out), force, inputs=inputs)
 
 
 @dataclass
@@ -229,6 +249,10 @@ class Predictor:
             trained = dataset_terms(config["dataset"])
             used = Checkpoint(weights, which, tuple(pointers_naming(run, weights)),
                               weights_metadata(weights).get("epoch"), False)
+        if model.cfg.motion is not None:  # channels: no template, no normalisation, no faces
+            if dataset:
+                check_fits(trained, PreparedDataset(dataset).manifest, source, dataset)
+            return cls(model, {}, {}, np.zeros((0, 3), np.int64), used)
         if dataset:
             ds = PreparedDataset(dataset)
             check_fits(trained, ds.manifest, source, dataset)
@@ -272,7 +296,10 @@ class Predictor:
 
         cfg = self.model.cfg
         subject = subject or self.subjects[0]
-        if subject not in self.templates:
+        if cfg.motion is not None and frames:
+            raise UsageError(f"--frames {frames} writes meshes, and this model predicts {len(cfg.channels)} channels "
+                             "(no vertices): decode its output through a rig with fxh-data decode")
+        if cfg.motion is None and subject not in self.templates:
             raise UsageError(f"no template for subject {subject!r} (have {', '.join(self.templates)})")
         condition = condition or (subject if subject in self.subjects else self.subjects[0])
         if condition not in self.subjects:
@@ -283,8 +310,10 @@ class Predictor:
         intensity = intensity if intensity is not None else (self.intensities[0] if self.intensities else None)
         index = model_emotion(cfg, emotion, intensity, "--emotion/--intensity")
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-        inputs = (self.model, audio_path, out, self.templates[subject], self.stats[subject],
-                  self.subjects.index(condition), index, self.faces, frames)
+        template, stats = (self.templates[subject], self.stats[subject]) if cfg.motion is None else \
+            (np.zeros(cfg.width, np.float32), None)  # a channel model predicts the motion itself
+        inputs = (self.model, audio_path, out, template, stats, self.subjects.index(condition), index, self.faces,
+                  frames)
         if stream is None:
             r = predict_file(*inputs, intensity=intensity, progress=progress)
         else:
@@ -293,4 +322,5 @@ class Predictor:
             r = stream_file(*inputs, intensity=intensity, progress=progress,
                             **{k: v for k, v in stream.items() if v is not None})
         return {**r, "fps": cfg.output_fps, "subject": subject, "condition": condition, "emotion": emotion,
-                "intensity": intensity, "alignment": cfg.alignment, "weights": self.checkpoint.to_json()}
+                "intensity": intensity, "alignment": cfg.alignment, "weights": self.checkpoint.to_json(),
+                **({} if cfg.motion is None else {"motion": cfg.motion})}

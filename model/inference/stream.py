@@ -116,11 +116,12 @@ class StreamingPredictor:
 
     ``feed((n,) float32 16 kHz mono samples)`` returns the frames those samples made ready, and
     ``finish()`` the rest once the recording has ended: (n, V, 3) float32, raw units (BIWI mm),
-    n possibly 0. Each call returns every frame it made ready: hand ``feed`` pieces of the
-    recording, not all of it at once, to keep what it returns small."""
+    n possibly 0; a weights or parameters model's (n, C) (its template zeros (C,), ``stats`` None).
+    Each call returns every frame it made ready: hand ``feed`` pieces of the recording, not all of
+    it at once, to keep what it returns small."""
 
-    def __init__(self, model: FaceXHuBERT, template: np.ndarray, stats: SubjectStats, condition: int, emotion: int,
-                 intensity: int | None = None, chunk_s: float = CHUNK_S, lookahead_s: float = LOOKAHEAD_S,
+    def __init__(self, model: FaceXHuBERT, template: np.ndarray, stats: SubjectStats | None, condition: int,
+                 emotion: int, intensity: int | None = None, chunk_s: float = CHUNK_S, lookahead_s: float = LOOKAHEAD_S,
                  context_s: float = CONTEXT_S, moments: Moments | None = None) -> None:
         import torch
 
@@ -147,7 +148,7 @@ class StreamingPredictor:
         self.cond = one_hot(condition, len(model.cfg.subjects)).to(device)
         self.emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
         self.tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
-        self.n_vertices = self.tmpl.shape[1]
+        self.frame_shape = tuple(self.tmpl.shape[1:])  # (V, 3), or (C,) channels
         self.fixed = moments is not None
         self.moments = moments if moments is not None else Moments()
         self.received = 0  # samples fed (after finish: the padded or cut total)
@@ -248,7 +249,8 @@ class StreamingPredictor:
             verts, self._state = self.model.decode(feats, self.cond, self.emo, self.tmpl, self._state)
         self.emitted = stop
         self._drop_before(int(round(max(0, stop - self.context) * self.spf)))
-        return denormalise(verts[0].cpu().numpy(), self.stats).astype(np.float32)
+        out = verts[0].cpu().numpy()
+        return out.astype(np.float32) if self.stats is None else denormalise(out, self.stats).astype(np.float32)
 
     def _drop_before(self, index: int) -> None:
         """Forget the samples before absolute ``index`` (no view needs them any more)."""
@@ -259,7 +261,7 @@ class StreamingPredictor:
             self._base = index
 
     def _stack(self, groups: list[np.ndarray]) -> np.ndarray:
-        return np.concatenate(groups) if groups else np.empty((0, self.n_vertices, 3), np.float32)
+        return np.concatenate(groups) if groups else np.empty((0, *self.frame_shape), np.float32)
 
 
 def stream_frames(model: FaceXHuBERT, chunks: Iterable[np.ndarray], template: np.ndarray, stats: SubjectStats,
@@ -277,7 +279,8 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     read once, ``files.STDIN`` or a pipe carrying wav; any rate and channel count) read a block
     at a time, averaged to mono and resampled to 16 kHz by one soxr
     stream, fed to a ``StreamingPredictor`` with running moments; the frames appended to ``out``
-    (a (T, V, 3) float32 .npy, raw units, T as offline) as they come. The .npy is written under a
+    (a (T, V, 3) float32 .npy, raw units, T as offline; a channel model's (T, C) and its channel sidecar, as
+    ``predict_file``) as they come. The .npy is written under a
     temporary name (its header's frame count filled in at the end) and renamed when complete.
     Returns ``predict_file``'s record plus "stream": {"chunk_s", "lookahead_s", "context_s",
     "latency_s"}."""
@@ -285,7 +288,14 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
     from fxh_data.progress import bar
-    from fxh_model.inference.files import check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
+    from fxh_model.inference.files import (
+        check_frames_folder,
+        frames_folder,
+        is_pipe,
+        write_channels,
+        write_frames,
+        write_npy_header,
+    )
 
     if frame_format:
         check_frames_folder(frames_folder(out))
@@ -299,22 +309,24 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     with replacing(out) as tmp:
         with open(tmp, "wb") as f, bar(desc="stream", unit="frame", disable=not progress) as shown:
             # numpy reserves room in the header for the first axis to grow: the final header fits in place
-            write_npy_header(f, 0, predictor.n_vertices)
+            write_npy_header(f, 0, predictor.frame_shape)
             begin = f.tell()
             for frames in predictor.frames(_hinting(chunks, piped)):
                 f.write(frames.tobytes())
                 shown.update(len(frames))
             written = predictor.emitted
             f.seek(0)
-            write_npy_header(f, written, predictor.n_vertices)
+            write_npy_header(f, written, predictor.frame_shape)
             if f.tell() != begin:
                 raise RuntimeError(f"{tmp}: the .npy header changed length when its frame count was written")
             f.flush()
             os.fsync(f.fileno())
+        sidecar = None if model.cfg.motion is None else write_channels(out, model.cfg.motion)
     record = {"npy": out, "frames": written, "seconds": written / predictor.fps, "audio": {
         "sample_rate": info.sample_rate, "channels": info.channels, "samples": info.samples},
         "stream": {"chunk_s": predictor.chunk_s, "lookahead_s": predictor.lookahead_s,
-                   "context_s": predictor.context_s, "latency_s": predictor.latency_s}}
+                   "context_s": predictor.context_s, "latency_s": predictor.latency_s},
+        **({} if sidecar is None else {"channels_file": sidecar})}
     if frame_format:
         record["frames_dir"] = write_frames(out, faces, frame_format)
     return record

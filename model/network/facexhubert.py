@@ -4,6 +4,10 @@ audio (N,) 16 kHz → standardise → HuBERT (50 fps, 768-d) → input represent
 the output rate (paper A.2) → GRU (2 × 256, dropout 0.3) → H ⊙ S ⊙ E (subject and emotion
 one-hot embeddings, no bias) → Linear(256, 3V), zero-initialised → + subject template.
 
+A model of a weights or parameters dataset (``ModelConfig.motion``: its representation) has the
+output layer Linear(256, C), one output per channel, and the template zeros(C): it predicts the
+(T, C) motion itself.
+
 HuBERT's conv front end yields floor((N − 400) / 320) + 1 frames, so the 640·T samples of T
 frames at 25 fps alone give 2T − 1. Two alignments (``ModelConfig.alignment``):
 
@@ -57,9 +61,25 @@ class ModelConfig:
     # before them are BIWI's: neutral, expressive; no intensities).
     emotions: list[str] = field(default_factory=lambda: list(BIWI_EMOTIONS))
     intensities: list[int] = field(default_factory=list)
+    # A weights or parameters model: the dataset's Representation as JSON (``Representation.to_json``);
+    # None for vertices (left out of the JSON: a vertex model's config is what it was before)
+    motion: dict | None = None
 
     def to_json(self) -> dict:
-        return asdict(self)
+        out = asdict(self)
+        if self.motion is None:
+            del out["motion"]
+        return out
+
+    @property
+    def width(self) -> int:
+        """The output layer's outputs: 3V, or C channels of ``motion``."""
+        return 3 * self.n_vertices if self.motion is None else len(self.motion["channels"])
+
+    @property
+    def channels(self) -> list[str] | None:
+        """The C channel names of a weights or parameters model, in its output's order; None for vertices."""
+        return None if self.motion is None else list(self.motion["channels"])
 
 
 def standardise(audio: torch.Tensor) -> torch.Tensor:
@@ -118,7 +138,7 @@ class FaceXHuBERT(nn.Module):
                           dropout=cfg.dropout if cfg.gru_layers > 1 else 0.0)
         self.obj_vector = nn.Linear(len(cfg.subjects), cfg.gru_hidden, bias=False)
         self.emo_vector = nn.Linear(len(cfg.emotions) + len(cfg.intensities), cfg.gru_hidden, bias=False)
-        self.fc = nn.Linear(cfg.gru_hidden, 3 * cfg.n_vertices)
+        self.fc = nn.Linear(cfg.gru_hidden, cfg.width)
         nn.init.zeros_(self.fc.weight)
         nn.init.zeros_(self.fc.bias)
         self._front_cache: dict[tuple[str, int], torch.Tensor] | None = None
@@ -249,12 +269,12 @@ class FaceXHuBERT(nn.Module):
                template: torch.Tensor, state: torch.Tensor | None = None,
                lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """features (B, T, F); subject (B, n_subjects) one-hot and emotion (B, n_emotions + n_intensities)
-        (``emotion_input``); template (B, V, 3); ``lengths`` (B,) int64, each sample's real frames,
-        zero-padded after them (``decode_hidden``). Returns vertices (B, T, V, 3) (past a sample's
-        length: meaningless) and the GRU state (to continue a long recording; None when the
-        lengths differ)."""
+        (``emotion_input``); template (B, V, 3), or (B, C) zeros for a channel model; ``lengths`` (B,)
+        int64, each sample's real frames, zero-padded after them (``decode_hidden``). Returns vertices
+        (B, T, V, 3), or the motion (B, T, C) (past a sample's length: meaningless) and the GRU state
+        (to continue a long recording; None when the lengths differ)."""
         h, state = self.decode_hidden(features, subject, emotion, state, lengths)
-        out = self.fc(h).reshape(h.shape[0], h.shape[1], -1, 3)
+        out = self.fc(h).reshape(h.shape[0], h.shape[1], *template.shape[1:])
         return out + template[:, None], state
 
     def decode_hidden(self, features: torch.Tensor, subject: torch.Tensor, emotion: torch.Tensor,
@@ -273,12 +293,13 @@ class FaceXHuBERT(nn.Module):
 
     def forward(self, audio: torch.Tensor, frames: int, subject: torch.Tensor, emotion: torch.Tensor,
                 template: torch.Tensor) -> torch.Tensor:
-        """(B, N) raw 16 kHz audio (see ``encode``) → (B, T, V, 3) vertices, normalised units."""
+        """(B, N) raw 16 kHz audio (see ``encode``) → (B, T, V, 3) vertices, normalised units (a channel
+        model: (B, T, C))."""
         return self.decode(self.encode(audio, frames), subject, emotion, template)[0]
 
     def forward_batch(self, audios: list[torch.Tensor], frames: list[int], subject: torch.Tensor,
                       emotion: torch.Tensor, template: torch.Tensor, keys: list[str] | None = None) -> torch.Tensor:
-        """B utterances of their own lengths (``encode_batch``) → (B, max T_b, V, 3) vertices,
+        """B utterances of their own lengths (``encode_batch``) → (B, max T_b, V, 3) vertices (or C channels),
         normalised units; sample b's first T_b frames are those of ``forward`` on it alone."""
         lengths = torch.tensor(frames, dtype=torch.int64)
         return self.decode(self.encode_batch(audios, frames, keys), subject, emotion, template, lengths=lengths)[0]

@@ -3,7 +3,11 @@ run (the subject's rows, the emotion input), and ``collate``, which pads items i
 
 One item shape for both: training batches items of its own subjects (one subject row each);
 validation scores each item with every row it has (a subject unseen in training: each training
-subject's, as upstream evaluates unseen subjects)."""
+subject's, as upstream evaluates unseen subjects).
+
+What an item's model learns (``target``): a vertex dataset's (T, V, 3) vertices and its subject's
+(V, 3) template, or a weights or parameters dataset's (T, C) motion and the template zeros(C): the
+output layer then learns the motion itself (``ModelConfig.motion``)."""
 
 from __future__ import annotations
 
@@ -13,7 +17,7 @@ import numpy as np
 import torch
 
 from fxh_data.corpora import natural_key
-from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset, Sample
 from fxh_data.dataset.torch_dataset import PaddedBatch, padded
 from fxh_model.modes import ALIGNED
 from fxh_model.network.facexhubert import emotion_input
@@ -33,9 +37,9 @@ class Item:
     subject: torch.Tensor  # (C, S) one-hot rows over the run's S training subjects: the subject's own (C = 1),
     # or for a subject unseen in training every training subject's (C = S)
     emotion: torch.Tensor  # (n_emotions + n_intensities,): the emotion input (``emotion_input``)
-    vertices: torch.Tensor  # (T, V, 3), normalised units
+    vertices: torch.Tensor  # (T, V, 3), normalised units; a channel dataset's (T, C) motion (``target``)
     audio: torch.Tensor  # (N,) 16 kHz mono, not standardised: the aligned span or the whole recording
-    template: torch.Tensor  # (V, 3), normalised units
+    template: torch.Tensor  # (V, 3), normalised units; zeros (C,) for a channel dataset
 
 
 class ConditionedSamples(torch.utils.data.Dataset):
@@ -56,13 +60,21 @@ class ConditionedSamples(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> Item:
         s = self.ds[self.keys[i]]
         audio = s.audio if self.audio_context == ALIGNED else s.audio_full
+        motion, template = target(self.ds, s)
         return Item(s.key, self.rows.get(s.subject, self.unseen),
                     emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity)[0],
-                    _copy(s.vertices), _copy(audio), _copy(s.template))
+                    _copy(motion), _copy(audio), _copy(template))
 
     def frames(self) -> list[int]:
         """T of every sample, in order, from the manifest (nothing is read from the shards)."""
         return [self.ds.record(k).frames for k in self.keys]
+
+
+def target(ds: PreparedDataset, s: Sample) -> tuple[np.ndarray, np.ndarray]:
+    """(what the model outputs for sample ``s``, the template it adds to the output layer's): the
+    (T, V, 3) vertices and (V, 3) template of a vertex dataset; the (T, C) motion and zeros (C,) of a
+    weights or parameters dataset (module docstring)."""
+    return (s.vertices if ds.manifest.motion.is_vertices else s.motion), s.template  # the reader's zeros (C,)
 
 
 def _copy(array: np.ndarray) -> torch.Tensor:
@@ -79,9 +91,9 @@ class Batch(PaddedBatch):
     emotion: torch.Tensor  # (B, n_emotions + n_intensities) float32
     frames: torch.Tensor  # (B,) int64, T_b
     samples: torch.Tensor  # (B,) int64, N_b: the audio's own samples
-    vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b
+    vertices: torch.Tensor  # (B, max T_b, V, 3) float32, normalised units, zero past T_b (or (B, max T_b, C))
     audio: torch.Tensor  # (B, max N_b) float32, 16 kHz, zero past N_b
-    template: torch.Tensor  # (B, V, 3) float32, normalised units
+    template: torch.Tensor  # (B, V, 3) float32, normalised units (or (B, C) zeros)
 
 
 def collate(items: list[Item]) -> Batch:

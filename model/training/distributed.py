@@ -132,6 +132,15 @@ class Distributed:
         tdist.all_reduce(t)
         return float(t[0]), int(t[1])
 
+    def sum_vector(self, totals: torch.Tensor, count: int) -> tuple[torch.Tensor, int]:
+        """(Σ totals, Σ count) over the processes; ``totals``: (n,) float64 on the CPU."""
+        if self.world == 1:
+            return totals, count
+        t = torch.cat([totals, torch.tensor([count], dtype=torch.float64)]).to(self.device)
+        tdist.all_reduce(t)
+        t = t.cpu()
+        return t[:-1], int(t[-1])
+
     def seed_epoch(self, seed: int, epoch: int) -> None:
         """With several processes, each draws its own dropout and masks: every generator seeded
         from (seed, epoch, rank) at the start of each epoch, so a resumed run (which resumes at an

@@ -36,8 +36,9 @@ def output_losses(hidden: torch.Tensor, layer: nn.Linear, template: torch.Tensor
     them, padding included, neither count nor get a gradient, whatever the target holds there.
 
     hidden (B, T, H): the decoder's states; ``layer``: the output layer H → 3V; template (B, V, 3)
-    and target (B, T, V, 3), normalised units. Differentiable once in ``hidden`` and the layer's
-    weight and bias (not in the template or target)."""
+    and target (B, T, V, 3), normalised units; for a weights or parameters model the layer H → C,
+    template (B, C) zeros and target (B, T, C), the motion (the loss is then in the channels' space).
+    Differentiable once in ``hidden`` and the layer's weight and bias (not in the template or target)."""
     b, t = hidden.shape[:2]
     if b == 0 or len(covered_frames) != b or not all(type(n) is int and 0 < n <= t for n in covered_frames):
         raise ValueError(f"covered frames {covered_frames} do not fit a batch of {b} samples of {t} frames: "
@@ -46,7 +47,7 @@ def output_losses(hidden: torch.Tensor, layer: nn.Linear, template: torch.Tensor
             or tuple(target.shape) != (b, t, *template.shape[1:]):
         raise ValueError(f"template {tuple(template.shape)} and target {tuple(target.shape)} do not fit "
                          f"{b} samples of {t} frames of the layer's {layer.out_features} outputs: "
-                         "expected (B, V, 3) and (B, T, V, 3)")
+                         "expected (B, V, 3) and (B, T, V, 3), or (B, C) and (B, T, C)")
     counts = torch.tensor(covered_frames, device=hidden.device)
     inside = torch.arange(t, device=hidden.device)[None] < counts[:, None]
     # each frame's share of its sample's mean: 1 / (frames · 3V) where covered, else 0

@@ -22,6 +22,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field, fields
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -54,6 +55,7 @@ from fxh_model.checkpoint import (
     write_config,
 )
 from fxh_model.device import pick_device
+from fxh_model.evaluation.channels import rig_decoding
 from fxh_model.modes import AUDIO_CONTEXTS, BF16, FP16, PRECISIONS
 from fxh_model.network.encoder import FREEZE_PRESETS
 from fxh_model.network.facexhubert import FaceXHuBERT, ModelConfig
@@ -93,27 +95,45 @@ def _checkpoint(model, optimizer, scaler: torch.amp.GradScaler, run: str, state:
                     {**state, "optimizer": rest, "rng": rng_rest, SCALER: scaler.state_dict()}, pointers)
 
 
+METRIC_COLUMNS = ("epoch", "train_loss", "val_loss", "seconds", "lr")  # metrics.csv's; a channel run's adds "val_mae"
+
+
 def _write_metrics(run: str, rows: list[dict]) -> None:
+    """metrics.jsonl (every field of each epoch's row: a channel run's per-channel validation error
+    too) and metrics.csv (``METRIC_COLUMNS``, and the validation's mean absolute error of a channel
+    run), and the loss plot."""
     jsonl = "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows)
     write_bytes(os.path.join(run, "metrics.jsonl"), jsonl.encode())
     text = io.StringIO(newline="")
-    w = csv.DictWriter(text, fieldnames=["epoch", "train_loss", "val_loss", "seconds", "lr"])
+    channel = any("val_mae" in r for r in rows)
+    w = csv.DictWriter(text, fieldnames=[*METRIC_COLUMNS, *(("val_mae",) if channel else ())], extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     write_bytes(os.path.join(run, "metrics.csv"), text.getvalue().encode())
     plot_losses(rows, os.path.join(run, "loss.png"))
 
 
-def evaluate_loss(model, data: ConditionedSamples, dist: Distributed) -> float | None:
+def evaluate_loss(model, data: ConditionedSamples, dist: Distributed,
+                  decoding=None) -> tuple[float | None, dict | None]:
     """The mean over ``data``'s samples of each one's loss (averaged over its subject rows); None
     for an empty split. Each process scores its share of the samples (``Distributed.share``:
     every world-th) and the sums are added across processes, so under torchrun the value is the
-    single process's up to the order of the additions."""
+    single process's up to the order of the additions. Second: for a weights or parameters model,
+    the mean absolute error of its motion, {"val_mae": over every channel of every frame,
+    "val_channel_mae": channel name → over every frame}, frames pooled over the samples (each
+    sample's error averaged over its subject rows), and with ``decoding`` (an
+    ``fxh_model.evaluation.channels.RigDecoding`` in the model's channel order) the vertex metrics
+    of the motion decoded through its rig: "val_mve", and "val_lve" where it has regions (rig
+    units, pooled over frames as fxh-eval pools them); None for a vertex model or an empty split."""
     if not len(data):
-        return None
+        return None, None
     model.eval()
     total = 0.0
+    channels = model.cfg.channels
+    errors = None if channels is None else torch.zeros(len(channels), dtype=torch.float64)
     mine = dist.share(range(len(data)))
+    covered = 0  # the frames scored; with decoding, each vertex metric's sum of sequence value × frames
+    vertex = {} if decoding is None else dict.fromkeys(("mve",) if decoding.regions is None else ("mve", "lve"), 0.0)
     with torch.no_grad():
         for i in mine:
             it = data[i]
@@ -122,10 +142,25 @@ def evaluate_loss(model, data: ConditionedSamples, dist: Distributed) -> float |
             feats = model.encode(audio, frames)
             n = model.covered_frames(audio.shape[-1], frames)
             rows = it.subject.to(dist.device)
-            total += sum(float(output_losses(model.decode_hidden(feats, row[None], emotion)[0], model.fc, template,
-                                             vertices, [n])) for row in rows) / len(rows)
+            hidden = [model.decode_hidden(feats, row[None], emotion)[0] for row in rows]
+            total += sum(float(output_losses(h, model.fc, template, vertices, [n])) for h in hidden) / len(rows)
+            if errors is not None:
+                covered += n
+                preds = [model.fc(h)[0, :n] + template for h in hidden]
+                errors += sum((p - vertices[0, :n]).abs().double().sum(0).cpu() for p in preds) / len(rows)
+                if decoding is not None:
+                    scores = decoding.scores([p.cpu().numpy() for p in preds], vertices[0, :n].cpu().numpy())
+                    for k in vertex:
+                        vertex[k] += scores[k] * n
     total, count = dist.sum(total, len(mine))
-    return total / count
+    if errors is None:
+        return total / count, None
+    errors, covered = dist.sum_vector(errors, covered)
+    pooled = dist.sum_vector(torch.tensor(list(vertex.values()), dtype=torch.float64), 0)[0].tolist()
+    per_channel = (errors / covered).tolist()
+    return total / count, {"val_mae": float(errors.sum() / (covered * len(channels))),
+                           "val_channel_mae": dict(zip(channels, per_channel, strict=True)),
+                           **{f"val_{k}": v / covered for k, v in zip(vertex, pooled, strict=True)}}
 
 
 def open_dataset(dataset: str) -> PreparedDataset:
@@ -174,9 +209,13 @@ class Progress:
         return {"epoch": self.epoch, "best_val": None if self.best == math.inf else self.best, "metrics": self.rows}
 
 
-def train(dataset: str, run: str, opts: TrainOptions) -> dict:
+def train(dataset: str, run: str, opts: TrainOptions, rig=None,
+          regions: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """Train (or resume) into ``run``: a new or empty folder, or a run of fxh-train's (continued
     with ``opts.resume``, refused without once it holds a checkpoint). Returns a summary.
+    ``rig`` (a ``fxh_data.motion.rig.Rig``; weights datasets): the validation's vertex metrics
+    after decoding through it too (``evaluate_loss``), ``regions`` the lip and upper-face indices
+    into its topology for LVE; they change no weight and may differ on resume.
 
     Under torchrun (WORLD_SIZE > 1) every process trains its share of each global batch of
     ``batch_size`` × world samples with DistributedDataParallel and scores its share of the val
@@ -188,6 +227,7 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     dataset = local_folder(dataset, progress=opts.progress)  # a URL: its verified local cache
     ds = open_dataset(dataset)
     preset = opts.preset or ds.manifest.default_split
+    decoding = rig_decoding(ds.manifest.motion, rig, regions)
     train_keys, val_keys = ds.split("train", preset), ds.split("val", preset)
     if not train_keys:
         raise UsageError(f"{dataset}: the {preset} train split is empty")
@@ -230,10 +270,11 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
                 dist.seed_epoch(opts.seed, epoch)
                 sampler.set_epoch(epoch)
                 train_loss = _train_epoch(step, runner, dist, optimizer, scaler, loader, sampler, opts, progress, bar)
-                val = evaluate_loss(model, val_data, dist)
+                val, channel_errors = evaluate_loss(model, val_data, dist, decoding)
                 _check_finite(val, params, progress)
                 progress.rows.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val,
-                                      "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr})
+                                      "seconds": round(time.perf_counter() - t0, 3), "lr": opts.lr,
+                                      **(channel_errors or {})})
 
                 # save: the metrics, then (every --save-every epochs, and on a better val loss) a checkpoint
                 pointers = progress.pointers(val, opts)
@@ -249,7 +290,8 @@ def train(dataset: str, run: str, opts: TrainOptions) -> dict:
     return {"run": run, "epochs": opts.epochs, "subjects": subjects, "train": len(train_keys), "val": len(val_keys),
             "device": str(dist.device), "world_size": dist.world, "rank": dist.rank,
             "best_val": progress.state()["best_val"], "metrics": progress.rows,
-            "front_end_cache": {"utterances": utterances, "bytes": cached}}
+            "front_end_cache": {"utterances": utterances, "bytes": cached},
+            **({} if ds.manifest.motion.is_vertices else {"motion": ds.manifest.motion.describe()})}
 
 
 def _open_run(folder: OutputFolder | None, ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions,
@@ -428,13 +470,16 @@ def _start(ds: PreparedDataset, dataset: str, run: str, opts: TrainOptions, pres
         raise UsageError(f"{run} has trained {last['epoch']} epochs already: --epochs {opts.epochs} asks for fewer; "
                          f"--epochs {last['epoch'] + 1} or more continues it")
     if last is None:
+        motion = ds.manifest.motion
+        channel = None if motion.is_vertices else {"motion": motion.to_json()}  # a vertex run's config as before
         model = FaceXHuBERT(ModelConfig(**model_options(opts), n_vertices=ds.manifest.vertices, subjects=subjects,
                                         output_fps=ds.manifest.fps, emotions=ds.emotions,
-                                        intensities=ds.intensities))
+                                        intensities=ds.intensities, **(channel or {})))
         config = {"model": model.cfg.to_json(), "train": asdict(opts), "dataset": {
             "path": os.path.abspath(dataset), "preset": preset, "fps": ds.manifest.fps,
             "sample_rate": ds.manifest.sample_rate, "synthetic": ds.manifest.synthetic,
             "normalisation": ds.manifest.normalisation.to_json(), "vertices": ds.manifest.vertices,
+            **({} if channel is None else {"representation": channel["motion"]}),
             CHECKSUM_FIELD: ds.manifest.manifest_sha256}}
         return model, config, None
     config = read_run_config(run)
