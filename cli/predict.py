@@ -200,9 +200,25 @@ class _RigFit:
 
 def _live_link_columns(args, predictor, fitting: _RigFit | None):
     """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``):
-    the weights fitted to them with ``--rig``."""
-    from fxh_data.errors import UsageError
+    a weights model's own, matched by name (its channels must hold the 52 ARKit ones), or a vertex
+    model's fitted with ``--rig``."""
+    import numpy as np
 
+    from fxh_data.errors import UsageError
+    from fxh_data.exports.livelink import live_link_columns
+    from fxh_data.motion.representation import VERTICES, WEIGHTS
+
+    motion = predictor.model.cfg.motion  # None: vertices
+    kind = VERTICES if motion is None else motion["kind"]
+    if kind != VERTICES and fitting is not None:
+        raise UsageError(f"--rig fits weights to a vertex model's frames; {args.checkpoint} predicts {kind}")
+    if kind == WEIGHTS:
+        names, source = tuple(motion["channels"]), f"{args.checkpoint} (the model's channels)"
+        live_link_columns(np.zeros((0, len(names)), np.float32), names, source)  # the ARKit channels, told now
+        return lambda frames: live_link_columns(frames, names, source)
+    if kind != VERTICES:
+        raise UsageError(f"{args.checkpoint}: the model predicts {kind}, not ARKit-52 weights: nothing to send to "
+                         "Live Link")
     if fitting is None:
         raise UsageError(f"{args.checkpoint}: the model predicts vertices, not ARKit-52 weights: give --rig RIG to "
                          "fit the weights to its frames")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import socket
 import struct
 import threading
@@ -151,14 +152,29 @@ def test_every_frame_arrives_over_udp_as_pylivelinkface_and_the_layout_read_it()
         list(weights[:, names.index("jawOpen")])
 
 
-def test_real_time_sending_keeps_the_frame_rate():
+def test_real_time_sending_keeps_the_frame_rate_and_counts_what_comes_late():
     cols = np.zeros((6, 61), np.float32)
     with receiver() as rx, LiveLinkSender("localhost", rx.getsockname()[1], "s", 50) as tx:
         start = time.monotonic()
-        tx.send(cols)
+        tx.send(cols)  # queued: the player sends them while the producer goes on
+        tx.close()  # waits until the last has left
         took = time.monotonic() - start
         assert [documented(rx.recv(2048))["frame"] for _ in range(6)] == [0, 1, 2, 3, 4, 5]
-    assert took >= 5 / 50  # frame k leaves k/fps after the first
+    assert took >= 5 / 50 and tx.result().late == 0  # frame k leaves k/fps after the first
+    with receiver() as rx, LiveLinkSender("localhost", rx.getsockname()[1], "s", 50) as tx:
+        tx.send(cols[:1])
+        time.sleep(0.2)  # the producer falls behind: frame 1 was due 20 ms after frame 0
+        tx.send(cols[1:3])
+    assert (tx.result().frames, tx.result().late) == (3, 2)
+
+
+def test_a_socket_error_of_the_player_reaches_the_producer():
+    tx = LiveLinkSender("255.255.255.255", 11111, "s", 50)  # broadcast, which a socket may not send without asking
+    tx.send(np.zeros((1, 61), np.float32))
+    with pytest.raises(PermissionError):
+        tx.close()
+    with pytest.raises(PermissionError), LiveLinkSender("255.255.255.255", 11111, "s", 50, realtime=False) as tx:
+        tx.send(np.zeros((1, 61), np.float32))
 
 
 def test_a_receiver_not_listening_loses_the_packets_without_an_error():
@@ -202,7 +218,7 @@ def test_fxh_data_export_refuses_a_vertex_dataset_in_one_line(prepared, tmp_path
     r = cli("export", prepared, "--format", "livelink", "--key", "F1_41", "-o", str(tmp_path / "take"))
     assert r.returncode == 2 and one_line(r.stderr) == (
         f"fxh-data export: error: {prepared}: livelink writes ARKit-52 weights, and this dataset's motion is "
-        "vertices: 23370 of topology unnamed (fxh-data fit makes a weights dataset of it with a rig)")
+        "vertices: 23370 of topology biwi (fxh-data fit makes a weights dataset of it with a rig)")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -337,3 +353,74 @@ def test_fxh_data_export_writes_a_weights_samples_take_and_a_predictions(arkit_d
     r = cli("export", ds, "--format", "livelink", "--npy", str(tmp_path / "wide.npy"), "-o", str(tmp_path / "w"))
     assert r.returncode == 2 and one_line(r.stderr) == (
         f"fxh-data export: error: {tmp_path / 'wide.npy'}: shape (20, 53), expected (T, 52)")
+
+
+def weights_run_of(root, names: list[str], channel_set: str = "arkit52") -> str:
+    """fxh-train's run (the tiny encoder, one epoch) on a table of random weights named ``names``
+    (synthetic) of ``channel_set``, a train and a validation sequence of one subject."""
+    from kit import noise_audio, wav_bytes
+
+    from fxh_cli.train import main as train_main
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
+
+    corpus = root / "corpus"
+    corpus.mkdir()
+    (corpus / "names.txt").write_text("\n".join(names) + "\n")
+    lines = ["subject,sequence,motion,channels,audio,fps,split,channel_set"]
+    for i, (seq, split, frames) in enumerate((("a", "train", 20), ("b", "val", 16))):
+        np.save(corpus / f"{seq}.npy", np.random.default_rng(i).uniform(0, 1, (frames, len(names))).astype(np.float32))
+        (corpus / f"{seq}.wav").write_bytes(wav_bytes(noise_audio(frames / 25, 16000, seed=i), 16000))
+        lines.append(f"S1,{seq},{seq}.npy,names.txt,{seq}.wav,25,{split},{channel_set}")
+    (corpus / "LIST.csv").write_text("\n".join(lines) + "\n")
+    prepare([str(corpus / "LIST.csv")], str(root / "ds"), PrepareOptions(corpus="table", progress=False))
+    run = str(root / "run")
+    assert train_main([str(root / "ds"), "-o", run, "--epochs", "1", "--encoder", "tiny", "--lr", "1e-3", "--freeze",
+                       "all", "--gru-hidden", "16", "--device", "cpu", "--quiet"]) == 0
+    return run
+
+
+def test_fxh_predict_streams_a_weights_models_own_weights_to_a_live_link_receiver(tmp_path, capsys):
+    from kit import noise_audio, wav_bytes
+
+    from fxh_cli.predict import main as predict_main
+    from fxh_model.inference.files import read_channels
+
+    run = weights_run_of(tmp_path, [n.lower() for n in ARKIT52[::-1]])  # another order, another case
+    wav, out = tmp_path / "speech.wav", str(tmp_path / "w.npy")
+    wav.write_bytes(wav_bytes(noise_audio(1.2, 16000, seed=4), 16000))  # 30 frames
+    capsys.readouterr()
+    with receiver() as rx:
+        port = rx.getsockname()[1]
+        assert predict_main([run, str(wav), "-o", out, "--stream", "--chunk-s", "0.3", "--live-link",
+                             f"localhost:{port}", "--quiet"]) == 0
+        packets = [rx.recv(2048) for _ in range(30)]
+    line = capsys.readouterr().out
+    # late: frames the predictor delivered after their time (it computes while they play; a busy machine lags)
+    assert re.search(f"; sent 30 frames to Live Link localhost:{port} as subject fxh \\(at the frame rate"
+                     "(, [0-9]+ late)?\\)\n$", line), line
+    weights, names = np.load(out), read_channels(out)
+    assert weights.shape == (30, 52)
+    for t, packet in enumerate(packets):
+        ok, face = PyLiveLinkFace.decode(packet)
+        assert ok and face.name == "fxh" and face._frames == t
+        for column, name in enumerate(names):  # by name, float32-exact
+            shape = FaceBlendShape[next(n for n in ARKIT52 if n.lower() == name.lower())]
+            assert np.float32(face.get_blendshape(shape)) == weights[t, column], (t, name)
+
+
+def test_fxh_predict_refuses_a_weights_model_without_the_arkit_channels_in_one_line(tmp_path, capsys):
+    from fxh_cli.predict import main as predict_main
+    from fxh_data.assets import SPEECH_WAV
+
+    run = weights_run_of(tmp_path, ["smile", "frown", "blink"], "custom")
+    capsys.readouterr()
+    out = str(tmp_path / "x.npy")
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "127.0.0.1:11111"]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-predict: error: {run} (the model's channels): channel 'smile' is not in the arkit52 set")
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "127.0.0.1:11111", "--rig",
+                         str(tmp_path / "corpus" / "a.npy")]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-predict: error: {tmp_path / 'corpus' / 'a.npy'}: not a rig: expected a folder of OBJs or a .gltf, "
+        ".glb, .npz file")
+    assert not os.path.exists(out)

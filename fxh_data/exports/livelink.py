@@ -33,8 +33,10 @@ writes the version byte and the id's length as a little-endian 6 and a ``$`` bef
 from __future__ import annotations
 
 import math
+import queue
 import socket
 import struct
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -68,6 +70,8 @@ PACKET_SHAPES = len(PACKET_ORDER)  # 61: the count Unreal's receiver requires
 MAX_NAME_BYTES = 256  # the room Unreal's receiver keeps for each of the subject name and the device id
 DEFAULT_PORT = 11111  # Live Link Face's and Unreal's default
 RATE_DENOMINATOR = 1001  # the largest frame rate denominator tried (NTSC's 30000/1001)
+QUEUE_S = 5.0  # seconds of frames a real-time sender holds for its player before send blocks
+POLL_S = 0.1  # how often a blocked send looks whether the player stopped on an error
 DEVICE_NAMESPACE = uuid.UUID("6f1e4c1a-3d0b-5b6e-9a51-2f0c8e7d4b11")  # fxh's device ids: uuid5(this, subject)
 
 # the column of LIVE_LINK_COLUMNS that each packet slot carries
@@ -200,10 +204,17 @@ class LiveLinkSent:
 class LiveLinkSender:
     """Send frames to a Live Link Face receiver (Unreal's Live Link, source "Apple ARKit"; any
     reader of the packet) at ``host``:``port`` over UDP, one packet a frame, as ``subject``.
-    ``realtime``: frame k leaves k/fps seconds after the first (``send`` sleeps until then, and
-    sends at once what is already late); otherwise as fast as they come. UsageError for a port
-    outside 1 … 65535 or a host that does not resolve. A receiver that is not listening is no
-    error (UDP: the packets are lost, as the app's are)."""
+
+    ``realtime``: played out at the frame rate by a thread of its own, frame k k/fps seconds
+    after the first, so that the producer (the streaming predictor) computes the next frames
+    while these play; ``send`` queues them (at most ``QUEUE_S`` seconds ahead: it blocks beyond)
+    and ``close`` waits until the last has left. A frame the producer delivers after its time
+    leaves at once and counts as ``late`` (more than a frame behind). Otherwise each frame is
+    sent as ``send`` gets it.
+
+    UsageError for a port outside 1 … 65535 or a host that does not resolve. A receiver that is
+    not listening is no error (UDP: the packets are lost, as the app's are); an error of the
+    socket (a host it may not send to) is raised by the ``send`` or ``close`` after it."""
 
     def __init__(self, host: str, port: int, subject: str, fps: float, realtime: bool = True,
                  device_id: str | None = None) -> None:
@@ -214,35 +225,74 @@ class LiveLinkSender:
         family, kind, proto, _, self.address = resolve(host, port)
         self.host, self.port, self.realtime = host, port, realtime
         self.sent = self.late = 0
-        self._start: float | None = None
         self._socket = socket.socket(family, kind, proto)
+        self._failure: BaseException | None = None
+        self._abandoned = False
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(max(1, round(QUEUE_S / self.period)))
+        self._player = threading.Thread(target=self._play, name="live-link", daemon=True) if realtime else None
+        if self._player is not None:
+            self._player.start()
 
     def send(self, columns: np.ndarray) -> None:
         """Send (n, 61) ``columns`` (``live_link_columns``' order), a packet a frame, numbered on
         from the frames sent before."""
-        for row in np.asarray(columns, np.float32).reshape(-1, len(LIVE_LINK_COLUMNS)):
-            if self._start is None:
-                self._start = time.monotonic()
-            due = self._start + self.sent * self.period
-            if self.realtime:
+        for row in np.array(columns, np.float32).reshape(-1, len(LIVE_LINK_COLUMNS)):
+            if self._player is None:
+                self._send(row)
+            else:
+                self._put(row)
+
+    def _send(self, row: np.ndarray) -> None:
+        self._socket.sendto(encode_packet(row, self.sent, self.fps, self.subject, self.device_id), self.address)
+        self.sent += 1
+
+    def _put(self, item: np.ndarray | None) -> None:
+        """Queue ``item`` for the player, raising its error where it stopped on one."""
+        while True:
+            if self._failure is not None:
+                raise self._failure
+            try:
+                self._queue.put(item, timeout=POLL_S)
+                return
+            except queue.Full:
+                continue
+
+    def _play(self) -> None:
+        start = None
+        try:
+            while (row := self._queue.get()) is not None:
+                if self._abandoned:
+                    continue
+                start = time.monotonic() if start is None else start
+                due = start + self.sent * self.period
                 while (wait := due - time.monotonic()) > 0:
                     time.sleep(wait)
                 if time.monotonic() > due + self.period:
                     self.late += 1
-            packet = encode_packet(row, self.sent, self.fps, self.subject, self.device_id)
-            self._socket.sendto(packet, self.address)
-            self.sent += 1
+                self._send(row)
+        except BaseException as exc:  # the socket's: raised to the producer
+            self._failure = exc
 
     def result(self) -> LiveLinkSent:
-        """What was sent so far."""
+        """What was sent (after ``close``: everything)."""
         return LiveLinkSent(self.host, self.port, str(self.address[0]), self.subject, self.device_id, self.fps,
                             self.realtime, self.sent, self.late)
 
-    def close(self) -> None:
-        self._socket.close()
+    def close(self, abandon: bool = False) -> None:
+        """Wait until every frame queued has left (``abandon``: drop those not sent yet), then
+        close the socket; the player's error, if it had one, is raised."""
+        try:
+            if self._player is not None and self._player.is_alive():
+                self._abandoned = abandon
+                self._put(None)
+                self._player.join()
+            if self._failure is not None:
+                raise self._failure
+        finally:
+            self._socket.close()
 
     def __enter__(self) -> LiveLinkSender:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, exc, traceback) -> None:
+        self.close(abandon=exc is not None)
