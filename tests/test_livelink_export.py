@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 import soundfile as sf
-from kit import cli, one_line
+from kit import TEMPLATE, cli, one_line
 from pylivelinkface import FaceBlendShape, PyLiveLinkFace
 
 from fxh_data.errors import InputError, UsageError
@@ -223,11 +223,26 @@ def test_fxh_data_export_refuses_a_vertex_dataset_in_one_line(prepared, tmp_path
 
 
 @pytest.fixture(scope="module")
-def run(prepared, tmp_path_factory):
-    from fxh_model.training.trainer import TrainOptions, train
+def run(tmp_path_factory) -> str:
+    """fxh-train's run (the tiny encoder, one epoch) on a vertex table of one small face (kit.small_face,
+    30 vertices; synthetic), a train and a validation sequence."""
+    from kit import FACES, TEMPLATE, frames_around, noise_audio, obj_bytes, wav_bytes
 
-    out = str(tmp_path_factory.mktemp("run") / "run")
-    train(prepared, out, TrainOptions(epochs=1, encoder="tiny", lr=1e-3, freeze="conv", progress=False))
+    from fxh_cli.train import main as train_main
+    from fxh_data.prepare.pipeline import PrepareOptions, prepare
+
+    root = tmp_path_factory.mktemp("vertex")
+    (root / "face.obj").write_bytes(obj_bytes(TEMPLATE, FACES))
+    lines = ["subject,sequence,frames,audio,template,fps,split"]
+    for i, (seq, split, frames) in enumerate((("a", "train", 20), ("b", "val", 16))):
+        np.save(root / f"{seq}.npy", frames_around(TEMPLATE, frames, seed=i))
+        (root / f"{seq}.wav").write_bytes(wav_bytes(noise_audio(frames / 25, 16000, seed=i), 16000))
+        lines.append(f"F3,{seq},{seq}.npy,{seq}.wav,face.obj,25,{split}")
+    (root / "LIST.csv").write_text("\n".join(lines) + "\n")
+    prepare([str(root / "LIST.csv")], str(root / "ds"), PrepareOptions(corpus="table", progress=False))
+    out = str(root / "run")
+    assert train_main([str(root / "ds"), "-o", out, "--epochs", "1", "--encoder", "tiny", "--lr", "1e-3", "--freeze",
+                       "all", "--gru-hidden", "16", "--device", "cpu", "--quiet"]) == 0
     return out
 
 
@@ -276,7 +291,7 @@ def test_fxh_predict_streams_rig_fitted_weights_to_a_live_link_receiver(run, tmp
 
     wav, out, rig = tmp_path / "speech.wav", str(tmp_path / "s.npy"), str(tmp_path / "bs_skin.npz")
     wav.write_bytes(wav_bytes(noise_audio(2.0, 16000), 16000))
-    write_arkit_rig(rig, 23370)
+    write_arkit_rig(rig, len(TEMPLATE))
     packets: list[bytes] = []
     with receiver() as rx:
         rx.settimeout(120)  # the model loads, the rig reads, then the first frame comes
