@@ -73,7 +73,8 @@ def build_parser() -> Parser:
     p.add_argument("--live-link", metavar="HOST:PORT", type=_live_link_address,
                    help="with --stream: also send each frame's ARKit-52 weights, as it is predicted, to a Live Link "
                         "Face receiver over UDP (Unreal: a Live Link source 'Apple ARKit', port 11111), one packet "
-                        "a frame at the frame rate; the weights are fitted to each frame with --rig")
+                        "a frame at the frame rate: a weights model's own (matched by name), or for a vertex model "
+                        "fitted to its frames with --rig")
     p.add_argument("--live-link-subject", metavar="NAME",
                    help=f"with --live-link: the Live Link subject name (default: {LIVE_LINK_SUBJECT})")
     p.add_argument("--rig", metavar="RIG",

@@ -284,8 +284,8 @@ def stream_file(model: FaceXHuBERT, audio_path: str, out: str, template: np.ndar
     ``predict_file``) as they come. The .npy is written under a
     temporary name (its header's frame count filled in at the end) and renamed when complete.
     Returns ``predict_file``'s record plus "stream": {"chunk_s", "lookahead_s", "context_s",
-    "latency_s"}. ``on_frames``: called with each (n, V, 3) group of frames once it is in the
-    .npy (``fxh-predict --live-link`` sends them on)."""
+    "latency_s"}. ``on_frames``: called with each group of frames ((n, V, 3), or a channel model's
+    (n, C)) once it is in the .npy (``fxh-predict --live-link`` sends them on)."""
     from fxh_data.errors import InputError
     from fxh_data.io.atomic import replacing
     from fxh_data.io.audio import open_audio_file
