@@ -438,4 +438,9 @@ def test_fxh_predict_refuses_a_weights_model_without_the_arkit_channels_in_one_l
     assert one_line(capsys.readouterr().err) == (
         f"fxh-predict: error: {tmp_path / 'corpus' / 'a.npy'}: not a rig: expected a folder of OBJs or a .gltf, "
         ".glb, .npz file")
+    write_arkit_rig(str(tmp_path / "rig.npz"), 30)
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--stream", "--live-link", "127.0.0.1:11111", "--rig",
+                         str(tmp_path / "rig.npz")]) == 2
+    assert one_line(capsys.readouterr().err) == (
+        f"fxh-predict: error: --rig fits weights to a vertex model's frames; {run} predicts weights")
     assert not os.path.exists(out)
