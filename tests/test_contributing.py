@@ -147,7 +147,7 @@ def test_the_export_format_recipe(prepared, tmp_path, monkeypatch, capsys):
         return re.search(r"--format \{([^}]*)\}", text)[1].split(",")
 
     assert choices(help_text()) == list(formats.EXPORTS) == ["faceformer", "pc2", "mdd", "obj", "ply", "exr", "usd",
-                                                             "glb"]
+                                                             "glb", "livelink"]
 
     # The recipe's code, as it stands there.
     @dataclass(frozen=True)
@@ -167,10 +167,10 @@ def test_the_export_format_recipe(prepared, tmp_path, monkeypatch, capsys):
 
     text = " ".join(help_text().split())  # unwrapped
     assert choices(text) == list(formats.EXPORTS) == ["faceformer", "pc2", "mdd", "obj", "ply", "exr", "usd", "glb",
-                                                      "csv"]
-    assert "glb glTF morph-target animation, csv frame centroids" in text
-    assert "pc2, mdd, exr, usd, glb, csv: the file to write (.pc2, .mdd, .exr, .usd, .glb or .csv appended" in text
-    assert "pc2/mdd/exr/usd/glb/csv: replace existing output files" in text
+                                                      "livelink", "csv"]
+    assert "livelink Live Link Face CSV of ARKit-52 weights, csv frame centroids" in text
+    assert "pc2, mdd, exr, usd, glb, livelink, csv: the file to write (.pc2, .mdd, .exr, .usd, .glb or .csv appended" in text
+    assert "pc2/mdd/exr/usd/glb/livelink/csv: replace existing output files" in text
 
     ds = PreparedDataset(prepared)
     s = ds["F1_41"]
