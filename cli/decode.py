@@ -20,6 +20,7 @@ RIG_HELP = ("a blendshape rig: a folder of OBJs (a neutral, generic_neutral_mesh
             "<channel>.obj each, as ICT-FaceKit ships; its vertex_indices.json's 'expressions' are the channels "
             "where it has one), a .gltf/.glb whose one morphed mesh names its targets in extras.targetNames, or an "
             "Audio2Face-3D blendshape .npz (poseNames, neutral, one delta per pose)")
+SOURCE_REPRESENTATION = "source_representation"  # the derivation option: what the decoded dataset held (JSON)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -29,7 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                                            "is the vertices the rig (or FLAME model) gives for each frame: neutral + "
                                            "Σ weight · delta, the channels matched to the rig's by name (case "
                                            "aside), whatever their order. The manifest's derivation records the "
-                                           "source dataset and the rig's sha256.")
+                                           "source dataset, its representation and the rig's sha256.")
     de.add_argument("dataset", metavar="DIR", help="a prepared dataset of weights (or of FLAME parameters)")
     model = de.add_mutually_exclusive_group(required=True)
     model.add_argument("--rig", metavar="RIG", help=f"for a weights dataset: {RIG_HELP}")
@@ -94,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.dataset} holds vertices already ({rep.describe()}); decode turns weights or "
                          "parameters into vertices")
     derivation = Derivation(operation="decode", source_manifest_sha256=ds.manifest.manifest_sha256,
-                            file=file, sha256=sha256, options={})
+                            file=file, sha256=sha256, options={SOURCE_REPRESENTATION: rep.to_json()})
     result = derive_dataset(ds, args.out, out_rep, transform, derivation, template=template, faces=faces,
                             force=args.force, jobs=args.jobs, progress=not (args.quiet or args.json))
     m = result.manifest

@@ -100,6 +100,29 @@ def flame_like(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return v, faces
 
 
+def flame_model_file(path: str, seed: int = 12) -> dict:
+    """A SYNTHETIC FLAME-format model (not FLAME, which is licence-gated) written to ``path`` as
+    flame2023.pkl is (a pickle of numpy arrays): flame_like's head, random shape, expression and
+    pose-corrective bases, a jaw region skinned to the jaw, one vertex per joint as its regressor.
+    Returns the arrays."""
+    import pickle
+
+    rng = np.random.default_rng(seed)
+    template, faces = flame_like(1)
+    weights = np.zeros((len(template), 5))
+    weights[:, 0] = 1.0
+    weights[:1500, 2], weights[:1500, 0] = 0.7, 0.3  # a jaw region
+    regressor = np.zeros((5, len(template)))
+    regressor[np.arange(5), np.arange(5) * 100] = 1.0
+    model = {"v_template": template, "shapedirs": rng.normal(0, 1e-3, (len(template), 3, 400)),
+             "posedirs": rng.normal(0, 1e-4, (len(template), 3, 36)), "J_regressor": regressor, "weights": weights,
+             "kintree_table": np.array([[4294967295, 0, 1, 1, 1], [0, 1, 2, 3, 4]], dtype=np.int64),
+             "f": faces.astype(np.uint32)}
+    with open(path, "wb") as f:
+        pickle.dump(model, f, protocol=2)
+    return model
+
+
 def write_vocaset(folder: str, sequences: dict[tuple[str, str], tuple[int, float]], seed: int = 0,
                   extra_index: dict | None = None, extra_audio: dict | None = None) -> dict:
     """A VOCASET-format corpus as distributed: ``sequences`` maps (subject, 'sentenceNN') to

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 import soundfile as sf
-from kit import cli, flame_like, noise_audio, obj_bytes, one_line, small_face, weights_table
+from kit import cli, flame_model_file, noise_audio, obj_bytes, one_line, small_face, weights_table
 from scipy.optimize import lsq_linear
 
 from fxh_data.dataset.reader import PreparedDataset
@@ -255,24 +255,11 @@ def test_cli_fit_refuses_another_topology_of_the_same_vertex_count(tmp_path):
 def test_cli_flame_parameters_decode(tmp_path):
     """A FLAME 2023 parameters table (DiffPoseTalk's .npz of exp and pose) decoded through a
     SYNTHETIC FLAME-format model (kit.flame_like's head, random bases; no FLAME file is shipped)."""
-    import pickle
-
     from fxh_data.motion.flame import load_flame
 
-    rng = np.random.default_rng(12)
-    template, faces = flame_like(1)
-    weights = np.zeros((len(template), 5))
-    weights[:, 0] = 1.0
-    weights[:1500, 2], weights[:1500, 0] = 0.7, 0.3  # a jaw region
-    regressor = np.zeros((5, len(template)))
-    regressor[np.arange(5), np.arange(5) * 100] = 1.0
-    model = {"v_template": template, "shapedirs": rng.normal(0, 1e-3, (len(template), 3, 400)),
-             "posedirs": rng.normal(0, 1e-4, (len(template), 3, 36)), "J_regressor": regressor, "weights": weights,
-             "kintree_table": np.array([[4294967295, 0, 1, 1, 1], [0, 1, 2, 3, 4]], dtype=np.int64),
-             "f": faces.astype(np.uint32)}
     model_path = str(tmp_path / "flame2023.pkl")
-    with open(model_path, "wb") as f:
-        pickle.dump(model, f, protocol=2)
+    faces = flame_model_file(model_path)["f"]
+    rng = np.random.default_rng(13)
     corpus = tmp_path / "corpus"
     corpus.mkdir()
     exp, pose = rng.normal(0, 1, (10, 50)).astype(np.float32), rng.normal(0, 0.1, (10, 6)).astype(np.float32)
@@ -319,3 +306,95 @@ def test_cli_fit_writes_a_known_sets_weights_in_its_canonical_order(tmp_path):
     assert rep["channel_set"] == "arkit52" and rep["channels"] == [n[0].lower() + n[1:] for n in ARKIT52]
     np.testing.assert_allclose(PreparedDataset(str(tmp_path / "fit"))["S1_S_a"].motion, sequences[("S1", "a")],
                                rtol=0, atol=1e-5)
+
+
+def _flame_dataset(root, seed=14):
+    """A prepared FLAME 2023 parameters dataset (a table of DiffPoseTalk-style .npz: exp 50, global +
+    jaw pose, each subject's 100 shape coefficients), its motions per key and shapes per subject."""
+    rng = np.random.default_rng(seed)
+    corpus = root / "corpus"
+    corpus.mkdir()
+    shapes = {s: rng.normal(0, 1, 100).astype(np.float32) for s in ("S1", "S2")}
+    rows, motions = ["subject,sequence,motion,kind,flame_version,audio,fps"], {}
+    for subject, seq, t in (("S1", "a", 6), ("S1", "b", 5), ("S2", "c", 5)):
+        exp, pose = rng.normal(0, 1, (t, 50)).astype(np.float32), rng.uniform(-0.3, 0.3, (t, 6)).astype(np.float32)
+        np.savez(corpus / f"{seq}.npz", exp=exp, pose=pose, shape=shapes[subject])
+        sf.write(str(corpus / f"{seq}.wav"), noise_audio(t / 25, 16000), 16000)
+        rows.append(f"{subject},{seq},{seq}.npz,flame,2023,{seq}.wav,25")
+        motions[f"{subject}_S_{seq}"] = np.concatenate([exp, pose], axis=1)
+    (corpus / "LIST.csv").write_text("\n".join(rows) + "\n")
+    out = str(root / "params")
+    prepare([str(corpus / "LIST.csv")], out, PrepareOptions(corpus="table", progress=False))
+    return out, motions, shapes
+
+
+def test_cli_flame_decode_then_fit_recovers_the_parameters(tmp_path):
+    """FLAME parameters → decode --flame → fit --flame: the same representation (exp 50, global +
+    jaw, shape 100: what decode recorded), every subject's shape, the parameters to 1e-5, the
+    residual per frame; through a SYNTHETIC FLAME-format model (kit.flame_model_file)."""
+    model = str(tmp_path / "flame2023.pkl")
+    flame_model_file(model)
+    ds, motions, shapes = _flame_dataset(tmp_path)
+    assert cli("decode", ds, "--flame", model, "-o", str(tmp_path / "dec"), "--quiet").returncode == 0
+    decoded = PreparedDataset(str(tmp_path / "dec"))
+    assert decoded.manifest.derivation.options == {"source_representation": PreparedDataset(ds).manifest.motion
+                                                   .to_json()}
+    r = cli("fit", str(tmp_path / "dec"), "--flame", model, "-o", str(tmp_path / "fit"), "--json", "-j", "2")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    source = PreparedDataset(ds).manifest.motion
+    assert doc["representation"] == source.to_json() and source.describe() == (
+        "parameters: FLAME 2023, exp 50, pose global+jaw (56 numbers), shape 100")
+    assert doc["frames"] == 16 and doc["residual"]["max"] < 1e-6
+    fitted = PreparedDataset(str(tmp_path / "fit"))
+    derivation = fitted.manifest.derivation
+    assert derivation.operation == "fit" and derivation.source_manifest_sha256 == decoded.manifest.manifest_sha256
+    assert derivation.options == {"exp": 50, "pose_joints": ["global", "jaw"], "shape": 100, "version": "2023"}
+    for subject, shape in shapes.items():
+        np.testing.assert_allclose(fitted.shape(subject), shape, rtol=0, atol=1e-5)
+    for key, params in motions.items():
+        np.testing.assert_allclose(fitted[key].motion, params, rtol=0, atol=1e-5)
+        assert len(derivation.residual[key]) == len(params) and max(derivation.residual[key]) < 1e-6
+    assert cli("validate", str(tmp_path / "fit")).returncode == 0
+    # given options over the recorded ones: expression only, the mean head, recorded as FLAME 2020
+    r = cli("fit", str(tmp_path / "dec"), "--flame", model, "-o", str(tmp_path / "fit2"), "--json", "--exp", "10",
+            "--pose-joints", "none", "--shape", "0", "--flame-version", "2020")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["representation"]["channels"] == [f"exp_{i:03d}" for i in range(10)]
+    assert doc["representation"]["version"] == "2020" and doc["residual"]["max"] > 1e-3  # a poorer fit, reported
+
+
+def test_cli_flame_fit_refuses_another_topology(tmp_path):
+    import pickle
+
+    model = str(tmp_path / "flame2023.pkl")
+    arrays = flame_model_file(model)
+    ds, _, _ = _flame_dataset(tmp_path)
+    other = str(tmp_path / "other.pkl")  # the same model, other triangles: decodes to another topology
+    with open(other, "wb") as f:
+        pickle.dump(dict(arrays, f=arrays["f"][:, [0, 2, 1]][1:]), f, protocol=2)
+    assert cli("decode", ds, "--flame", other, "-o", str(tmp_path / "dec"), "--quiet").returncode == 0
+    r = cli("fit", str(tmp_path / "dec"), "--flame", model, "-o", str(tmp_path / "fit"))
+    assert r.returncode == 2
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {model}: another topology of 5023 vertices: its triangles "
+                                  f"are not those of {tmp_path / 'dec'}")
+    weights, _ = _weights_dataset(tmp_path)
+    rig = str(tmp_path / "bs_skin.npz")
+    _rig_npz(rig, DS_NAMES)
+    assert cli("decode", weights, "--rig", rig, "-o", str(tmp_path / "dec40"), "--quiet").returncode == 0
+    r = cli("fit", str(tmp_path / "dec40"), "--flame", model, "-o", str(tmp_path / "fit"))
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {model}: FLAME's topology has 5023 vertices; the frames of "
+                                  f"{tmp_path / 'dec40'} have 40")
+    r = cli("fit", str(tmp_path / "dec"), "--flame", model, "-o", str(tmp_path / "fit"), "--l2", "0.1")
+    assert one_line(r.stderr) == "fxh-data fit: error: --l2: --rig options"
+    r = cli("fit", str(tmp_path / "dec40"), "--rig", rig, "-o", str(tmp_path / "fit"), "--exp", "10")
+    assert one_line(r.stderr) == "fxh-data fit: error: --exp: --flame options"
+    r = cli("fit", str(tmp_path / "dec"), "--flame", model, "-o", str(tmp_path / "fit"), "--pose-joints", "jaw,nose")
+    assert one_line(r.stderr) == ("fxh-data fit: error: argument --pose-joints: 'jaw,nose': expected FLAME joints of "
+                                  "global, neck, jaw, eye_left, eye_right, each once, comma-separated (or none) (see "
+                                  "fxh-data fit --help)")
+    r = cli("fit", ds, "--flame", model, "-o", str(tmp_path / "fit"))
+    assert one_line(r.stderr) == (f"fxh-data fit: error: {ds} holds parameters: FLAME 2023, exp 50, pose global+jaw "
+                                  "(56 numbers), shape 100; fit turns vertices into FLAME parameters")
+    assert not os.path.exists(tmp_path / "fit")
