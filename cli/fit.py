@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
                              "derivation": {k: v for k, v in m.derivation.to_json().items() if k != "residual"}},
                  f"fitted {len(m.samples)} samples ({len(frames)} frames) of {rep.describe()} to {out_rep.describe()} "
                  f"into {args.out}: residual mean {summary.get('mean', 0.0):.3g}, max {summary.get('max', 0.0):.3g} "
-                 f"({'rig' if args.rig else 'model'} units, RMS over the vertices); validated")
+                 f"({'rig units' if args.rig else 'metres'}, RMS over the vertices); validated")
     return 0
 
 
