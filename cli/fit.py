@@ -19,7 +19,7 @@ examples:
 """
 MAX_PENALTY = 1e6  # --l2 / --smooth at most: far past where the fit is all penalty
 NO_JOINTS = "none"  # --pose-joints none: expression only
-FIT_BLAS_THREADS = 1  # OpenBLAS threads during a FLAME fit (fxh_data/blas.py: more only spin)
+FIT_BLAS_THREADS = 1  # OpenBLAS threads during a FLAME fit (threadpoolctl: more only spin on a busy machine)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -141,9 +141,9 @@ class _Fit:
     def limit(self):
         from contextlib import nullcontext
 
-        from fxh_data.blas import blas_threads
+        from threadpoolctl import threadpool_limits
 
-        return nullcontext() if self.blas is None else blas_threads(self.blas)
+        return nullcontext() if self.blas is None else threadpool_limits(self.blas, user_api="blas")
 
 
 def _rig_fit(args: argparse.Namespace, ds) -> _Fit:

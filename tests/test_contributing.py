@@ -169,7 +169,8 @@ def test_the_export_format_recipe(prepared, tmp_path, monkeypatch, capsys):
     assert choices(text) == list(formats.EXPORTS) == ["faceformer", "pc2", "mdd", "obj", "ply", "exr", "usd", "glb",
                                                       "livelink", "csv"]
     assert "livelink Live Link Face CSV of ARKit-52 weights, csv frame centroids" in text
-    assert "pc2, mdd, exr, usd, glb, livelink, csv: the file to write (.pc2, .mdd, .exr, .usd, .glb or .csv appended" in text
+    assert ("pc2, mdd, exr, usd, glb, livelink, csv: the file to write (.pc2, .mdd, .exr, .usd, .glb or .csv "
+            "appended") in text
     assert "pc2/mdd/exr/usd/glb/livelink/csv: replace existing output files" in text
 
     ds = PreparedDataset(prepared)
