@@ -16,6 +16,8 @@ examples:
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
   fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
   fxh-predict runs/fxh long.wav -o out/long.npy --stream --chunk-s 0.5 --lookahead-s 0.5   # as a live stream
+  fxh-predict runs/fxh --export-onnx -o out/model.onnx   # the model as ONNX, its card beside it
+  fxh-predict out/model.onnx speech.wav -o out/speech.npy --subject F2   # the same prediction on onnxruntime
 """
 
 
@@ -27,14 +29,23 @@ def build_parser() -> Parser:
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
                            "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
     p.add_argument("checkpoint", metavar="MODEL",
-                   help="run directory, a checkpoint folder or the .safetensors in one, or the authors' released .pth")
+                   help="run directory, a checkpoint folder or the .safetensors in one, the authors' released .pth, "
+                        "or a .onnx that --export-onnx wrote (its card beside it)")
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
                    help="which checkpoint of a run directory: best (lowest validation loss) or last (the final "
                         "epoch's, the one the authors' code tests); default: best, else last")
-    p.add_argument("audio", metavar="AUDIO", help="the recording: wav or flac, any sample rate, width and channels; "
-                                                  "with --stream also - (the standard input) or a pipe, carrying wav")
+    p.add_argument("audio", metavar="AUDIO", nargs="?",
+                   help="the recording: wav or flac, any sample rate, width and channels; with --stream also - (the "
+                        "standard input) or a pipe, carrying wav (none with --export-onnx)")
     p.add_argument("-o", "--out", required=True, metavar="OUT.npy",
-                   help="the file to write (never the recording; an existing file only with --force)")
+                   help="the file to write (never the recording; an existing file only with --force); with "
+                        "--export-onnx the .onnx")
+    p.add_argument("--export-onnx", action="store_true",
+                   help="instead of predicting, write MODEL as an ONNX graph (the whole predictor: 16 kHz audio in, "
+                        "frames out, dynamic length, this alignment, the conditioning as inputs) to OUT.onnx, with "
+                        "OUT.card.json (its inputs, outputs, training and dataset) and OUT.templates.npz beside it")
+    p.add_argument("--eval", metavar="EVAL.json", dest="evaluation",
+                   help="with --export-onnx: an fxh-eval --json result to put in the model card")
     p.add_argument("--force", action="store_true", help="replace an existing OUT.npy")
     p.add_argument("--subject", help="whose template (default: the first training subject)")
     p.add_argument("--condition", help="training subject whose style conditions the output (default: --subject "
@@ -75,7 +86,39 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
         p.error("--chunk-s and --lookahead-s go with --stream")
-    return run_command("fxh-predict", lambda: _predict(args), prefer="model")
+    if args.export_onnx:
+        used = [o for o, v in (("AUDIO", args.audio), ("--stream", args.stream), ("--frames", args.frames),
+                               ("--subject", args.subject), ("--condition", args.condition),
+                               ("--emotion", args.emotion), ("--intensity", args.intensity)) if v]
+        if used or not args.out.endswith(".onnx"):
+            p.error(f"--export-onnx writes the model to OUT.onnx: {', '.join(used) or args.out} "
+                    f"{'do' if len(used) > 1 else 'does'} not go with it")
+        return run_command("fxh-predict", lambda: _export(args), prefer="onnx")
+    if args.evaluation:
+        p.error("--eval goes with --export-onnx")
+    if args.audio is None:
+        p.error("the following arguments are required: AUDIO")
+    return run_command("fxh-predict", lambda: _predict(args), prefer="onnx" if args.checkpoint.endswith(".onnx")
+                       else "model")
+
+
+def _export(args) -> int:
+    """Export as asked; print what was written."""
+    from fxh_data.io.outdir import check_new_file
+    from fxh_model.checkpoint import read_json
+    from fxh_model.export.card import card_path, templates_path
+    from fxh_model.export.onnx import export_onnx
+
+    for path in (args.out, card_path(args.out), templates_path(args.out)):
+        check_new_file(path, args.force, inputs=(args.checkpoint, args.dataset or "", args.evaluation or ""))
+    evaluation = read_json(args.evaluation, "fxh-eval --json result") if args.evaluation else None
+    r = export_onnx(args.checkpoint, args.out, args.pointer, args.dataset, args.alignment, evaluation)
+    if args.json:
+        print(json.dumps(r, indent=1))
+    else:
+        print(f"exported {r['onnx']} (ONNX opset {r['opset']}, sha256 {r['sha256'][:12]}…); card {r['card']}, "
+              f"templates {r['templates']}")
+    return 0
 
 
 def _predict(args) -> int:

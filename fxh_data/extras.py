@@ -15,6 +15,8 @@ EXTRAS_OF_MODULE: dict[str, tuple[str, ...]] = {
     "imageio_ffmpeg": ("preview",),
     "PIL": ("preview",),
     "numba": ("eval",),
+    "onnx": ("onnx",),
+    "onnxruntime": ("onnx",),
 }
 CPU_TORCH = "pip install torch --index-url https://download.pytorch.org/whl/cpu"
 

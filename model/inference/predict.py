@@ -35,6 +35,7 @@ from fxh_data.io.audio import AudioInfo, open_audio_file
 from fxh_data.io.outdir import check_new_file
 from fxh_data.prepare.normalize import SubjectStats
 from fxh_model.checkpoint import RELEASED_SUFFIXES, CheckpointError, pointers_naming, resolve
+from fxh_model.export.card import ONNX_SUFFIX, templates_path
 from fxh_model.inference.files import STDIN, check_frames_folder, frames_folder, is_pipe, write_frames, write_npy_header
 from fxh_model.inference.stream import Moments, StreamingPredictor
 from fxh_model.modes import FXH, POINTERS, UPSTREAM
@@ -145,6 +146,11 @@ class Checkpoint:
         return {"path": self.path, "released": self.released, "epoch": epoch}
 
 
+def exported(source: str) -> bool:
+    """Whether ``source`` names an exported predictor (a .onnx with its card), not a run of fxh-train."""
+    return source.endswith(ONNX_SUFFIX)
+
+
 def released(source: str) -> bool:
     """Whether ``source`` names the authors' released weights (a .pth), not a run of fxh-train."""
     return source.endswith(RELEASED_SUFFIXES)
@@ -175,9 +181,16 @@ def check_request(source: str, audio_path: str, out: str, force: bool = False, c
     if not (stream and is_pipe(audio_path)) and not os.path.isfile(audio_path):
         hint = "" if stream else "; a pipe or - (the standard input) with --stream"
         raise DatasetError(f"{audio_path}: no such recording (a wav or flac file{hint})")
-    run = "" if released(source) else pick_weights(source, checkpoint)[1]
+    run = "" if released(source) or exported(source) else pick_weights(source, checkpoint)[1]
     recording = "/dev/stdin" if audio_path == STDIN else audio_path
     check_new_file(out, force, inputs=(recording, source, run, dataset or ""))
+
+
+def read_templates(path: str) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """A run's templates.npz (or an export's): subject → (V, 3) float32 normalised template, and the
+    faces (F, 3)."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}, z["faces"]
 
 
 @dataclass
@@ -213,6 +226,8 @@ class Predictor:
         )
         from fxh_model.device import pick_device
 
+        if exported(source):
+            return cls.from_onnx(source, checkpoint, dataset, alignment)
         if released(source):
             if checkpoint:
                 raise UsageError(f"--checkpoint {checkpoint} picks a checkpoint of a run directory; "
@@ -234,10 +249,29 @@ class Predictor:
             check_fits(trained, ds.manifest, source, dataset)
             return cls(model, {s: ds.template(s) for s in ds.subjects}, {s: ds.stats(s) for s in ds.subjects},
                        ds.faces, used)
-        with np.load(os.path.join(run, "templates.npz"), allow_pickle=False) as z:
-            templates = {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}
-            faces = z["faces"]
+        templates, faces = read_templates(os.path.join(run, "templates.npz"))
         stats = {s: SubjectStats.from_json(d) for s, d in config["dataset"]["normalisation"]["subjects"].items()}
+        return cls(model, templates, stats, faces, used)
+
+    @classmethod
+    def from_onnx(cls, source: str, checkpoint: str | None = None, dataset: str | None = None,
+                  alignment: str | None = None, threads: int | None = None) -> Predictor:
+        """An exported predictor (``fxh_model.export.onnx``): ``source`` a .onnx with its card and
+        templates beside it, run on onnxruntime (``threads``: its intra-op threads, None: its default).
+        The card fixes the checkpoint, alignment and templates: the options that pick them are refused."""
+        from fxh_model.inference.onnx import OnnxModel
+
+        given = [name for name, v in (("--checkpoint", checkpoint), ("--dataset", dataset),
+                                      ("--alignment", alignment)) if v]
+        if given:
+            raise UsageError(f"{source} is an exported model: its card fixes the checkpoint, alignment and templates "
+                             f"({', '.join(given)} cannot change them; export again with them)")
+        model = OnnxModel(source, threads)
+        templates, faces = read_templates(templates_path(source))
+        card = model.card
+        stats = {s: SubjectStats.from_json(d) for s, d in card.stats.items()}
+        epoch, was_released = card.weights.get("epoch"), bool(card.weights.get("released"))
+        used = Checkpoint(source, None, (), epoch if isinstance(epoch, int) else None, was_released)
         return cls(model, templates, stats, faces, used)
 
     @property

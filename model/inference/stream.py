@@ -109,7 +109,8 @@ def _check_seconds(name: str, value: float, positive: bool) -> float:
 
 
 class StreamingPredictor:
-    """Drive ``model`` (``fxh_model.checkpoint.load_run``, eval mode) with audio as it arrives.
+    """Drive ``model`` (``fxh_model.checkpoint.load_run``, eval mode; or its export run on onnxruntime,
+    ``fxh_model.inference.onnx.OnnxModel``) with audio as it arrives.
     ``template``, ``stats``, ``condition``, ``emotion``, ``intensity``: as ``predict_file``;
     ``chunk_s``, ``lookahead_s``, ``context_s``: seconds (module docstring); ``moments``: fixed
     audio moments (``Moments.of`` the whole recording, as offline), or None for running ones.
@@ -124,6 +125,7 @@ class StreamingPredictor:
                  context_s: float = CONTEXT_S, moments: Moments | None = None) -> None:
         import torch
 
+        from fxh_model.inference.onnx import OnnxModel
         from fxh_model.modes import FXH
         from fxh_model.network.facexhubert import emotion_input, one_hot
 
@@ -143,10 +145,12 @@ class StreamingPredictor:
         # the seconds as used: whole frames (a chunk at least one)
         self.chunk_s, self.lookahead_s, self.context_s = (n / fps for n in (self.chunk, self.lookahead, self.context))
         self.pad_to_frames = model.cfg.alignment == FXH
-        self.device = device = next(model.parameters()).device
-        self.cond = one_hot(condition, len(model.cfg.subjects)).to(device)
-        self.emo = emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity).to(device)
-        self.tmpl = torch.from_numpy(np.asarray(template, np.float32))[None].to(device)
+        conditioning = (one_hot(condition, len(model.cfg.subjects)),
+                        emotion_input(model.cfg.emotions, model.cfg.intensities, emotion, intensity),
+                        torch.from_numpy(np.asarray(template, np.float32))[None])
+        self.onnx = isinstance(model, OnnxModel)  # its inputs are numpy's
+        self.device = None if self.onnx else next(model.parameters()).device
+        self.cond, self.emo, self.tmpl = (t.numpy() if self.onnx else t.to(self.device) for t in conditioning)
         self.n_vertices = self.tmpl.shape[1]
         self.fixed = moments is not None
         self.moments = moments if moments is not None else Moments()
@@ -242,13 +246,20 @@ class StreamingPredictor:
         if not self.fixed and end > self._counted:
             self.moments.add(self._buf[self._counted - self._base:end - self._base])
             self._counted = end
-        seg = self.moments.standardise(self._buf[int(round(lo * self.spf)) - self._base:end - self._base])
-        with torch.no_grad():
-            feats = self.model.features(torch.from_numpy(seg)[None].to(self.device), hi - lo)[:, start - lo:stop - lo]
-            verts, self._state = self.model.decode(feats, self.cond, self.emo, self.tmpl, self._state)
+        view = self._buf[int(round(lo * self.spf)) - self._base:end - self._base]
+        if self.onnx:  # the same pass as one graph, standardisation included
+            verts, self._state = self.model.run_group(view, (self.moments.mean, self.moments.var), hi - lo,
+                                                      start - lo, stop - start, self.cond, self.emo, self.tmpl,
+                                                      self._state)
+        else:
+            with torch.no_grad():
+                feats = self.model.features(torch.from_numpy(self.moments.standardise(view))[None].to(self.device),
+                                            hi - lo)[:, start - lo:stop - lo]
+                verts, self._state = self.model.decode(feats, self.cond, self.emo, self.tmpl, self._state)
+            verts = verts.cpu().numpy()
         self.emitted = stop
         self._drop_before(int(round(max(0, stop - self.context) * self.spf)))
-        return denormalise(verts[0].cpu().numpy(), self.stats).astype(np.float32)
+        return denormalise(verts[0], self.stats).astype(np.float32)
 
     def _drop_before(self, index: int) -> None:
         """Forget the samples before absolute ``index`` (no view needs them any more)."""
