@@ -11,7 +11,8 @@ The recording: the speech fixture looped to ``--seconds``, at 16 kHz, fed to the
 
 Per backend and chunk/look-ahead/context setting: the compute per encoder pass (the wall time of each
 ``feed`` that emits frames: mean, median, 95th percentile, max), the real-time factor (all compute /
-audio seconds), the latency bound (chunk + look-ahead), the first frame (seconds from the stream's
+audio seconds; and the CPU time of all threads per audio second, which a busy machine inflates less
+than the wall time), the latency bound (chunk + look-ahead), the first frame (seconds from the stream's
 start until the first frame is out) and the worst latency (the most any frame waits after its own audio
 has arrived: the bound plus compute, with each pass run once its audio has arrived in real time and the
 previous pass is done, so a pass slower than a chunk delays the next), and the deviation from offline
@@ -21,7 +22,7 @@ with the running audio moments and, to separate the causes, with the whole recor
 the float ONNX model's stream of the same setting. For scale: the deviation between offline's 20 s
 windows and one pass over the whole recording.
 
-    python benchmarks/bench_stream.py [--seconds 60] [--threads 2] [--settings 1.0:0.5:2.0,0.2:0.2:1.0]
+    python benchmarks/bench_stream.py [--seconds 30] [--threads 2] [--settings 1.0:0.5:2.0,0.2:0.2:1.0]
         [--backends torch,onnx] [--optimization disable,basic,extended,all] [--int8 MatMul+Gemm | '']
 """
 
@@ -70,7 +71,7 @@ def stream(m, samples, template, piece, chunk_s, lookahead_s, context_s, moments
     previous pass is done (the measured compute times, queued)."""
     p = StreamingPredictor(m, template, MM, 0, 0, chunk_s=chunk_s, lookahead_s=lookahead_s, context_s=context_s,
                            moments=moments)
-    passes, worst, total, at = [], 0.0, 0.0, 0
+    passes, worst, total, at, cpu = [], 0.0, 0.0, 0, time.process_time()
     other = [0.0, 0.0]
     free, first, latest = 0.0, None, 0.0  # when the previous pass is done; the first frame out; the worst latency
 
@@ -107,7 +108,8 @@ def stream(m, samples, template, piece, chunk_s, lookahead_s, context_s, moments
     if at != len(reference):
         raise RuntimeError(f"streamed {at} frames, offline {len(reference)}")
     return {"passes": np.array(passes), "max": worst, "mean": total / reference.size, "latency": p.latency_s,
-            "first": first, "worst": latest, "other": (other[0], other[1] / reference.size)}
+            "first": first, "worst": latest, "other": (other[0], other[1] / reference.size),
+            "cpu": time.process_time() - cpu}
 
 
 def backends(m, args, tmp) -> list[tuple[str, object]]:
@@ -141,7 +143,7 @@ def backends(m, args, tmp) -> list[tuple[str, object]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="recording length (the fixture looped)")
+    ap.add_argument("--seconds", type=float, default=30.0, help="recording length (the fixture looped)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads and onnxruntime intra-op threads")
     ap.add_argument("--settings", default="1.0:0.5:2.0,0.5:0.3:1.0,0.2:0.2:1.0,0.12:0.12:0.5",
                     help="comma-separated chunk_s:lookahead_s:context_s")
@@ -191,10 +193,10 @@ def main() -> None:
         float_onnx = np.lib.format.open_memmap(os.path.join(tmp, "float.npy"), "w+", np.float32, reference.shape) \
             if any(name.startswith("onnx int8") for name, _ in runs) else None
         print("| backend | chunk s | look-ahead s | context s | passes | per pass mean / median / p95 / max s "
-              "| real-time factor | latency bound s | first frame s | worst latency s "
+              "| real-time factor | CPU s / audio s | latency bound s | first frame s | worst latency s "
               "| running moments: max / mean abs mm (mean / RMS) | offline moments: max / mean abs mm "
               "| int8 against float: max / mean abs mm |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         settings = args.settings.split(",")
         for setting in settings:
             chunk_s, lookahead_s, context_s = (float(x) for x in setting.split(":"))
@@ -207,8 +209,9 @@ def main() -> None:
                 p = r["passes"]
                 cells = [name, f"{chunk_s:g}", f"{lookahead_s:g}", f"{context_s:g}", str(len(p)),
                          f"{p.mean():.3f} / {np.median(p):.3f} / {np.percentile(p, 95):.3f} / {p.max():.3f}",
-                         f"{p.sum() / args.seconds:.2f}", f"{r['latency']:.2f}", f"{r['first']:.2f}",
-                         f"{r['worst']:.2f}", f"{r['max']:.4f} / {r['mean']:.5f} ({r['mean'] / rms:.2%})"]
+                         f"{p.sum() / args.seconds:.2f}", f"{r['cpu'] / args.seconds:.2f}", f"{r['latency']:.2f}",
+                         f"{r['first']:.2f}", f"{r['worst']:.2f}",
+                         f"{r['max']:.4f} / {r['mean']:.5f} ({r['mean'] / rms:.2%})"]
                 if b or args.fixed == "none" or args.fixed == "first" and setting != settings[0]:
                     cells.append("—")
                 else:

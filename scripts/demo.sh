@@ -2,8 +2,9 @@
 # The main job on the embedded default, end to end: a SYNTHETIC BIWI-format corpus made on the
 # spot (real BIWI topology, real speech, generated motion) → prepare → validate → inspect →
 # a short training run of the reference model (tiny random encoder: no download) → evaluation
-# → a prediction driven by the real speech recording shipped in the package → a test sequence
-# exported to the trainers' layout, predicted from its audio, and rendered beside its ground truth.
+# → a prediction driven by the real speech recording shipped in the package → the model exported to
+# ONNX with its model card, and the same prediction on onnxruntime → a test sequence exported to the
+# trainers' layout, predicted from its audio, and rendered beside its ground truth.
 # Usage: bash scripts/demo.sh [OUT_DIR]   (default: ./demo)
 OUT="$(realpath -m "${1:-demo}")"
 source "$(dirname "$0")/env.sh" demo
@@ -24,7 +25,9 @@ fxh-train "$OUT/prepared" -o "$OUT/run" --encoder tiny --freeze conv --lr 1e-3 -
 fxh-eval "$OUT/run" "$OUT/prepared" --split test
 SPEECH="$(python -c 'from fxh_data.assets import SPEECH_WAV; print(SPEECH_WAV)')"
 fxh-predict "$OUT/run" "$SPEECH" -o "$OUT/predicted/speech.npy" --subject F2 --emotion expressive
+fxh-predict "$OUT/run" --export-onnx -o "$OUT/onnx/model.onnx"  # + model.card.json, model.templates.npz
+fxh-predict "$OUT/onnx/model.onnx" "$SPEECH" -o "$OUT/predicted/speech.onnx.npy" --subject F2 --emotion expressive
 fxh-data export "$OUT/prepared" -o "$OUT/faceformer" --audio aligned --quiet  # the frames' span: a prediction frame for frame with the scan
 fxh-predict "$OUT/run" "$OUT/faceformer/wav/F2_79.wav" -o "$OUT/predicted/F2_79.npy" --subject F2 --emotion expressive
 fxh-data preview "$OUT/prepared" --key F2_79 --npy "$OUT/predicted/F2_79.npy" -o "$OUT/preview/F2_79.mp4" --quiet
-echo "loss curve: $OUT/run/loss.png; predictions: $OUT/predicted/ (raw units); preview: $OUT/preview/F2_79.mp4 and .png"
+echo "loss curve: $OUT/run/loss.png; predictions: $OUT/predicted/ (raw units); ONNX: $OUT/onnx/; preview: $OUT/preview/F2_79.mp4 and .png"

@@ -29,7 +29,7 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   if [ "$EXTRAS" = "test" ]; then
     pip_quiet -e ".[test,torch,model,eval,preview]"
   else
-    pip_quiet -e ".[model,eval,preview]"
+    pip_quiet -e ".[model,eval,preview,onnx]"
   fi
   "$PY" -c "import fxh_data, fxh_cli, fxh_schemas"  # fail here, not later, if the install did not work
   touch "$STAMP"

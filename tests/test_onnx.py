@@ -86,15 +86,33 @@ def test_the_graph_is_the_torch_pass_at_every_length(alignment, tmp_path):
     assert max(o.version for o in graph.opset_import if o.domain in ("", "ai.onnx")) == OPSET
 
 
-@pytest.mark.slow  # about 2 minutes on 2 busy cores: exporting and running hubert-base's 95 M parameters
-def test_the_graph_is_the_torch_pass_with_hubert_base(tmp_path):
+@pytest.mark.slow  # minutes on 2 busy cores: exporting and running hubert-base's 95 M parameters
+def test_a_released_pth_of_hubert_base_exports_and_runs_as_itself(prepared, recording, tmp_path, capsys):
+    """The authors' layout (hubert-base, random weights, BIWI's 14 subjects, the upstream alignment) →
+    fxh-predict --export-onnx --dataset → fxh-predict on the .onnx, offline and streaming, against the .pth."""
+    from kit import legacy_state
+
+    from fxh_data.corpora.biwi import SUBJECTS
+
     torch.manual_seed(0)
-    model = FaceXHuBERT(ModelConfig(n_vertices=V, subjects=["A", "B"]), pretrained=False)  # random weights
-    torch.nn.init.normal_(model.fc.weight, std=0.05)
-    model.eval()
-    path = str(tmp_path / "base.onnx")
-    write_graph(model, path)
-    assert graph_deviation(model, path, ((75, 640 * 75, 0, 75), (50, 640 * 50 + 300, 10, 25))) <= TOLERANCE
+    model = FaceXHuBERT(ModelConfig(23370, list(SUBJECTS), alignment="upstream"), pretrained=False).eval()
+    torch.nn.init.normal_(model.fc.weight, std=0.01)  # the output sees the encoder and the decoder
+    pth = tmp_path / "FaceXHuBERT.pth"
+    torch.save(legacy_state(model), pth)
+    onnx_path = str(tmp_path / "released.onnx")
+    assert predict_main([str(pth), "--export-onnx", "-o", onnx_path, "--dataset", prepared, "--quiet"]) == 0
+    card = read_card(onnx_path)
+    assert (card.alignment, card.training, card.weights["released"], len(card.subjects)) == ("upstream", None, True, 14)
+    assert card.manifest_sha256 == PreparedDataset(prepared).manifest.manifest_sha256
+    for stream in ([], ["--stream", "--chunk-s", "0.4", "--lookahead-s", "0.2"]):
+        out = {}
+        for name, source, extra in (("pth", str(pth), ["--dataset", prepared]), ("onnx", onnx_path, [])):
+            out[name] = str(tmp_path / f"{name}{len(stream)}.npy")
+            assert predict_main([source, recording, "-o", out[name], "--subject", "F3", "--quiet", *extra,
+                                 *stream]) == 0
+        a, b = np.load(out["onnx"]), np.load(out["pth"])
+        assert a.shape == b.shape == (42, 23370, 3) and np.abs(b - b[0]).max() > 0.01
+        np.testing.assert_allclose(a, b, **RAW)
 
 
 @pytest.fixture(scope="module")
