@@ -145,7 +145,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="recording length (the fixture looped)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads and onnxruntime intra-op threads")
-    ap.add_argument("--settings", default="1.0:0.5:2.0,0.5:0.3:1.0,0.2:0.2:1.0,0.12:0.12:0.5",
+    ap.add_argument("--settings", default="1.0:0.5:2.0,0.5:0.3:1.0,0.2:0.2:1.0,0.2:0.1:0.5,0.12:0.12:0.5",
                     help="comma-separated chunk_s:lookahead_s:context_s")
     ap.add_argument("--backends", default="torch,onnx", help="comma-separated: torch, onnx")
     ap.add_argument("--optimization", default="all",

@@ -223,12 +223,14 @@ def card_edit(**changes):
     (lambda f: (f / "fxh.card.json").unlink(),
      "{onnx_path}: no model card beside it (fxh.card.json, written by fxh-predict --export-onnx)"),
     (lambda f: (f / "fxh.templates.npz").unlink(), "fxh.templates.npz: unreadable"),
+    (lambda f: ((f / "fxh.templates.npz").unlink(), os.mkfifo(f / "fxh.templates.npz")),
+     "fxh.templates.npz: unreadable"),  # never opened for reading: no hang
     (card_edit(extra=1), "{card}: unknown field 'extra'"),
     (card_edit(alignment="sideways"), "{card}: field 'alignment' is 'sideways', expected one of fxh, upstream"),
     (card_edit(subjects=None), "{card}: field 'subjects' is missing"),
     (card_edit(onnx_file="../fxh.onnx"), "{card}: '../fxh.onnx' is not a file name beside the card"),
     (lambda f: (f / "fxh.card.json").write_bytes(b"\xff{"), "{card}: unreadable model card"),
-], ids=["onnx-changed", "no-card", "no-templates", "unknown-field", "bad-alignment", "missing-field",
+], ids=["onnx-changed", "no-card", "no-templates", "templates-fifo", "unknown-field", "bad-alignment", "missing-field",
         "path-in-card", "not-json"])
 def test_a_card_or_file_not_as_exported_is_one_line(exported, recording, tmp_path, capsys, what, line):
     onnx_path = damaged(exported, tmp_path, what)
