@@ -104,11 +104,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def _export(args) -> int:
     """Export as asked; print what was written."""
+    from fxh_data.errors import UsageError
     from fxh_data.io.outdir import check_new_file
     from fxh_model.checkpoint import read_json
-    from fxh_model.export.card import card_path, templates_path
+    from fxh_model.export.card import ONNX_SUFFIX, card_path, templates_path
     from fxh_model.export.onnx import export_onnx
 
+    if args.checkpoint.endswith(ONNX_SUFFIX):
+        raise UsageError(f"{args.checkpoint} is exported already: --export-onnx takes a run or a released .pth")
     for path in (args.out, card_path(args.out), templates_path(args.out)):
         check_new_file(path, args.force, inputs=(args.checkpoint, args.dataset or "", args.evaluation or ""))
     evaluation = read_json(args.evaluation, "fxh-eval --json result") if args.evaluation else None

@@ -229,9 +229,11 @@ def card_edit(**changes):
     (card_edit(alignment="sideways"), "{card}: field 'alignment' is 'sideways', expected one of fxh, upstream"),
     (card_edit(subjects=None), "{card}: field 'subjects' is missing"),
     (card_edit(onnx_file="../fxh.onnx"), "{card}: '../fxh.onnx' is not a file name beside the card"),
+    (card_edit(architecture={"gru_layers": "2"}),
+     "{card}: architecture field 'gru_layers' is '2', expected a positive integer"),
     (lambda f: (f / "fxh.card.json").write_bytes(b"\xff{"), "{card}: unreadable model card"),
 ], ids=["onnx-changed", "no-card", "no-templates", "templates-fifo", "unknown-field", "bad-alignment", "missing-field",
-        "path-in-card", "not-json"])
+        "path-in-card", "bad-architecture", "not-json"])
 def test_a_card_or_file_not_as_exported_is_one_line(exported, recording, tmp_path, capsys, what, line):
     onnx_path = damaged(exported, tmp_path, what)
     card = str(tmp_path / "fxh.card.json")
@@ -260,6 +262,9 @@ def test_export_options_are_refused_in_one_line(run, exported, recording, tmp_pa
     assert one_line(capsys.readouterr().err).endswith(
         f"{exported['fxh']} is an exported model: its card fixes the checkpoint, alignment and templates "
         "(--alignment cannot change them; export again with them)")
+    assert predict_main([exported["fxh"], "--export-onnx", "-o", out]) == 2
+    assert one_line(capsys.readouterr().err).endswith(
+        f"{exported['fxh']} is exported already: --export-onnx takes a run or a released .pth")
     assert predict_main([run, "--export-onnx", "-o", exported["fxh"]]) == 2  # exists: only with --force
     assert "--force" in one_line(capsys.readouterr().err)
     assert not os.path.exists(out) and not os.path.exists(tmp_path / "s.npy")

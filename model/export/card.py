@@ -93,6 +93,10 @@ class ModelCard(Record, what="model card"):
                 raise DatasetError(f"{what}: {name!r} is not a file name beside the card")
         if not self.subjects or not self.emotions:
             raise DatasetError(f"{what}: no subjects or no emotions: nothing to condition on")
+        for name in ("gru_layers", "gru_hidden"):
+            value = self.architecture.get(name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise DatasetError(f"{what}: architecture field {name!r} is {value!r}, expected a positive integer")
         if not self.stats:
             raise DatasetError(f"{what}: no subject's normalisation statistics: no template to map the output to")
 

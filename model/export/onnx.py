@@ -13,8 +13,8 @@ over a whole recording is ``skip`` 0, ``emit`` = ``frames``, zero state. The car
 
 Exported by torch.onnx's TorchScript exporter (``dynamo=False``) at opset ``OPSET``: it traces
 the size arithmetic into the graph (Shape, Gather, Range ops), so the length of the audio and the
-frame count stay inputs; torch.export's exporter needs onnxscript, and turns the shape-dependent
-branches of transformers' attention into guards. Output fps must divide 50 (BIWI's 25 fps does):
+frame count stay inputs (tests/test_onnx.py runs lengths other than the traced one); torch.export's
+exporter (``dynamo=True``) needs onnxscript, which fxh does not install. Output fps must divide 50 (BIWI's 25 fps does):
 the non-integer ratio's interpolation (VOCASET's 30 fps) is not exported.
 """
 
