@@ -17,6 +17,8 @@ EXTRAS_OF_MODULE: dict[str, tuple[str, ...]] = {
     "PIL": ("preview",),
     "numba": ("eval",),
     "av": ("livelink",),
+    "onnx": ("onnx",),
+    "onnxruntime": ("onnx",),
 }
 CPU_TORCH = "pip install torch --index-url https://download.pytorch.org/whl/cpu"
 
