@@ -291,3 +291,30 @@ def test_a_vertex_run_records_what_it_did_before(prepared, tmp_path):
     assert "motion" not in config["model"] and "representation" not in config["dataset"]
     assert open(os.path.join(run, "metrics.csv")).readline().strip() == "epoch,train_loss,val_loss,seconds,lr"
     assert "val_mae" not in json.loads(open(os.path.join(run, "metrics.jsonl")).readline())
+
+
+def test_flame_parameters_train_predict_and_score_per_parameter(tmp_path, capsys):
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    lines = ["subject,sequence,motion,kind,flame_version,audio,fps,split"]
+    for i, (seq, split) in enumerate((("a", "train"), ("b", "val"), ("c", "test"))):
+        rng = np.random.default_rng(i)
+        np.savez(corpus / f"{seq}.npz", exp=rng.normal(0, 1, (20, 10)).astype(np.float32),
+                 pose=rng.normal(0, 0.1, (20, 6)).astype(np.float32))
+        (corpus / f"{seq}.wav").write_bytes(wav_bytes(noise_audio(20 / FPS, 16000, seed=i), 16000))
+        lines.append(f"S1,{seq},{seq}.npz,flame,2023,{seq}.wav,{FPS},{split}")
+    (corpus / "LIST.csv").write_text("\n".join(lines) + "\n")
+    ds, run, out = str(tmp_path / "ds"), str(tmp_path / "run"), str(tmp_path / "p.npy")
+    prepare([str(corpus / "LIST.csv")], ds, PrepareOptions(corpus="table", progress=False))
+    assert train_main([ds, "-o", run, *TINY, "--epochs", "1"]) == 0
+    assert tuple(load_checkpoint(run)[0]["fc.weight"].shape) == (16, 16)  # exp 10, global and jaw 3 each
+    assert predict_main([run, SPEECH_WAV, "-o", out, "--quiet", "--device", "cpu"]) == 0
+    names = (*(f"exp_{i:03d}" for i in range(10)), "global_rx", "global_ry", "global_rz", "jaw_rx", "jaw_ry", "jaw_rz")
+    assert np.load(out).shape[1] == 16 and read_channels(out) == names
+    capsys.readouterr()
+    assert eval_main([run, ds, "--split", "test", "--json", "--quiet", "--device", "cpu"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["motion"] == "parameters: FLAME 2023, exp 10, pose global+jaw (16 numbers), shape 0"
+    assert list(r["per_channel"]["model"]) == list(read_channels(out))
+    assert eval_main([run, ds, "--rig", _rig_file(str(tmp_path / "rig.npz")), "--quiet"]) == 2
+    assert "--rig decodes blendshape weights; this dataset holds parameters: FLAME 2023" in capsys.readouterr().err
