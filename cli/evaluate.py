@@ -172,7 +172,8 @@ def _source(r: dict) -> str:
         c = r["checkpoint"]
         named = "; " + " and ".join(c["pointers"]) if c["pointers"] else ""
         return f"checkpoint {c['path']} (epoch {c['epoch']}{named})"
-    return "predictions: " + ", ".join(f"{n} ({f['path']}, {f['units']} units)" for n, f in r["predictions"].items())
+    return "predictions: " + ", ".join(f"{n} ({f['path']}" + ("" if "channels" in r else f", {f['units']} units") + ")"
+                                       for n, f in r["predictions"].items())
 
 
 def _channel_table(r: dict) -> str:
@@ -192,10 +193,11 @@ def _channel_table(r: dict) -> str:
              f"{'':<{width}}" + "".join(f"{k.upper():>12}" for k in cols)]
     lines += [f"{name:<{width}}" + "".join(f"{res[k]:>12.4g}" for k in cols) for name, res in r["results"].items()]
     names = max(12, *(len(c) + 2 for c in r["channels"]))
-    lines.append(f"{'per channel':<{names}}" + "".join(f"{m[:10] + ' ' + k.upper():>16}" for m in methods
+    column = max(12, *(len(m) + 6 for m in methods))
+    lines.append(f"{'per channel':<{names}}" + "".join(f"{m + ' ' + k.upper():>{column}}" for m in methods
                                                        for k in ("mae", "rms")))
-    lines += [f"{c:<{names}}" + "".join(f"{r['per_channel'][m][c][k]:>16.4g}" for m in methods for k in ("mae", "rms"))
-              for c in r["channels"]]
+    lines += [f"{c:<{names}}" + "".join(f"{r['per_channel'][m][c][k]:>{column}.4g}" for m in methods
+                                        for k in ("mae", "rms")) for c in r["channels"]]
     return "\n".join(lines)
 
 
