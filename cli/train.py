@@ -130,7 +130,10 @@ def _rig(args: argparse.Namespace) -> tuple:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.regions is not None and args.rig is None:
+        p.error("--regions goes with --rig: the lists index the rig's topology")
     if args.timeout is not None:  # for the URL's download (fxh_data.dataset.remote), as its environment variable would
         from fxh_data.dataset.remote import TIMEOUT_ENV
 

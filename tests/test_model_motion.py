@@ -227,7 +227,7 @@ def test_eval_scores_each_channel_as_numpy_does_and_by_name(weights_dataset, tmp
     table = capsys.readouterr().out.splitlines()
     assert table[2].split() == ["MAE", "RMSE"] and table[3].split()[0] == "mine"
     assert table[6].split() == ["per", "channel", "mine", "MAE", "mine", "RMS", "template", "MAE", "template", "RMS",
-                                "mean_offse", "MAE", "mean_offse", "RMS"]
+                                "mean_offset", "MAE", "mean_offset", "RMS"]
     assert table[7].split()[:3] == ["EyeBlinkLeft", f"{mae[0]:.4g}", f"{rms[0]:.4g}"] and len(table) == 7 + 52
 
 
@@ -279,6 +279,9 @@ def test_training_with_a_rig_reports_the_validation_vertex_error(weights_dataset
     assert ", val MVE through the rig " in capsys.readouterr().out
     row = json.loads(open(os.path.join(run, "metrics.jsonl")).readline())
     assert row["val_mve"] > 0 and "val_lve" not in row
+    with pytest.raises(SystemExit) as exited:
+        train_main([weights_dataset, "-o", str(tmp_path / "r2"), *TINY, "--regions", str(tmp_path)])
+    assert exited.value.code == 2 and "--regions goes with --rig" in capsys.readouterr().err
 
 
 def test_a_vertex_run_records_what_it_did_before(prepared, tmp_path):
