@@ -280,9 +280,12 @@ def test_predictions_that_do_not_fit_are_refused_in_one_line(prepared, tmp_path,
     r = json.loads(capsys.readouterr().out)
     assert r["results"]["p"]["mve"] == 0 and r["predictions"]["p"]["cropped"] == 1
     assert r["predictions"]["p"]["ignored"] == ["F1_01"]
-    # wrong use of the flags: one line, exit 2
-    for argv, words in ((["--predictions", str(folder), prepared], "--units"),
-                        ([str(folder), prepared, "--units", "raw"], "--predictions"),
+    # wrong use of the flags: one line, exit 2 (--units is known to be needed once the dataset is open: a
+    # dataset of weights or parameters takes none)
+    assert eval_main(["--predictions", str(folder), prepared]) == 2
+    assert one_line(capsys.readouterr().err) == ("fxh-eval: error: --predictions of vertices takes --units "
+                                                 "raw|normalised (the predictions' units)")
+    for argv, words in (([str(folder), prepared, "--units", "raw"], "--predictions"),
                         (["--predictions", str(folder), prepared, "--units", "raw", "--checkpoint", "last"],
                          "--checkpoint")):
         with pytest.raises(SystemExit) as e:
