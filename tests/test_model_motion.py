@@ -191,6 +191,25 @@ def test_predict_writes_weights_with_their_names_offline_and_streamed(weights_da
     assert f"{channels_file(out)}: exists; fxh does not overwrite files unless --force" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("stream", [[], ["--stream"]], ids=["offline", "stream"])
+def test_a_weights_run_exported_to_onnx_predicts_its_named_weights(weights_run, tmp_path, capsys, stream):
+    pytest.importorskip("onnxruntime")
+    onnx = str(tmp_path / "arkit.onnx")
+    assert predict_main([weights_run, "--export-onnx", "-o", onnx, "--quiet"]) == 0
+    capsys.readouterr()
+    card = json.load(open(str(tmp_path / "arkit.card.json")))
+    assert card["motion"] == read_run_config(weights_run)["model"]["motion"]
+    assert [o["shape"] for o in card["outputs"] if o["name"] == "vertices"] == [["1", "emit", "52"]]
+    out = {}
+    for name, model in (("torch", weights_run), ("onnx", onnx)):
+        out[name] = str(tmp_path / name / "s.npy")
+        assert predict_main([model, SPEECH_WAV, "-o", out[name], "--device", "cpu", "--quiet", *stream]) == 0
+    a, b = np.load(out["onnx"]), np.load(out["torch"])
+    assert a.shape == b.shape and a.shape[1] == 52
+    assert np.abs(a - b).max() <= 1e-5  # the weights' own units: no denormalisation to magnify the float error
+    assert read_channels(out["onnx"]) == read_channels(out["torch"]) == ARKIT52
+
+
 def _split_predictions(ds: PreparedDataset, folder, split: str, seed: int, order=None) -> dict[str, np.ndarray]:
     """A folder of random (T, 52) predictions of the split's samples, fxh-named, each with its
     sidecar; ``order``: the columns (and names) permuted so. Returns key → the weights in ARKit order."""

@@ -97,7 +97,7 @@ class ModelCard(Record, what="model card"):
             value = self.architecture.get(name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise DatasetError(f"{what}: architecture field {name!r} is {value!r}, expected a positive integer")
-        if not self.stats:
+        if not self.stats and self.motion.is_vertices:  # a channel model predicts its motion itself
             raise DatasetError(f"{what}: no subject's normalisation statistics: no template to map the output to")
 
 

@@ -40,7 +40,12 @@ OPSET = 17  # LayerNormalization's opset (the transformer's layer norms as one o
 INPUTS = ("audio", "moments", "frames", "skip", "emit", "subject", "emotion", "template", "state")
 OUTPUTS = ("vertices", "state_out")
 # ModelConfig fields the card writes at its top level (the rest is its "architecture")
-CARD_FIELDS = {"n_vertices", "subjects", "emotions", "intensities", "alignment", "output_fps"}
+CARD_FIELDS = {"n_vertices", "subjects", "emotions", "intensities", "alignment", "output_fps", "motion"}
+
+
+def frame_dims(cfg) -> tuple[int, ...]:
+    """One output frame's shape: (V, 3) for a vertex model, (C,) for a weights or parameters model."""
+    return (cfg.n_vertices, 3) if cfg.motion is None else (cfg.width,)
 
 
 class OnnxGraph(nn.Module):
@@ -93,7 +98,7 @@ def tensor_specs(model: FaceXHuBERT) -> tuple[tuple[TensorSpec, ...], tuple[Tens
     cfg = model.cfg
     n_emotion = len(cfg.emotions) + len(cfg.intensities)
     gru = (str(cfg.gru_layers), "1", str(cfg.gru_hidden))
-    fxh = cfg.alignment == FXH
+    fxh, vertices = cfg.alignment == FXH, cfg.motion is None
     least = CONV_FIELD + CONV_STRIDE * (int(model.ratio) - 1)
     view = ("the encoder's view: from its first frame, at least the frames' own floor(frames·16000/fps) samples "
             "(fewer are zero-padded; more are right context)" if fxh else
@@ -118,15 +123,17 @@ def tensor_specs(model: FaceXHuBERT) -> tuple[tuple[TensorSpec, ...], tuple[Tens
         TensorSpec(name="emotion", dtype="float32", shape=("1", str(n_emotion)), unit="one-hot",
                    description="the emotion's one-hot in the card's emotions order, then its intensity's in the "
                                "card's intensities order (zeros where the data has none)"),
-        TensorSpec(name="template", dtype="float32", shape=("1", str(cfg.n_vertices), "3"),
-                   unit="normalised (the card's stats map to raw units)",
-                   description="the subject's neutral face (templates file: '<subject>.normalised')"),
+        TensorSpec(name="template", dtype="float32", shape=("1", *map(str, frame_dims(cfg))),
+                   unit="normalised (the card's stats map to raw units)" if vertices else "the channels' own units",
+                   description="the subject's neutral face (templates file: '<subject>.normalised')" if vertices
+                   else "zeros: a channel model predicts the motion itself"),
         TensorSpec(name="state", dtype="float32", shape=gru, unit="GRU hidden state",
                    description="zeros at a recording's start; the previous pass's state_out after"),
     )
     outputs = (
-        TensorSpec(name="vertices", dtype="float32", shape=("1", "emit", str(cfg.n_vertices), "3"),
-                   unit="normalised: raw = stats' denormalise (faceXhubert: v·scale + mean)",
+        TensorSpec(name="vertices", dtype="float32", shape=("1", "emit", *map(str, frame_dims(cfg))),
+                   unit="normalised: raw = stats' denormalise (faceXhubert: v·scale + mean)" if vertices
+                   else "the channels' own units, in the card's motion.channels order",
                    description=f"frames skip … skip + emit − 1 of the view, at {cfg.output_fps:g} fps"),
         TensorSpec(name="state_out", dtype="float32", shape=gru, unit="GRU hidden state",
                    description="the state after the last emitted frame: the next pass's state"),
@@ -141,7 +148,7 @@ def example_inputs(model: FaceXHuBERT, frames: int = 8) -> tuple[torch.Tensor, .
     n_emotion = len(cfg.emotions) + len(cfg.intensities)
     return (torch.randn(1, model.frame_samples(frames) + CONV_FIELD), torch.tensor([0.0, 1.0], dtype=torch.float64),
             torch.tensor(frames), torch.tensor(1), torch.tensor(frames - 2), torch.eye(len(cfg.subjects))[:1],
-            torch.eye(n_emotion)[:1], torch.zeros(1, cfg.n_vertices, 3),
+            torch.eye(n_emotion)[:1], torch.zeros(1, *frame_dims(cfg)),
             torch.zeros(cfg.gru_layers, 1, cfg.gru_hidden))
 
 
@@ -185,7 +192,7 @@ def export_onnx(source: str, out: str, pointer: str | None = None, dataset: str 
     seal = trained.get(CHECKSUM_FIELD, manifest.manifest_sha256 if manifest is not None and not run else None)
     write_graph(model, out)
     templates = templates_path(out)
-    write_bytes(templates, npz_bytes({"faces": predictor.faces,
+    write_bytes(templates, npz_bytes({**({} if predictor.faces is None else {"faces": predictor.faces}),
                                       **{f"{s}.normalised": t for s, t in predictor.templates.items()}}))
     inputs, outputs = tensor_specs(model)
     card = ModelCard(

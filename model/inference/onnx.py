@@ -20,10 +20,20 @@ class ModelTerms:
     """The few of ``ModelConfig``'s fields that prediction reads, from a card."""
 
     def __init__(self, card: ModelCard) -> None:
-        self.output_fps, self.alignment = card.fps, card.alignment
+        self.output_fps, self.alignment, self.motion_rep = card.fps, card.alignment, card.motion
         self.subjects, self.emotions = list(card.subjects), list(card.emotions)
         self.intensities = list(card.intensities)
         self.gru_layers, self.gru_hidden = card.architecture["gru_layers"], card.architecture["gru_hidden"]
+        # as ModelConfig's: a vertex model's is None, a channel model's its representation's JSON
+        self.motion = None if card.motion.is_vertices else card.motion.to_json()
+
+    @property
+    def width(self) -> int:
+        return self.motion_rep.width
+
+    @property
+    def channels(self) -> list[str] | None:
+        return None if self.motion is None else list(self.motion["channels"])
 
 
 class OnnxModel:

@@ -206,11 +206,12 @@ def check_request(source: str, audio_path: str, out: str, force: bool = False, c
         check_new_file(channels_file(out), force, inputs=inputs)
 
 
-def read_templates(path: str) -> tuple[dict[str, np.ndarray], np.ndarray]:
+def read_templates(path: str) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
     """A run's templates.npz (or an export's): subject → (V, 3) float32 normalised template, and the
-    faces (F, 3)."""
+    faces (F, 3) (None in a channel model's export: it has no mesh)."""
     with np.load(path, allow_pickle=False) as z:
-        return {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}, z["faces"]
+        faces = z["faces"] if "faces" in z.files else None
+        return {k.split(".")[0]: z[k] for k in z.files if k.endswith(".normalised")}, faces
 
 
 @dataclass
