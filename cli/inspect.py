@@ -33,18 +33,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fxh_data.dataset.manifest import load_manifest
+    from fxh_data.dataset.reader import require_vertices
     from fxh_data.dataset.summary import summarise
     from fxh_data.exports.animation import dataset_space, dataset_units
 
     m = load_manifest(args.dataset)
-    space = dataset_space(m)
-    s = {**summarise(m), "units": dataset_units(m), "axes": None if space is None else {"up": space.up,
-                                                                                          "front": space.front}}
-    if args.plot and not m.motion.is_vertices:
-        from fxh_data.errors import UsageError
-
-        raise UsageError(f"--plot draws vertex displacements; {args.dataset} holds {m.motion.describe()}: decode it "
-                         "to vertices first")
+    if args.plot:  # vertex displacements: refused before anything is printed
+        require_vertices(m, "inspect --plot")
+    space = dataset_space(m) if m.motion.is_vertices else None  # channels have no units or axes
+    s = {**summarise(m), "units": dataset_units(m) if m.motion.is_vertices else None,
+         "axes": None if space is None else {"up": space.up, "front": space.front}}
     if args.plot:
         from fxh_data.exports.plots import write_plot
         from fxh_data.io.outdir import check_new_file
@@ -89,8 +87,9 @@ def _print_inspect(s: dict) -> None:
     print(safe_text(f"motion: {s['motion']}"))
     if r["kind"] != "vertices":
         print(safe_text(_channels_line(r, s["channel_order"])))
-    axes = "axes not declared" if s["axes"] is None else f"up {s['axes']['up']}, front {s['axes']['front']}"
-    print(f"space: {s['units']}, {axes}")
+    if s["units"] is not None:  # vertices
+        axes = "axes not declared" if s["axes"] is None else f"up {s['axes']['up']}, front {s['axes']['front']}"
+        print(f"space: {s['units']}, {axes}")
     w = max([10] + [len(n) + 2 for n in s["subjects"]])  # VOCASET's names are 24 characters
     print(f"\n{'subject':<{w}}{'samples':>8}{'frames':>9}{'seconds':>10}")
     for name, v in s["subjects"].items():

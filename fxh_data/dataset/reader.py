@@ -25,7 +25,7 @@ from fxh_data.dataset.remote import local_folder
 from fxh_data.dataset.shards import AUDIO, FRAMESTATS, OFFSETS, VERTICES
 from fxh_data.errors import DatasetError
 from fxh_data.io.archive import file_kind
-from fxh_data.motion.representation import MOTION
+from fxh_data.motion.representation import MOTION, WEIGHTS
 from fxh_data.prepare.normalize import SubjectStats, denormalise
 
 
@@ -57,6 +57,24 @@ class Sample:
     # (T, C) float32 weights or parameters in the order of ``PreparedDataset.manifest.motion.channels``
     # (read-only view); None for vertices
     motion: np.ndarray | None = None
+
+
+DECODE_WITH = {WEIGHTS: "--rig RIG"}  # fxh-data decode's option for each channel kind; FLAME parameters otherwise
+DECODE_FLAME = "--flame MODEL.pkl"
+
+
+def require_vertices(dataset: PreparedDataset | Manifest, what: str) -> None:
+    """Nothing for a dataset of vertices; for one of weights or FLAME parameters a DatasetError,
+    one line naming the dataset, what it holds, that ``what`` (the command or method: 'preview',
+    'PreparedDataset.template()') needs vertices, and the decode command that makes them. The one
+    check every vertex-only path makes."""
+    m = dataset if isinstance(dataset, Manifest) else dataset.manifest
+    rep = m.motion
+    if rep.is_vertices:
+        return
+    folder = m.folder if isinstance(dataset, Manifest) else dataset.folder
+    raise DatasetError(f"{folder} holds {rep.describe()}; {what} needs vertices: decode it to vertices first: "
+                       f"fxh-data decode {folder} {DECODE_WITH.get(rep.kind, DECODE_FLAME)} -o OUT")
 
 
 def _path_id(path: str) -> FileId | None:
@@ -210,6 +228,9 @@ class PreparedDataset:
         (default: the manifest's ``default_split``, normally 'faceXhubert')."""
         preset = preset or self.manifest.default_split
         splits = self.manifest.splits
+        if not splits:
+            raise DatasetError(f"no split {name!r} in {self.folder}: its corpus assigned no splits (every sample is "
+                               "in keys())")
         if preset not in splits or name not in splits[preset]:
             known = ", ".join(f"{p}:{n}" for p in splits for n in splits[p])
             raise DatasetError(f"no split {preset}:{name} in {self.folder} (known: {known})")
@@ -232,7 +253,8 @@ class PreparedDataset:
 
     @property
     def faces(self) -> np.ndarray:
-        """(F, 3) int32 triangles of the shared topology."""
+        """(F, 3) int32 triangles of the shared topology (DatasetError for weights or parameters)."""
+        require_vertices(self, "PreparedDataset.faces")
         return self._arrays["faces"]
 
     @property
@@ -255,21 +277,25 @@ class PreparedDataset:
         return out[0], out[1]
 
     def template(self, subject: str, raw: bool = False) -> np.ndarray:
-        """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read."""
+        """(V, 3): normalised float32, or (``raw=True``) float64 in the corpus' units, as read.
+        DatasetError (one line) for a dataset of weights or parameters, which has no template mesh."""
+        require_vertices(self, "PreparedDataset.template()")
         return self._arrays[f"{self._subject(subject)}.{'raw' if raw else 'normalised'}"]
 
     def shape(self, subject: str) -> np.ndarray | None:
         """The subject's (S,) float32 FLAME shape coefficients, for a dataset of FLAME parameters
         that keeps them (``manifest.motion.shape`` S > 0); None otherwise."""
-        if not self.manifest.motion.shape:
-            return None
         if subject not in self.manifest.subjects:
             raise DatasetError(f"no subject {subject!r} in {self.folder} (subjects: {', '.join(self.subjects)})")
+        if not self.manifest.motion.shape:
+            return None
         return self._arrays[f"{subject}.shape"]
 
     def stats(self, subject: str) -> SubjectStats:
         """The subject's normalisation statistics: ``raw = normalised · scale + mean`` (mean, scale
-        (3,) float64, raw units; codetalker also undoes its rotation by π about x)."""
+        (3,) float64, raw units; codetalker also undoes its rotation by π about x). DatasetError
+        (one line) for a dataset of weights or parameters, which is not normalised."""
+        require_vertices(self, "PreparedDataset.stats()")
         return self._stats[self._subject(subject)]
 
     def _subject(self, subject: str) -> str:
@@ -280,7 +306,9 @@ class PreparedDataset:
     def to_raw(self, subject: str, normalised: np.ndarray, framestats: np.ndarray | None = None) -> np.ndarray:
         """Normalised (T, V, 3) or (V, 3) vertices (a sample or a prediction) → the same shape,
         float64, in the corpus' raw units (BIWI mm). ``framestats``: the sample's (T, 4), codetalker
-        recipe only; without it (a prediction) the template's statistics are used."""
+        recipe only; without it (a prediction) the template's statistics are used. DatasetError
+        (one line) for a dataset of weights or parameters."""
+        require_vertices(self, "PreparedDataset.to_raw()")
         return denormalise(normalised, self.stats(subject), framestats)
 
     # --- data -----------------------------------------------------------------------------

@@ -26,7 +26,7 @@ import numpy as np
 
 from fxh_data.assets import biwi_region
 from fxh_data.corpora.biwi import BIWI_VERTICES
-from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset, require_vertices
 from fxh_data.io.atomic import write_bytes
 from fxh_data.io.outdir import check_new_file
 
@@ -82,6 +82,7 @@ def plot_summary(folder: str, progress=None) -> dict:
     region → mean ‖vertex − template‖₂ in raw units). Reads every sample's vertices once;
     ``progress`` is called with frame counts as they are done."""
     ds = PreparedDataset(folder)
+    require_vertices(ds, "inspect --plot")
     m = ds.manifest
     fps = m.fps
     samples = m.samples

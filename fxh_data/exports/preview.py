@@ -270,7 +270,7 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
     ds = PreparedDataset(dataset)
     if not (key or npy):
         raise UsageError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
-    seq = shown(ds, key, npy, subject)
+    seq = shown(ds, key, npy, subject, what="preview")
     fps = ds.manifest.fps
     space = dataset_space(ds.manifest, seq.subject)  # the colour bar's unit: the shown subject's
     unit = "raw units" if space is None else space.unit

@@ -50,7 +50,7 @@ import numpy as np
 from fxh_data.assets import ROOT as ASSETS
 from fxh_data.corpora import BIWI_EMOTIONS
 from fxh_data.corpora.biwi import BIWI_VERTICES
-from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset, require_vertices
 from fxh_data.errors import DatasetError, UsageError
 from fxh_data.faults import crash_point
 from fxh_data.io.atomic import write_bytes
@@ -166,6 +166,7 @@ def export_faceformer(dataset: str, out: str, naming: str | None = None, keys: l
     if audio not in AUDIO_SPANS:
         raise UsageError(f"unknown audio span {audio!r}; choose one of {', '.join(AUDIO_SPANS)}")
     ds = PreparedDataset(dataset)
+    require_vertices(ds, "export --format faceformer")
     layout = _layout_for(ds, dataset, naming, trainer)
     naming = layout["naming"]
     check_wav_subtype(wav_subtype)

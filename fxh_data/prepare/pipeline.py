@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from fxh_data.corpora import get_corpus
@@ -44,7 +45,7 @@ from fxh_data.prepare.folder import (
 )
 from fxh_data.prepare.manifest_build import TEMPLATES, build_manifest
 from fxh_data.prepare.options import PrepareOptions, resolve_rates, source_paths
-from fxh_data.prepare.plan import assign_shards, make_plan, plan_hash, template_arrays
+from fxh_data.prepare.plan import Plan, assign_shards, make_plan, plan_hash, template_arrays
 from fxh_data.prepare.stage import TaskPlan, marker_path, plan_tasks, run_task
 from fxh_data.prepare.subset import VertexSelection, read_selection
 from fxh_data.prepare.write import write_shards
@@ -117,6 +118,24 @@ def prepare(sources: list[str] | str | os.PathLike, out: str | os.PathLike, opts
     return PrepareResult(manifest)
 
 
+# prepare's options that only vertices take (option → whether it was given); a channel corpus refuses them
+VERTEX_OPTIONS: dict[str, Callable[[PrepareOptions], bool]] = {
+    "--vertices": lambda o: o.vertices is not None, "--regions": lambda o: o.regions is not None,
+    "--float16": lambda o: o.vertex_dtype != "float32", "--recipe": lambda o: o.recipe not in ("faceXhubert", "none"),
+    "--units": lambda o: o.units is not None, "--up": lambda o: o.up is not None,
+    "--front": lambda o: o.front is not None}
+
+
+def _refuse_vertex_options(plan: Plan, opts: PrepareOptions) -> None:
+    """UsageError (one line, naming the first sample's file) for an option of ``VERTEX_OPTIONS``
+    given for a corpus of weights or parameters, which it would not change."""
+    given = [name for name, used in VERTEX_OPTIONS.items() if used(opts)]
+    if given:
+        verb = "apply" if len(given) > 1 else "applies"
+        raise UsageError(f"{plan.samples[0].scan.source}: holds {plan.representation.describe()}, and "
+                         f"{', '.join(given)} {verb} to vertices only: prepare it without")
+
+
 def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[str, dict[str, str]],
            selection: VertexSelection | None = None) -> Manifest:
     """Stage 1, planning, stage 2, the templates and the manifest, each resuming from what an
@@ -128,6 +147,7 @@ def _build(task_plan: TaskPlan, opts: PrepareOptions, out: str, declared: dict[s
     markers = _run_stage1(task_plan, opts, work)
     plan = make_plan(task_plan, markers, opts, work, declared, selection or VertexSelection())
     if plan.channels:  # weights and parameters are stored as read: no normalisation, float32
+        _refuse_vertex_options(plan, opts)
         opts = replace(opts, recipe="none", vertex_dtype="float32")
     assign_shards(plan, opts)
     templates = template_arrays(plan)
