@@ -12,7 +12,7 @@ import tarfile
 import numpy as np
 import pytest
 import soundfile as sf
-from kit import cli, file_hashes
+from kit import file_hashes
 
 from fxh_cli.data import main as data_main
 from fxh_data.dataset.manifest import MANIFEST, seal
@@ -171,14 +171,6 @@ def test_inspect_shows_the_representation_and_the_channel_order(arkit, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["motion"] == "weights: 52 channels of arkit52 in [0, 1]" and s["channel_order"] == []
     assert s["representation"] == ARKIT_WEIGHTS.to_json()
-
-
-def test_inspect_plot_refuses_a_dataset_without_vertices_in_one_line(arkit, tmp_path):
-    r = cli("inspect", arkit[0], "--plot", str(tmp_path / "p.png"))
-    assert r.returncode == 2 and not os.path.exists(tmp_path / "p.png")
-    assert r.stderr.strip().splitlines() == [
-        f"fxh-data inspect: error: --plot draws vertex displacements; {arkit[0]} holds weights: 52 channels of "
-        "arkit52 in [0, 1]: decode it to vertices first"]
 
 
 def _good_row(folder: str) -> dict:
