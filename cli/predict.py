@@ -1,12 +1,16 @@
-"""``fxh-predict``: drive a trained model with a recording; a (T, V, 3) .npy in raw units."""
+"""``fxh-predict``: drive a trained model with a recording; a (T, V, 3) .npy in raw units (a weights or
+parameters model: (T, C) and its channel names in ``<stem>.channels.json``)."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 
 from fxh_cli.errors import run_command
 from fxh_cli.options import Parser, float_in
 
+LIVE_LINK_SUBJECT = "fxh"  # --live-link-subject's default
 MAX_STREAM_S = 60.0  # --chunk-s, --lookahead-s: each encoder pass holds that much audio (offline's holds 24 s)
 
 EPILOG = """\
@@ -16,6 +20,7 @@ examples:
   fxh-predict FaceXHuBERT.pth speech.wav -o out/s.npy --dataset prepared/ --subject F1   # the released model
   fxh-predict runs/upstream speech.wav -o out/s.npy --checkpoint last --emotion expressive   # as the authors' predict
   fxh-predict runs/fxh long.wav -o out/long.npy --stream --chunk-s 0.5 --lookahead-s 0.5   # as a live stream
+  fxh-predict runs/arkit speech.wav -o out/s.npy --stream --live-link 192.168.1.20:11111   # to Unreal's Live Link
 """
 
 
@@ -25,7 +30,8 @@ def build_parser() -> Parser:
 
     p = Parser(prog="fxh-predict", epilog=EPILOG,
                description="Drive a trained model with a recording (wav/flac, any rate and length): "
-                           "writes a (T, V, 3) float32 .npy in the corpus' raw units.")
+                           "writes a (T, V, 3) float32 .npy in the corpus' raw units; a model trained on weights or "
+                           "parameters writes (T, C) float32 and the channel names beside it, OUT.channels.json.")
     p.add_argument("checkpoint", metavar="MODEL",
                    help="run directory, a checkpoint folder or the .safetensors in one, or the authors' released .pth")
     p.add_argument("--checkpoint", dest="pointer", choices=POINTERS,
@@ -64,6 +70,20 @@ def build_parser() -> Parser:
     p.add_argument("--lookahead-s", type=float_in(0, MAX_STREAM_S), metavar="SECONDS",
                    help=f"with --stream: seconds of future audio the encoder hears past each chunk (default: "
                         f"{LOOKAHEAD_S:g}); a frame comes out at most chunk + look-ahead after its audio")
+    p.add_argument("--live-link", metavar="HOST:PORT", type=_live_link_address,
+                   help="with --stream: also send each frame's ARKit-52 weights, as it is predicted, to a Live Link "
+                        "Face receiver over UDP (Unreal: a Live Link source 'Apple ARKit', port 11111), one packet "
+                        "a frame at the frame rate: a weights model's own (matched by name), or for a vertex model "
+                        "fitted to its frames with --rig")
+    p.add_argument("--live-link-subject", metavar="NAME",
+                   help=f"with --live-link: the Live Link subject name (default: {LIVE_LINK_SUBJECT})")
+    p.add_argument("--rig", metavar="RIG",
+                   help="with --live-link: a blendshape rig on the model's topology, in its raw units (a folder of "
+                        "OBJs as ICT-FaceKit ships, a .gltf/.glb with morph targets, an Audio2Face-3D .npz) with "
+                        "the 52 ARKit channels: each predicted frame's ARKit weights are fitted to it (bounded "
+                        "least squares, weights in [0, 1], frame by frame)")
+    p.add_argument("--live-link-unpaced", action="store_true",
+                   help="with --live-link: send each frame as soon as it is predicted, not at the frame rate")
     p.add_argument("--device", default="auto", help="auto (cuda, then mps, then cpu), or a torch device such as cuda:1")
     p.add_argument("--json", action="store_true", help="print what was written as one JSON object (no progress bar)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.stream and (args.chunk_s is not None or args.lookahead_s is not None):
         p.error("--chunk-s and --lookahead-s go with --stream")
+    if args.live_link and not args.stream:
+        p.error("--live-link goes with --stream")
+    if not args.live_link and (args.live_link_subject is not None or args.live_link_unpaced or args.rig):
+        p.error("--live-link-subject, --live-link-unpaced and --rig go with --live-link")
     return run_command("fxh-predict", lambda: _predict(args), prefer="model")
 
 
@@ -85,9 +109,21 @@ def _predict(args) -> int:
     # never written over what it reads, even with --force: the recording, the run, the dataset
     check_request(args.checkpoint, args.audio, args.out, args.force, args.pointer, args.dataset, args.stream)
     stream = {"chunk_s": args.chunk_s, "lookahead_s": args.lookahead_s} if args.stream else None
+    fitting = None
+    if args.live_link:  # told before the model loads: a host that does not resolve, a rig that does not read
+        from fxh_data.exports.livelink import resolve
+
+        resolve(*args.live_link)
+        fitting = _RigFit(args.rig) if args.rig else None
     predictor = Predictor.from_checkpoint(args.checkpoint, args.pointer, args.device, args.dataset, args.alignment)
-    r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
-                          args.frames, progress=not (args.quiet or args.json), stream=stream)
+    with _live_link_sender(args, predictor) as sender:
+        if sender is not None:
+            to_columns = _live_link_columns(args, predictor, fitting)
+            stream["on_frames"] = lambda frames: sender.send(to_columns(frames))
+        r = predictor.predict(args.audio, args.out, args.subject, args.condition, args.emotion, args.intensity,
+                              args.frames, progress=not (args.quiet or args.json), stream=stream)
+    if sender is not None:
+        r["live_link"] = {**dataclasses.asdict(sender.result()), "rig": fitting.record() if fitting else None}
     if args.json:
         print(json.dumps(r, indent=1))
         return 0
@@ -95,9 +131,107 @@ def _predict(args) -> int:
     source = (f"the authors' released weights {weights['path']}" if weights["released"] else
               f"checkpoint {weights['path']} (epoch {weights['epoch']})")
     strength = "" if r["intensity"] is None else f" (intensity {r['intensity']})"
+    what = f"template {r['subject']}" if "motion" not in r else \
+        f"{len(r['motion']['channels'])} {r['motion']['kind']} a frame (names in {r['channels_file']})"
     print(f"predicted {r['npy']}: {r['frames']} frames ({r['seconds']:.2f} s at {r['fps']:g} fps), "
-          f"template {r['subject']}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
+          f"{what}, conditioned on {r['condition']}, {r['emotion']}{strength}; {source}, "
           f"alignment {r['alignment']}" + (f"; frames in {r['frames_dir']}" if "frames_dir" in r else "")
           + (f"; streamed: {r['stream']['chunk_s']:g} s chunks, {r['stream']['lookahead_s']:g} s look-ahead, "
-             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else ""))
+             f"latency {r['stream']['latency_s']:g} s + compute" if "stream" in r else "")
+          + (_live_link_line(r["live_link"]) if "live_link" in r else ""))
     return 0
+
+
+def _live_link_address(text: str) -> tuple[str, int]:
+    from fxh_data.errors import UsageError
+    from fxh_data.exports.livelink import parse_address
+
+    try:
+        return parse_address(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _live_link_sender(args, predictor):
+    """``--live-link``'s sender at the model's frame rate (a context manager), else a null one (None)."""
+    import contextlib
+
+    from fxh_data.exports.livelink import LiveLinkSender
+
+    if not args.live_link:
+        return contextlib.nullcontext()
+    host, port = args.live_link
+    return LiveLinkSender(host, port, args.live_link_subject or LIVE_LINK_SUBJECT, predictor.model.cfg.output_fps,
+                          realtime=not args.live_link_unpaced)
+
+
+class _RigFit:
+    """``--rig``: the rig's 52 ARKit channels (``Rig.ordered``: InputError naming the rig and a
+    channel it lacks), fitted to each group of predicted frames; the worst and the mean residual
+    so far (``fit.WeightsFit.residual``: RMS over vertices, raw units)."""
+
+    def __init__(self, path: str) -> None:
+        from fxh_data.motion.channels import ARKIT52
+        from fxh_data.motion.rig import load_rig
+
+        self.rig = load_rig(path).ordered(ARKIT52)
+        self.frames, self.worst, self.total = 0, 0.0, 0.0
+
+    def check(self, vertices: int, model: str) -> None:
+        from fxh_data.errors import InputError
+
+        if self.rig.vertices != vertices:
+            raise InputError(self.rig.source, f"a rig of {self.rig.vertices} vertices, and the model {model} predicts "
+                             f"{vertices}")
+
+    def __call__(self, frames):
+        """(n, V, 3) predicted frames → Live Link Face's (n, 61) columns of their fitted weights."""
+        from fxh_data.exports.livelink import live_link_columns
+        from fxh_data.motion.fit import fit_weights
+
+        fit = fit_weights(self.rig, frames)
+        self.frames += len(frames)
+        self.worst, self.total = max(self.worst, float(fit.residual.max())), self.total + float(fit.residual.sum())
+        return live_link_columns(fit.weights, self.rig.names, self.rig.source)
+
+    def record(self) -> dict:
+        return {"path": self.rig.source, "sha256": self.rig.sha256, "residual_max": self.worst,
+                "residual_mean": self.total / self.frames if self.frames else 0.0}
+
+
+def _live_link_columns(args, predictor, fitting: _RigFit | None):
+    """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``):
+    a weights model's own, matched by name (its channels must hold the 52 ARKit ones), or a vertex
+    model's fitted with ``--rig``."""
+    import numpy as np
+
+    from fxh_data.errors import UsageError
+    from fxh_data.exports.livelink import live_link_columns
+    from fxh_data.motion.representation import VERTICES, WEIGHTS
+
+    motion = predictor.model.cfg.motion  # None: vertices
+    kind = VERTICES if motion is None else motion["kind"]
+    if kind != VERTICES and fitting is not None:
+        raise UsageError(f"--rig fits weights to a vertex model's frames; {args.checkpoint} predicts {kind}")
+    if kind == WEIGHTS:
+        names, source = tuple(motion["channels"]), f"{args.checkpoint} (the model's channels)"
+        live_link_columns(np.zeros((0, len(names)), np.float32), names, source)  # the ARKit channels, told now
+        return lambda frames: live_link_columns(frames, names, source)
+    if kind != VERTICES:
+        raise UsageError(f"{args.checkpoint}: the model predicts {kind}, not ARKit-52 weights: nothing to send to "
+                         "Live Link")
+    if fitting is None:
+        raise UsageError(f"{args.checkpoint}: the model predicts vertices, not ARKit-52 weights: give --rig RIG to "
+                         "fit the weights to its frames")
+    fitting.check(predictor.model.cfg.n_vertices, args.checkpoint)
+    return fitting
+
+
+def _live_link_line(sent: dict) -> str:
+    pace = "at the frame rate" if sent["realtime"] else "unpaced"
+    late = f", {sent['late']} late" if sent["late"] else ""
+    rig = sent["rig"]
+    fitted = (f"; weights fitted to {rig['path']}, residual RMS mean {rig['residual_mean']:.3g}, worst "
+              f"{rig['residual_max']:.3g} (raw units)" if rig else "")
+    return (f"; sent {sent['frames']} frames to Live Link {sent['host']}:{sent['port']} as subject "
+            f"{sent['subject']} ({pace}{late}){fitted}")

@@ -11,10 +11,12 @@ EXTRAS_OF_MODULE: dict[str, tuple[str, ...]] = {
     "safetensors": ("model",),
     "matplotlib": ("model", "preview"),
     "OpenEXR": ("exr",),
+    "pxr": ("usd",),
     "pyrender": ("preview",),
     "imageio_ffmpeg": ("preview",),
     "PIL": ("preview",),
     "numba": ("eval",),
+    "av": ("livelink",),
 }
 CPU_TORCH = "pip install torch --index-url https://download.pytorch.org/whl/cpu"
 
