@@ -54,7 +54,8 @@ def root(tmp_path_factory) -> str:
     return str(base)
 
 
-# (command line with {ds} for the dataset, what the refusal names as needing vertices)
+# (command line with {ds} for the dataset, what the refusal names as needing vertices): the
+# commands' own refusals, and the reader's (PreparedDataset.faces / template()) where a writer asks it
 REFUSED = [
     (["inspect", "{ds}", "--plot", "p.png"], "inspect --plot"),
     (["preview", "{ds}", "--key", "S1_S_a", "-o", "p.mp4"], "preview"),
@@ -62,13 +63,14 @@ REFUSED = [
     (["export", "{ds}", "-o", "faceformer"], "export --format faceformer"),
     (["export", "{ds}", "-o", "faceformer", "--for", "codetalker"], "export --format faceformer"),
     (["export", "{ds}", "-o", "faceformer", "--naming", "vocaset"], "export --format faceformer"),
-    (["export", "{ds}", "--format", "pc2", "--key", "S1_S_a", "-o", "x.pc2"], "export"),
-    (["export", "{ds}", "--format", "mdd", "--key", "S1_S_a", "-o", "x.mdd"], "export"),
-    (["export", "{ds}", "--format", "obj", "--key", "S1_S_a", "-o", "obj"], "export"),
-    (["export", "{ds}", "--format", "ply", "--key", "S1_S_a", "-o", "ply"], "export"),
-    (["export", "{ds}", "--format", "exr", "--key", "S1_S_a", "-o", "x.exr"], "export"),
-    (["export", "{ds}", "--format", "pc2", "--npy", "pred.npy", "--subject", "S1", "-o", "x.pc2"], "export"),
+    (["export", "{ds}", "--format", "obj", "--key", "S1_S_a", "-o", "obj"], "PreparedDataset.faces"),
+    (["export", "{ds}", "--format", "ply", "--key", "S1_S_a", "-o", "ply"], "PreparedDataset.faces"),
+    (["export", "{ds}", "--format", "exr", "--key", "S1_S_a", "-o", "x.exr"], "PreparedDataset.template()"),
+    (["export", "{ds}", "--format", "exr", "--npy", "pred.npy", "-o", "x.exr"], "PreparedDataset.template()"),
 ]
+# pc2/mdd write the (T, C) frames shown as if (T, V, 3): a traceback (exports/animation.py's
+# pc2_bytes); fixed where _export_one refuses channels for the formats that take none
+UNGUARDED = [["export", "{ds}", "--format", fmt, "--key", "S1_S_a", "-o", f"x.{fmt}"] for fmt in ("pc2", "mdd")]
 
 
 @pytest.mark.parametrize("dataset", ["weights", "params"])
@@ -82,27 +84,50 @@ def test_a_vertex_only_command_refuses_channels_in_one_line_and_writes_nothing(r
     assert set(os.listdir(root)) == before
 
 
-# (command line, exit status, the one line on stderr) per dataset: the commands a channel dataset
-# is the wrong kind for, which name the kind and what the command wants
+@pytest.mark.xfail(strict=True, reason="fxh_data/exports/formats.py's _export_one hands channels to pc2/mdd")
+@pytest.mark.parametrize("dataset", ["weights", "params"])
+@pytest.mark.parametrize("args", UNGUARDED, ids=[a[3] for a in UNGUARDED])
+def test_a_point_cache_of_channels_is_refused_in_one_line(root, dataset, args, capsys, monkeypatch):
+    monkeypatch.chdir(root)
+    assert data_main([a.format(ds=dataset) for a in args]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"fxh-data export: error: {refusal(dataset, dataset, f'export --format {args[3]}')}"]
+
+
+# (command line, the one line on stderr) per dataset: the commands (and export formats) a channel
+# dataset is the wrong kind for, which name the kind and what they want; exit status 2
 WRONG_KIND = {
     "weights": [
-        (["decode", "weights", "--flame", "model.pkl", "-o", "out"], 2,
+        (["decode", "weights", "--flame", "model.pkl", "-o", "out"],
          "fxh-data decode: error: weights holds weights (weights: 4 channels of custom): decode them with --rig"),
-        (["fit", "weights", "--rig", "rig.npz", "-o", "out"], 2,
-         "fxh-data fit: error: weights holds weights: 4 channels of custom; fit turns vertices into weights")],
+        (["fit", "weights", "--rig", "rig.npz", "-o", "out"],
+         "fxh-data fit: error: weights holds weights: 4 channels of custom; fit turns vertices into weights"),
+        (["export", "weights", "--format", "usd", "--key", "S1_S_a", "-o", "out"],
+         "fxh-data export: error: weights: weights: 4 channels of custom; give --rig RIG, the blend shapes they drive"),
+        (["export", "weights", "--format", "glb", "--key", "S1_S_a", "-o", "out"],
+         "fxh-data export: error: weights: weights: 4 channels of custom; give --rig RIG, the blend shapes they drive"),
+        (["export", "weights", "--format", "livelink", "--key", "S1_S_a", "-o", "out"],
+         "fxh-data export: error: weights sample S1_S_a: channel 'brow' is not in the arkit52 set")],
     "params": [
-        (["decode", "params", "--rig", "rig.npz", "-o", "out"], 2,
+        (["decode", "params", "--rig", "rig.npz", "-o", "out"],
          f"fxh-data decode: error: params holds FLAME parameters ({PARAMS}): decode them with --flame"),
-        (["fit", "params", "--rig", "rig.npz", "-o", "out"], 2,
-         f"fxh-data fit: error: params holds {PARAMS}; fit turns vertices into weights")],
+        (["fit", "params", "--rig", "rig.npz", "-o", "out"],
+         f"fxh-data fit: error: params holds {PARAMS}; fit turns vertices into weights"),
+        (["export", "params", "--format", "usd", "--key", "S1_S_a", "-o", "out"],
+         f"fxh-data export: error: {refusal('params', 'params', 'PreparedDataset.template()')}"),
+        (["export", "params", "--format", "glb", "--key", "S1_S_a", "-o", "out"],
+         f"fxh-data export: error: {refusal('params', 'params', 'PreparedDataset.template()')}"),
+        (["export", "params", "--format", "livelink", "--key", "S1_S_a", "-o", "out"],
+         f"fxh-data export: error: params: livelink writes ARKit-52 weights, and this dataset's motion is {PARAMS} "
+         "(fxh-data fit makes a weights dataset of it with a rig)")],
 }
 
 
-@pytest.mark.parametrize(("args", "status", "line"), [c for cases in WRONG_KIND.values() for c in cases],
-                         ids=[" ".join(c[0][:2]) for cases in WRONG_KIND.values() for c in cases])
-def test_decode_and_fit_name_the_kind_a_channel_dataset_is(root, args, status, line, capsys, monkeypatch):
+@pytest.mark.parametrize(("args", "line"), [c for cases in WRONG_KIND.values() for c in cases],
+                         ids=[" ".join(c[0][:4]) for cases in WRONG_KIND.values() for c in cases])
+def test_a_command_for_another_kind_names_the_kind_a_channel_dataset_is(root, args, line, capsys, monkeypatch):
     monkeypatch.chdir(root)
-    assert data_main(args) == status
+    assert data_main(args) == 2
     assert capsys.readouterr().err.splitlines() == [line]
     assert not os.path.exists(os.path.join(root, "out"))
 

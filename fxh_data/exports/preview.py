@@ -263,14 +263,15 @@ def preview(dataset: str, out: str, key: str | None = None, npy: str | None = No
     its contact sheet ``out``.png, with the recording ``audio`` or else the sample's. The camera
     frames ``subject``'s template (default: the sample's, else the first). Files are new unless
     ``force``, never an input."""
-    from fxh_data.dataset.reader import PreparedDataset
+    from fxh_data.dataset.reader import PreparedDataset, require_vertices
     from fxh_data.exports.animation import dataset_space
     from fxh_data.exports.sequences import check_outputs, file_named, shown
 
     ds = PreparedDataset(dataset)
     if not (key or npy):
         raise UsageError("give --key (a sample), --npy (a prediction) or both (side by side, with the error)")
-    seq = shown(ds, key, npy, subject, what="preview")
+    require_vertices(ds, "preview")
+    seq = shown(ds, key, npy, subject)
     fps = ds.manifest.fps
     space = dataset_space(ds.manifest, seq.subject)  # the colour bar's unit: the shown subject's
     unit = "raw units" if space is None else space.unit

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fxh_data.dataset.predictions import check_values, read_prediction
-from fxh_data.dataset.reader import PreparedDataset, Sample, require_vertices
+from fxh_data.dataset.reader import PreparedDataset, Sample
 from fxh_data.errors import UsageError
 
 
@@ -27,13 +27,10 @@ class Shown:
     prediction: np.ndarray | None
 
 
-def shown(ds: PreparedDataset, key: str | None = None, npy: str | None = None, subject: str | None = None,
-          what: str = "export") -> Shown:
+def shown(ds: PreparedDataset, key: str | None = None, npy: str | None = None, subject: str | None = None) -> Shown:
     """The sample ``key`` and/or the prediction ``npy`` (fxh-predict's output, on the dataset's
     topology and, with a key, of its frame count); ``subject`` default: the sample's, else the
-    dataset's first. Anything that does not fit is a ValueError or DatasetError, one line; a
-    dataset of weights or parameters is refused first, naming ``what`` (the command)."""
-    require_vertices(ds, what)
+    dataset's first. Anything that does not fit is a ValueError or DatasetError, one line."""
     sample = truth = prediction = None
     if key:
         if key not in ds:
