@@ -63,14 +63,14 @@ REFUSED = [
     (["export", "{ds}", "-o", "faceformer"], "export --format faceformer"),
     (["export", "{ds}", "-o", "faceformer", "--for", "codetalker"], "export --format faceformer"),
     (["export", "{ds}", "-o", "faceformer", "--naming", "vocaset"], "export --format faceformer"),
-    (["export", "{ds}", "--format", "obj", "--key", "S1_S_a", "-o", "obj"], "PreparedDataset.faces"),
-    (["export", "{ds}", "--format", "ply", "--key", "S1_S_a", "-o", "ply"], "PreparedDataset.faces"),
-    (["export", "{ds}", "--format", "exr", "--key", "S1_S_a", "-o", "x.exr"], "PreparedDataset.template()"),
-    (["export", "{ds}", "--format", "exr", "--npy", "pred.npy", "-o", "x.exr"], "PreparedDataset.template()"),
+    (["export", "{ds}", "--format", "obj", "--key", "S1_S_a", "-o", "obj"], "export --format obj"),
+    (["export", "{ds}", "--format", "ply", "--key", "S1_S_a", "-o", "ply"], "export --format ply"),
+    (["export", "{ds}", "--format", "exr", "--key", "S1_S_a", "-o", "x.exr"], "export --format exr"),
+    (["export", "{ds}", "--format", "exr", "--npy", "pred.npy", "-o", "x.exr"], "export --format exr"),
+    # before: pc2/mdd wrote the (T, C) frames as if (T, V, 3), a traceback in exports/animation.py's pc2_bytes
+    (["export", "{ds}", "--format", "pc2", "--key", "S1_S_a", "-o", "x.pc2"], "export --format pc2"),
+    (["export", "{ds}", "--format", "mdd", "--key", "S1_S_a", "-o", "x.mdd"], "export --format mdd"),
 ]
-# pc2/mdd write the (T, C) frames shown as if (T, V, 3): a traceback (exports/animation.py's
-# pc2_bytes); fixed where _export_one refuses channels for the formats that take none
-UNGUARDED = [["export", "{ds}", "--format", fmt, "--key", "S1_S_a", "-o", f"x.{fmt}"] for fmt in ("pc2", "mdd")]
 
 
 @pytest.mark.parametrize("dataset", ["weights", "params"])
@@ -82,16 +82,6 @@ def test_a_vertex_only_command_refuses_channels_in_one_line_and_writes_nothing(r
     assert data_main([a.format(ds=dataset) for a in args]) == 2
     assert capsys.readouterr().err.splitlines() == [f"fxh-data {args[0]}: error: {refusal(dataset, dataset, what)}"]
     assert set(os.listdir(root)) == before
-
-
-@pytest.mark.xfail(strict=True, reason="fxh_data/exports/formats.py's _export_one hands channels to pc2/mdd")
-@pytest.mark.parametrize("dataset", ["weights", "params"])
-@pytest.mark.parametrize("args", UNGUARDED, ids=[a[3] for a in UNGUARDED])
-def test_a_point_cache_of_channels_is_refused_in_one_line(root, dataset, args, capsys, monkeypatch):
-    monkeypatch.chdir(root)
-    assert data_main([a.format(ds=dataset) for a in args]) == 2
-    assert capsys.readouterr().err.splitlines() == [
-        f"fxh-data export: error: {refusal(dataset, dataset, f'export --format {args[3]}')}"]
 
 
 # (command line, the one line on stderr) per dataset: the commands (and export formats) a channel

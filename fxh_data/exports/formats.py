@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from fxh_data.corpora import CorpusSpace
-from fxh_data.dataset.reader import PreparedDataset
+from fxh_data.dataset.reader import PreparedDataset, require_vertices
 from fxh_data.errors import UsageError
 from fxh_data.exports.trainers import DEFAULT_WAV_SUBTYPE, FACEFORMER, FULL, LayoutWritten, export_faceformer
 
@@ -77,7 +77,8 @@ class ExportFormat:
     of the files a ``FILE`` format writes beside ``-o``'s stem (``(".obj",)``); ``write``, the
     writer (whole dataset: ``(ExportRequest) → result``; one sequence: ``(OneSequence, path) →
     result``); ``line``, the result as the line the command prints; ``whole_dataset``;
-    ``suffix``, a ``FILE`` format's file suffix where it is not its name (``livelink``: ``csv``)."""
+    ``suffix``, a ``FILE`` format's file suffix where it is not its name (``livelink``: ``csv``);
+    ``channels``: it writes a dataset of weights (or parameters) too, not only one of vertices."""
 
     name: str
     summary: str
@@ -87,6 +88,7 @@ class ExportFormat:
     line: Callable[[Any], str]
     whole_dataset: bool = False
     suffix: str | None = None
+    channels: bool = False
 
     @property
     def extension(self) -> str:
@@ -371,10 +373,10 @@ EXPORTS: dict[str, ExportFormat] = {f.name: f for f in (
     ExportFormat("obj", "one mesh per frame", FOLDER, (), _write_frames("obj"), _frames_line),
     ExportFormat("ply", "one mesh per frame", FOLDER, (), _write_frames("ply"), _frames_line),
     ExportFormat("exr", "vertex animation texture", FILE, (".json", ".glb"), _write_texture, _texture_line),
-    ExportFormat("usd", "USD stage", FILE, (), _write_usd, _usd_line),
-    ExportFormat("glb", "glTF morph-target animation", FILE, (), _write_glb, _glb_line),
+    ExportFormat("usd", "USD stage", FILE, (), _write_usd, _usd_line, channels=True),
+    ExportFormat("glb", "glTF morph-target animation", FILE, (), _write_glb, _glb_line, channels=True),
     ExportFormat("livelink", "Live Link Face CSV of ARKit-52 weights", FILE, (), _write_live_link, _live_link_line,
-                 suffix="csv"),
+                 suffix="csv", channels=True),
 )}
 
 
@@ -411,6 +413,8 @@ def _export_one(request: ExportRequest, fmt: ExportFormat) -> Any:
     from fxh_data.exports.sequences import check_outputs, file_named, shown
 
     ds = PreparedDataset(request.dataset)
+    if not fmt.channels:
+        require_vertices(ds, f"export --format {fmt.name}")
     if bool(request.key) == bool(request.npy):
         raise UsageError("give exactly one of --key (a sample) or --npy (a prediction)")
     seq = shown(ds, request.key, request.npy, request.subject)
