@@ -126,11 +126,11 @@ def test_the_arkit_table_prepares_with_its_one_take_in_another_column_order(tmp_
     corpus, out = tmp_path / "arkit", str(tmp_path / "ds")
     _synth(corpus, "arkit-table", "--seconds", "1")
     assert (corpus / "LIST.csv").read_text().splitlines() == [
-        "subject,sequence,motion,channels,audio,fps",
-        "P01,sentence01,motion/P01_sentence01.npy,arkit52.txt,audio/P01_sentence01.wav,25",
-        "P01,sentence02,motion/P01_sentence02.npy,arkit52.txt,audio/P01_sentence02.wav,25",
-        "P02,sentence01,motion/P02_sentence01.npy,arkit52.txt,audio/P02_sentence01.wav,25",
-        "P02,sentence02,motion/P02_sentence02.npy,shuffled_channels.txt,audio/P02_sentence02.wav,25"]
+        "subject,sequence,motion,channels,audio,fps,split",
+        "P01,sentence01,motion/P01_sentence01.npy,arkit52.txt,audio/P01_sentence01.wav,25,train",
+        "P01,sentence02,motion/P01_sentence02.npy,arkit52.txt,audio/P01_sentence02.wav,25,test",
+        "P02,sentence01,motion/P02_sentence01.npy,arkit52.txt,audio/P02_sentence01.wav,25,train",
+        "P02,sentence02,motion/P02_sentence02.npy,shuffled_channels.txt,audio/P02_sentence02.wav,25,test"]
     assert tuple((corpus / "arkit52.txt").read_text().split()) == ARKIT52
     shuffled = (corpus / "shuffled_channels.txt").read_text().split()
     assert sorted(shuffled) == sorted(ARKIT52) and tuple(shuffled) != ARKIT52

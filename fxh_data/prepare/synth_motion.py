@@ -36,7 +36,7 @@ ARKIT_TABLE_SUBJECTS = ("P01", "P02", "P03", "P04", "P05", "P06")
 ARKIT_TABLE_FPS = 25
 ARKIT_TABLE_CHANNELS = "arkit52.txt"  # the channels file of the .npy in Live Link Face's order
 ARKIT_TABLE_SHUFFLED = "shuffled_channels.txt"  # the one take whose columns are in another order
-ARKIT_TABLE_HEADER = "subject,sequence,motion,channels,audio,fps"
+ARKIT_TABLE_HEADER = "subject,sequence,motion,channels,audio,fps,split"
 ARTALK_RATE = 16_000
 ARTALK_EXP, ARTALK_POSE = 100, 6  # a motion: exp_000…exp_099, global_rx/ry/rz, jaw_rx/ry/rz
 RIG_GRID = (32, 28)  # rows × columns of the rig's face mesh (896 vertices)
@@ -143,8 +143,10 @@ def _npy(array: np.ndarray) -> bytes:
 
 def arkit_table_files(opts: LayoutOptions) -> dict[str, bytes]:
     """``LIST.csv`` with a ``motion`` (T, 52) float32 ``.npy`` and its ``channels`` file per
-    subject and sentence (``sentenceNN``), its recording under ``audio/``; the last row's columns
-    in another order, named by its own channels file."""
+    subject and sentence (``sentenceNN``), its recording under ``audio/``, its split (each
+    subject's last sentence test, the one before val where it has three or more, the rest train:
+    the table's ``given`` preset); the last row's columns in another order, named by its own
+    channels file."""
     speech = _Speech()
     subjects = _counted(opts, ARKIT_TABLE_SUBJECTS, "arkit-table")
     sentences = sorted(set(opts.sentences))
@@ -153,7 +155,8 @@ def arkit_table_files(opts: LayoutOptions) -> dict[str, bytes]:
              ARKIT_TABLE_SHUFFLED: ("\n".join(shuffled) + "\n").encode()}
     lines = [ARKIT_TABLE_HEADER]
     for s_index, subject in enumerate(subjects):
-        for sentence in sentences:
+        for i, sentence in enumerate(sentences):
+            split = _split_of(i, len(sentences))
             rng = np.random.default_rng([opts.seed, s_index, sentence, 4000])
             t, audio = _cut(speech, rng, opts.seconds, ARKIT_TABLE_FPS, RATE)
             weights = arkit_weights(audio, RATE, t, ARKIT_TABLE_FPS, rng).astype(np.float32)
@@ -165,9 +168,15 @@ def arkit_table_files(opts: LayoutOptions) -> dict[str, bytes]:
             files[f"motion/{subject}_{seq}.npy"] = _npy(weights)
             files[f"audio/{subject}_{seq}.wav"] = _wav_at(audio, RATE)
             lines.append(f"{subject},{seq},motion/{subject}_{seq}.npy,{names},audio/{subject}_{seq}.wav,"
-                         f"{ARKIT_TABLE_FPS}")
+                         f"{ARKIT_TABLE_FPS},{split}")
     files["LIST.csv"] = ("\n".join(lines) + "\n").encode()
     return files
+
+
+def _split_of(i: int, n: int) -> str:
+    """The split of the i-th of n recordings: the last test, the one before val where there are
+    three or more, the rest train."""
+    return "test" if i == n - 1 and n > 1 else "val" if i == n - 2 and n > 2 else "train"
 
 
 # --- ARTalk's layout ----------------------------------------------------------------------------------
@@ -197,8 +206,7 @@ def artalk_files(opts: LayoutOptions) -> dict[str, bytes]:
         name = f"clip_{i:03d}"
         files[f"motions/{name}.npy"] = _npy(np.concatenate([exp, head, jaw], axis=1).astype(np.float32))
         files[f"audios/{name}.wav"] = _wav_at(audio, ARTALK_RATE)
-        split = "test" if i == clips - 1 and clips > 1 else "val" if i == clips - 2 and clips > 2 else "train"
-        meta[split].append([name, t])
+        meta[_split_of(i, clips)].append([name, t])
     files["metadata.json"] = json.dumps(meta).encode()
     return files
 
