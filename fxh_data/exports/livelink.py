@@ -52,19 +52,10 @@ LIVE_LINK_COLUMNS: tuple[str, ...] = ARKIT52 + LIVE_LINK_ROTATIONS  # the CSV's 
 CSV_HEADER: tuple[str, ...] = ("Timecode", "BlendShapeCount", *LIVE_LINK_COLUMNS)
 CSV_DECIMALS = 10  # the app writes every number with 10 decimals
 
-# Unreal's EARFaceBlendShape (AugmentedReality/Public/ARTypes.h), the packet's order of the 61
-PACKET_ORDER: tuple[str, ...] = (
-    "EyeBlinkLeft", "EyeLookDownLeft", "EyeLookInLeft", "EyeLookOutLeft", "EyeLookUpLeft", "EyeSquintLeft",
-    "EyeWideLeft", "EyeBlinkRight", "EyeLookDownRight", "EyeLookInRight", "EyeLookOutRight", "EyeLookUpRight",
-    "EyeSquintRight", "EyeWideRight", "JawForward", "JawLeft", "JawRight", "JawOpen", "MouthClose",
-    "MouthFunnel", "MouthPucker", "MouthLeft", "MouthRight", "MouthSmileLeft", "MouthSmileRight",
-    "MouthFrownLeft", "MouthFrownRight", "MouthDimpleLeft", "MouthDimpleRight", "MouthStretchLeft",
-    "MouthStretchRight", "MouthRollLower", "MouthRollUpper", "MouthShrugLower", "MouthShrugUpper",
-    "MouthPressLeft", "MouthPressRight", "MouthLowerDownLeft", "MouthLowerDownRight", "MouthUpperUpLeft",
-    "MouthUpperUpRight", "BrowDownLeft", "BrowDownRight", "BrowInnerUp", "BrowOuterUpLeft", "BrowOuterUpRight",
-    "CheekPuff", "CheekSquintLeft", "CheekSquintRight", "NoseSneerLeft", "NoseSneerRight", "TongueOut",
-    *LIVE_LINK_ROTATIONS,
-)
+# Unreal's EARFaceBlendShape (AugmentedReality/Public/ARTypes.h), the packet's order of the 61: the
+# CSV's, but for the left shape of the jaw and of the mouth before the right one
+_ENUM_SWAPS = {"JawRight": "JawLeft", "JawLeft": "JawRight", "MouthRight": "MouthLeft", "MouthLeft": "MouthRight"}
+PACKET_ORDER: tuple[str, ...] = tuple(_ENUM_SWAPS.get(n, n) for n in ARKIT52) + LIVE_LINK_ROTATIONS
 PACKET_VERSION = 6  # BLEND_SHAPE_PACKET_VER: FQualifiedFrameTime frame times
 PACKET_SHAPES = len(PACKET_ORDER)  # 61: the count Unreal's receiver requires
 MAX_NAME_BYTES = 256  # the room Unreal's receiver keeps for each of the subject name and the device id
