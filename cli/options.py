@@ -109,3 +109,29 @@ def add_timeout(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float_in(0, MAX_TIMEOUT_S, lo_open=True), default=None, metavar="SECONDS",
                         help=f"a URL's server is given up on when silent this long, or slower than {MIN_RATE} bytes a "
                              f"second over this long (default: ${TIMEOUT_ENV}, else {DEFAULT_TIMEOUT_S:g})")
+
+
+RIG_HELP = ("a blendshape rig: a folder of OBJs (a neutral, generic_neutral_mesh.obj or neutral.obj, and one "
+            "<channel>.obj each, as ICT-FaceKit ships; its vertex_indices.json's 'expressions' are the channels "
+            "where it has one), a .gltf/.glb whose one morphed mesh names its targets in extras.targetNames, or an "
+            "Audio2Face-3D blendshape .npz (poseNames, neutral, one delta per pose)")
+
+
+def add_output_options(p: argparse.ArgumentParser, out_help: str) -> None:
+    """-o, --force, --jobs, --json, --quiet: what fxh-data decode and fit share."""
+    from fxh_data.progress import MAX_JOBS
+
+    p.add_argument("-o", "--out", required=True, metavar="OUT", help=out_help)
+    p.add_argument("--force", action="store_true", help="replace the dataset OUT holds already")
+    p.add_argument("-j", "--jobs", type=int_in(1, MAX_JOBS), default=ALL_CORES, metavar="N",
+                   help="shards written at once (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def output_of(args: argparse.Namespace):
+    """decode's and fit's output options as ``fxh_data.motion.convert.Output``."""
+    from fxh_data.motion.convert import Output
+
+    return Output(args.out, args.force, args.jobs, not (args.quiet or args.json))
+

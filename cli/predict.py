@@ -249,10 +249,8 @@ def _live_link_columns(args, predictor, fitting: _RigFit | None):
     """How the model's frames become Live Link Face's 61 columns (``livelink.live_link_columns``):
     a weights model's own, matched by name (its channels must hold the 52 ARKit ones), or a vertex
     model's fitted with ``--rig``."""
-    import numpy as np
-
     from fxh_data.errors import UsageError
-    from fxh_data.exports.livelink import live_link_columns
+    from fxh_data.exports.livelink import check_live_link_channels, live_link_columns
     from fxh_data.motion.representation import VERTICES, WEIGHTS
 
     motion = predictor.model.cfg.motion  # None: vertices
@@ -261,7 +259,7 @@ def _live_link_columns(args, predictor, fitting: _RigFit | None):
         raise UsageError(f"--rig fits weights to a vertex model's frames; {args.checkpoint} predicts {kind}")
     if kind == WEIGHTS:
         names, source = tuple(motion["channels"]), f"{args.checkpoint} (the model's channels)"
-        live_link_columns(np.zeros((0, len(names)), np.float32), names, source)  # the ARKit channels, told now
+        check_live_link_channels(names, source)  # the ARKit channels, told now
         return lambda frames: live_link_columns(frames, names, source)
     if kind != VERTICES:
         raise UsageError(f"{args.checkpoint}: the model predicts {kind}, not ARKit-52 weights: nothing to send to "

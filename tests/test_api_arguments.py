@@ -13,7 +13,7 @@ from fxh_data.dataset.reader import PreparedDataset
 from fxh_data.errors import DatasetError
 from fxh_data.prepare.pipeline import PrepareOptions, prepare
 
-CORPORA = "biwi, faceformer, meshseq, table, vocaset"
+CORPORA = "artalk, biwi, faceformer, livelink, meshseq, table, vocaset"
 
 
 @pytest.mark.parametrize("options, message", [

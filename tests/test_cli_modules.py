@@ -14,7 +14,7 @@ import pytest
 from fxh_cli import data
 
 CLI = pathlib.Path(data.__file__).parent
-DATA_COMMANDS = ("prepare", "validate", "inspect", "export", "preview", "synth")
+DATA_COMMANDS = ("prepare", "validate", "inspect", "export", "preview", "synth", "decode", "fit")
 MODEL_COMMANDS = {"fxh-train": "train", "fxh-predict": "predict", "fxh-eval": "evaluate"}
 SHARED = ("errors", "options", "signals")  # what the command modules may import from one another
 PARSER_BUILDERS = ("add_parser", "build_parser")

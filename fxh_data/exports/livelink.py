@@ -69,6 +69,14 @@ DEVICE_NAMESPACE = uuid.UUID("6f1e4c1a-3d0b-5b6e-9a51-2f0c8e7d4b11")  # fxh's de
 _PACKET_FROM_COLUMNS = order_into(LIVE_LINK_COLUMNS, ChannelSet("live link packet", PACKET_ORDER), "livelink")
 
 
+def check_live_link_channels(names: tuple[str, ...] | list[str], source: str) -> list[int]:
+    """The columns of the channels ``names`` that hold the 52 ARKit weights and then the head and
+    eye rotations the source names (``ARKIT52 + names_in(names, LIVE_LINK_ROTATIONS)`` order);
+    InputError naming ``source`` and the channel for one that is neither, one given twice, or an
+    ARKit one missing."""
+    return order_into(names, ChannelSet("arkit52", ARKIT52 + names_in(names, LIVE_LINK_ROTATIONS)), source)
+
+
 def live_link_columns(weights: np.ndarray, names: tuple[str, ...] | list[str], source: str) -> np.ndarray:
     """(T, C) weights whose columns are the channels ``names`` → (T, 61) float32 in
     ``LIVE_LINK_COLUMNS`` order: the 52 ARKit weights, matched by name (case aside), then the head
@@ -78,7 +86,7 @@ def live_link_columns(weights: np.ndarray, names: tuple[str, ...] | list[str], s
     if w.ndim != 2 or w.shape[1] != len(names):
         raise InputError(source, f"weights of shape {w.shape} for {len(names)} channel names")
     rotations = names_in(names, LIVE_LINK_ROTATIONS)
-    order = order_into(names, ChannelSet("arkit52", ARKIT52 + rotations), source)
+    order = check_live_link_channels(names, source)
     out = np.zeros((len(w), len(LIVE_LINK_COLUMNS)), np.float32)
     out[:, :len(ARKIT52)] = w[:, order[:len(ARKIT52)]]
     for name, column in zip(rotations, order[len(ARKIT52):], strict=True):
