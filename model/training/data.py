@@ -60,7 +60,7 @@ class ConditionedSamples(torch.utils.data.Dataset):
     def __getitem__(self, i: int) -> Item:
         s = self.ds[self.keys[i]]
         audio = s.audio if self.audio_context == ALIGNED else s.audio_full
-        motion, template = target(self.ds, s)
+        motion, template = target(s)
         return Item(s.key, self.rows.get(s.subject, self.unseen),
                     emotion_input(self.ds.emotions, self.ds.intensities, s.emotion, s.intensity)[0],
                     _copy(motion), _copy(audio), _copy(template))
@@ -70,11 +70,11 @@ class ConditionedSamples(torch.utils.data.Dataset):
         return [self.ds.record(k).frames for k in self.keys]
 
 
-def target(ds: PreparedDataset, s: Sample) -> tuple[np.ndarray, np.ndarray]:
+def target(s: Sample) -> tuple[np.ndarray, np.ndarray]:
     """(what the model outputs for sample ``s``, the template it adds to the output layer's): the
-    (T, V, 3) vertices and (V, 3) template of a vertex dataset; the (T, C) motion and zeros (C,) of a
-    weights or parameters dataset (module docstring)."""
-    return (s.vertices if ds.manifest.motion.is_vertices else s.motion), s.template  # the reader's zeros (C,)
+    (T, V, 3) vertices and (V, 3) template of a vertex dataset's sample; the (T, C) motion and zeros
+    (C,) of a weights or parameters dataset's, whose ``vertices`` are None (module docstring)."""
+    return (s.motion if s.vertices is None else s.vertices), s.template  # the reader's zeros (C,)
 
 
 def _copy(array: np.ndarray) -> torch.Tensor:
