@@ -129,6 +129,10 @@ def test_the_output_folder_follows_prepares_rules(weights_dataset, tmp_path):
     with pytest.raises(DatasetError, match=f"^{out}: holds an fxh dataset already; force=True"):
         run(out)
     assert run(out, force=True).report.ok
+    # a run killed mid-write (its work folder there, no manifest yet) is started again without force
+    os.remove(os.path.join(out, "manifest.json"))
+    os.mkdir(os.path.join(out, ".fxh-work"))
+    assert run(out).report.ok and not os.path.exists(os.path.join(out, ".fxh-work"))
     with pytest.raises(DatasetError, match="must lie outside its source"):
         run(os.path.join(weights_dataset, "inside"))
     with pytest.raises(DatasetError, match=r"^S1_S_a: the transform gave float64 \(12, 7\), expected \(12, 7, 3\)"):

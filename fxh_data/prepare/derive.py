@@ -8,7 +8,8 @@ the source's whole recording; the samples are then planned exactly as the source
 shard writer and manifest builder (``fxh_data.prepare.write``, ``fxh_data.prepare.manifest_build``),
 with the manifest's ``derivation`` saying how. The output folder follows prepare's rules
 (``fxh_data.io.outdir``): new, empty or a dataset folder of fxh's; an existing dataset there is
-replaced only with ``force``. Not resumable: an interrupted run starts again.
+replaced only with ``force``. Not resumable: an interrupted run (one killed before it wrote its
+manifest) starts again, without ``force``.
 """
 
 from __future__ import annotations
@@ -113,7 +114,8 @@ def derive_dataset(source: PreparedDataset, out: str | os.PathLike, representati
                           "derivation": derivation.to_json(), "representation": representation.to_json()}}
     with OutputFolder(out, "dataset", legacy=is_legacy_dataset) as folder:
         if folder.previous is not None and any(is_own_name(n) or n == WORK for n in os.listdir(out)):
-            if not force:
+            # a finished dataset is replaced only with force; a run killed before its manifest, at once
+            if not force and os.path.exists(os.path.join(out, MANIFEST)):
                 raise DatasetError(f"{out}: holds an fxh dataset already; force=True (--force) replaces it")
             clear_dataset(out)
         folder.write_marker(request)
